@@ -1,0 +1,59 @@
+"""Pick an offscreen OpenGL backend for MuJoCo before MuJoCo is imported.
+
+MuJoCo reads ``MUJOCO_GL`` once, at import time, and an unset value fails on a headless machine.
+When the user has not chosen, we probe EGL and then OSMesa, each in a short subprocess (a backend
+cannot be swapped inside a process once PyOpenGL has loaded), and keep the first that renders.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+_PROBE = (
+    "import mujoco\n"
+    "m = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom size=\"1\"/></worldbody></mujoco>')\n"
+    "r = mujoco.Renderer(m, 8, 8)\n"
+    "d = mujoco.MjData(m)\n"
+    "r.update_scene(d)\n"
+    "r.render()\n"
+)
+CANDIDATES = ("egl", "osmesa")
+
+
+class RenderingUnavailableError(RuntimeError):
+    """No offscreen OpenGL backend works on this machine."""
+
+
+def _works(backend: str) -> tuple[bool, str]:
+    env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
+    try:
+        proc = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
+                              text=True, timeout=60)
+    except subprocess.TimeoutExpired:
+        return False, "timed out"
+    return proc.returncode == 0, proc.stderr.strip().splitlines()[-1:] and proc.stderr.strip().splitlines()[-1] or ""
+
+
+def configure_gl() -> str:
+    """Set ``MUJOCO_GL`` (and ``PYOPENGL_PLATFORM``) to a working backend and return its name."""
+    chosen = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if chosen:
+        os.environ.setdefault("PYOPENGL_PLATFORM", chosen if chosen in CANDIDATES else "")
+        return chosen
+    if "mujoco" in sys.modules:  # too late to choose: keep whatever MuJoCo picked
+        return ""
+    errors = []
+    for backend in CANDIDATES:
+        ok, err = _works(backend)
+        if ok:
+            os.environ["MUJOCO_GL"] = backend
+            os.environ["PYOPENGL_PLATFORM"] = backend
+            return backend
+        errors.append(f"{backend}: {err}")
+    raise RenderingUnavailableError(
+        "No offscreen OpenGL backend works (" + "; ".join(errors) + "). Install Mesa's EGL "
+        "(apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri) or OSMesa (apt-get install "
+        "libosmesa6), or set MUJOCO_GL yourself."
+    )

@@ -1,0 +1,264 @@
+"""A compiled scene you can move, grasp with and photograph.
+
+:class:`World` owns the MuJoCo model and data, the arm's Cartesian controller (IK -> joint
+servo targets -> physics until it settles), the gripper, "holding" (a weld that keeps an object
+in the hand the way a firm grasp would), and one offscreen renderer reused for every frame.
+Tasks talk to the robot only through this class, so a real robot could stand behind the same
+methods.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from recovlm.sim.ik import ArmIK, orientation_error
+from recovlm.sim.robot import GRIPPER_CLOSED, GRIPPER_OPEN, HOME_QPOS, RobotNames
+from recovlm.sim.scene import IMAGE_HEIGHT, IMAGE_WIDTH, CameraSpec
+
+__all__ = ["CameraSpec", "MoveResult", "World", "down_orientation", "rot_z"]
+
+
+def rot_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def down_orientation(yaw: float = 0.0) -> np.ndarray:
+    """Gripper pointing straight down (approach axis -z), rotated by ``yaw`` about world z."""
+    base = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
+    return rot_z(yaw) @ base
+
+
+@dataclass
+class MoveResult:
+    """What a Cartesian move achieved: the end-effector displacement and the settle effort."""
+
+    requested: np.ndarray
+    achieved: np.ndarray
+    position_error_m: float
+    physics_steps: int
+    contacts: list[str] = field(default_factory=list)
+
+
+class World:
+    """A MuJoCo scene with the Kinova arm, its Cartesian controller and a renderer."""
+
+    SETTLE_VEL_TOL = 2e-3   # rad/s: joints this slow count as still
+    POSITION_TOL = 2e-4     # m: closed-loop IK corrections stop within this of the target
+    MOVE_SECONDS = 0.25     # servo targets are ramped over this time to avoid a jolt
+
+    def __init__(self, spec: mujoco.MjSpec, names: RobotNames | None = None,
+                 width: int = IMAGE_WIDTH, height: int = IMAGE_HEIGHT):
+        self.spec = spec
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.names = names or RobotNames()
+        m = self.model
+        jids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in self.names.arm_joints]
+        self.arm_qpos_adr = np.array([m.jnt_qposadr[j] for j in jids])
+        self.arm_dof_adr = np.array([m.jnt_dofadr[j] for j in jids])
+        ranges = np.array([m.jnt_range[j] if m.jnt_limited[j] else [0.0, 0.0] for j in jids])
+        self.arm_act = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
+                                 for a in self.names.arm_actuators])
+        self.grip_act = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, a)
+                                  for a in self.names.gripper_actuators])
+        self.eef_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, self.names.eef_body)
+        self.ik = ArmIK(m, self.names.eef_body, self.arm_qpos_adr, self.arm_dof_adr, ranges)
+        self.target_mat = down_orientation()
+        self.width, self.height = width, height
+        self._renderer: mujoco.Renderer | None = None
+        self._scene_option = mujoco.MjvOption()
+        self._scene_option.sitegroup[:] = 0
+        self._hold_eq = self._find_hold_equality()
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self.arm_qpos_adr] = HOME_QPOS
+        self.data.ctrl[self.arm_act] = HOME_QPOS
+        self.data.ctrl[self.grip_act] = GRIPPER_OPEN
+        if self._hold_eq is not None:
+            self.data.eq_active[self._hold_eq] = 0
+        mujoco.mj_forward(self.model, self.data)
+
+    def body_pos(self, name: str) -> np.ndarray:
+        return self.data.body(name).xpos.copy()
+
+    def body_mat(self, name: str) -> np.ndarray:
+        return self.data.body(name).xmat.reshape(3, 3).copy()
+
+    def ee_pos(self) -> np.ndarray:
+        return self.data.xpos[self.eef_id].copy()
+
+    def ee_mat(self) -> np.ndarray:
+        return self.data.xmat[self.eef_id].reshape(3, 3).copy()
+
+    def ee_yaw(self) -> float:
+        """Heading of the gripper's x axis in the table plane (radians)."""
+        x_axis = self.ee_mat()[:, 0]
+        return float(np.arctan2(x_axis[1], x_axis[0]))
+
+    def set_free_body_pose(self, body: str, pos, quat=(1.0, 0.0, 0.0, 0.0)) -> None:
+        jid = self.model.body(body).jntadr[0]
+        adr = self.model.jnt_qposadr[jid]
+        self.data.qpos[adr:adr + 3] = pos
+        self.data.qpos[adr + 3:adr + 7] = quat
+        dof = self.model.jnt_dofadr[jid]
+        self.data.qvel[dof:dof + 6] = 0.0
+        mujoco.mj_forward(self.model, self.data)
+
+    # ------------------------------------------------------------- control
+    def teleport_ee(self, pos, mat: np.ndarray | None = None) -> float:
+        """Put the gripper at a pose instantly (for episode starts); returns the IK error."""
+        if mat is not None:
+            self.target_mat = np.asarray(mat, float)
+        q, err = self.ik.solve(self.data.qpos, np.asarray(pos, float), self.target_mat, 300)
+        self.data.qpos[self.arm_qpos_adr] = q
+        self.data.qvel[:] = 0.0
+        self.data.ctrl[self.arm_act] = q
+        mujoco.mj_forward(self.model, self.data)
+        return err
+
+    def move_ee(self, delta, delta_yaw: float = 0.0, max_corrections: int = 4) -> MoveResult:
+        """Move the gripper by ``delta`` metres (world frame) and ``delta_yaw`` radians.
+
+        The joint targets are ramped, physics runs until the arm is still, and the residual is
+        corrected in closed loop, so the achieved move matches the request to a fraction of a
+        millimetre even with a load in the hand.
+        """
+        delta = np.asarray(delta, float)
+        start = self.ee_pos()
+        target = start + delta
+        self.target_mat = rot_z(delta_yaw) @ self.target_mat
+        steps = 0
+        q_goal, _ = self.ik.solve(self.data.qpos, target, self.target_mat)
+        steps += self._ramp_to(q_goal)
+        steps += self.settle()
+        for _ in range(max_corrections):
+            residual = target - self.ee_pos()
+            rot_res = np.linalg.norm(orientation_error(self.ee_mat(), self.target_mat))
+            if np.linalg.norm(residual) < self.POSITION_TOL and rot_res < 2e-3:
+                break
+            q_fix, _ = self.ik.solve(self.data.qpos, target, self.target_mat)
+            # The servos sag under load by a steady offset; shift their targets by the joint
+            # motion IK says is still missing, from where the arm actually is.
+            self.data.ctrl[self.arm_act] += q_fix - self.data.qpos[self.arm_qpos_adr]
+            steps += self.settle()
+        achieved = self.ee_pos() - start
+        return MoveResult(delta, achieved, float(np.linalg.norm(target - self.ee_pos())), steps,
+                          self.robot_contacts())
+
+    def _ramp_to(self, q_goal: np.ndarray) -> int:
+        q_start = self.data.ctrl[self.arm_act].copy()
+        n = max(1, int(self.MOVE_SECONDS / self.model.opt.timestep))
+        for i in range(1, n + 1):
+            self.data.ctrl[self.arm_act] = q_start + (q_goal - q_start) * (i / n)
+            mujoco.mj_step(self.model, self.data)
+        return n
+
+    def settle(self, max_steps: int = 1500, min_steps: int = 50) -> int:
+        """Step physics until the arm stops moving (or ``max_steps``); returns steps taken."""
+        for i in range(max_steps):
+            mujoco.mj_step(self.model, self.data)
+            if i >= min_steps and np.max(np.abs(self.data.qvel[self.arm_dof_adr])) < self.SETTLE_VEL_TOL:
+                return i + 1
+        return max_steps
+
+    def set_gripper(self, closed: bool, settle_steps: int = 400) -> None:
+        self.data.ctrl[self.grip_act] = GRIPPER_CLOSED if closed else GRIPPER_OPEN
+        for _ in range(settle_steps):
+            mujoco.mj_step(self.model, self.data)
+
+    def gripper_opening(self) -> float:
+        """Finger joint angle, 0 (open) to 0.8 (closed), averaged over both fingers."""
+        jnt = [self.model.actuator_trnid[a, 0] for a in self.grip_act]
+        return float(np.mean([self.data.qpos[self.model.jnt_qposadr[j]] for j in jnt]))
+
+    # ---------------------------------------------------------------- holding
+    def _find_hold_equality(self) -> int | None:
+        eid = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_EQUALITY, "hold")
+        return None if eid < 0 else eid
+
+    def hold(self) -> None:
+        """Weld the object named by the scene's ``hold`` equality to the hand, where it is now."""
+        if self._hold_eq is None:
+            raise RuntimeError("this scene has no 'hold' equality; add one with sim.scene helpers")
+        eq = self._hold_eq
+        b1, b2 = self.model.eq_obj1id[eq], self.model.eq_obj2id[eq]
+        p1, r1 = self.data.xpos[b1], self.data.xmat[b1].reshape(3, 3)
+        p2, r2 = self.data.xpos[b2], self.data.xmat[b2].reshape(3, 3)
+        rel_pos = r1.T @ (p2 - p1)
+        rel_quat = np.zeros(4)
+        mujoco.mju_mat2Quat(rel_quat, (r1.T @ r2).reshape(-1))
+        self.model.eq_data[eq, :3] = 0.0
+        self.model.eq_data[eq, 3:6] = rel_pos
+        self.model.eq_data[eq, 6:10] = rel_quat
+        self.model.eq_data[eq, 10] = 1.0
+        self.data.eq_active[eq] = 1
+
+    def release(self) -> None:
+        if self._hold_eq is not None:
+            self.data.eq_active[self._hold_eq] = 0
+
+    def robot_contacts(self) -> list[str]:
+        """Names of non-robot geoms the robot touches now (for collision logs)."""
+        m, d = self.model, self.data
+        robot_root = m.body("base").id if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "base") >= 0 else 0
+        hits = set()
+        for c in d.contact[: d.ncon]:
+            b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
+            r1 = m.body_rootid[b1] == robot_root
+            r2 = m.body_rootid[b2] == robot_root
+            if r1 != r2:
+                other = c.geom2 if r1 else c.geom1
+                hits.add(m.geom(other).name or f"geom{other}")
+        return sorted(hits)
+
+    # -------------------------------------------------------------- cameras
+    @property
+    def renderer(self) -> mujoco.Renderer:
+        if self._renderer is None:
+            self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+        return self._renderer
+
+    def render(self, camera: str) -> np.ndarray:
+        """An RGB frame (H x W x 3, uint8) from a named camera."""
+        r = self.renderer
+        r.update_scene(self.data, camera=camera, scene_option=self._scene_option)
+        return r.render().copy()
+
+    def render_segmentation(self, camera: str) -> np.ndarray:
+        """Per-pixel (object id, object type) from MuJoCo's segmentation rendering."""
+        r = self.renderer
+        r.enable_segmentation_rendering()
+        try:
+            r.update_scene(self.data, camera=camera, scene_option=self._scene_option)
+            return r.render().copy()
+        finally:
+            r.disable_segmentation_rendering()
+
+    def project(self, camera: str, point) -> np.ndarray:
+        """Pixel coordinates (u right, v down) of a world point in a camera's image."""
+        cam = self.data.camera(camera)
+        pos, mat = cam.xpos, cam.xmat.reshape(3, 3)
+        local = mat.T @ (np.asarray(point, float) - pos)  # camera looks along -z, y up
+        fovy = np.deg2rad(self.model.camera(camera).fovy[0])
+        f = 0.5 * self.height / np.tan(0.5 * fovy)
+        u = self.width / 2 + f * local[0] / -local[2]
+        v = self.height / 2 - f * local[1] / -local[2]
+        return np.array([u, v])
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def __del__(self):  # renderer holds a GL context
+        try:
+            self.close()
+        except Exception:
+            pass
