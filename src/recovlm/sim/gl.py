@@ -2,7 +2,8 @@
 
 MuJoCo reads ``MUJOCO_GL`` once, at import time, and an unset value fails on a headless machine.
 When the user has not chosen, we probe EGL and then OSMesa, each in a short subprocess (a backend
-cannot be swapped inside a process once PyOpenGL has loaded), and keep the first that renders.
+cannot be swapped inside a process once PyOpenGL has loaded), keep the first that renders,
+and remember it in the user cache so later processes skip the probe.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 _PROBE = (
     "import mujoco\n"
@@ -33,7 +35,13 @@ def _works(backend: str) -> tuple[bool, str]:
                               text=True, timeout=60)
     except subprocess.TimeoutExpired:
         return False, "timed out"
-    return proc.returncode == 0, proc.stderr.strip().splitlines()[-1:] and proc.stderr.strip().splitlines()[-1] or ""
+    lines = proc.stderr.strip().splitlines()
+    return proc.returncode == 0, (lines[-1] if lines else "")
+
+
+def _cache_file() -> Path:
+    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    return base / "recovlm" / "gl-backend"
 
 
 def configure_gl() -> str:
@@ -44,12 +52,23 @@ def configure_gl() -> str:
         return chosen
     if "mujoco" in sys.modules:  # too late to choose: keep whatever MuJoCo picked
         return ""
+    cached = _cache_file()
+    if cached.exists() and cached.read_text().strip() in CANDIDATES:
+        backend = cached.read_text().strip()
+        os.environ["MUJOCO_GL"] = backend
+        os.environ["PYOPENGL_PLATFORM"] = backend
+        return backend
     errors = []
     for backend in CANDIDATES:
         ok, err = _works(backend)
         if ok:
             os.environ["MUJOCO_GL"] = backend
             os.environ["PYOPENGL_PLATFORM"] = backend
+            try:
+                cached.parent.mkdir(parents=True, exist_ok=True)
+                cached.write_text(backend + "\n")
+            except OSError:
+                pass  # a read-only home only costs a probe per process
             return backend
         errors.append(f"{backend}: {err}")
     raise RenderingUnavailableError(

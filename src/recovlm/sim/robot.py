@@ -7,7 +7,8 @@ What we change on the way in, and why:
   servos and turn on gravity compensation, so a joint target is held without a torque loop;
 - robosuite draws collision meshes in geom group 0 beside the visual meshes: we move them to a
   hidden group so renders show each link once;
-- helper sites (grip site, frame axes) are moved to a site group the renderer hides.
+- helper sites (grip site, frame axes) are moved to a site group the renderer hides;
+- the ``eef`` frame is moved to the pinch point between the finger pads.
 """
 
 from __future__ import annotations
@@ -34,6 +35,9 @@ GRIPPER_PREFIX = "gripper/"
 EEF_BODY = GRIPPER_PREFIX + "eef"
 GRIPPER_ACTUATORS = (GRIPPER_PREFIX + "finger_1", GRIPPER_PREFIX + "finger_2")
 GRIPPER_OPEN, GRIPPER_CLOSED = 0.0, 0.8
+# robosuite puts the gripper's "eef" frame 2 cm beyond the fingertip pads; we move it to the
+# point between the pads, so "the gripper position" is where a grasped object's centre sits.
+EEF_Z = 0.125
 
 
 @dataclass(frozen=True)
@@ -57,6 +61,13 @@ def _gripper_spec(root: str) -> mujoco.MjSpec:
     spec = mujoco.MjSpec.from_string(ET.tostring(tree.getroot(), encoding="unicode"))
     spec.meshdir = gdir
     spec.compiler.degree = False
+    spec.body("eef").pos = np.array([0.0, 0.0, EEF_Z])
+    # The finger links touch each other when the hand closes on nothing; those contacts only
+    # make the linkage chatter, so the gripper's own bodies do not collide with each other.
+    bodies = [b.name for b in spec.bodies if b.name and b.name != "world"]
+    for i, a in enumerate(bodies):
+        for b in bodies[i + 1:]:
+            spec.add_exclude(bodyname1=a, bodyname2=b)
     return spec
 
 

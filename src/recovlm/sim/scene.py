@@ -51,7 +51,7 @@ def camera_xyaxes(cam: CameraSpec) -> np.ndarray:
 
 def base_scene(shadows: bool = False) -> mujoco.MjSpec:
     """Table, floor, lights, and the Kinova Gen3 with its gripper at the table's near edge."""
-    spec = mujoco.MjSpec()
+    spec = build_robot_spec()  # the scene grows around the arm: no attach, names stay as shipped
     spec.modelname = "recovlm"
     spec.compiler.degree = False
     spec.option.timestep = 0.002
@@ -75,10 +75,6 @@ def base_scene(shadows: bool = False) -> mujoco.MjSpec:
     light = world.add_light(name="key_light", pos=[0.6, -0.3, 1.6], dir=[-0.1, 0.15, -1])
     light.castshadow = shadows
     light.diffuse = np.array([0.55, 0.55, 0.55])
-
-    robot = build_robot_spec()
-    mount = world.add_frame(pos=[0.0, 0.0, TABLE_TOP_Z])
-    mount.attach_body(robot.worldbody.first_body(), "", "")
     return spec
 
 

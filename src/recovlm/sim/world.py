@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from recovlm.sim.gl import RenderingUnavailableError
 from recovlm.sim.ik import ArmIK, orientation_error
 from recovlm.sim.robot import GRIPPER_CLOSED, GRIPPER_OPEN, HOME_QPOS, RobotNames
 from recovlm.sim.scene import IMAGE_HEIGHT, IMAGE_WIDTH, CameraSpec
@@ -83,6 +84,7 @@ class World:
         self.data.ctrl[self.grip_act] = GRIPPER_OPEN
         if self._hold_eq is not None:
             self.data.eq_active[self._hold_eq] = 0
+        self.held_body: int | None = None
         mujoco.mj_forward(self.model, self.data)
 
     def body_pos(self, name: str) -> np.ndarray:
@@ -169,9 +171,48 @@ class World:
         return max_steps
 
     def set_gripper(self, closed: bool, settle_steps: int = 400) -> None:
+        """Open, or close all the way (on nothing, or as far as an object lets the fingers)."""
         self.data.ctrl[self.grip_act] = GRIPPER_CLOSED if closed else GRIPPER_OPEN
         for _ in range(settle_steps):
             mujoco.mj_step(self.model, self.data)
+
+    def close_on(self, body: str, squeeze: float = 0.03, max_steps: int = 600) -> bool:
+        """Close the fingers until both pads touch ``body``, then squeeze a little more.
+
+        A position-servoed gripper told to close fully would keep pushing through the object;
+        stopping at contact (plus ``squeeze`` radians) gives a firm, bounded grip force, which
+        is how a force-limited real gripper behaves. Returns whether both fingers touch.
+        """
+        target_id = self.model.body(body).id
+        ctrl = float(self.data.ctrl[self.grip_act[0]])
+        rate = 0.8 / 300.0
+        touching = False
+        for _ in range(max_steps):
+            touching = self._fingers_touching(target_id)
+            if touching:
+                break
+            ctrl = min(GRIPPER_CLOSED, ctrl + rate)
+            self.data.ctrl[self.grip_act] = ctrl
+            mujoco.mj_step(self.model, self.data)
+        self.data.ctrl[self.grip_act] = min(GRIPPER_CLOSED, self.gripper_opening() + squeeze)
+        for _ in range(100):
+            mujoco.mj_step(self.model, self.data)
+        return touching
+
+    def _fingers_touching(self, body_id: int) -> bool:
+        m, d = self.model, self.data
+        sides = set()
+        for c in d.contact[: d.ncon]:
+            b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
+            other = b2 if b1 == body_id else (b1 if b2 == body_id else -1)
+            if other < 0:
+                continue
+            name = m.body(other).name
+            if "left" in name:
+                sides.add("left")
+            elif "right" in name:
+                sides.add("right")
+        return sides == {"left", "right"}
 
     def gripper_opening(self) -> float:
         """Finger joint angle, 0 (open) to 0.8 (closed), averaged over both fingers."""
@@ -199,13 +240,15 @@ class World:
         self.model.eq_data[eq, 6:10] = rel_quat
         self.model.eq_data[eq, 10] = 1.0
         self.data.eq_active[eq] = 1
+        self.held_body = int(b2)
 
     def release(self) -> None:
         if self._hold_eq is not None:
             self.data.eq_active[self._hold_eq] = 0
+        self.held_body = None
 
     def robot_contacts(self) -> list[str]:
-        """Names of non-robot geoms the robot touches now (for collision logs)."""
+        """Names of geoms the robot touches now, other than a held object (for collision logs)."""
         m, d = self.model, self.data
         robot_root = m.body("base").id if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "base") >= 0 else 0
         hits = set()
@@ -215,6 +258,8 @@ class World:
             r2 = m.body_rootid[b2] == robot_root
             if r1 != r2:
                 other = c.geom2 if r1 else c.geom1
+                if m.geom_bodyid[other] == self.held_body:
+                    continue
                 hits.add(m.geom(other).name or f"geom{other}")
         return sorted(hits)
 
@@ -222,7 +267,13 @@ class World:
     @property
     def renderer(self) -> mujoco.Renderer:
         if self._renderer is None:
-            self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+            try:
+                self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+            except mujoco.FatalError as err:
+                raise RenderingUnavailableError(
+                    f"MuJoCo could not create an OpenGL context ({err}). Import recovlm before "
+                    "mujoco, or set MUJOCO_GL=egl (or osmesa) before starting Python."
+                ) from err
         return self._renderer
 
     def render(self, camera: str) -> np.ndarray:

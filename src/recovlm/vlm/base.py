@@ -77,9 +77,10 @@ class AuthenticationError(VLMError):
 class ParseError(VLMError):
     """The answer could not be validated against the requested schema."""
 
-    def __init__(self, message: str, text: str = ""):
+    def __init__(self, message: str, text: str = "", response: "VLMResponse | None" = None):
         super().__init__(message)
         self.text = text
+        self.response = response  # the call that produced the text (usage, cost), if any
 
 
 @runtime_checkable

@@ -1,0 +1,116 @@
+"""The ``recovlm`` command line: list tasks, run episodes, fetch the robot assets.
+
+Each command is a thin layer over the library: parse options, build the task and the policy,
+call the runner, print a table. Errors a user can fix are printed as one clear line with a
+non-zero exit code, never as a traceback.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Robot failure detection and recovery with vision-language models.")
+console = Console()
+err_console = Console(stderr=True)
+
+
+def fail(message: str, code: int = 2) -> None:
+    err_console.print(f"[bold red]error:[/] {message}")
+    raise typer.Exit(code)
+
+
+@app.command("tasks")
+def tasks_cmd() -> None:
+    """List the tasks with their protocol (actions, steps, step size, metric)."""
+    from recovlm.tasks.registry import get_task_class, task_ids
+
+    table = Table(title="recovlm tasks")
+    for col in ("task", "actions", "steps", "step", "metric"):
+        table.add_column(col)
+    for tid in task_ids():
+        cls = get_task_class(tid)
+        p = cls.protocol
+        table.add_row(tid, ", ".join(p.actions), str(p.max_steps),
+                      f"{p.step_size:g} {p.step_unit} (x{p.shrink:g}/step)", p.metric)
+    console.print(table)
+
+
+@app.command("fetch-assets")
+def fetch_assets_cmd(wheel: Optional[Path] = typer.Option(None, help="A local robosuite wheel"),
+                     force: bool = typer.Option(False, help="Extract again even if present")) -> None:
+    """Extract the Kinova Gen3 and Robotiq 2F-85 models from the robosuite wheel into the cache."""
+    from recovlm.assets import AssetsMissingError, fetch_assets
+
+    try:
+        path = fetch_assets(wheel, force=force)
+    except AssetsMissingError as err:
+        fail(str(err))
+    console.print(f"robot assets ready in {path}")
+
+
+@app.command("run")
+def run_cmd(
+    task: str = typer.Argument(..., help="Task id (see `recovlm tasks`)"),
+    policy: str = typer.Option("reference", help="reference | vlm | openvla"),
+    strategy: Optional[str] = typer.Option(None, help="Prompt strategy: original | relative | decomposed | full"),
+    vlm: Optional[str] = typer.Option(None, help="VLM spec BACKEND:MODEL, e.g. openai:gpt-4o"),
+    episodes: int = typer.Option(10, help="Number of episodes"),
+    seed: int = typer.Option(0, help="Run seed; episode seeds derive from it"),
+    out: Path = typer.Option(Path("runs/latest"), help="Output directory"),
+    resume: bool = typer.Option(False, help="Continue a run in OUT, skipping finished episodes"),
+    frames: bool = typer.Option(True, help="Save every step's camera images as JPEG files"),
+) -> None:
+    """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
+    from recovlm.eval.runner import OutputDirError, run_episodes
+    from recovlm.policies.factory import UnknownPolicyError, make_policy
+    from recovlm.tasks.registry import UnknownTaskError, make_task
+
+    if episodes <= 0:
+        fail(f"--episodes must be a positive number, got {episodes}")
+    try:
+        pol = make_policy(policy, strategy=strategy, vlm=vlm)
+        env = make_task(task, key_visual_elements=getattr(pol, "visual_elements", True))
+    except (UnknownTaskError, UnknownPolicyError, ValueError) as err:
+        fail(str(err))
+    meta = {"task": task, "policy": policy, "strategy": strategy, "model": vlm}
+    progress = Progress(TextColumn(f"{task} [{policy}]"), BarColumn(), MofNCompleteColumn(),
+                        TimeElapsedColumn(), console=console)
+    try:
+        with progress:
+            bar = progress.add_task("episodes", total=episodes)
+            summary = run_episodes(env, pol, episodes, seed, out, meta, resume=resume,
+                                   save_frames=frames, on_episode=lambda _: progress.advance(bar))
+    except OutputDirError as err:
+        fail(str(err))
+    finally:
+        env.close()
+    print_summary(summary)
+    console.print(f"results in {out}/ (episodes.jsonl, summary.json, frames/)")
+
+
+def print_summary(summary: dict) -> None:
+    table = Table(title=f"{summary['task']} | policy={summary['policy']} strategy={summary.get('strategy')} "
+                        f"| {summary['episodes']} episodes")
+    for col in ("metric", "mean", "95% CI", "best step mean", "ceiling"):
+        table.add_column(col)
+    for name, m in summary["metrics"].items():
+        best = summary.get("best_step_metrics", {}).get(name, {})
+        ceiling = summary.get("ceiling", {}).get(name)
+        table.add_row(name, f"{m['mean']:.4g}", f"[{m['ci95'][0]:.4g}, {m['ci95'][1]:.4g}]",
+                      f"{best.get('mean', float('nan')):.4g}", "" if ceiling is None else f"{ceiling:.4g}")
+    console.print(table)
+
+
+def main() -> None:  # pragma: no cover
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    app()

@@ -1,0 +1,1 @@
+"""Running episodes, aggregating them into the paper's tables, and reporting."""

@@ -1,0 +1,160 @@
+"""The episode loop and a run of N episodes into an output directory.
+
+``run_episode`` is the data flow of the whole project in one place: reset the seeded task,
+ask the policy, apply its decision, log everything, and compute metrics from the simulator.
+``run_episodes`` writes ``episodes.jsonl`` (appended and fsynced per episode, so a crash loses
+nothing finished), the frames as JPEG files, and ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import imageio.v3 as iio
+import numpy as np
+
+from recovlm.eval.records import append_episode, read_episodes, write_json_atomic
+from recovlm.eval.stats import summarize_metric
+from recovlm.policies.base import Decision, Policy
+from recovlm.tasks.base import MotionTask, Observation
+
+
+def episode_seeds(seed: int, episodes: int) -> list[int]:
+    """Per-episode seeds derived from the run seed: stable, distinct, independent of N."""
+    return [int(s) for s in np.random.SeedSequence(seed).generate_state(max(episodes, 1))][:episodes]
+
+
+class OutputDirError(RuntimeError):
+    """The output directory cannot be used (unwritable, or holds another run)."""
+
+
+def _save_frames(obs: Observation, frames_dir: Path | None, step: int, root: Path | None) -> dict[str, str]:
+    if frames_dir is None:
+        return {}
+    frames_dir.mkdir(parents=True, exist_ok=True)
+    paths = {}
+    for cam, image in obs.images.items():
+        path = frames_dir / f"step{step:02d}_{cam}.jpg"
+        iio.imwrite(path, image, quality=90)
+        paths[cam] = str(path.relative_to(root)) if root else str(path)
+    return paths
+
+
+def best_step(task: MotionTask, metric_rows: list[dict[str, float]]) -> dict[str, Any]:
+    """The step where each metric was best (index 0 is the start state)."""
+    best: dict[str, Any] = {}
+    for name in metric_rows[0]:
+        vals = [row.get(name) for row in metric_rows]
+        valid = [(i, v) for i, v in enumerate(vals) if v is not None]
+        pick = min if task.lower_is_better.get(name, False) else max
+        i, v = pick(valid, key=lambda iv: iv[1])
+        best[name] = {"value": v, "step": i}
+    return best
+
+
+def run_episode(task: MotionTask, policy: Policy, seed: int, frames_dir: Path | None = None,
+                root: Path | None = None) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    obs = task.reset(seed)
+    policy.reset(task, seed)
+    start_metrics = task.metrics()
+    frames0 = _save_frames(obs, frames_dir, 0, root)
+    steps: list[dict[str, Any]] = []
+    metric_rows = [start_metrics]
+    events: list[str] = []
+    while not task.done:
+        try:
+            decision = policy.act(obs)
+        except Exception as err:  # a failing policy ends the episode, it does not lose the run
+            decision = Decision(action="stop", info={"error": f"{type(err).__name__}: {err}"})
+            events.append(f"step {task.step_index}: policy error, stopping: {err}")
+        if decision.action is not None:
+            outcome = task.step(decision.action)
+        else:
+            outcome = task.move_continuous(decision.move_m or (0, 0, 0), decision.yaw_deg or 0.0)
+        obs = task.observe()
+        frames = _save_frames(obs, frames_dir, len(steps) + 1, root)
+        if outcome.contacts:
+            events.append(f"step {len(steps) + 1}: robot touched {', '.join(outcome.contacts)}")
+        events.extend(f"step {len(steps) + 1}: {e}" for e in outcome.events)
+        steps.append({
+            "step": len(steps) + 1, "action": outcome.action, "step_size": outcome.step_size,
+            "requested": outcome.requested, "achieved": outcome.achieved,
+            "contacts": outcome.contacts, "events": outcome.events, "metrics": outcome.metrics,
+            "decision": {"action": decision.action, "move_m": decision.move_m,
+                         "yaw_deg": decision.yaw_deg, "info": decision.info},
+            "queries": decision.queries, "frames": frames,
+        })
+        metric_rows.append(outcome.metrics)
+    final = task.metrics()
+    return {
+        "task": task.id, "policy": policy.id, "strategy": policy.strategy,
+        "model": getattr(policy, "model_name", None), "seed": seed,
+        "scenario": task.scenario, "visual_elements": list(task.enabled_elements),
+        "metrics": final, "start_metrics": start_metrics, "best": best_step(task, metric_rows),
+        "ceiling": dict(getattr(task, "ceiling", {})), "n_steps": len(steps),
+        "stopped_early": bool(steps and steps[-1]["action"] == "stop"),
+        "parse_failures": sum(1 for s in steps for q in s["queries"] if q.get("parse_failure")),
+        "events": events, "start_frames": frames0, "steps": steps,
+        "wall_s": round(time.perf_counter() - t0, 3),
+    }
+
+
+def summarize(episodes: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str, Any]:
+    """``summary.json``: the run's identity and each metric's mean with its 95% CI."""
+    names = sorted({k for ep in episodes for k in ep["metrics"]})
+    metrics = {n: summarize_metric(n, [ep["metrics"].get(n) for ep in episodes]) for n in names}
+    best = {n: summarize_metric(n, [ep["best"][n]["value"] for ep in episodes if n in ep.get("best", {})])
+            for n in names}
+    ceiling = episodes[0].get("ceiling", {}) if episodes else {}
+    return {**meta, "episodes": len(episodes), "metrics": metrics, "best_step_metrics": best,
+            "ceiling": ceiling, "parse_failures": sum(ep.get("parse_failures", 0) for ep in episodes),
+            "seeds": [ep["seed"] for ep in episodes]}
+
+
+def prepare_output(out: Path, resume: bool) -> Path:
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".write-test"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as err:
+        raise OutputDirError(f"cannot write to output directory {out}: {err.strerror or err}") from err
+    log = out / "episodes.jsonl"
+    if log.exists() and read_episodes(log) and not resume:
+        raise OutputDirError(f"{log} already holds episodes; pass --resume to continue that run "
+                             "or choose another --out")
+    return out
+
+
+def run_episodes(task: MotionTask, policy: Policy, episodes: int, seed: int, out: Path,
+                 meta: dict[str, Any], resume: bool = False, save_frames: bool = True,
+                 on_episode: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+    """Run (or resume) ``episodes`` episodes; returns the summary written to ``summary.json``."""
+    if episodes <= 0:
+        raise ValueError(f"episodes must be a positive number, got {episodes}")
+    out = prepare_output(out, resume)
+    log = out / "episodes.jsonl"
+    done = {ep["episode"]: ep for ep in read_episodes(log)}
+    for index, ep_seed in enumerate(episode_seeds(seed, episodes)):
+        if index in done:
+            if done[index]["seed"] != ep_seed:
+                raise OutputDirError(f"{log}: episode {index} has seed {done[index]['seed']}, this "
+                                     f"run expects {ep_seed}; it was made with another --seed")
+            continue
+        frames_dir = out / "frames" / f"ep{index:03d}" if save_frames else None
+        record = run_episode(task, policy, ep_seed, frames_dir, root=out)
+        record = {"episode": index, **record, **{k: v for k, v in meta.items() if k not in record or record[k] is None}}
+        append_episode(log, record)
+        done[index] = record
+        if on_episode:
+            on_episode(record)
+    ordered = [done[i] for i in sorted(done) if i < episodes]
+    summary = summarize(ordered, {**meta, "seed": seed})
+    write_json_atomic(out / "summary.json", summary)
+    return summary

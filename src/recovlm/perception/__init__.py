@@ -1,0 +1,1 @@
+"""Classical image processing used by the reference policies (no model, no simulator state)."""

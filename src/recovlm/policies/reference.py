@@ -1,0 +1,105 @@
+"""The reference controller: classical visual servoing on the key visual elements.
+
+It needs no model. It reads only the rendered images: colour segmentation finds the tool (the
+held cube, the red tape on the gripper) and the target (a red square, a blue detector box) in
+each camera; the pixel error is projected on each action's image direction (which the task
+publishes, as a prompt would state it), scaled to "steps" with a pixel-per-metre estimate from
+an object of known size, and the action that removes the most error wins. When no action would
+remove at least half a step, it stops. It is the baseline that lets the whole benchmark run
+offline, and a ceiling check for the tasks: if it cannot solve a scene, the scene is wrong.
+
+Each task contributes a *feature function* (registered with :func:`features_for`) that turns
+images into pixel errors; the servo logic is shared.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from recovlm.perception.color import largest_blob
+from recovlm.policies.base import Decision
+from recovlm.tasks.base import MotionTask, Observation
+
+
+@dataclass
+class ServoError:
+    """In one camera: target minus tool in pixels, and pixels per unit of the step (m or deg)."""
+
+    error_px: np.ndarray
+    px_per_unit: float
+
+
+FeatureFn = Callable[[Observation, dict[str, Any]], dict[str, ServoError]]
+_FEATURES: dict[str, FeatureFn] = {}
+
+
+def features_for(task_id: str) -> Callable[[FeatureFn], FeatureFn]:
+    def register(fn: FeatureFn) -> FeatureFn:
+        _FEATURES[task_id] = fn
+        return fn
+
+    return register
+
+
+class PerceptionError(RuntimeError):
+    """A key visual element the reference controller needs is not in the image."""
+
+
+@dataclass
+class ReferencePolicy:
+    id: str = "reference"
+    strategy: str | None = None
+    stop_threshold: float = 0.5  # in steps: stop when no action removes half a step of error
+    memory: dict[str, Any] = field(default_factory=dict)
+
+    def reset(self, task: MotionTask, seed: int) -> None:
+        if task.id not in _FEATURES:
+            raise ValueError(f"the reference controller has no features for task {task.id!r}")
+        self.task = task
+        self.features = _FEATURES[task.id]
+        self.memory = {}
+
+    def act(self, obs: Observation) -> Decision:
+        errors = self.features(obs, self.memory)
+        scores: dict[str, float] = {}
+        for action in obs.actions:
+            effect = self.task.effects[action]
+            score = 0.0
+            for cam, direction in effect.image_dirs.items():
+                if cam in errors:
+                    e = errors[cam]
+                    score += float(np.dot(e.error_px, direction)) / (obs.step_size * e.px_per_unit)
+            scores[action] = score
+        best = max(scores, key=scores.get)
+        info = {"scores_in_steps": {k: round(v, 3) for k, v in scores.items()},
+                "errors_px": {c: e.error_px.round(1).tolist() for c, e in errors.items()}}
+        if scores[best] < self.stop_threshold:
+            return Decision(action="stop", info=info)
+        return Decision(action=best, info=info)
+
+
+# --------------------------------------------------------------------------- task features
+GOAL_SIZE_M = 0.12  # the target-reach goal square (known from the task description)
+
+
+@features_for("target-reach")
+def target_reach_features(obs: Observation, memory: dict[str, Any]) -> dict[str, ServoError]:
+    """Cube (blue) to goal centre (red square; green area centre when the square is hidden)."""
+    image = obs.images["top"]
+    if "goal_px" not in memory:  # the goal does not move: measure it once, before any occlusion
+        goal = largest_blob(image, "green", min_area=200)
+        if goal is None:
+            raise PerceptionError("target-reach: the green goal area is not visible in the top view")
+        marker = largest_blob(image, "red", min_area=20)
+        inside = marker is not None and goal.bbox[0] <= marker.u <= goal.bbox[2] and goal.bbox[1] <= marker.v <= goal.bbox[3]
+        memory["goal_px"] = marker.center if inside else np.array([(goal.bbox[0] + goal.bbox[2]) / 2,
+                                                                   (goal.bbox[1] + goal.bbox[3]) / 2])
+        memory["px_per_m"] = (goal.bbox[2] - goal.bbox[0]) / GOAL_SIZE_M
+    cube = largest_blob(image, "blue", min_area=20)
+    if cube is None:
+        raise PerceptionError("target-reach: the blue cube is not visible in the top view")
+    return {"top": ServoError(memory["goal_px"] - cube.center, memory["px_per_m"])}

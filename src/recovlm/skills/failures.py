@@ -1,0 +1,199 @@
+"""The eight task-level failures of the paper as symbolic states a plan can be graded on.
+
+Each failure is the world right after a pick or a place went wrong; the reference is the
+world the skill should have produced (pick: exactly one target-colour brick in the gripper,
+structure untouched; place: the target brick seated at the build position, gripper empty).
+The paper used three structure sets; we fix three of increasing height so every failure is
+graded where a misplaced or tilted brick can rest on other bricks.
+
+Numbering follows the paper: pick failures 1-4, place failures 5-8.
+"""
+
+from __future__ import annotations
+
+from enum import Enum
+from typing import Literal
+
+from pydantic import BaseModel, Field
+
+from .state import Brick, PlacedBrick, ReferenceStructure, Slot, SymbolicState
+
+Phase = Literal["pick", "place"]
+
+
+class FailureType(str, Enum):
+    NONE = "none"
+    FAIL_TO_PICK = "fail_to_pick"
+    PICK_MULTIPLE = "pick_multiple"
+    PICK_WRONG_COLOR = "pick_wrong_color"
+    PICK_MULTIPLE_WRONG_COLOR = "pick_multiple_wrong_color"
+    FAIL_TO_PLACE = "fail_to_place"
+    PLACE_WRONG_COLOR = "place_wrong_color"
+    PLACE_WRONG_POSITION = "place_wrong_position"
+    COLLAPSE = "collapse"
+
+
+class FailureInfo(BaseModel):
+    id: FailureType
+    number: int  # the paper's numbering, 1..8 (0: success)
+    phase: Phase | None
+    name: str  # as the paper writes it
+
+
+FAILURES: dict[FailureType, FailureInfo] = {f.id: f for f in [
+    FailureInfo(id=FailureType.NONE, number=0, phase=None, name="No failure"),
+    FailureInfo(id=FailureType.FAIL_TO_PICK, number=1, phase="pick",
+                name="Fail to pick up block"),
+    FailureInfo(id=FailureType.PICK_MULTIPLE, number=2, phase="pick",
+                name="Pick multiple blocks"),
+    FailureInfo(id=FailureType.PICK_WRONG_COLOR, number=3, phase="pick",
+                name="Pick a block of the wrong color"),
+    FailureInfo(id=FailureType.PICK_MULTIPLE_WRONG_COLOR, number=4, phase="pick",
+                name="Pick multiple blocks including the wrong color block"),
+    FailureInfo(id=FailureType.FAIL_TO_PLACE, number=5, phase="place",
+                name="Fail to place block"),
+    FailureInfo(id=FailureType.PLACE_WRONG_COLOR, number=6, phase="place",
+                name="Place a block of the wrong color"),
+    FailureInfo(id=FailureType.PLACE_WRONG_POSITION, number=7, phase="place",
+                name="Place the block in the wrong position"),
+    FailureInfo(id=FailureType.COLLAPSE, number=8, phase="place",
+                name="Collapse of the structure caused by excessive force applied during "
+                     "placement"),
+]}
+
+#: The eight failure ids in the paper's order (no success).
+FAILURE_IDS: tuple[str, ...] = tuple(f.value for f in FailureType if f is not FailureType.NONE)
+PICK_FAILURES = tuple(f for f in FailureType if FAILURES[f].phase == "pick")
+PLACE_FAILURES = tuple(f for f in FailureType if FAILURES[f].phase == "place")
+
+
+def failure_by_number(number: int, phase: Phase | None = None) -> FailureType:
+    """The paper's failure ``number``. Place failures are 5-8; a place folder numbered 1-4
+    (``place_fail1``) counts within the place phase, so place 1 is failure 5."""
+    if phase == "place" and 1 <= number <= 4:
+        number += 4
+    for f in FAILURES.values():
+        if f.number == number and f.number > 0 and (phase is None or f.phase == phase):
+            return f.id
+    raise ValueError(f"no {phase or ''} failure number {number} (pick: 1-4, place: 5-8)".replace(
+        "  ", " "))
+
+
+class StructureSet(BaseModel):
+    """A Lego model under construction: what already stands, the brick the trial adds, and
+    where a misplaced copy of it lands (for the wrong-position failure)."""
+
+    id: str
+    description: str
+    existing: list[PlacedBrick]
+    target: PlacedBrick
+    wrong_slot: Slot
+    wrong_color: str
+    pickup_colors: dict[str, int]  # pickup area stock before the trial's pick
+
+    def reference_structure(self) -> list[PlacedBrick]:
+        return [*self.existing, self.target]
+
+
+def _pb(color: str, x: int, y: int, level: int) -> PlacedBrick:
+    return PlacedBrick(color=color, slot=Slot(x=x, y=y, level=level))
+
+
+STRUCTURE_SETS: dict[str, StructureSet] = {s.id: s for s in [
+    StructureSet(id="single", description="one green brick on the empty baseplate",
+                 existing=[], target=_pb("green", 0, 0, 0), wrong_slot=Slot(x=2, y=0, level=0),
+                 wrong_color="red", pickup_colors={"green": 3, "red": 2, "blue": 2}),
+    StructureSet(id="stack", description="a green brick on top of a yellow brick",
+                 existing=[_pb("yellow", 0, 0, 0)], target=_pb("green", 0, 0, 1),
+                 wrong_slot=Slot(x=1, y=0, level=0), wrong_color="blue",
+                 pickup_colors={"green": 3, "blue": 2, "red": 2}),
+    StructureSet(id="staircase",
+                 description="a two-step staircase: a blue brick beside a red brick, the green "
+                             "brick on the red one",
+                 existing=[_pb("blue", 0, 0, 0), _pb("red", 1, 0, 0)],
+                 target=_pb("green", 1, 0, 1), wrong_slot=Slot(x=0, y=0, level=1),
+                 wrong_color="yellow", pickup_colors={"green": 3, "yellow": 2, "red": 1}),
+]}
+DEFAULT_STRUCTURE_SET = "single"
+
+
+class FailureScenario(BaseModel):
+    """A graded situation: the world after the failure and the world a recovery must reach."""
+
+    failure: FailureType
+    phase: Phase
+    structure_set: str
+    initial: SymbolicState
+    reference: ReferenceStructure
+    description: str = ""
+
+
+def _pickup(stock: dict[str, int], minus: dict[str, int] | None = None) -> list[Brick]:
+    minus = minus or {}
+    return [Brick(color=c) for c, n in stock.items() for _ in range(n - minus.get(c, 0))]
+
+
+def build_scenario(failure: FailureType | str, structure_set: str = DEFAULT_STRUCTURE_SET,
+                   phase: Phase | None = None) -> FailureScenario:
+    """The symbolic world right after ``failure`` on ``structure_set``.
+
+    ``phase`` matters only for ``none`` (a successful pick or a successful place; default
+    place); every failure type belongs to one phase.
+    """
+    failure = FailureType(failure)
+    info = FAILURES[failure]
+    if info.phase is not None and phase is not None and phase != info.phase:
+        raise ValueError(f"{failure.value} is a {info.phase} failure, not a {phase} one")
+    phase = info.phase or phase or "place"
+    try:
+        ss = STRUCTURE_SETS[structure_set]
+    except KeyError:
+        raise ValueError(f"unknown structure set {structure_set!r}; "
+                         f"choose from {sorted(STRUCTURE_SETS)}") from None
+    tc, wc = ss.target.color, ss.wrong_color
+    existing = [Brick(color=pb.color, slot=pb.slot) for pb in ss.existing]
+    common = dict(target_color=tc, place_slot=ss.target.slot)
+
+    if phase == "pick":
+        held = {
+            FailureType.NONE: [tc],
+            FailureType.FAIL_TO_PICK: [],
+            FailureType.PICK_MULTIPLE: [tc, tc],
+            FailureType.PICK_WRONG_COLOR: [wc],
+            FailureType.PICK_MULTIPLE_WRONG_COLOR: [tc, wc],
+        }[failure]
+        taken: dict[str, int] = {}
+        for c in held:
+            taken[c] = taken.get(c, 0) + 1
+        initial = SymbolicState(gripper_location="pickup", held=[Brick(color=c) for c in held],
+                                structure=existing, pickup_area=_pickup(ss.pickup_colors, taken),
+                                **common)
+        reference = ReferenceStructure(structure=list(ss.existing), held=[tc])
+    else:
+        target = Brick(color=tc, slot=ss.target.slot)
+        held_b: list[Brick] = []
+        extra: list[Brick] = []
+        stock_taken = {tc: 1}
+        if failure is FailureType.NONE:
+            extra = [target]
+        elif failure is FailureType.FAIL_TO_PLACE:
+            held_b = [Brick(color=tc)]
+        elif failure is FailureType.PLACE_WRONG_COLOR:
+            extra = [Brick(color=wc, slot=ss.target.slot)]
+            stock_taken = {wc: 1}
+        elif failure is FailureType.PLACE_WRONG_POSITION:
+            extra = [Brick(color=tc, slot=ss.wrong_slot)]
+        elif failure is FailureType.COLLAPSE:
+            extra = [target.model_copy(update={"tilted": True})]
+        initial = SymbolicState(gripper_location="place", held=held_b,
+                                structure=existing + extra,
+                                pickup_area=_pickup(ss.pickup_colors, stock_taken), **common)
+        reference = ReferenceStructure(structure=ss.reference_structure(), held=[])
+    return FailureScenario(failure=failure, phase=phase, structure_set=ss.id, initial=initial,
+                           reference=reference,
+                           description=f"{info.name} while building {ss.description}")
+
+
+def all_scenarios() -> list[FailureScenario]:
+    """Every failure type on every structure set (8 x 3), in the paper's order."""
+    return [build_scenario(f, s) for f in FAILURE_IDS for s in STRUCTURE_SETS]

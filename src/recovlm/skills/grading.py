@@ -1,0 +1,81 @@
+"""D / A / P scores for one task-level trial, from a model's structured self-summary.
+
+The paper scored each trial on detection (did it say there is a failure), analysis (did it
+name the right one) and planning (is the recovery plan viable). The same scorer serves the
+photo cases of the paper's release and simulated trials, so the grader takes the symbolic
+scenario as an argument instead of knowing where it came from.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import Literal
+
+from pydantic import BaseModel, Field, field_validator
+
+from .failures import FAILURES, FailureScenario, FailureType
+from .verifier import PlanVerdict, verify_plan
+
+FailureLabel = Literal[
+    "fail_to_pick", "pick_multiple", "pick_wrong_color", "pick_multiple_wrong_color",
+    "fail_to_place", "place_wrong_color", "place_wrong_position", "collapse", "none", "other"]
+
+
+def _norm(s: str) -> str:
+    return re.sub(r"[^a-z0-9]+", " ", s.lower().replace("colour", "color")).strip()
+
+
+_NAME_TO_ID = {_norm(f.name): f.id.value for f in FAILURES.values()}
+_NAME_TO_ID |= {_norm(f.id.value): f.id.value for f in FAILURES.values()}
+_NAME_TO_ID |= {"no failure": "none", "success": "none", "collapse of the placed structure":
+                "collapse", "fail to pickup block": "fail_to_pick", "other": "other"}
+
+
+class CaseSummary(BaseModel):
+    """What the grading query asks the model for (the structured output schema)."""
+
+    detected: bool = Field(description="True when the image shows a failure")
+    failure_type: FailureLabel = Field(description="one of the failure ids, none, or other")
+    reason: str = Field(default="", description="one sentence: what went wrong")
+    plan: list[str] = Field(default_factory=list,
+                            description="the recovery plan, one skill per item, in order")
+
+    @field_validator("failure_type", mode="before")
+    @classmethod
+    def _accept_names(cls, v: object) -> object:
+        """Models often answer with the paper's name instead of the id; accept both."""
+        if isinstance(v, str):
+            n = _norm(v)
+            if n in _NAME_TO_ID:
+                return _NAME_TO_ID[n]
+            if n.replace(" ", "_") in _NAME_TO_ID.values():
+                return n.replace(" ", "_")
+        return v
+
+
+class Grade(BaseModel):
+    detection: bool
+    analysis: bool
+    planning: bool
+    verdict: PlanVerdict | None = None
+    plan_reason: str = ""
+
+
+def grade_summary(summary: CaseSummary, label: FailureType | str, scenario: FailureScenario,
+                  *, ignore_colors: bool = False) -> Grade:
+    """Score ``summary`` against the true ``label``; the plan runs on ``scenario``.
+
+    For a success trial (``none``) detection means "correctly said no failure".
+    ``ignore_colors`` is for scenarios that stand in for a photo whose colours are unknown.
+    """
+    label = FailureType(label)
+    if label is FailureType.NONE:
+        detection = not summary.detected
+        analysis = detection and summary.failure_type == "none"
+    else:
+        detection = summary.detected
+        analysis = detection and summary.failure_type == label.value
+    verdict = verify_plan(scenario.initial, summary.plan, scenario.reference,
+                          ignore_colors=ignore_colors)
+    return Grade(detection=detection, analysis=analysis, planning=verdict.viable,
+                 verdict=verdict, plan_reason=verdict.reason)

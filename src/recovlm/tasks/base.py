@@ -1,0 +1,221 @@
+"""What every motion-level task is: a seeded scenario, a discrete action set with a shrinking
+step, observations from named cameras, and metrics computed from simulator state.
+
+A task owns one :class:`~recovlm.sim.world.World`, built once; ``reset(seed)`` re-randomizes it
+in place (poses, marker positions) so no model or renderer is rebuilt per episode. Policies see
+only :class:`Observation` (images plus the protocol facts a prompt needs), never the state.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from recovlm.sim.world import World
+
+
+@dataclass(frozen=True)
+class MotionProtocol:
+    """The paper's protocol for a task: actions, step limit, step size and its shrink factor."""
+
+    actions: tuple[str, ...]
+    max_steps: int
+    step_size: float
+    step_unit: str  # "m" or "deg"
+    shrink: float = 0.98
+    metric: str = ""
+
+    def step_at(self, index: int) -> float:
+        """Step size for the ``index``-th step (0-based): it shrinks after every step."""
+        return self.step_size * self.shrink**index
+
+    @property
+    def last_step(self) -> float:
+        return self.step_at(self.max_steps - 1)
+
+
+@dataclass(frozen=True)
+class ActionEffect:
+    """How an action moves the gripper (world frame) and where that shows up in the images.
+
+    ``image_dirs`` maps a camera name to the unit (du, dv) pixel direction the tool moves in that
+    view (v grows downward), which is what a visual-servo controller or a prompt needs to know.
+    """
+
+    translation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw: float = 0.0  # +1 turns counter-clockwise seen from above
+    image_dirs: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+
+@dataclass
+class Observation:
+    """What a policy may see: camera images and the protocol facts of this step."""
+
+    images: dict[str, np.ndarray]
+    step: int
+    step_size: float
+    step_unit: str
+    actions: tuple[str, ...]
+    task_id: str
+    key_visual_elements: tuple[str, ...] = ()
+
+
+@dataclass
+class StepOutcome:
+    action: str
+    step_size: float
+    requested: list[float]
+    achieved: list[float]
+    contacts: list[str]
+    metrics: dict[str, float]
+    events: list[str] = field(default_factory=list)
+
+
+class MotionTask(ABC):
+    """Base class of the motion-level tasks (one module per task under ``recovlm.tasks``)."""
+
+    id: ClassVar[str]
+    title: ClassVar[str]
+    protocol: ClassVar[MotionProtocol]
+    cameras: ClassVar[tuple[str, ...]]
+    effects: ClassVar[dict[str, ActionEffect]]
+    #: names of the key visual elements this task can switch on (paper, optimization 1)
+    visual_elements: ClassVar[tuple[str, ...]] = ()
+    #: the metric where lower is better is minimised for "best step"; others maximised
+    lower_is_better: ClassVar[dict[str, bool]] = {}
+    #: what a perfect controller reaches under the protocol (reported beside every result)
+    ceiling: ClassVar[dict[str, float]] = {}
+
+    def __init__(self, key_visual_elements: bool | tuple[str, ...] = True):
+        self.world = self.build_world()
+        self.set_visual_elements(key_visual_elements)
+        self.step_index = 0
+        self.done = False
+        self.seed: int | None = None
+
+    # ------------------------------------------------------------ subclass API
+    @abstractmethod
+    def build_world(self) -> World:
+        """Compile the scene once: robot, objects, markers, cameras."""
+
+    @abstractmethod
+    def randomize(self, rng: np.random.Generator) -> dict[str, Any]:
+        """Place things for a new episode; return the scenario (JSON-able) for the log."""
+
+    @abstractmethod
+    def metrics(self) -> dict[str, float]:
+        """Metrics of the current state, from simulator geometry."""
+
+    def finish(self) -> list[str]:
+        """Called once after the last step (e.g. grasp and lift); returns logged events."""
+        return []
+
+    def description(self) -> dict[str, str]:
+        """Facts for prompt templates: what the tool, target and goal are called."""
+        return {}
+
+    # -------------------------------------------------------------- shared loop
+    def set_visual_elements(self, enabled: bool | tuple[str, ...]) -> None:
+        names = self.visual_elements if enabled is True else (() if enabled is False else enabled)
+        unknown = set(names) - set(self.visual_elements)
+        if unknown:
+            raise ValueError(f"{self.id}: unknown visual elements {sorted(unknown)}; "
+                             f"this task has {list(self.visual_elements)}")
+        self.enabled_elements = tuple(names)
+        self.apply_visual_elements()
+
+    def apply_visual_elements(self) -> None:
+        """Show or hide marker geoms named ``<element>*`` by their alpha (no recompile)."""
+        m = self.world.model
+        if not hasattr(self, "_marker_rgba"):
+            self._marker_rgba = {}
+            for gid in range(m.ngeom):
+                name = m.geom(gid).name
+                for element in self.visual_elements:
+                    if name.startswith(f"kve_{element}"):
+                        self._marker_rgba[gid] = (element, m.geom_rgba[gid].copy())
+        for gid, (element, rgba) in self._marker_rgba.items():
+            m.geom_rgba[gid] = rgba if element in self.enabled_elements else (*rgba[:3], 0.0)
+
+    def reset(self, seed: int) -> Observation:
+        self.seed = int(seed)
+        self.step_index = 0
+        self.done = False
+        self.world.reset()
+        self.scenario = self.randomize(np.random.default_rng(self.seed))
+        return self.observe()
+
+    def observe(self) -> Observation:
+        images = {cam: self.world.render(cam) for cam in self.cameras}
+        return Observation(images=images, step=self.step_index,
+                           step_size=self.protocol.step_at(self.step_index),
+                           step_unit=self.protocol.step_unit, actions=self.protocol.actions,
+                           task_id=self.id, key_visual_elements=self.enabled_elements)
+
+    def step(self, action: str) -> StepOutcome:
+        """Apply one discrete action (or ``stop``) with the current step size."""
+        if self.done:
+            raise RuntimeError("episode is over; call reset()")
+        if action != "stop" and action not in self.effects:
+            raise ValueError(f"{self.id}: unknown action {action!r}; valid: "
+                             f"{list(self.protocol.actions) + ['stop']}")
+        size = self.protocol.step_at(self.step_index)
+        if action == "stop":
+            outcome = StepOutcome(action, 0.0, [0.0] * 4, [0.0] * 4, [], {})
+            self.done = True
+        else:
+            eff = self.effects[action]
+            if self.protocol.step_unit == "deg":
+                delta, dyaw = np.zeros(3), np.deg2rad(size) * eff.yaw
+            else:
+                delta, dyaw = np.asarray(eff.translation) * size, 0.0
+            yaw0 = self.world.ee_yaw()
+            res = self.world.move_ee(delta, dyaw)
+            dyaw_done = float(np.angle(np.exp(1j * (self.world.ee_yaw() - yaw0))))
+            outcome = StepOutcome(action, size, [*delta.tolist(), dyaw], [*res.achieved.tolist(), dyaw_done],
+                                  res.contacts, {})
+            self.step_index += 1
+            if self.step_index >= self.protocol.max_steps:
+                self.done = True
+        if self.done:
+            outcome.events.extend(self.finish())
+        outcome.metrics = self.metrics()
+        return outcome
+
+    def move_continuous(self, delta_xyz, delta_yaw_deg: float = 0.0) -> StepOutcome:
+        """A free-form move (the ``original`` strategy and OpenVLA), still one step of the budget.
+
+        The move is clipped to the current step size per axis so an unoptimized policy gets the
+        same budget as a discrete one.
+        """
+        if self.done:
+            raise RuntimeError("episode is over; call reset()")
+        size = self.protocol.step_at(self.step_index)
+        if self.protocol.step_unit == "deg":
+            delta = np.zeros(3)
+            dyaw = float(np.clip(delta_yaw_deg, -size, size))
+        else:
+            delta = np.clip(np.asarray(delta_xyz, float), -size, size) * self.movable_axes()
+            dyaw = 0.0
+        res = self.world.move_ee(delta, np.deg2rad(dyaw))
+        outcome = StepOutcome("move", size, [*delta.tolist(), dyaw], [*res.achieved.tolist(), dyaw],
+                              res.contacts, {})
+        self.step_index += 1
+        if self.step_index >= self.protocol.max_steps:
+            self.done = True
+            outcome.events.extend(self.finish())
+        outcome.metrics = self.metrics()
+        return outcome
+
+    def movable_axes(self) -> np.ndarray:
+        """World axes this task's actions can move along (others are held fixed)."""
+        axes = np.zeros(3)
+        for eff in self.effects.values():
+            axes = np.maximum(axes, np.abs(eff.translation))
+        return axes
+
+    def close(self) -> None:
+        self.world.close()

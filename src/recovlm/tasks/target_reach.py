@@ -1,0 +1,144 @@
+"""Target Reach: move the blue cube held by the gripper onto the green goal area.
+
+**Task Description.** The gripper holds a 4 cm blue cube just above the table. A 12 cm green
+square on the table is the goal area; a 2.5 cm red square marks its centre (a key visual
+element). A camera looks down on the table at about 55 degrees from the robot's right. The policy moves the cube in
+the table plane with the paper's actions; their names follow the image, not the robot:
+
+======== ================= ===========================================
+action   image             table (world)
+======== ================= ===========================================
+up       towards the top   +y (to the robot's left)
+down     towards bottom    -y (to the robot's right)
+forward  towards right     +x (away from the robot base)
+backward towards left      -x (towards the robot base)
+======== ================= ===========================================
+
+Each step moves 0.04 m, shrinking by 0.98 after every step; 20 steps; ``stop`` ends early.
+
+**Randomizations.** From the episode seed: the goal centre (x in [0.47, 0.60] m, y in
+[-0.10, 0.10] m) and the cube's start, 0.10 to 0.22 m from the goal in a uniformly random
+direction, within the arm's reach.
+
+**Success Conditions.** ``coverage``: the share of the cube's footprint inside the goal area
+(intersection area / cube footprint area, as in the paper's release), after the last step and at
+the best step. ``pixel_distance``: the cube centre to the goal centre, projected into the
+640x480 top view. Ceiling: the last step is 2.7 cm; a perfect controller ends within about
+1.4 cm per axis of the goal centre, and the cube is wholly inside the goal while within 4 cm
+per axis, so a perfect controller reaches coverage 1.0 and about 10 px.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import mujoco
+import numpy as np
+from shapely.geometry import Polygon, box
+
+from recovlm.sim.scene import BLUE, GREEN, RED, CameraSpec, add_box, add_camera, add_free_body, base_scene
+from recovlm.sim.world import World, down_orientation
+from recovlm.tasks.base import ActionEffect, MotionProtocol, MotionTask
+from recovlm.tasks.registry import register_task
+
+CUBE_HALF = 0.02
+GOAL_HALF = 0.06
+MARKER_HALF = 0.0125
+HOVER_GAP = 0.008  # cube bottom above the table
+TOP_CAMERA = CameraSpec("top", pos=(0.55, -0.55, 0.80), lookat=(0.55, 0.04, 0.0), up=(0, 0, 1),
+                        fovy=45.0)
+
+
+def square(cx: float, cy: float, half: float, yaw: float = 0.0) -> Polygon:
+    c, s = np.cos(yaw), np.sin(yaw)
+    corners = [(-half, -half), (half, -half), (half, half), (-half, half)]
+    return Polygon([(cx + c * x - s * y, cy + s * x + c * y) for x, y in corners])
+
+
+def coverage(cube_xy, cube_yaw: float, goal_xy, cube_half: float = CUBE_HALF,
+             goal_half: float = GOAL_HALF) -> float:
+    """Share of the cube's footprint inside the (axis-aligned) goal square."""
+    cube = square(cube_xy[0], cube_xy[1], cube_half, cube_yaw)
+    goal = box(goal_xy[0] - goal_half, goal_xy[1] - goal_half,
+               goal_xy[0] + goal_half, goal_xy[1] + goal_half)
+    return float(cube.intersection(goal).area / cube.area)
+
+
+@register_task
+class TargetReach(MotionTask):
+    id = "target-reach"
+    title = "Target Reach"
+    protocol = MotionProtocol(actions=("up", "down", "forward", "backward"), max_steps=20,
+                              step_size=0.04, step_unit="m", metric="coverage")
+    cameras = ("top",)
+    effects = {
+        "up": ActionEffect((0.0, 1.0, 0.0), image_dirs={"top": (0.0, -1.0)}),
+        "down": ActionEffect((0.0, -1.0, 0.0), image_dirs={"top": (0.0, 1.0)}),
+        "forward": ActionEffect((1.0, 0.0, 0.0), image_dirs={"top": (1.0, 0.0)}),
+        "backward": ActionEffect((-1.0, 0.0, 0.0), image_dirs={"top": (-1.0, 0.0)}),
+    }
+    visual_elements = ("goal_area", "target_marker", "gripper_tape")
+    lower_is_better = {"pixel_distance": True, "coverage": False, "distance_m": True}
+    ceiling = {"coverage": 1.0, "distance_m": 0.0135 * 2**0.5, "pixel_distance": 10.0}
+
+    def build_world(self) -> World:
+        spec = base_scene()
+        goal = spec.worldbody.add_body(name="goal", pos=[0.55, 0.0, 0.0], mocap=True)
+        add_box(goal, "kve_goal_area", (GOAL_HALF, GOAL_HALF, 0.0005), (0, 0, 0.0005), GREEN,
+                collide=False)
+        add_box(goal, "kve_target_marker", (MARKER_HALF, MARKER_HALF, 0.0005), (0, 0, 0.0012),
+                RED, collide=False)
+        cube = add_free_body(spec, "cube", (0.4, 0.0, CUBE_HALF))
+        add_box(cube, "cube", (CUBE_HALF,) * 3, (0, 0, 0), BLUE, mass=0.05,
+                friction=[1.5, 0.01, 0.0001])
+        _add_gripper_tape(spec)
+        eq = spec.add_equality(name="hold", type=mujoco.mjtEq.mjEQ_WELD, name1="gripper/eef",
+                               name2="cube", objtype=mujoco.mjtObj.mjOBJ_BODY)
+        eq.active = False
+        add_camera(spec, TOP_CAMERA)
+        return World(spec)
+
+    def randomize(self, rng: np.random.Generator) -> dict[str, Any]:
+        goal = np.array([rng.uniform(0.47, 0.60), rng.uniform(-0.10, 0.10)])
+        for _ in range(100):
+            angle = rng.uniform(-np.pi, np.pi)
+            dist = rng.uniform(0.10, 0.22)
+            start = goal + dist * np.array([np.cos(angle), np.sin(angle)])
+            if 0.36 <= start[0] <= 0.70 and -0.22 <= start[1] <= 0.22:
+                break
+        w = self.world
+        w.model.body_pos[w.model.body("goal").id][:2] = goal
+        w.data.mocap_pos[w.model.body("goal").mocapid[0]][:2] = goal
+        z = CUBE_HALF + HOVER_GAP
+        w.teleport_ee([start[0], start[1], z], down_orientation())
+        w.set_free_body_pose("cube", [start[0], start[1], z])
+        w.hold()
+        w.close_on("cube")
+        w.settle()
+        return {"goal_xy": goal.round(4).tolist(), "start_xy": start.round(4).tolist(),
+                "start_distance_m": round(float(np.linalg.norm(start - goal)), 4)}
+
+    def goal_xy(self) -> np.ndarray:
+        return self.world.data.mocap_pos[self.world.model.body("goal").mocapid[0]][:2].copy()
+
+    def metrics(self) -> dict[str, float]:
+        w = self.world
+        cube = w.body_pos("cube")
+        mat = w.body_mat("cube")
+        yaw = float(np.arctan2(mat[1, 0], mat[0, 0]))
+        goal = self.goal_xy()
+        px = np.linalg.norm(w.project("top", cube) - w.project("top", [goal[0], goal[1], 0.0]))
+        return {"coverage": coverage(cube[:2], yaw, goal), "pixel_distance": float(px),
+                "distance_m": float(np.linalg.norm(cube[:2] - goal))}
+
+    def description(self) -> dict[str, str]:
+        return {"tool": "the blue cube held by the gripper", "target": "the red square",
+                "goal": "the green goal area"}
+
+
+def _add_gripper_tape(spec: mujoco.MjSpec) -> None:
+    """Red tape wrapped on both outer fingers (a key visual element for the gripper)."""
+    for side in ("left", "right"):
+        finger = spec.body(f"gripper/{side}_inner_finger")
+        add_box(finger, f"kve_gripper_tape_{side}", (0.0115, 0.0036, 0.006),
+                (0.0, -0.0215, 0.046), RED, collide=False)

@@ -1,0 +1,154 @@
+"""OpenAI chat-completions backend: GPT-4o and any OpenAI-compatible server.
+
+vLLM, Ollama, SGLang and LM Studio all speak this protocol, so one backend covers the open
+models too; only the structured-output flavour differs between servers, hence the
+``structured`` switch. The official SDK is used (not raw HTTP) so that its request format
+is the one users' servers are tested against.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Any, Literal
+from urllib.parse import urlparse
+
+import openai
+from pydantic import BaseModel
+
+from ._backend import BaseBackend, EncodedMessage, schema_name
+from .base import AuthenticationError, Usage, VLMResponse
+from .images import EncodedImage, ImageEncoding
+from .retry import Failure, RetryPolicy, call_with_retry, classify_status
+from .usage import estimate_cost
+
+__all__ = ["OpenAIClient", "StructuredMode"]
+
+StructuredMode = Literal["json_schema", "json_object", "none"]
+OFFICIAL_HOST = "api.openai.com"
+
+
+def _is_official(base_url: str | None) -> bool:
+    return base_url is None or (urlparse(base_url).hostname or "") == OFFICIAL_HOST
+
+
+def classify_openai(exc: BaseException) -> Failure | None:
+    if isinstance(exc, openai.APIStatusError):
+        return classify_status(exc.status_code, exc.response.headers, exc.message)
+    if isinstance(exc, openai.APITimeoutError):
+        return Failure("retry", "request timed out")
+    if isinstance(exc, openai.APIConnectionError):
+        return Failure("retry", f"connection error: {exc}")
+    if isinstance(exc, openai.APIError):  # e.g. a reply that is not a chat completion
+        return Failure("fatal", str(exc))
+    return None
+
+
+class OpenAIClient(BaseBackend):
+    """``openai:MODEL``; ``base_url`` (or ``OPENAI_BASE_URL``) selects another server."""
+
+    backend = "openai"
+
+    def __init__(self, model: str, *, base_url: str | None = None, api_key: str | None = None,
+                 timeout: float = 120.0, structured: StructuredMode = "json_schema",
+                 image_detail: Literal["auto", "low", "high"] | None = None,
+                 image: ImageEncoding | None = None, retry: RetryPolicy | None = None,
+                 default_params: dict[str, Any] | None = None,
+                 http_client: Any = None) -> None:
+        # temperature 0: benchmark runs should be as repeatable as the API allows;
+        # pass default_params={} (or temperature=None per call) for models that reject it.
+        super().__init__(model, image=image, retry=retry,
+                         default_params={"temperature": 0.0} if default_params is None
+                         else default_params)
+        if structured not in ("json_schema", "json_object", "none"):
+            raise ValueError("structured must be 'json_schema', 'json_object' or 'none'")
+        self.structured: StructuredMode = structured
+        self.image_detail = image_detail
+        self.base_url = base_url or os.environ.get("OPENAI_BASE_URL") or None
+        key = api_key or os.environ.get("OPENAI_API_KEY") or None
+        if key is None:
+            if _is_official(self.base_url):
+                raise AuthenticationError(
+                    "no OpenAI API key: set the OPENAI_API_KEY environment variable "
+                    "(or pass --base-url for a local OpenAI-compatible server)")
+            key = "EMPTY"  # local servers (vLLM, Ollama) ignore it but the SDK needs one
+        self._secret = key
+        self._client = openai.OpenAI(base_url=self.base_url, api_key=key, max_retries=0,
+                                     timeout=timeout, http_client=http_client)
+
+    def __repr__(self) -> str:  # never show the key
+        return f"OpenAIClient(model={self.model!r}, base_url={self.base_url!r})"
+
+    def settings(self) -> dict[str, Any]:
+        return {"structured": self.structured, "image_detail": self.image_detail}
+
+    # -- wire format ---------------------------------------------------------------------
+    def _image_part(self, img: EncodedImage) -> dict[str, Any]:
+        url: dict[str, Any] = {"url": img.data_uri}
+        if self.image_detail:
+            url["detail"] = self.image_detail
+        return {"type": "image_url", "image_url": url}
+
+    def to_wire(self, prepared: list[EncodedMessage]) -> list[dict[str, Any]]:
+        out: list[dict[str, Any]] = []
+        for m in prepared:
+            has_image = any(isinstance(p, EncodedImage) for p in m.parts)
+            if m.role != "user" and has_image:
+                raise ValueError(f"images are only allowed in user messages, not {m.role}")
+            if not has_image:
+                out.append({"role": m.role, "content": "\n\n".join(m.parts)})  # type: ignore
+                continue
+            content = [self._image_part(p) if isinstance(p, EncodedImage)
+                       else {"type": "text", "text": p} for p in m.parts]
+            out.append({"role": m.role, "content": content})
+        return out
+
+    def response_format(self, schema: type[BaseModel] | None) -> dict[str, Any] | None:
+        if schema is None or self.structured == "none":
+            return None
+        if self.structured == "json_object":
+            return {"type": "json_object"}
+        return {"type": "json_schema",
+                "json_schema": {"name": schema_name(schema),
+                                "schema": schema.model_json_schema(), "strict": False}}
+
+    # -- call ----------------------------------------------------------------------------
+    def _send(self, prepared: list[EncodedMessage], schema: type[BaseModel] | None,
+              params: dict[str, Any]) -> VLMResponse:
+        kwargs: dict[str, Any] = {"model": self.model, "messages": self.to_wire(prepared),
+                                  **params}
+        fmt = self.response_format(schema)
+        if fmt is not None:
+            kwargs["response_format"] = fmt
+        attempts = 0
+
+        def once() -> Any:
+            nonlocal attempts
+            attempts += 1
+            raw = self._client.chat.completions.with_raw_response.create(**kwargs)
+            return raw, raw.parse()
+
+        t0 = time.perf_counter()
+        raw, completion = call_with_retry(
+            once, self.retry, classify_openai, what=f"{self.name} request",
+            auth_hint=f"Check OPENAI_API_KEY"
+                      + (f" for {self.base_url}." if self.base_url else "."),
+            secrets=[self._secret])
+        latency = time.perf_counter() - t0
+        if not completion.choices:
+            text, finish, refusal = "", None, None
+        else:
+            choice = completion.choices[0]
+            text = choice.message.content or ""
+            finish = choice.finish_reason
+            refusal = getattr(choice.message, "refusal", None)
+        u = completion.usage
+        usage = Usage(int(getattr(u, "prompt_tokens", 0) or 0),
+                      int(getattr(u, "completion_tokens", 0) or 0))
+        extra: dict[str, Any] = {"finish_reason": finish, "http_attempts": attempts}
+        if refusal:
+            extra["refusal"] = refusal
+        return VLMResponse(text=text, usage=usage, latency_s=latency,
+                           request_bytes=len(raw.http_request.content or b""),
+                           cost_usd=estimate_cost(self.model, usage),
+                           model=completion.model or self.model, extra=extra)

@@ -1,0 +1,160 @@
+"""One retry policy for every network call (VLM APIs, the OpenVLA server).
+
+Benchmarks send thousands of requests; rate limits and flaky servers are normal, so
+transient failures (429, 5xx, connection errors, timeouts) are retried with exponential
+backoff and full jitter, honouring the server's ``Retry-After``. Credentials problems are
+not transient: they fail at once, so a run does not spend minutes retrying a wrong key.
+The SDKs' own retries are switched off so that this policy is the only one, and so that
+tests can inject the sleep function and run instantly.
+"""
+
+from __future__ import annotations
+
+import email.utils
+import random
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterable, Literal, Mapping, TypeVar
+
+import httpx
+
+from .base import AuthenticationError, VLMError
+
+__all__ = ["RetryPolicy", "Failure", "call_with_retry", "parse_retry_after",
+           "classify_status", "classify_httpx_exception", "scrub"]
+
+T = TypeVar("T")
+
+RETRY_STATUSES = frozenset({408, 409, 429}) | frozenset(range(500, 600))
+AUTH_STATUSES = frozenset({401, 403})
+
+
+@dataclass
+class RetryPolicy:
+    """Bounded by ``max_attempts`` and by ``max_total_s`` (waiting included)."""
+
+    max_attempts: int = 6
+    max_total_s: float = 300.0
+    base_delay_s: float = 1.0
+    max_delay_s: float = 60.0
+    sleep: Callable[[float], None] = time.sleep
+    clock: Callable[[], float] = time.monotonic
+    rng: random.Random = field(default_factory=random.Random)
+
+    def backoff(self, attempt: int) -> float:
+        """Full jitter: uniform in [0, min(cap, base * 2**(attempt-1))]."""
+        return self.rng.uniform(0.0, min(self.max_delay_s,
+                                         self.base_delay_s * 2.0 ** (attempt - 1)))
+
+
+@dataclass(frozen=True)
+class Failure:
+    """What a failed call means for retrying."""
+
+    kind: Literal["retry", "auth", "fatal"]
+    message: str
+    status: int | None = None
+    retry_after_s: float | None = None
+
+
+Classifier = Callable[[BaseException], "Failure | None"]
+
+
+def parse_retry_after(headers: Mapping[str, str] | None, now: float | None = None
+                      ) -> float | None:
+    """Seconds to wait from ``retry-after-ms``, ``Retry-After`` (seconds or HTTP date)."""
+    if not headers:
+        return None
+    lower = {k.lower(): v for k, v in headers.items()}
+    ms = lower.get("retry-after-ms")
+    if ms is not None:
+        try:
+            return max(0.0, float(ms) / 1000.0)
+        except ValueError:
+            pass
+    value = lower.get("retry-after")
+    if value is None:
+        return None
+    value = value.strip()
+    try:
+        return max(0.0, float(value))
+    except ValueError:
+        pass
+    try:
+        when = email.utils.parsedate_to_datetime(value)
+    except (TypeError, ValueError):
+        return None
+    if when is None:
+        return None
+    now = time.time() if now is None else now
+    return max(0.0, when.timestamp() - now)
+
+
+def classify_status(status: int, headers: Mapping[str, str] | None, message: str) -> Failure:
+    if status in AUTH_STATUSES:
+        return Failure("auth", message, status)
+    if status in RETRY_STATUSES:
+        return Failure("retry", message, status, parse_retry_after(headers))
+    return Failure("fatal", message, status)
+
+
+def classify_httpx_exception(exc: BaseException) -> Failure | None:
+    if isinstance(exc, httpx.HTTPStatusError):
+        return classify_status(exc.response.status_code, exc.response.headers,
+                               f"HTTP {exc.response.status_code}: {exc.response.text[:300]}")
+    if isinstance(exc, httpx.TimeoutException):
+        return Failure("retry", f"timed out ({type(exc).__name__})")
+    if isinstance(exc, httpx.TransportError):
+        return Failure("retry", f"connection error: {exc}")
+    return None
+
+
+def scrub(text: str, secrets: Iterable[str | None]) -> str:
+    """Remove secrets (API keys) from a message before it reaches a log or an exception."""
+    for s in secrets:
+        if s and len(s) >= 4:
+            text = text.replace(s, "***")
+    return text
+
+
+def call_with_retry(fn: Callable[[], T], policy: RetryPolicy, classify: Classifier, *,
+                    what: str = "request", auth_hint: str = "",
+                    secrets: Iterable[str | None] = ()) -> T:
+    """Call ``fn`` until it succeeds, a non-transient error occurs or the budget runs out.
+
+    Exceptions the classifier does not recognise propagate unchanged (they are bugs, not
+    network trouble). Raises :class:`AuthenticationError` or :class:`VLMError`.
+    """
+    secrets = tuple(secrets)
+    start = policy.clock()
+    waited = 0.0
+    attempt = 0
+    while True:
+        attempt += 1
+        try:
+            return fn()
+        except Exception as exc:  # noqa: BLE001 - classified below
+            failure = classify(exc)
+            if failure is None:
+                raise
+            msg = scrub(failure.message, secrets)
+            if failure.kind == "auth":
+                hint = f" {auth_hint}" if auth_hint else ""
+                raise AuthenticationError(
+                    f"{what}: the server rejected the credentials (HTTP {failure.status})."
+                    f"{hint} Server said: {msg}") from None
+            if failure.kind == "fatal":
+                status = f"HTTP {failure.status}: " if failure.status else ""
+                raise VLMError(f"{what} failed: {status}{msg}") from exc
+            elapsed = max(policy.clock() - start, waited)
+            if attempt >= policy.max_attempts:
+                raise VLMError(f"{what} failed after {attempt} attempts "
+                               f"({elapsed:.1f} s): {msg}") from exc
+            delay = (failure.retry_after_s if failure.retry_after_s is not None
+                     else policy.backoff(attempt))
+            if elapsed + delay > policy.max_total_s:
+                raise VLMError(f"{what} failed after {attempt} attempts: the next wait "
+                               f"({delay:.1f} s) would exceed the {policy.max_total_s:.0f} s "
+                               f"retry budget; last error: {msg}") from exc
+            policy.sleep(delay)
+            waited += delay
