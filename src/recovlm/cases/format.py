@@ -1,0 +1,169 @@
+"""The case-folder format of the paper's code release, read defensively.
+
+A case is a folder named like ``pick_fail1_case1`` holding photos and a ``query.json``
+(``{"system_msg": str, "query": [[text, [image names] | null], ...], "record_points"?: ...}``)
+whose queries run in order as one conversation. The release's own folders are not all
+consistent (some pick cases name images that are not there), so everything is checked before
+a single model call is spent, and what is wrong is said in one sentence per problem.
+
+Labels come from the folder name. Pick folders are numbered 1-4 as in the paper; place
+folders may use the paper's numbers 5-8 (``place_fail7``) or count within the phase 1-4
+(``place_fail3`` is failure 7); both read the same. ``pick_success`` / ``place_success``
+folders are success cases (label ``none``).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, Field
+
+from recovlm.skills.failures import FailureType, Phase, failure_by_number
+
+QUERY_FILE = "query.json"
+_NAME = re.compile(r"^(?P<phase>pick|place)_(?:fail(?P<num>\d+)|(?P<ok>success))"
+                   r"(?:_case(?P<case>\d+))?", re.I)
+
+
+class CaseFormatError(ValueError):
+    """The case folder cannot be run as it is; the message says what to fix."""
+
+
+class Turn(BaseModel):
+    text: str
+    images: list[str] = Field(default_factory=list)  # names relative to the case folder
+
+
+class Case(BaseModel):
+    name: str
+    path: Path
+    system_msg: str
+    turns: list[Turn]
+    record_points: Any = None
+    label: FailureType | None = None
+    phase: Phase | None = None
+    warnings: list[str] = Field(default_factory=list)
+
+    def image_path(self, name: str) -> Path:
+        return self.path / name
+
+
+def label_from_name(name: str) -> tuple[Phase | None, FailureType | None]:
+    """``pick_fail2_case3`` -> ("pick", pick_multiple); unknown names give (None, None)."""
+    m = _NAME.match(name)
+    if not m:
+        return None, None
+    phase: Phase = m.group("phase").lower()  # type: ignore[assignment]
+    if m.group("ok"):
+        return phase, FailureType.NONE
+    try:
+        return phase, failure_by_number(int(m.group("num")), phase)
+    except ValueError:
+        return phase, None
+
+
+def _safe_image(case_dir: Path, name: Any, where: str) -> str:
+    if not isinstance(name, str) or not name.strip():
+        raise CaseFormatError(f"{where}: an image name must be a non-empty string, got {name!r}")
+    p = Path(name)
+    if p.is_absolute() or name.startswith(("/", "\\")) or re.match(r"^[A-Za-z]:", name):
+        raise CaseFormatError(f"{where}: image {name!r} is an absolute path; name a file "
+                              "inside the case folder")
+    if ".." in p.parts or ".." in name.replace("\\", "/").split("/"):
+        raise CaseFormatError(f"{where}: image {name!r} points outside the case folder")
+    root = case_dir.resolve()
+    if not (case_dir / p).resolve().is_relative_to(root):  # e.g. a symlink out of the folder
+        raise CaseFormatError(f"{where}: image {name!r} resolves outside the case folder")
+    return name
+
+
+def load_case(case_dir: Path, *, missing_images: str = "error") -> Case:
+    """Read and check one case folder.
+
+    ``missing_images``: ``"error"`` rejects the case when a named image is absent;
+    ``"skip"`` drops the image from its turn and records a warning (the release has such
+    folders, and a run over all 24 should not need hand edits).
+    """
+    case_dir = Path(case_dir)
+    name = case_dir.name
+    qf = case_dir / QUERY_FILE
+    if not case_dir.is_dir():
+        raise CaseFormatError(f"{case_dir} is not a folder")
+    if not qf.is_file():
+        raise CaseFormatError(f"{name}: no {QUERY_FILE} in the case folder")
+    try:
+        data = json.loads(qf.read_text(encoding="utf-8-sig"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise CaseFormatError(f"{name}: {QUERY_FILE} is not valid JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise CaseFormatError(f"{name}: {QUERY_FILE} must hold an object with 'system_msg' "
+                              f"and 'query', not a {type(data).__name__}")
+    system_msg = data.get("system_msg", "")
+    if not isinstance(system_msg, str):
+        raise CaseFormatError(f"{name}: 'system_msg' must be a string")
+    query = data.get("query")
+    if not isinstance(query, list) or not query:
+        raise CaseFormatError(f"{name}: 'query' must be a non-empty list of "
+                              "[text, [image names] or null] pairs")
+    turns: list[Turn] = []
+    warnings: list[str] = []
+    for i, item in enumerate(query):
+        where = f"{name}: query[{i}]"
+        if isinstance(item, str):  # a bare text turn is unambiguous; accept it
+            item = [item, None]
+        if not isinstance(item, list) or len(item) not in (1, 2) or not isinstance(item[0], str):
+            raise CaseFormatError(f"{where}: expected [text, [image names] or null], "
+                                  f"got {json.dumps(item)[:80]}")
+        imgs = item[1] if len(item) == 2 else None
+        if imgs is None:
+            imgs = []
+        elif isinstance(imgs, str):
+            imgs = [imgs]
+        elif not isinstance(imgs, list):
+            raise CaseFormatError(f"{where}: the images must be a list of file names or null, "
+                                  f"got {json.dumps(imgs)[:80]}")
+        kept: list[str] = []
+        for img in imgs:
+            img = _safe_image(case_dir, img, where)
+            if not (case_dir / img).is_file():
+                if missing_images == "skip":
+                    warnings.append(f"query[{i}]: image {img!r} is missing; sent without it")
+                    continue
+                raise CaseFormatError(f"{where}: image {img!r} does not exist in {case_dir}")
+            kept.append(img)
+        turns.append(Turn(text=item[0], images=kept))
+    phase, label = label_from_name(name)
+    if label is None:
+        warnings.append(f"no failure label in the folder name {name!r} "
+                        "(expected e.g. pick_fail1_case1 or place_fail7_case2): not graded")
+    return Case(name=name, path=case_dir, system_msg=system_msg, turns=turns,
+                record_points=data.get("record_points"), label=label, phase=phase,
+                warnings=warnings)
+
+
+def _natural_key(p: Path) -> list[Any]:
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name)]
+
+
+def discover_cases(dirs: list[Path]) -> list[Path]:
+    """Case folders among ``dirs``: each is a case (it has a query.json or a case-like name)
+    or a parent whose case folders are taken in natural order."""
+    found: list[Path] = []
+    seen: set[Path] = set()
+    for d in map(Path, dirs):
+        if not d.is_dir():
+            raise FileNotFoundError(f"no such case folder: {d}")
+        if (d / QUERY_FILE).exists() or _NAME.match(d.name):
+            candidates = [d]
+        else:
+            candidates = sorted((c for c in d.iterdir() if c.is_dir() and (
+                (c / QUERY_FILE).exists() or _NAME.match(c.name))), key=_natural_key)
+        for c in candidates:
+            r = c.resolve()
+            if r not in seen:
+                seen.add(r)
+                found.append(c)
+    return found

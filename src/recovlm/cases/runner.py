@@ -1,0 +1,286 @@
+"""Run the paper's photo cases through any VLM and score them D / A / P.
+
+The release graded these 24 conversations by hand. Here each case runs as the one
+multi-turn conversation its ``query.json`` describes, every answer is saved as it arrives
+(a crash or a rate limit late in a run loses nothing), and one extra structured question asks
+the model to summarize its own answers, which is then graded mechanically: D and A against the
+folder's label, P by executing the plan on the symbolic scenario of that failure type
+(:mod:`recovlm.skills`). A broken case is recorded with its error and the run goes on;
+only an authentication failure, which would fail every case alike, stops it.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, Field
+
+from recovlm.skills.failures import (DEFAULT_STRUCTURE_SET, FAILURE_IDS, FAILURES,
+                                     FailureType, build_scenario)
+from recovlm.skills.grading import CaseSummary, grade_summary
+from recovlm.skills.library import SKILL_NAMES
+from recovlm.vlm.base import AuthenticationError, ImagePart, Message, VLMClient, VLMResponse
+
+from .format import Case, CaseFormatError, discover_cases, label_from_name, load_case
+
+ANSWERS_FILE = "answers.json"
+
+
+class TurnRecord(BaseModel):
+    index: int
+    text: str
+    images: list[str]
+    answer: str = ""
+    input_tokens: int = 0
+    output_tokens: int = 0
+    latency_s: float = 0.0
+    cost_usd: float | None = None
+    cached: bool = False
+    model: str = ""
+
+
+class GradeRecord(BaseModel):
+    detection: bool
+    analysis: bool
+    planning: bool
+    plan_reason: str = ""
+    structure_set: str = DEFAULT_STRUCTURE_SET
+
+
+class CaseRecord(BaseModel):
+    """Everything about one case run; this is what ``answers.json`` holds."""
+
+    case: str
+    path: str
+    client: str = ""
+    label: str | None = None
+    phase: str | None = None
+    system_msg: str = ""
+    turns: list[TurnRecord] = Field(default_factory=list)
+    record_points: Any = None
+    recorded: dict[str, str] = Field(default_factory=dict)  # record point -> answer text
+    summary: CaseSummary | None = None
+    summary_text: str = ""
+    grade: GradeRecord | None = None
+    error: str | None = None  # the case could not be run (or finished): not scored
+    grading_error: str | None = None  # the summary could not be parsed: scored as a miss
+    warnings: list[str] = Field(default_factory=list)
+    wall_s: float = 0.0
+
+
+class TypeRow(BaseModel):
+    failure_type: str
+    name: str
+    n: int = 0  # scored cases
+    detection: int = 0
+    analysis: int = 0
+    planning: int = 0
+    errors: int = 0  # cases not scored because they could not run
+
+
+class CasesReport(BaseModel):
+    client: str
+    out: str
+    records: list[CaseRecord]
+    rows: list[TypeRow]
+    total: TypeRow
+
+    def to_markdown(self) -> str:
+        lines = [f"Task-level cases, {self.client}: D / A / P out of n scored cases", "",
+                 "| failure | n | D | A | P | errors |", "|---|---|---|---|---|---|"]
+        for r in [*self.rows, self.total]:
+            lines.append(f"| {r.name} | {r.n} | {r.detection}/{r.n} | {r.analysis}/{r.n} | "
+                         f"{r.planning}/{r.n} | {r.errors} |")
+        errs = [rec for rec in self.records if rec.error]
+        if errs:
+            lines += ["", "Cases that could not run:"]
+            lines += [f"- {rec.case}: {rec.error}" for rec in errs]
+        return "\n".join(lines) + "\n"
+
+    def summary_json(self) -> dict[str, Any]:
+        """The task-level metrics of DESIGN section 6: rates with their counts."""
+        t = self.total
+
+        def rate(k: int) -> dict[str, Any]:
+            return {"mean": k / t.n if t.n else None, "count": k, "n": t.n}
+
+        return {
+            "task": "lego-cases", "client": self.client, "episodes": len(self.records),
+            "metrics": {"detection": rate(t.detection), "analysis": rate(t.analysis),
+                        "planning": rate(t.planning)},
+            "errors": t.errors,
+            "per_failure_type": [r.model_dump() for r in self.rows],
+        }
+
+
+def _grading_prompt(phase: str | None) -> str:
+    template = (resources.files("recovlm") / "prompts" / "cases" / "grading.txt").read_text(
+        encoding="utf-8")
+    failure_list = "\n".join(f"  - {f.id.value}: {f.name}" for f in FAILURES.values()
+                             if f.id is not FailureType.NONE)  # all eight: no hint
+    return template.format(phase=phase or "pick or place", failure_list=failure_list,
+                           skill_list=", ".join(SKILL_NAMES.values()))
+
+
+def _save(record: CaseRecord, case_out: Path) -> None:
+    case_out.mkdir(parents=True, exist_ok=True)
+    tmp = case_out / (ANSWERS_FILE + ".tmp")
+    tmp.write_text(record.model_dump_json(indent=2), encoding="utf-8")
+    tmp.replace(case_out / ANSWERS_FILE)
+
+
+def load_answers(path: Path) -> CaseRecord:
+    """Read a saved ``answers.json`` (or the case output folder holding it)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / ANSWERS_FILE
+    return CaseRecord.model_validate_json(path.read_text(encoding="utf-8"))
+
+
+def _turn_record(i: int, text: str, images: list[str], resp: VLMResponse) -> TurnRecord:
+    return TurnRecord(index=i, text=text, images=images, answer=resp.text or "",
+                      input_tokens=resp.usage.input_tokens, output_tokens=resp.usage.output_tokens,
+                      latency_s=resp.latency_s, cost_usd=resp.cost_usd, cached=resp.cached,
+                      model=resp.model)
+
+
+def _record_points(rp: Any, turns: list[TurnRecord]) -> dict[str, str]:
+    """Answers at the release's record points, when they name query indices."""
+    out: dict[str, str] = {}
+    if isinstance(rp, dict):
+        for k, v in rp.items():
+            if isinstance(v, int) and not isinstance(v, bool) and 0 <= v < len(turns):
+                out[str(k)] = turns[v].answer
+    return out
+
+
+def run_case(case_dir: Path, client: VLMClient, out: Path, *, grade: bool = True,
+             structure_set: str = DEFAULT_STRUCTURE_SET, ignore_colors: bool = True,
+             missing_images: str = "error", params: dict[str, Any] | None = None,
+             out_name: str | None = None) -> CaseRecord:
+    """Run one case folder; always returns a record (with ``error`` set on failure)."""
+    case_dir = Path(case_dir)
+    params = params or {}
+    t0 = time.perf_counter()
+    phase, label = label_from_name(case_dir.name)
+    record = CaseRecord(case=case_dir.name, path=str(case_dir), client=getattr(client, "name", ""),
+                        label=label.value if label else None, phase=phase)
+    case_out = Path(out) / (out_name or case_dir.name)
+    try:
+        case: Case = load_case(case_dir, missing_images=missing_images)
+    except CaseFormatError as e:
+        record.error = str(e)
+        _save(record, case_out)
+        return record
+    record.system_msg, record.record_points = case.system_msg, case.record_points
+    record.warnings = list(case.warnings)
+
+    messages: list[Message] = [Message.system(case.system_msg)] if case.system_msg else []
+    try:
+        for i, turn in enumerate(case.turns):
+            parts = [turn.text, *(ImagePart(image=case.image_path(n).resolve(), label=n)
+                                  for n in turn.images)]
+            messages.append(Message.user(*parts))
+            resp = client.complete(messages, **params)
+            messages.append(Message.assistant(resp.text or ""))
+            record.turns.append(_turn_record(i, turn.text, turn.images, resp))
+            _save(record, case_out)
+        record.recorded = _record_points(case.record_points, record.turns)
+        if grade and case.label is not None:
+            _grade(record, case, messages, client, params, structure_set, ignore_colors)
+    except AuthenticationError:
+        record.error = "authentication failed"
+        _save(record, case_out)
+        raise
+    except Exception as e:  # a model or transport failure ends this case, not the run
+        record.error = f"{type(e).__name__}: {e}"
+    record.wall_s = time.perf_counter() - t0
+    _save(record, case_out)
+    return record
+
+
+def _grade(record: CaseRecord, case: Case, messages: list[Message], client: VLMClient,
+           params: dict[str, Any], structure_set: str, ignore_colors: bool) -> None:
+    from recovlm.vlm.parsing import complete_structured
+
+    ask = messages + [Message.user(_grading_prompt(case.phase))]
+    resp = complete_structured(client, ask, CaseSummary, **params)
+    record.summary_text = resp.text or ""
+    summary = resp.parsed
+    if summary is None:
+        record.grading_error = resp.extra.get("parse_failure", "no structured summary")
+        record.grade = GradeRecord(detection=False, analysis=False, planning=False,
+                                   plan_reason="no valid summary", structure_set=structure_set)
+        return
+    if not isinstance(summary, CaseSummary):
+        summary = CaseSummary.model_validate(summary.model_dump())
+    record.summary = summary
+    scenario = build_scenario(case.label, structure_set, phase=case.phase)
+    g = grade_summary(summary, case.label, scenario, ignore_colors=ignore_colors)
+    record.grade = GradeRecord(detection=g.detection, analysis=g.analysis, planning=g.planning,
+                               plan_reason=g.plan_reason, structure_set=structure_set)
+
+
+def summarize(records: list[CaseRecord], client: str = "", out: str = "") -> CasesReport:
+    """Counts per failure type, in the paper's order (success cases last, if any)."""
+    order = [*FAILURE_IDS, FailureType.NONE.value]
+    rows = {fid: TypeRow(failure_type=fid, name=FAILURES[FailureType(fid)].name)
+            for fid in order}
+    total = TypeRow(failure_type="total", name="Total")
+    for rec in records:
+        if rec.label is None:
+            continue
+        row = rows[rec.label]
+        if rec.error is not None:
+            row.errors += 1
+            total.errors += 1
+            continue
+        if rec.grade is None:  # run with grading off
+            continue
+        for r in (row, total):
+            r.n += 1
+            r.detection += rec.grade.detection
+            r.analysis += rec.grade.analysis
+            r.planning += rec.grade.planning
+    used = [r for fid, r in rows.items() if fid != "none" or r.n or r.errors]
+    return CasesReport(client=client, out=out, records=records, rows=used, total=total)
+
+
+def run_cases(dirs: list[Path] | Path, client: VLMClient, out: Path, *, grade: bool = True,
+              structure_set: str = DEFAULT_STRUCTURE_SET, ignore_colors: bool = True,
+              missing_images: str = "error", params: dict[str, Any] | None = None
+              ) -> CasesReport:
+    """Run every case among ``dirs`` (case folders, or parents of case folders) with
+    ``client``; write ``OUT/<case>/answers.json``, ``OUT/cases.jsonl``, ``OUT/summary.json``
+    and ``OUT/summary.md``.
+
+    ``structure_set`` is the symbolic stand-in the plans are executed on, and
+    ``ignore_colors`` drops the colours plans name, because a photo's colours are not the
+    stand-in's. ``missing_images``: ``"error"`` or ``"skip"`` (see :func:`load_case`).
+    """
+    if isinstance(dirs, (str, Path)):
+        dirs = [Path(dirs)]
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    records: list[CaseRecord] = []
+    names: set[str] = set()
+    for case_dir in discover_cases(list(dirs)):
+        name, k = case_dir.name, 2
+        while name in names:  # the same case name under two parents
+            name, k = f"{case_dir.name}-{k}", k + 1
+        names.add(name)
+        records.append(run_case(case_dir, client, out, grade=grade, structure_set=structure_set,
+                                ignore_colors=ignore_colors, missing_images=missing_images,
+                                params=params, out_name=name))
+    report = summarize(records, client=getattr(client, "name", ""), out=str(out))
+    with (out / "cases.jsonl").open("w", encoding="utf-8") as f:
+        for rec in records:
+            f.write(rec.model_dump_json() + "\n")
+    (out / "summary.json").write_text(json.dumps(report.summary_json(), indent=2),
+                                      encoding="utf-8")
+    (out / "summary.md").write_text(report.to_markdown(), encoding="utf-8")
+    return report
