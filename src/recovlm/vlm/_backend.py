@@ -18,7 +18,10 @@ from .images import EncodedImage, ImageEncoding, encode_image
 from .parsing import parse_answer
 from .retry import RetryPolicy
 
-__all__ = ["EncodedMessage", "BaseBackend", "schema_name"]
+__all__ = ["EncodedMessage", "BaseBackend", "schema_name", "finish_response"]
+
+# Call options that do not change the answer (or are secret): kept out of cache keys.
+NON_KEY_PARAMS = frozenset({"timeout", "extra_headers", "api_key"})
 
 
 @dataclass(frozen=True)
@@ -92,7 +95,8 @@ class BaseBackend:
         return {
             "backend": self.backend,
             "model": self.model,
-            "params": self.effective_params(params),
+            "params": {k: v for k, v in self.effective_params(params).items()
+                       if k not in NON_KEY_PARAMS},
             "settings": self.settings(),
             "messages": msgs,
             "schema": schema.model_json_schema() if schema is not None else None,

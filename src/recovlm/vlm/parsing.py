@@ -139,7 +139,7 @@ def complete_structured(client: VLMClient, messages: list[Message], schema: type
     except ParseError as e1:
         first_err = e1
     retry_messages = list(messages) + [
-        Message.assistant(first_err.text or ""),
+        Message.assistant(first_err.text or "(no answer)"),
         Message.user(RETRY_PROMPT.format(error=str(first_err))),
     ]
     try:

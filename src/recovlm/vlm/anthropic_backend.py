@@ -1,0 +1,147 @@
+"""Anthropic Messages backend (Claude).
+
+The SDK is an optional extra, imported only when this backend is used. Structured answers
+come from a forced tool call (the tool's ``input_schema`` is the pydantic schema), which
+Claude follows far more reliably than a "reply in JSON" instruction; ``structured="json"``
+falls back to plain text and tolerant parsing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from typing import Any, Literal
+
+from pydantic import BaseModel
+
+from ._backend import BaseBackend, EncodedMessage, schema_name
+from .base import AuthenticationError, Usage, VLMResponse
+from .images import EncodedImage, ImageEncoding
+from .retry import Failure, RetryPolicy, call_with_retry, classify_status
+from .usage import estimate_cost
+
+__all__ = ["AnthropicClient"]
+
+INSTALL_HINT = "the anthropic backend needs the anthropic SDK: pip install 'recovlm[anthropic]'"
+
+
+def _import_anthropic() -> Any:
+    try:
+        import anthropic
+    except ImportError as e:
+        raise ImportError(INSTALL_HINT) from e
+    return anthropic
+
+
+def _classifier(anthropic: Any):
+    def classify(exc: BaseException) -> Failure | None:
+        if isinstance(exc, anthropic.APIStatusError):
+            return classify_status(exc.status_code, exc.response.headers, exc.message)
+        if isinstance(exc, anthropic.APITimeoutError):
+            return Failure("retry", "request timed out")
+        if isinstance(exc, anthropic.APIConnectionError):
+            return Failure("retry", f"connection error: {exc}")
+        if isinstance(exc, anthropic.APIError):
+            return Failure("fatal", str(exc))
+        return None
+    return classify
+
+
+class AnthropicClient(BaseBackend):
+    """``anthropic:MODEL``, e.g. ``anthropic:claude-sonnet-4-5``."""
+
+    backend = "anthropic"
+
+    def __init__(self, model: str, *, base_url: str | None = None, api_key: str | None = None,
+                 timeout: float = 120.0, structured: Literal["tool", "json"] = "tool",
+                 max_tokens: int = 1024, image: ImageEncoding | None = None,
+                 retry: RetryPolicy | None = None,
+                 default_params: dict[str, Any] | None = None) -> None:
+        anthropic = _import_anthropic()
+        defaults = {"temperature": 0.0} if default_params is None else dict(default_params)
+        defaults.setdefault("max_tokens", max_tokens)  # required by the Messages API
+        super().__init__(model, image=image, retry=retry, default_params=defaults)
+        if structured not in ("tool", "json"):
+            raise ValueError("structured must be 'tool' or 'json'")
+        self.structured = structured
+        self.base_url = base_url or os.environ.get("ANTHROPIC_BASE_URL") or None
+        key = api_key or os.environ.get("ANTHROPIC_API_KEY") or None
+        if key is None:
+            raise AuthenticationError("no Anthropic API key: set the ANTHROPIC_API_KEY "
+                                      "environment variable")
+        self._secret = key
+        self._classify = _classifier(anthropic)
+        self._client = anthropic.Anthropic(api_key=key, base_url=self.base_url,
+                                           max_retries=0, timeout=timeout)
+
+    def __repr__(self) -> str:
+        return f"AnthropicClient(model={self.model!r}, base_url={self.base_url!r})"
+
+    def settings(self) -> dict[str, Any]:
+        return {"structured": self.structured}
+
+    def to_wire(self, prepared: list[EncodedMessage]) -> tuple[str, list[dict[str, Any]]]:
+        system: list[str] = []
+        turns: list[dict[str, Any]] = []
+        for m in prepared:
+            if m.role == "system":
+                if any(isinstance(p, EncodedImage) for p in m.parts):
+                    raise ValueError("images are not allowed in a system message")
+                system.extend(p for p in m.parts if isinstance(p, str))
+                continue
+            blocks: list[dict[str, Any]] = []
+            for p in m.parts:
+                if isinstance(p, EncodedImage):
+                    blocks.append({"type": "image", "source": {
+                        "type": "base64", "media_type": p.mime, "data": p.base64}})
+                elif p:  # the API rejects empty text blocks
+                    blocks.append({"type": "text", "text": p})
+            if not blocks:
+                blocks.append({"type": "text", "text": "(empty)"})
+            if turns and turns[-1]["role"] == m.role:  # the API wants alternating turns
+                turns[-1]["content"].extend(blocks)
+            else:
+                turns.append({"role": m.role, "content": blocks})
+        return "\n\n".join(system), turns
+
+    def _send(self, prepared: list[EncodedMessage], schema: type[BaseModel] | None,
+              params: dict[str, Any]) -> VLMResponse:
+        system, turns = self.to_wire(prepared)
+        kwargs: dict[str, Any] = {"model": self.model, "messages": turns, **params}
+        if system:
+            kwargs["system"] = system
+        tool = None
+        if schema is not None and self.structured == "tool":
+            tool = schema_name(schema)
+            kwargs["tools"] = [{"name": tool, "description": "Give the answer in this form.",
+                                "input_schema": schema.model_json_schema()}]
+            kwargs["tool_choice"] = {"type": "tool", "name": tool}
+        attempts = 0
+
+        def once() -> Any:
+            nonlocal attempts
+            attempts += 1
+            raw = self._client.messages.with_raw_response.create(**kwargs)
+            return raw, raw.parse()
+
+        t0 = time.perf_counter()
+        raw, msg = call_with_retry(once, self.retry, self._classify,
+                                   what=f"{self.name} request",
+                                   auth_hint="Check ANTHROPIC_API_KEY.",
+                                   secrets=[self._secret])
+        latency = time.perf_counter() - t0
+        texts = [b.text for b in msg.content if getattr(b, "type", "") == "text"]
+        tool_inputs = [b.input for b in msg.content if getattr(b, "type", "") == "tool_use"]
+        extra: dict[str, Any] = {"stop_reason": msg.stop_reason, "http_attempts": attempts}
+        if tool_inputs:
+            text = json.dumps(tool_inputs[0], ensure_ascii=False)
+            if texts:
+                extra["preamble"] = "\n".join(texts)
+        else:
+            text = "\n".join(texts)
+        usage = Usage(int(msg.usage.input_tokens or 0), int(msg.usage.output_tokens or 0))
+        return VLMResponse(text=text, usage=usage, latency_s=latency,
+                           request_bytes=len(raw.http_request.content or b""),
+                           cost_usd=estimate_cost(self.model, usage),
+                           model=msg.model or self.model, extra=extra)

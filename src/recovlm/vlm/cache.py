@@ -1,0 +1,209 @@
+"""A response cache, so experiments can be re-run and reports rebuilt without paying twice.
+
+Modes: ``use`` (answer from the cache, call and store on a miss), ``refresh`` (always call,
+overwrite), ``replay`` (never call: a miss is an error, which proves a run is reproducible
+from recorded answers), ``off``. One SQLite file holds it (stdlib, WAL mode), so several
+threads and processes of a benchmark can share it. The key is a SHA-256 over the backend,
+model, generation parameters, backend settings, the messages with the *encoded* image bytes
+and the schema; only the response (text, usage, latency, cost) and a description of the
+request (prompts, image hashes) are stored: never keys or headers.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sqlite3
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel
+
+from ._backend import BaseBackend, finish_response
+from .base import ImagePart, Message, ParseError, Usage, VLMError, VLMResponse, VLMClient
+
+__all__ = ["CacheMode", "CACHE_MODES", "CacheMissError", "ResponseCache", "CachedClient",
+           "request_key"]
+
+CacheMode = Literal["use", "refresh", "replay", "off"]
+CACHE_MODES: tuple[str, ...] = ("use", "refresh", "replay", "off")
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS responses (
+    key TEXT PRIMARY KEY,
+    backend TEXT NOT NULL,
+    model TEXT NOT NULL,
+    created_at REAL NOT NULL,
+    request TEXT NOT NULL,
+    response TEXT NOT NULL
+)"""
+
+
+class CacheMissError(VLMError):
+    """Replay mode found no recorded answer for a request."""
+
+
+def _canonical(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False,
+                      default=str)
+
+
+def request_key(material: dict[str, Any]) -> str:
+    return hashlib.sha256(_canonical(material).encode("utf-8")).hexdigest()
+
+
+def _response_to_record(resp: VLMResponse) -> dict[str, Any]:
+    extra = json.loads(_canonical(resp.extra)) if resp.extra else {}
+    return {"text": resp.text, "input_tokens": resp.usage.input_tokens,
+            "output_tokens": resp.usage.output_tokens, "latency_s": resp.latency_s,
+            "request_bytes": resp.request_bytes, "cost_usd": resp.cost_usd,
+            "model": resp.model, "extra": extra}
+
+
+def _record_to_response(rec: dict[str, Any]) -> VLMResponse:
+    return VLMResponse(text=rec["text"], usage=Usage(rec["input_tokens"], rec["output_tokens"]),
+                       latency_s=rec["latency_s"], request_bytes=rec["request_bytes"],
+                       cost_usd=rec["cost_usd"], cached=True, model=rec["model"],
+                       extra=dict(rec.get("extra") or {}))
+
+
+class ResponseCache:
+    """SQLite-backed store of responses; see the module docstring for the modes."""
+
+    def __init__(self, path: str | Path, mode: CacheMode = "use", *,
+                 timeout_s: float = 60.0) -> None:
+        if mode not in CACHE_MODES:
+            raise ValueError(f"cache mode must be one of {', '.join(CACHE_MODES)}; "
+                             f"got {mode!r}")
+        self.path = Path(path)
+        self.mode: CacheMode = mode
+        self.timeout_s = timeout_s
+        self._local = threading.local()
+        self._lock = threading.Lock()
+        self.hits = 0
+        self.misses = 0
+        self.writes = 0
+        if mode != "off":
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._conn()  # create the file and table now: fail early on a bad path
+
+    def _conn(self) -> sqlite3.Connection:
+        conn = getattr(self._local, "conn", None)
+        if conn is None:
+            conn = sqlite3.connect(self.path, timeout=self.timeout_s, isolation_level=None)
+            conn.execute(f"PRAGMA busy_timeout = {int(self.timeout_s * 1000)}")
+            conn.execute("PRAGMA journal_mode = WAL")
+            conn.execute("PRAGMA synchronous = NORMAL")
+            conn.execute(_SCHEMA)
+            self._local.conn = conn
+        return conn
+
+    def get(self, key: str) -> VLMResponse | None:
+        row = self._conn().execute("SELECT response FROM responses WHERE key = ?",
+                                   (key,)).fetchone()
+        with self._lock:
+            if row is None:
+                self.misses += 1
+            else:
+                self.hits += 1
+        return None if row is None else _record_to_response(json.loads(row[0]))
+
+    def put(self, key: str, material: dict[str, Any], resp: VLMResponse) -> None:
+        self._conn().execute(
+            "INSERT OR REPLACE INTO responses (key, backend, model, created_at, request, "
+            "response) VALUES (?, ?, ?, ?, ?, ?)",
+            (key, str(material.get("backend", "")), str(material.get("model", "")),
+             time.time(), _canonical(material), _canonical(_response_to_record(resp))))
+        with self._lock:
+            self.writes += 1
+
+    def __len__(self) -> int:
+        return self._conn().execute("SELECT COUNT(*) FROM responses").fetchone()[0]
+
+    def close(self) -> None:
+        conn = getattr(self._local, "conn", None)
+        if conn is not None:
+            conn.close()
+            self._local.conn = None
+
+
+def _generic_material(client: VLMClient, messages: list[Message],
+                      schema: type[BaseModel] | None, params: dict[str, Any]
+                      ) -> dict[str, Any]:
+    """Key material for clients that are not a BaseBackend: raw image bytes are hashed."""
+    msgs = []
+    for m in messages:
+        parts: list[Any] = []
+        for p in m.parts:
+            if isinstance(p, ImagePart):
+                if isinstance(p.image, Path):
+                    digest = hashlib.sha256(p.image.read_bytes()).hexdigest()
+                    parts.append({"image_file_sha256": digest})
+                else:
+                    arr = p.image
+                    parts.append({"image_array_sha256": hashlib.sha256(
+                        arr.tobytes()).hexdigest(), "shape": list(arr.shape),
+                        "dtype": str(arr.dtype)})
+            else:
+                parts.append(p)
+        msgs.append({"role": m.role, "parts": parts})
+    name = getattr(client, "name", type(client).__name__)
+    backend, _, model = name.partition(":")
+    return {"backend": backend, "model": model, "params": params, "messages": msgs,
+            "schema": schema.model_json_schema() if schema is not None else None}
+
+
+class CachedClient:
+    """A VLMClient that answers from a :class:`ResponseCache` before asking ``inner``.
+
+    A cached answer is validated again against the schema, so it behaves exactly like the
+    live one (same ``parsed``, same ParseError), with ``cached=True``. Latency, usage and
+    cost are those recorded when the answer was first obtained.
+    """
+
+    def __init__(self, inner: VLMClient, cache: ResponseCache) -> None:
+        self.inner = inner
+        self.cache = cache
+        self.name = inner.name
+
+    def __repr__(self) -> str:
+        return f"CachedClient({self.inner!r}, mode={self.cache.mode!r})"
+
+    def complete(self, messages: list[Message], schema: type[BaseModel] | None = None,
+                 **params: Any) -> VLMResponse:
+        if self.cache.mode == "off":
+            return self.inner.complete(messages, schema, **params)
+        if isinstance(self.inner, BaseBackend):
+            prepared = self.inner.prepare(messages)
+            material = self.inner.key_material(prepared, schema, params)
+
+            def live() -> VLMResponse:
+                return self.inner.complete_prepared(prepared, schema, **params)  # type: ignore
+        else:
+            material = _generic_material(self.inner, messages, schema, params)
+
+            def live() -> VLMResponse:
+                return self.inner.complete(messages, schema, **params)
+        key = request_key(material)
+        if self.cache.mode in ("use", "replay"):
+            hit = self.cache.get(key)
+            if hit is not None:
+                return finish_response(hit, schema)
+            if self.cache.mode == "replay":
+                raise CacheMissError(
+                    f"cache miss in replay mode for {material['backend']}:"
+                    f"{material['model']} (key {key[:12]}...) in {self.cache.path}; "
+                    f"record it first with cache mode 'use'")
+        try:
+            resp = live()
+        except ParseError as e:
+            if e.response is not None:
+                e.response.extra["cache_key"] = key
+                self.cache.put(key, material, e.response)
+            raise
+        resp.extra["cache_key"] = key
+        self.cache.put(key, material, resp)
+        return resp

@@ -1,0 +1,58 @@
+"""Build a client from a ``BACKEND:MODEL`` spec, the form used on the command line and in
+benchmark configs (DESIGN.md section 6)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from .base import VLMClient
+from .cache import CachedClient, ResponseCache
+
+__all__ = ["BACKENDS", "parse_spec", "make_client"]
+
+BACKENDS: tuple[str, ...] = ("openai", "anthropic", "hf")
+_EXAMPLES = "e.g. openai:gpt-4o, openai:qwen2.5vl:7b, anthropic:claude-sonnet-4-5, hf:/path/to/model"
+
+
+def parse_spec(spec: str) -> tuple[str, str]:
+    """``"openai:qwen2.5vl:7b"`` -> ``("openai", "qwen2.5vl:7b")``: split at the first colon."""
+    if not isinstance(spec, str) or ":" not in spec:
+        raise ValueError(f"invalid VLM spec {spec!r}: expected BACKEND:MODEL with BACKEND one "
+                         f"of {', '.join(BACKENDS)} ({_EXAMPLES})")
+    backend, model = spec.split(":", 1)
+    backend = backend.strip().lower()
+    model = model.strip()
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown VLM backend {backend!r} in {spec!r}: valid backends are "
+                         f"{', '.join(BACKENDS)} ({_EXAMPLES})")
+    if not model:
+        raise ValueError(f"invalid VLM spec {spec!r}: the model after '{backend}:' is empty "
+                         f"({_EXAMPLES})")
+    return backend, model
+
+
+def make_client(spec: str, base_url: str | None = None, cache: ResponseCache | None = None,
+                **options: Any) -> VLMClient:
+    """A ready client for ``spec``; ``options`` go to the backend's constructor.
+
+    ``base_url`` (or the ``OPENAI_BASE_URL`` / ``ANTHROPIC_BASE_URL`` variables the SDKs
+    read) points an API backend at another server. With ``cache``, answers are looked up
+    and recorded there according to the cache's mode.
+    """
+    backend, model = parse_spec(spec)
+    client: VLMClient
+    if backend == "openai":
+        from .openai_backend import OpenAIClient
+        client = OpenAIClient(model, base_url=base_url, **options)
+    elif backend == "anthropic":
+        from .anthropic_backend import AnthropicClient
+        client = AnthropicClient(model, base_url=base_url, **options)
+    else:
+        if base_url is not None:
+            raise ValueError("--base-url does not apply to the hf backend (a local folder); "
+                             "for a served model use openai:MODEL with --base-url")
+        from .hf_backend import HFClient
+        client = HFClient(model, **options)
+    if cache is not None and cache.mode != "off":
+        client = CachedClient(client, cache)
+    return client
