@@ -120,6 +120,8 @@ def _verb(tok: str) -> str | None:
     return None
 
 
+_OBJECT_WORDS = {"the", "a", "an", "it", "them", "one", "block", "blocks", "brick", "bricks",
+                 "lego", "another", "new", "correct", "right", "held", "this", "that"}
 _DESTINATIONS = [
     (re.compile(r"\bpick[\s-]*up\b|\bpickup\b|\bpick\b|\bsupply\b"), Skill.MOVE_TO_PICKUP),
     (re.compile(r"\bdiscard\w*|\btrash\b|\bbin\b|\bwaste\b|\bdisposal\b"), Skill.MOVE_TO_DISCARD),
@@ -173,11 +175,19 @@ def _parse_line(line: str) -> list[SkillCall]:
     tokens = re.findall(r"[a-z]+(?:-[a-z]+)*(?:_loc)?", low)
     segments: list[list[str]] = []  # each starts at an action verb
     prev = ""
-    for tok in tokens:
+    for j, tok in enumerate(tokens):
         verb = _verb(tok)
+        nxt = tokens[j + 1] if j + 1 < len(tokens) else ""
+        infinitive = prev == "to" and (nxt in _OBJECT_WORDS or nxt in _COLOR_WORDS or (
+            nxt == "up" and j + 2 < len(tokens) and tokens[j + 2] in _OBJECT_WORDS))
         if verb in ("pick", "place") and prev in {"to", "the", "at", "from", "a", "its",
-                                                  "correct", "in", "into", "of"}:
+                                                  "correct", "in", "into", "of"} \
+                and not infinitive:
             verb = None  # "to the pick up ...", "in its place": a destination, not an action
+        if verb is not None and infinitive and segments and segments[-1][0] == "move" \
+                and _move(" ".join(segments[-1][1:]), line) is None:
+            segments[-1].append({"pick": "pickup", "place": "place"}.get(verb, ""))
+            # "go back to pick up the block": the move goes where that skill happens
         if verb is not None:
             segments.append([verb])
         elif segments:
