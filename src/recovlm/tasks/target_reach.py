@@ -22,10 +22,10 @@ direction, within the arm's reach.
 
 **Success Conditions.** ``coverage``: the share of the cube's footprint inside the goal area
 (intersection area / cube footprint area, as in the paper's release), after the last step and at
-the best step. ``pixel_distance``: the cube centre to the goal centre, projected into the
-640x480 top view. Ceiling: the last step is 2.7 cm; a perfect controller ends within about
+the best step. ``pixel_distance``: the centre of the cube's footprint to the goal centre,
+both on the table plane, projected into the 640x480 top view. Ceiling: the last step is 2.7 cm; a perfect controller ends within about
 1.4 cm per axis of the goal centre, and the cube is wholly inside the goal while within 4 cm
-per axis, so a perfect controller reaches coverage 1.0 and about 10 px.
+per axis, so a perfect controller reaches coverage 1.0 and about 12 px (the view shows about 6 px/cm).
 """
 
 from __future__ import annotations
@@ -67,6 +67,7 @@ def coverage(cube_xy, cube_yaw: float, goal_xy, cube_half: float = CUBE_HALF,
 @register_task
 class TargetReach(MotionTask):
     id = "target-reach"
+    gym_id = "recovlm/TargetReach-v0"
     title = "Target Reach"
     protocol = MotionProtocol(actions=("up", "down", "forward", "backward"), max_steps=20,
                               step_size=0.04, step_unit="m", metric="coverage")
@@ -79,7 +80,7 @@ class TargetReach(MotionTask):
     }
     visual_elements = ("goal_area", "target_marker", "gripper_tape")
     lower_is_better = {"pixel_distance": True, "coverage": False, "distance_m": True}
-    ceiling = {"coverage": 1.0, "distance_m": 0.0135 * 2**0.5, "pixel_distance": 10.0}
+    ceiling = {"coverage": 1.0, "distance_m": 0.0135 * 2**0.5, "pixel_distance": 12.0}
 
     def build_world(self) -> World:
         spec = base_scene()
@@ -127,7 +128,10 @@ class TargetReach(MotionTask):
         mat = w.body_mat("cube")
         yaw = float(np.arctan2(mat[1, 0], mat[0, 0]))
         goal = self.goal_xy()
-        px = np.linalg.norm(w.project("top", cube) - w.project("top", [goal[0], goal[1], 0.0]))
+        # The cube's footprint centre on the table, so that a cube right above the goal scores 0
+        # whatever the camera's parallax.
+        px = np.linalg.norm(w.project("top", [cube[0], cube[1], 0.0])
+                            - w.project("top", [goal[0], goal[1], 0.0]))
         return {"coverage": coverage(cube[:2], yaw, goal), "pixel_distance": float(px),
                 "distance_m": float(np.linalg.norm(cube[:2] - goal))}
 

@@ -1,0 +1,116 @@
+"""Target Reach: actions move the cube the documented way, metrics on known states, the
+Gymnasium contract, and the reference controller solving it."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import recovlm.tasks.gym_env  # noqa: F401  (registers the envs)
+from recovlm.eval.runner import episode_seeds, run_episode
+from recovlm.policies.reference import ReferencePolicy
+from recovlm.tasks import make_task
+from recovlm.tasks.target_reach import CUBE_HALF, GOAL_HALF, coverage
+
+
+@pytest.fixture(scope="module")
+def task():
+    t = make_task("target-reach")
+    yield t
+    t.close()
+
+
+def test_coverage_on_hand_built_states():
+    goal = (0.5, 0.0)
+    assert coverage(goal, 0.0, goal) == pytest.approx(1.0)
+    assert coverage((0.5 + GOAL_HALF + CUBE_HALF + 0.01, 0.0), 0.0, goal) == 0.0
+    # cube centre on the goal's edge: half of it inside
+    assert coverage((0.5 + GOAL_HALF, 0.0), 0.0, goal) == pytest.approx(0.5)
+    # rotated by 45 degrees and centred: still wholly inside
+    assert coverage(goal, np.pi / 4, goal) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("action, axis, sign", [("up", 1, 1), ("down", 1, -1), ("forward", 0, 1),
+                                                ("backward", 0, -1)])
+def test_actions_move_the_cube_the_documented_way(task, action, axis, sign):
+    task.reset(11)
+    before = task.world.body_pos("cube")
+    img_before = task.world.project("top", before)
+    out = task.step(action)
+    after = task.world.body_pos("cube")
+    moved = after - before
+    assert moved[axis] == pytest.approx(sign * 0.04, abs=1.5e-3)
+    assert abs(moved[1 - axis]) < 1.5e-3 and abs(moved[2]) < 1.5e-3
+    # and in the image, the way the action's name says
+    du, dv = task.world.project("top", after) - img_before
+    expected = task.effects[action].image_dirs["top"]
+    assert np.dot([du, dv], expected) > 0.8 * np.hypot(du, dv)
+    assert out.step_size == pytest.approx(0.04)
+
+
+def test_step_size_shrinks_and_episode_ends(task):
+    task.reset(5)
+    sizes = []
+    while not task.done:
+        sizes.append(task.step("forward" if task.step_index % 2 == 0 else "backward").step_size)
+    assert len(sizes) == 20
+    assert sizes[-1] == pytest.approx(0.04 * 0.98**19)
+    with pytest.raises(RuntimeError, match="episode is over"):
+        task.step("up")
+
+
+def test_unknown_action_is_rejected(task):
+    task.reset(1)
+    with pytest.raises(ValueError, match="unknown action 'left'"):
+        task.step("left")
+
+
+def test_metrics_at_known_state(task):
+    task.reset(2)
+    goal = task.goal_xy()
+    cube = task.world.body_pos("cube")
+    task.world.move_ee([goal[0] - cube[0], goal[1] - cube[1], 0.0])
+    m = task.metrics()
+    assert m["coverage"] > 0.99
+    assert m["pixel_distance"] < 6.0
+
+
+def test_seeded_start_is_reproducible_and_away_from_goal():
+    a, b = make_task("target-reach"), make_task("target-reach")
+    try:
+        a.reset(42)
+        b.reset(42)
+        assert a.scenario == b.scenario
+        assert 0.09 < a.metrics()["distance_m"] < 0.23
+        a.reset(43)
+        assert a.scenario != b.scenario
+    finally:
+        a.close()
+        b.close()
+
+
+def test_gymnasium_env_checker_passes():
+    env = gym.make("recovlm/TargetReach-v0")
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, info = env.reset(seed=3)
+    assert obs["top"].shape == (480, 640, 3)
+    _, reward, terminated, truncated, info = env.step(env.unwrapped.action_names.index("stop"))
+    assert terminated and not truncated
+    env.close()
+
+
+def test_reference_controller_reaches_the_goal(task):
+    policy = ReferencePolicy()
+    results = [run_episode(task, policy, s)["metrics"]["coverage"] for s in episode_seeds(0, 5)]
+    assert np.mean(results) >= 0.9
+    assert min(results) > 0.5
+
+
+def test_reference_controller_never_reads_state(task, monkeypatch):
+    """It must work from images alone: hide the simulator from it and it still acts."""
+    policy = ReferencePolicy()
+    obs = task.reset(4)
+    policy.reset(task, 4)
+    monkeypatch.setattr(task, "world", None)
+    decision = policy.act(obs)
+    assert decision.action in task.protocol.actions

@@ -1,0 +1,81 @@
+"""The command line as a user runs it: results written and read back, clear errors."""
+
+import json
+import subprocess
+import sys
+
+from typer.testing import CliRunner
+
+from recovlm.cli import app
+
+runner = CliRunner()
+
+
+def test_tasks_lists_protocol():
+    result = runner.invoke(app, ["tasks"])
+    assert result.exit_code == 0
+    assert "target-reach" in result.output and "0.04 m" in result.output
+
+
+def test_run_writes_summary_and_episodes(tmp_path):
+    out = tmp_path / "run"
+    result = runner.invoke(app, ["run", "target-reach", "--episodes", "2", "--seed", "3", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["task"] == "target-reach" and summary["policy"] == "reference"
+    assert summary["episodes"] == 2
+    assert set(summary["metrics"]["coverage"]) >= {"mean", "ci95"}
+    lines = (out / "episodes.jsonl").read_text().splitlines()
+    assert len(lines) == 2
+    ep = json.loads(lines[0])
+    assert {"task", "policy", "strategy", "seed", "metrics", "steps"} <= set(ep)
+    first = ep["steps"][0]
+    assert (out / first["frames"]["top"]).exists()
+    assert first["action"] in ("up", "down", "forward", "backward", "stop")
+
+
+def test_same_seed_same_results(tmp_path):
+    for name in ("a", "b"):
+        assert runner.invoke(app, ["run", "target-reach", "--episodes", "2", "--seed", "9",
+                                   "--no-frames", "--out", str(tmp_path / name)]).exit_code == 0
+    a = [json.loads(line) for line in (tmp_path / "a" / "episodes.jsonl").read_text().splitlines()]
+    b = [json.loads(line) for line in (tmp_path / "b" / "episodes.jsonl").read_text().splitlines()]
+    assert [e["metrics"] for e in a] == [e["metrics"] for e in b]
+    assert [[s["action"] for s in e["steps"]] for e in a] == [[s["action"] for s in e["steps"]] for e in b]
+
+
+def test_resume_skips_finished_episodes(tmp_path):
+    out = tmp_path / "run"
+    assert runner.invoke(app, ["run", "target-reach", "--episodes", "1", "--no-frames", "--out", str(out)]).exit_code == 0
+    again = runner.invoke(app, ["run", "target-reach", "--episodes", "2", "--no-frames", "--out", str(out)])
+    assert again.exit_code != 0 and "--resume" in again.output
+    resumed = runner.invoke(app, ["run", "target-reach", "--episodes", "2", "--no-frames", "--resume", "--out", str(out)])
+    assert resumed.exit_code == 0, resumed.output
+    eps = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert [e["episode"] for e in eps] == [0, 1]
+
+
+def test_unknown_task_is_a_clear_error(tmp_path):
+    result = runner.invoke(app, ["run", "target-rech", "--out", str(tmp_path)])
+    assert result.exit_code == 2
+    assert "unknown task 'target-rech'" in result.output and "target-reach" in result.output
+
+
+def test_episodes_must_be_positive(tmp_path):
+    result = runner.invoke(app, ["run", "target-reach", "--episodes", "0", "--out", str(tmp_path)])
+    assert result.exit_code == 2 and "--episodes must be a positive number" in result.output
+
+
+def test_unwritable_output_directory(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    result = runner.invoke(app, ["run", "target-reach", "--episodes", "1", "--out", str(blocker / "sub")])
+    assert result.exit_code == 2 and "cannot write to output directory" in result.output
+
+
+def test_console_script_runs(tmp_path):
+    exe = [sys.executable, "-m", "recovlm.cli", "run", "target-reach", "--episodes", "1",
+           "--no-frames", "--out", str(tmp_path / "r")]
+    proc = subprocess.run(exe, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "coverage" in proc.stdout
