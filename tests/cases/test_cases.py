@@ -148,6 +148,8 @@ def test_answers_saved_and_read_back(tmp_path):
     assert [t.answer for t in saved.turns] == [f"answer {k}" for k in range(1, 7)]
     assert saved.turns[1].images == ["obs.jpg"] and saved.turns[1].input_tokens == 20
     assert saved.label == "place_wrong_color" and saved.client == "scripted:test"
+    assert saved.summary_turn.index == 6 and saved.summary_turn.input_tokens == 5
+    assert saved.summary.failure_type == "place_wrong_color"
     assert (saved.grade.detection, saved.grade.analysis, saved.grade.planning) == \
         (True, True, True)
     lines = (tmp_path / "out" / "cases.jsonl").read_text().splitlines()

@@ -24,6 +24,7 @@ from recovlm.skills.failures import (DEFAULT_STRUCTURE_SET, FAILURE_IDS, FAILURE
 from recovlm.skills.grading import CaseSummary, grade_summary
 from recovlm.skills.library import SKILL_NAMES
 from recovlm.vlm.base import AuthenticationError, ImagePart, Message, VLMClient, VLMResponse
+from recovlm.vlm.parsing import complete_structured
 
 from .format import Case, CaseFormatError, discover_cases, label_from_name, load_case
 
@@ -65,6 +66,7 @@ class CaseRecord(BaseModel):
     recorded: dict[str, str] = Field(default_factory=dict)  # record point -> answer text
     summary: CaseSummary | None = None
     summary_text: str = ""
+    summary_turn: TurnRecord | None = None  # the grading question, its usage and latency
     grade: GradeRecord | None = None
     error: str | None = None  # the case could not be run (or finished): not scored
     grading_error: str | None = None  # the summary could not be parsed: scored as a miss
@@ -205,11 +207,10 @@ def run_case(case_dir: Path, client: VLMClient, out: Path, *, grade: bool = True
 
 def _grade(record: CaseRecord, case: Case, messages: list[Message], client: VLMClient,
            params: dict[str, Any], structure_set: str, ignore_colors: bool) -> None:
-    from recovlm.vlm.parsing import complete_structured
-
-    ask = messages + [Message.user(_grading_prompt(case.phase))]
-    resp = complete_structured(client, ask, CaseSummary, **params)
+    prompt = _grading_prompt(case.phase)
+    resp = complete_structured(client, messages + [Message.user(prompt)], CaseSummary, **params)
     record.summary_text = resp.text or ""
+    record.summary_turn = _turn_record(len(record.turns), prompt, [], resp)
     summary = resp.parsed
     if summary is None:
         record.grading_error = resp.extra.get("parse_failure", "no structured summary")
