@@ -12,8 +12,9 @@ Pick [colour]
     * At the pickup location it takes one upright brick of the named colour, or of the task's
       target colour when the plan names none (the pick skill is aimed at the task's brick).
     * At the place location it lifts a misplaced brick off the structure: the most recently
-      placed upright brick with nothing on top (of the named colour, if one is named). This is
-      how "wrong colour place" and "wrong position" are undone.
+      placed brick with nothing on top (of the named colour, if one is named); if that brick
+      is tilted, Pick fails (a tilted brick cannot be grasped: Sweep away). This is how
+      "wrong colour place" and "wrong position" are undone.
     * Anywhere else there is nothing to pick.
 Place
     Needs at least one held brick, and the gripper at the place or the discard location.
