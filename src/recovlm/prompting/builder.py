@@ -1,0 +1,239 @@
+"""Build the queries of one motion-level step from an observation and a strategy.
+
+A step is a short list of :class:`Query` objects, each one request to the VLM:
+
+============================ ======================================================
+strategy parts               queries of a step
+============================ ======================================================
+no decomposition             one ``single`` query (``original``: continuous move;
+                             ``relative``: discrete action), all cameras
+axes only                    one ``axis`` query per axis, with that axis's cameras
+detector/corrector only      ``detector`` (free text, all cameras), then one
+                             ``correction`` (structured) that quotes its analysis
+both (``decomposed``/``full``) ``detector``, then one ``correction`` per axis
+============================ ======================================================
+
+Texts come from the template files (:mod:`recovlm.prompting.templates`); the facts they need
+(action meanings in the images, axis cameras, names of things) are read from the task, so any
+:class:`~recovlm.tasks.base.MotionTask` works without code here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from pydantic import BaseModel
+
+from recovlm.prompting.answers import (ALIGNED, action_model, axis_action_model, axis_move_model,
+                                       move_model)
+from recovlm.prompting.axes import Axis, action_meaning, task_axes, world_axis_meanings
+from recovlm.prompting.strategy import Strategy
+from recovlm.prompting.templates import (ANALYSIS_PLACEHOLDER, render, task_facts,
+                                         template_name)
+from recovlm.tasks.base import MotionTask, Observation
+from recovlm.vlm.base import ImagePart, Message
+
+
+@dataclass
+class Query:
+    """One request: its messages and schema, plus what the log needs to show it."""
+
+    name: str  # "single", "detector", "correction", "axis:up/down", "correction:up/down"
+    kind: str  # "single" | "detector" | "correction" | "axis"
+    templates: list[str]
+    messages: list[Message]
+    schema: type[BaseModel] | None
+    axis: Axis | None = None
+    images: list[dict[str, Any]] = field(default_factory=list)  # camera, label, annotated
+    uses_analysis: bool = False
+
+    def texts(self) -> list[dict[str, str]]:
+        """Every text part with its role, in order (images are listed in ``images``)."""
+        out = []
+        for m in self.messages:
+            for p in m.parts:
+                if isinstance(p, str):
+                    out.append({"role": m.role, "text": p})
+        return out
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-able view of the request (no pixels): for logs and the dry run."""
+        msgs = []
+        for m in self.messages:
+            parts: list[Any] = []
+            for p in m.parts:
+                parts.append(p if isinstance(p, str)
+                             else {"image": p.label, "shape": list(np.shape(p.image))})
+            msgs.append({"role": m.role, "parts": parts})
+        return {"name": self.name, "kind": self.kind, "axis": self.axis.name if self.axis else None,
+                "templates": self.templates, "messages": msgs, "images": self.images,
+                "schema": self.schema.__name__ if self.schema else None,
+                "uses_analysis": self.uses_analysis}
+
+
+def visual_elements_for(strategy: Strategy, task: "MotionTask | type[MotionTask] | str | None"
+                        ) -> bool | tuple[str, ...]:
+    """What ``key_visual_elements=`` a task needs for ``strategy``.
+
+    ``True`` (all elements) when the strategy shows key visual elements. Otherwise the
+    elements that belong to the task's *original* scene (``scene_elements`` in the task's
+    ``task.yaml``, e.g. the green goal area of target-reach), or ``False`` (none).
+    """
+    if strategy.visual_elements:
+        return True
+    if task is None:
+        return False
+    if isinstance(task, str):
+        from recovlm.tasks.registry import get_task_class
+
+        task = get_task_class(task)
+    scene = tuple(e for e in task_facts(task.id).get("scene_elements", ())
+                  if e in task.visual_elements)
+    return scene or False
+
+
+def step_text(size: float, unit: str) -> str:
+    if unit == "deg":
+        return f"{size:.1f} degrees"
+    if size < 0.01:
+        return f"{size * 1000:.1f} mm"
+    return f"{size * 100:.1f} cm"
+
+
+class PromptBuilder:
+    """Turns observations into :class:`Query` lists for one task and one strategy."""
+
+    def __init__(self, task: MotionTask, strategy: Strategy, prompt_dir: str | None = None):
+        self.task = task
+        self.strategy = strategy
+        self.prompt_dir = prompt_dir
+        self.facts = task_facts(task.id, prompt_dir)
+        self.axes = task_axes(task)
+        desc = task.description() or {}
+        shown = strategy.visual_elements and bool(task.enabled_elements)
+        names = dict(self.facts.get("names_with_elements" if shown else "names") or {})
+        self.tool = names.get("tool") or desc.get("tool") or "the robot gripper"
+        self.target = names.get("target") or desc.get("target") or desc.get("goal") or "the target"
+        labels = self.facts.get("cameras") or {}
+        self.camera_labels = {c: labels.get(c, f"the {c} camera view") for c in task.cameras}
+        element_text = self.facts.get("elements") or {}
+        self.elements = ([element_text.get(e, e.replace("_", " ")) for e in task.enabled_elements]
+                         if strategy.visual_elements else [])
+
+    # ------------------------------------------------------------------ context
+    def context(self, obs: Observation) -> dict[str, Any]:
+        task, s = self.task, self.strategy
+        actions = [{"name": a, "meaning": action_meaning(task, a, self.camera_labels, self.tool)}
+                   for a in task.protocol.actions]
+        meaning = {a["name"]: a["meaning"] for a in actions}
+        axes = [{"name": ax.name, "key": ax.key, "cameras": list(ax.cameras),
+                 "cameras_text": self._cameras_text(ax.cameras),
+                 "actions": [{"name": a, "meaning": meaning[a]} for a in ax.actions],
+                 "choices": [*ax.actions, ALIGNED]} for ax in self.axes]
+        return {
+            "task_id": task.id, "task_title": task.title,
+            "context": self.facts.get("context") or f"move {self.tool} to {self.target}.",
+            "tool": self.tool, "target": self.target, "elements": self.elements,
+            "cameras": [{"name": c, "label": self.camera_labels[c]} for c in task.cameras],
+            "actions": actions, "choices": [*task.protocol.actions, "stop"], "axes": axes,
+            "world_axes": world_axis_meanings(task, self.camera_labels, self.tool),
+            "step_text": step_text(obs.step_size, obs.step_unit), "unit": obs.step_unit,
+            "step": obs.step, "max_steps": task.protocol.max_steps,
+            "continuous": s.continuous, "decompose_axes": s.decompose_axes,
+            "analysis": None,
+        }
+
+    def _cameras_text(self, cams) -> str:
+        if len(self.task.cameras) <= 1:
+            return ""
+        return " and ".join(f'the "{c}" image' for c in cams)
+
+    # ------------------------------------------------------------------ pieces
+    def _images(self, obs: Observation, cams) -> tuple[list[Any], list[dict[str, Any]]]:
+        from recovlm.prompting.visual import annotate
+
+        parts: list[Any] = []
+        refs: list[dict[str, Any]] = []
+        many = len(cams) > 1
+        for i, cam in enumerate(cams):
+            label = f"{cam} camera" if (many and self.strategy.view_labels) else None
+            arrows = None
+            if self.strategy.action_arrows:
+                arrows = {a: self.task.effects[a].image_dirs[cam] for a in self.task.protocol.actions
+                          if cam in self.task.effects[a].image_dirs}
+            image = annotate(obs.images[cam], label=label, arrows=arrows)
+            if many:
+                parts.append(f'Image {i + 1}: the "{cam}" camera, {self.camera_labels[cam]}.')
+            parts.append(ImagePart(image, label=cam))
+            refs.append({"camera": cam, "label": self.camera_labels[cam],
+                         "frame": f"step{obs.step:02d}_{cam}.jpg",
+                         "annotated": bool(label or arrows)})
+        return parts, refs
+
+    def _query(self, obs: Observation, name: str, kind: str, part: str, cams,
+               schema: type[BaseModel] | None, axis: Axis | None = None,
+               analysis: str | None = None) -> Query:
+        ctx = self.context(obs)
+        ctx["analysis"] = analysis
+        if axis is not None:
+            ctx["axis"] = next(a for a in ctx["axes"] if a["name"] == axis.name)
+        system = render(self.task.id, "system", ctx, self.prompt_dir)
+        text = render(self.task.id, part, ctx, self.prompt_dir)
+        image_parts, refs = self._images(obs, cams)
+        msgs = [Message.system(system), Message.user(*image_parts, text)]
+        return Query(name, kind, [template_name(self.task.id, "system", self.prompt_dir),
+                                  template_name(self.task.id, part, self.prompt_dir)],
+                     msgs, schema, axis, refs, uses_analysis=analysis is not None)
+
+    def _final_schema(self) -> type[BaseModel]:
+        if self.strategy.continuous:
+            return move_model(self.task.protocol.step_unit)
+        return action_model(self.task.id, tuple(self.task.protocol.actions))
+
+    def _axis_schema(self, axis: Axis) -> type[BaseModel]:
+        if self.strategy.continuous:
+            return axis_move_model(axis, self.task.protocol.step_unit)
+        return axis_action_model(axis)
+
+    # ------------------------------------------------------------------ queries
+    def single(self, obs: Observation) -> Query:
+        part = "original" if self.strategy.continuous else "relative"
+        return self._query(obs, "single", "single", part, self.task.cameras, self._final_schema())
+
+    def detector(self, obs: Observation) -> Query:
+        return self._query(obs, "detector", "detector", "detector", self.task.cameras, None)
+
+    def correction(self, obs: Observation, analysis: str) -> Query:
+        return self._query(obs, "correction", "correction", "correction", self.task.cameras,
+                           self._final_schema(), analysis=analysis)
+
+    def axis_query(self, obs: Observation, axis: Axis, analysis: str | None = None) -> Query:
+        name = f"{'correction' if analysis is not None else 'axis'}:{axis.name}"
+        kind = "correction" if analysis is not None else "axis"
+        return self._query(obs, name, kind, "axis", axis.cameras, self._axis_schema(axis), axis,
+                           analysis)
+
+    def first_stage(self, obs: Observation) -> list[Query]:
+        """Queries that need no earlier answer."""
+        s = self.strategy
+        if s.decompose_detector_corrector:
+            return [self.detector(obs)]
+        if s.decompose_axes:
+            return [self.axis_query(obs, ax) for ax in self.axes]
+        return [self.single(obs)]
+
+    def second_stage(self, obs: Observation, analysis: str) -> list[Query]:
+        """Failure Correction queries built from the detector's analysis (if any)."""
+        s = self.strategy
+        if not s.decompose_detector_corrector:
+            return []
+        if s.decompose_axes:
+            return [self.axis_query(obs, ax, analysis) for ax in self.axes]
+        return [self.correction(obs, analysis)]
+
+    def plan(self, obs: Observation, analysis: str = ANALYSIS_PLACEHOLDER) -> list[Query]:
+        """All queries of a step; correction queries carry ``analysis`` (a placeholder by
+        default, for dry runs)."""
+        return self.first_stage(obs) + self.second_stage(obs, analysis)

@@ -1,0 +1,57 @@
+"""Overlays drawn on top of the rendered scene, after the task's own markers.
+
+The key visual elements themselves (red tape, red squares, detector boxes) are scene geometry
+switched by the task (``key_visual_elements=``); this module only adds 2D annotations that a
+strategy asks for: the camera's name on the image when a query sends several images, and
+optionally labelled arrows for the action directions. Drawing never changes the input array.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+_FONT = cv2.FONT_HERSHEY_SIMPLEX
+
+
+def label_view(image: np.ndarray, text: str) -> np.ndarray:
+    """``text`` in white on a dark banner at the top-left corner."""
+    out = np.ascontiguousarray(image[:, :, :3]).copy()
+    scale = max(0.45, out.shape[1] / 1100)
+    thick = max(1, round(scale * 2))
+    (w, h), base = cv2.getTextSize(text, _FONT, scale, thick)
+    pad = max(4, round(6 * scale))
+    cv2.rectangle(out, (0, 0), (w + 2 * pad, h + base + 2 * pad), (20, 20, 20), -1)
+    cv2.putText(out, text, (pad, h + pad), _FONT, scale, (255, 255, 255), thick, cv2.LINE_AA)
+    return out
+
+
+def draw_action_arrows(image: np.ndarray, dirs: dict[str, tuple[float, float]]) -> np.ndarray:
+    """A small legend in the top-right corner: one labelled arrow per action direction."""
+    out = np.ascontiguousarray(image[:, :, :3]).copy()
+    size = max(50, min(out.shape[:2]) // 5)
+    cx, cy = out.shape[1] - size - 10, size + 10
+    cv2.circle(out, (cx, cy), 3, (255, 255, 0), -1)
+    scale = max(0.4, size / 180)
+    for name, (du, dv) in dirs.items():
+        norm = float(np.hypot(du, dv))
+        if norm < 1e-6:
+            continue
+        tip = (int(cx + du / norm * size * 0.7), int(cy + dv / norm * size * 0.7))
+        cv2.arrowedLine(out, (cx, cy), tip, (255, 255, 0), 2, cv2.LINE_AA, tipLength=0.25)
+        (w, h), _ = cv2.getTextSize(name, _FONT, scale, 1)
+        tx = int(cx + du / norm * size * 0.95 - w / 2)
+        ty = int(cy + dv / norm * size * 0.95 + h / 2)
+        cv2.putText(out, name, (tx, ty), _FONT, scale, (255, 255, 0), 1, cv2.LINE_AA)
+    return out
+
+
+def annotate(image: np.ndarray, *, label: str | None = None,
+             arrows: dict[str, tuple[float, float]] | None = None) -> np.ndarray:
+    """The image a query sends: the render, plus the overlays asked for (or the render as is)."""
+    out = image
+    if arrows:
+        out = draw_action_arrows(out, arrows)
+    if label:
+        out = label_view(out, label)
+    return out
