@@ -95,6 +95,39 @@ def run_cmd(
     console.print(f"results in {out}/ (episodes.jsonl, summary.json, frames/)")
 
 
+@app.command("cases")
+def cases_cmd(
+    dirs: list[Path] = typer.Argument(..., help="Case folders (or folders of case folders) in the paper's release format"),
+    vlm: str = typer.Option(..., help="VLM spec BACKEND:MODEL, e.g. openai:gpt-4o"),
+    base_url: Optional[str] = typer.Option(None, "--base-url", help="OpenAI-compatible server URL"),
+    out: Path = typer.Option(Path("runs/cases"), help="Output directory"),
+    cache: Optional[Path] = typer.Option(None, help="Response cache (SQLite file)"),
+    cache_mode: str = typer.Option("use", "--cache-mode", help="use | refresh | replay"),
+    structure_set: str = typer.Option("single", help="Stand-in structure for grading plans"),
+    keep_colors: bool = typer.Option(False, help="Grade plans with the colours they name"),
+    skip_missing_images: bool = typer.Option(False, help="Send a turn without an image that is missing"),
+    grade: bool = typer.Option(True, help="Ask the model to summarize, then grade D/A/P"),
+) -> None:
+    """Run task-level cases in the paper's folder format (query.json + images) with a VLM."""
+    from recovlm.cases.runner import run_cases
+    from recovlm.vlm.base import VLMError
+    from recovlm.vlm.cache import ResponseCache
+    from recovlm.vlm.factory import make_client
+
+    try:
+        store = ResponseCache(cache, cache_mode) if cache else None
+        client = make_client(vlm, base_url=base_url, cache=store)
+        report = run_cases(list(dirs), client, out, grade=grade, structure_set=structure_set,
+                           ignore_colors=not keep_colors,
+                           missing_images="skip" if skip_missing_images else "error")
+    except (ValueError, VLMError, FileNotFoundError) as err:
+        fail(str(err))
+    console.print(report.to_markdown())
+    console.print(f"answers in {out}/ (per case answers.json, cases.jsonl, summary.json)")
+    if report.records and all(rec.error for rec in report.records):
+        raise typer.Exit(1)
+
+
 def print_summary(summary: dict) -> None:
     table = Table(title=f"{summary['task']} | policy={summary['policy']} strategy={summary.get('strategy')} "
                         f"| {summary['episodes']} episodes")
