@@ -98,9 +98,8 @@ def anthropic_reply(text: str | None = None, *, tool_input: dict | None = None,
 def json_numpy_encode(obj: Any) -> Any:
     """Encode arrays the json-numpy way, independently of the client under test."""
     if isinstance(obj, np.ndarray):
-        arr = np.ascontiguousarray(obj)
-        return {"__numpy__": base64.b64encode(arr.tobytes()).decode(),
-                "dtype": np.lib.format.dtype_to_descr(arr.dtype), "shape": list(arr.shape)}
+        return {"__numpy__": base64.b64encode(obj.tobytes(order="C")).decode(),
+                "dtype": np.lib.format.dtype_to_descr(obj.dtype), "shape": list(obj.shape)}
     if isinstance(obj, dict):
         return {k: json_numpy_encode(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):

@@ -8,6 +8,7 @@ falls back to plain text and tolerant parsing.
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import time
@@ -59,7 +60,8 @@ class AnthropicClient(BaseBackend):
                  retry: RetryPolicy | None = None,
                  default_params: dict[str, Any] | None = None) -> None:
         anthropic = _import_anthropic()
-        defaults = {"temperature": 0.0} if default_params is None else dict(default_params)
+        # No temperature default: recent SDKs and models no longer accept sampling knobs.
+        defaults = dict(default_params or {})
         defaults.setdefault("max_tokens", max_tokens)  # required by the Messages API
         super().__init__(model, image=image, retry=retry, default_params=defaults)
         if structured not in ("tool", "json"):
@@ -74,6 +76,8 @@ class AnthropicClient(BaseBackend):
         self._classify = _classifier(anthropic)
         self._client = anthropic.Anthropic(api_key=key, base_url=self.base_url,
                                            max_retries=0, timeout=timeout)
+        self._sdk_params = frozenset(
+            inspect.signature(self._client.messages.create).parameters)
 
     def __repr__(self) -> str:
         return f"AnthropicClient(model={self.model!r}, base_url={self.base_url!r})"
@@ -108,7 +112,17 @@ class AnthropicClient(BaseBackend):
     def _send(self, prepared: list[EncodedMessage], schema: type[BaseModel] | None,
               params: dict[str, Any]) -> VLMResponse:
         system, turns = self.to_wire(prepared)
-        kwargs: dict[str, Any] = {"model": self.model, "messages": turns, **params}
+        kwargs: dict[str, Any] = {"model": self.model, "messages": turns}
+        body_extra: dict[str, Any] = dict(params.get("extra_body") or {})
+        for k, v in params.items():
+            if k == "extra_body":
+                continue
+            if k in self._sdk_params:
+                kwargs[k] = v
+            else:  # e.g. temperature, which some SDK versions no longer declare
+                body_extra[k] = v
+        if body_extra:
+            kwargs["extra_body"] = body_extra
         if system:
             kwargs["system"] = system
         tool = None
