@@ -1,4 +1,8 @@
-"""Policy ids -> constructors. A new policy is a module with a class and one entry here."""
+"""Policy ids -> constructors. A new policy is a module with a class and one entry here.
+
+Every constructor takes keyword options and ignores those it does not use, so the CLI and the
+benchmark harness can pass one option set (``strategy``, ``vlm``, ``task``...) to any policy.
+"""
 
 from __future__ import annotations
 
@@ -14,7 +18,60 @@ def _reference(**_: Any) -> Policy:
     return ReferencePolicy()
 
 
-POLICIES: dict[str, Callable[..., Policy]] = {"reference": _reference}
+def _vlm(strategy: Any = None, vlm: str | None = None, base_url: str | None = None,
+         cache: Any = None, cache_mode: str | None = None, image_max_side: int | None = None,
+         task: Any = None, client: Any = None, prompt_dir: str | None = None,
+         params: dict[str, Any] | None = None, **_: Any) -> Policy:
+    """``vlm``: a BACKEND:MODEL spec (or a ready ``client``); ``cache``: a path or a
+    ResponseCache; ``cache_mode``: use | refresh | replay | off; ``image_max_side``: pixels
+    (0 keeps the size); ``task``: the task id, so the policy can say which key visual elements
+    the task must show."""
+    from recovlm.policies.vlm_policy import VLMPolicy
+    from recovlm.prompting.strategy import get_strategy
+
+    spec = get_strategy(strategy or "full")  # unknown strategy -> ValueError, before any client
+    if client is None:
+        if not vlm:
+            raise ValueError("--policy vlm needs a model: pass --vlm BACKEND:MODEL, e.g. "
+                             "openai:gpt-4o, anthropic:claude-sonnet-4-5, or openai:MODEL "
+                             "--base-url URL for a local OpenAI-compatible server")
+        from recovlm.vlm.cache import ResponseCache
+        from recovlm.vlm.factory import make_client
+        from recovlm.vlm.images import ImageEncoding
+
+        from recovlm.vlm.cache import CACHE_MODES
+
+        if cache_mode is not None and cache_mode not in CACHE_MODES:
+            raise ValueError(f"cache mode must be one of {', '.join(CACHE_MODES)}; got "
+                             f"{cache_mode!r}")
+        store = None
+        if isinstance(cache, ResponseCache):
+            store = cache
+        elif cache:
+            store = ResponseCache(cache, cache_mode or "use")
+        elif cache_mode in ("refresh", "replay"):
+            raise ValueError(f"--cache-mode {cache_mode} needs --cache PATH")
+        options: dict[str, Any] = {}
+        if image_max_side is not None:
+            options["image"] = ImageEncoding(max_side=int(image_max_side) or None)
+        client = make_client(vlm, base_url=base_url, cache=store, **options)
+    return VLMPolicy(client, spec, task, prompt_dir=prompt_dir, params=params)
+
+
+def _openvla(openvla_url: str | None = None, unnorm_key: str | None = None, task: Any = None,
+             scale: float = 1.0, client: Any = None, **_: Any) -> Policy:
+    from recovlm.policies.openvla_policy import OpenVLAPolicy
+
+    if client is None:
+        from recovlm.policies.openvla_client import DEFAULT_UNNORM_KEY, OpenVLAClient
+
+        client = OpenVLAClient(openvla_url or "http://127.0.0.1:8000",
+                               unnorm_key=unnorm_key or DEFAULT_UNNORM_KEY)
+    return OpenVLAPolicy(client, task, scale=scale)
+
+
+POLICIES: dict[str, Callable[..., Policy]] = {"reference": _reference, "vlm": _vlm,
+                                              "openvla": _openvla}
 
 
 class UnknownPolicyError(KeyError):
