@@ -66,6 +66,11 @@ def run_cmd(
     out: Path = typer.Option(Path("runs/latest"), help="Output directory"),
     resume: bool = typer.Option(False, help="Continue a run in OUT, skipping finished episodes"),
     frames: bool = typer.Option(True, help="Save every step's camera images as JPEG files"),
+    base_url: Optional[str] = typer.Option(None, help="OpenAI-compatible server URL for --vlm openai:MODEL (vLLM, Ollama...)"),
+    cache: Optional[Path] = typer.Option(None, help="VLM response cache file (SQLite)"),
+    cache_mode: str = typer.Option("use", help="Cache mode: use | refresh | replay (replay never calls the model)"),
+    openvla_url: Optional[str] = typer.Option(None, help="OpenVLA server URL for --policy openvla (deploy.py)"),
+    unnorm_key: Optional[str] = typer.Option(None, help="OpenVLA action un-normalization key (default bridge_orig)"),
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
     from recovlm.eval.runner import OutputDirError, run_episodes
@@ -74,12 +79,17 @@ def run_cmd(
 
     if episodes <= 0:
         fail(f"--episodes must be a positive number, got {episodes}")
+    from recovlm.vlm.base import VLMError
+
     try:
-        pol = make_policy(policy, strategy=strategy, vlm=vlm)
+        pol = make_policy(policy, strategy=strategy, vlm=vlm, task=task, base_url=base_url,
+                          cache=cache, cache_mode=cache_mode, openvla_url=openvla_url,
+                          unnorm_key=unnorm_key)
         env = make_task(task, key_visual_elements=getattr(pol, "visual_elements", True))
-    except (UnknownTaskError, UnknownPolicyError, ValueError) as err:
+    except (UnknownTaskError, UnknownPolicyError, ValueError, VLMError) as err:
         fail(str(err))
-    meta = {"task": task, "policy": policy, "strategy": strategy, "model": vlm}
+    meta = {"task": task, "policy": policy, "strategy": getattr(pol, "strategy", strategy),
+            "model": vlm}
     progress = Progress(TextColumn(f"{task} [{policy}]"), BarColumn(), MofNCompleteColumn(),
                         TimeElapsedColumn(), console=console)
     try:
@@ -126,6 +136,27 @@ def cases_cmd(
     console.print(f"answers in {out}/ (per case answers.json, cases.jsonl, summary.json)")
     if report.records and all(rec.error for rec in report.records):
         raise typer.Exit(1)
+
+
+@app.command("prompts")
+def prompts_cmd(
+    task: str = typer.Argument(..., help="Task id (see `recovlm tasks`)"),
+    strategy: str = typer.Option("full", help="Prompt strategy: original | relative | decomposed | full, or e.g. relative+axes"),
+    seed: int = typer.Option(0, help="Run seed, as for `recovlm run` (its first episode's scene)"),
+    out: Path = typer.Option(Path("runs/prompts"), help="Output directory"),
+) -> None:
+    """Dry run: write what the first step would send (texts, schemas, images); no model is called."""
+    from recovlm.prompting.dryrun import write_dry_run
+    from recovlm.tasks.registry import UnknownTaskError
+
+    try:
+        files = write_dry_run(task, strategy, seed, out)
+    except (UnknownTaskError, ValueError) as err:
+        fail(str(err))
+    except OSError as err:
+        fail(f"cannot write to {out}: {err.strerror or err}")
+    queries = sum(1 for f in files if f.suffix == ".txt")
+    console.print(f"{queries} queries of the first step written to {out}/ (index.json, .txt, .json, .png)")
 
 
 def print_summary(summary: dict) -> None:
