@@ -1,0 +1,1 @@
+"""Task-level Lego suites: simulated failures, a classical and a VLM recoverer."""

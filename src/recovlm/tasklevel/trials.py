@@ -1,0 +1,249 @@
+"""Task-level trials: one failure on one structure set with one seed, rendered and cached.
+
+A trial folder holds ``reference.png`` (the outcome the skill should have produced),
+``observation.png`` (the world after the failure), both from the same camera, and
+``trial.json``: the failure type, the symbolic ground truth (:class:`SymbolicState` of the
+observation, :class:`ReferenceStructure` a recovery must reach), the task text a recoverer
+is given, the seed's scene parameters, and what the physics measured after settling (brick
+poses, tilts, snapped slots, held bricks), which the tests compare with the symbolic state.
+
+Trials are cached under ``cache_dir()/<suite>/<set>/<failure>/seed<k>/`` keyed by the
+generator version, so a rerun reads them back instantly.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+from PIL import Image
+from pydantic import BaseModel, Field
+
+from recovlm.skills.failures import (FAILURES, PICK_FAILURES, PLACE_FAILURES, STRUCTURE_SETS,
+                                     FailureScenario, FailureType, build_scenario)
+from recovlm.skills.state import Brick, ReferenceStructure, SymbolicState
+
+from . import scenes
+from .scenes import BrickPose, Layout, LegoWorld
+
+GENERATOR_VERSION = "1"
+Suite = Literal["lego-pick", "lego-place"]
+SUITES: dict[str, str] = {"lego-pick": "pick", "lego-place": "place"}
+SUITE_TITLES = {"lego-pick": "Lego pick (task level: 4 pick failures + success)",
+                "lego-place": "Lego place (task level: 4 place failures + success)"}
+
+
+def suite_failures(suite: str) -> list[FailureType]:
+    """The failure types of a suite in the paper's order, then the success case."""
+    phase = SUITES[suite]
+    return [*(PICK_FAILURES if phase == "pick" else PLACE_FAILURES), FailureType.NONE]
+
+
+def cache_dir() -> Path:
+    root = os.environ.get("RECOVLM_TRIALS_DIR")
+    if root:
+        return Path(root)
+    base = Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
+    return base / "recovlm" / "tasklevel" / f"v{GENERATOR_VERSION}"
+
+
+class Trial(BaseModel):
+    suite: str
+    phase: str
+    structure_set: str
+    failure: FailureType
+    seed: int
+    task: str  # what the robot was asked to do, in words a recoverer is given
+    target_color: str
+    state: SymbolicState  # the observation's ground truth
+    reference: ReferenceStructure
+    reference_state: SymbolicState  # the reference image's world
+    camera: str
+    scene: dict[str, Any] = Field(default_factory=dict)
+    physical: dict[str, Any] = Field(default_factory=dict)  # observation, measured
+    physical_reference: dict[str, Any] = Field(default_factory=dict)
+    reference_image: str = "reference.png"
+    observation_image: str = "observation.png"
+    folder: str = ""
+    generation_s: float = 0.0
+
+    @property
+    def id(self) -> str:
+        return f"{self.suite}/{self.structure_set}/{self.failure.value}/seed{self.seed}"
+
+    def scenario(self) -> FailureScenario:
+        return FailureScenario(failure=self.failure, phase=self.phase,  # type: ignore[arg-type]
+                               structure_set=self.structure_set, initial=self.state,
+                               reference=self.reference, description=self.task)
+
+    def image_paths(self) -> tuple[Path, Path]:
+        f = Path(self.folder)
+        return f / self.reference_image, f / self.observation_image
+
+
+def task_text(phase: str, structure_set: str, target_color: str) -> str:
+    ss = STRUCTURE_SETS[structure_set]
+    if phase == "pick":
+        return (f"The robot is building a Lego model ({ss.description}). Its current step is to "
+                f"pick up exactly one {target_color} brick from the pickup area.")
+    return (f"The robot is building a Lego model ({ss.description}). Its current step is to "
+            f"place the {target_color} brick it holds at its position in the structure "
+            f"on the baseplate.")
+
+
+# ----------------------------------------------------------------------------- layouts
+def _pickup_items(rng: np.random.Generator, colors: list[str]) -> list[tuple[str, tuple, tuple]]:
+    """Positions and yaws for the spare bricks: random cells of a 4x3 grid on the mat, jittered
+    (so they never overlap), each with a random yaw."""
+    nx, ny = 4, 3
+    cells = rng.permutation(nx * ny)[: len(colors)]
+    items: list[tuple[str, tuple, tuple]] = []
+    px = 2 * (scenes.PICKUP_HALF[0] - 0.028) / (nx - 1)
+    py = 2 * (scenes.PICKUP_HALF[1] - 0.028) / (ny - 1)
+    for c, cell in zip(colors, cells):
+        i, j = divmod(int(cell), ny)
+        p = (np.array(scenes.PICKUP_CENTER) - [scenes.PICKUP_HALF[0] - 0.028,
+                                               scenes.PICKUP_HALF[1] - 0.028]
+             + [i * px, j * py] + rng.uniform(-0.005, 0.005, 2))
+        yaw = rng.uniform(-0.35, 0.35)
+        quat = (float(np.cos(yaw / 2)), 0.0, 0.0, float(np.sin(yaw / 2)))
+        items.append((c, (float(p[0]), float(p[1]), scenes.BRICK_H / 2 + 1e-4), quat))
+    return items
+
+
+def _layout(state: SymbolicState, phase: str, items: list, tilt: dict | None) -> Layout:
+    bricks: list[BrickPose] = []
+    pool = list(items)
+    for b in state.pickup_area:  # take spare bricks of the right colour, in mat order
+        for k, it in enumerate(pool):
+            if it[0] == b.color:
+                bricks.append(BrickPose(b.color, it[1], it[2]))
+                pool.pop(k)
+                break
+    drop: list[int] = []
+    for b in state.structure:
+        assert b.slot is not None
+        c = scenes.slot_center(b.slot)
+        if b.tilted and tilt is not None:
+            a = np.radians(tilt["angle_deg"])
+            axis = np.array(tilt["axis"], float)
+            quat = (float(np.cos(a / 2)), *(float(v) for v in np.sin(a / 2) * axis))
+            # knocked onto its side: the centre sits a half width above the support top
+            bottom = c[2] - scenes.BRICK_H / 2
+            pos = np.array([c[0] + tilt["dx"], c[1] + tilt["dy"],
+                            bottom + scenes.BRICK_HALF + 0.002])
+            drop.append(len(bricks))
+            bricks.append(BrickPose(b.color, tuple(pos), quat))
+        else:
+            bricks.append(BrickPose(b.color, tuple(c)))
+    if phase == "pick":
+        grip = (scenes.PICKUP_CENTER[0] - 0.03, scenes.PICKUP_CENTER[1], scenes.PICK_HOVER_Z)
+    else:
+        c = scenes.slot_center(state.place_slot)
+        grip = (float(c[0]), float(c[1]),
+                float(c[2] + scenes.BRICK_H / 2 + scenes.PLACE_CLEARANCE))
+    return Layout(phase=phase, gripper_pos=grip, held=state.held_colors(), bricks=bricks,
+                  drop=drop or None)
+
+
+def _distractors(rng: np.random.Generator, ss_id: str) -> list[str]:
+    n = int(rng.integers(1, 3))
+    return [str(c) for c in rng.choice(scenes.DISTRACTOR_COLORS, size=n, replace=False)]
+
+
+def _reference_state(sc: FailureScenario) -> SymbolicState:
+    """The world of the reference image: the skill's intended outcome."""
+    ok = build_scenario(FailureType.NONE, sc.structure_set, phase=sc.phase)
+    return ok.initial
+
+
+_WORLD: LegoWorld | None = None
+
+
+def _world() -> LegoWorld:
+    global _WORLD
+    if _WORLD is None:
+        _WORLD = LegoWorld()
+    return _WORLD
+
+
+def generate_trial(suite: str, structure_set: str, failure: FailureType | str, seed: int,
+                   root: Path | None = None, force: bool = False) -> Trial:
+    """The trial for (suite, set, failure, seed), from the cache or freshly rendered."""
+    failure = FailureType(failure)
+    phase = SUITES[suite]
+    folder = Path(root or cache_dir()) / suite / structure_set / failure.value / f"seed{seed}"
+    meta = folder / "trial.json"
+    if meta.exists() and not force:
+        t = Trial.model_validate_json(meta.read_text(encoding="utf-8"))
+        t.folder = str(folder)
+        return t
+    t0 = time.perf_counter()
+    sc = build_scenario(failure, structure_set, phase=phase)
+    # Seed stream from the trial key, so a trial does not depend on which others were made.
+    key = [ord(ch) for ch in f"{suite}|{structure_set}|{failure.value}"]
+    rng = np.random.default_rng([seed, *key])
+    layout_rng = np.random.default_rng([seed, *(ord(ch) for ch in structure_set), 7])
+    distract = _distractors(layout_rng, structure_set)
+    ss = STRUCTURE_SETS[structure_set]
+    stock = [c for c, n in ss.pickup_colors.items() for _ in range(n)] + distract
+    order = layout_rng.permutation(len(stock))
+    items = _pickup_items(layout_rng, [stock[i] for i in order])
+    extra = [Brick(color=c) for c in distract]
+    state = sc.initial.model_copy(update={"pickup_area": [*sc.initial.pickup_area, *extra]},
+                                  deep=True)
+    ref_state = _reference_state(sc)
+    ref_state = ref_state.model_copy(update={"pickup_area": [*ref_state.pickup_area, *extra]},
+                                     deep=True)
+    tilt = None
+    if failure is FailureType.COLLAPSE:
+        sign = 1.0 if rng.random() < 0.5 else -1.0
+        axis = [0.0, sign, 0.0] if rng.random() < 0.5 else [sign, 0.0, 0.0]
+        tilt = {"angle_deg": float(rng.uniform(80, 90)), "axis": axis,
+                "dx": float(rng.uniform(-0.004, 0.004)), "dy": float(rng.uniform(-0.004, 0.004))}
+
+    lw = _world()
+    jitter_state = np.random.default_rng([seed, 99, *(ord(ch) for ch in structure_set)])
+    scene_params = lw.apply_jitter(jitter_state)
+    scene_params |= {"distractors": distract, "collapse_drop": tilt}
+    cam = scenes.CAMERAS[phase].name
+    folder.mkdir(parents=True, exist_ok=True)
+    lw.setup(_layout(ref_state, phase, items, None))
+    ref_img = lw.render(phase)
+    phys_ref = lw.measure()
+    lw.setup(_layout(state, phase, items, tilt))
+    obs_img = lw.render(phase)
+    phys = lw.measure()
+    Image.fromarray(ref_img).save(folder / "reference.png")
+    Image.fromarray(obs_img).save(folder / "observation.png")
+    trial = Trial(suite=suite, phase=phase, structure_set=structure_set, failure=failure,
+                  seed=seed, task=task_text(phase, structure_set, sc.initial.target_color),
+                  target_color=sc.initial.target_color, state=state, reference=sc.reference,
+                  reference_state=ref_state, camera=cam, scene=scene_params, physical=phys,
+                  physical_reference=phys_ref, folder=str(folder),
+                  generation_s=round(time.perf_counter() - t0, 3))
+    tmp = meta.with_suffix(".json.tmp")
+    tmp.write_text(trial.model_dump_json(indent=2), encoding="utf-8")
+    tmp.replace(meta)
+    return trial
+
+
+def trial_keys(suite: str, seeds: int = 5, structure_sets: list[str] | None = None,
+               failures: list[FailureType] | None = None) -> list[tuple[str, FailureType, int]]:
+    sets = structure_sets or list(STRUCTURE_SETS)
+    fails = failures or suite_failures(suite)
+    return [(s, f, k) for f in fails for s in sets for k in range(seeds)]
+
+
+def generate_suite(suite: str, seeds: int = 5, root: Path | None = None, force: bool = False,
+                   structure_sets: list[str] | None = None,
+                   failures: list[FailureType] | None = None) -> list[Trial]:
+    return [generate_trial(suite, s, f, k, root=root, force=force)
+            for s, f, k in trial_keys(suite, seeds, structure_sets, failures)]
+
+
+def failure_name(f: FailureType | str) -> str:
+    return FAILURES[FailureType(f)].name
