@@ -18,9 +18,10 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+import cv2
 import numpy as np
 
-from recovlm.perception.color import largest_blob
+from recovlm.perception.color import blobs, largest_blob, mask
 from recovlm.policies.base import Decision
 from recovlm.tasks.base import MotionTask, Observation
 
@@ -103,3 +104,58 @@ def target_reach_features(obs: Observation, memory: dict[str, Any]) -> dict[str,
     if cube is None:
         raise PerceptionError("target-reach: the blue cube is not visible in the top view")
     return {"top": ServoError(memory["goal_px"] - cube.center, memory["px_per_m"])}
+
+
+def _line_angle_deg(d: np.ndarray) -> float:
+    """Heading (deg) of an image direction (du, dv), y-up, as an undirected line in [0, 180)."""
+    return float(np.rad2deg(np.arctan2(-d[1], d[0])) % 180.0)
+
+
+def _fold(angle_deg: float) -> float:
+    """An undirected line angle difference folded to [-90, 90)."""
+    return float((angle_deg + 90.0) % 180.0 - 90.0)
+
+
+def _inside(box: tuple[int, int, int, int] | None, shape) -> np.ndarray:
+    keep = np.zeros(shape[:2], dtype=bool)
+    if box is None:
+        keep[:] = True
+    else:
+        x0, y0, x1, y1 = box
+        keep[y0:y1, x0:x1] = True
+    return keep
+
+
+def _detector_box(image: np.ndarray, min_area: int = 60) -> tuple[int, int, int, int] | None:
+    """The blue detector box drawn on the image (the largest blue outline), if any."""
+    box = largest_blob(image, "blue", min_area=min_area)
+    return None if box is None else box.bbox
+
+
+@features_for("rotation")
+def rotation_features(obs: Observation, memory: dict[str, Any]) -> dict[str, ServoError]:
+    """Block's long axis (yellow top face, inside the blue box) minus the tape line's angle.
+
+    Returns a 1-D "image angle" error in degrees (counter-clockwise positive) as the first
+    component; the rotation task's image_dirs give each action's sign in that coordinate.
+    """
+    image = obs.images["top"]
+    box = _detector_box(image)
+    if box is not None:
+        memory["box"] = box
+    hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2HSV)
+    top_face = mask(image, "yellow") & (hsv[..., 2] > 200) & _inside(memory.get("box"), image.shape)
+    pts = np.argwhere(top_face)[:, ::-1].astype(np.float32)
+    if len(pts) < 30:
+        raise PerceptionError("rotation: the yellow block is not visible")
+    (_, _), (w, h), ang = cv2.minAreaRect(pts)
+    # OpenCV's rect angle is of the side of length w, in image (v-down) coordinates
+    long_dir = np.array([np.cos(np.deg2rad(ang)), np.sin(np.deg2rad(ang))])
+    if h > w:
+        long_dir = np.array([-long_dir[1], long_dir[0]])
+    tapes = blobs(image, "red", min_area=4)[:2]
+    if len(tapes) < 2:
+        raise PerceptionError("rotation: both red tapes on the gripper must be visible")
+    tape_dir = tapes[0].center - tapes[1].center
+    err = _fold(_line_angle_deg(long_dir) - _line_angle_deg(tape_dir))
+    return {"top": ServoError(np.array([err, 0.0]), 1.0)}

@@ -117,6 +117,14 @@ class MotionTask(ABC):
         """Facts for prompt templates: what the tool, target and goal are called."""
         return {}
 
+    def annotate(self, images: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """Draw image-space key visual elements (e.g. a detector's boxes) on the camera frames.
+
+        Called by :meth:`observe` on every frame; the default draws nothing. Scene-space elements
+        (tape, squares) are geoms and need no hook.
+        """
+        return images
+
     # -------------------------------------------------------------- shared loop
     def set_visual_elements(self, enabled: bool | tuple[str, ...]) -> None:
         names = self.visual_elements if enabled is True else (() if enabled is False else enabled)
@@ -150,6 +158,7 @@ class MotionTask(ABC):
 
     def observe(self) -> Observation:
         images = {cam: self.world.render(cam) for cam in self.cameras}
+        images = self.annotate(images)
         return Observation(images=images, step=self.step_index,
                            step_size=self.protocol.step_at(self.step_index),
                            step_unit=self.protocol.step_unit, actions=self.protocol.actions,

@@ -36,6 +36,7 @@ import mujoco
 import numpy as np
 from shapely.geometry import Polygon, box
 
+from recovlm.sim.markers import add_gripper_tape
 from recovlm.sim.scene import BLUE, GREEN, RED, CameraSpec, add_box, add_camera, add_free_body, base_scene
 from recovlm.sim.world import World, down_orientation
 from recovlm.tasks.base import ActionEffect, MotionProtocol, MotionTask
@@ -92,7 +93,7 @@ class TargetReach(MotionTask):
         cube = add_free_body(spec, "cube", (0.4, 0.0, CUBE_HALF))
         add_box(cube, "cube", (CUBE_HALF,) * 3, (0, 0, 0), BLUE, mass=0.05,
                 friction=[1.5, 0.01, 0.0001])
-        _add_gripper_tape(spec)
+        add_gripper_tape(spec)
         eq = spec.add_equality(name="hold", type=mujoco.mjtEq.mjEQ_WELD, name1="gripper/eef",
                                name2="cube", objtype=mujoco.mjtObj.mjOBJ_BODY)
         eq.active = False
@@ -138,11 +139,3 @@ class TargetReach(MotionTask):
     def description(self) -> dict[str, str]:
         return {"tool": "the blue cube held by the gripper", "target": "the red square",
                 "goal": "the green goal area"}
-
-
-def _add_gripper_tape(spec: mujoco.MjSpec) -> None:
-    """Red tape wrapped on both outer fingers (a key visual element for the gripper)."""
-    for side in ("left", "right"):
-        finger = spec.body(f"gripper/{side}_inner_finger")
-        add_box(finger, f"kve_gripper_tape_{side}", (0.0115, 0.0036, 0.006),
-                (0.0, -0.0215, 0.046), RED, collide=False)

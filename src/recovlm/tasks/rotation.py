@@ -1,0 +1,138 @@
+"""Rotation: turn the gripper about its vertical axis until it lines up with the target object.
+
+**Task Description.** The gripper points straight down, its fingertips 3 cm above a yellow
+block (8 x 3.5 x 3 cm) lying on the table. The gripper is aligned when its closing axis (the
+line through its two fingers, marked by red tape on each fingertip, a key visual element) is
+parallel to the block's long side, so the open fingers (8.5 cm) can close on the block's ends.
+An object detector draws a blue box around the block (a key visual element; the oracle
+detector by default, see :mod:`recovlm.perception.detector`). One camera (``top``) looks down
+at the block from the robot's right at about 50 degrees elevation. Actions: ``rotate-left``
+turns the gripper counter-clockwise seen from above (+yaw), ``rotate-right`` clockwise; 5
+degrees per step, shrinking by 0.98 after every step; 10 steps; ``stop`` ends early.
+
+**Randomizations.** From the episode seed: the block's centre (x in [0.47, 0.53] m, y in
+[-0.03, 0.03] m) and yaw (-40 to 40 degrees), and the gripper's start yaw, offset from the
+aligned yaw by 15 to 35 degrees to a random side.
+
+**Success Conditions.** ``final_angle_error_deg``: the absolute angle between the gripper's
+closing axis and the block's long axis, from simulator state, folded to [0, 90] degrees (both
+the block and the two-finger gripper look the same after a half turn). The ten steps add up
+to 45.7 degrees, enough for the largest start offset. Ceiling: a perfect controller ends
+within half a step of the alignment, at most 2.1 degrees after all ten steps (2.5 degrees if
+it stops at the first), so the ceiling is 2.1 degrees (about 1 degree on average).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from recovlm.perception.detector import Detector, make_detector
+from recovlm.perception.overlay import draw_boxes
+from recovlm.sim.markers import add_gripper_tape
+from recovlm.sim.scene import CameraSpec, add_box, add_camera, base_scene
+from recovlm.sim.world import World, down_orientation
+from recovlm.tasks.base import ActionEffect, MotionProtocol, MotionTask
+from recovlm.tasks.registry import register_task
+
+BLOCK_HALF = (0.04, 0.0175, 0.015)
+YELLOW = (0.95, 0.8, 0.1, 1.0)
+FINGERTIP_GAP = 0.05  # fingertips above the block's top face
+FINGERTIP_BELOW_PINCH = 0.022  # the pads reach this far beyond the gripper's pinch point
+TOP_CAMERA = CameraSpec("top", pos=(0.50, -0.30, 0.42), lookat=(0.50, 0.0, 0.06), fovy=40.0)
+DETECT_LABEL = "yellow block"
+
+
+def angle_between_axes_deg(a: float, b: float) -> float:
+    """Smallest angle (degrees, 0..90) between two undirected lines at headings a, b (rad)."""
+    d = np.rad2deg(a - b) % 180.0
+    return float(min(d, 180.0 - d))
+
+
+class DetectorBoxTask(MotionTask):
+    """A motion task whose target gets a detector's blue box, drawn as an image overlay.
+
+    Subclasses set ``detect_objects`` (label -> body names) and list ``"detector_box"`` in
+    ``visual_elements``. The boxes of the last observation are kept in ``last_boxes``.
+    """
+
+    detect_objects: dict[str, tuple[str, ...]] = {}
+
+    def __init__(self, key_visual_elements: bool | tuple[str, ...] = True,
+                 detector: Detector | str | None = None):
+        self._detector_spec = detector
+        self.last_boxes: dict[str, list[dict]] = {}
+        super().__init__(key_visual_elements)
+        self.detector = (detector if detector is not None and not isinstance(detector, str)
+                         else make_detector(detector, self.world, self.detect_objects))
+
+    def annotate(self, images: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        self.last_boxes = {}
+        if "detector_box" not in self.enabled_elements or not hasattr(self, "detector"):
+            return images
+        out = {}
+        for cam, image in images.items():
+            boxes = self.detector.detect(image, list(self.detect_objects), camera=cam)
+            self.last_boxes[cam] = [b.to_dict() for b in boxes]
+            out[cam] = draw_boxes(image, boxes)
+        return out
+
+    def detector_info(self) -> dict[str, Any]:
+        return {"detector": self.detector.name, "detector_is_oracle": self.detector.name == "oracle"}
+
+
+@register_task
+class Rotation(DetectorBoxTask):
+    id = "rotation"
+    title = "Rotation"
+    gym_id = "recovlm/Rotation-v0"
+    protocol = MotionProtocol(actions=("rotate-left", "rotate-right"), max_steps=10,
+                              step_size=5.0, step_unit="deg", metric="final_angle_error_deg")
+    cameras = ("top",)
+    # For a rotation, image_dirs give the sign of the change of the tool's image angle
+    # (counter-clockwise positive, as seen in the image), first component only.
+    effects = {
+        "rotate-left": ActionEffect(yaw=1.0, image_dirs={"top": (1.0, 0.0)}),
+        "rotate-right": ActionEffect(yaw=-1.0, image_dirs={"top": (-1.0, 0.0)}),
+    }
+    visual_elements = ("detector_box", "gripper_tape")
+    detect_objects = {DETECT_LABEL: ("block",)}
+    lower_is_better = {"final_angle_error_deg": True}
+    ceiling = {"final_angle_error_deg": round(0.5 * 5.0 * 0.98**9, 2)}
+
+    def build_world(self) -> World:
+        spec = base_scene()
+        block = spec.worldbody.add_body(name="block", pos=[0.5, 0.0, BLOCK_HALF[2]], mocap=True)
+        add_box(block, "block", BLOCK_HALF, (0, 0, 0), YELLOW)
+        add_gripper_tape(spec)
+        add_camera(spec, TOP_CAMERA)
+        return World(spec)
+
+    def randomize(self, rng: np.random.Generator) -> dict[str, Any]:
+        center = np.array([rng.uniform(0.47, 0.53), rng.uniform(-0.03, 0.03)])
+        block_yaw = np.deg2rad(rng.uniform(-25.0, 25.0))
+        offset_deg = rng.uniform(15.0, 35.0) * rng.choice([-1.0, 1.0])
+        w = self.world
+        bid = w.model.body("block").id
+        mocap = w.model.body_mocapid[bid]
+        w.data.mocap_pos[mocap] = [center[0], center[1], BLOCK_HALF[2]]
+        w.data.mocap_quat[mocap] = [np.cos(block_yaw / 2), 0.0, 0.0, np.sin(block_yaw / 2)]
+        z = 2 * BLOCK_HALF[2] + FINGERTIP_GAP + FINGERTIP_BELOW_PINCH
+        w.teleport_ee([center[0], center[1], z], down_orientation(block_yaw + np.deg2rad(offset_deg)))
+        w.settle()
+        return {"block_xy": center.round(4).tolist(), "block_yaw_deg": round(float(np.rad2deg(block_yaw)), 2),
+                "start_offset_deg": round(float(offset_deg), 2), **self.detector_info()}
+
+    def block_yaw(self) -> float:
+        mat = self.world.body_mat("block")
+        return float(np.arctan2(mat[1, 0], mat[0, 0]))
+
+    def metrics(self) -> dict[str, float]:
+        return {"final_angle_error_deg": angle_between_axes_deg(self.world.ee_yaw(), self.block_yaw())}
+
+    def description(self) -> dict[str, str]:
+        return {"tool": "the red tape on the gripper fingers", "target": "the blue box",
+                "goal": "the yellow block in the blue box",
+                "alignment": "the line through the two red tapes is parallel to the block's long side",
+                "detector": self.detector.name}

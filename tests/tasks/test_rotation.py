@@ -1,0 +1,91 @@
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from recovlm.perception.color import mask
+from recovlm.sim.world import down_orientation
+from recovlm.tasks.registry import make_task
+from recovlm.tasks.rotation import Rotation, angle_between_axes_deg
+
+
+@pytest.fixture(scope="module")
+def task():
+    t = make_task("rotation")
+    yield t
+    t.close()
+
+
+def test_protocol_is_the_papers():
+    p = Rotation.protocol
+    assert p.actions == ("rotate-left", "rotate-right")
+    assert (p.max_steps, p.step_size, p.step_unit, p.shrink) == (10, 5.0, "deg", 0.98)
+    assert Rotation.ceiling["final_angle_error_deg"] == pytest.approx(0.5 * 5 * 0.98**9, abs=0.01)
+
+
+def test_start_offset_in_range(task):
+    for seed in range(5):
+        task.reset(seed)
+        assert 15.0 <= task.metrics()["final_angle_error_deg"] <= 35.0
+        assert 15.0 <= abs(task.scenario["start_offset_deg"]) <= 35.0
+
+
+@pytest.mark.parametrize("action,sign", [("rotate-left", 1.0), ("rotate-right", -1.0)])
+def test_actions_turn_the_right_way_by_the_step(task, action, sign):
+    task.reset(3)
+    for expected in (5.0, 4.9):
+        yaw0 = task.world.ee_yaw()
+        out = task.step(action)
+        turned = np.rad2deg(np.angle(np.exp(1j * (task.world.ee_yaw() - yaw0))))
+        assert turned == pytest.approx(sign * expected, abs=0.1)
+        assert out.step_size == pytest.approx(expected)
+
+
+def test_metric_on_hand_built_states(task):
+    task.reset(0)
+    yaw = task.block_yaw()
+    w = task.world
+    for offset, expected in ((0.0, 0.0), (20.0, 20.0), (-12.0, 12.0), (170.0, 10.0), (90.0, 90.0)):
+        w.teleport_ee(w.ee_pos(), down_orientation(yaw + np.deg2rad(offset)))
+        assert task.metrics()["final_angle_error_deg"] == pytest.approx(expected, abs=0.05)
+    assert angle_between_axes_deg(0.0, np.pi) == pytest.approx(0.0)
+
+
+def test_stop_ends_the_episode(task):
+    task.reset(1)
+    task.step("stop")
+    assert task.done
+    with pytest.raises(RuntimeError):
+        task.step("rotate-left")
+
+
+def test_detector_box_is_a_switchable_overlay():
+    t = make_task("rotation", key_visual_elements=("gripper_tape",))
+    try:
+        plain = t.reset(0).images["top"]
+        assert mask(plain, "blue").sum() == 0 and t.last_boxes == {}
+        t.set_visual_elements(True)
+        boxed = t.observe().images["top"]
+        assert mask(boxed, "blue").sum() > 200
+        (box,) = t.last_boxes["top"]
+        assert box["source"] == "oracle" and box["label"] == "yellow block"
+        assert t.scenario["detector"] == "oracle"
+    finally:
+        t.close()
+
+
+def test_gym_env_passes_the_checker():
+    import recovlm.tasks.gym_env  # noqa: F401
+
+    env = gym.make(Rotation.gym_id)
+    try:
+        check_env(env.unwrapped, skip_render_check=True)
+    finally:
+        env.close()
+
+
+def test_reference_controller_meets_the_threshold(task, reference_runner):
+    episodes = reference_runner(task, 10)
+    errors = [ep["metrics"]["final_angle_error_deg"] for ep in episodes]
+    assert np.mean(errors) <= 3.0, errors
+    assert all(ep["best"]["final_angle_error_deg"]["value"] <= e + 1e-9 for ep, e in zip(episodes, errors))
