@@ -159,6 +159,51 @@ def prompts_cmd(
     console.print(f"{queries} queries of the first step written to {out}/ (index.json, .txt, .json, .png)")
 
 
+@app.command("bench")
+def bench_cmd(
+    config: str = typer.Argument(..., help="Sweep config: a YAML path or a shipped name (smoke, paper)"),
+    out: Path = typer.Option(Path("runs/bench"), help="Output directory (one folder per run cell)"),
+    workers: int = typer.Option(1, help="Simulation worker processes"),
+    max_concurrency: int = typer.Option(8, help="Model calls in flight at once (VLM cells)"),
+    rpm: Optional[float] = typer.Option(None, help="Request limit per minute, all workers together"),
+    tpm: Optional[float] = typer.Option(None, help="Token limit per minute, all workers together"),
+    resume: bool = typer.Option(False, help="Continue a sweep in OUT, skipping finished episodes"),
+    dry_run: bool = typer.Option(False, help="Print queries, images, tokens and cost; send nothing"),
+    tasks: Optional[str] = typer.Option(None, help="Only these tasks (comma-separated)"),
+    policies: Optional[str] = typer.Option(None, help="Only these policies (comma-separated)"),
+    frames: Optional[bool] = typer.Option(None, help="Save frames (default: the config's save_frames)"),
+    base_url: Optional[str] = typer.Option(None, help="OpenAI-compatible server URL for the model cells"),
+    cache: Optional[Path] = typer.Option(None, help="VLM response cache file (SQLite)"),
+    cache_mode: Optional[str] = typer.Option(None, help="use | refresh | replay"),
+    openvla_url: Optional[str] = typer.Option(None, help="OpenVLA server URL for openvla cells"),
+) -> None:
+    """Run a sweep (tasks x policies x strategies x models x seeds) from a config; write tables."""
+    from recovlm.eval import bench
+
+    try:
+        bench.cli_bench(config, out, workers=workers, max_concurrency=max_concurrency, rpm=rpm,
+                        tpm=tpm, resume=resume, dry_run=dry_run, tasks=tasks, policies=policies,
+                        frames=frames, base_url=base_url, cache=cache, cache_mode=cache_mode,
+                        openvla_url=openvla_url, console=console)
+    except bench.UserError as err:
+        fail(str(err))
+
+
+@app.command("report")
+def report_cmd(
+    out: Path = typer.Argument(..., help="A sweep folder written by `recovlm bench` (or a `run` folder)"),
+    gif_episodes: int = typer.Option(2, help="Animated GIFs per run cell"),
+) -> None:
+    """Write OUT/report.html and OUT/report.md: tables, plots, GIFs and an episode browser."""
+    from recovlm.eval.report import ReportError, write_report
+
+    try:
+        html, md = write_report(out, gif_episodes=gif_episodes)
+    except ReportError as err:
+        fail(str(err))
+    console.print(f"report: {html} and {md}")
+
+
 def print_summary(summary: dict) -> None:
     table = Table(title=f"{summary['task']} | policy={summary['policy']} strategy={summary.get('strategy')} "
                         f"| {summary['episodes']} episodes")

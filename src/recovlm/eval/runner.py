@@ -140,21 +140,50 @@ def run_episodes(task: MotionTask, policy: Policy, episodes: int, seed: int, out
         raise ValueError(f"episodes must be a positive number, got {episodes}")
     out = prepare_output(out, resume)
     log = out / "episodes.jsonl"
-    done = {ep["episode"]: ep for ep in read_episodes(log)}
+    done = finished_episodes(out, seed, episodes)
     for index, ep_seed in enumerate(episode_seeds(seed, episodes)):
         if index in done:
-            if done[index]["seed"] != ep_seed:
-                raise OutputDirError(f"{log}: episode {index} has seed {done[index]['seed']}, this "
-                                     f"run expects {ep_seed}; it was made with another --seed")
             continue
-        frames_dir = out / "frames" / f"ep{index:03d}" if save_frames else None
-        record = run_episode(task, policy, ep_seed, frames_dir, root=out)
-        record = {"episode": index, **record, **{k: v for k, v in meta.items() if k not in record or record[k] is None}}
+        frames_dir = episode_frames_dir(out, index) if save_frames else None
+        record = episode_record(index, run_episode(task, policy, ep_seed, frames_dir, root=out), meta)
         append_episode(log, record)
         done[index] = record
         if on_episode:
             on_episode(record)
+    return write_summary(out, done, episodes, seed, meta)
+
+
+# Building blocks of run_episodes, shared with the sweep harness (recovlm.eval.bench), which
+# runs the same episodes in worker processes and appends their records from the parent.
+def episode_frames_dir(out: Path, index: int) -> Path:
+    return Path(out) / "frames" / f"ep{index:03d}"
+
+
+def episode_record(index: int, record: dict[str, Any], meta: dict[str, Any]) -> dict[str, Any]:
+    """The logged form of an episode: its index first, run identity filled in from ``meta``."""
+    return {"episode": index, **record,
+            **{k: v for k, v in meta.items() if k not in record or record[k] is None}}
+
+
+def finished_episodes(out: Path, seed: int, episodes: int) -> dict[int, dict[str, Any]]:
+    """Episodes already in ``out/episodes.jsonl`` by index (first copy wins), seeds checked."""
+    log = Path(out) / "episodes.jsonl"
+    seeds = episode_seeds(seed, episodes)
+    done: dict[int, dict[str, Any]] = {}
+    for ep in read_episodes(log):
+        index = ep["episode"]
+        if index in done:
+            continue
+        if index < episodes and ep["seed"] != seeds[index]:
+            raise OutputDirError(f"{log}: episode {index} has seed {ep['seed']}, this "
+                                 f"run expects {seeds[index]}; it was made with another --seed")
+        done[index] = ep
+    return done
+
+
+def write_summary(out: Path, done: dict[int, dict[str, Any]], episodes: int, seed: int,
+                  meta: dict[str, Any]) -> dict[str, Any]:
     ordered = [done[i] for i in sorted(done) if i < episodes]
     summary = summarize(ordered, {**meta, "seed": seed})
-    write_json_atomic(out / "summary.json", summary)
+    write_json_atomic(Path(out) / "summary.json", summary)
     return summary

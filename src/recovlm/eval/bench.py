@@ -1,0 +1,555 @@
+"""``recovlm bench``: a sweep of run cells from a config, many episodes in flight, crash-safe.
+
+Layout of ``--out DIR``::
+
+    DIR/bench.json                       the plan: config, cells, skipped cells and why
+    DIR/<task>__<policy>__<strategy>__<model>/episodes.jsonl, summary.json, frames/
+    DIR/table_I.md, table_I.csv, ...     written by recovlm.eval.tables
+    DIR/report.html, report.md           written by ``recovlm report DIR``
+
+Execution: the parent process owns every file that more than one episode touches. Worker
+processes (``workers``) each run ``threads`` episode threads; a thread builds each task once and
+keeps it for all its episodes (and one policy per cell), runs
+:func:`recovlm.eval.runner.run_episode` and sends the record back; the parent appends it to the
+cell's ``episodes.jsonl`` (fsynced per episode) and rewrites ``summary.json`` atomically when
+the cell is complete. Frames are written by the worker into the episode's own folder, which no
+other episode touches. Threads exist for model latency: with ``max_concurrency`` C and W
+workers, a sweep with model policies runs ceil(C / W) threads per worker, so C model calls can
+be in flight while simulation stays in W processes; rendering inside one process is serialized.
+
+Crash safety: an episode counts once its line is in ``episodes.jsonl``. Killed at any moment,
+``--resume`` re-reads every cell's log (a torn last line is dropped), skips finished episodes
+(first copy of an index wins) and runs the rest with the same seeds, so the results equal an
+uninterrupted run's. Workers die with the parent (``PR_SET_PDEATHSIG`` and a parent check).
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from recovlm.eval.config import Cell, Plan
+from recovlm.eval.records import append_episode, write_json_atomic
+from recovlm.eval.runner import (OutputDirError, episode_frames_dir, episode_record, episode_seeds,
+                                 finished_episodes, prepare_output, run_episode, write_summary)
+
+
+@dataclass
+class BenchOptions:
+    workers: int = 1
+    max_concurrency: int = 8
+    rpm: float | None = None
+    tpm: float | None = None
+    resume: bool = False
+    save_frames: bool | None = None  # None: the config decides
+    base_url: str | None = None
+    cache: str | None = None
+    cache_mode: str | None = None
+    openvla_url: str | None = None
+
+
+@dataclass
+class BenchResult:
+    out: Path
+    cells: dict[str, dict[str, Any]] = field(default_factory=dict)  # key -> summary
+    skipped: dict[str, str] = field(default_factory=dict)  # key -> reason
+    errors: dict[str, str] = field(default_factory=dict)  # key -> message
+    ran: int = 0  # episodes run by this invocation
+    wall_s: float = 0.0
+
+
+# ------------------------------------------------------------------ policy and task construction
+def policy_options(cell: Cell, opts: BenchOptions, cfg_defaults: dict[str, Any]) -> dict[str, Any]:
+    """Keyword options for :func:`recovlm.policies.factory.make_policy`."""
+    out: dict[str, Any] = {"task": cell.task, **dict(cell.options)}
+    if cell.strategy is not None:
+        out["strategy"] = cell.strategy
+    if cell.model is not None:
+        out["vlm"] = cell.model
+        for name in ("base_url", "cache", "cache_mode"):
+            value = getattr(opts, name) or cfg_defaults.get(name)
+            if value is not None:
+                out[name] = str(value)
+    if cell.policy == "openvla" and opts.openvla_url:
+        out["openvla_url"] = opts.openvla_url
+    return out
+
+
+def wrap_policy_client(policy: Any, limiter: Any) -> bool:
+    """Put the policy's VLM client behind ``limiter``; True when there was one to wrap."""
+    if limiter is None:
+        return False
+    from recovlm.eval.ratelimit import RateLimitedClient
+    from recovlm.vlm.base import VLMClient
+
+    for attr in ("client", "vlm", "_client"):
+        client = getattr(policy, attr, None)
+        if isinstance(client, VLMClient) and not isinstance(client, RateLimitedClient):
+            setattr(policy, attr, RateLimitedClient(client, limiter=limiter))
+            return True
+    return False
+
+
+class _EpisodeThread:
+    """One thread's tasks (built once each) and policies (one per cell)."""
+
+    def __init__(self, limiter: Any, render_lock: threading.Lock):
+        self.tasks: dict[tuple, Any] = {}
+        self.policies: dict[str, Any] = {}
+        self.limiter = limiter
+        self.lock = render_lock
+
+    def policy(self, job: dict[str, Any]) -> Any:
+        key = job["cell"]
+        if key not in self.policies:
+            from recovlm.policies.factory import make_policy
+            pol = make_policy(job["policy"], **job["policy_options"])
+            wrap_policy_client(pol, self.limiter)
+            self.policies[key] = pol
+        return self.policies[key]
+
+    def task(self, task_id: str, elements: Any) -> Any:
+        key = (task_id, elements if isinstance(elements, (bool, str)) else tuple(elements))
+        if key not in self.tasks:
+            from recovlm.tasks.registry import make_task
+            with self.lock:
+                self.tasks[key] = _LockedTask(make_task(task_id, key_visual_elements=elements), self.lock)
+        return self.tasks[key]
+
+    def run(self, job: dict[str, Any]) -> dict[str, Any]:
+        pol = self.policy(job)
+        task = self.task(job["task"], getattr(pol, "visual_elements", True))
+        out = Path(job["out"])
+        frames = episode_frames_dir(out, job["index"]) if job["save_frames"] else None
+        return run_episode(task, pol, job["seed"], frames, root=out)
+
+    def close(self) -> None:
+        for task in self.tasks.values():
+            try:
+                task.close()
+            except Exception:
+                pass
+
+
+class _LockedTask:
+    """A task whose simulator calls hold a per-process lock (one OpenGL/MuJoCo user at a time),
+    so several episode threads of one worker can wait on model calls concurrently."""
+
+    _LOCKED = {"reset", "observe", "step", "move_continuous", "metrics", "finish", "close"}
+
+    def __init__(self, task: Any, lock: threading.Lock):
+        object.__setattr__(self, "_task", task)
+        object.__setattr__(self, "_lock", lock)
+
+    def __getattr__(self, name: str) -> Any:
+        value = getattr(self._task, name)
+        if name in self._LOCKED and callable(value):
+            lock = self._lock
+
+            def locked(*a: Any, **k: Any) -> Any:
+                with lock:
+                    return value(*a, **k)
+            return locked
+        return value
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        setattr(self._task, name, value)
+
+
+def _die_with_parent() -> None:
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except Exception:
+            pass
+
+
+def _worker_main(jobs: Any, results: Any, threads: int, rpm: float | None, tpm: float | None,
+                 parent: int) -> None:
+    """A worker process: ``threads`` episode threads pulling jobs until a ``None`` arrives."""
+    _die_with_parent()
+    import recovlm.sim.gl  # noqa: F401  (choose the OpenGL backend before mujoco loads)
+    limiter = None
+    if rpm or tpm:
+        from recovlm.eval.ratelimit import RateLimiter
+        limiter = RateLimiter(rpm, tpm)
+    lock = threading.Lock()
+
+    def loop() -> None:
+        runner = _EpisodeThread(limiter, lock)
+        try:
+            while True:
+                job = jobs.get()
+                if job is None or os.getppid() != parent:
+                    return
+                try:
+                    record = runner.run(job)
+                    results.put(("ok", job["cell"], job["index"], record))
+                except BaseException as err:  # report, keep the worker alive
+                    results.put(("error", job["cell"], job["index"],
+                                 f"{type(err).__name__}: {err}\n{traceback.format_exc()}"))
+        finally:
+            runner.close()
+
+    pool = [threading.Thread(target=loop, daemon=True) for _ in range(threads)]
+    for t in pool:
+        t.start()
+    for t in pool:
+        t.join()
+
+
+# ------------------------------------------------------------------------------ the sweep
+def _jobs_for(cell: Cell, out: Path, opts: BenchOptions, cfg: Any) -> tuple[list[dict], dict]:
+    cell_out = prepare_output(out / cell.key, opts.resume)
+    done = finished_episodes(cell_out, cell.seed, cell.episodes)
+    save = cfg.save_frames if opts.save_frames is None else opts.save_frames
+    popts = policy_options(cell, opts, {"base_url": cfg.base_url, "cache": cfg.cache,
+                                        "cache_mode": cfg.cache_mode})
+    jobs = [{"cell": cell.key, "task": cell.task, "policy": cell.policy, "policy_options": popts,
+             "index": i, "seed": s, "out": str(cell_out), "save_frames": save}
+            for i, s in enumerate(episode_seeds(cell.seed, cell.episodes)) if i not in done]
+    return jobs, done
+
+
+def _check_out(out: Path, plan: Plan, resume: bool) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputDirError(f"cannot create output directory {out}: {err.strerror or err}") from err
+    if resume:
+        return
+    busy = [c.key for c in plan.runnable if (out / c.key / "episodes.jsonl").exists()
+            and (out / c.key / "episodes.jsonl").stat().st_size > 0]
+    if busy:
+        raise OutputDirError(f"{out} already holds results ({', '.join(busy[:3])}"
+                             f"{'...' if len(busy) > 3 else ''}); pass --resume to continue that "
+                             "sweep or choose another --out")
+
+
+def run_bench(plan: Plan, out: Path, opts: BenchOptions | None = None,
+              on_episode: Callable[[str, dict[str, Any]], None] | None = None,
+              on_start: Callable[[int, int], None] | None = None,
+              log: Callable[[str], None] = lambda m: None) -> BenchResult:
+    """Run every runnable cell of ``plan`` under ``out``; returns summaries per cell.
+
+    ``on_start(total, already_done)`` is called once with the episode counts; ``on_episode``
+    after each episode lands in its log.
+    """
+    opts = opts or BenchOptions()
+    out = Path(out)
+    t0 = time.perf_counter()
+    _check_out(out, plan, opts.resume)
+    cfg = plan.config
+    result = BenchResult(out)
+    for c in plan.skipped:
+        result.skipped[c.key] = c.skip or ""
+        log(f"skip {c.key}: {c.skip}")
+    motion = [c for c in plan.runnable if not c.task_level]
+    suites = [c for c in plan.runnable if c.task_level]
+
+    write_json_atomic(out / "bench.json", {
+        "config": cfg.model_dump(), "source": plan.source,
+        "cells": [{**asdict(c), "key": c.key, "options": dict(c.options)} for c in plan.cells],
+        "options": {k: v for k, v in asdict(opts).items()}})
+
+    jobs: list[dict] = []
+    done: dict[str, dict[int, dict]] = {}
+    cells = {c.key: c for c in motion}
+    for c in motion:
+        cj, cd = _jobs_for(c, out, opts, cfg)
+        jobs.extend(cj)
+        done[c.key] = cd
+    total = sum(c.episodes for c in motion)
+    if on_start:
+        on_start(total, total - len(jobs))
+
+    def land(key: str, index: int, record: dict[str, Any]) -> None:
+        c = cells[key]
+        if index in done[key]:
+            return  # never twice
+        record = episode_record(index, record, c.meta)
+        append_episode(out / key / "episodes.jsonl", record)
+        done[key][index] = record
+        result.ran += 1
+        if on_episode:
+            on_episode(key, record)
+        if len(done[key]) >= c.episodes:
+            result.cells[key] = write_summary(out / key, done[key], c.episodes, c.seed, c.meta)
+
+    if jobs:
+        model_cells = any(j["policy_options"].get("vlm") for j in jobs)
+        threads = max(1, math.ceil(opts.max_concurrency / max(opts.workers, 1))) if model_cells else 1
+        if opts.workers <= 1 and threads == 1:
+            _run_inline(jobs, opts, land, result)
+        else:
+            _run_pool(jobs, opts, threads, land, result)
+    for c in motion:  # summaries of cells finished earlier (resume) or partially failed
+        if c.key not in result.cells and done[c.key]:
+            result.cells[c.key] = write_summary(out / c.key, done[c.key], c.episodes, c.seed, c.meta)
+    for c in suites:
+        try:
+            result.cells[c.key] = run_task_level(c, out, opts, cfg)
+        except Exception as err:
+            result.errors[c.key] = f"{type(err).__name__}: {err}"
+            log(f"error {c.key}: {err}")
+    result.wall_s = time.perf_counter() - t0
+    from recovlm.eval.tables import write_tables
+    write_tables(out)
+    status = {"episodes_run": result.ran, "wall_s": round(result.wall_s, 3),
+              "skipped": result.skipped, "errors": result.errors,
+              "complete": sorted(k for k, c in cells.items() if len(done[k]) >= c.episodes)}
+    write_json_atomic(out / "status.json", status)
+    return result
+
+
+def _run_inline(jobs: list[dict], opts: BenchOptions, land: Callable, result: BenchResult) -> None:
+    limiter = None
+    if opts.rpm or opts.tpm:
+        from recovlm.eval.ratelimit import RateLimiter
+        limiter = RateLimiter(opts.rpm, opts.tpm)
+    runner = _EpisodeThread(limiter, threading.Lock())
+    try:
+        for job in jobs:
+            try:
+                record = runner.run(job)
+            except Exception as err:
+                result.errors[f"{job['cell']}#{job['index']}"] = f"{type(err).__name__}: {err}"
+                continue
+            land(job["cell"], job["index"], record)
+    finally:
+        runner.close()
+
+
+def _run_pool(jobs: list[dict], opts: BenchOptions, threads: int, land: Callable,
+              result: BenchResult) -> None:
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    workers = max(1, min(opts.workers, len(jobs)))
+    jq, rq = ctx.Queue(), ctx.Queue()
+    for job in jobs:
+        jq.put(job)
+    for _ in range(workers * threads):
+        jq.put(None)
+    rpm = opts.rpm / workers if opts.rpm else None
+    tpm = opts.tpm / workers if opts.tpm else None
+    procs = [ctx.Process(target=_worker_main, args=(jq, rq, threads, rpm, tpm, os.getpid()),
+                         daemon=True) for _ in range(workers)]
+    for p in procs:
+        p.start()
+    pending = len(jobs)
+    try:
+        while pending:
+            try:
+                kind, key, index, payload = rq.get(timeout=1.0)
+            except queue.Empty:
+                if not any(p.is_alive() for p in procs):
+                    raise RuntimeError(f"all workers exited with {pending} episodes left "
+                                       f"(exit codes {[p.exitcode for p in procs]})") from None
+                continue
+            pending -= 1
+            if kind == "ok":
+                land(key, index, payload)
+            else:
+                result.errors[f"{key}#{index}"] = payload.splitlines()[0]
+    finally:
+        for p in procs:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.kill()
+
+
+# --------------------------------------------------------------------------- task level
+def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: Any) -> dict[str, Any]:
+    """A lego-pick / lego-place cell through ``recovlm.tasklevel.run_suite`` (same files)."""
+    from recovlm.tasklevel import run_suite
+
+    cell_out = out / cell.key
+    offered = {"suite": cell.task, "task": cell.task, "suite_id": cell.task,
+               "policy": cell.policy, "strategy": cell.strategy, "vlm": cell.model,
+               "model": cell.model, "episodes": cell.episodes, "seed": cell.seed,
+               "out": cell_out, "resume": opts.resume, "meta": cell.meta,
+               "base_url": opts.base_url or cfg.base_url, "cache": opts.cache or cfg.cache,
+               "cache_mode": opts.cache_mode or cfg.cache_mode}
+    params = inspect.signature(run_suite).parameters
+    if any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        kwargs = {k: v for k, v in offered.items() if v is not None}
+    else:
+        kwargs = {k: v for k, v in offered.items() if k in params}
+    summary = run_suite(**kwargs)
+    if not isinstance(summary, dict):
+        import json
+        summary = json.loads((cell_out / "summary.json").read_text())
+    return summary
+
+
+# ------------------------------------------------------------------------------ dry run
+@dataclass
+class CellEstimate:
+    cell: str
+    model: str | None
+    episodes: int
+    steps: int
+    queries: int
+    images: int
+    input_tokens: int
+    output_tokens: int
+    cost_usd: float | None
+
+
+def queries_per_step(strategy: str | None, n_actions: int) -> tuple[int, int]:
+    """(queries, of which carry the images) per step for a prompt strategy.
+
+    ``original``/``relative``: one query with the images. ``decomposed``/``full``: a Failure
+    Detector query with the images, then one Failure Correction query per axis (text only).
+    """
+    axes = max(1, n_actions // 2)
+    try:
+        from recovlm.prompting.strategy import get_strategy
+        s = get_strategy(strategy or "full")
+        detector, per_axis = s.decompose_detector_corrector, s.decompose_axes
+    except Exception:
+        detector = per_axis = strategy in ("decomposed", "full")
+    corrections = axes if per_axis else 1
+    if detector:
+        return 1 + corrections, 1
+    return corrections, corrections
+
+
+def estimate_plan(plan: Plan, max_side: int = 768, output_tokens_per_query: int = 150,
+                  text_tokens_per_query: int = 350) -> list[CellEstimate]:
+    """What a sweep would send: an upper bound (every episode uses every step)."""
+    from recovlm.eval.ratelimit import _image_tokens
+    from recovlm.tasks.registry import get_task_class
+    from recovlm.vlm.factory import parse_spec
+    from recovlm.vlm.usage import price_for
+
+    rows = []
+    for c in plan.runnable:
+        if c.task_level or c.policy not in ("vlm", "openvla"):
+            continue
+        cls = get_task_class(c.task)
+        steps = cls.protocol.max_steps
+        world = getattr(cls, "image_size", None) or (480, 640)
+        h, w = world
+        s = min(1.0, max_side / max(h, w))
+        per_image = _image_tokens(int(w * s), int(h * s))
+        n_cams = len(cls.cameras)
+        if c.policy == "openvla":
+            q, qi = 1, 1
+            rows.append(CellEstimate(c.key, "openvla", c.episodes, steps, q * steps * c.episodes,
+                                     qi * steps * c.episodes, 0, 0, 0.0))
+            continue
+        q, qi = queries_per_step(c.strategy, len(cls.protocol.actions))
+        n_q = q * steps * c.episodes
+        n_img = qi * n_cams * steps * c.episodes
+        # later queries of a step resend the conversation (images and analysis) as context
+        inp = n_q * text_tokens_per_query + n_img * per_image * (q if qi == 1 and q > 1 else 1)
+        outp = n_q * output_tokens_per_query
+        model = parse_spec(c.model)[1] if c.model else ""
+        price = price_for(model) if model else None
+        cost = None if price is None else (inp * price["input"] + outp * price["output"]) / 1e6
+        rows.append(CellEstimate(c.key, c.model, c.episodes, steps, n_q, n_img, inp, outp, cost))
+    return rows
+
+
+# ------------------------------------------------------------------------------ CLI glue
+class UserError(RuntimeError):
+    """Something the user can fix (config, output folder, options): one clear line."""
+
+
+def _split(text: str | None) -> list[str] | None:
+    return [t.strip() for t in text.split(",") if t.strip()] if text else None
+
+
+def print_estimate(rows: list[CellEstimate], console: Any) -> None:
+    from rich.table import Table
+
+    table = Table(title="dry run: what the model cells would send (upper bound: every step used)")
+    for col in ("cell", "model", "episodes", "steps", "queries", "images", "input tok", "output tok", "cost (USD)"):
+        table.add_column(col)
+    tot = [0, 0, 0, 0, 0.0]
+    unknown = False
+    for r in rows:
+        table.add_row(r.cell, str(r.model), str(r.episodes), str(r.steps), str(r.queries), str(r.images),
+                      f"{r.input_tokens:,}", f"{r.output_tokens:,}",
+                      "unknown" if r.cost_usd is None else f"{r.cost_usd:.2f}")
+        tot[0] += r.queries
+        tot[1] += r.images
+        tot[2] += r.input_tokens
+        tot[3] += r.output_tokens
+        tot[4] += r.cost_usd or 0.0
+        unknown |= r.cost_usd is None and r.model != "openvla"
+    table.add_row("total", "", "", "", str(tot[0]), str(tot[1]), f"{tot[2]:,}", f"{tot[3]:,}",
+                  f"{tot[4]:.2f}" + (" + unknown" if unknown else ""))
+    console.print(table)
+
+
+def cli_bench(config: str, out: Path, *, workers: int = 1, max_concurrency: int = 8,
+              rpm: float | None = None, tpm: float | None = None, resume: bool = False,
+              dry_run: bool = False, tasks: str | None = None, policies: str | None = None,
+              frames: bool | None = None, base_url: str | None = None, cache: Any = None,
+              cache_mode: str | None = None, openvla_url: str | None = None,
+              console: Any = None) -> BenchResult | None:
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from recovlm.eval.config import ConfigError, load_plan
+
+    console = console or Console()
+    if workers < 1 or max_concurrency < 1:
+        raise UserError("--workers and --max-concurrency must be at least 1")
+    if (rpm is not None and rpm <= 0) or (tpm is not None and tpm <= 0):
+        raise UserError("--rpm and --tpm must be positive")
+    try:
+        plan = load_plan(config, _split(tasks), _split(policies))
+    except ConfigError as err:
+        raise UserError(str(err)) from None
+    for c in plan.skipped:
+        console.print(f"[yellow]skip[/] {c.key}: {c.skip}")
+    if dry_run:
+        rows = estimate_plan(plan)
+        print_estimate(rows, console)
+        console.print(f"{len(plan.runnable)} runnable cells, {len(plan.skipped)} skipped; "
+                      "nothing was sent (dry run)")
+        return None
+    if not plan.runnable:
+        raise UserError(f"{plan.source}: no runnable cell (all {len(plan.cells)} skipped)")
+    opts = BenchOptions(workers=workers, max_concurrency=max_concurrency, rpm=rpm, tpm=tpm,
+                        resume=resume, save_frames=frames, base_url=base_url,
+                        cache=str(cache) if cache else None, cache_mode=cache_mode,
+                        openvla_url=openvla_url)
+    progress = Progress(TextColumn("bench"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+                        console=console)
+    bar = None
+
+    def on_start(total: int, already: int) -> None:
+        nonlocal bar
+        bar = progress.add_task("episodes", total=total, completed=already)
+
+    try:
+        with progress:
+            result = run_bench(plan, Path(out), opts, on_start=on_start,
+                               on_episode=lambda k, r: progress.advance(bar),
+                               log=lambda m: None)
+    except OutputDirError as err:
+        raise UserError(str(err)) from None
+    from recovlm.eval.tables import all_tables  # noqa: F401  (written by run_bench)
+    console.print((Path(out) / "tables.md").read_text(encoding="utf-8"), markup=False)
+    for key, msg in result.errors.items():
+        console.print(f"[red]error[/] {key}: {msg}")
+    console.print(f"{result.ran} episodes run in {result.wall_s:.1f} s; results in {out}/ "
+                  f"(tables.md, table_*.csv, one folder per cell); `recovlm report {out}` for the report")
+    return result

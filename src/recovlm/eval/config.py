@@ -1,0 +1,282 @@
+"""Sweep configurations for ``recovlm bench``: a YAML file validated with pydantic.
+
+A config lists *groups*; each group is a cross product ``tasks x policies x strategies x
+models x seeds`` with a number of episodes. One *cell* (one output folder) is a task, a policy,
+a strategy and a model; a group with several seeds gives one folder per seed.
+
+    name: smoke
+    episodes: 2           # default for every group
+    seed: 0
+    groups:
+      - name: reference
+        tasks: [target-reach]
+        policies: [reference]
+
+Ids are checked against what is registered now (task registry, policy factory, strategy
+presets). An id that the design names but that is not implemented in this checkout (e.g. the
+``openvla`` policy before its module lands) does not fail the config: its cells are *skipped*
+with a reason, so the shipped paper config runs offline with whatever exists. Any other id is a
+clear error naming the field (``groups[1].tasks[0]``).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+#: ids the design fixes (DESIGN.md section 6); registered ones run, the others are skipped
+CONTRACT_TASKS = ("lego-assembly", "rotation", "target-reach", "grasp-1d", "grasp-2d", "grasp-3d")
+TASK_LEVEL_SUITES = ("lego-pick", "lego-place")
+CONTRACT_POLICIES = ("reference", "vlm", "openvla")
+CONTRACT_STRATEGIES = ("original", "relative", "decomposed", "full")
+#: policies that take a strategy and a model spec
+MODEL_POLICIES = ("vlm",)
+
+
+class ConfigError(ValueError):
+    """A config that cannot be used; the message names the file and the field."""
+
+
+class Group(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str | None = None
+    tasks: list[str] = Field(min_length=1)
+    policies: list[str] = Field(default_factory=lambda: ["reference"], min_length=1)
+    strategies: list[str | None] = Field(default_factory=lambda: [None], min_length=1)
+    models: list[str | None] = Field(default_factory=lambda: [None], min_length=1)
+    seeds: list[int] | None = None
+    episodes: int | None = Field(default=None, gt=0)
+    #: which paper table the group reproduces ("I", "II", "III"), for the report
+    table: str | None = None
+    #: extra options for make_policy (e.g. cache settings, OpenVLA url)
+    options: dict[str, Any] = Field(default_factory=dict)
+
+
+class BenchConfig(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = "bench"
+    description: str = ""
+    episodes: int = Field(default=10, gt=0)
+    seed: int = 0
+    save_frames: bool = True
+    base_url: str | None = None
+    cache: str | None = None
+    cache_mode: str | None = None
+    groups: list[Group] = Field(min_length=1)
+
+    @field_validator("cache_mode")
+    @classmethod
+    def _mode(cls, v: str | None) -> str | None:
+        if v is not None and v not in ("use", "refresh", "replay"):
+            raise ValueError("must be one of use, refresh, replay")
+        return v
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One output folder: a task, a policy, a strategy, a model (and the run seed)."""
+
+    task: str
+    policy: str
+    strategy: str | None
+    model: str | None
+    seed: int
+    episodes: int
+    group: str
+    table: str | None = None
+    options: tuple[tuple[str, Any], ...] = ()
+    multi_seed: bool = False
+    skip: str | None = None  # why this cell cannot run in this checkout
+
+    @property
+    def key(self) -> str:
+        parts = [self.task, self.policy, self.strategy or "-", _slug(self.model) if self.model else "-"]
+        if self.multi_seed:
+            parts.append(f"seed{self.seed}")
+        return "__".join(parts)
+
+    @property
+    def task_level(self) -> bool:
+        return self.task in TASK_LEVEL_SUITES
+
+    @property
+    def meta(self) -> dict[str, Any]:
+        return {"task": self.task, "policy": self.policy, "strategy": self.strategy,
+                "model": self.model, "group": self.group, "table": self.table, "cell": self.key}
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]+", "-", text).strip("-")
+
+
+@dataclass
+class Plan:
+    config: BenchConfig
+    cells: list[Cell] = field(default_factory=list)
+    source: str = ""
+
+    @property
+    def runnable(self) -> list[Cell]:
+        return [c for c in self.cells if c.skip is None]
+
+    @property
+    def skipped(self) -> list[Cell]:
+        return [c for c in self.cells if c.skip is not None]
+
+
+def _registered() -> tuple[set[str], set[str], set[str] | None, bool]:
+    from recovlm.policies.factory import POLICIES
+    from recovlm.tasks.registry import task_ids
+
+    tasks = set(task_ids())
+    try:
+        from recovlm.prompting.strategy import strategy_ids
+        strategies: set[str] | None = set(strategy_ids())
+    except Exception:  # strategies not in this checkout yet
+        strategies = None
+    return tasks, set(POLICIES), strategies, tasklevel_available()
+
+
+def tasklevel_available() -> bool:
+    try:
+        from recovlm.tasklevel import run_suite  # noqa: F401
+    except Exception:
+        return False
+    return True
+
+
+def config_dirs() -> list[Path]:
+    """Where config names are looked up: ./configs, the repository's configs/, package data.
+
+    The installed copies live in ``recovlm/report/`` (already package data); a test keeps them
+    byte-identical to ``configs/``.
+    """
+    dirs = [Path.cwd() / "configs", Path(__file__).resolve().parents[3] / "configs"]
+    for package, sub in (("recovlm", "configs"), ("recovlm", "report")):
+        try:  # installed copies (package data); report/ ships smoke.yaml and paper.yaml
+            dirs.append(Path(str(resources.files(package).joinpath(sub))))
+        except Exception:
+            pass
+    seen: list[Path] = []
+    for d in dirs:
+        if d not in seen:
+            seen.append(d)
+    return seen
+
+
+def resolve_config(name: str | Path) -> Path:
+    """A path, or a shipped config's name (``smoke``, ``paper``, ``paper.yaml``)."""
+    p = Path(name)
+    if p.is_file():
+        return p
+    stem = p.name if p.suffix in (".yaml", ".yml") else f"{p.name}.yaml"
+    for d in config_dirs():
+        if (d / stem).is_file():
+            return d / stem
+    raise ConfigError(f"config {str(name)!r} not found (not a file; no {stem} in "
+                      f"{', '.join(str(d) for d in config_dirs())})")
+
+
+def _loc(loc: tuple) -> str:
+    out = ""
+    for part in loc:
+        out += f"[{part}]" if isinstance(part, int) else (f".{part}" if out else str(part))
+    return out or "config"
+
+
+def load_config(path: str | Path) -> BenchConfig:
+    path = resolve_config(path)
+    try:
+        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML: {err}") from err
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: expected a mapping with 'groups', got {type(raw).__name__}")
+    try:
+        return BenchConfig.model_validate(raw)
+    except ValidationError as err:
+        lines = [f"{_loc(e['loc'])}: {e['msg']}" for e in err.errors()]
+        raise ConfigError(f"{path}: invalid config: " + "; ".join(lines)) from None
+
+
+def expand(cfg: BenchConfig, source: str = "", only_tasks: list[str] | None = None,
+           only_policies: list[str] | None = None) -> Plan:
+    """The cells of a config, validated against the registered ids; unknown ids raise."""
+    tasks, policies, strategies, tasklevel = _registered()
+    known_strategies = strategies if strategies is not None else set(CONTRACT_STRATEGIES)
+    plan = Plan(cfg, source=source)
+    seen: set[str] = set()
+    for gi, g in enumerate(cfg.groups):
+        where = f"groups[{gi}]"
+        for ti, t in enumerate(g.tasks):
+            if t not in tasks and t not in CONTRACT_TASKS and t not in TASK_LEVEL_SUITES:
+                raise ConfigError(f"{source}: {where}.tasks[{ti}]: unknown task {t!r}; known: "
+                                  f"{', '.join(sorted(tasks | set(TASK_LEVEL_SUITES)))}")
+        for pi, p in enumerate(g.policies):
+            if p not in policies and p not in CONTRACT_POLICIES:
+                raise ConfigError(f"{source}: {where}.policies[{pi}]: unknown policy {p!r}; "
+                                  f"known: {', '.join(sorted(policies | set(CONTRACT_POLICIES)))}")
+        for si, s in enumerate(g.strategies):
+            if s is not None and s not in known_strategies and not _composable(s):
+                raise ConfigError(f"{source}: {where}.strategies[{si}]: unknown strategy {s!r}; "
+                                  f"known: {', '.join(sorted(known_strategies))}")
+        for mi, m in enumerate(g.models):
+            if m is not None:
+                from recovlm.vlm.factory import parse_spec
+                try:
+                    parse_spec(m)
+                except ValueError as err:
+                    raise ConfigError(f"{source}: {where}.models[{mi}]: {err}") from None
+        seeds = g.seeds or [cfg.seed]
+        episodes = g.episodes or cfg.episodes
+        for t in g.tasks:
+            for p in g.policies:
+                takes_model = p in MODEL_POLICIES
+                for s in (g.strategies if takes_model else [None]):
+                    for m in (g.models if takes_model else [None]):
+                        for seed in seeds:
+                            if only_tasks and t not in only_tasks:
+                                continue
+                            if only_policies and p not in only_policies:
+                                continue
+                            skip = None
+                            if t in TASK_LEVEL_SUITES:
+                                if not tasklevel:
+                                    skip = (f"task-level suite {t} needs recovlm.tasklevel.run_suite, "
+                                            "which is not in this checkout")
+                            elif t not in tasks:
+                                skip = f"task {t} is not registered in this checkout"
+                            if skip is None and p not in policies:
+                                skip = f"policy {p} is not available in this checkout"
+                            if skip is None and takes_model and m is None:
+                                skip = f"policy {p} needs a model (set models in {where})"
+                            cell = Cell(t, p, s, m, seed, episodes, g.name or f"group{gi}", g.table,
+                                        tuple(sorted(g.options.items())), len(seeds) > 1, skip)
+                            if cell.key in seen:
+                                continue  # the same folder from two groups: run it once
+                            seen.add(cell.key)
+                            plan.cells.append(cell)
+    return plan
+
+
+def _composable(spec: str) -> bool:
+    try:
+        from recovlm.prompting.strategy import get_strategy
+        get_strategy(spec)
+        return True
+    except Exception:
+        return False
+
+
+def load_plan(path: str | Path, only_tasks: list[str] | None = None,
+              only_policies: list[str] | None = None) -> Plan:
+    resolved = resolve_config(path)
+    return expand(load_config(resolved), str(resolved), only_tasks, only_policies)

@@ -1,0 +1,397 @@
+"""The paper's tables from a sweep folder, in Markdown and CSV, with 95% CIs and the paper's
+own numbers beside ours.
+
+Input: every ``DIR/<cell>/summary.json`` (and its ``episodes.jsonl`` for token, cost and
+failure-type counts). Output at DIR's top level: ``table_I.{md,csv}`` (per model/policy: lego
+distance, rotation angle, target-reach coverage, grasp 1D/2D/3D), ``table_II`` (target-reach
+coverage and pixel distance per strategy), ``table_III`` (task-level D/A/P per failure type),
+``costs`` (queries, tokens, cost, parse failures per cell) and ``tables.md`` (all of them).
+The paper's numbers come from ``paper_results.yaml``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from recovlm.eval.records import read_episodes
+from recovlm.eval.stats import wilson
+
+
+@lru_cache(maxsize=1)
+def paper_results() -> dict[str, Any]:
+    text = resources.files("recovlm.eval").joinpath("paper_results.yaml").read_text(encoding="utf-8")
+    return yaml.safe_load(text)
+
+
+@dataclass
+class CellData:
+    key: str
+    path: Path
+    summary: dict[str, Any]
+    episodes: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def task(self) -> str:
+        return self.summary.get("task", "")
+
+    @property
+    def policy(self) -> str:
+        return self.summary.get("policy", "")
+
+    @property
+    def strategy(self) -> str | None:
+        return self.summary.get("strategy")
+
+    @property
+    def model(self) -> str | None:
+        return self.summary.get("model")
+
+    @property
+    def label(self) -> str:
+        parts = [self.policy]
+        if self.strategy:
+            parts.append(self.strategy)
+        if self.model:
+            parts.append(self.model)
+        return " ".join(parts)
+
+
+def load_cells(root: Path, with_episodes: bool = True) -> list[CellData]:
+    cells = []
+    for summary_path in sorted(Path(root).glob("*/summary.json")):
+        try:
+            summary = json.loads(summary_path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError):
+            continue
+        eps = read_episodes(summary_path.parent / "episodes.jsonl") if with_episodes else []
+        seen, unique = set(), []
+        for ep in eps:  # first copy of an index only, as the runner counts them
+            if ep.get("episode") in seen:
+                continue
+            seen.add(ep.get("episode"))
+            unique.append(ep)
+        cells.append(CellData(summary_path.parent.name, summary_path.parent, summary, unique))
+    return cells
+
+
+# ------------------------------------------------------------------------------ formatting
+def _num(x: float | None, digits: int = 3) -> str:
+    if x is None or (isinstance(x, float) and math.isnan(x)):
+        return "n/a"
+    return f"{x:.{digits}g}" if abs(x) < 1000 else f"{x:.0f}"
+
+
+def fmt_metric(name: str, m: dict[str, Any] | None) -> str:
+    """``mean [lo, hi]``; rates as ``k/n [lo%, hi%]``; coverage in percent."""
+    if not m or not m.get("n"):
+        return "-"
+    lo, hi = m.get("ci95", [math.nan, math.nan])
+    if "count" in m:
+        return f"{m['count']}/{m['n']} [{100 * lo:.0f}%, {100 * hi:.0f}%]"
+    if name == "coverage":
+        return f"{100 * m['mean']:.2f}% [{100 * lo:.1f}, {100 * hi:.1f}]"
+    return f"{_num(m['mean'])} [{_num(lo)}, {_num(hi)}]"
+
+
+def fmt_paper(name: str, v: Any) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, list):
+        return f"{v[0]}/{v[1]}"
+    if name == "coverage":
+        return f"{100 * v:.2f}%"
+    return _num(float(v))
+
+
+@dataclass
+class Table:
+    name: str
+    title: str
+    header: list[str]
+    rows: list[list[str]]
+    notes: list[str] = field(default_factory=list)
+    long: list[dict[str, Any]] = field(default_factory=list)  # machine-readable rows for CSV
+
+    def markdown(self) -> str:
+        out = [f"### {self.title}", "", "| " + " | ".join(self.header) + " |",
+               "|" + "|".join("---" for _ in self.header) + "|"]
+        out += ["| " + " | ".join(r) + " |" for r in self.rows]
+        if not self.rows:
+            out.append("| " + " | ".join(["(no results)"] + [""] * (len(self.header) - 1)) + " |")
+        out += [""] + [f"- {n}" for n in self.notes]
+        return "\n".join(out) + "\n"
+
+    def csv(self) -> str:
+        buf = io.StringIO()
+        cols = ["table", "row", "source", "column", "mean", "ci_lo", "ci_hi", "count", "n", "text"]
+        w = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore")
+        w.writeheader()
+        for r in self.long:
+            w.writerow({"table": self.name, **r})
+        return buf.getvalue()
+
+
+def _long(row: str, source: str, column: str, m: dict[str, Any] | None, text: str) -> dict[str, Any]:
+    m = m or {}
+    ci = m.get("ci95") or [None, None]
+    return {"row": row, "source": source, "column": column, "mean": m.get("mean"),
+            "ci_lo": ci[0], "ci_hi": ci[1], "count": m.get("count"), "n": m.get("n"), "text": text}
+
+
+def _matches(cell: CellData, match: dict[str, Any]) -> bool:
+    return all(getattr(cell, k) == v for k, v in match.items())
+
+
+# ------------------------------------------------------------------------------ Table I
+def table_one(cells: list[CellData]) -> Table:
+    spec = paper_results()["table_I"]
+    cols = spec["columns"]
+    header = ["model / policy", "source"] + [c["label"] for c in cols.values()]
+    motion = [c for c in cells if c.task in {v["task"] for v in cols.values()}]
+    groups: dict[tuple, dict[str, CellData]] = {}
+    for c in motion:
+        groups.setdefault((c.policy, c.strategy, c.model), {})[c.task] = c
+    rows, long = [], []
+    for (policy, strategy, model), by_task in sorted(groups.items(), key=lambda kv: tuple(str(x) for x in kv[0])):
+        label = " ".join(x for x in (policy, strategy, model) if x)
+        row = [label, "ours"]
+        for col, c in cols.items():
+            cell = by_task.get(c["task"])
+            m = cell.summary["metrics"].get(c["metric"]) if cell else None
+            text = fmt_metric(c["metric"], m)
+            row.append(text)
+            long.append(_long(label, "ours", col, m, text))
+        rows.append(row)
+    for p in spec["rows"]:
+        row = [p["label"], "paper"]
+        for col, c in cols.items():
+            v = p["values"].get(col)
+            row.append(fmt_paper(c["metric"], v))
+            mean = v[0] / v[1] if isinstance(v, list) else v
+            long.append({"row": p["label"], "source": "paper", "column": col, "mean": mean,
+                         "count": v[0] if isinstance(v, list) else None,
+                         "n": v[1] if isinstance(v, list) else None, "text": fmt_paper(c["metric"], v)})
+        rows.append(row)
+    ceiling_row = ["perfect controller (ceiling)", "geometry"]
+    any_ceiling = False
+    for col, c in cols.items():
+        v = next((x.summary.get("ceiling", {}).get(c["metric"]) for x in motion
+                  if x.task == c["task"] and c["metric"] in x.summary.get("ceiling", {})), None)
+        any_ceiling |= v is not None
+        text = "-" if v is None else (f"{100 * v:.2f}%" if c["metric"] == "coverage" else _num(v))
+        ceiling_row.append(text)
+        if v is not None:
+            long.append({"row": "ceiling", "source": "ceiling", "column": col, "mean": v, "text": text})
+    if any_ceiling:
+        rows.append(ceiling_row)
+    notes = ["Ours: mean over episodes with a 95% CI (bootstrap for distances, Wilson for rates).",
+             "Paper: GPT-4o with all optimizations and OpenVLA, 10 random starts per task.",
+             "Ceiling: what a perfect controller reaches under the shrinking-step protocol."]
+    missing = [c["task"] for c in cols.values() if not any(x.task == c["task"] for x in motion)]
+    if missing:
+        notes.append(f"No results for: {', '.join(missing)}.")
+    return Table("table_I", "Table I: motion-level tasks", header, rows, notes, long)
+
+
+# ------------------------------------------------------------------------------ Table II
+def table_two(cells: list[CellData]) -> Table:
+    spec = paper_results()["table_II"]
+    order = {r["strategy"]: i for i, r in enumerate(spec["rows"])}
+    paper = {r["strategy"]: r for r in spec["rows"]}
+    header = ["strategy", "policy / model", "coverage (ours)", "pixel distance (ours)",
+              "coverage (paper)", "pixel distance (paper)", "best-step coverage (ours)"]
+    tr = [c for c in cells if c.task == spec["task"]]
+    tr.sort(key=lambda c: (c.policy != "vlm", order.get(c.strategy, 99), str(c.model)))
+    rows, long = [], []
+    for c in tr:
+        cov = c.summary["metrics"].get("coverage")
+        px = c.summary["metrics"].get("pixel_distance")
+        best = c.summary.get("best_step_metrics", {}).get("coverage")
+        p = paper.get(c.strategy) if c.policy == "vlm" else None
+        label = paper[c.strategy]["label"] if c.strategy in paper else (c.strategy or "-")
+        who = " ".join(x for x in (c.policy, c.model) if x)
+        rows.append([label, who, fmt_metric("coverage", cov), fmt_metric("pixel_distance", px),
+                     fmt_paper("coverage", p["coverage"]) if p else "-",
+                     fmt_paper("pixel_distance", p["pixel_distance"]) if p else "-",
+                     fmt_metric("coverage", best)])
+        long += [_long(f"{label} | {who}", "ours", "coverage", cov, rows[-1][2]),
+                 _long(f"{label} | {who}", "ours", "pixel_distance", px, rows[-1][3])]
+    for s, r in paper.items():
+        long += [{"row": r["label"], "source": "paper", "column": "coverage", "mean": r["coverage"],
+                  "text": fmt_paper("coverage", r["coverage"])},
+                 {"row": r["label"], "source": "paper", "column": "pixel_distance",
+                  "mean": r["pixel_distance"], "text": str(r["pixel_distance"])}]
+    if not any(c.policy == "vlm" for c in tr):
+        for s, r in paper.items():
+            rows.append([r["label"], f"paper only ({spec['model']})", "-", "-",
+                         fmt_paper("coverage", r["coverage"]), str(r["pixel_distance"]), "-"])
+    ceiling = next((c.summary.get("ceiling") for c in tr if c.summary.get("ceiling")), None)
+    notes = ["Paper: GPT-4o on Target Reach, 10 episodes per row."]
+    if ceiling:
+        notes.append("Ceiling of a perfect controller: " + ", ".join(
+            f"{k} {fmt_paper(k, v)}" for k, v in ceiling.items()))
+    return Table("table_II", "Table II: prompt-strategy ablation on Target Reach", header, rows, notes, long)
+
+
+# ------------------------------------------------------------------------------ Table III
+def failure_type_of(ep: dict[str, Any]) -> str | None:
+    for source in (ep, ep.get("scenario") or {}, ep.get("case") or {}):
+        if isinstance(source, dict):
+            for key in ("failure_type", "failure", "failure_id"):
+                if source.get(key) is not None:
+                    return str(source[key])
+    return None
+
+
+def match_failure_type(raw: str, suite: str | None = None) -> dict[str, Any] | None:
+    """Our failure-type label -> the paper's entry (by number, id or name)."""
+    types = paper_results()["table_III"]["failure_types"]
+    norm = re.sub(r"[^a-z0-9]+", "_", raw.lower()).strip("_")
+    for t in types:
+        names = {re.sub(r"[^a-z0-9]+", "_", a.lower()) for a in [t["name"], *t["aliases"]]}
+        if norm in names or norm == str(t["id"]):
+            return t
+    digits = re.findall(r"\d+", raw)
+    if digits:
+        n = int(digits[0])
+        for t in types:
+            if t["id"] == n:
+                return t
+    return None
+
+
+def _rate(eps: list[dict], metric: str) -> dict[str, Any]:
+    vals = [ep.get("metrics", {}).get(metric) for ep in eps]
+    vals = [float(v) for v in vals if v is not None]
+    k, n = int(round(sum(vals))), len(vals)
+    return {"mean": k / n if n else math.nan, "count": k, "n": n, "ci95": list(wilson(k, n))}
+
+
+def table_three(cells: list[CellData]) -> Table:
+    spec = paper_results()["table_III"]
+    header = ["failure type", "suite", "policy / strategy / model", "trials",
+              "D (ours)", "A (ours)", "P (ours)", "D / A / P (paper, of 15)"]
+    tl = [c for c in cells if c.task in ("lego-pick", "lego-place")]
+    rows, long = [], []
+    for c in tl:
+        by_type: dict[str, list[dict]] = {}
+        for ep in c.episodes:
+            by_type.setdefault(failure_type_of(ep) or "unlabelled", []).append(ep)
+        who = " ".join(x for x in (c.policy, c.strategy, c.model) if x)
+        def key(item: tuple[str, list]) -> tuple:
+            t = match_failure_type(item[0])
+            return (t["id"] if t else 99, item[0])
+        for raw, eps in sorted(by_type.items(), key=key):
+            t = match_failure_type(raw)
+            d, a, p = (_rate(eps, m) for m in ("detection", "analysis", "planning"))
+            paper = f"{t['D']} / {t['A']} / {t['P']}" if t else "-"
+            name = f"({t['id']}) {t['name']}" if t else raw
+            rows.append([name, c.task, who, str(len(eps)), fmt_metric("detection", d),
+                         fmt_metric("analysis", a), fmt_metric("planning", p), paper])
+            for col, m in (("detection", d), ("analysis", a), ("planning", p)):
+                long.append(_long(f"{name} | {who}", "ours", col, m, fmt_metric(col, m)))
+        alle = c.episodes
+        d, a, p = (_rate(alle, m) for m in ("detection", "analysis", "planning"))
+        rows.append([f"**total {c.task}**", c.task, who, str(len(alle)), fmt_metric("detection", d),
+                     fmt_metric("analysis", a), fmt_metric("planning", p), "-"])
+    for t in spec["failure_types"]:
+        for col in ("D", "A", "P"):
+            long.append({"row": f"({t['id']}) {t['name']}", "source": "paper", "column": col,
+                         "count": t[col], "n": spec["n_per_type"], "mean": t[col] / spec["n_per_type"],
+                         "text": f"{t[col]}/{spec['n_per_type']}"})
+    if not tl:
+        for t in spec["failure_types"]:
+            rows.append([f"({t['id']}) {t['name']}", t["suite"], "paper only (gpt-4o, optimized)",
+                         str(spec["n_per_type"]), "-", "-", "-", f"{t['D']} / {t['A']} / {t['P']}"])
+    tot, orig = spec["total"], spec["original_prompt_total"]
+    notes = [f"Paper totals (of {tot['n']}): optimized prompt D/A/P {tot['D']}/{tot['A']}/{tot['P']}; "
+             f"original prompt {orig['D']}/{orig['A']}/{orig['P']}.",
+             "D: detected a failure; A: named the right failure; P: the recovery plan rebuilds the "
+             "reference structure (checked by executing it on the symbolic state)."]
+    if not tl:
+        notes.append("No task-level results in this sweep.")
+    return Table("table_III", "Table III: task-level failure detection, analysis and planning",
+                 header, rows, notes, long)
+
+
+# ------------------------------------------------------------------------------ costs
+def query_usage(q: dict[str, Any]) -> tuple[int, int, float | None, bool]:
+    usage = q.get("usage") or {}
+    if not isinstance(usage, dict):
+        usage = {}
+    inp = usage.get("input_tokens", q.get("input_tokens", 0)) or 0
+    out = usage.get("output_tokens", q.get("output_tokens", 0)) or 0
+    cost = q.get("cost_usd", usage.get("cost_usd"))
+    return int(inp), int(out), cost, bool(q.get("cached"))
+
+
+def table_costs(cells: list[CellData]) -> Table:
+    header = ["cell", "episodes", "steps", "queries", "input tokens", "output tokens",
+              "cost (USD)", "parse failures", "policy errors", "wall (s)"]
+    rows, long = [], []
+    tot = {"q": 0, "i": 0, "o": 0, "c": 0.0, "p": 0, "e": 0, "cost_known": True}
+    for c in cells:
+        q = i = o = pf = errs = steps = 0
+        cost, known = 0.0, True
+        wall = 0.0
+        for ep in c.episodes:
+            steps += ep.get("n_steps", 0)
+            wall += ep.get("wall_s", 0) or 0
+            pf += ep.get("parse_failures", 0) or 0
+            errs += sum(1 for e in ep.get("events", []) if "policy error" in e)
+            for s in ep.get("steps", []):
+                for qq in s.get("queries") or []:
+                    a, b, cst, _ = query_usage(qq)
+                    q += 1
+                    i += a
+                    o += b
+                    if cst is None:
+                        known = known and not (a or b)
+                    else:
+                        cost += float(cst)
+        pf = max(pf, c.summary.get("parse_failures", 0) or 0)
+        cost_text = f"{cost:.4f}" if known else (f">= {cost:.4f} (unknown prices)" if cost else "unknown")
+        rows.append([c.key, str(len(c.episodes) or c.summary.get("episodes", 0)), str(steps), str(q),
+                     str(i), str(o), cost_text, str(pf), str(errs), f"{wall:.1f}"])
+        long.append({"row": c.key, "source": "ours", "column": "usage", "text": ";".join(
+            f"{k}={v}" for k, v in zip(header[1:], rows[-1][1:]))})
+        tot["q"] += q
+        tot["i"] += i
+        tot["o"] += o
+        tot["c"] += cost
+        tot["p"] += pf
+        tot["e"] += errs
+        tot["cost_known"] &= known
+    rows.append(["**total**", "", "", str(tot["q"]), str(tot["i"]), str(tot["o"]),
+                 f"{tot['c']:.4f}" if tot["cost_known"] else f">= {tot['c']:.4f}",
+                 str(tot["p"]), str(tot["e"]), ""])
+    return Table("costs", "Model usage: queries, tokens, cost and parse failures", header, rows,
+                 ["Cost from the backend's estimate per call (prices.json); cached answers carry "
+                  "the usage recorded when first obtained."], long)
+
+
+def all_tables(root: Path) -> list[Table]:
+    cells = load_cells(root)
+    return [table_one(cells), table_two(cells), table_three(cells), table_costs(cells)]
+
+
+def write_tables(root: Path) -> list[Table]:
+    """Write ``table_*.md/.csv``, ``costs.*`` and ``tables.md`` under ``root``."""
+    root = Path(root)
+    tables = all_tables(root)
+    for t in tables:
+        (root / f"{t.name}.md").write_text(t.markdown(), encoding="utf-8")
+        (root / f"{t.name}.csv").write_text(t.csv(), encoding="utf-8")
+    (root / "tables.md").write_text("\n".join(t.markdown() for t in tables), encoding="utf-8")
+    return tables

@@ -1,0 +1,39 @@
+# The paper's whole protocol (DESIGN.md sections 2 and 3), plus the reference controller on
+# every motion task so the sweep also runs offline. Cells whose task or policy is not in this
+# checkout are skipped with a reason (see DIR/bench.json).
+#   recovlm bench paper --out runs/paper --dry-run          # what the model cells would cost
+#   recovlm bench paper --out runs/paper --policies reference
+name: paper
+description: "Chen et al.: Table I (motion tasks, GPT-4o full vs OpenVLA), Table II (target-reach ablation), Table III (task level)"
+episodes: 10          # the paper's 10 random starts per cell
+seed: 0
+save_frames: true
+groups:
+  - name: table-I-vlm
+    table: I
+    tasks: [lego-assembly, rotation, target-reach, grasp-1d, grasp-2d, grasp-3d]
+    policies: [vlm]
+    strategies: [full]
+    models: ["openai:gpt-4o"]
+  - name: table-I-openvla
+    table: I
+    tasks: [lego-assembly, rotation, target-reach, grasp-1d, grasp-2d, grasp-3d]
+    policies: [openvla]
+  - name: table-II
+    table: II
+    tasks: [target-reach]
+    policies: [vlm]
+    strategies: [original, relative, decomposed, full]
+    models: ["openai:gpt-4o"]
+  - name: table-III
+    table: III
+    # 3 structure sets x 5 seeds = 15 trials per failure type; the suite draws them from the seed
+    episodes: 15
+    tasks: [lego-pick, lego-place]
+    policies: [vlm]
+    strategies: [original, decomposed]
+    models: ["openai:gpt-4o"]
+  - name: reference
+    table: I
+    tasks: [lego-assembly, rotation, target-reach, grasp-1d, grasp-2d, grasp-3d]
+    policies: [reference]
