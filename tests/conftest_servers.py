@@ -133,6 +133,7 @@ class FakeServer:
 
         class Handler(BaseHTTPRequestHandler):
             protocol_version = "HTTP/1.1"
+            disable_nagle_algorithm = True  # else headers/body writes meet delayed ACKs: 40 ms
 
             def log_message(self, *args: Any) -> None:  # keep test output clean
                 pass

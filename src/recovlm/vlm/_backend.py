@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import hashlib
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any, ClassVar
 
 from pydantic import BaseModel
@@ -18,7 +19,7 @@ from .images import EncodedImage, ImageEncoding, encode_image
 from .parsing import parse_answer
 from .retry import RetryPolicy
 
-__all__ = ["EncodedMessage", "BaseBackend", "schema_name", "finish_response"]
+__all__ = ["EncodedMessage", "BaseBackend", "schema_name", "schema_json", "finish_response"]
 
 # Call options that do not change the answer (or are secret): kept out of cache keys.
 NON_KEY_PARAMS = frozenset({"timeout", "extra_headers", "api_key"})
@@ -34,6 +35,12 @@ def schema_name(schema: type[BaseModel]) -> str:
     """A name that the OpenAI and Anthropic APIs accept (``^[a-zA-Z0-9_-]{1,64}$``)."""
     name = "".join(c if c.isalnum() or c in "_-" else "_" for c in schema.__name__)
     return name[:64] or "answer"
+
+
+@lru_cache(maxsize=256)
+def schema_json(schema: type[BaseModel]) -> dict[str, Any]:
+    """``model_json_schema()``, computed once per class (it costs ~1 ms). Do not mutate."""
+    return schema.model_json_schema()
 
 
 class BaseBackend:
@@ -99,7 +106,7 @@ class BaseBackend:
                        if k not in NON_KEY_PARAMS},
             "settings": self.settings(),
             "messages": msgs,
-            "schema": schema.model_json_schema() if schema is not None else None,
+            "schema": schema_json(schema) if schema is not None else None,
         }
 
     def complete_prepared(self, prepared: list[EncodedMessage],

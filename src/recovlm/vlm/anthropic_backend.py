@@ -16,7 +16,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel
 
-from ._backend import BaseBackend, EncodedMessage, schema_name
+from ._backend import BaseBackend, EncodedMessage, schema_json, schema_name
 from .base import AuthenticationError, Usage, VLMResponse
 from .images import EncodedImage, ImageEncoding
 from .retry import Failure, RetryPolicy, call_with_retry, classify_status
@@ -129,7 +129,7 @@ class AnthropicClient(BaseBackend):
         if schema is not None and self.structured == "tool":
             tool = schema_name(schema)
             kwargs["tools"] = [{"name": tool, "description": "Give the answer in this form.",
-                                "input_schema": schema.model_json_schema()}]
+                                "input_schema": schema_json(schema)}]
             kwargs["tool_choice"] = {"type": "tool", "name": tool}
         attempts = 0
 

@@ -16,7 +16,7 @@ from urllib.parse import urlparse
 import openai
 from pydantic import BaseModel
 
-from ._backend import BaseBackend, EncodedMessage, schema_name
+from ._backend import BaseBackend, EncodedMessage, schema_json, schema_name
 from .base import AuthenticationError, Usage, VLMResponse
 from .images import EncodedImage, ImageEncoding
 from .retry import Failure, RetryPolicy, call_with_retry, classify_status
@@ -110,7 +110,7 @@ class OpenAIClient(BaseBackend):
             return {"type": "json_object"}
         return {"type": "json_schema",
                 "json_schema": {"name": schema_name(schema),
-                                "schema": schema.model_json_schema(), "strict": False}}
+                                "schema": schema_json(schema), "strict": False}}
 
     # -- call ----------------------------------------------------------------------------
     def _send(self, prepared: list[EncodedMessage], schema: type[BaseModel] | None,
