@@ -175,3 +175,14 @@ def test_generic_client_key_uses_image_bytes(tmp_path, frame):
     f2[0, 0, 0] ^= 1
     c.complete([Message.user("a", ImagePart(f2))])
     assert len(inner.calls) == 2
+
+
+def test_generic_client_key_uses_file_bytes(tmp_path, frame):
+    from PIL import Image
+    path = tmp_path / "f.png"
+    Image.fromarray(frame).save(path)
+    inner = ScriptedClient(default="x")
+    c = CachedClient(inner, ResponseCache(tmp_path / "c.sqlite"))
+    c.complete([Message.user("a", ImagePart(path))])
+    c.complete([Message.user("a", ImagePart(str(path)))])  # type: ignore[arg-type]
+    assert len(inner.calls) == 1

@@ -16,7 +16,6 @@ import json
 import sqlite3
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -139,8 +138,8 @@ def _generic_material(client: VLMClient, messages: list[Message],
         parts: list[Any] = []
         for p in m.parts:
             if isinstance(p, ImagePart):
-                if isinstance(p.image, Path):
-                    digest = hashlib.sha256(p.image.read_bytes()).hexdigest()
+                if isinstance(p.image, (str, Path)):
+                    digest = hashlib.sha256(Path(p.image).read_bytes()).hexdigest()
                     parts.append({"image_file_sha256": digest})
                 else:
                     arr = p.image

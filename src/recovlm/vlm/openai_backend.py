@@ -131,7 +131,7 @@ class OpenAIClient(BaseBackend):
         t0 = time.perf_counter()
         raw, completion = call_with_retry(
             once, self.retry, classify_openai, what=f"{self.name} request",
-            auth_hint=f"Check OPENAI_API_KEY"
+            auth_hint="Check OPENAI_API_KEY"
                       + (f" for {self.base_url}." if self.base_url else "."),
             secrets=[self._secret])
         latency = time.perf_counter() - t0
