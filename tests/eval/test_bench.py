@@ -1,0 +1,219 @@
+"""recovlm bench: configs, sweeps, crash safety (SIGKILL + resume), rate limits, dry run."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from recovlm.cli import app
+from recovlm.eval.bench import BenchOptions, estimate_plan, run_bench
+from recovlm.eval.config import ConfigError, load_config, load_plan, resolve_config
+from recovlm.eval.ratelimit import RateLimiter, RateLimitedClient
+from recovlm.eval.records import read_episodes
+
+runner = CliRunner()
+REPO = Path(__file__).resolve().parents[2]
+
+
+def write(tmp_path: Path, text: str, name: str = "cfg.yaml") -> Path:
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+TR = """
+name: t
+episodes: {episodes}
+seed: 5
+save_frames: false
+groups:
+  - tasks: [target-reach]
+    policies: [reference]
+"""
+
+
+# ------------------------------------------------------------------------------ configs
+@pytest.mark.parametrize("body, field", [
+    ("groups:\n  - tasks: [no-such-task]\n", "groups[0].tasks[0]"),
+    ("groups:\n  - tasks: [target-reach]\n    policies: [magic]\n", "groups[0].policies[0]"),
+    ("groups:\n  - tasks: [target-reach]\n    policies: [vlm]\n    strategies: [bogus]\n"
+     "    models: ['openai:gpt-4o']\n", "groups[0].strategies[0]"),
+    ("groups:\n  - tasks: [target-reach]\n    episdes: 3\n", "groups[0].episdes"),
+    ("episodes: -1\ngroups:\n  - tasks: [target-reach]\n", "episodes"),
+    ("groups: []\n", "groups"),
+    ("groups:\n  - tasks: [target-reach]\n    policies: [vlm]\n    models: ['nobackend']\n",
+     "groups[0].models[0]"),
+])
+def test_bad_config_names_the_field(tmp_path, body, field):
+    with pytest.raises(ConfigError) as err:
+        load_plan(write(tmp_path, body))
+    assert field in str(err.value)
+
+
+def test_malformed_yaml_is_a_clear_cli_error(tmp_path):
+    cfg = write(tmp_path, "groups: [tasks: [\n")
+    result = runner.invoke(app, ["bench", str(cfg), "--out", str(tmp_path / "o")])
+    assert result.exit_code == 2
+    assert "not valid YAML" in result.output
+
+
+def test_shipped_configs_resolve_by_name_and_match_package_copies():
+    for name in ("smoke", "paper"):
+        path = resolve_config(name)
+        assert path.name == f"{name}.yaml"
+        load_config(path)
+        packaged = REPO / "src" / "recovlm" / "report" / f"{name}.yaml"
+        assert packaged.read_text() == (REPO / "configs" / f"{name}.yaml").read_text()
+
+
+def test_paper_config_covers_the_protocol():
+    plan = load_plan("paper")
+    keys = {c.key for c in plan.cells}
+    for task in ("lego-assembly", "rotation", "target-reach", "grasp-1d", "grasp-2d", "grasp-3d"):
+        assert f"{task}__vlm__full__openai-gpt-4o" in keys
+        assert f"{task}__openvla__-__-" in keys
+        assert f"{task}__reference__-__-" in keys
+    for s in ("original", "relative", "decomposed", "full"):
+        assert f"target-reach__vlm__{s}__openai-gpt-4o" in keys
+    for suite in ("lego-pick", "lego-place"):
+        for s in ("original", "decomposed"):
+            assert f"{suite}__vlm__{s}__openai-gpt-4o" in keys
+    assert len(keys) == len(plan.cells)  # each cell once
+    for c in plan.skipped:
+        assert c.skip  # a reason for every skipped cell
+
+
+# ------------------------------------------------------------------------------ sweeps
+def _by_episode(path: Path) -> dict[int, dict]:
+    eps = read_episodes(path)
+    idx = [e["episode"] for e in eps]
+    assert len(idx) == len(set(idx)), f"an episode appears twice in {path}"
+    return {e["episode"]: e for e in eps}
+
+
+def _fingerprint(ep: dict) -> tuple:
+    return (ep["seed"], json.dumps(ep["metrics"], sort_keys=True),
+            tuple(s["action"] for s in ep["steps"]))
+
+
+def test_bench_writes_cells_summaries_and_tables(tmp_path):
+    plan = load_plan(write(tmp_path, TR.format(episodes=2)))
+    res = run_bench(plan, tmp_path / "out", BenchOptions())
+    cell = tmp_path / "out" / "target-reach__reference__-__-"
+    summary = json.loads((cell / "summary.json").read_text())
+    assert summary["episodes"] == 2 and summary["task"] == "target-reach"
+    assert set(summary["metrics"]["coverage"]) >= {"mean", "ci95"}
+    assert len(_by_episode(cell / "episodes.jsonl")) == 2
+    for name in ("table_I.md", "table_I.csv", "table_II.md", "table_III.md", "tables.md", "bench.json"):
+        assert (tmp_path / "out" / name).exists()
+    assert "65.78%" in (tmp_path / "out" / "table_I.md").read_text()
+    assert res.ran == 2
+    # a second run without --resume refuses; with --resume it runs nothing new
+    with pytest.raises(Exception, match="--resume"):
+        run_bench(plan, tmp_path / "out", BenchOptions())
+    again = run_bench(plan, tmp_path / "out", BenchOptions(resume=True))
+    assert again.ran == 0 and again.cells[cell.name]["episodes"] == 2
+
+
+def test_resume_after_torn_line_and_duplicate(tmp_path):
+    plan = load_plan(write(tmp_path, TR.format(episodes=2)))
+    out = tmp_path / "crash"
+    ref = run_bench(plan, out, BenchOptions())
+    log = out / "target-reach__reference__-__-" / "episodes.jsonl"
+    lines = log.read_text().splitlines(keepends=True)
+    # keep episode 0 twice (a double append) and half of episode 1 (a crash mid-write)
+    log.write_text(lines[0] + lines[0] + lines[1][: len(lines[1]) // 2])
+    run_bench(plan, out, BenchOptions(resume=True))
+    key = "target-reach__reference__-__-"
+    assert ref.cells[key]["metrics"] == json.loads((out / key / "summary.json").read_text())["metrics"]
+    eps = read_episodes(log)
+    assert sorted({e["episode"] for e in eps}) == [0, 1]
+
+
+def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
+    cfg = write(tmp_path, TR.format(episodes=6))
+    env = dict(os.environ, COLUMNS="200")
+    cmd = [sys.executable, "-m", "recovlm.cli", "bench", str(cfg), "--workers", "2"]
+    killed = tmp_path / "killed"
+    log = killed / "target-reach__reference__-__-" / "episodes.jsonl"
+    proc = subprocess.Popen(cmd + ["--out", str(killed)], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while time.time() < deadline and len(read_episodes(log)) < 2 and proc.poll() is None:
+        time.sleep(0.05)
+    landed = len(read_episodes(log))
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert 2 <= landed, "no episodes landed before the kill"
+    time.sleep(0.3)  # the workers die with the parent (PR_SET_PDEATHSIG)
+    resumed = subprocess.run(cmd + ["--out", str(killed), "--resume"], env=env,
+                             capture_output=True, text=True, timeout=120)
+    assert resumed.returncode == 0, resumed.stderr
+    straight = subprocess.run(cmd[:-2] + ["--workers", "1", "--out", str(tmp_path / "straight")],
+                              env=env, capture_output=True, text=True, timeout=120)
+    assert straight.returncode == 0, straight.stderr
+    a = _by_episode(log)
+    b = _by_episode(tmp_path / "straight" / log.parent.name / "episodes.jsonl")
+    assert sorted(a) == sorted(b) == list(range(6))
+    for i in range(6):
+        assert _fingerprint(a[i]) == _fingerprint(b[i]), f"episode {i} differs"
+    sa = json.loads((log.parent / "summary.json").read_text())
+    sb = json.loads((tmp_path / "straight" / log.parent.name / "summary.json").read_text())
+    assert sa["metrics"] == sb["metrics"] and sa["seeds"] == sb["seeds"] and sa["episodes"] == 6
+
+
+# ------------------------------------------------------------------------------ dry run
+def test_dry_run_prints_queries_and_cost_and_sends_nothing(tmp_path):
+    result = runner.invoke(app, ["bench", "paper", "--out", str(tmp_path / "o"), "--dry-run"],
+                           env={"COLUMNS": "250"})
+    assert result.exit_code == 0, result.output
+    assert "queries" in result.output and "cost" in result.output
+    assert "nothing was sent" in result.output
+    assert not (tmp_path / "o").exists()
+    rows = estimate_plan(load_plan("paper"))
+    tr = {r.cell: r for r in rows}
+    full = tr["target-reach__vlm__full__openai-gpt-4o"]
+    orig = tr["target-reach__vlm__original__openai-gpt-4o"]
+    assert full.queries > orig.queries == 20 * 10  # one query a step; full decomposes
+    assert full.cost_usd and full.cost_usd > 0
+
+
+# ------------------------------------------------------------------------------ rate limits
+def test_token_bucket_limits_requests_and_tokens():
+    now = [0.0]
+    slept = []
+
+    def sleep(s):
+        slept.append(s)
+        now[0] += s
+
+    lim = RateLimiter(rpm=60, tpm=600, clock=lambda: now[0], sleep=sleep)
+    for _ in range(60):
+        lim.acquire()  # the bucket starts full: a burst of 60 passes
+    assert now[0] == 0
+    lim.acquire()
+    assert now[0] == pytest.approx(1.0, abs=0.01)  # then 1 request per second
+    lim2 = RateLimiter(tpm=600, clock=lambda: now[0], sleep=sleep)
+    t = now[0]
+    lim2.acquire(600)
+    lim2.acquire(300)  # needs 300 tokens at 10/s
+    assert now[0] - t == pytest.approx(30, abs=0.5)
+
+
+def test_rate_limited_client_against_fake_server(openai_server):
+    from recovlm.vlm.base import Message
+    from recovlm.vlm.openai_backend import OpenAIClient
+
+    inner = OpenAIClient("fake-model", base_url=openai_server.url + "/v1", api_key="k")
+    client = RateLimitedClient(inner, rpm=1000, tpm=10**6)
+    r = client.complete([Message.user("hello")])
+    assert client.name == inner.name and client.calls == 1
+    assert isinstance(r.text, str)
