@@ -39,6 +39,10 @@ def tasks_cmd() -> None:
         p = cls.protocol
         table.add_row(tid, ", ".join(p.actions), str(p.max_steps),
                       f"{p.step_size:g} {p.step_unit} (x{p.shrink:g}/step)", p.metric)
+    from recovlm.tasklevel.cli import suite_rows  # the task-level suites lego-pick, lego-place
+
+    for row in suite_rows():
+        table.add_row(*row)
     console.print(table)
 
 
@@ -73,6 +77,13 @@ def run_cmd(
     unnorm_key: Optional[str] = typer.Option(None, help="OpenVLA action un-normalization key (default bridge_orig)"),
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
+    if task in ("lego-pick", "lego-place"):  # task-level suites: recovlm.tasklevel
+        from recovlm.tasklevel.cli import run_tasklevel
+
+        run_tasklevel(task, policy=policy, strategy=strategy, vlm=vlm, base_url=base_url,
+                      cache=cache, cache_mode=cache_mode, episodes=episodes, out=out,
+                      resume=resume, console=console, fail=fail)
+        return
     from recovlm.eval.runner import OutputDirError, run_episodes
     from recovlm.policies.factory import UnknownPolicyError, make_policy
     from recovlm.tasks.registry import UnknownTaskError, make_task

@@ -1,0 +1,171 @@
+"""Run a task-level suite (``lego-pick`` or ``lego-place``) with a recoverer and score D / A / P.
+
+Each trial is one record in ``DIR/episodes.jsonl`` (task, policy, strategy, seed, structure
+set, failure type, metrics, the recoverer's turns and answers, image paths, ground truth);
+``DIR/summary.json`` holds the rates with Wilson intervals (:func:`summarize_metric`), the
+per-failure-type counts like the paper's Table III, and the paper's own GPT-4o numbers beside
+them. ``detection``/``analysis``/``planning`` are over the failure trials (as in the paper);
+``false_alarm`` is over the success trials (a failure reported where there is none).
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Callable, Protocol
+
+from pydantic import BaseModel, Field
+
+from recovlm.eval.records import append_episode, read_episodes, write_json_atomic
+from recovlm.eval.stats import summarize_metric
+from recovlm.skills.failures import FAILURES, FailureType
+from recovlm.skills.grading import CaseSummary, grade_summary
+
+from .trials import SUITES, Trial, failure_name, generate_trial, suite_failures, trial_keys
+
+#: Paper Table III, GPT-4o with the optimized prompt: D / A / P out of 15 trials each.
+PAPER_TABLE3: dict[str, tuple[int, int, int]] = {
+    "fail_to_pick": (15, 15, 8), "pick_multiple": (13, 13, 7), "pick_wrong_color": (15, 15, 13),
+    "pick_multiple_wrong_color": (15, 10, 10), "fail_to_place": (15, 15, 12),
+    "place_wrong_color": (15, 15, 13), "place_wrong_position": (13, 12, 10),
+    "collapse": (15, 15, 15),
+}
+
+
+class TrialOutcome(BaseModel):
+    """What a recoverer returns for one trial."""
+
+    summary: CaseSummary | None  # None: no usable answer (graded as a miss)
+    turns: list[dict[str, Any]] = Field(default_factory=list)
+    initial_plan: list[str] | None = None  # before verified replanning, when it ran
+    replans: list[dict[str, Any]] = Field(default_factory=list)
+    extra: dict[str, Any] = Field(default_factory=dict)
+    error: str | None = None
+
+
+class Recoverer(Protocol):
+    name: str  # policy id: reference | vlm
+    strategy: str | None
+    model: str | None
+
+    def run_trial(self, trial: Trial) -> TrialOutcome: ...
+
+
+def grade_outcome(trial: Trial, outcome: TrialOutcome) -> tuple[dict[str, float], dict[str, Any]]:
+    """Metrics of one trial, and the grading details for the record."""
+    sc = trial.scenario()
+    if outcome.summary is None:
+        m = {"detection": 0.0, "analysis": 0.0, "planning": 0.0, "planning_verified": 0.0}
+        info: dict[str, Any] = {"plan_reason": "no valid summary"}
+    else:
+        final = grade_summary(outcome.summary, trial.failure, sc)
+        first_plan = outcome.initial_plan if outcome.initial_plan is not None else outcome.summary.plan
+        first = grade_summary(outcome.summary.model_copy(update={"plan": first_plan}),
+                              trial.failure, sc)
+        m = {"detection": float(final.detection), "analysis": float(final.analysis),
+             "planning": float(first.planning), "planning_verified": float(final.planning)}
+        info = {"plan_reason": first.plan_reason, "verified_plan_reason": final.plan_reason}
+    if trial.failure is FailureType.NONE:
+        said_failure = outcome.summary is None or outcome.summary.detected
+        m = {"false_alarm": float(said_failure), **m}
+    return m, info
+
+
+def _record(trial: Trial, rec: Recoverer, outcome: TrialOutcome, metrics: dict, info: dict,
+            wall_s: float) -> dict[str, Any]:
+    ref, obs = trial.image_paths()
+    return {
+        "task": trial.suite, "policy": rec.name, "strategy": rec.strategy, "model": rec.model,
+        "seed": trial.seed, "structure_set": trial.structure_set,
+        "failure_type": trial.failure.value, "trial": trial.id, "metrics": metrics,
+        "summary": outcome.summary.model_dump() if outcome.summary else None,
+        "initial_plan": outcome.initial_plan, "replans": outcome.replans,
+        "grading": info, "error": outcome.error, "extra": outcome.extra,
+        "turns": outcome.turns, "steps": outcome.turns,
+        "images": {"reference": str(ref), "observation": str(obs)},
+        "ground_truth": {"failure_type": trial.failure.value, "state": trial.state.model_dump(),
+                         "reference": trial.reference.model_dump()},
+        "wall_s": round(wall_s, 3),
+    }
+
+
+def summarize_suite(suite: str, records: list[dict], meta: dict[str, Any]) -> dict[str, Any]:
+    failures = [r for r in records if r["failure_type"] != "none"]
+    ok = [r for r in records if r["failure_type"] == "none"]
+    # planning_verified is a rate too (Wilson interval): summarize it under the rate name.
+    metrics = {k: summarize_metric(k if k != "planning_verified" else "planning",
+                                   [r["metrics"][k] for r in failures])
+               for k in ("detection", "analysis", "planning", "planning_verified")}
+    metrics["false_alarm"] = summarize_metric("false_alarm", [r["metrics"]["false_alarm"] for r in ok])
+    metrics["success_analysis"] = summarize_metric("analysis", [r["metrics"]["analysis"] for r in ok])
+    rows = []
+    for f in suite_failures(suite):
+        rs = [r for r in records if r["failure_type"] == f.value]
+        row = {"failure_type": f.value, "number": FAILURES[f].number, "name": failure_name(f),
+               "n": len(rs)}
+        for k in ("detection", "analysis", "planning", "planning_verified"):
+            row[k] = int(sum(r["metrics"][k] for r in rs))
+        if f is FailureType.NONE:
+            row["false_alarm"] = int(sum(r["metrics"]["false_alarm"] for r in rs))
+        else:
+            d, a, p = PAPER_TABLE3[f.value]
+            row["paper_gpt4o_optimized"] = {"detection": d, "analysis": a, "planning": p, "n": 15}
+        rows.append(row)
+    return {**meta, "task": suite, "episodes": len(records), "failure_trials": len(failures),
+            "success_trials": len(ok), "metrics": metrics, "per_failure_type": rows,
+            "errors": sum(1 for r in records if r.get("error"))}
+
+
+def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str = "runs/latest",
+              resume: bool = False, *, structure_sets: list[str] | None = None,
+              failures: list[FailureType] | None = None, trials_root: Path | None = None,
+              on_trial: Callable[[dict], None] | None = None) -> dict[str, Any]:
+    """Run every (failure type incl. success, structure set, seed) trial of ``suite``."""
+    if suite not in SUITES:
+        raise ValueError(f"unknown task-level suite {suite!r}; choose from {sorted(SUITES)}")
+    out = Path(out)
+    log = out / "episodes.jsonl"
+    if log.exists() and log.stat().st_size and not resume:
+        raise FileExistsError(f"{log} exists; pass resume=True (--resume) or choose another --out")
+    done = {r["trial"]: r for r in read_episodes(log)} if resume else {}
+    records = []
+    for s, f, k in trial_keys(suite, seeds, structure_sets, failures):
+        trial = generate_trial(suite, s, f, k, root=trials_root)
+        if trial.id in done:
+            records.append(done[trial.id])
+            continue
+        t0 = time.perf_counter()
+        try:
+            outcome = recoverer.run_trial(trial)
+        except Exception as e:  # one broken trial is recorded, the run goes on
+            from recovlm.vlm.base import AuthenticationError
+            if isinstance(e, AuthenticationError):
+                raise
+            outcome = TrialOutcome(summary=None, error=f"{type(e).__name__}: {e}")
+        metrics, info = grade_outcome(trial, outcome)
+        rec = _record(trial, recoverer, outcome, metrics, info, time.perf_counter() - t0)
+        append_episode(log, rec)
+        records.append(rec)
+        if on_trial:
+            on_trial(rec)
+    meta = {"policy": recoverer.name, "strategy": recoverer.strategy, "model": recoverer.model,
+            "seeds": seeds}
+    summary = summarize_suite(suite, records, meta)
+    write_json_atomic(out / "summary.json", summary)
+    return summary
+
+
+def format_table(summary: dict[str, Any]) -> list[list[str]]:
+    """Rows for a D / A / P table: failure, n, D, A, P, P verified, paper D/A/P."""
+    rows = []
+    for r in summary["per_failure_type"]:
+        n = r["n"]
+        paper = r.get("paper_gpt4o_optimized")
+        ptxt = f"{paper['detection']}/{paper['analysis']}/{paper['planning']}" if paper else ""
+        label = r["name"] if r["failure_type"] != "none" else "No failure (success trials)"
+        d = f"{r['detection']}/{n}"
+        if r["failure_type"] == "none":
+            d += f" (false alarms {r['false_alarm']})"
+        rows.append([label, str(n), d, f"{r['analysis']}/{n}", f"{r['planning']}/{n}",
+                     f"{r['planning_verified']}/{n}", ptxt])
+    return rows
