@@ -69,7 +69,10 @@ class CellData:
 
 def load_cells(root: Path, with_episodes: bool = True) -> list[CellData]:
     cells = []
-    for summary_path in sorted(Path(root).glob("*/summary.json")):
+    root = Path(root)
+    # a sweep folder (one sub-folder per cell), or a single `recovlm run` folder
+    paths = [root / "summary.json"] if (root / "summary.json").exists() else sorted(root.glob("*/summary.json"))
+    for summary_path in paths:
         try:
             summary = json.loads(summary_path.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError):

@@ -1,0 +1,256 @@
+"""``recovlm report DIR``: ``report.html`` and ``report.md`` for a sweep (or a single run folder).
+
+Everything the HTML shows lives inside DIR, referenced by relative paths, so the folder can be
+zipped and opened anywhere: the tables, matplotlib plots of each metric against the step (mean
+over episodes, per policy/strategy, per task), a confusion matrix of failure types for
+task-level cells that record a predicted type, an animated GIF per episode (downscaled, a few
+per cell), and an episode browser (per cell, per episode: each step's images, the model's
+analysis and answers from ``steps[].queries``, and the chosen action). Generated files go to
+``DIR/report_assets/``. Templates are package data in ``recovlm/report/``.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from recovlm.eval.tables import CellData, Table, all_tables, load_cells, write_tables
+
+ASSETS = "report_assets"
+
+
+class ReportError(RuntimeError):
+    """The folder holds nothing to report on."""
+
+
+# ------------------------------------------------------------------------------ plots
+def _series(ep: dict[str, Any], name: str) -> list[float]:
+    vals = [ep.get("start_metrics", {}).get(name)]
+    vals += [s.get("metrics", {}).get(name) for s in ep.get("steps", [])]
+    out, last = [], math.nan
+    for v in vals:
+        last = float(v) if v is not None else last
+        out.append(last)
+    return out
+
+
+def metric_plots(cells: list[CellData], assets: Path) -> list[dict[str, str]]:
+    """One PNG per motion task: each metric against the step, one line per cell."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figures = []
+    tasks = sorted({c.task for c in cells if any(ep.get("steps") for ep in c.episodes)})
+    for task in tasks:
+        tcells = [c for c in cells if c.task == task and c.episodes]
+        names = sorted({n for c in tcells for ep in c.episodes for n in ep.get("start_metrics", {})})
+        if not names:
+            continue
+        fig, axes = plt.subplots(1, len(names), figsize=(4.2 * len(names), 3.2), squeeze=False)
+        for ax, name in zip(axes[0], names):
+            for c in tcells:
+                series = [_series(ep, name) for ep in c.episodes]
+                n = max(len(s) for s in series)
+                arr = np.full((len(series), n), np.nan)
+                for i, s in enumerate(series):
+                    arr[i, :len(s)] = s
+                    arr[i, len(s):] = s[-1]  # an episode that stopped keeps its last value
+                mean = np.nanmean(arr, axis=0)
+                x = np.arange(n)
+                ax.plot(x, mean, marker=".", label=c.label)
+                if len(series) > 1:
+                    ax.fill_between(x, np.nanmin(arr, 0), np.nanmax(arr, 0), alpha=0.15)
+            ceiling = next((c.summary.get("ceiling", {}).get(name) for c in tcells
+                            if name in c.summary.get("ceiling", {})), None)
+            if ceiling is not None:
+                ax.axhline(ceiling, ls="--", c="grey", lw=1, label="ceiling")
+            ax.set_title(f"{task}: {name}", fontsize=9)
+            ax.set_xlabel("step")
+            ax.grid(alpha=0.3)
+        axes[0][0].legend(fontsize=7)
+        fig.tight_layout()
+        path = assets / f"metrics_{task}.png"
+        fig.savefig(path, dpi=80)
+        plt.close(fig)
+        figures.append({"task": task, "path": f"{ASSETS}/{path.name}"})
+    return figures
+
+
+def _predicted_type(ep: dict[str, Any]) -> str | None:
+    for src in (ep, ep.get("grading") or {}, ep.get("answer") or {}, ep.get("result") or {}):
+        if isinstance(src, dict):
+            for key in ("predicted_failure_type", "predicted_type", "predicted"):
+                if src.get(key) is not None:
+                    return str(src[key])
+    return None
+
+
+def confusion_plots(cells: list[CellData], assets: Path) -> list[dict[str, str]]:
+    """Failure type (true) against the type the model named, for task-level cells."""
+    from recovlm.eval.tables import failure_type_of
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figures = []
+    for c in cells:
+        pairs = [(failure_type_of(ep), _predicted_type(ep)) for ep in c.episodes]
+        pairs = [(t, p) for t, p in pairs if t is not None and p is not None]
+        if not pairs:
+            continue
+        truth = sorted({t for t, _ in pairs})
+        pred = sorted({p for _, p in pairs} | set(truth))
+        m = np.zeros((len(truth), len(pred)), int)
+        for t, p in pairs:
+            m[truth.index(t), pred.index(p)] += 1
+        fig, ax = plt.subplots(figsize=(1.0 + 0.6 * len(pred), 1.0 + 0.5 * len(truth)))
+        ax.imshow(m, cmap="Blues")
+        ax.set_xticks(range(len(pred)), pred, rotation=45, ha="right", fontsize=7)
+        ax.set_yticks(range(len(truth)), truth, fontsize=7)
+        for i in range(len(truth)):
+            for j in range(len(pred)):
+                ax.text(j, i, str(m[i, j]), ha="center", va="center", fontsize=7)
+        ax.set_xlabel("named by the model")
+        ax.set_ylabel("true failure type")
+        ax.set_title(c.key, fontsize=8)
+        fig.tight_layout()
+        path = assets / f"confusion_{c.key}.png"
+        fig.savefig(path, dpi=80)
+        plt.close(fig)
+        figures.append({"cell": c.key, "path": f"{ASSETS}/{path.name}"})
+    return figures
+
+
+# ------------------------------------------------------------------------------ GIFs
+def _frame_lists(ep: dict[str, Any]) -> list[dict[str, str]]:
+    frames = [ep.get("start_frames") or {}]
+    frames += [s.get("frames") or {} for s in ep.get("steps", [])]
+    return [f for f in frames if f]
+
+
+def episode_gif(cell_dir: Path, ep: dict[str, Any], path: Path, width: int = 240) -> bool:
+    """An animated GIF of the episode's frames (cameras side by side, downscaled)."""
+    import imageio.v3 as iio
+    from PIL import Image
+
+    images = []
+    for frames in _frame_lists(ep):
+        row = []
+        for cam in sorted(frames):
+            f = cell_dir / frames[cam]
+            if not f.exists():
+                continue
+            im = Image.open(f).convert("RGB")
+            h = max(1, round(im.height * width / im.width))
+            row.append(np.asarray(im.resize((width, h), Image.BILINEAR)))
+        if row:
+            hmin = min(r.shape[0] for r in row)
+            images.append(np.concatenate([r[:hmin] for r in row], axis=1))
+    if not images:
+        return False
+    shape = images[0].shape
+    images = [im for im in images if im.shape == shape]
+    iio.imwrite(path, np.stack(images), extension=".gif", duration=350, loop=0)
+    return True
+
+
+# ------------------------------------------------------------------------------ browser
+def _prompt_text(q: dict[str, Any]) -> str:
+    texts = []
+    for m in q.get("messages") or []:
+        for p in m.get("parts", []):
+            if isinstance(p, str):
+                texts.append(f"[{m.get('role')}] {p}")
+            elif isinstance(p, dict) and "image" in p:
+                texts.append(f"[{m.get('role')}] <image {p.get('image')}>")
+    return "\n".join(texts)
+
+
+def browser_data(root: Path, cells: list[CellData]) -> list[dict[str, Any]]:
+    out = []
+    for c in cells:
+        prefix = "" if c.path == root else f"{c.path.relative_to(root).as_posix()}/"
+        episodes = []
+        for ep in c.episodes:
+            steps = [{"step": 0, "action": "(start)", "images": [
+                {"cam": k, "src": prefix + v} for k, v in sorted((ep.get("start_frames") or {}).items())],
+                "metrics": ep.get("start_metrics", {}), "queries": [], "analysis": None,
+                "events": [], "error": None}]
+            for s in ep.get("steps", []):
+                dec = s.get("decision") or {}
+                info = dec.get("info") or {}
+                steps.append({
+                    "step": s.get("step"), "action": s.get("action"),
+                    "images": [{"cam": k, "src": prefix + v} for k, v in sorted((s.get("frames") or {}).items())],
+                    "metrics": s.get("metrics", {}), "analysis": info.get("analysis"),
+                    "error": info.get("error"), "events": s.get("events", []) + (
+                        [f"contact: {', '.join(s['contacts'])}"] if s.get("contacts") else []),
+                    "queries": [{"name": q.get("name") or q.get("kind") or "query",
+                                 "prompt": _prompt_text(q), "answer": q.get("answer"),
+                                 "parsed": json.dumps(q.get("parsed"), indent=1) if q.get("parsed") else None,
+                                 "tokens": f"{q.get('input_tokens', 0)} in / {q.get('output_tokens', 0)} out",
+                                 "parse_failure": q.get("parse_failure")}
+                                for q in s.get("queries") or []]})
+            episodes.append({"index": ep.get("episode"), "seed": ep.get("seed"),
+                             "metrics": ep.get("metrics", {}), "events": ep.get("events", []),
+                             "n_steps": ep.get("n_steps"), "steps": steps, "gif": None,
+                             "extra": {k: ep[k] for k in ("failure_type", "plan", "answer") if k in ep}})
+        out.append({"key": c.key, "label": c.label, "task": c.task, "summary": c.summary,
+                    "episodes": episodes})
+    return out
+
+
+# ------------------------------------------------------------------------------ assemble
+def _table_html(t: Table) -> dict[str, Any]:
+    clean = lambda s: html.escape(s.replace("**", ""))  # noqa: E731
+    return {"title": t.title, "header": [clean(h) for h in t.header],
+            "rows": [[clean(c) for c in r] for r in t.rows], "notes": [clean(n) for n in t.notes],
+            "name": t.name, "markdown": t.markdown()}
+
+
+def _env():
+    from jinja2 import Environment, PackageLoader, select_autoescape
+
+    env = Environment(loader=PackageLoader("recovlm", "report"),
+                      autoescape=select_autoescape(["html", "j2"]), trim_blocks=True, lstrip_blocks=True)
+    env.filters["num"] = lambda v: "n/a" if v is None else (f"{v:.4g}" if isinstance(v, float) else v)
+    return env
+
+
+def write_report(root: Path, gif_episodes: int = 2, gif_width: int = 240) -> tuple[Path, Path]:
+    root = Path(root)
+    if not root.is_dir():
+        raise ReportError(f"{root} is not a folder")
+    cells = load_cells(root)
+    if not cells:
+        raise ReportError(f"{root} holds no results (no summary.json in it or its sub-folders); "
+                          "run `recovlm bench CONFIG --out DIR` first")
+    assets = root / ASSETS
+    assets.mkdir(exist_ok=True)
+    tables = write_tables(root) if (root / "bench.json").exists() else all_tables(root)
+    plots = metric_plots(cells, assets)
+    confusion = confusion_plots(cells, assets)
+    browser = browser_data(root, cells)
+    for c, b in zip(cells, browser):
+        for ep, eb in list(zip(c.episodes, b["episodes"]))[:gif_episodes]:
+            gif = assets / f"{c.key if c.key != root.name else 'run'}_ep{ep.get('episode', 0):03d}.gif"
+            if episode_gif(c.path, ep, gif, gif_width):
+                eb["gif"] = f"{ASSETS}/{gif.name}"
+    bench = json.loads((root / "bench.json").read_text()) if (root / "bench.json").exists() else {}
+    skipped = [(c["key"], c["skip"]) for c in bench.get("cells", []) if c.get("skip")]
+    ctx = {"title": f"recovlm report: {bench.get('config', {}).get('name') or root.name}",
+           "root": root.name, "tables": [_table_html(t) for t in tables], "plots": plots,
+           "confusion": confusion, "cells": browser, "skipped": skipped,
+           "description": bench.get("config", {}).get("description", "")}
+    env = _env()
+    html_path, md_path = root / "report.html", root / "report.md"
+    html_path.write_text(env.get_template("report.html.j2").render(**ctx), encoding="utf-8")
+    md_path.write_text(env.get_template("report.md.j2").render(**ctx), encoding="utf-8")
+    return html_path, md_path
