@@ -79,3 +79,14 @@ def test_console_script_runs(tmp_path):
     proc = subprocess.run(exe, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "coverage" in proc.stdout
+
+
+def test_replay_miss_stops_the_run_and_keeps_finished_episodes(tmp_path):
+    out = tmp_path / "run"
+    result = runner.invoke(app, ["run", "target-reach", "--policy", "vlm", "--strategy", "relative",
+                                 "--vlm", "openai:test-model", "--base-url", "http://127.0.0.1:9/v1",
+                                 "--cache", str(tmp_path / "empty.sqlite"), "--cache-mode", "replay",
+                                 "--episodes", "2", "--no-frames", "--out", str(out)])
+    assert result.exit_code == 2
+    assert "--resume" in result.output
+    assert not (out / "episodes.jsonl").exists() or (out / "episodes.jsonl").read_text() == ""

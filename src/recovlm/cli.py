@@ -110,6 +110,9 @@ def run_cmd(
                                    save_frames=frames, on_episode=lambda _: progress.advance(bar))
     except OutputDirError as err:
         fail(str(err))
+    except VLMError as err:  # fatal for the run (auth, replay miss): finished episodes are kept
+        fail(f"{err}\nfinished episodes are kept in {out}/episodes.jsonl; fix the cause and "
+             "rerun with --resume")
     finally:
         env.close()
     print_summary(summary)

@@ -21,6 +21,11 @@ from recovlm.eval.records import append_episode, read_episodes, write_json_atomi
 from recovlm.eval.stats import summarize_metric
 from recovlm.policies.base import Decision, Policy
 from recovlm.tasks.base import MotionTask, Observation
+from recovlm.vlm.base import AuthenticationError
+from recovlm.vlm.cache import CacheMissError
+
+#: errors that end the whole run rather than one episode (the episode in flight is not logged)
+FATAL_ERRORS = (AuthenticationError, CacheMissError)
 
 
 def episode_seeds(seed: int, episodes: int) -> list[int]:
@@ -69,6 +74,8 @@ def run_episode(task: MotionTask, policy: Policy, seed: int, frames_dir: Path | 
     while not task.done:
         try:
             decision = policy.act(obs)
+        except FATAL_ERRORS:
+            raise  # retrying the next episode cannot help: stop the run, keep what is finished
         except Exception as err:  # a failing policy ends the episode, it does not lose the run
             decision = Decision(action="stop", info={"error": f"{type(err).__name__}: {err}"})
             events.append(f"step {task.step_index}: policy error, stopping: {err}")
