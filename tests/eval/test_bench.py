@@ -217,3 +217,13 @@ def test_rate_limited_client_against_fake_server(openai_server):
     r = client.complete([Message.user("hello")])
     assert client.name == inner.name and client.calls == 1
     assert isinstance(r.text, str)
+
+
+def test_vlm_policy_client_is_wrapped_by_the_limiter(openai_server):
+    from recovlm.eval.bench import wrap_policy_client
+    from recovlm.policies.factory import make_policy
+
+    pol = make_policy("vlm", strategy="full", vlm="openai:gpt-4o", task="target-reach",
+                      base_url=openai_server.url + "/v1")
+    assert wrap_policy_client(pol, RateLimiter(rpm=10))
+    assert isinstance(pol.client, RateLimitedClient)
