@@ -25,6 +25,12 @@ hand-written vision pipeline on a real cell. Steps:
 The estimate uses abstract slots (the build position is ``(0, 0, 0)``, other bricks stand
 elsewhere) because the plan only depends on those relations, and it assumes the pickup area
 still holds spare target bricks when the place view cannot see it.
+
+Honesty note: the thresholds (held-area unit fraction 0.3, shift 0.45 brick widths, aligned
+IoU 0.8/0.85, value drop 3, bright-fraction drop 0.05) were set by looking at the generated
+trials themselves (all 150, generator v1), so its perfect score there is a fit, not a
+held-out result; the collapse cues in particular have small margins (value drops of 5-11
+against 0 for success trials).
 """
 
 from __future__ import annotations
