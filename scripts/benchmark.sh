@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
-# The main job: set up, then run the benchmark with the offline reference controller.
-# Extra arguments go to `recovlm run` (e.g. --episodes 3).
+# The main job: set up, then run the paper's protocol (configs/paper.yaml) with the offline
+# reference controller and recoverer (no model needed), and write the report.
+# Extra arguments go to `recovlm bench` (e.g. --workers 2).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
-for task in target-reach; do
-  .venv/bin/recovlm run "$task" --policy reference --episodes 10 --seed 0 \
-    --out "runs/reference/$task" --resume "$@"
-done
+out=runs/reference
+.venv/bin/recovlm bench paper --policies reference --out "$out" --resume "$@"
+.venv/bin/recovlm report "$out"
+echo "report: $out/report.html (and $out/report.md)"
