@@ -373,26 +373,21 @@ def _run_pool(jobs: list[dict], opts: BenchOptions, threads: int, land: Callable
 
 # --------------------------------------------------------------------------- task level
 def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: Any) -> dict[str, Any]:
-    """A lego-pick / lego-place cell through ``recovlm.tasklevel.run_suite`` (same files)."""
-    from recovlm.tasklevel import run_suite
+    """A lego-pick / lego-place cell through ``recovlm.tasklevel.suite.run_suite`` (same files).
 
+    ``episodes`` is read as the number of seeds per (failure type, structure set), as
+    ``recovlm run lego-pick --episodes N`` does (the paper: 5 seeds x 3 structure sets).
+    """
+    from recovlm.tasklevel.cli import MAX_SEEDS, make_recoverer
+    from recovlm.tasklevel.suite import run_suite
+
+    cache = opts.cache or cfg.cache
+    rec = make_recoverer(cell.policy, cell.strategy, cell.model, opts.base_url or cfg.base_url,
+                         Path(cache) if cache else None, opts.cache_mode or cfg.cache_mode or "use")
+    seeds = max(1, min(cell.episodes, MAX_SEEDS))
     cell_out = out / cell.key
-    offered = {"suite": cell.task, "task": cell.task, "suite_id": cell.task,
-               "policy": cell.policy, "strategy": cell.strategy, "vlm": cell.model,
-               "model": cell.model, "episodes": cell.episodes, "seed": cell.seed,
-               "out": cell_out, "resume": opts.resume, "meta": cell.meta,
-               "base_url": opts.base_url or cfg.base_url, "cache": opts.cache or cfg.cache,
-               "cache_mode": opts.cache_mode or cfg.cache_mode}
-    params = inspect.signature(run_suite).parameters
-    if any(p.kind is p.VAR_KEYWORD for p in params.values()):
-        kwargs = {k: v for k, v in offered.items() if v is not None}
-    else:
-        kwargs = {k: v for k, v in offered.items() if k in params}
-    summary = run_suite(**kwargs)
-    if not isinstance(summary, dict):
-        import json
-        summary = json.loads((cell_out / "summary.json").read_text())
-    return summary
+    cell_out.mkdir(parents=True, exist_ok=True)
+    return run_suite(cell.task, rec, seeds=seeds, out=cell_out, resume=opts.resume)
 
 
 # ------------------------------------------------------------------------------ dry run

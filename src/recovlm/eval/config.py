@@ -147,7 +147,8 @@ def _registered() -> tuple[set[str], set[str], set[str] | None, bool]:
 
 def tasklevel_available() -> bool:
     try:
-        from recovlm.tasklevel import run_suite  # noqa: F401
+        from recovlm.tasklevel.cli import make_recoverer  # noqa: F401
+        from recovlm.tasklevel.suite import run_suite  # noqa: F401
     except Exception:
         return False
     return True

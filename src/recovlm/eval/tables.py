@@ -79,10 +79,11 @@ def load_cells(root: Path, with_episodes: bool = True) -> list[CellData]:
             continue
         eps = read_episodes(summary_path.parent / "episodes.jsonl") if with_episodes else []
         seen, unique = set(), []
-        for ep in eps:  # first copy of an index only, as the runner counts them
-            if ep.get("episode") in seen:
+        for i, ep in enumerate(eps):  # first copy of an index (task level: trial id) only
+            key = ep.get("episode", ep.get("trial", i))
+            if key in seen:
                 continue
-            seen.add(ep.get("episode"))
+            seen.add(key)
             unique.append(ep)
         cells.append(CellData(summary_path.parent.name, summary_path.parent, summary, unique))
     return cells
@@ -299,14 +300,15 @@ def table_three(cells: list[CellData]) -> Table:
             t = match_failure_type(raw)
             d, a, p = (_rate(eps, m) for m in ("detection", "analysis", "planning"))
             paper = f"{t['D']} / {t['A']} / {t['P']}" if t else "-"
-            name = f"({t['id']}) {t['name']}" if t else raw
+            name = f"({t['id']}) {t['name']}" if t else (
+                "no failure (success trials)" if raw == "none" else raw)
             rows.append([name, c.task, who, str(len(eps)), fmt_metric("detection", d),
                          fmt_metric("analysis", a), fmt_metric("planning", p), paper])
             for col, m in (("detection", d), ("analysis", a), ("planning", p)):
                 long.append(_long(f"{name} | {who}", "ours", col, m, fmt_metric(col, m)))
-        alle = c.episodes
+        alle = [ep for ep in c.episodes if failure_type_of(ep) != "none"]  # failure trials
         d, a, p = (_rate(alle, m) for m in ("detection", "analysis", "planning"))
-        rows.append([f"**total {c.task}**", c.task, who, str(len(alle)), fmt_metric("detection", d),
+        rows.append([f"**total {c.task} (failure trials)**", c.task, who, str(len(alle)), fmt_metric("detection", d),
                      fmt_metric("analysis", a), fmt_metric("planning", p), "-"])
     for t in spec["failure_types"]:
         for col in ("D", "A", "P"):

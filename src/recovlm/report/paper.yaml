@@ -27,13 +27,16 @@ groups:
     models: ["openai:gpt-4o"]
   - name: table-III
     table: III
-    # 3 structure sets x 5 seeds = 15 trials per failure type; the suite draws them from the seed
-    episodes: 15
+    # episodes = seeds per (failure type, structure set): 5 seeds x 3 structure sets = 15 trials
+    episodes: 5
     tasks: [lego-pick, lego-place]
     policies: [vlm]
     strategies: [original, decomposed]
     models: ["openai:gpt-4o"]
   - name: reference
-    table: I
     tasks: [lego-assembly, rotation, target-reach, grasp-1d, grasp-2d, grasp-3d]
+    policies: [reference]
+  - name: reference-task-level
+    episodes: 5
+    tasks: [lego-pick, lego-place]
     policies: [reference]
