@@ -159,3 +159,45 @@ def rotation_features(obs: Observation, memory: dict[str, Any]) -> dict[str, Ser
     tape_dir = tapes[0].center - tapes[1].center
     err = _fold(_line_angle_deg(long_dir) - _line_angle_deg(tape_dir))
     return {"top": ServoError(np.array([err, 0.0]), 1.0)}
+
+
+# Grasp: facts of the task description (bottle size) and one calibration of the controller:
+# where the red tape sits, in the side view, relative to the top of the bottle's cap when the
+# gripper is at the pre-grasp pose (measured once, like a hand-eye calibration).
+BOTTLE_WIDTH_M = 0.04
+PREGRASP_TAPE_FROM_CAP_M = np.array([-0.034, 0.054])  # image right (m), image down (m)
+BOX_PAD_PX = 3  # the overlay draws the box this far outside the object
+
+
+def _box_or_fail(image: np.ndarray, task: str, cam: str) -> tuple[int, int, int, int]:
+    box = _detector_box(image)
+    if box is None:
+        raise PerceptionError(f"{task}: no blue detector box in the {cam} view")
+    return box
+
+
+def grasp_features(obs: Observation, memory: dict[str, Any]) -> dict[str, ServoError]:
+    """Red tape (largest red blob; two in the top view) to the pre-grasp point of the blue box."""
+    out = {}
+    side = obs.images["side"]
+    x0, y0, x1, y1 = _box_or_fail(side, obs.task_id, "side")
+    px_per_m = (x1 - x0 - 2 * BOX_PAD_PX) / BOTTLE_WIDTH_M
+    target = np.array([(x0 + x1) / 2, y0 + BOX_PAD_PX]) + PREGRASP_TAPE_FROM_CAP_M * px_per_m
+    tape = largest_blob(side, "red", min_area=3)
+    if tape is None:
+        raise PerceptionError(f"{obs.task_id}: the red tape is not visible in the side view")
+    out["side"] = ServoError(target - tape.center, px_per_m)
+    if "top" in obs.images:
+        top = obs.images["top"]
+        x0, y0, x1, y1 = _box_or_fail(top, obs.task_id, "top")
+        px_per_m = (x1 - x0 - 2 * BOX_PAD_PX) / BOTTLE_WIDTH_M
+        tapes = blobs(top, "red", min_area=3)[:2]
+        if not tapes:
+            raise PerceptionError(f"{obs.task_id}: the red tape is not visible in the top view")
+        mid = np.mean([t.center for t in tapes], axis=0)
+        out["top"] = ServoError(np.array([(x0 + x1) / 2 - mid[0], 0.0]), px_per_m)
+    return out
+
+
+for _tid in ("grasp-1d", "grasp-2d", "grasp-3d"):
+    features_for(_tid)(grasp_features)

@@ -11,7 +11,7 @@ if TYPE_CHECKING:
 
 _TASKS: dict[str, type] = {}
 # Modules that define tasks; imported on first lookup so `recovlm tasks` stays cheap to start.
-TASK_MODULES = ("recovlm.tasks.target_reach", "recovlm.tasks.rotation")
+TASK_MODULES = ("recovlm.tasks.target_reach", "recovlm.tasks.rotation", "recovlm.tasks.grasp")
 
 
 class UnknownTaskError(KeyError):

@@ -1,0 +1,319 @@
+"""Object Grasp (1D, 2D, 3D): bring the gripper to the grasp pose of a water bottle on a shelf.
+
+**Task Description.** A shelf (a fixed, collidable body: three 2 cm boards whose tops are at
+0.02, 0.28 and 0.54 m, held by a back panel, open at the front and sides) stands in front of
+the robot. A water bottle (4 cm square section, 12 cm tall, 0.25 kg, with a round cap) stands
+on one board, its axis 3.5 cm behind the board's front edge. The gripper points horizontally at
+the shelf (approach axis +x, fingers closing along y), open (8.6 cm between the pads). Red tape
+on the fingertips and a blue detector box around the bottle (oracle detector by default) are
+the key visual elements. The policy moves the gripper to the **pre-grasp pose**: level with
+the bottle's middle, centred on it sideways, and 7 cm in front of the grasp point (so the
+fingertips stay clear of the shelf while the gripper is moved between levels). After the last
+step (or ``stop``) the grasp runs in physics: the gripper advances 7 cm along its approach
+axis, closes on the bottle until both pads touch (a friction grip, no weld), and lifts 0.1 m.
+
+Actions (world frame): ``up`` +z, ``down`` -z, ``forward`` +x (towards the shelf),
+``backward`` -x, ``left`` +y, ``right`` -y. 0.04 m per step, shrinking by 0.98; 15 steps.
+
+* ``grasp-1d``: up, down; the gripper starts at the right depth and side, at the wrong height;
+  the bottle is on the top, middle or bottom board. Camera ``side`` (from the robot's right).
+* ``grasp-2d``: up, down, forward, backward; the gripper is also too far back (the bottle is
+  aligned sideways). Camera ``side``.
+* ``grasp-3d``: all six directions; the bottle is on the top board, the gripper is off on
+  all three axes. Cameras ``side`` (decides up/down and forward/backward) and ``top`` (looking
+  down; decides left/right).
+
+**Randomizations.** From the episode seed: the board (1D, 2D), the bottle's sideways position
+(3D), and the gripper's start offset from the pre-grasp pose: 1D height 0.06 to 0.30 m; 2D
+height 0.04 to 0.20 m and 3 to 14 cm too far back; 3D height 0.03 to 0.12 m, 3 to 12 cm back and
+3 to 10 cm sideways.
+
+**Success Conditions.** ``success`` (1/0): after the lift the bottle has risen at least 5 cm
+and both fingers still touch it. ``knocked_over`` (1/0): the bottle tilted more than 30 degrees
+at any time (the episode log says at which step). ``grasp_pose_distance_m``: distance of the
+pinch point to the pre-grasp pose, per step (for the best step along the trajectory).
+Ceiling: the last step is 3.0 cm; a perfect controller ends within about 1.5 cm per axis of the
+pre-grasp pose, and the grasp succeeds (measured on all three boards) within +-2.8 cm along
+the approach, +-2.1 cm sideways (2.3 cm of clearance between each pad and the bottle) and more
+than +-3.5 cm in height, so the ceiling is success 1.0.
+
+Two notes on the gripper model: its finger linkage is closed with joint equalities in this
+scene (the shipped model couples the passive joints only through soft tendons, and its pads
+swivel until a squeezed bottle squirts out), and the passive inner-knuckle links, which sit
+inside the finger gap in the model's open pose, do not collide with the bottle.
+"""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import mujoco
+import numpy as np
+
+from recovlm.sim.markers import add_gripper_tape
+from recovlm.sim.scene import CameraSpec, add_box, add_camera, base_scene
+from recovlm.sim.world import World
+from recovlm.tasks.base import ActionEffect, MotionProtocol, MotionTask, StepOutcome
+from recovlm.tasks.registry import register_task
+from recovlm.tasks.rotation import DetectorBoxTask
+
+BOTTLE_RADIUS = 0.02
+BOTTLE_HEIGHT = 0.12
+BOTTLE_MASS = 0.25
+BOARD_TOPS = (0.02, 0.28, 0.54)
+LEVELS = ("bottom", "middle", "top")
+BOARD_THICK = 0.02
+SHELF_FRONT_X = 0.68
+SHELF_BACK_X = 0.83
+SHELF_HALF_WIDTH = 0.20
+BOTTLE_X = SHELF_FRONT_X + 0.035
+GRASP_INSET = 0.002  # the pinch point goes this far past the bottle axis (pads centred on it)
+GRASP_Y_SHIFT = 0.0  # the pads close symmetrically about this sideways offset of the pinch point
+STANDOFF = 0.07       # pre-grasp: the pinch point this far in front of the grasp point
+LIFT = 0.10
+IK_SEED_X = 0.62
+APPROACH_MOVES = 5
+LIFT_MOVES = 5
+MIN_RISE = 0.05
+TILT_LIMIT_DEG = 30.0
+# approach axis +x, closing axis +y, so the fingers close across the bottle from the sides
+HORIZONTAL = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+SIDE_CAMERA = CameraSpec("side", pos=(0.59, -1.0, 0.34), lookat=(0.66, 0.0, 0.34), fovy=45.0)
+TOP_CAMERA = CameraSpec("top", pos=(0.64, 0.0, 1.25), lookat=(0.64, 0.0, 0.0), up=(1.0, 0.0, 0.0),
+                        fovy=45.0)
+DETECT_LABEL = "water bottle"
+SHELF_RGBA = (0.55, 0.36, 0.2, 1.0)
+BOTTLE_RGBA = (0.82, 0.9, 0.92, 1.0)
+CAP_RGBA = (0.95, 0.95, 0.95, 1.0)
+
+EFFECTS = {
+    "up": ActionEffect((0.0, 0.0, 1.0), image_dirs={"side": (0.0, -1.0)}),
+    "down": ActionEffect((0.0, 0.0, -1.0), image_dirs={"side": (0.0, 1.0)}),
+    "forward": ActionEffect((1.0, 0.0, 0.0), image_dirs={"side": (1.0, 0.0)}),
+    "backward": ActionEffect((-1.0, 0.0, 0.0), image_dirs={"side": (-1.0, 0.0)}),
+    # the top view's image right is -y
+    "left": ActionEffect((0.0, 1.0, 0.0), image_dirs={"top": (-1.0, 0.0)}),
+    "right": ActionEffect((0.0, -1.0, 0.0), image_dirs={"top": (1.0, 0.0)}),
+}
+
+
+def bottle_tilt_deg(mat: np.ndarray) -> float:
+    return float(np.rad2deg(np.arccos(np.clip(mat[2, 2], -1.0, 1.0))))
+
+
+class GraspTask(DetectorBoxTask):
+    """Shared scene, grasp execution and metrics of the three grasp variants."""
+
+    protocol: ClassVar[MotionProtocol]
+    visual_elements = ("detector_box", "gripper_tape")
+    detect_objects = {DETECT_LABEL: ("bottle",)}
+    SQUEEZE = 0.10  # rad past first contact: the grip force of a force-limited gripper
+    lower_is_better = {"success": False, "knocked_over": True, "grasp_pose_distance_m": True}
+    ceiling = {"success": 1.0, "knocked_over": 0.0, "grasp_pose_distance_m": 0.015 * 3**0.5}
+
+    def build_world(self) -> World:
+        spec = base_scene()
+        shelf = spec.worldbody.add_body(name="shelf", pos=[0.0, 0.0, 0.0])
+        depth = SHELF_BACK_X - SHELF_FRONT_X
+        cx = (SHELF_BACK_X + SHELF_FRONT_X) / 2
+        for name, top in zip(LEVELS, BOARD_TOPS):
+            add_box(shelf, f"shelf_board_{name}", (depth / 2, SHELF_HALF_WIDTH, BOARD_THICK / 2),
+                    (cx, 0.0, top - BOARD_THICK / 2), SHELF_RGBA, friction=[0.8, 0.005, 0.0001])
+        top_h = BOARD_TOPS[-1] + 0.2
+        add_box(shelf, "shelf_back", (0.01, SHELF_HALF_WIDTH, top_h / 2),
+                (SHELF_BACK_X + 0.01, 0.0, top_h / 2), SHELF_RGBA)
+        bottle = spec.worldbody.add_body(name="bottle", pos=[BOTTLE_X, 0.0, BOARD_TOPS[0] + BOTTLE_HEIGHT / 2])
+        bottle.add_freejoint(name="bottle_free")
+        g = bottle.add_geom(name="bottle", type=mujoco.mjtGeom.mjGEOM_BOX,
+                            size=[BOTTLE_RADIUS, BOTTLE_RADIUS, BOTTLE_HEIGHT / 2 - 0.01], pos=[0, 0, -0.01],
+                            rgba=list(BOTTLE_RGBA), mass=BOTTLE_MASS, friction=[1.2, 0.01, 0.0002])
+        g.group = 2
+        cap = bottle.add_geom(name="bottle_cap", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                              size=[0.012, 0.01, 0], pos=[0, 0, BOTTLE_HEIGHT / 2 - 0.01],
+                              rgba=list(CAP_RGBA), mass=0.005)
+        cap.group = 2
+        # The model's passive inner-knuckle links sit inside the finger gap when the hand is
+        # open (on the real 2F-85 they run parallel to the outer links, outside the object's
+        # path), so they do not collide with the bottle; fingers, pads and palm do.
+        for side in ("left", "right"):
+            spec.add_exclude(bodyname1="bottle", bodyname2=f"gripper/{side}_inner_knuckle")
+        _stiffen_finger_linkage(spec)
+        add_gripper_tape(spec)
+        add_camera(spec, SIDE_CAMERA)
+        add_camera(spec, TOP_CAMERA)
+        return World(spec)
+
+    # ------------------------------------------------------------- scenario
+    def sample_start(self, rng: np.random.Generator) -> tuple[int, float, np.ndarray]:
+        """(board index, bottle y, start offset from the pre-grasp pose)."""
+        raise NotImplementedError
+
+    def randomize(self, rng: np.random.Generator) -> dict[str, Any]:
+        level, bottle_y, offset = self.sample_start(rng)
+        w = self.world
+        base = BOARD_TOPS[level]
+        self._bottle_start = np.array([BOTTLE_X, bottle_y, base + BOTTLE_HEIGHT / 2])
+        w.set_free_body_pose("bottle", self._bottle_start)
+        self._pregrasp = np.array([BOTTLE_X - GRASP_INSET - STANDOFF, bottle_y + GRASP_Y_SHIFT,
+                                   base + BOTTLE_HEIGHT / 2])
+        start = self._pregrasp + offset
+        # IK from a seed pose it reaches from home, then to the start (continuation)
+        w.teleport_ee([IK_SEED_X, start[1], start[2]], HORIZONTAL)
+        for _ in range(4):
+            err = w.teleport_ee(start, HORIZONTAL)
+            if err < 1e-4:
+                break
+        w.settle()
+        self._success = 0.0
+        self._knocked_at: int | None = None
+        self._dist_at_finish: float | None = None
+        return {"level": LEVELS[level], "bottle_xyz": self._bottle_start.round(4).tolist(),
+                "pregrasp_xyz": self._pregrasp.round(4).tolist(),
+                "start_offset_m": offset.round(4).tolist(), "start_ik_error_m": round(float(err), 5),
+                **self.detector_info()}
+
+    # --------------------------------------------------------------- rollout
+    def bottle_knocked(self) -> bool:
+        return bottle_tilt_deg(self.world.body_mat("bottle")) > TILT_LIMIT_DEG
+
+    def step(self, action: str) -> StepOutcome:
+        outcome = super().step(action)
+        if not self.done:  # after the last step finish() has judged the bottle itself
+            self._note_knock(outcome.events, f"step {self.step_index}")
+        outcome.metrics = self.metrics()
+        return outcome
+
+    def move_continuous(self, delta_xyz, delta_yaw_deg: float = 0.0) -> StepOutcome:
+        outcome = super().move_continuous(delta_xyz, delta_yaw_deg)
+        if not self.done:  # after the last step finish() has judged the bottle itself
+            self._note_knock(outcome.events, f"step {self.step_index}")
+        outcome.metrics = self.metrics()
+        return outcome
+
+    def _note_knock(self, events: list[str], when: str) -> None:
+        if self._knocked_at is None and self.bottle_knocked():
+            self._knocked_at = self.step_index
+            events.append(f"bottle knocked over ({when})")
+
+    def finish(self) -> list[str]:
+        """Approach, close on the bottle (friction grip), lift; decide success in physics."""
+        w = self.world
+        events: list[str] = []
+        offset = w.ee_pos() - self._pregrasp
+        self._dist_at_finish = float(np.linalg.norm(offset))
+        events.append("grasp from " + ", ".join(f"d{a}={v * 100:+.1f} cm" for a, v in zip("xyz", offset))
+                      + " of the pre-grasp pose")
+        self._note_knock(events, "before the grasp")
+        touched: set[str] = set()
+        for _ in range(APPROACH_MOVES):  # a slow approach, as a real arm nears an object
+            touched.update(w.move_ee([STANDOFF / APPROACH_MOVES, 0.0, 0.0]).contacts)
+        if touched:
+            events.append(f"approach touched {', '.join(sorted(touched))}")
+        self._note_knock(events, "during the approach")
+        touching = w.close_on("bottle", squeeze=self.SQUEEZE)
+        if not touching:
+            events.append("grasp: the fingers did not close on the bottle")
+        z0 = self._bottle_start[2]
+        for _ in range(LIFT_MOVES):  # short moves keep the hand's path straight
+            w.move_ee([0.0, 0.0, LIFT / LIFT_MOVES])
+        for _ in range(150):  # hold the lifted pose a moment: a slipping bottle falls now
+            mujoco.mj_step(w.model, w.data)
+        rise = float(w.body_pos("bottle")[2] - z0)
+        held = w._fingers_touching(w.model.body("bottle").id)
+        if not held:  # a bottle tilted in the hand is not knocked over; one left lying is
+            self._note_knock(events, "during the grasp")
+        self._success = float(rise >= MIN_RISE and held and self._knocked_at is None)
+        events.append(f"grasp {'succeeded' if self._success else 'failed'}: bottle rose "
+                      f"{rise * 100:.1f} cm, {'held' if held else 'not held'} by both fingers")
+        return events
+
+    def metrics(self) -> dict[str, float]:
+        return {"success": self._success, "knocked_over": float(self._knocked_at is not None),
+                "grasp_pose_distance_m": float(np.linalg.norm(self.world.ee_pos() - self._pregrasp))
+                if not self.done else self._final_distance()}
+
+    def _final_distance(self) -> float:
+        if not hasattr(self, "_dist_at_finish") or self._dist_at_finish is None:
+            return float(np.linalg.norm(self.world.ee_pos() - self._pregrasp))
+        return self._dist_at_finish
+
+    def description(self) -> dict[str, str]:
+        return {"tool": "the red tape on the gripper", "target": "the blue box",
+                "goal": "the water bottle in the blue box", "detector": self.detector.name}
+
+
+def _stiffen_finger_linkage(spec: mujoco.MjSpec) -> None:
+    """Close each finger's four-bar linkage with joint equalities (pads stay parallel).
+
+    The shipped model couples the passive finger joints only through soft tendons, so the pads
+    swivel on contact and a squeezed object squirts out; the real 2F-85's linkage is rigid.
+    """
+    prefix = "gripper/"
+    for driver, side in (("finger_joint", "left"), ("right_outer_knuckle_joint", "right")):
+        for passive, coef in ((f"{side}_inner_knuckle_joint", 1.0), (f"{side}_inner_finger_joint", -1.0)):
+            eq = spec.add_equality(name=f"linkage_{passive}", type=mujoco.mjtEq.mjEQ_JOINT,
+                                   name1=prefix + passive, name2=prefix + driver,
+                                   objtype=mujoco.mjtObj.mjOBJ_JOINT)
+            eq.data = np.array([0.0, coef, 0.0, 0.0, 0.0] + [0.0] * 7)
+
+
+def _signed(rng: np.random.Generator, lo: float, hi: float) -> float:
+    return float(rng.uniform(lo, hi) * rng.choice([-1.0, 1.0]))
+
+
+@register_task
+class GraspOneD(GraspTask):
+    id = "grasp-1d"
+    title = "Object Grasp 1D"
+    gym_id = "recovlm/Grasp1D-v0"
+    protocol = MotionProtocol(actions=("up", "down"), max_steps=15, step_size=0.04,
+                              step_unit="m", metric="success")
+    cameras = ("side",)
+    effects = {a: EFFECTS[a] for a in protocol.actions}
+
+    def sample_start(self, rng):
+        level = int(rng.integers(0, 3))
+        grasp_z = BOARD_TOPS[level] + BOTTLE_HEIGHT / 2
+        lo_z, hi_z = BOARD_TOPS[0] + BOTTLE_HEIGHT / 2, BOARD_TOPS[-1] + BOTTLE_HEIGHT / 2
+        for _ in range(100):
+            dz = _signed(rng, 0.06, 0.30)
+            if lo_z - 0.02 <= grasp_z + dz <= hi_z + 0.02:
+                break
+        return level, 0.0, np.array([0.0, 0.0, dz])
+
+
+@register_task
+class GraspTwoD(GraspTask):
+    id = "grasp-2d"
+    title = "Object Grasp 2D"
+    gym_id = "recovlm/Grasp2D-v0"
+    protocol = MotionProtocol(actions=("up", "down", "forward", "backward"), max_steps=15,
+                              step_size=0.04, step_unit="m", metric="success")
+    cameras = ("side",)
+    effects = {a: EFFECTS[a] for a in protocol.actions}
+
+    def sample_start(self, rng):
+        level = int(rng.integers(0, 3))
+        grasp_z = BOARD_TOPS[level] + BOTTLE_HEIGHT / 2
+        lo_z, hi_z = BOARD_TOPS[0] + BOTTLE_HEIGHT / 2, BOARD_TOPS[-1] + BOTTLE_HEIGHT / 2
+        for _ in range(100):
+            dz = _signed(rng, 0.04, 0.20)
+            if lo_z - 0.02 <= grasp_z + dz <= hi_z + 0.02:
+                break
+        return level, 0.0, np.array([-rng.uniform(0.03, 0.14), 0.0, dz])
+
+
+@register_task
+class GraspThreeD(GraspTask):
+    id = "grasp-3d"
+    title = "Object Grasp 3D"
+    gym_id = "recovlm/Grasp3D-v0"
+    protocol = MotionProtocol(actions=("up", "down", "left", "right", "forward", "backward"),
+                              max_steps=15, step_size=0.04, step_unit="m", metric="success")
+    cameras = ("side", "top")
+    effects = {a: EFFECTS[a] for a in protocol.actions}
+
+    def sample_start(self, rng):
+        bottle_y = float(rng.uniform(-0.06, 0.06))
+        offset = np.array([-rng.uniform(0.03, 0.12), _signed(rng, 0.03, 0.10), _signed(rng, 0.03, 0.12)])
+        return 2, bottle_y, offset
