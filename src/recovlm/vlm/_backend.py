@@ -8,6 +8,7 @@ key on the exact encoded bytes without encoding twice.
 from __future__ import annotations
 
 import hashlib
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any, ClassVar
@@ -43,7 +44,7 @@ def schema_json(schema: type[BaseModel]) -> dict[str, Any]:
     return schema.model_json_schema()
 
 
-class BaseBackend:
+class BaseBackend(ABC):
     backend: ClassVar[str] = ""
 
     def __init__(self, model: str, *, image: ImageEncoding | None = None,
@@ -114,9 +115,10 @@ class BaseBackend:
         resp = self._send(prepared, schema, self.effective_params(params))
         return finish_response(resp, schema)
 
+    @abstractmethod
     def _send(self, prepared: list[EncodedMessage], schema: type[BaseModel] | None,
               params: dict[str, Any]) -> VLMResponse:
-        raise NotImplementedError
+        """Send the encoded conversation to the provider and return its raw response."""
 
 
 def finish_response(resp: VLMResponse, schema: type[BaseModel] | None) -> VLMResponse:
