@@ -114,3 +114,14 @@ def test_reference_controller_never_reads_state(task, monkeypatch):
     monkeypatch.setattr(task, "world", None)
     decision = policy.act(obs)
     assert decision.action in task.protocol.actions
+
+
+def test_moves_stop_at_the_workspace_limit(task):
+    task.reset(0)
+    lo, hi = task.workspace
+    events = []
+    for _ in range(12):
+        events += task.step("up").events
+    y = task.world.ee_pos()[1]
+    assert y <= hi[1] + 1e-3
+    assert "move cut at the workspace limit" in events

@@ -88,6 +88,10 @@ class MotionTask(ABC):
     lower_is_better: ClassVar[dict[str, bool]] = {}
     #: what a perfect controller reaches under the protocol (reported beside every result)
     ceiling: ClassVar[dict[str, float]] = {}
+    #: box (min xyz, max xyz) the gripper may not leave, like a real arm's safety limits; a move
+    #: past it is cut at the boundary and logged, so a wandering policy cannot drive the arm
+    #: out of reach or into the table
+    workspace: ClassVar[tuple[tuple[float, float, float], tuple[float, float, float]] | None] = None
 
     def __init__(self, key_visual_elements: bool | tuple[str, ...] = True):
         self.world = self.build_world()
@@ -181,11 +185,13 @@ class MotionTask(ABC):
                 delta, dyaw = np.zeros(3), np.deg2rad(size) * eff.yaw
             else:
                 delta, dyaw = np.asarray(eff.translation) * size, 0.0
+            requested = delta
+            delta, limit_events = self._limit_to_workspace(delta)
             yaw0 = self.world.ee_yaw()
             res = self.world.move_ee(delta, dyaw)
             dyaw_done = float(np.angle(np.exp(1j * (self.world.ee_yaw() - yaw0))))
-            outcome = StepOutcome(action, size, [*delta.tolist(), dyaw], [*res.achieved.tolist(), dyaw_done],
-                                  res.contacts, {})
+            outcome = StepOutcome(action, size, [*requested.tolist(), dyaw], [*res.achieved.tolist(), dyaw_done],
+                                  res.contacts, {}, limit_events)
             self.step_index += 1
             if self.step_index >= self.protocol.max_steps:
                 self.done = True
@@ -209,15 +215,27 @@ class MotionTask(ABC):
         else:
             delta = np.clip(np.asarray(delta_xyz, float), -size, size) * self.movable_axes()
             dyaw = 0.0
+        requested = delta
+        delta, limit_events = self._limit_to_workspace(delta)
         res = self.world.move_ee(delta, np.deg2rad(dyaw))
-        outcome = StepOutcome("move", size, [*delta.tolist(), dyaw], [*res.achieved.tolist(), dyaw],
-                              res.contacts, {})
+        outcome = StepOutcome("move", size, [*requested.tolist(), dyaw], [*res.achieved.tolist(), dyaw],
+                              res.contacts, {}, limit_events)
         self.step_index += 1
         if self.step_index >= self.protocol.max_steps:
             self.done = True
             outcome.events.extend(self.finish())
         outcome.metrics = self.metrics()
         return outcome
+
+    def _limit_to_workspace(self, delta: np.ndarray) -> tuple[np.ndarray, list[str]]:
+        if self.workspace is None:
+            return delta, []
+        here = self.world.ee_pos()
+        lo, hi = (np.asarray(b, float) for b in self.workspace)
+        target = np.clip(here + delta, np.minimum(lo, here), np.maximum(hi, here))
+        if np.allclose(target - here, delta, atol=1e-9):
+            return delta, []
+        return target - here, ["move cut at the workspace limit"]
 
     def movable_axes(self) -> np.ndarray:
         """World axes this task's actions can move along (others are held fixed)."""

@@ -15,6 +15,8 @@ backward towards left      -x (towards the robot base)
 ======== ================= ===========================================
 
 Each step moves 0.04 m, shrinking by 0.98 after every step; 20 steps; ``stop`` ends early.
+The gripper stays within x in [0.30, 0.78] m, y in [-0.32, 0.32] m (a safety box: a move past
+it is cut at the boundary and the log says so).
 
 **Randomizations.** From the episode seed: the goal centre (x in [0.47, 0.60] m, y in
 [-0.10, 0.10] m) and the cube's start, 0.10 to 0.22 m from the goal in a uniformly random
@@ -81,6 +83,7 @@ class TargetReach(MotionTask):
     }
     visual_elements = ("goal_area", "target_marker", "gripper_tape")
     lower_is_better = {"pixel_distance": True, "coverage": False, "distance_m": True}
+    workspace = ((0.30, -0.32, 0.0), (0.78, 0.32, 0.30))
     ceiling = {"coverage": 1.0, "distance_m": 0.0135 * 2**0.5, "pixel_distance": 12.0}
 
     def build_world(self) -> World:
