@@ -302,6 +302,12 @@ def table_three(cells: list[CellData]) -> Table:
             paper = f"{t['D']} / {t['A']} / {t['P']}" if t else "-"
             name = f"({t['id']}) {t['name']}" if t else (
                 "no failure (success trials)" if raw == "none" else raw)
+            if raw == "none":  # success trials: what matters is a false alarm, not D/A/P
+                fa = _rate(eps, "false_alarm")
+                rows.append([name, c.task, who, str(len(eps)), "false alarms " + fmt_metric("false_alarm", fa),
+                             "-", "-", "not measured"])
+                long.append(_long(f"{name} | {who}", "ours", "false_alarm", fa, fmt_metric("false_alarm", fa)))
+                continue
             rows.append([name, c.task, who, str(len(eps)), fmt_metric("detection", d),
                          fmt_metric("analysis", a), fmt_metric("planning", p), paper])
             for col, m in (("detection", d), ("analysis", a), ("planning", p)):
