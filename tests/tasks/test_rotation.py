@@ -84,6 +84,7 @@ def test_gym_env_passes_the_checker():
         env.close()
 
 
+@pytest.mark.slow
 def test_reference_controller_meets_the_threshold(task, reference_runner):
     episodes = reference_runner(task, 10)
     errors = [ep["metrics"]["final_angle_error_deg"] for ep in episodes]

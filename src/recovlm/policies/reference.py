@@ -201,3 +201,29 @@ def grasp_features(obs: Observation, memory: dict[str, Any]) -> dict[str, ServoE
 
 for _tid in ("grasp-1d", "grasp-2d", "grasp-3d"):
     features_for(_tid)(grasp_features)
+
+
+LEGO_BRICK_M = (0.032, 0.016)  # the held 2x4 brick's length and width (task description)
+
+
+@features_for("lego-assembly")
+def lego_features(obs: Observation, memory: dict[str, Any]) -> dict[str, ServoError]:
+    """Held yellow brick to the red square, per view: rows in the top view, columns in the side."""
+    out = {}
+    for cam, axis, size_m in (("top", 1, LEGO_BRICK_M[1]), ("side", 0, LEGO_BRICK_M[0])):
+        image = obs.images[cam]
+        if f"target_{cam}" not in memory:  # the squares do not move: measure them once
+            marker = largest_blob(image, "red", min_area=6)
+            if marker is None:
+                raise PerceptionError(f"lego-assembly: no red target square in the {cam} view")
+            memory[f"target_{cam}"] = marker.center
+        ys, xs = np.nonzero(mask(image, "yellow"))
+        if len(xs) < 30:
+            raise PerceptionError(f"lego-assembly: the yellow brick is not visible in the {cam} view")
+        tool = np.array([xs.mean(), ys.mean()])
+        coords = xs if axis == 0 else ys
+        px_per_m = (coords.max() - coords.min() + 1) / size_m
+        err = np.zeros(2)
+        err[axis] = memory[f"target_{cam}"][axis] - tool[axis]
+        out[cam] = ServoError(err, px_per_m)
+    return out

@@ -11,7 +11,8 @@ if TYPE_CHECKING:
 
 _TASKS: dict[str, type] = {}
 # Modules that define tasks; imported on first lookup so `recovlm tasks` stays cheap to start.
-TASK_MODULES = ("recovlm.tasks.target_reach", "recovlm.tasks.rotation", "recovlm.tasks.grasp")
+TASK_MODULES = ("recovlm.tasks.target_reach", "recovlm.tasks.rotation", "recovlm.tasks.grasp",
+                "recovlm.tasks.lego_assembly")
 
 
 class UnknownTaskError(KeyError):
