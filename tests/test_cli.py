@@ -90,3 +90,10 @@ def test_replay_miss_stops_the_run_and_keeps_finished_episodes(tmp_path):
     assert result.exit_code == 2
     assert "--resume" in result.output
     assert not (out / "episodes.jsonl").exists() or (out / "episodes.jsonl").read_text() == ""
+
+
+def test_summary_names_the_oracle_detector(tmp_path):
+    out = tmp_path / "g"
+    assert runner.invoke(app, ["run", "grasp-1d", "--episodes", "1", "--no-frames", "--out", str(out)]).exit_code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["detector"] == "oracle" and summary["detector_is_oracle"] is True

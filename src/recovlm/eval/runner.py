@@ -118,6 +118,12 @@ def summarize(episodes: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str,
     best = {n: summarize_metric(n, [ep["best"][n]["value"] for ep in episodes if n in ep.get("best", {})])
             for n in names}
     ceiling = episodes[0].get("ceiling", {}) if episodes else {}
+    # Tasks whose key visual element comes from an object detector say which one; the default
+    # is an oracle (exact boxes from segmentation), and results must not hide that.
+    detectors = sorted({ep.get("scenario", {}).get("detector") for ep in episodes} - {None})
+    if detectors:
+        meta = {**meta, "detector": ", ".join(detectors),
+                "detector_is_oracle": any(ep.get("scenario", {}).get("detector_is_oracle") for ep in episodes)}
     return {**meta, "episodes": len(episodes), "metrics": metrics, "best_step_metrics": best,
             "ceiling": ceiling, "parse_failures": sum(ep.get("parse_failures", 0) for ep in episodes),
             "seeds": [ep["seed"] for ep in episodes]}
