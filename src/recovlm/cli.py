@@ -33,12 +33,12 @@ def tasks_cmd() -> None:
 
     table = Table(title="recovlm tasks")
     for col in ("task", "actions", "steps", "step", "metric"):
-        table.add_column(col)
+        table.add_column(col, no_wrap=col == "task", overflow="fold")
     for tid in task_ids():
         cls = get_task_class(tid)
         p = cls.protocol
         table.add_row(tid, ", ".join(p.actions), str(p.max_steps),
-                      f"{p.step_size:g} {p.step_unit} (x{p.shrink:g}/step)", p.metric)
+                      f"{p.step_size:g} {p.step_unit} x{p.shrink:g}/step", p.metric)
     from recovlm.tasklevel.cli import suite_rows  # the task-level suites lego-pick, lego-place
 
     for row in suite_rows():
@@ -65,7 +65,7 @@ def run_cmd(
     policy: str = typer.Option("reference", help="reference | vlm | openvla"),
     strategy: Optional[str] = typer.Option(None, help="Prompt strategy: original | relative | decomposed | full"),
     vlm: Optional[str] = typer.Option(None, help="VLM spec BACKEND:MODEL, e.g. openai:gpt-4o"),
-    episodes: int = typer.Option(10, help="Number of episodes"),
+    episodes: Optional[int] = typer.Option(None, help="Number of episodes (default 10); lego-pick/lego-place: trial seeds per structure set and failure type (default 5, the paper's)"),
     seed: int = typer.Option(0, help="Run seed; episode seeds derive from it"),
     out: Path = typer.Option(Path("runs/latest"), help="Output directory"),
     resume: bool = typer.Option(False, help="Continue a run in OUT, skipping finished episodes"),
@@ -75,6 +75,8 @@ def run_cmd(
     cache_mode: str = typer.Option("use", help="Cache mode: use | refresh | replay (replay never calls the model)"),
     openvla_url: Optional[str] = typer.Option(None, help="OpenVLA server URL for --policy openvla (deploy.py)"),
     unnorm_key: Optional[str] = typer.Option(None, help="OpenVLA action un-normalization key (default bridge_orig)"),
+    image_max_side: Optional[int] = typer.Option(None, help="Longest image side sent to the model, pixels (0 keeps the size; default 768)"),
+    replan_rounds: int = typer.Option(2, help="lego-pick/lego-place with --policy vlm: verified replanning rounds (0 disables)"),
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
     if task in ("lego-pick", "lego-place"):  # task-level suites: recovlm.tasklevel
@@ -82,8 +84,10 @@ def run_cmd(
 
         run_tasklevel(task, policy=policy, strategy=strategy, vlm=vlm, base_url=base_url,
                       cache=cache, cache_mode=cache_mode, episodes=episodes, out=out,
-                      resume=resume, console=console, fail=fail)
+                      resume=resume, console=console, fail=fail, seed=seed,
+                      replan_rounds=replan_rounds, image_max_side=image_max_side)
         return
+    episodes = 10 if episodes is None else episodes
     from recovlm.eval.runner import OutputDirError, run_episodes
     from recovlm.policies.factory import UnknownPolicyError, make_policy
     from recovlm.tasks.registry import UnknownTaskError, make_task
@@ -95,7 +99,7 @@ def run_cmd(
     try:
         pol = make_policy(policy, strategy=strategy, vlm=vlm, task=task, base_url=base_url,
                           cache=cache, cache_mode=cache_mode, openvla_url=openvla_url,
-                          unnorm_key=unnorm_key)
+                          unnorm_key=unnorm_key, image_max_side=image_max_side)
         env = make_task(task, key_visual_elements=getattr(pol, "visual_elements", True))
     except (UnknownTaskError, UnknownPolicyError, ValueError, VLMError) as err:
         fail(str(err))
