@@ -375,19 +375,27 @@ def _run_pool(jobs: list[dict], opts: BenchOptions, threads: int, land: Callable
 def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: Any) -> dict[str, Any]:
     """A lego-pick / lego-place cell through ``recovlm.tasklevel.suite.run_suite`` (same files).
 
-    ``episodes`` is read as the number of seeds per (failure type, structure set), as
-    ``recovlm run lego-pick --episodes N`` does (the paper: 5 seeds x 3 structure sets).
+    ``episodes`` is read as the number of trial seeds per (failure type, structure set) and the
+    cell's seed as the first one, as ``recovlm run lego-pick --episodes N --seed S`` does (the
+    paper: seeds 0-4 x 3 structure sets). A group's ``options`` may hold ``structure_sets``
+    and ``failures`` (lists, to run part of a suite), ``replan_rounds`` and ``image_max_side``.
+    Crash safety comes from the suite: each trial is one fsynced line, and ``--resume`` runs
+    only the trials not in the log.
     """
-    from recovlm.tasklevel.cli import MAX_SEEDS, make_recoverer
+    from recovlm.tasklevel.cli import DEFAULT_REPLAN_ROUNDS, make_recoverer
     from recovlm.tasklevel.suite import run_suite
 
+    o = dict(cell.options)
     cache = opts.cache or cfg.cache
     rec = make_recoverer(cell.policy, cell.strategy, cell.model, opts.base_url or cfg.base_url,
-                         Path(cache) if cache else None, opts.cache_mode or cfg.cache_mode or "use")
-    seeds = max(1, min(cell.episodes, MAX_SEEDS))
+                         Path(cache) if cache else None, opts.cache_mode or cfg.cache_mode or "use",
+                         replan_rounds=int(o.get("replan_rounds", DEFAULT_REPLAN_ROUNDS)),
+                         image_max_side=o.get("image_max_side"))
     cell_out = out / cell.key
     cell_out.mkdir(parents=True, exist_ok=True)
-    return run_suite(cell.task, rec, seeds=seeds, out=cell_out, resume=opts.resume)
+    return run_suite(cell.task, rec, seeds=cell.episodes, seed=cell.seed, out=cell_out,
+                     resume=opts.resume, structure_sets=o.get("structure_sets"),
+                     failures=o.get("failures"))
 
 
 # ------------------------------------------------------------------------------ dry run

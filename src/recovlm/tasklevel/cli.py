@@ -1,7 +1,9 @@
 """What ``recovlm run lego-pick|lego-place`` and ``recovlm tasks`` call (kept out of cli.py).
 
-For the task-level suites ``--episodes`` is the number of seeds per (structure set, failure
-type), at most the paper's 5; every suite also runs its success trials.
+For the task-level suites ``--episodes`` N is the number of trial seeds per (structure set,
+failure type) and ``--seed`` S the first one: trial seeds S .. S+N-1 (default 0 .. 4, the
+paper's 5 seeds x 3 structure sets = 15 trials per type); every suite also runs its success
+trials.
 """
 
 from __future__ import annotations
@@ -15,7 +17,8 @@ from rich.table import Table
 from .trials import SUITE_TITLES, SUITES
 
 TASKLEVEL_TASKS = tuple(SUITES)
-MAX_SEEDS = 5
+PAPER_SEEDS = 5  # seeds per (structure set, failure type) in the paper
+DEFAULT_REPLAN_ROUNDS = 2
 
 
 def suite_rows() -> list[list[str]]:
@@ -26,46 +29,76 @@ def suite_rows() -> list[list[str]]:
 
 def make_recoverer(policy: str, strategy: str | None = None, vlm: str | None = None,
                    base_url: str | None = None, cache: Path | None = None,
-                   cache_mode: str = "use", replan_rounds: int = 2):
+                   cache_mode: str = "use", replan_rounds: int = DEFAULT_REPLAN_ROUNDS,
+                   image_max_side: int | None = None):
+    """A recoverer for ``policy`` (reference | vlm).
+
+    ``replan_rounds``: verified replanning rounds of the VLM recoverer (0 disables it);
+    ``image_max_side``: longest image side sent to the model in pixels (0 keeps the size;
+    None: the backend's default)."""
     if policy == "reference":
         from .reference_recoverer import ReferencePolicy
         return ReferencePolicy()
     if policy == "vlm":
         if not vlm:
             raise ValueError("--policy vlm needs --vlm BACKEND:MODEL, e.g. openai:gpt-4o")
+        if replan_rounds < 0:
+            raise ValueError(f"--replan-rounds must be 0 or more, got {replan_rounds}")
         from recovlm.vlm.factory import make_client
 
-        from .vlm_recoverer import VLMRecoverer
+        from .vlm_recoverer import STRATEGIES, VLMRecoverer
+        if strategy is not None and strategy not in STRATEGIES:
+            raise ValueError(f"task-level strategy {strategy!r} is not one of {STRATEGIES}")
         store = None
         if cache is not None:
             from recovlm.vlm.cache import ResponseCache
             store = ResponseCache(cache, cache_mode)
-        client = make_client(vlm, base_url=base_url, cache=store)
+        elif cache_mode in ("refresh", "replay"):
+            raise ValueError(f"--cache-mode {cache_mode} needs --cache PATH")
+        options = {}
+        if image_max_side is not None:
+            from recovlm.vlm.images import ImageEncoding
+            options["image"] = ImageEncoding(max_side=int(image_max_side) or None)
+        client = make_client(vlm, base_url=base_url, cache=store, **options)
         return VLMRecoverer(client, strategy=strategy or "decomposed", replan_rounds=replan_rounds)
     raise ValueError(f"policy {policy!r} does not apply to the task-level suites; "
                      "use reference or vlm")
 
 
 def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | None,
-                  base_url: str | None, cache: Path | None, cache_mode: str, episodes: int,
-                  out: Path, resume: bool, console: Console,
-                  fail: Callable[[str], None]) -> dict | None:
+                  base_url: str | None, cache: Path | None, cache_mode: str,
+                  episodes: int | None, out: Path, resume: bool, console: Console,
+                  fail: Callable[[str], None], seed: int = 0,
+                  replan_rounds: int = DEFAULT_REPLAN_ROUNDS,
+                  image_max_side: int | None = None) -> dict | None:
     from recovlm.vlm.base import VLMError
 
-    from .suite import format_table, run_suite
+    from .suite import run_suite
 
+    seeds = PAPER_SEEDS if episodes is None else episodes
+    if seeds < 1:
+        fail(f"--episodes (seeds per structure set and failure type) must be positive, got {seeds}")
+        return None
+    if seed < 0:
+        fail(f"--seed must be 0 or more for the task-level suites, got {seed}")
+        return None
     try:
-        rec = make_recoverer(policy, strategy, vlm, base_url, cache, cache_mode)
+        rec = make_recoverer(policy, strategy, vlm, base_url, cache, cache_mode,
+                             replan_rounds=replan_rounds, image_max_side=image_max_side)
     except (ValueError, VLMError) as err:
         fail(str(err))
         return None
-    seeds = max(1, min(episodes, MAX_SEEDS))
-    console.print(f"{task}: {SUITE_TITLES[task]}; {seeds} seed(s) x 3 structure sets per type")
+    console.print(f"{task}: {SUITE_TITLES[task]}; trial seeds {seed}..{seed + seeds - 1} "
+                  f"x 3 structure sets per type")
     try:
-        summary = run_suite(task, rec, seeds=seeds, out=out, resume=resume,
+        summary = run_suite(task, rec, seeds=seeds, seed=seed, out=out, resume=resume,
                             on_trial=lambda r: None)
     except FileExistsError as err:
         fail(str(err))
+        return None
+    except VLMError as err:  # auth, replay miss: finished trials are kept
+        fail(f"{err}\nfinished trials are kept in {out}/episodes.jsonl; fix the cause and "
+             "rerun with --resume")
         return None
     print_tasklevel(summary, console)
     console.print(f"results in {out}/ (episodes.jsonl, summary.json)")

@@ -6,6 +6,14 @@ set, failure type, metrics, the recoverer's turns and answers, image paths, grou
 per-failure-type counts like the paper's Table III, and the paper's own GPT-4o numbers beside
 them. ``detection``/``analysis``/``planning`` are over the failure trials (as in the paper);
 ``false_alarm`` is over the success trials (a failure reported where there is none).
+
+Seeds: a suite run with ``seed`` S and ``seeds`` N runs trial seeds S .. S+N-1 for every
+(structure set, failure type); the default (0, 5) is the paper's 3 sets x 5 seeds = 15 trials
+per type. Each record holds its trial seed, and ``summary.json`` the seed range.
+
+Each record also holds ``predicted_failure_type``, what the recoverer named, normalised so
+that it equals the true type exactly when the trial's analysis score is 1 (see
+:func:`predicted_failure_type`); ``summary.json`` has the confusion counts.
 """
 
 from __future__ import annotations
@@ -51,6 +59,23 @@ class Recoverer(Protocol):
     def run_trial(self, trial: Trial) -> TrialOutcome: ...
 
 
+def predicted_failure_type(summary: CaseSummary | None) -> str:
+    """The failure type a summary names, for confusion matrices.
+
+    ``no_answer``: no usable summary. ``none``: it said there is no failure (detected false,
+    type none). A failure id, or ``other``: it said there is a failure and named that type.
+    A summary that contradicts itself (detected with type none, or not detected with a
+    failure type) is ``other``. So the prediction equals the true type exactly when the
+    analysis score is 1, on failure and success trials alike.
+    """
+    if summary is None:
+        return "no_answer"
+    ft = str(summary.failure_type)
+    if not summary.detected:
+        return "none" if ft == "none" else "other"
+    return "other" if ft == "none" else ft
+
+
 def grade_outcome(trial: Trial, outcome: TrialOutcome) -> tuple[dict[str, float], dict[str, Any]]:
     """Metrics of one trial, and the grading details for the record."""
     sc = trial.scenario()
@@ -78,6 +103,7 @@ def _record(trial: Trial, rec: Recoverer, outcome: TrialOutcome, metrics: dict, 
         "task": trial.suite, "policy": rec.name, "strategy": rec.strategy, "model": rec.model,
         "seed": trial.seed, "structure_set": trial.structure_set,
         "failure_type": trial.failure.value, "trial": trial.id, "metrics": metrics,
+        "predicted_failure_type": predicted_failure_type(outcome.summary),
         "summary": outcome.summary.model_dump() if outcome.summary else None,
         "initial_plan": outcome.initial_plan, "replans": outcome.replans,
         "grading": info, "error": outcome.error, "extra": outcome.extra,
@@ -85,7 +111,7 @@ def _record(trial: Trial, rec: Recoverer, outcome: TrialOutcome, metrics: dict, 
         "images": {"reference": str(ref), "observation": str(obs)},
         "ground_truth": {"failure_type": trial.failure.value, "state": trial.state.model_dump(),
                          "reference": trial.reference.model_dump()},
-        "wall_s": round(wall_s, 3),
+        "trial_generation_s": trial.generation_s, "wall_s": round(wall_s, 3),
     }
 
 
@@ -113,23 +139,54 @@ def summarize_suite(suite: str, records: list[dict], meta: dict[str, Any]) -> di
         rows.append(row)
     return {**meta, "task": suite, "episodes": len(records), "failure_trials": len(failures),
             "success_trials": len(ok), "metrics": metrics, "per_failure_type": rows,
+            "confusion": confusion_counts(suite, records),
             "errors": sum(1 for r in records if r.get("error"))}
 
 
+def record_prediction(record: dict[str, Any]) -> str:
+    """``predicted_failure_type`` of a record; older records: derived from their summary."""
+    if record.get("predicted_failure_type") is not None:
+        return str(record["predicted_failure_type"])
+    s = record.get("summary")
+    return predicted_failure_type(CaseSummary.model_validate(s) if s else None)
+
+
+def confusion_counts(suite: str, records: list[dict]) -> dict[str, dict[str, int]]:
+    """true failure type -> predicted type -> count (types in the paper's order)."""
+    out: dict[str, dict[str, int]] = {f.value: {} for f in suite_failures(suite)}
+    for r in records:
+        row = out.setdefault(r["failure_type"], {})
+        p = record_prediction(r)
+        row[p] = row.get(p, 0) + 1
+    return out
+
+
 def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str = "runs/latest",
-              resume: bool = False, *, structure_sets: list[str] | None = None,
+              resume: bool = False, *, seed: int = 0, structure_sets: list[str] | None = None,
               failures: list[FailureType] | None = None, trials_root: Path | None = None,
               on_trial: Callable[[dict], None] | None = None) -> dict[str, Any]:
-    """Run every (failure type incl. success, structure set, seed) trial of ``suite``."""
+    """Run every (failure type incl. success, structure set, trial seed) trial of ``suite``.
+
+    The trial seeds are ``seed .. seed + seeds - 1``. With ``resume``, trials already in
+    ``out/episodes.jsonl`` are kept (the first copy of a trial id wins) and only the rest run.
+    """
     if suite not in SUITES:
         raise ValueError(f"unknown task-level suite {suite!r}; choose from {sorted(SUITES)}")
     out = Path(out)
     log = out / "episodes.jsonl"
     if log.exists() and log.stat().st_size and not resume:
         raise FileExistsError(f"{log} exists; pass resume=True (--resume) or choose another --out")
-    done = {r["trial"]: r for r in read_episodes(log)} if resume else {}
+    done: dict[str, dict] = {}
+    for r in (read_episodes(log) if resume else []):
+        done.setdefault(r["trial"], r)
     records = []
-    for s, f, k in trial_keys(suite, seeds, structure_sets, failures):
+    if failures:
+        foreign = [FailureType(f).value for f in failures if FailureType(f) not in suite_failures(suite)]
+        if foreign:
+            raise ValueError(f"failure type(s) {foreign} are not in {suite}; choose from "
+                             f"{[f.value for f in suite_failures(suite)]}")
+    keys = trial_keys(suite, seeds, structure_sets, failures, seed=seed)
+    for s, f, k in keys:
         trial = generate_trial(suite, s, f, k, root=trials_root)
         if trial.id in done:
             records.append(done[trial.id])
@@ -139,8 +196,9 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
             outcome = recoverer.run_trial(trial)
         except Exception as e:  # one broken trial is recorded, the run goes on
             from recovlm.vlm.base import AuthenticationError
-            if isinstance(e, AuthenticationError):
-                raise
+            from recovlm.vlm.cache import CacheMissError
+            if isinstance(e, (AuthenticationError, CacheMissError)):
+                raise  # fatal for the run (finished trials are kept; fix, then resume)
             outcome = TrialOutcome(summary=None, error=f"{type(e).__name__}: {e}")
         metrics, info = grade_outcome(trial, outcome)
         rec = _record(trial, recoverer, outcome, metrics, info, time.perf_counter() - t0)
@@ -149,10 +207,17 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
         if on_trial:
             on_trial(rec)
     meta = {"policy": recoverer.name, "strategy": recoverer.strategy, "model": recoverer.model,
-            "seeds": seeds}
+            "seed": seed, "seeds": seeds, "trial_seeds": list(range(seed, seed + seeds)),
+            "structure_sets": sorted({s for s, _, _ in keys}),
+            "generation_s_per_trial": _mean([r.get("trial_generation_s") for r in records])}
     summary = summarize_suite(suite, records, meta)
     write_json_atomic(out / "summary.json", summary)
     return summary
+
+
+def _mean(values: list[Any]) -> float | None:
+    vals = [float(v) for v in values if v is not None]
+    return round(sum(vals) / len(vals), 3) if vals else None
 
 
 def format_table(summary: dict[str, Any]) -> list[list[str]]:

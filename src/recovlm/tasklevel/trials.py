@@ -232,17 +232,27 @@ def generate_trial(suite: str, structure_set: str, failure: FailureType | str, s
 
 
 def trial_keys(suite: str, seeds: int = 5, structure_sets: list[str] | None = None,
-               failures: list[FailureType] | None = None) -> list[tuple[str, FailureType, int]]:
+               failures: list[FailureType] | None = None, *, seed: int = 0
+               ) -> list[tuple[str, FailureType, int]]:
+    """(structure set, failure type, trial seed) of a suite run: seeds ``seed .. seed+seeds-1``
+    for every set and type (the paper: seeds 0-4 x 3 sets = 15 trials per type)."""
+    if seeds < 1:
+        raise ValueError(f"a suite needs at least one seed, got {seeds}")
+    if seed < 0:
+        raise ValueError(f"trial seeds are non-negative, got {seed}")
+    unknown = [s for s in structure_sets or [] if s not in STRUCTURE_SETS]
+    if unknown:
+        raise ValueError(f"unknown structure set(s) {unknown}; choose from {list(STRUCTURE_SETS)}")
     sets = structure_sets or list(STRUCTURE_SETS)
-    fails = failures or suite_failures(suite)
-    return [(s, f, k) for f in fails for s in sets for k in range(seeds)]
+    fails = [FailureType(f) for f in failures] if failures else suite_failures(suite)
+    return [(s, f, k) for f in fails for s in sets for k in range(seed, seed + seeds)]
 
 
 def generate_suite(suite: str, seeds: int = 5, root: Path | None = None, force: bool = False,
                    structure_sets: list[str] | None = None,
-                   failures: list[FailureType] | None = None) -> list[Trial]:
+                   failures: list[FailureType] | None = None, *, seed: int = 0) -> list[Trial]:
     return [generate_trial(suite, s, f, k, root=root, force=force)
-            for s, f, k in trial_keys(suite, seeds, structure_sets, failures)]
+            for s, f, k in trial_keys(suite, seeds, structure_sets, failures, seed=seed)]
 
 
 def failure_name(f: FailureType | str) -> str:
