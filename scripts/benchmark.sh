@@ -8,4 +8,3 @@ scripts/setup.sh
 out=runs/reference
 .venv/bin/recovlm bench paper --policies reference --out "$out" --resume "$@"
 .venv/bin/recovlm report "$out"
-echo "report: $out/report.html (and $out/report.md)"
