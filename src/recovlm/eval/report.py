@@ -83,48 +83,99 @@ def metric_plots(cells: list[CellData], assets: Path) -> list[dict[str, str]]:
 
 
 def _predicted_type(ep: dict[str, Any]) -> str | None:
+    """The failure type a task-level record's recoverer named.
+
+    ``predicted_failure_type`` (what ``recovlm.tasklevel.suite`` records) or a similar key;
+    for older suite records, derived from the structured ``summary`` the same way the suite
+    does: ``no_answer`` without a summary, ``none`` for "no failure", the named type for a
+    detected failure, ``other`` for a summary that contradicts itself.
+    """
     for src in (ep, ep.get("grading") or {}, ep.get("answer") or {}, ep.get("result") or {}):
         if isinstance(src, dict):
             for key in ("predicted_failure_type", "predicted_type", "predicted"):
                 if src.get(key) is not None:
                     return str(src[key])
+    if "summary" in ep and ep.get("failure_type") is not None:
+        s = ep["summary"]
+        if not isinstance(s, dict) or "detected" not in s:
+            return "no_answer"
+        ft = str(s.get("failure_type") or "other")
+        if not s["detected"]:
+            return "none" if ft == "none" else "other"
+        return "other" if ft == "none" else ft
     return None
 
 
-def confusion_plots(cells: list[CellData], assets: Path) -> list[dict[str, str]]:
-    """Failure type (true) against the type the model named, for task-level cells."""
+_TAIL = ("none", "other", "no_answer")
+
+
+def _type_order(label: str) -> tuple:
+    """Failure types in the paper's order (1-8), then none, other, no_answer, then the rest."""
+    from recovlm.eval.tables import match_failure_type
+
+    if label in _TAIL:
+        return (100 + _TAIL.index(label), label)
+    t = match_failure_type(label)
+    return (t["id"] if t else 200, label)
+
+
+def confusion_matrix(episodes: list[dict[str, Any]]) -> tuple[list[str], list[str], np.ndarray] | None:
+    """(true types, predicted types, counts) of a task-level cell; None when nothing to show.
+
+    The predicted axis always has ``none`` and ``other`` besides the true types, so a miss
+    and a wrong name are visible; the diagonal is the analysis count.
+    """
     from recovlm.eval.tables import failure_type_of
 
+    pairs = [(failure_type_of(ep), _predicted_type(ep)) for ep in episodes]
+    pairs = [(t, p) for t, p in pairs if t is not None and p is not None]
+    if not pairs:
+        return None
+    truth = sorted({t for t, _ in pairs}, key=_type_order)
+    pred = sorted({p for _, p in pairs} | set(truth) | {"none", "other"}, key=_type_order)
+    m = np.zeros((len(truth), len(pred)), int)
+    for t, p in pairs:
+        m[truth.index(t), pred.index(p)] += 1
+    return truth, pred, m
+
+
+def confusion_plots(cells: list[CellData], assets: Path) -> list[dict[str, Any]]:
+    """Failure type (true) against the type the model named, for task-level cells: a PNG and
+    the same counts as a table (``header``, ``rows``, ``markdown``)."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     figures = []
     for c in cells:
-        pairs = [(failure_type_of(ep), _predicted_type(ep)) for ep in c.episodes]
-        pairs = [(t, p) for t, p in pairs if t is not None and p is not None]
-        if not pairs:
+        cm = confusion_matrix(c.episodes)
+        if cm is None:
             continue
-        truth = sorted({t for t, _ in pairs})
-        pred = sorted({p for _, p in pairs} | set(truth))
-        m = np.zeros((len(truth), len(pred)), int)
-        for t, p in pairs:
-            m[truth.index(t), pred.index(p)] += 1
-        fig, ax = plt.subplots(figsize=(1.0 + 0.6 * len(pred), 1.0 + 0.5 * len(truth)))
-        ax.imshow(m, cmap="Blues")
-        ax.set_xticks(range(len(pred)), pred, rotation=45, ha="right", fontsize=7)
+        truth, pred, m = cm
+        fig, ax = plt.subplots(figsize=(2.2 + 0.62 * len(pred), 1.6 + 0.42 * len(truth)))
+        ax.imshow(m, cmap="Blues", vmin=0, vmax=max(1, int(m.max())), aspect="auto")
+        ax.set_xticks(range(len(pred)), pred, rotation=40, ha="right", fontsize=7)
         ax.set_yticks(range(len(truth)), truth, fontsize=7)
         for i in range(len(truth)):
             for j in range(len(pred)):
-                ax.text(j, i, str(m[i, j]), ha="center", va="center", fontsize=7)
-        ax.set_xlabel("named by the model")
-        ax.set_ylabel("true failure type")
+                dark = m[i, j] > 0.6 * m.max()
+                ax.text(j, i, str(m[i, j]), ha="center", va="center", fontsize=7,
+                        color="white" if dark else "black")
+        ax.set_xlabel("named by the recoverer", fontsize=8)
+        ax.set_ylabel("true failure type", fontsize=8)
         ax.set_title(c.key, fontsize=8)
         fig.tight_layout()
         path = assets / f"confusion_{c.key}.png"
-        fig.savefig(path, dpi=80)
+        fig.savefig(path, dpi=90)
         plt.close(fig)
-        figures.append({"cell": c.key, "path": f"{ASSETS}/{path.name}"})
+        header = ["true / named", *pred]
+        rows = [[t, *(str(int(v)) for v in m[i])] for i, t in enumerate(truth)]
+        md = "\n".join(["| " + " | ".join(header) + " |",
+                        "|" + "---|" * len(header),
+                        *("| " + " | ".join(r) + " |" for r in rows)])
+        figures.append({"cell": c.key, "path": f"{ASSETS}/{path.name}", "header": header,
+                        "rows": rows, "markdown": md, "trials": int(m.sum()),
+                        "correct": int(sum(m[i, pred.index(t)] for i, t in enumerate(truth)))})
     return figures
 
 
