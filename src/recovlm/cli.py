@@ -199,12 +199,15 @@ def bench_cmd(
     from recovlm.eval import bench
 
     try:
-        bench.cli_bench(config, out, workers=workers, max_concurrency=max_concurrency, rpm=rpm,
-                        tpm=tpm, resume=resume, dry_run=dry_run, tasks=tasks, policies=policies,
-                        frames=frames, base_url=base_url, cache=cache, cache_mode=cache_mode,
-                        openvla_url=openvla_url, console=console)
+        result = bench.cli_bench(config, out, workers=workers, max_concurrency=max_concurrency,
+                                 rpm=rpm, tpm=tpm, resume=resume, dry_run=dry_run, tasks=tasks,
+                                 policies=policies, frames=frames, base_url=base_url, cache=cache,
+                                 cache_mode=cache_mode, openvla_url=openvla_url, console=console)
     except bench.UserError as err:
         fail(str(err))
+    if result is not None and result.errors:
+        fail(f"{len(result.errors)} episodes or cells failed (listed above) and were not recorded; "
+             "fix the cause and rerun with --resume", code=1)
 
 
 @app.command("report")
@@ -233,6 +236,15 @@ def print_summary(summary: dict) -> None:
         table.add_row(name, f"{m['mean']:.4g}", f"[{m['ci95'][0]:.4g}, {m['ci95'][1]:.4g}]",
                       f"{best.get('mean', float('nan')):.4g}", "" if ceiling is None else f"{ceiling:.4g}")
     console.print(table)
+    warnings = []
+    if summary.get("parse_failures"):
+        warnings.append(f"{summary['parse_failures']} model answers stayed invalid after a retry "
+                        "(each ended its episode with stop)")
+    if summary.get("policy_errors"):
+        warnings.append(f"{summary['policy_errors']} episodes ended early on a policy error "
+                        "(see 'events' in episodes.jsonl)")
+    for line in warnings:
+        console.print(f"[bold yellow]warning:[/] {line}")
 
 
 def main() -> None:  # pragma: no cover

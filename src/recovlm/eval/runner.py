@@ -21,11 +21,13 @@ from recovlm.eval.records import append_episode, read_episodes, write_json_atomi
 from recovlm.eval.stats import summarize_metric
 from recovlm.policies.base import Decision, Policy
 from recovlm.tasks.base import MotionTask, Observation
-from recovlm.vlm.base import AuthenticationError
-from recovlm.vlm.cache import CacheMissError
+from recovlm.vlm.base import VLMError
 
-#: errors that end the whole run rather than one episode (the episode in flight is not logged)
-FATAL_ERRORS = (AuthenticationError, CacheMissError)
+#: errors that end the whole run rather than one episode: a model or server that failed after
+#: its retries (or refused the key, or a replay cache that lacks the answer). The episode in
+#: flight is not logged, so ``--resume`` runs it again once the cause is fixed; recording it as
+#: a "stop" would turn an outage into results.
+FATAL_ERRORS = (VLMError,)
 
 
 def episode_seeds(seed: int, episodes: int) -> list[int]:
@@ -71,13 +73,15 @@ def run_episode(task: MotionTask, policy: Policy, seed: int, frames_dir: Path | 
     steps: list[dict[str, Any]] = []
     metric_rows = [start_metrics]
     events: list[str] = []
+    policy_error: str | None = None
     while not task.done:
         try:
             decision = policy.act(obs)
         except FATAL_ERRORS:
             raise  # retrying the next episode cannot help: stop the run, keep what is finished
         except Exception as err:  # a failing policy ends the episode, it does not lose the run
-            decision = Decision(action="stop", info={"error": f"{type(err).__name__}: {err}"})
+            policy_error = f"{type(err).__name__}: {err}"
+            decision = Decision(action="stop", info={"error": policy_error})
             events.append(f"step {task.step_index}: policy error, stopping: {err}")
         if decision.action is not None:
             outcome = task.step(decision.action)
@@ -106,6 +110,7 @@ def run_episode(task: MotionTask, policy: Policy, seed: int, frames_dir: Path | 
         "ceiling": dict(getattr(task, "ceiling", {})), "n_steps": len(steps),
         "stopped_early": bool(steps and steps[-1]["action"] == "stop"),
         "parse_failures": sum(1 for s in steps for q in s["queries"] if q.get("parse_failure")),
+        "policy_error": policy_error,
         "events": events, "start_frames": frames0, "steps": steps,
         "wall_s": round(time.perf_counter() - t0, 3),
     }
@@ -126,6 +131,7 @@ def summarize(episodes: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str,
                 "detector_is_oracle": any(ep.get("scenario", {}).get("detector_is_oracle") for ep in episodes)}
     return {**meta, "episodes": len(episodes), "metrics": metrics, "best_step_metrics": best,
             "ceiling": ceiling, "parse_failures": sum(ep.get("parse_failures", 0) for ep in episodes),
+            "policy_errors": sum(1 for ep in episodes if ep.get("policy_error")),
             "seeds": [ep["seed"] for ep in episodes]}
 
 
