@@ -328,8 +328,10 @@ def table_three(cells: list[CellData]) -> Table:
     tot, orig = spec["total"], spec["original_prompt_total"]
     notes = [f"Paper totals (of {tot['n']}): optimized prompt D/A/P {tot['D']}/{tot['A']}/{tot['P']}; "
              f"original prompt {orig['D']}/{orig['A']}/{orig['P']}.",
-             "D: detected a failure; A: named the right failure; P: the recovery plan rebuilds the "
-             "reference structure (checked by executing it on the symbolic state)."]
+             "D: detected a failure; A: named the right failure; P: the failure was detected and the "
+             "recovery plan rebuilds the reference structure when executed on the symbolic state, "
+             "with no more Pick/Place/Sweep skills than a shortest recovery (the paper's "
+             "'irrelevant extra skills'; redundant moves are tolerated)."]
     if not tl:
         notes.append("No task-level results in this sweep.")
     return Table("table_III", "Table III: task-level failure detection, analysis and planning",

@@ -14,7 +14,11 @@ from typing import Literal
 from pydantic import BaseModel, Field, field_validator
 
 from .failures import FAILURES, FailureScenario, FailureType
-from .verifier import PlanVerdict, verify_plan
+from .library import Skill
+from .planner import NoPlanError, search_plan
+from .verifier import PlanVerdict, coerce_plan, verify_plan
+
+_MOVES = {Skill.MOVE_TO_PICKUP, Skill.MOVE_TO_PLACE, Skill.MOVE_TO_DISCARD}
 
 FailureLabel = Literal[
     "fail_to_pick", "pick_multiple", "pick_wrong_color", "pick_multiple_wrong_color",
@@ -77,5 +81,34 @@ def grade_summary(summary: CaseSummary, label: FailureType | str, scenario: Fail
         analysis = detection and summary.failure_type == label.value
     verdict = verify_plan(scenario.initial, summary.plan, scenario.reference,
                           ignore_colors=ignore_colors)
-    return Grade(detection=detection, analysis=analysis, planning=verdict.viable,
-                 verdict=verdict, plan_reason=verdict.reason)
+    if label is FailureType.NONE:  # nothing to recover: the right plan is no plan
+        return Grade(detection=detection, analysis=analysis, planning=detection,
+                     verdict=verdict, plan_reason="" if detection else "false alarm")
+    reason = verdict.reason
+    planning = detection and verdict.viable
+    if not detection:
+        reason = "no failure was detected, so no recovery was planned"
+    elif verdict.viable:
+        extra = extra_skills(scenario, summary.plan)
+        if extra:
+            planning = False
+            reason = (f"the plan uses {extra} more Pick/Place/Sweep skill(s) than a shortest "
+                      "recovery: irrelevant extra skills")
+    return Grade(detection=detection, analysis=analysis, planning=planning,
+                 verdict=verdict, plan_reason=reason)
+
+
+def extra_skills(scenario: FailureScenario, plan) -> int:
+    """How many more Pick / Place / Sweep steps the plan has than a shortest recovery.
+
+    The paper counts irrelevant extra skills as a planning failure. Moves are exempt: moving
+    to where the gripper already is costs nothing and a human grader would accept it; an extra
+    Pick, Place or Sweep changes the world for no reason.
+    """
+    try:
+        best = search_plan(scenario.initial, scenario.reference)
+    except NoPlanError:
+        return 0
+    def acts(calls) -> int:
+        return sum(1 for c in calls if c.skill not in _MOVES)
+    return max(0, acts(coerce_plan(plan)) - acts(best))
