@@ -186,3 +186,16 @@ def test_generic_client_key_uses_file_bytes(tmp_path, frame):
     c.complete([Message.user("a", ImagePart(path))])
     c.complete([Message.user("a", ImagePart(str(path)))])  # type: ignore[arg-type]
     assert len(inner.calls) == 1
+
+
+def test_replay_needs_no_api_key(tmp_path, monkeypatch):
+    """A replay never reaches the network, so a missing key is no error."""
+    from recovlm.vlm.base import Message
+    from recovlm.vlm.cache import CacheMissError, ResponseCache
+    from recovlm.vlm.factory import make_client
+
+    monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+    monkeypatch.delenv("OPENAI_BASE_URL", raising=False)
+    client = make_client("openai:gpt-4o", cache=ResponseCache(tmp_path / "c.sqlite", "replay"))
+    with pytest.raises(CacheMissError):
+        client.complete([Message.user("hello")])

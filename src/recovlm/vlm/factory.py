@@ -3,6 +3,8 @@ benchmark configs (DESIGN.md section 6)."""
 
 from __future__ import annotations
 
+import os
+
 from typing import Any
 
 from .base import VLMClient
@@ -41,6 +43,11 @@ def make_client(spec: str, base_url: str | None = None, cache: ResponseCache | N
     """
     backend, model = parse_spec(spec)
     client: VLMClient
+    env_key = {"openai": "OPENAI_API_KEY", "anthropic": "ANTHROPIC_API_KEY"}.get(backend)
+    if (cache is not None and cache.mode == "replay" and env_key and "api_key" not in options
+            and not os.environ.get(env_key)):
+        # A replay never reaches the network, so it must not need a key: give the SDK a dummy.
+        options["api_key"] = "replay-needs-no-key"
     if backend == "openai":
         from .openai_backend import OpenAIClient
         client = OpenAIClient(model, base_url=base_url, **options)
