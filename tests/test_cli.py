@@ -97,3 +97,24 @@ def test_summary_names_the_oracle_detector(tmp_path):
     assert runner.invoke(app, ["run", "grasp-1d", "--episodes", "1", "--no-frames", "--out", str(out)]).exit_code == 0
     summary = json.loads((out / "summary.json").read_text())
     assert summary["detector"] == "oracle" and summary["detector_is_oracle"] is True
+
+
+def _cli(args, **env):
+    import os
+
+    return subprocess.run([sys.executable, "-m", "recovlm.cli", *args], capture_output=True, text=True,
+                          timeout=300, env={**os.environ, **env})
+
+
+def test_missing_assets_is_one_clear_line_not_a_traceback(tmp_path):
+    proc = _cli(["run", "target-reach", "--episodes", "1", "--out", str(tmp_path / "r")],
+                RECOVLM_ASSETS=str(tmp_path / "none"))
+    assert proc.returncode == 2
+    assert "recovlm fetch-assets" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_bad_gl_backend_is_a_clear_error_and_other_commands_still_work(tmp_path):
+    proc = _cli(["run", "target-reach", "--episodes", "1", "--out", str(tmp_path / "r")], MUJOCO_GL="bogus")
+    assert proc.returncode == 2
+    assert "MUJOCO_GL='bogus'" in proc.stderr and "Traceback" not in proc.stderr
+    assert _cli(["tasks"], MUJOCO_GL="bogus").returncode == 0

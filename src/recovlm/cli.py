@@ -247,9 +247,18 @@ def print_summary(summary: dict) -> None:
         console.print(f"[bold yellow]warning:[/] {line}")
 
 
-def main() -> None:  # pragma: no cover
-    app()
+def main() -> None:
+    """Console entry point: problems with the machine's set-up are one clear line, not a
+    traceback, wherever in a command they surface."""
+    from recovlm.assets import AssetsMissingError
+    from recovlm.sim.gl import RenderingUnavailableError
+
+    try:
+        app()
+    except (AssetsMissingError, RenderingUnavailableError) as err:
+        err_console.print(f"[bold red]error:[/] {err}")
+        raise SystemExit(2) from None
 
 
 if __name__ == "__main__":  # pragma: no cover
-    app()
+    main()

@@ -44,10 +44,31 @@ def _cache_file() -> Path:
     return base / "recovlm" / "gl-backend"
 
 
+#: glfw needs a display; the two others render headless. MuJoCo rejects anything else at import.
+VALID = ("egl", "osmesa", "glfw")
+_problem: str | None = None
+
+
+def gl_problem() -> str | None:
+    """Why rendering cannot work in this process (None when a backend was found)."""
+    return _problem
+
+
 def configure_gl() -> str:
-    """Set ``MUJOCO_GL`` (and ``PYOPENGL_PLATFORM``) to a working backend and return its name."""
+    """Set ``MUJOCO_GL`` (and ``PYOPENGL_PLATFORM``) to a working backend and return its name.
+
+    Never raises: a machine without OpenGL can still list tasks, fetch assets or run the
+    task-level cases; the reason is kept and raised as :class:`RenderingUnavailableError`
+    by the first render.
+    """
+    global _problem
     chosen = os.environ.get("MUJOCO_GL", "").strip().lower()
     if chosen:
+        if chosen not in VALID:
+            _problem = (f"MUJOCO_GL={chosen!r} is not a MuJoCo rendering backend; use egl or "
+                        "osmesa (headless) or glfw (with a display), or unset it")
+            del os.environ["MUJOCO_GL"]  # so that MuJoCo itself still imports
+            return ""
         os.environ.setdefault("PYOPENGL_PLATFORM", chosen if chosen in CANDIDATES else "")
         return chosen
     if "mujoco" in sys.modules:  # too late to choose: keep whatever MuJoCo picked
@@ -71,8 +92,7 @@ def configure_gl() -> str:
                 pass  # a read-only home only costs a probe per process
             return backend
         errors.append(f"{backend}: {err}")
-    raise RenderingUnavailableError(
-        "No offscreen OpenGL backend works (" + "; ".join(errors) + "). Install Mesa's EGL "
-        "(apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri) or OSMesa (apt-get install "
-        "libosmesa6), or set MUJOCO_GL yourself."
-    )
+    _problem = ("No offscreen OpenGL backend works (" + "; ".join(errors) + "). Install Mesa's "
+                "EGL (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri) or OSMesa (apt-get "
+                "install libosmesa6), or set MUJOCO_GL yourself.")
+    return ""

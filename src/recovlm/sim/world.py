@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
-from recovlm.sim.gl import RenderingUnavailableError
+from recovlm.sim.gl import RenderingUnavailableError, gl_problem
 from recovlm.sim.ik import ArmIK, orientation_error
 from recovlm.sim.robot import GRIPPER_CLOSED, GRIPPER_OPEN, HOME_QPOS, RobotNames
 from recovlm.sim.scene import IMAGE_HEIGHT, IMAGE_WIDTH, CameraSpec
@@ -267,6 +267,8 @@ class World:
     @property
     def renderer(self) -> mujoco.Renderer:
         if self._renderer is None:
+            if gl_problem():
+                raise RenderingUnavailableError(gl_problem())
             try:
                 self._renderer = mujoco.Renderer(self.model, self.height, self.width)
             except mujoco.FatalError as err:
