@@ -84,6 +84,11 @@ def action_meaning(task: MotionTask, action: str, camera_labels: dict[str, str],
     pieces = []
     for cam in axis_cameras(task, action):
         if cam in eff.image_dirs and float(np.hypot(*eff.image_dirs[cam])) >= MIN_IMAGE_DIR:
+            if eff.yaw:  # for a rotation the first component is the sign of the image turn
+                where = "counter-clockwise" if eff.image_dirs[cam][0] > 0 else "clockwise"
+                pieces.append(f"{where} in {camera_labels[cam]}" if len(task.cameras) > 1
+                              else f"{where} in the image")
+                continue
             where = direction_words(*eff.image_dirs[cam])
             pieces.append(f"{where} in {camera_labels[cam]}" if len(task.cameras) > 1
                           else f"{where} of the image")

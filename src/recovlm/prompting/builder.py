@@ -94,6 +94,12 @@ def visual_elements_for(strategy: Strategy, task: "MotionTask | type[MotionTask]
     return scene or False
 
 
+#: words the templates use for what the robot does; a task.yaml ``wording:`` overrides them
+MOVE_WORDING = {"relation": "position", "verb": "move", "reach": "reach", "reached": "has reached"}
+ROTATION_WORDING = {"relation": "orientation", "verb": "rotate", "reach": "align with",
+                    "reached": "is aligned with"}
+
+
 def step_text(size: float, unit: str) -> str:
     if unit == "deg":
         return f"{size:.1f} degrees"
@@ -111,11 +117,18 @@ class PromptBuilder:
         self.prompt_dir = prompt_dir
         self.facts = task_facts(task.id, prompt_dir)
         self.axes = task_axes(task)
-        desc = task.description() or {}
         shown = strategy.visual_elements and bool(task.enabled_elements)
         names = dict(self.facts.get("names_with_elements" if shown else "names") or {})
+        # MotionTask.description() names the things by their key visual elements, so it can
+        # only stand in for a missing task.yaml when the elements are in the images
+        desc = (task.description() or {}) if shown else {}
         self.tool = names.get("tool") or desc.get("tool") or "the robot gripper"
         self.target = names.get("target") or desc.get("target") or desc.get("goal") or "the target"
+        rotation = bool(task.protocol.actions) and all(
+            task.effects[a].yaw and not any(task.effects[a].translation)
+            for a in task.protocol.actions)
+        self.wording = {**(ROTATION_WORDING if rotation else MOVE_WORDING),
+                        **(self.facts.get("wording") or {})}
         labels = self.facts.get("cameras") or {}
         self.camera_labels = {c: labels.get(c, f"the {c} camera view") for c in task.cameras}
         element_text = self.facts.get("elements") or {}
@@ -134,8 +147,11 @@ class PromptBuilder:
                  "choices": [*ax.actions, ALIGNED]} for ax in self.axes]
         return {
             "task_id": task.id, "task_title": task.title,
-            "context": self.facts.get("context") or f"move {self.tool} to {self.target}.",
+            "context": self.facts.get("context") or (f"{self.wording['verb']} {self.tool} to "
+                                                     f"{self.wording['reach']} {self.target}."),
             "tool": self.tool, "target": self.target, "elements": self.elements,
+            "rotation": self.wording["verb"] == "rotate", **self.wording,
+            "judge": (self.facts.get("judge") or "").strip() if self.elements else "",
             "cameras": [{"name": c, "label": self.camera_labels[c]} for c in task.cameras],
             "actions": actions, "choices": [*task.protocol.actions, "stop"], "axes": axes,
             "world_axes": world_axis_meanings(task, self.camera_labels, self.tool),

@@ -3,8 +3,10 @@
 Lookup for a part (``system``, ``original``, ``relative``, ``detector``, ``correction``,
 ``axis``): ``motion/<task-id>/<part>.j2`` first, then ``motion/generic/<part>.j2``. Per-task
 facts (names of things with and without key visual elements, element descriptions, camera
-labels, which elements belong to the original scene) come from ``motion/<task-id>/task.yaml``
-and fall back to :meth:`MotionTask.description`. A user can point ``RECOVLM_PROMPTS`` (or
+labels, which elements belong to the original scene, wording) come from
+``motion/<task-id>/task.yaml`` (which may ``extends:`` a shared one); a task without one falls
+back to :meth:`MotionTask.description` only where the key visual elements are shown, since
+those names mention them. A user can point ``RECOVLM_PROMPTS`` (or
 ``prompt_dir=``) at a folder with the same layout to override any file.
 """
 
@@ -78,12 +80,36 @@ def render(task_id: str, part: str, context: dict[str, Any],
 
 @lru_cache(maxsize=32)
 def task_facts(task_id: str, prompt_dir: str | None = None) -> dict[str, Any]:
-    """``motion/<task-id>/task.yaml`` (first found on the search path), or ``{}``."""
+    """``motion/<task-id>/task.yaml`` (first found on the search path), or ``{}``.
+
+    A file may say ``extends: <folder>`` to start from ``motion/<folder>/task.yaml`` (e.g. the
+    three grasp variants share ``motion/grasp/task.yaml``): its own keys win, and mappings
+    (``names``, ``elements``, ``cameras``...) are merged key by key.
+    """
+    return _load_facts(task_id, prompt_dir, ())
+
+
+def _load_facts(name: str, prompt_dir: str | None, seen: tuple[str, ...]) -> dict[str, Any]:
+    if name in seen:
+        raise ValueError(f"task.yaml 'extends' loop: {' -> '.join((*seen, name))}")
     for root in _search_path(prompt_dir):
-        path = Path(root) / "motion" / task_id / "task.yaml"
+        path = Path(root) / "motion" / name / "task.yaml"
         if path.is_file():
             data = yaml.safe_load(path.read_text()) or {}
             if not isinstance(data, dict):
                 raise ValueError(f"{path}: expected a mapping")
-            return data
+            base_name = data.pop("extends", None)
+            if base_name is None:
+                return data
+            base = _load_facts(str(base_name), prompt_dir, (*seen, name))
+            if not base:
+                raise FileNotFoundError(f"{path}: extends {base_name!r}, but there is no "
+                                        f"motion/{base_name}/task.yaml")
+            merged = dict(base)
+            for key, value in data.items():
+                if isinstance(value, dict) and isinstance(merged.get(key), dict):
+                    merged[key] = {**merged[key], **value}
+                else:
+                    merged[key] = value
+            return merged
     return {}

@@ -1,0 +1,8 @@
+# Prompt facts for grasp-1d; names, elements and cameras come from motion/grasp/task.yaml.
+extends: grasp
+context: >-
+  A water bottle stands on one board of a shelf (the top, middle or bottom one) in front of
+  the robot, and the open gripper points horizontally at the shelf. Move the gripper up or
+  down until it is level with the middle of the bottle; it is already at the right distance
+  and centred on the bottle sideways. After the last step the gripper moves forward, closes
+  on the bottle and lifts it.

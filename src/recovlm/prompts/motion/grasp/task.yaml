@@ -1,0 +1,19 @@
+# Prompt facts shared by grasp-1d, grasp-2d and grasp-3d (each `extends: grasp`).
+# The original scene is the gripper and a water bottle on a shelf; the red tape on the
+# fingertips and the detector's blue box around the bottle are the key visual elements added
+# by optimization 1 (paper, Sec. IV-A), so none of them belongs to the scene.
+scene_elements: []
+# names used when the key visual elements are hidden
+names:
+  tool: the gripper
+  target: the water bottle
+# names used when they are shown (the paper's "red tape" -> "blue bounding box")
+names_with_elements:
+  tool: the red tape on the gripper
+  target: the blue box around the bottle
+elements:
+  detector_box: an object detector draws a blue box around the water bottle
+  gripper_tape: red tape is wrapped on the tips of the gripper fingers
+cameras:
+  side: the view from the robot's right side
+  top: the view from straight above
