@@ -18,7 +18,7 @@ from rich.table import Table
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Robot failure detection and recovery with vision-language models.")
 console = Console()
-err_console = Console(stderr=True)
+err_console = Console(stderr=True, soft_wrap=True)  # errors stay greppable, one line
 
 
 def fail(message: str, code: int = 2) -> None:
