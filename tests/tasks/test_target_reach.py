@@ -125,3 +125,17 @@ def test_moves_stop_at_the_workspace_limit(task):
     y = task.world.ee_pos()[1]
     assert y <= hi[1] + 1e-3
     assert "move cut at the workspace limit" in events
+
+
+def test_without_key_visual_elements_the_goal_stays():
+    """The red square and the tape go; the green goal is the task itself and stays."""
+    from recovlm.perception.color import mask
+
+    bare = make_task("target-reach", key_visual_elements=False)
+    try:
+        image = bare.reset(3).images["top"]
+        assert bare.enabled_elements == ("goal_area",)
+        assert mask(image, "green").sum() > 1000
+        assert mask(image, "red").sum() == 0
+    finally:
+        bare.close()

@@ -84,6 +84,9 @@ class MotionTask(ABC):
     effects: ClassVar[dict[str, ActionEffect]]
     #: names of the key visual elements this task can switch on (paper, optimization 1)
     visual_elements: ClassVar[tuple[str, ...]] = ()
+    #: elements that are part of the task itself (target-reach's goal area): they stay on when
+    #: key visual elements are switched off, or the scene could not be solved at all
+    scene_elements: ClassVar[tuple[str, ...]] = ()
     #: the metric where lower is better is minimised for "best step"; others maximised
     lower_is_better: ClassVar[dict[str, bool]] = {}
     #: what a perfect controller reaches under the protocol (reported beside every result)
@@ -131,7 +134,7 @@ class MotionTask(ABC):
 
     # -------------------------------------------------------------- shared loop
     def set_visual_elements(self, enabled: bool | tuple[str, ...]) -> None:
-        names = self.visual_elements if enabled is True else (() if enabled is False else enabled)
+        names = self.visual_elements if enabled is True else (self.scene_elements if enabled is False else enabled)
         unknown = set(names) - set(self.visual_elements)
         if unknown:
             raise ValueError(f"{self.id}: unknown visual elements {sorted(unknown)}; "

@@ -82,6 +82,7 @@ class TargetReach(MotionTask):
         "backward": ActionEffect((-1.0, 0.0, 0.0), image_dirs={"top": (-1.0, 0.0)}),
     }
     visual_elements = ("goal_area", "target_marker", "gripper_tape")
+    scene_elements = ("goal_area",)
     lower_is_better = {"pixel_distance": True, "coverage": False, "distance_m": True}
     workspace = ((0.30, -0.32, 0.0), (0.78, 0.32, 0.30))
     ceiling = {"coverage": 1.0, "distance_m": 0.0135 * 2**0.5, "pixel_distance": 12.0}
