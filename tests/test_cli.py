@@ -118,3 +118,8 @@ def test_bad_gl_backend_is_a_clear_error_and_other_commands_still_work(tmp_path)
     assert proc.returncode == 2
     assert "MUJOCO_GL='bogus'" in proc.stderr and "Traceback" not in proc.stderr
     assert _cli(["tasks"], MUJOCO_GL="bogus").returncode == 0
+
+
+def test_strategy_with_reference_policy_is_an_error(tmp_path):
+    result = runner.invoke(app, ["run", "rotation", "--strategy", "full", "--out", str(tmp_path)])
+    assert result.exit_code == 2 and "--policy vlm" in result.output

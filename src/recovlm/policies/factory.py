@@ -12,8 +12,12 @@ from typing import Any
 from recovlm.policies.base import Policy
 
 
-def _reference(**_: Any) -> Policy:
+def _reference(strategy: Any = None, **_: Any) -> Policy:
     from recovlm.policies.reference import ReferencePolicy
+
+    if strategy:
+        raise ValueError("--strategy chooses how a VLM is prompted; the reference controller "
+                         "uses no prompts (use --policy vlm)")
 
     return ReferencePolicy()
 
