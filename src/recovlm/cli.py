@@ -76,10 +76,13 @@ def run_cmd(
     openvla_url: Optional[str] = typer.Option(None, help="OpenVLA server URL for --policy openvla (deploy.py)"),
     unnorm_key: Optional[str] = typer.Option(None, help="OpenVLA action un-normalization key (default bridge_orig)"),
     image_max_side: Optional[int] = typer.Option(None, help="Longest image side sent to the model, pixels (0 keeps the size; default 768)"),
+    timeout: Optional[float] = typer.Option(None, help="Seconds per model/OpenVLA request (default 120 for API models, 60 for OpenVLA); retries stop within a 300 s budget"),
     replan_rounds: int = typer.Option(2, help="lego-pick/lego-place with --policy vlm: verified replanning rounds (0 disables)"),
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
     if task in ("lego-pick", "lego-place"):  # task-level suites: recovlm.tasklevel
+        if timeout is not None:
+            fail("--timeout applies to the motion-level tasks only (not yet to lego-pick/lego-place)")
         from recovlm.tasklevel.cli import run_tasklevel
 
         run_tasklevel(task, policy=policy, strategy=strategy, vlm=vlm, base_url=base_url,
@@ -99,7 +102,8 @@ def run_cmd(
     try:
         pol = make_policy(policy, strategy=strategy, vlm=vlm, task=task, base_url=base_url,
                           cache=cache, cache_mode=cache_mode, openvla_url=openvla_url,
-                          unnorm_key=unnorm_key, image_max_side=image_max_side)
+                          unnorm_key=unnorm_key, image_max_side=image_max_side,
+                          timeout=timeout)
         env = make_task(task, key_visual_elements=getattr(pol, "visual_elements", True))
     except (UnknownTaskError, UnknownPolicyError, ValueError, VLMError) as err:
         fail(str(err))
@@ -194,6 +198,7 @@ def bench_cmd(
     cache: Optional[Path] = typer.Option(None, help="VLM response cache file (SQLite)"),
     cache_mode: Optional[str] = typer.Option(None, help="use | refresh | replay"),
     openvla_url: Optional[str] = typer.Option(None, help="OpenVLA server URL for openvla cells"),
+    timeout: Optional[float] = typer.Option(None, help="Seconds per model/OpenVLA request (model and openvla cells)"),
 ) -> None:
     """Run a sweep (tasks x policies x strategies x models x seeds) from a config; write tables."""
     from recovlm.eval import bench
@@ -202,7 +207,8 @@ def bench_cmd(
         result = bench.cli_bench(config, out, workers=workers, max_concurrency=max_concurrency,
                                  rpm=rpm, tpm=tpm, resume=resume, dry_run=dry_run, tasks=tasks,
                                  policies=policies, frames=frames, base_url=base_url, cache=cache,
-                                 cache_mode=cache_mode, openvla_url=openvla_url, console=console)
+                                 cache_mode=cache_mode, openvla_url=openvla_url, timeout=timeout,
+                                 console=console)
     except bench.UserError as err:
         fail(str(err))
     if result is not None and result.errors:

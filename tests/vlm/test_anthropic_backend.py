@@ -106,3 +106,27 @@ def test_missing_key(monkeypatch):
     monkeypatch.delenv("ANTHROPIC_API_KEY", raising=False)
     with pytest.raises(AuthenticationError, match="ANTHROPIC_API_KEY"):
         make_client("anthropic:claude-sonnet-4-5")
+
+
+def test_retry_budget_caps_the_request_timeout(anthropic_server, sleeps, monkeypatch):
+    import random
+    import time
+
+    from recovlm.vlm.retry import RetryPolicy
+    from tests.conftest_servers import Reply
+
+    monkeypatch.setenv("ANTHROPIC_API_KEY", KEY)
+    policy = RetryPolicy(max_attempts=6, max_total_s=0.8, base_delay_s=0.01, max_delay_s=0.01,
+                         sleep=sleeps, rng=random.Random(0))
+    c = AnthropicClient("claude-sonnet-4-5", base_url=anthropic_server.url, retry=policy,
+                        timeout=3.0)
+    anthropic_server.push(Reply(delay_s=5.0))
+    t0 = time.monotonic()
+    with pytest.raises(VLMError, match="budget"):
+        c.complete([Message.user("hi")])
+    assert time.monotonic() - t0 < 1.8
+    assert len(anthropic_server.requests) == 1
+    anthropic_server.push(anthropic_error(429, "slow down", retry_after="0"), anthropic_reply("ok"))
+    resp = c.complete([Message.user("hi")])
+    assert resp.text == "ok" and resp.extra["http_attempts"] == 2
+    assert "timeout" not in anthropic_server.bodies[-1]

@@ -180,3 +180,39 @@ def test_unknown_model_has_no_cost(openai_server, fast_retry):
 def test_images_only_in_user_messages(client, frame):
     with pytest.raises(ValueError, match="user"):
         client.complete([Message("assistant", ["x", ImagePart(frame)])])
+
+
+def test_retry_budget_caps_the_request_timeout(openai_server, sleeps, monkeypatch):
+    """A server that never answers in time: the whole call ends within the retry budget, not
+    after max_attempts full timeouts; a per-call ``timeout`` overrides the client's."""
+    import random
+    import time
+
+    from recovlm.vlm.retry import RetryPolicy
+
+    monkeypatch.setenv("OPENAI_API_KEY", SECRET)
+    policy = RetryPolicy(max_attempts=6, max_total_s=0.8, base_delay_s=0.01, max_delay_s=0.01,
+                         sleep=sleeps, rng=random.Random(0))
+    c = OpenAIClient("gpt-4o", base_url=openai_server.url + "/v1", retry=policy, timeout=3.0)
+    openai_server.push(Reply(delay_s=5.0))
+    t0 = time.monotonic()
+    with pytest.raises(VLMError, match="budget"):
+        c.complete([Message.user("hi")])
+    took = time.monotonic() - t0
+    assert took < 1.8, took  # the first attempt alone took 3 s before the cap
+    assert len(openai_server.requests) == 1
+    openai_server.push(Reply(delay_s=5.0), "late but fine")
+    t0 = time.monotonic()
+    resp = c.complete([Message.user("hi")], timeout=0.3)
+    assert resp.text == "late but fine" and time.monotonic() - t0 < 1.5
+    assert resp.extra["http_attempts"] == 2 and resp.extra["retry_wait_s"] > 0
+    assert "timed out" in resp.extra["http_errors"][0]
+    assert "timeout" not in openai_server.bodies[-1]
+
+
+def test_429_then_200_is_counted(client, openai_server, sleeps):
+    openai_server.push(openai_error(429, "slow down", retry_after="0.25"), "ok now")
+    resp = client.complete([Message.user("hi")])
+    assert resp.text == "ok now" and sleeps.waits == [0.25]
+    assert resp.extra["http_attempts"] == 2 and resp.extra["retry_wait_s"] == 0.25
+    assert "slow down" in resp.extra["http_errors"][0]

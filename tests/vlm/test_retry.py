@@ -117,3 +117,60 @@ def test_httpx_classifier():
 
 def test_scrub():
     assert scrub("key sk-abc123 leaked", ["sk-abc123", None, ""]) == "key *** leaked"
+
+
+class FakeClock:
+    """Time that moves only when a request "hangs" or the policy sleeps."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+    def sleep(self, s: float) -> None:
+        self.now += s
+
+
+def test_each_attempt_timeout_is_capped_by_the_budget():
+    """A server that never answers: 120 s timeouts, a 300 s budget -> at most 300 s in all."""
+    clock = FakeClock()
+    p = RetryPolicy(max_attempts=6, max_total_s=300.0, base_delay_s=1.0, sleep=clock.sleep,
+                    clock=clock, rng=random.Random(0))
+    timeouts: list[float] = []
+
+    def hang(timeout: float) -> str:
+        timeouts.append(timeout)
+        clock.now += timeout  # the request runs until its timeout
+        raise _Boom(Failure("retry", "request timed out"))
+
+    stats: dict = {}
+    with pytest.raises(VLMError, match="retry budget"):
+        call_with_retry(hang, p, classify, timeout_s=120.0, stats=stats)
+    assert clock.now <= 300.0 + 1e-9
+    assert timeouts[:2] == [120.0, 120.0] and 0 < timeouts[-1] < 120.0
+    assert len(timeouts) == 3 and stats["attempts"] == 3
+    assert stats["errors"] == ["request timed out"] * 3 and stats["waited_s"] > 0
+
+
+def test_no_attempt_once_the_budget_is_spent():
+    clock = FakeClock()
+    p = RetryPolicy(max_attempts=10, max_total_s=5.0, base_delay_s=0.0, sleep=clock.sleep,
+                    clock=clock)
+    calls: list[float] = []
+
+    def hang(timeout: float) -> str:
+        calls.append(timeout)
+        clock.now += timeout
+        raise _Boom(Failure("retry", "request timed out"))
+
+    with pytest.raises(VLMError, match="budget"):
+        call_with_retry(hang, p, classify, timeout_s=2.0)
+    assert calls == [2.0, 2.0, 1.0] and clock.now == 5.0
+
+
+def test_stats_count_a_429_then_200(fast_retry, sleeps):
+    stats: dict = {}
+    fn = Flaky([Failure("retry", "HTTP 429: slow down", 429, 1.5)])
+    assert call_with_retry(fn, fast_retry, classify, stats=stats) == "ok"
+    assert stats == {"attempts": 2, "waited_s": 1.5, "errors": ["HTTP 429: slow down"]}

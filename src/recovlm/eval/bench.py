@@ -57,6 +57,7 @@ class BenchOptions:
     cache: str | None = None
     cache_mode: str | None = None
     openvla_url: str | None = None
+    timeout: float | None = None  # seconds per request (VLM and OpenVLA cells)
 
 
 @dataclass
@@ -83,6 +84,8 @@ def policy_options(cell: Cell, opts: BenchOptions, cfg_defaults: dict[str, Any])
                 out[name] = str(value)
     if cell.policy == "openvla" and opts.openvla_url:
         out["openvla_url"] = opts.openvla_url
+    if opts.timeout is not None and (cell.model is not None or cell.policy == "openvla"):
+        out["timeout"] = opts.timeout
     return out
 
 
@@ -505,7 +508,7 @@ def cli_bench(config: str, out: Path, *, workers: int = 1, max_concurrency: int 
               dry_run: bool = False, tasks: str | None = None, policies: str | None = None,
               frames: bool | None = None, base_url: str | None = None, cache: Any = None,
               cache_mode: str | None = None, openvla_url: str | None = None,
-              console: Any = None) -> BenchResult | None:
+              timeout: float | None = None, console: Any = None) -> BenchResult | None:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
@@ -516,6 +519,8 @@ def cli_bench(config: str, out: Path, *, workers: int = 1, max_concurrency: int 
         raise UserError("--workers and --max-concurrency must be at least 1")
     if (rpm is not None and rpm <= 0) or (tpm is not None and tpm <= 0):
         raise UserError("--rpm and --tpm must be positive")
+    if timeout is not None and not timeout > 0:
+        raise UserError("--timeout must be a positive number of seconds")
     try:
         plan = load_plan(config, _split(tasks), _split(policies))
     except ConfigError as err:
@@ -533,7 +538,7 @@ def cli_bench(config: str, out: Path, *, workers: int = 1, max_concurrency: int 
     opts = BenchOptions(workers=workers, max_concurrency=max_concurrency, rpm=rpm, tpm=tpm,
                         resume=resume, save_frames=frames, base_url=base_url,
                         cache=str(cache) if cache else None, cache_mode=cache_mode,
-                        openvla_url=openvla_url)
+                        openvla_url=openvla_url, timeout=timeout)
     progress = Progress(TextColumn("bench"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                         console=console)
     bar = None

@@ -12,6 +12,14 @@ from typing import Any
 from recovlm.policies.base import Policy
 
 
+def _positive_timeout(value: Any) -> float:
+    """``--timeout``: seconds per request, checked before any client is built."""
+    t = float(value)
+    if not t > 0:
+        raise ValueError(f"--timeout must be a positive number of seconds, not {value!r}")
+    return t
+
+
 def _reference(strategy: Any = None, **_: Any) -> Policy:
     from recovlm.policies.reference import ReferencePolicy
 
@@ -25,11 +33,13 @@ def _reference(strategy: Any = None, **_: Any) -> Policy:
 def _vlm(strategy: Any = None, vlm: str | None = None, base_url: str | None = None,
          cache: Any = None, cache_mode: str | None = None, image_max_side: int | None = None,
          task: Any = None, client: Any = None, prompt_dir: str | None = None,
-         params: dict[str, Any] | None = None, **_: Any) -> Policy:
+         params: dict[str, Any] | None = None, timeout: float | None = None,
+         **_: Any) -> Policy:
     """``vlm``: a BACKEND:MODEL spec (or a ready ``client``); ``cache``: a path or a
     ResponseCache; ``cache_mode``: use | refresh | replay | off; ``image_max_side``: pixels
     (0 keeps the size); ``task``: the task id, so the policy can say which key visual elements
-    the task must show."""
+    the task must show; ``timeout``: seconds per HTTP request (API backends; the retry budget
+    caps it further; a local ``hf`` model has none)."""
     from recovlm.policies.vlm_policy import VLMPolicy
     from recovlm.prompting.strategy import get_strategy
 
@@ -55,22 +65,28 @@ def _vlm(strategy: Any = None, vlm: str | None = None, base_url: str | None = No
             store = ResponseCache(cache, cache_mode or "use")
         elif cache_mode in ("refresh", "replay"):
             raise ValueError(f"--cache-mode {cache_mode} needs --cache PATH")
+        from recovlm.vlm.factory import parse_spec
+
         options: dict[str, Any] = {}
         if image_max_side is not None:
             options["image"] = ImageEncoding(max_side=int(image_max_side) or None)
+        if timeout is not None and parse_spec(vlm)[0] in ("openai", "anthropic"):
+            options["timeout"] = _positive_timeout(timeout)
         client = make_client(vlm, base_url=base_url, cache=store, **options)
     return VLMPolicy(client, spec, task, prompt_dir=prompt_dir, params=params)
 
 
 def _openvla(openvla_url: str | None = None, unnorm_key: str | None = None, task: Any = None,
-             scale: float = 1.0, client: Any = None, **_: Any) -> Policy:
+             scale: float = 1.0, client: Any = None, timeout: float | None = None,
+             **_: Any) -> Policy:
     from recovlm.policies.openvla_policy import OpenVLAPolicy
 
     if client is None:
         from recovlm.policies.openvla_client import DEFAULT_UNNORM_KEY, OpenVLAClient
 
+        extra = {} if timeout is None else {"timeout": _positive_timeout(timeout)}
         client = OpenVLAClient(openvla_url or "http://127.0.0.1:8000",
-                               unnorm_key=unnorm_key or DEFAULT_UNNORM_KEY)
+                               unnorm_key=unnorm_key or DEFAULT_UNNORM_KEY, **extra)
     return OpenVLAPolicy(client, task, scale=scale)
 
 

@@ -63,6 +63,7 @@ class OpenVLAClient:
         self.unnorm_key = unnorm_key
         self.double_encode = double_encode
         self.retry = retry or RetryPolicy()
+        self.timeout = float(timeout)  # per request; the retry budget caps it further
         self._http = http_client or httpx.Client(timeout=timeout)
         self._own_http = http_client is None
         self.last_latency_s = 0.0
@@ -105,15 +106,16 @@ class OpenVLAClient:
             unnorm_key: str | None = None) -> np.ndarray:
         data = self.payload(image, instruction, unnorm_key)
 
-        def once() -> httpx.Response:
-            r = self._http.post(f"{self.url}/act", content=data,
+        def once(timeout: float) -> httpx.Response:
+            r = self._http.post(f"{self.url}/act", content=data, timeout=timeout,
                                 headers={"Content-Type": "application/json"})
             r.raise_for_status()
             return r
 
         t0 = time.perf_counter()
         resp = call_with_retry(once, self.retry, classify_httpx_exception,
-                               what=f"OpenVLA request to {self.url}/act")
+                               what=f"OpenVLA request to {self.url}/act",
+                               timeout_s=self.timeout)
         self.last_latency_s = time.perf_counter() - t0
         self.last_request_bytes = len(data)
         return self.parse_action(resp.content)

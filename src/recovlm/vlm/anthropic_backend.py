@@ -73,6 +73,7 @@ class AnthropicClient(BaseBackend):
             raise AuthenticationError("no Anthropic API key: set the ANTHROPIC_API_KEY "
                                       "environment variable")
         self._secret = key
+        self.timeout = float(timeout)  # per request; the retry budget caps it further
         self._classify = _classifier(anthropic)
         self._client = anthropic.Anthropic(api_key=key, base_url=self.base_url,
                                            max_retries=0, timeout=timeout)
@@ -112,6 +113,8 @@ class AnthropicClient(BaseBackend):
     def _send(self, prepared: list[EncodedMessage], schema: type[BaseModel] | None,
               params: dict[str, Any]) -> VLMResponse:
         system, turns = self.to_wire(prepared)
+        params = dict(params)
+        timeout = float(params.pop("timeout", None) or self.timeout)
         kwargs: dict[str, Any] = {"model": self.model, "messages": turns}
         body_extra: dict[str, Any] = dict(params.get("extra_body") or {})
         for k, v in params.items():
@@ -131,23 +134,26 @@ class AnthropicClient(BaseBackend):
             kwargs["tools"] = [{"name": tool, "description": "Give the answer in this form.",
                                 "input_schema": schema_json(schema)}]
             kwargs["tool_choice"] = {"type": "tool", "name": tool}
-        attempts = 0
+        stats: dict[str, Any] = {}
 
-        def once() -> Any:
-            nonlocal attempts
-            attempts += 1
-            raw = self._client.messages.with_raw_response.create(**kwargs)
+        def once(attempt_timeout: float) -> Any:
+            raw = self._client.with_options(timeout=attempt_timeout) \
+                .messages.with_raw_response.create(**kwargs)
             return raw, raw.parse()
 
         t0 = time.perf_counter()
         raw, msg = call_with_retry(once, self.retry, self._classify,
                                    what=f"{self.name} request",
                                    auth_hint="Check ANTHROPIC_API_KEY.",
-                                   secrets=[self._secret])
+                                   secrets=[self._secret], timeout_s=timeout, stats=stats)
         latency = time.perf_counter() - t0
         texts = [b.text for b in msg.content if getattr(b, "type", "") == "text"]
         tool_inputs = [b.input for b in msg.content if getattr(b, "type", "") == "tool_use"]
-        extra: dict[str, Any] = {"stop_reason": msg.stop_reason, "http_attempts": attempts}
+        extra: dict[str, Any] = {"stop_reason": msg.stop_reason,
+                                 "http_attempts": stats["attempts"],
+                                 "retry_wait_s": stats["waited_s"]}
+        if stats["errors"]:
+            extra["http_errors"] = stats["errors"]
         if tool_inputs:
             text = json.dumps(tool_inputs[0], ensure_ascii=False)
             if texts:

@@ -73,6 +73,7 @@ class OpenAIClient(BaseBackend):
                     "(or pass --base-url for a local OpenAI-compatible server)")
             key = "EMPTY"  # local servers (vLLM, Ollama) ignore it but the SDK needs one
         self._secret = key
+        self.timeout = float(timeout)  # per request; the retry budget caps it further
         self._client = openai.OpenAI(base_url=self.base_url, api_key=key, max_retries=0,
                                      timeout=timeout, http_client=http_client)
 
@@ -115,17 +116,18 @@ class OpenAIClient(BaseBackend):
     # -- call ----------------------------------------------------------------------------
     def _send(self, prepared: list[EncodedMessage], schema: type[BaseModel] | None,
               params: dict[str, Any]) -> VLMResponse:
+        params = dict(params)
+        timeout = float(params.pop("timeout", None) or self.timeout)
         kwargs: dict[str, Any] = {"model": self.model, "messages": self.to_wire(prepared),
                                   **params}
         fmt = self.response_format(schema)
         if fmt is not None:
             kwargs["response_format"] = fmt
-        attempts = 0
+        stats: dict[str, Any] = {}
 
-        def once() -> Any:
-            nonlocal attempts
-            attempts += 1
-            raw = self._client.chat.completions.with_raw_response.create(**kwargs)
+        def once(attempt_timeout: float) -> Any:
+            raw = self._client.with_options(timeout=attempt_timeout) \
+                .chat.completions.with_raw_response.create(**kwargs)
             return raw, raw.parse()
 
         t0 = time.perf_counter()
@@ -133,7 +135,7 @@ class OpenAIClient(BaseBackend):
             once, self.retry, classify_openai, what=f"{self.name} request",
             auth_hint="Check OPENAI_API_KEY"
                       + (f" for {self.base_url}." if self.base_url else "."),
-            secrets=[self._secret])
+            secrets=[self._secret], timeout_s=timeout, stats=stats)
         latency = time.perf_counter() - t0
         if not completion.choices:
             text, finish, refusal = "", None, None
@@ -145,7 +147,10 @@ class OpenAIClient(BaseBackend):
         u = completion.usage
         usage = Usage(int(getattr(u, "prompt_tokens", 0) or 0),
                       int(getattr(u, "completion_tokens", 0) or 0))
-        extra: dict[str, Any] = {"finish_reason": finish, "http_attempts": attempts}
+        extra: dict[str, Any] = {"finish_reason": finish, "http_attempts": stats["attempts"],
+                                 "retry_wait_s": stats["waited_s"]}
+        if stats["errors"]:
+            extra["http_errors"] = stats["errors"]
         if refusal:
             extra["refusal"] = refusal
         return VLMResponse(text=text, usage=usage, latency_s=latency,

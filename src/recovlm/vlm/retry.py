@@ -14,7 +14,7 @@ import email.utils
 import random
 import time
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Literal, Mapping, TypeVar
+from typing import Any, Callable, Iterable, Literal, Mapping, TypeVar
 
 import httpx
 
@@ -31,7 +31,8 @@ AUTH_STATUSES = frozenset({401, 403})
 
 @dataclass
 class RetryPolicy:
-    """Bounded by ``max_attempts`` and by ``max_total_s`` (waiting included)."""
+    """Bounded by ``max_attempts`` and by ``max_total_s``: waiting and, when the caller passes
+    its per-request timeout to :func:`call_with_retry`, time spent in requests included."""
 
     max_attempts: int = 6
     max_total_s: float = 300.0
@@ -117,27 +118,52 @@ def scrub(text: str, secrets: Iterable[str | None]) -> str:
     return text
 
 
-def call_with_retry(fn: Callable[[], T], policy: RetryPolicy, classify: Classifier, *,
+def call_with_retry(fn: Callable[..., T], policy: RetryPolicy, classify: Classifier, *,
                     what: str = "request", auth_hint: str = "",
-                    secrets: Iterable[str | None] = ()) -> T:
+                    secrets: Iterable[str | None] = (), timeout_s: float | None = None,
+                    stats: dict[str, Any] | None = None) -> T:
     """Call ``fn`` until it succeeds, a non-transient error occurs or the budget runs out.
+
+    ``timeout_s`` is the per-request timeout. When it is given, ``fn`` is called as
+    ``fn(timeout)`` with the timeout of that attempt: ``timeout_s`` capped by what is left of
+    ``policy.max_total_s``, so a server that never answers costs at most the budget, not
+    ``max_attempts`` full timeouts; once the budget is spent there is no further attempt.
+    Without it, ``fn()`` is called and the budget is checked only between attempts.
+
+    ``stats`` (a dict) is filled in as the call goes: ``attempts`` (requests sent),
+    ``waited_s`` (backoff sleeps) and ``errors`` (what each failed attempt said), so a
+    caller can log a 429-then-200.
 
     Exceptions the classifier does not recognise propagate unchanged (they are bugs, not
     network trouble). Raises :class:`AuthenticationError` or :class:`VLMError`.
     """
     secrets = tuple(secrets)
+    stats = {} if stats is None else stats
+    stats.update(attempts=0, waited_s=0.0, errors=[])
     start = policy.clock()
     waited = 0.0
     attempt = 0
+    last_msg = ""
     while True:
         attempt += 1
+        elapsed = max(policy.clock() - start, waited)
+        left = policy.max_total_s - elapsed
+        if attempt > 1 and left <= 0:
+            raise VLMError(f"{what} failed after {attempt - 1} attempts ({elapsed:.1f} s): the "
+                           f"{policy.max_total_s:g} s retry budget is spent; last error: "
+                           f"{last_msg}")
+        stats["attempts"] = attempt
         try:
-            return fn()
+            if timeout_s is None:
+                return fn()
+            return fn(max(0.001, min(float(timeout_s), left)) if left > 0 else float(timeout_s))
         except Exception as exc:  # noqa: BLE001 - classified below
             failure = classify(exc)
             if failure is None:
                 raise
             msg = scrub(failure.message, secrets)
+            last_msg = msg
+            stats["errors"].append(msg[:200])
             if failure.kind == "auth":
                 hint = f" {auth_hint}" if auth_hint else ""
                 raise AuthenticationError(
@@ -152,9 +178,11 @@ def call_with_retry(fn: Callable[[], T], policy: RetryPolicy, classify: Classifi
                                f"({elapsed:.1f} s): {msg}") from exc
             delay = (failure.retry_after_s if failure.retry_after_s is not None
                      else policy.backoff(attempt))
-            if elapsed + delay > policy.max_total_s:
-                raise VLMError(f"{what} failed after {attempt} attempts: the next wait "
-                               f"({delay:.1f} s) would exceed the {policy.max_total_s:.0f} s "
-                               f"retry budget; last error: {msg}") from exc
+            if elapsed + delay >= policy.max_total_s:
+                raise VLMError(f"{what} failed after {attempt} attempts ({elapsed:.1f} s): "
+                               f"the next wait ({delay:.1f} s) would exceed the "
+                               f"{policy.max_total_s:g} s retry budget; last error: "
+                               f"{msg}") from exc
             policy.sleep(delay)
             waited += delay
+            stats["waited_s"] = round(waited, 3)
