@@ -110,3 +110,22 @@ def test_run_suite_with_the_vlm_writes_records(subset, openai_server, tmp_path, 
     assert rows["none"]["false_alarm"] == 0 and rows["none"]["detection"] == 1
     lines = [json.loads(x) for x in (tmp_path / "episodes.jsonl").read_text().splitlines()]
     assert len(lines) == 5 and all(len(x["turns"]) == 2 for x in lines)
+
+
+def test_logged_turns_are_exactly_what_was_sent_with_usage(subset, openai_server):
+    """Every logged turn's text is the text of the request (the summary turn included: no
+    unformatted ``{failure_list}``), and each turn records its tokens, cost and latency."""
+    t = _trial(subset, "lego-pick", "fail_to_pick")
+    plan = ["Move to pickup location", "Pick"]
+    openai_server.push("No block is held.", _summary(True, "fail_to_pick", plan))
+    out = VLMRecoverer(_client(openai_server), strategy="original", replan_rounds=0).run_trial(t)
+    bodies = openai_server.bodies
+    assert [tt["kind"] for tt in out.turns] == ["detection", "summary"]
+    for turn, body in zip(out.turns, bodies):
+        last = body["messages"][-1]["content"]
+        sent = last if isinstance(last, str) else "".join(
+            p.get("text", "") for p in last if p.get("type") == "text")
+        assert turn["text"] in sent and "{" + "failure_list}" not in turn["text"]
+        assert "{" + "skills}" not in turn["text"]
+        assert turn["input_tokens"] > 0 and turn["output_tokens"] > 0
+        assert "latency_s" in turn and "cost_usd" in turn and "parse_failure" in turn

@@ -59,7 +59,8 @@ def _turn(i: int, text: str, images: list[str], resp: VLMResponse, kind: str) ->
             "parsed": resp.parsed.model_dump() if resp.parsed is not None else None,
             "input_tokens": resp.usage.input_tokens, "output_tokens": resp.usage.output_tokens,
             "latency_s": round(resp.latency_s, 3), "cost_usd": resp.cost_usd,
-            "cached": resp.cached, "model": resp.model}
+            "cached": resp.cached, "model": resp.model,
+            "parse_failure": (resp.extra or {}).get("parse_failure")}
 
 
 class VLMRecoverer:
@@ -100,8 +101,9 @@ class VLMRecoverer:
             resp = self.client.complete(messages, **self.params)
             messages.append(Message.assistant(resp.text or ""))
             turns.append(_turn(i, text, images, resp, kind))
-        summary, resp = self._summary(messages, prompt("summary").format(**_fields(trial)))
-        turns.append(_turn(len(turns), prompt("summary"), [], resp, "summary"))
+        text = prompt("summary").format(**_fields(trial))
+        summary, resp = self._summary(messages, text)
+        turns.append(_turn(len(turns), text, [], resp, "summary"))  # logged exactly as sent
         if summary is None:
             return TrialOutcome(summary=None, turns=turns,
                                 error="no valid summary: " + resp.extra.get("parse_failure", ""))
