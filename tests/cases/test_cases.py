@@ -353,3 +353,20 @@ def test_through_real_openai_backend_over_http(tmp_path, openai_server):
     assert uri.startswith("data:image/")
     im = Image.open(io.BytesIO(base64.b64decode(uri.split(",", 1)[1])))
     assert im.height > im.width and max(im.size) <= 1024  # upright and downscaled
+
+
+@pytest.mark.parametrize("damage", ["garbage", "truncated"])
+def test_corrupt_image_is_found_before_any_model_call(tmp_path, damage):
+    d = make_case(tmp_path / "in", "pick_fail1_case1")
+    obs = d / "obs.jpg"  # named by the second turn: the first would be sent before it
+    data = obs.read_bytes()
+    obs.write_bytes(b"not a jpeg at all" if damage == "garbage" else data[: len(data) // 2])
+    with pytest.raises(CaseFormatError, match="obs.jpg.*cannot be decoded"):
+        load_case(d)
+    client = ScriptedClient()
+    report = run_cases([tmp_path / "in"], client, tmp_path / "out")
+    rec = report.records[0]
+    assert rec.error and "cannot be decoded" in rec.error and rec.turns == []
+    assert client.calls == []  # checked before a single model call
+    skipped = load_case(d, missing_images="skip")
+    assert skipped.turns[1].images == [] and any("obs.jpg" in w for w in skipped.warnings)

@@ -80,12 +80,29 @@ def _safe_image(case_dir: Path, name: Any, where: str) -> str:
     return name
 
 
+def image_problem(path: Path) -> str | None:
+    """Why ``path`` cannot be sent as an image (None when it decodes): opened and verified
+    with PIL, then decoded in full, since ``verify`` alone misses a truncated JPEG."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(path) as im:
+            im.verify()
+        with Image.open(path) as im:
+            im.load()
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
+        return f"{type(e).__name__}: {e}"
+    return None
+
+
 def load_case(case_dir: Path, *, missing_images: str = "error") -> Case:
     """Read and check one case folder.
 
     ``missing_images``: ``"error"`` rejects the case when a named image is absent;
     ``"skip"`` drops the image from its turn and records a warning (the release has such
-    folders, and a run over all 24 should not need hand edits).
+    folders, and a run over all 24 should not need hand edits). An image that exists but does
+    not decode (corrupt or truncated) is treated the same way, so it is found here and not
+    after the case's first request was sent.
     """
     case_dir = Path(case_dir)
     name = case_dir.name
@@ -133,6 +150,14 @@ def load_case(case_dir: Path, *, missing_images: str = "error") -> Case:
                     warnings.append(f"query[{i}]: image {img!r} is missing; sent without it")
                     continue
                 raise CaseFormatError(f"{where}: image {img!r} does not exist in {case_dir}")
+            problem = image_problem(case_dir / img)
+            if problem is not None:
+                if missing_images == "skip":
+                    warnings.append(f"query[{i}]: image {img!r} cannot be decoded ({problem}); "
+                                    "sent without it")
+                    continue
+                raise CaseFormatError(f"{where}: image {img!r} cannot be decoded as an image "
+                                      f"({problem}); replace the file")
             kept.append(img)
         turns.append(Turn(text=item[0], images=kept))
     phase, label = label_from_name(name)
