@@ -22,37 +22,48 @@ from recovlm.eval.tables import load_cells, table_costs, table_three, write_tabl
 runner = CliRunner()
 
 
+REF_CELL = "lego-pick__reference__-__-"
+VLM_CELL = "lego-pick__vlm__original__openai-test-model"
+GOOD_PLAN = ["Move to pickup location", "Pick"]  # right for fail_to_pick, wrong for the others
+
+
+def _vlm_answer(req) -> str:
+    """The fake model: free text, and for the structured summary a fail_to_pick answer."""
+    import json as _json
+    if not req.json.get("response_format"):
+        return "No block is attached to the gripper."
+    return _json.dumps({"detected": True, "failure_type": "fail_to_pick",
+                        "reason": "the gripper is empty", "plan": GOOD_PLAN})
+
+
 @pytest.fixture(scope="module")
-def sweep(tmp_path_factory) -> Path:
+def sweep(tmp_path_factory, lego_trials) -> Path:
     root = tmp_path_factory.mktemp("sweep")
     cfg = root / "cfg.yaml"
     cfg.write_text("name: rep\nepisodes: 2\ngroups:\n  - tasks: [target-reach]\n    policies: [reference]\n")
     run_bench(load_plan(cfg), root / "out", BenchOptions())
-    _fake_task_level_cell(root / "out")
+    _task_level_cells(root / "out")
     return root / "out"
 
 
-def _fake_task_level_cell(root: Path) -> None:
-    """A lego-pick cell in the task-level format, with model queries in its steps."""
-    cell = root / "lego-pick__vlm__decomposed__openai-gpt-4o"
-    eps = []
-    for i, (ftype, pred, d, a, p) in enumerate([("fail_to_pick", "fail_to_pick", 1, 1, 1),
-                                                ("fail_to_pick", "fail_to_pick", 1, 1, 0),
-                                                ("pick_multiple", "wrong_color", 1, 0, 0)]):
-        ep = {"episode": i, "task": "lego-pick", "policy": "vlm", "strategy": "decomposed",
-              "model": "openai:gpt-4o", "seed": i, "failure_type": ftype,
-              "predicted_failure_type": pred,
-              "metrics": {"detection": d, "analysis": a, "planning": p},
-              "steps": [{"step": 1, "action": "plan", "metrics": {}, "queries": [
-                  {"name": "detector", "messages": [{"role": "user", "parts": ["is there a failure?"]}],
-                   "answer": "yes", "input_tokens": 1000, "output_tokens": 50, "cost_usd": 0.003,
-                   "parse_failure": i == 2}]}],
-              "parse_failures": int(i == 2)}
-        append_episode(cell / "episodes.jsonl", ep)
-        eps.append(ep)
-    write_json_atomic(cell / "summary.json", summarize(eps, {"task": "lego-pick", "policy": "vlm",
-                                                             "strategy": "decomposed",
-                                                             "model": "openai:gpt-4o"}))
+def _task_level_cells(root: Path) -> None:
+    """Two lego-pick cells written by the real suite runner: the reference recoverer on every
+    trial of the single structure set, and the VLM recoverer (original prompt, against the fake
+    OpenAI server) on three trials, one of which needs verified replanning."""
+    from tests.conftest_servers import make_openai_server
+    from recovlm.tasklevel.cli import make_recoverer
+    from recovlm.tasklevel.suite import run_suite
+
+    run_suite("lego-pick", make_recoverer("reference"), seeds=1, out=root / REF_CELL,
+              structure_sets=["single"])
+    server = make_openai_server()
+    server.default = _vlm_answer
+    try:
+        rec = make_recoverer("vlm", "original", "openai:test-model", server.url + "/v1")
+        run_suite("lego-pick", rec, seeds=1, out=root / VLM_CELL, structure_sets=["single"],
+                  failures=["fail_to_pick", "pick_multiple", "none"])
+    finally:
+        server.close()
 
 
 def test_tables_have_ours_paper_and_counts(sweep):
@@ -63,12 +74,23 @@ def test_tables_have_ours_paper_and_counts(sweep):
     assert "215" in t2 and "31.42%" in t2
     cells = load_cells(sweep)
     t3 = table_three(cells)
-    fail_row = next(r for r in t3.rows if r[0].startswith("(1)"))
-    assert fail_row[3] == "2" and fail_row[4].startswith("2/2") and fail_row[6].startswith("1/2")
+    vlm_eps = next(c for c in cells if c.key == VLM_CELL).episodes
+    fail_row = next(r for r in t3.rows if r[0].startswith("(1)") and "vlm" in r[2])
+    assert fail_row[3] == "1" and fail_row[4].startswith("1/1") and fail_row[5].startswith("1/1")
     assert fail_row[7] == "15 / 15 / 8"
+    assert any(r[0].startswith("(1)") and "reference" in r[2] for r in t3.rows)
+    # costs: the task-level cell's turns are its queries (the reference cell has none)
     costs = table_costs(cells)
+    by_cell = {r[0]: r for r in costs.rows}
+    turns = [t for ep in vlm_eps for t in ep["turns"]]
+    assert len(turns) >= 6  # detection + summary per trial, plus replanning rounds
+    row = by_cell[VLM_CELL]
+    assert row[1] == "3" and row[3] == str(len(turns))
+    assert row[4] == str(sum(t["input_tokens"] for t in turns)) != "0"
+    assert row[5] == str(sum(t["output_tokens"] for t in turns)) != "0"
+    assert by_cell[REF_CELL][3] == "0"
     total = costs.rows[-1]
-    assert total[3] == "3" and total[4] == "3000" and total[6] == "0.0090" and total[7] == "1"
+    assert total[3] == str(len(turns)) and total[4] == row[4]
     csv_text = (sweep / "table_I.csv").read_text()
     assert csv_text.startswith("table,row,source,column,mean,ci_lo,ci_hi")
 
@@ -85,8 +107,43 @@ def test_report_files_stay_inside_the_folder(sweep):
     for s in srcs:
         assert not s.startswith(("/", "http")), s
         assert (sweep / s).is_file(), f"missing {s}"
-    assert (sweep / "report_assets" / "confusion_lego-pick__vlm__decomposed__openai-gpt-4o.png").exists()
-    assert "is there a failure?" in html  # the browser shows the model's queries
+    assert (sweep / "report_assets" / f"confusion_{VLM_CELL}.png").exists()
+    assert (sweep / "report_assets" / f"confusion_{REF_CELL}.png").exists()
+    assert "This report is a folder" in html and "This report is a folder" in md
+
+
+def test_report_shows_task_level_trials(sweep):
+    """Suite records (trial, turns, summary; no episode or n_steps) get their own browser
+    entries: images, each turn's question and answer, summary, grade, replanning, types."""
+    import html as _html
+    write_report(sweep)
+    page = (sweep / "report.html").read_text()
+    assert "episode None" not in page and "None steps" not in page and "step None" not in page
+    vlm = [json.loads(line) for line in (sweep / VLM_CELL / "episodes.jsonl").read_text().splitlines()]
+    for rec in vlm:
+        assert _html.escape(rec["trial"]) in page
+    srcs = re.findall(r'src="([^"]+)"', page)
+    for cell in (REF_CELL, VLM_CELL):
+        trial_imgs = [s_ for s_ in srcs if f"trials/{cell}/" in s_]
+        n = len((sweep / cell / "episodes.jsonl").read_text().splitlines())
+        assert len(trial_imgs) == 2 * n, cell  # reference and observation per trial
+        assert any(s_.endswith("_reference.jpg") for s_ in trial_imgs)
+        assert any(s_.endswith("_observation.jpg") for s_ in trial_imgs)
+        for s_ in trial_imgs:
+            assert (sweep / s_).is_file()
+    first = vlm[0]["turns"][0]
+    assert _html.escape(first["text"][:60]) in page  # the question as sent
+    assert "No block is attached to the gripper." in page  # the answer
+    assert "the gripper is empty" in page  # the structured summary's reason
+    assert "structured summary" in page and "P after verified replanning" in page
+    multiple = next(r for r in vlm if r["failure_type"] == "pick_multiple")
+    assert multiple["replans"] and "verified replanning" in page
+    assert _html.escape(multiple["replans"][0]["reason"]) in page
+    assert _html.escape(multiple["grading"]["plan_reason"]) in page  # the verifier's reason
+    assert "named <span class=\"bad\">fail_to_pick</span>" in page  # true vs named type
+    assert "{" + "failure_list}" not in page  # the summary turn is logged as sent
+    md = (sweep / "report.md").read_text()
+    assert f"### {VLM_CELL}: trials" in md and "| pick_multiple | fail_to_pick |" in md
 
 
 def test_report_of_a_single_run_folder(tmp_path):

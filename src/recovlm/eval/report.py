@@ -1,12 +1,18 @@
 """``recovlm report DIR``: ``report.html`` and ``report.md`` for a sweep (or a single run folder).
 
-Everything the HTML shows lives inside DIR, referenced by relative paths, so the folder can be
-zipped and opened anywhere: the tables, matplotlib plots of each metric against the step (mean
-over episodes, per policy/strategy, per task), a confusion matrix of failure types for
-task-level cells that record a predicted type, an animated GIF per episode (downscaled, a few
-per cell), and an episode browser (per cell, per episode: each step's images, the model's
-analysis and answers from ``steps[].queries``, and the chosen action). Generated files go to
-``DIR/report_assets/``. Templates are package data in ``recovlm/report/``.
+The report is a folder, not a file: everything the HTML shows lives inside DIR and is
+referenced by relative paths, so DIR must be moved, copied or zipped as a whole (the HTML
+alone shows no images). It holds the tables, matplotlib plots of each metric against the step
+(mean over episodes, per policy/strategy, per task), a confusion matrix of failure types for
+task-level cells, an animated GIF of every episode's annotated frames (downscaled; ``gif_episodes``
+caps the number per cell), and a browser: per motion episode each step's images, the model's
+analysis and answers from ``steps[].queries`` and the chosen action; per task-level trial the
+reference and observation images, each conversation turn (question and answer), the
+structured summary, the grade (D/A/P with the verifier's reason), the verified replanning
+rounds and the true against the named failure type. Generated files go to
+``DIR/report_assets/`` (task-level trial images are copied there, downscaled, since suite
+records point into the trial cache outside DIR). Templates are package data in
+``recovlm/report/``.
 """
 
 from __future__ import annotations
@@ -14,6 +20,7 @@ from __future__ import annotations
 import html
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -186,7 +193,12 @@ def _frame_lists(ep: dict[str, Any]) -> list[dict[str, str]]:
     return [f for f in frames if f]
 
 
-def episode_gif(cell_dir: Path, ep: dict[str, Any], path: Path, width: int = 240) -> bool:
+GIF_WIDTH = 320  # pixels per camera
+GIF_FRAME_S = 0.4  # seconds per frame
+
+
+def episode_gif(cell_dir: Path, ep: dict[str, Any], path: Path, width: int = GIF_WIDTH,
+                frame_s: float = GIF_FRAME_S) -> bool:
     """An animated GIF of the episode's frames (cameras side by side, downscaled)."""
     import imageio.v3 as iio
     from PIL import Image
@@ -208,7 +220,7 @@ def episode_gif(cell_dir: Path, ep: dict[str, Any], path: Path, width: int = 240
         return False
     shape = images[0].shape
     images = [im for im in images if im.shape == shape]
-    iio.imwrite(path, np.stack(images), extension=".gif", duration=350, loop=0)
+    iio.imwrite(path, np.stack(images), extension=".gif", duration=int(1000 * frame_s), loop=0)
     return True
 
 
@@ -224,12 +236,96 @@ def _prompt_text(q: dict[str, Any]) -> str:
     return "\n".join(texts)
 
 
-def browser_data(root: Path, cells: list[CellData]) -> list[dict[str, Any]]:
+TEXT_LIMIT = 2500  # characters of a question or answer shown in the browser
+
+
+def _clip(text: Any, limit: int = TEXT_LIMIT) -> str:
+    text = "" if text is None else str(text)
+    if len(text) <= limit:
+        return text
+    return text[:limit] + f"\n... ({len(text) - limit} more characters; full text in episodes.jsonl)"
+
+
+def is_trial(ep: dict[str, Any]) -> bool:
+    """A task-level suite record (``trial``, ``turns``, ``summary``) rather than a motion episode."""
+    return "trial" in ep and "episode" not in ep
+
+
+def _slug(text: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in text)
+
+
+def _copy_image(src: Path, dest: Path, max_width: int = 480) -> bool:
+    """``src`` downscaled to ``dest`` (JPEG), once; False when ``src`` cannot be read."""
+    if dest.exists() and src.exists() and dest.stat().st_mtime >= src.stat().st_mtime:
+        return True
+    try:
+        from PIL import Image
+        with Image.open(src) as im:
+            im = im.convert("RGB")
+            if im.width > max_width:
+                im = im.resize((max_width, max(1, round(im.height * max_width / im.width))),
+                               Image.BILINEAR)
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            im.save(dest, "JPEG", quality=85)
+        return True
+    except OSError:
+        return False
+
+
+def trial_data(c: CellData, ep: dict[str, Any], assets: Path | None) -> dict[str, Any]:
+    """One task-level trial for the browser, its images copied under ``assets``."""
+    images, missing = [], []
+    for role in ("reference", "observation"):
+        raw = (ep.get("images") or {}).get(role)
+        if not raw:
+            continue
+        src = Path(raw) if Path(raw).is_absolute() else c.path / raw
+        name = f"trials/{_slug(c.key)}/{_slug(str(ep.get('trial')))}_{role}.jpg"
+        if assets is not None and _copy_image(src, assets / name):
+            images.append({"cam": role, "src": f"{ASSETS}/{name}"})
+        else:
+            missing.append(f"{role} image not found: {raw}")
+    m = ep.get("metrics") or {}
+    grading = ep.get("grading") or {}
+    turns = []
+    for i, t in enumerate(ep.get("turns") or []):
+        cost = t.get("cost_usd")
+        turns.append({
+            "index": t.get("index", i), "kind": t.get("kind", "turn"),
+            "question": _clip(t.get("text")), "answer": _clip(t.get("answer")),
+            "images": [Path(str(x)).name for x in t.get("images") or []],
+            "usage": f"{t.get('input_tokens', 0)} in / {t.get('output_tokens', 0)} out"
+                     + (f", {t['latency_s']:.2f} s" if t.get("latency_s") is not None else "")
+                     + (f", ${cost:.4f}" if cost is not None else "")
+                     + (", cached" if t.get("cached") else ""),
+            "parse_failure": t.get("parse_failure")})
+    summary = ep.get("summary")
+    extra = ep.get("extra") or {}
+    return {
+        "kind": "trial", "index": ep.get("trial"), "seed": ep.get("seed"),
+        "structure_set": ep.get("structure_set"), "true_type": ep.get("failure_type"),
+        "predicted": _predicted_type(ep), "metrics": m, "images": images, "missing": missing,
+        "turns": turns, "summary": summary, "error": ep.get("error"),
+        "right": ep.get("failure_type") == _predicted_type(ep),
+        "grade": {"D": m.get("detection"), "A": m.get("analysis"), "P": m.get("planning"),
+                  "P_verified": m.get("planning_verified"), "false_alarm": m.get("false_alarm"),
+                  "plan_reason": grading.get("plan_reason"),
+                  "verified_plan_reason": grading.get("verified_plan_reason")},
+        "initial_plan": ep.get("initial_plan"), "replans": ep.get("replans") or [],
+        "extra": _clip(json.dumps(extra, indent=1, default=str), 1500) if extra else None,
+        "wall_s": ep.get("wall_s"), "gif": None}
+
+
+def browser_data(root: Path, cells: list[CellData], assets: Path | None = None) -> list[dict[str, Any]]:
     out = []
     for c in cells:
         prefix = "" if c.path == root else f"{c.path.relative_to(root).as_posix()}/"
         episodes = []
         for ep in c.episodes:
+            if is_trial(ep):
+                episodes.append(trial_data(c, ep, assets))
+                continue
             steps = [{"step": 0, "action": "(start)", "images": [
                 {"cam": k, "src": prefix + v} for k, v in sorted((ep.get("start_frames") or {}).items())],
                 "metrics": ep.get("start_metrics", {}), "queries": [], "analysis": None,
@@ -249,11 +345,12 @@ def browser_data(root: Path, cells: list[CellData]) -> list[dict[str, Any]]:
                                  "tokens": f"{q.get('input_tokens', 0)} in / {q.get('output_tokens', 0)} out",
                                  "parse_failure": q.get("parse_failure")}
                                 for q in s.get("queries") or []]})
-            episodes.append({"index": ep.get("episode"), "seed": ep.get("seed"),
+            episodes.append({"kind": "episode", "index": ep.get("episode"), "seed": ep.get("seed"),
                              "metrics": ep.get("metrics", {}), "events": ep.get("events", []),
                              "n_steps": ep.get("n_steps"), "steps": steps, "gif": None,
                              "extra": {k: ep[k] for k in ("failure_type", "plan", "answer") if k in ep}})
         out.append({"key": c.key, "label": c.label, "task": c.task, "summary": c.summary,
+                    "task_level": any(e["kind"] == "trial" for e in episodes),
                     "episodes": episodes})
     return out
 
@@ -275,7 +372,37 @@ def _env():
     return env
 
 
-def write_report(root: Path, gif_episodes: int = 2, gif_width: int = 240) -> tuple[Path, Path]:
+def write_gifs(root: Path, cells: list[CellData], browser: list[dict[str, Any]], assets: Path,
+               gif_episodes: int | None = None, width: int = GIF_WIDTH, workers: int | None = None
+               ) -> int:
+    """An animated GIF per motion episode (the first ``gif_episodes`` of each cell when set),
+    written by a thread pool (PIL and the GIF encoder release the GIL for much of the work)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    todo = []
+    for c, b in zip(cells, browser):
+        eps = [(ep, eb) for ep, eb in zip(c.episodes, b["episodes"]) if eb["kind"] == "episode"]
+        if gif_episodes is not None and gif_episodes >= 0:
+            eps = eps[:gif_episodes]
+        for ep, eb in eps:
+            name = f"{c.key if c.key != root.name else 'run'}_ep{ep.get('episode', 0):03d}.gif"
+            todo.append((c.path, ep, eb, assets / name))
+    workers = workers or min(8, (os.cpu_count() or 1) + 1)
+
+    def one(item: tuple) -> None:
+        cell_path, ep, eb, gif = item
+        if episode_gif(cell_path, ep, gif, width):
+            eb["gif"] = f"{ASSETS}/{gif.name}"
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:
+        list(pool.map(one, todo))
+    return sum(1 for _, _, eb, _ in todo if eb["gif"])
+
+
+def write_report(root: Path, gif_episodes: int | None = None, gif_width: int = GIF_WIDTH
+                 ) -> tuple[Path, Path]:
+    """Write ``report.html`` and ``report.md`` into ``root``; ``gif_episodes``: GIFs per cell
+    (None or a negative number: every episode)."""
     root = Path(root)
     if not root.is_dir():
         raise ReportError(f"{root} is not a folder")
@@ -288,18 +415,17 @@ def write_report(root: Path, gif_episodes: int = 2, gif_width: int = 240) -> tup
     tables = write_tables(root) if (root / "bench.json").exists() else all_tables(root)
     plots = metric_plots(cells, assets)
     confusion = confusion_plots(cells, assets)
-    browser = browser_data(root, cells)
-    for c, b in zip(cells, browser):
-        for ep, eb in list(zip(c.episodes, b["episodes"]))[:gif_episodes]:
-            gif = assets / f"{c.key if c.key != root.name else 'run'}_ep{ep.get('episode', 0):03d}.gif"
-            if episode_gif(c.path, ep, gif, gif_width):
-                eb["gif"] = f"{ASSETS}/{gif.name}"
+    browser = browser_data(root, cells, assets)
+    n_gifs = write_gifs(root, cells, browser, assets, gif_episodes, gif_width)
+    n_motion = sum(1 for b in browser for e in b["episodes"] if e["kind"] == "episode")
     bench = json.loads((root / "bench.json").read_text()) if (root / "bench.json").exists() else {}
     skipped = [(c["key"], c["skip"]) for c in bench.get("cells", []) if c.get("skip")]
     ctx = {"title": f"recovlm report: {bench.get('config', {}).get('name') or root.name}",
            "root": root.name, "tables": [_table_html(t) for t in tables], "plots": plots,
            "confusion": confusion, "cells": browser, "skipped": skipped,
-           "description": bench.get("config", {}).get("description", "")}
+           "description": bench.get("config", {}).get("description", ""),
+           "n_gifs": n_gifs, "n_motion": n_motion, "gif_cap": gif_episodes
+           if gif_episodes is not None and gif_episodes >= 0 else None}
     env = _env()
     html_path, md_path = root / "report.html", root / "report.md"
     html_path.write_text(env.get_template("report.html.j2").render(**ctx), encoding="utf-8")

@@ -349,8 +349,16 @@ def query_usage(q: dict[str, Any]) -> tuple[int, int, float | None, bool]:
     return int(inp), int(out), cost, bool(q.get("cached"))
 
 
+def episode_queries(ep: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every model call of a record: a motion episode's ``steps[].queries``, or a task-level
+    suite trial's ``turns`` (one call each, with its tokens, cost and latency)."""
+    if "turns" in ep or "trial" in ep:
+        return [t for t in ep.get("turns") or [] if isinstance(t, dict)]
+    return [q for s in ep.get("steps") or [] for q in s.get("queries") or []]
+
+
 def table_costs(cells: list[CellData]) -> Table:
-    header = ["cell", "episodes", "steps", "queries", "input tokens", "output tokens",
+    header = ["cell", "episodes / trials", "steps", "queries", "input tokens", "output tokens",
               "cost (USD)", "parse failures", "policy errors", "wall (s)"]
     rows, long = [], []
     tot = {"q": 0, "i": 0, "o": 0, "c": 0.0, "p": 0, "e": 0, "cost_known": True}
@@ -362,17 +370,18 @@ def table_costs(cells: list[CellData]) -> Table:
             steps += ep.get("n_steps", 0)
             wall += ep.get("wall_s", 0) or 0
             pf += ep.get("parse_failures", 0) or 0
+            if "trial" in ep:  # task level: a turn whose structured answer did not parse
+                pf += sum(1 for t in episode_queries(ep) if t.get("parse_failure"))
             errs += sum(1 for e in ep.get("events", []) if "policy error" in e)
-            for s in ep.get("steps", []):
-                for qq in s.get("queries") or []:
-                    a, b, cst, _ = query_usage(qq)
-                    q += 1
-                    i += a
-                    o += b
-                    if cst is None:
-                        known = known and not (a or b)
-                    else:
-                        cost += float(cst)
+            for qq in episode_queries(ep):
+                a, b, cst, _ = query_usage(qq)
+                q += 1
+                i += a
+                o += b
+                if cst is None:
+                    known = known and not (a or b)
+                else:
+                    cost += float(cst)
         pf = max(pf, c.summary.get("parse_failures", 0) or 0)
         cost_text = f"{cost:.4f}" if known else (f">= {cost:.4f} (unknown prices)" if cost else "unknown")
         rows.append([c.key, str(len(c.episodes) or c.summary.get("episodes", 0)), str(steps), str(q),
@@ -391,7 +400,9 @@ def table_costs(cells: list[CellData]) -> Table:
                  str(tot["p"]), str(tot["e"]), ""])
     return Table("costs", "Model usage: queries, tokens, cost and parse failures", header, rows,
                  ["Cost from the backend's estimate per call (prices.json); cached answers carry "
-                  "the usage recorded when first obtained."], long)
+                  "the usage recorded when first obtained.",
+                  "Task-level cells: one query per conversation turn of each trial (steps: -)."],
+                 long)
 
 
 def all_tables(root: Path) -> list[Table]:
