@@ -194,3 +194,45 @@ def test_cli_vlm_errors(tmp_path, monkeypatch):
     monkeypatch.delenv("OPENAI_BASE_URL", raising=False)
     res = run_cli("--policy", "vlm", "--vlm", "openai:gpt-4o", "--out", str(tmp_path / "b"))
     assert res.exit_code != 0 and "OPENAI_API_KEY" in res.output
+
+
+def test_query_log_shows_http_retries(server, tasks):
+    """A 429-then-200 is visible per query: http_attempts, the wait and what the server said;
+    the requests of a structured retry add up."""
+    from tests.conftest_servers import openai_error
+
+    server.push(openai_error(429, "slow down", retry_after="0.05"))
+    _, _, d, bodies = first_step(server, tasks, "relative")
+    q = d.queries[0]
+    assert len(bodies) == 2 and d.action == "forward"
+    assert q["attempts"] == 1 and q["http_attempts"] == 2
+    assert q["retry_wait_s"] == pytest.approx(0.05) and "slow down" in q["http_errors"][0]
+    server.push("not json at all", openai_error(503, "busy", retry_after="0"))
+    _, _, d, _ = first_step(server, tasks, "relative")
+    q = d.queries[0]
+    assert q["attempts"] == 2 and q["http_attempts"] == 3 and len(q["http_errors"]) == 1
+    _, _, d, _ = first_step(server, tasks, "decomposed")
+    assert all(q["http_attempts"] == 1 and q["http_errors"] == [] for q in d.queries)
+    json.dumps(d.queries)
+
+
+def test_query_log_http_attempts_cached_and_unknown(tmp_path):
+    from recovlm.vlm.cache import CachedClient, ResponseCache
+
+    scripted = ScriptedClient(['{"analysis": "x", "action": "forward"}'] * 2)
+    policy = VLMPolicy(scripted, "relative", "target-reach")
+    task = make_task("target-reach", key_visual_elements=policy.visual_elements)
+    try:
+        obs = task.reset(7)
+        policy.reset(task, 7)
+        q = policy.act(obs).queries[0]
+        assert q["http_attempts"] is None and q["retry_wait_s"] == 0.0  # not an HTTP client
+        cache = ResponseCache(tmp_path / "c.sqlite")
+        cached = CachedClient(ScriptedClient(['{"analysis": "x", "action": "forward"}']), cache)
+        policy = VLMPolicy(cached, "relative", "target-reach")
+        policy.reset(task, 7)
+        policy.act(obs)
+        q = policy.act(obs).queries[0]  # the same request again: from the cache
+        assert q["cached"] and q["http_attempts"] == 0
+    finally:
+        task.close()

@@ -16,7 +16,11 @@ them into ONE decision:
   query is logged with ``parse_failure: true``.
 
 Every query is logged into ``Decision.queries``: texts, image references, answer, parsed
-value, tokens, latency, request bytes, cost, attempts and parse errors.
+value, tokens, latency, request bytes, cost, attempts (asking again after an answer that did
+not parse) and parse errors, and what the transport did: ``http_attempts`` (requests sent,
+so a 429-then-200 shows 2; 0 for a cached answer; ``None`` for a client that does not say,
+e.g. a local model), ``retry_wait_s`` (seconds slept between them) and ``http_errors`` (what
+each failed request said).
 """
 
 from __future__ import annotations
@@ -29,8 +33,39 @@ from recovlm.prompting.answers import ALIGNED
 from recovlm.prompting.builder import PromptBuilder, Query, visual_elements_for
 from recovlm.prompting.strategy import Strategy, get_strategy
 from recovlm.tasks.base import MotionTask, Observation
-from recovlm.vlm.base import VLMClient, VLMResponse
+from recovlm.vlm.base import Message, ParseError, VLMClient, VLMResponse
 from recovlm.vlm.parsing import complete_structured
+
+
+class _CallLog:
+    """The client, noting the response of every call one query makes (the structured
+    retry may make two), so their HTTP retry counts can be added up in the query's log."""
+
+    def __init__(self, client: VLMClient) -> None:
+        self.client = client
+        self.name = getattr(client, "name", type(client).__name__)
+        self.responses: list[VLMResponse] = []
+
+    def complete(self, messages: list[Message], schema: Any = None,
+                 **params: Any) -> VLMResponse:
+        try:
+            resp = self.client.complete(messages, schema, **params)
+        except ParseError as e:
+            if e.response is not None:
+                self.responses.append(e.response)
+            raise
+        self.responses.append(resp)
+        return resp
+
+    def transport(self) -> dict[str, Any]:
+        live = [r for r in self.responses if not r.cached]
+        reported = [r for r in live if "http_attempts" in r.extra]
+        attempts = (sum(int(r.extra["http_attempts"]) for r in reported)
+                    if reported or not live else None)
+        return {"http_attempts": attempts,
+                "retry_wait_s": round(sum(float(r.extra.get("retry_wait_s") or 0.0)
+                                          for r in live), 3),
+                "http_errors": [e for r in live for e in r.extra.get("http_errors") or ()]}
 
 
 def _expected_elements(task: MotionTask, wanted: bool | tuple[str, ...]) -> tuple[str, ...]:
@@ -101,11 +136,12 @@ class VLMPolicy:
     # ---------------------------------------------------------------- helpers
     def _ask(self, query: Query, records: list[dict[str, Any]]) -> VLMResponse:
         t0 = time.perf_counter()
+        calls = _CallLog(self.client)
         if query.schema is None:
-            resp = self.client.complete(query.messages, **self.params)
+            resp = calls.complete(query.messages, **self.params)
             resp.extra.setdefault("attempts", 1)
         else:
-            resp = complete_structured(self.client, query.messages, query.schema, **self.params)
+            resp = complete_structured(calls, query.messages, query.schema, **self.params)
         wall = time.perf_counter() - t0
         rec = query.describe()
         rec.update({
@@ -119,6 +155,7 @@ class VLMPolicy:
             "parse_failure": query.schema is not None and resp.parsed is None,
             "parse_error": resp.extra.get("parse_failure"),
             "first_parse_error": resp.extra.get("first_parse_error"),
+            **calls.transport(),
         })
         records.append(rec)
         return resp
