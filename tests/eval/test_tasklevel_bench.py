@@ -215,3 +215,47 @@ def test_sigkill_then_resume_on_a_lego_cell_equals_uninterrupted(tmp_path):
     assert sa["episodes"] == sb["episodes"] == 10
     for key in ("metrics", "per_failure_type", "confusion", "trial_seeds"):
         assert sa[key] == sb[key], key
+
+
+COUNT_CFG = """
+name: counts
+episodes: 1
+seed: 0
+save_frames: false
+groups:
+  - tasks: [target-reach]
+    policies: [reference]
+  - tasks: [lego-pick]
+    policies: [reference]
+    options: {structure_sets: [single]}
+"""
+
+
+def test_counts_include_task_level_trials(tmp_path, lego_trials):
+    """status.json, the progress callbacks and the console count suite trials too, and a
+    finished task-level cell is listed as complete."""
+    from recovlm.eval.bench import BenchOptions, run_bench
+    from recovlm.eval.config import load_plan
+
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(COUNT_CFG)
+    started, landed = [], []
+    res = run_bench(load_plan(cfg), tmp_path / "a", BenchOptions(),
+                    on_start=lambda total, done: started.append((total, done)),
+                    on_episode=lambda key, rec: landed.append(key))
+    assert started == [(1 + 5, 0)]  # 1 motion episode + 5 lego-pick trials
+    assert landed.count(REF_CELL) == 5 and len(landed) == 6
+    assert res.ran == 1 and res.trials == 5
+    status = json.loads((tmp_path / "a" / "status.json").read_text())
+    assert status["episodes_run"] == 1 and status["trials_run"] == 5
+    assert status["episodes_and_trials_run"] == 6
+    assert status["complete"] == sorted(["target-reach__reference__-__-", REF_CELL])
+    # resumed: nothing left to run, everything counted as already done
+    started.clear()
+    res = run_bench(load_plan(cfg), tmp_path / "a", BenchOptions(resume=True),
+                    on_start=lambda total, done: started.append((total, done)))
+    assert started == [(6, 6)] and res.ran_total == 0
+    out = runner.invoke(app, ["bench", str(cfg), "--out", str(tmp_path / "b")],
+                        env={"COLUMNS": "200"})
+    assert out.exit_code == 0, out.output
+    assert "1 episodes and 5 trials run" in out.output

@@ -66,8 +66,14 @@ class BenchResult:
     cells: dict[str, dict[str, Any]] = field(default_factory=dict)  # key -> summary
     skipped: dict[str, str] = field(default_factory=dict)  # key -> reason
     errors: dict[str, str] = field(default_factory=dict)  # key -> message
-    ran: int = 0  # episodes run by this invocation
+    ran: int = 0  # motion episodes run by this invocation
+    trials: int = 0  # task-level suite trials run by this invocation
     wall_s: float = 0.0
+
+    @property
+    def ran_total(self) -> int:
+        """Motion episodes and task-level trials run by this invocation."""
+        return self.ran + self.trials
 
 
 # ------------------------------------------------------------------ policy and task construction
@@ -275,8 +281,12 @@ def run_bench(plan: Plan, out: Path, opts: BenchOptions | None = None,
         jobs.extend(cj)
         done[c.key] = cd
     total = sum(c.episodes for c in motion)
+    already = total - len(jobs)
+    suite_counts = {c.key: suite_trial_counts(c, out, opts.resume) for c in suites}
+    total += sum(n for n, _ in suite_counts.values())
+    already += sum(d for _, d in suite_counts.values())
     if on_start:
-        on_start(total, total - len(jobs))
+        on_start(total, already)
 
     def land(key: str, index: int, record: dict[str, Any]) -> None:
         c = cells[key]
@@ -301,18 +311,27 @@ def run_bench(plan: Plan, out: Path, opts: BenchOptions | None = None,
     for c in motion:  # summaries of cells finished earlier (resume) or partially failed
         if c.key not in result.cells and done[c.key]:
             result.cells[c.key] = write_summary(out / c.key, done[c.key], c.episodes, c.seed, c.meta)
+    def trial_landed(key: str, record: dict[str, Any]) -> None:
+        result.trials += 1
+        if on_episode:
+            on_episode(key, record)
+
     for c in suites:
         try:
-            result.cells[c.key] = run_task_level(c, out, opts, cfg)
+            result.cells[c.key] = run_task_level(
+                c, out, opts, cfg, on_trial=lambda r, k=c.key: trial_landed(k, r))
         except Exception as err:
             result.errors[c.key] = f"{type(err).__name__}: {err}"
             log(f"error {c.key}: {err}")
     result.wall_s = time.perf_counter() - t0
     from recovlm.eval.tables import write_tables
     write_tables(out)
-    status = {"episodes_run": result.ran, "wall_s": round(result.wall_s, 3),
-              "skipped": result.skipped, "errors": result.errors,
-              "complete": sorted(k for k, c in cells.items() if len(done[k]) >= c.episodes)}
+    complete = [k for k, c in cells.items() if len(done[k]) >= c.episodes]
+    complete += [c.key for c in suites if c.key in result.cells
+                 and result.cells[c.key].get("episodes", 0) >= suite_counts[c.key][0]]
+    status = {"episodes_and_trials_run": result.ran_total, "episodes_run": result.ran,
+              "trials_run": result.trials, "wall_s": round(result.wall_s, 3),
+              "skipped": result.skipped, "errors": result.errors, "complete": sorted(complete)}
     write_json_atomic(out / "status.json", status)
     return result
 
@@ -375,7 +394,25 @@ def _run_pool(jobs: list[dict], opts: BenchOptions, threads: int, land: Callable
 
 
 # --------------------------------------------------------------------------- task level
-def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: Any) -> dict[str, Any]:
+def suite_trial_counts(cell: Cell, out: Path, resume: bool) -> tuple[int, int]:
+    """(trials of a task-level cell, of which already in its log when resuming)."""
+    from recovlm.eval.records import read_episodes
+    from recovlm.tasklevel.trials import trial_keys
+
+    o = dict(cell.options)
+    try:
+        keys = trial_keys(cell.task, cell.episodes, o.get("structure_sets"), o.get("failures"),
+                          seed=cell.seed)
+    except ValueError:
+        return 0, 0  # run_task_level reports the cause
+    ids = {f"{cell.task}/{s}/{f.value}/seed{k}" for s, f, k in keys}
+    log = Path(out) / cell.key / "episodes.jsonl"
+    done = {r.get("trial") for r in read_episodes(log)} & ids if resume and log.exists() else set()
+    return len(ids), len(done)
+
+
+def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: Any,
+                   on_trial: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """A lego-pick / lego-place cell through ``recovlm.tasklevel.suite.run_suite`` (same files).
 
     ``episodes`` is read as the number of trial seeds per (failure type, structure set) and the
@@ -398,7 +435,7 @@ def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: Any) -> dict[
     cell_out.mkdir(parents=True, exist_ok=True)
     return run_suite(cell.task, rec, seeds=cell.episodes, seed=cell.seed, out=cell_out,
                      resume=opts.resume, structure_sets=o.get("structure_sets"),
-                     failures=o.get("failures"))
+                     failures=o.get("failures"), on_trial=on_trial)
 
 
 # ------------------------------------------------------------------------------ dry run
@@ -539,13 +576,13 @@ def cli_bench(config: str, out: Path, *, workers: int = 1, max_concurrency: int 
                         resume=resume, save_frames=frames, base_url=base_url,
                         cache=str(cache) if cache else None, cache_mode=cache_mode,
                         openvla_url=openvla_url, timeout=timeout)
-    progress = Progress(TextColumn("bench"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+    progress = Progress(TextColumn("bench (episodes and trials)"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
                         console=console)
     bar = None
 
     def on_start(total: int, already: int) -> None:
         nonlocal bar
-        bar = progress.add_task("episodes", total=total, completed=already)
+        bar = progress.add_task("episodes and trials", total=total, completed=already)
 
     try:
         with progress:
@@ -558,6 +595,7 @@ def cli_bench(config: str, out: Path, *, workers: int = 1, max_concurrency: int 
     console.print((Path(out) / "tables.md").read_text(encoding="utf-8"), markup=False)
     for key, msg in result.errors.items():
         console.print(f"[red]error[/] {key}: {msg}")
-    console.print(f"{result.ran} episodes run in {result.wall_s:.1f} s; results in {out}/ "
+    console.print(f"{result.ran} episodes and {result.trials} trials run in {result.wall_s:.1f} s; "
+                  f"results in {out}/ "
                   f"(tables.md, table_*.csv, one folder per cell); `recovlm report {out}` for the report")
     return result
