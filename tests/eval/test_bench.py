@@ -184,6 +184,24 @@ def test_dry_run_prints_queries_and_cost_and_sends_nothing(tmp_path):
     orig = tr["target-reach__vlm__original__openai-gpt-4o"]
     assert full.queries > orig.queries == 20 * 10  # one query a step; full decomposes
     assert full.cost_usd and full.cost_usd > 0
+    # every query of a decomposed step attaches its camera image(s), corrections included
+    from recovlm.eval.bench import first_step_queries
+    shapes = first_step_queries("target-reach", "decomposed")
+    assert shapes and len(shapes) > 1 and all(x.images >= 1 for x in shapes)
+    dec = tr["target-reach__vlm__decomposed__openai-gpt-4o"]
+    assert dec.images == sum(x.images for x in shapes) * 20 * 10 > dec.episodes * dec.steps
+    # task-level cells are estimated: 5 types (with success) x 3 sets x 5 seeds = 75 trials
+    lo = tr["lego-pick__vlm__original__openai-gpt-4o"]
+    ld = tr["lego-pick__vlm__decomposed__openai-gpt-4o"]
+    pd = tr["lego-place__vlm__decomposed__openai-gpt-4o"]
+    assert lo.episodes == ld.episodes == pd.episodes == 75
+    assert lo.queries == 75 * (1 + 1 + 2)  # question, summary, 2 replanning rounds
+    assert ld.queries == 75 * (3 + 2 + 1 + 2)  # 3 pick criteria, analysis, plan, summary, replans
+    assert pd.queries == 75 * (4 + 2 + 1 + 2)  # 4 place criteria
+    assert lo.images == ld.images == 2 * 75  # reference + observation, first turn
+    assert ld.input_tokens > lo.input_tokens > lo.queries * 500  # images resent with the history
+    assert ld.cost_usd and ld.cost_usd > lo.cost_usd > 0
+    assert "lego-pick__vlm__decomposed" in result.output
 
 
 # ------------------------------------------------------------------------------ rate limits

@@ -453,10 +453,12 @@ class CellEstimate:
 
 
 def queries_per_step(strategy: str | None, n_actions: int) -> tuple[int, int]:
-    """(queries, of which carry the images) per step for a prompt strategy.
+    """(queries, of which carry the images) per step for a prompt strategy, when the first
+    step's queries cannot be built (see :func:`first_step_queries`).
 
     ``original``/``relative``: one query with the images. ``decomposed``/``full``: a Failure
-    Detector query with the images, then one Failure Correction query per axis (text only).
+    Detector query, then one Failure Correction query per axis; every one of them attaches
+    the camera image(s).
     """
     axes = max(1, n_actions // 2)
     try:
@@ -466,22 +468,126 @@ def queries_per_step(strategy: str | None, n_actions: int) -> tuple[int, int]:
     except Exception:
         detector = per_axis = strategy in ("decomposed", "full")
     corrections = axes if per_axis else 1
-    if detector:
-        return 1 + corrections, 1
-    return corrections, corrections
+    q = corrections + (1 if detector else 0)
+    return q, q
+
+
+@dataclass
+class QueryShape:
+    """What one query of a step sends: images attached and input tokens (text + images)."""
+
+    name: str
+    images: int
+    input_tokens: int
+    uses_analysis: bool = False
+
+
+_FIRST_STEP: dict[tuple, list[QueryShape] | None] = {}
+
+
+def first_step_queries(task: str, strategy: str | None, max_side: int = 768
+                       ) -> list[QueryShape] | None:
+    """The first step's real queries for (task, strategy), built by the prompting builder as
+    ``recovlm prompts`` does (a seeded scene, no model call): each query's images and
+    approximate input tokens (:func:`recovlm.eval.ratelimit.estimate_request_tokens`, so the
+    conversation context a query carries counts). None when they cannot be built here."""
+    key = (task, strategy, max_side)
+    if key not in _FIRST_STEP:
+        shapes = None
+        try:
+            from recovlm.eval.ratelimit import estimate_request_tokens
+            from recovlm.eval.runner import episode_seeds
+            from recovlm.prompting.builder import PromptBuilder, visual_elements_for
+            from recovlm.prompting.strategy import get_strategy
+            from recovlm.tasks.registry import make_task
+            from recovlm.vlm.base import ImagePart
+
+            spec = get_strategy(strategy or "full")
+            env = make_task(task, key_visual_elements=visual_elements_for(spec, task))
+            try:
+                obs = env.reset(episode_seeds(0, 1)[0])
+                shapes = [QueryShape(q.name, sum(1 for m in q.messages for p in m.parts
+                                                 if isinstance(p, ImagePart)),
+                                     estimate_request_tokens(q.messages, max_side),
+                                     bool(q.uses_analysis))
+                          for q in PromptBuilder(env, spec).plan(obs)]
+            finally:
+                env.close()
+        except Exception:
+            shapes = None
+        _FIRST_STEP[key] = shapes
+    return _FIRST_STEP[key]
+
+
+def estimate_task_level(c: Cell, per_image: int, output_tokens_per_turn: int = 200,
+                        replan_rounds: int | None = None) -> tuple[int, int, int, int, int]:
+    """(trials, queries, images, input tokens, output tokens) of a task-level VLM cell, upper
+    bound (every verified replanning round used).
+
+    Trials: structure sets x failure types (incl. success) x seeds. Turns per trial:
+    ``original`` one question, ``decomposed`` one per criterion plus analysis and plan; then
+    the structured summary and up to ``replan_rounds`` replans. The two images go with the
+    first turn and every later turn resends the whole conversation (system, earlier
+    questions and answers, the images) as its context.
+    """
+    from types import SimpleNamespace
+
+    from recovlm.tasklevel.cli import DEFAULT_REPLAN_ROUNDS
+    from recovlm.tasklevel.trials import task_text, trial_keys
+    from recovlm.tasklevel.vlm_recoverer import VLMRecoverer, _fields, prompt
+
+    o = dict(c.options)
+    keys = trial_keys(c.task, c.episodes, o.get("structure_sets"), o.get("failures"), seed=c.seed)
+    rounds = int(o.get("replan_rounds", DEFAULT_REPLAN_ROUNDS if replan_rounds is None
+                       else replan_rounds))
+    phase = "pick" if c.task == "lego-pick" else "place"
+    stub = SimpleNamespace(task=task_text(phase, keys[0][0], "green"), phase=phase,
+                           target_color="green")
+    rec = VLMRecoverer.__new__(VLMRecoverer)
+    rec.strategy = c.strategy or "decomposed"
+    fields = _fields(stub)  # type: ignore[arg-type]
+    texts = [t for _, t in rec.queries(stub)]  # type: ignore[arg-type]
+    texts.append(prompt("summary").format(**fields))
+    texts += [prompt("replan").format(reason="x" * 120)] * rounds
+    tok = lambda t: len(t) // 4 + 5  # noqa: E731  (as estimate_request_tokens counts text)
+    context = tok(prompt("system")) + 2 * per_image
+    inp = 0
+    for t in texts:  # each turn sends everything so far plus its question
+        context += tok(t)
+        inp += context
+        context += output_tokens_per_turn  # its answer joins the history
+    n = len(keys)
+    return n, n * len(texts), 2 * n, n * inp, n * len(texts) * output_tokens_per_turn
 
 
 def estimate_plan(plan: Plan, max_side: int = 768, output_tokens_per_query: int = 150,
                   text_tokens_per_query: int = 350) -> list[CellEstimate]:
-    """What a sweep would send: an upper bound (every episode uses every step)."""
+    """What a sweep would send: an upper bound (every episode uses every step; task level:
+    every replanning round). Motion cells: the first step's real queries, built offline by
+    the prompting builder, times the steps; task-level cells: :func:`estimate_task_level`.
+    ``episodes`` of a task-level row is its number of trials and ``steps`` its turns per trial."""
     from recovlm.eval.ratelimit import _image_tokens
     from recovlm.tasks.registry import get_task_class
     from recovlm.vlm.factory import parse_spec
     from recovlm.vlm.usage import price_for
 
+    def cost_of(model_spec: str | None, inp: int, outp: int) -> float | None:
+        model = parse_spec(model_spec)[1] if model_spec else ""
+        price = price_for(model) if model else None
+        return None if price is None else (inp * price["input"] + outp * price["output"]) / 1e6
+
     rows = []
     for c in plan.runnable:
-        if c.task_level or c.policy not in ("vlm", "openvla"):
+        if c.policy not in ("vlm", "openvla") or (c.task_level and c.policy != "vlm"):
+            continue
+        if c.task_level:
+            o = dict(c.options)
+            side = o.get("image_max_side") or max_side
+            s = min(1.0, side / 640)
+            per_image = _image_tokens(int(640 * s), int(480 * s))
+            n, q, img, inp, outp = estimate_task_level(c, per_image)
+            rows.append(CellEstimate(c.key, c.model, n, q // max(n, 1), q, img, inp, outp,
+                                     cost_of(c.model, inp, outp)))
             continue
         cls = get_task_class(c.task)
         steps = cls.protocol.max_steps
@@ -495,16 +601,22 @@ def estimate_plan(plan: Plan, max_side: int = 768, output_tokens_per_query: int 
             rows.append(CellEstimate(c.key, "openvla", c.episodes, steps, q * steps * c.episodes,
                                      qi * steps * c.episodes, 0, 0, 0.0))
             continue
-        q, qi = queries_per_step(c.strategy, len(cls.protocol.actions))
+        shapes = first_step_queries(c.task, c.strategy, max_side)
+        if shapes:
+            per_step_img = sum(x.images for x in shapes)
+            per_step_in = sum(x.input_tokens + (output_tokens_per_query if x.uses_analysis else 0)
+                              for x in shapes)
+            q = len(shapes)
+        else:  # the builder is not available here: every query attaches every camera image
+            q, qi = queries_per_step(c.strategy, len(cls.protocol.actions))
+            per_step_img = qi * n_cams
+            per_step_in = q * text_tokens_per_query + per_step_img * per_image
         n_q = q * steps * c.episodes
-        n_img = qi * n_cams * steps * c.episodes
-        # later queries of a step resend the conversation (images and analysis) as context
-        inp = n_q * text_tokens_per_query + n_img * per_image * (q if qi == 1 and q > 1 else 1)
+        n_img = per_step_img * steps * c.episodes
+        inp = per_step_in * steps * c.episodes
         outp = n_q * output_tokens_per_query
-        model = parse_spec(c.model)[1] if c.model else ""
-        price = price_for(model) if model else None
-        cost = None if price is None else (inp * price["input"] + outp * price["output"]) / 1e6
-        rows.append(CellEstimate(c.key, c.model, c.episodes, steps, n_q, n_img, inp, outp, cost))
+        rows.append(CellEstimate(c.key, c.model, c.episodes, steps, n_q, n_img, inp, outp,
+                                 cost_of(c.model, inp, outp)))
     return rows
 
 
@@ -520,8 +632,10 @@ def _split(text: str | None) -> list[str] | None:
 def print_estimate(rows: list[CellEstimate], console: Any) -> None:
     from rich.table import Table
 
-    table = Table(title="dry run: what the model cells would send (upper bound: every step used)")
-    for col in ("cell", "model", "episodes", "steps", "queries", "images", "input tok", "output tok", "cost (USD)"):
+    table = Table(title="dry run: what the model cells would send (upper bound: every step, and "
+                        "every replanning round, used)")
+    for col in ("cell", "model", "episodes / trials", "steps / turns", "queries", "images",
+                "input tok", "output tok", "cost (USD)"):
         table.add_column(col)
     tot = [0, 0, 0, 0, 0.0]
     unknown = False
@@ -567,6 +681,9 @@ def cli_bench(config: str, out: Path, *, workers: int = 1, max_concurrency: int 
     if dry_run:
         rows = estimate_plan(plan)
         print_estimate(rows, console)
+        console.print("images: attached per request (motion: counted from the first step's real "
+                      "queries; task level: the reference and observation images, resent with "
+                      "the history of every later turn, which the input tokens include)")
         console.print(f"{len(plan.runnable)} runnable cells, {len(plan.skipped)} skipped; "
                       "nothing was sent (dry run)")
         return None
