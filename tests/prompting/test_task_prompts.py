@@ -80,6 +80,8 @@ def test_every_motion_task_has_prompt_facts(task_id):
         assert {"tool", "target"} <= set(facts[key]), (task_id, key)
     assert isinstance(facts.get("scene_elements"), list)
     assert set(facts["scene_elements"]) <= set(cls.visual_elements)
+    # the task class says the same (MotionTask.scene_elements stay on with elements=False)
+    assert set(facts["scene_elements"]) == set(getattr(cls, "scene_elements", ()))
     assert set(facts["elements"]) >= set(cls.visual_elements)
     assert set(facts["cameras"]) >= set(cls.cameras)
     assert facts["context"].strip()
