@@ -78,15 +78,13 @@ def test_every_motion_task_has_prompt_facts(task_id):
     assert set(MENTIONS) >= set(cls.visual_elements), "add the new element's words to MENTIONS"
     for key in ("names", "names_with_elements"):
         assert {"tool", "target"} <= set(facts[key]), (task_id, key)
-    assert isinstance(facts.get("scene_elements"), list)
-    assert set(facts["scene_elements"]) <= set(cls.visual_elements)
-    # the task class says the same (MotionTask.scene_elements stay on with elements=False)
-    assert set(facts["scene_elements"]) == set(getattr(cls, "scene_elements", ()))
+    assert "scene_elements" not in facts, "scene elements are declared on the task class only"
+    assert set(cls.scene_elements) <= set(cls.visual_elements)
     assert set(facts["elements"]) >= set(cls.visual_elements)
     assert set(facts["cameras"]) >= set(cls.cameras)
     assert facts["context"].strip()
     # the names used without elements must not name an element that can be hidden
-    hidden = set(cls.visual_elements) - set(facts["scene_elements"])
+    hidden = set(cls.visual_elements) - set(cls.scene_elements)
     for e in hidden:
         for pat in MENTIONS[e]:
             for name in facts["names"].values():
@@ -102,7 +100,7 @@ def test_queries_name_only_what_the_images_show(built, task_id, strategy):
     text = all_text(queries)
     hidden = set(task.visual_elements) - set(task.enabled_elements)
     if strategy != "full":
-        assert set(task.enabled_elements) == set(facts["scene_elements"])
+        assert set(task.enabled_elements) == set(task.scene_elements)
         assert "Key visual elements" not in text
         for e in sorted(hidden):
             for pat in MENTIONS[e]:

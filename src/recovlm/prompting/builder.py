@@ -78,8 +78,8 @@ def visual_elements_for(strategy: Strategy, task: "MotionTask | type[MotionTask]
     """What ``key_visual_elements=`` a task needs for ``strategy``.
 
     ``True`` (all elements) when the strategy shows key visual elements. Otherwise the
-    elements that belong to the task's *original* scene (``scene_elements`` in the task's
-    ``task.yaml``, e.g. the green goal area of target-reach), or ``False`` (none).
+    elements that belong to the task's *original* scene (``MotionTask.scene_elements``, e.g.
+    the green goal area of target-reach), or ``False`` (none).
     """
     if strategy.visual_elements:
         return True
@@ -89,9 +89,7 @@ def visual_elements_for(strategy: Strategy, task: "MotionTask | type[MotionTask]
         from recovlm.tasks.registry import get_task_class
 
         task = get_task_class(task)
-    scene = tuple(e for e in task_facts(task.id).get("scene_elements", ())
-                  if e in task.visual_elements)
-    return scene or False
+    return tuple(task.scene_elements) or False
 
 
 #: words the templates use for what the robot does; a task.yaml ``wording:`` overrides them

@@ -2,7 +2,6 @@
 # The original scene is the gripper and a water bottle on a shelf; the red tape on the
 # fingertips and the detector's blue box around the bottle are the key visual elements added
 # by optimization 1 (paper, Sec. IV-A), so none of them belongs to the scene.
-scene_elements: []
 # names used when the key visual elements are hidden
 names:
   tool: the gripper

@@ -2,7 +2,6 @@
 # The original scene is the held brick above the grey structure on the green baseplate; the
 # red square in each view is the key visual element added by optimization 1 (paper,
 # Sec. IV-A), so none of the elements belongs to the scene.
-scene_elements: []
 context: >-
   The gripper holds a yellow Lego brick just above a small structure of two grey Lego bricks
   on a green baseplate. Move the held brick in the horizontal plane until it is exactly over

@@ -2,7 +2,6 @@
 # The original scene is the gripper above a yellow block; the red tape on the fingertips and
 # the detector's blue box are the key visual elements added by optimization 1 (paper,
 # Sec. IV-A), so none of them belongs to the scene.
-scene_elements: []
 context: >-
   The gripper points straight down just above a yellow block lying on the table. Turn the
   gripper about its vertical axis until the line through its two fingers is parallel to the

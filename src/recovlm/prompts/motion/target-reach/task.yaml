@@ -1,7 +1,6 @@
 # Prompt facts for target-reach, read by recovlm.prompting (see templates.py).
 # The paper's original Target Reach scene already has the green goal area; the red square on
 # the goal centre is the key visual element added by optimization 1 (paper, Sec. III-C).
-scene_elements: [goal_area]
 context: >-
   A robot gripper holds a blue cube just above a table. The cube has to be moved in the
   table plane until it lies over the green goal area on the table.
