@@ -81,14 +81,13 @@ def run_cmd(
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
     if task in ("lego-pick", "lego-place"):  # task-level suites: recovlm.tasklevel
-        if timeout is not None:
-            fail("--timeout applies to the motion-level tasks only (not yet to lego-pick/lego-place)")
         from recovlm.tasklevel.cli import run_tasklevel
 
         run_tasklevel(task, policy=policy, strategy=strategy, vlm=vlm, base_url=base_url,
                       cache=cache, cache_mode=cache_mode, episodes=episodes, out=out,
                       resume=resume, console=console, fail=fail, seed=seed,
-                      replan_rounds=replan_rounds, image_max_side=image_max_side)
+                      replan_rounds=replan_rounds, image_max_side=image_max_side,
+                      timeout=timeout)
         return
     episodes = 10 if episodes is None else episodes
     from recovlm.eval.runner import OutputDirError, run_episodes

@@ -154,3 +154,12 @@ def test_cli_image_max_side_reaches_motion_policies(monkeypatch, tmp_path):
                               "--image-max-side", "320", "--out", str(tmp_path)])
     assert res.exit_code == 2 and "captured" in res.output
     assert seen["image_max_side"] == 320
+
+
+def test_timeout_reaches_the_task_level_client():
+    from recovlm.tasklevel.cli import make_recoverer
+
+    rec = make_recoverer("vlm", "decomposed", "openai:test-model", "http://127.0.0.1:9/v1", timeout=7.5)
+    assert rec.client.timeout == 7.5
+    with pytest.raises(ValueError, match="--timeout must be a positive"):
+        make_recoverer("vlm", "decomposed", "openai:test-model", "http://127.0.0.1:9/v1", timeout=0)

@@ -430,7 +430,8 @@ def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: Any,
     rec = make_recoverer(cell.policy, cell.strategy, cell.model, opts.base_url or cfg.base_url,
                          Path(cache) if cache else None, opts.cache_mode or cfg.cache_mode or "use",
                          replan_rounds=int(o.get("replan_rounds", DEFAULT_REPLAN_ROUNDS)),
-                         image_max_side=o.get("image_max_side"))
+                         image_max_side=o.get("image_max_side"),
+                         timeout=opts.timeout if cell.model is not None else None)
     cell_out = out / cell.key
     cell_out.mkdir(parents=True, exist_ok=True)
     return run_suite(cell.task, rec, seeds=cell.episodes, seed=cell.seed, out=cell_out,

@@ -30,12 +30,12 @@ def suite_rows() -> list[list[str]]:
 def make_recoverer(policy: str, strategy: str | None = None, vlm: str | None = None,
                    base_url: str | None = None, cache: Path | None = None,
                    cache_mode: str = "use", replan_rounds: int = DEFAULT_REPLAN_ROUNDS,
-                   image_max_side: int | None = None):
+                   image_max_side: int | None = None, timeout: float | None = None):
     """A recoverer for ``policy`` (reference | vlm).
 
     ``replan_rounds``: verified replanning rounds of the VLM recoverer (0 disables it);
     ``image_max_side``: longest image side sent to the model in pixels (0 keeps the size;
-    None: the backend's default)."""
+    None: the backend's default); ``timeout``: seconds per model request."""
     if policy == "reference":
         from .reference_recoverer import ReferencePolicy
         return ReferencePolicy()
@@ -59,6 +59,10 @@ def make_recoverer(policy: str, strategy: str | None = None, vlm: str | None = N
         if image_max_side is not None:
             from recovlm.vlm.images import ImageEncoding
             options["image"] = ImageEncoding(max_side=int(image_max_side) or None)
+        if timeout is not None:
+            if not timeout > 0:
+                raise ValueError(f"--timeout must be a positive number of seconds, got {timeout}")
+            options["timeout"] = float(timeout)
         client = make_client(vlm, base_url=base_url, cache=store, **options)
         return VLMRecoverer(client, strategy=strategy or "decomposed", replan_rounds=replan_rounds)
     raise ValueError(f"policy {policy!r} does not apply to the task-level suites; "
@@ -70,7 +74,7 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
                   episodes: int | None, out: Path, resume: bool, console: Console,
                   fail: Callable[[str], None], seed: int = 0,
                   replan_rounds: int = DEFAULT_REPLAN_ROUNDS,
-                  image_max_side: int | None = None) -> dict | None:
+                  image_max_side: int | None = None, timeout: float | None = None) -> dict | None:
     from recovlm.vlm.base import VLMError
 
     from .suite import run_suite
@@ -84,7 +88,8 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
         return None
     try:
         rec = make_recoverer(policy, strategy, vlm, base_url, cache, cache_mode,
-                             replan_rounds=replan_rounds, image_max_side=image_max_side)
+                             replan_rounds=replan_rounds, image_max_side=image_max_side,
+                             timeout=timeout)
     except (ValueError, VLMError) as err:
         fail(str(err))
         return None
