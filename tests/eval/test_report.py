@@ -178,3 +178,27 @@ def test_report_renders_in_headless_chromium(sweep, tmp_path):
     import numpy as np
     im = np.asarray(Image.open(shot).convert("L"))
     assert im.std() > 10  # not a blank page
+
+
+def test_every_episode_gets_a_small_gif_unless_capped(tmp_path):
+    """Default: a GIF of every motion episode (issue 6), 320 px a camera, 0.4 s a frame;
+    ``gif_episodes`` still caps the number per cell."""
+    from PIL import Image
+
+    out = tmp_path / "run"
+    assert runner.invoke(app, ["run", "target-reach", "--episodes", "3", "--out", str(out)]).exit_code == 0
+    write_report(out)
+    gifs = sorted((out / "report_assets").glob("*.gif"))
+    assert len(gifs) == 3
+    n_cams = len(list((out / "frames" / "ep000").glob("step00_*.jpg")))
+    with Image.open(gifs[0]) as im:
+        assert im.width == 320 * n_cams and im.info.get("duration") == 400
+        assert getattr(im, "n_frames", 1) > 1
+    html = (out / "report.html").read_text()
+    assert html.count('class="gif"') == 3
+    assert "3 episode GIF(s) of 3 motion episode(s)" in " ".join(html.split())
+    for g in gifs:
+        g.unlink()
+    write_report(out, gif_episodes=1)
+    assert len(list((out / "report_assets").glob("*.gif"))) == 1
+    assert "capped at 1 per cell" in " ".join((out / "report.html").read_text().split())
