@@ -218,7 +218,7 @@ def bench_cmd(
 @app.command("report")
 def report_cmd(
     out: Path = typer.Argument(..., help="A sweep folder written by `recovlm bench` (or a `run` folder)"),
-    gif_episodes: int = typer.Option(2, help="Animated GIFs per run cell"),
+    gif_episodes: Optional[int] = typer.Option(None, help="Animated GIFs per run cell (default: every episode)"),
 ) -> None:
     """Write OUT/report.html and OUT/report.md: tables, plots, GIFs and an episode browser."""
     from recovlm.eval.report import ReportError, write_report

@@ -146,7 +146,7 @@ def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
     log = killed / "target-reach__reference__-__-" / "episodes.jsonl"
     proc = subprocess.Popen(cmd + ["--out", str(killed)], env=env, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
-    deadline = time.time() + 60
+    deadline = time.time() + 240  # worker start-up is slow on a loaded 2-core machine
     while time.time() < deadline and len(read_episodes(log)) < 2 and proc.poll() is None:
         time.sleep(0.05)
     landed = len(read_episodes(log))
