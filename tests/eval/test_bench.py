@@ -245,3 +245,16 @@ def test_vlm_policy_client_is_wrapped_by_the_limiter(openai_server):
                       base_url=openai_server.url + "/v1")
     assert wrap_policy_client(pol, RateLimiter(rpm=10))
     assert isinstance(pol.client, RateLimitedClient)
+
+
+def test_tables_and_report_say_the_detector_is_an_oracle(tmp_path):
+    cfg = write(tmp_path, TR.replace("[target-reach]", "[grasp-1d]").format(episodes=1))
+    out = tmp_path / "out"
+    from typer.testing import CliRunner
+
+    from recovlm.cli import app
+
+    assert CliRunner().invoke(app, ["bench", str(cfg), "--out", str(out)]).exit_code == 0
+    assert "oracle detector" in (out / "table_I.md").read_text()
+    assert CliRunner().invoke(app, ["report", str(out)]).exit_code == 0
+    assert "oracle detector" in (out / "report.html").read_text()

@@ -202,6 +202,10 @@ def table_one(cells: list[CellData]) -> Table:
     notes = ["Ours: mean over episodes with a 95% CI (bootstrap for distances, Wilson for rates).",
              "Paper: GPT-4o with all optimizations and OpenVLA, 10 random starts per task.",
              "Ceiling: what a perfect controller reaches under the shrinking-step protocol."]
+    oracle = sorted({x.task for x in motion if x.summary.get("detector_is_oracle")})
+    if oracle:
+        notes.append(f"Detector boxes in {', '.join(oracle)} come from an oracle detector (exact "
+                     "boxes from MuJoCo's segmentation), not a learned one like the paper's Detic.")
     missing = [c["task"] for c in cols.values() if not any(x.task == c["task"] for x in motion)]
     if missing:
         notes.append(f"No results for: {', '.join(missing)}.")
