@@ -19,7 +19,7 @@ from pydantic import BaseModel
 from ._backend import BaseBackend, EncodedMessage, schema_json, schema_name
 from .base import AuthenticationError, Usage, VLMResponse
 from .images import EncodedImage, ImageEncoding
-from .retry import Failure, RetryPolicy, call_with_retry, classify_status
+from .retry import RetryPolicy, call_with_retry, sdk_error_classifier
 from .usage import estimate_cost
 
 __all__ = ["AnthropicClient"]
@@ -35,18 +35,6 @@ def _import_anthropic() -> Any:
     return anthropic
 
 
-def _classifier(anthropic: Any):
-    def classify(exc: BaseException) -> Failure | None:
-        if isinstance(exc, anthropic.APIStatusError):
-            return classify_status(exc.status_code, exc.response.headers, exc.message)
-        if isinstance(exc, anthropic.APITimeoutError):
-            return Failure("retry", "request timed out")
-        if isinstance(exc, anthropic.APIConnectionError):
-            return Failure("retry", f"connection error: {exc}")
-        if isinstance(exc, anthropic.APIError):
-            return Failure("fatal", str(exc))
-        return None
-    return classify
 
 
 class AnthropicClient(BaseBackend):
@@ -74,7 +62,7 @@ class AnthropicClient(BaseBackend):
                                       "environment variable")
         self._secret = key
         self.timeout = float(timeout)  # per request; the retry budget caps it further
-        self._classify = _classifier(anthropic)
+        self._classify = sdk_error_classifier(anthropic)
         self._client = anthropic.Anthropic(api_key=key, base_url=self.base_url,
                                            max_retries=0, timeout=timeout)
         self._sdk_params = frozenset(

@@ -19,7 +19,7 @@ from pydantic import BaseModel
 from ._backend import BaseBackend, EncodedMessage, schema_json, schema_name
 from .base import AuthenticationError, Usage, VLMResponse
 from .images import EncodedImage, ImageEncoding
-from .retry import Failure, RetryPolicy, call_with_retry, classify_status
+from .retry import RetryPolicy, call_with_retry, sdk_error_classifier
 from .usage import estimate_cost
 
 __all__ = ["OpenAIClient", "StructuredMode"]
@@ -32,16 +32,7 @@ def _is_official(base_url: str | None) -> bool:
     return base_url is None or (urlparse(base_url).hostname or "") == OFFICIAL_HOST
 
 
-def classify_openai(exc: BaseException) -> Failure | None:
-    if isinstance(exc, openai.APIStatusError):
-        return classify_status(exc.status_code, exc.response.headers, exc.message)
-    if isinstance(exc, openai.APITimeoutError):
-        return Failure("retry", "request timed out")
-    if isinstance(exc, openai.APIConnectionError):
-        return Failure("retry", f"connection error: {exc}")
-    if isinstance(exc, openai.APIError):  # e.g. a reply that is not a chat completion
-        return Failure("fatal", str(exc))
-    return None
+classify_openai = sdk_error_classifier(openai)
 
 
 class OpenAIClient(BaseBackend):

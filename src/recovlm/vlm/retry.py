@@ -186,3 +186,23 @@ def call_with_retry(fn: Callable[..., T], policy: RetryPolicy, classify: Classif
             policy.sleep(delay)
             waited += delay
             stats["waited_s"] = round(waited, 3)
+
+
+def sdk_error_classifier(sdk: Any) -> Callable[[BaseException], "Failure | None"]:
+    """Classify errors of an official provider SDK (``openai`` or ``anthropic``).
+
+    Both SDKs are generated from the same template and raise the same error classes, so one
+    classifier serves both: HTTP status errors by status (and Retry-After), timeouts and
+    connection errors retried, any other API error fatal.
+    """
+    def classify(exc: BaseException) -> Failure | None:
+        if isinstance(exc, sdk.APIStatusError):
+            return classify_status(exc.status_code, exc.response.headers, exc.message)
+        if isinstance(exc, sdk.APITimeoutError):
+            return Failure("retry", "request timed out")
+        if isinstance(exc, sdk.APIConnectionError):
+            return Failure("retry", f"connection error: {exc}")
+        if isinstance(exc, sdk.APIError):  # e.g. a reply that is not a completion
+            return Failure("fatal", str(exc))
+        return None
+    return classify
