@@ -37,7 +37,7 @@ def _vlm_answer(req) -> str:
 
 
 @pytest.fixture(scope="module")
-def sweep(tmp_path_factory, lego_trials) -> Path:
+def sweep(tmp_path_factory, trials_root) -> Path:
     root = tmp_path_factory.mktemp("sweep")
     cfg = root / "cfg.yaml"
     cfg.write_text("name: rep\nepisodes: 2\ngroups:\n  - tasks: [target-reach]\n    policies: [reference]\n")

@@ -83,7 +83,7 @@ def _comparable(ep: dict) -> tuple:
             tuple(q.get("answer") for s in ep["steps"] for q in s.get("queries") or []))
 
 
-def test_bench_with_model_cells_end_to_end_then_replay(tmp_path, openai_server, lego_trials):
+def test_bench_with_model_cells_end_to_end_then_replay(tmp_path, openai_server, trials_root):
     openai_server.default = schema_answer
     cfg = tmp_path / "cfg.yaml"
     cfg.write_text(VLM_CFG)
@@ -231,7 +231,7 @@ groups:
 """
 
 
-def test_counts_include_task_level_trials(tmp_path, lego_trials):
+def test_counts_include_task_level_trials(tmp_path, trials_root):
     """status.json, the progress callbacks and the console count suite trials too, and a
     finished task-level cell is listed as complete."""
     from recovlm.eval.bench import BenchOptions, run_bench

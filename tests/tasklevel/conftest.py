@@ -1,22 +1,8 @@
-import os
 
 import pytest
 
 from recovlm.skills.failures import FAILURE_IDS, STRUCTURE_SETS
 from recovlm.tasklevel.trials import generate_trial
-
-
-@pytest.fixture(scope="session")
-def trials_root(tmp_path_factory):
-    """A private trial cache for the session (also used by the CLI through the env var)."""
-    root = tmp_path_factory.mktemp("trials")
-    old = os.environ.get("RECOVLM_TRIALS_DIR")
-    os.environ["RECOVLM_TRIALS_DIR"] = str(root)
-    yield root
-    if old is None:
-        os.environ.pop("RECOVLM_TRIALS_DIR", None)
-    else:
-        os.environ["RECOVLM_TRIALS_DIR"] = old
 
 
 @pytest.fixture(scope="session")
