@@ -1,4 +1,5 @@
 """Fixtures for the task-level tests: a rendered subset of the trials."""
+
 import pytest
 
 from recovlm.skills.failures import FAILURE_IDS, STRUCTURE_SETS
