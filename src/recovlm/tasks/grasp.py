@@ -1,19 +1,25 @@
 """Object Grasp (1D, 2D, 3D): bring the gripper to the grasp pose of a water bottle on a shelf.
 
 **Task Description.** A shelf (a fixed, collidable body: three 2 cm boards whose tops are at
-0.02, 0.28 and 0.54 m, held by a back panel, open at the front and sides) stands in front of
-the robot. A water bottle (4 cm square section, 12 cm tall, 0.25 kg, with a round cap) stands
-on one board, its axis 3.5 cm behind the board's front edge. The gripper points horizontally at
-the shelf (approach axis +x, fingers closing along y), open (8.6 cm between the pads). Red tape
-on the fingertips and a blue detector box around the bottle (oracle detector by default) are
-the key visual elements. The policy moves the gripper to the **pre-grasp pose**: level with
-the bottle's middle, centred on it sideways, and 7 cm in front of the grasp point (so the
-fingertips stay clear of the shelf while the gripper is moved between levels). After the last
-step (or ``stop``) the grasp runs in physics: the gripper advances 7 cm along its approach
-axis, closes on the bottle until both pads touch (a friction grip, no weld), and lifts 0.1 m.
+0.12, 0.34 and 0.56 m, held by a back panel, open at the front and sides) stands on the table in
+front of the robot; the bottom board is raised so that the table is far outside the grasp
+tolerance. A water bottle (a cylinder 4 cm across and 12 cm tall with a round cap, 0.155 kg)
+stands on one board, its axis 3.5 cm behind the board's front edge. The gripper points
+horizontally at the shelf (approach axis +x, fingers closing along y), open (8.6 cm between the
+pads). Red tape on the fingertips and a blue detector box around the bottle (oracle detector
+by default) are the key visual elements. The policy moves the gripper to the **pre-grasp
+pose**: level with the bottle's middle, centred on it sideways, and 5.5 cm in front of the
+grasp point (so the fingertips stay clear of the shelf while the gripper is moved between
+levels). After the last step (or ``stop``) the grasp runs in physics: the gripper advances
+5.5 cm along its approach axis, closes on the bottle until both pads touch (a friction grip, no
+weld), and lifts 0.1 m.
 
 Actions (world frame): ``up`` +z, ``down`` -z, ``forward`` +x (towards the shelf),
-``backward`` -x, ``left`` +y, ``right`` -y. 0.04 m per step, shrinking by 0.98; 15 steps.
+``backward`` -x, ``left`` +y, ``right`` -y. 0.04 m per step, shrinking by 0.98; 15 steps. The
+pinch point stays within x in [0.40, 0.76] m, y in [-0.25, 0.25] m, z in [0.09, 0.72] m (a
+safety box: a move past it is cut at the boundary and the log says so). Its floor keeps the
+hand off the table and is 9 cm below the bottom bottle's middle, its ceiling 10 cm above the top
+one's, so a policy pressing one action against a wall ends outside the grasp tolerance.
 
 * ``grasp-1d``: up, down; the gripper starts at the right depth and side, at the wrong height;
   the bottle is on the top, middle or bottom board. Camera ``side`` (from the robot's right).
@@ -28,19 +34,38 @@ Actions (world frame): ``up`` +z, ``down`` -z, ``forward`` +x (towards the shelf
 height 0.04 to 0.20 m and 3 to 14 cm too far back; 3D height 0.03 to 0.12 m, 3 to 12 cm back and
 3 to 10 cm sideways.
 
-**Success Conditions.** ``success`` (1/0): after the lift the bottle has risen at least 5 cm
-and both fingers still touch it. ``knocked_over`` (1/0): the bottle tilted more than 30 degrees
-at any time (the episode log says at which step). ``grasp_pose_distance_m``: distance of the
-pinch point to the pre-grasp pose, per step (for the best step along the trajectory).
-Ceiling: the last step is 3.0 cm; a perfect controller ends within about 1.5 cm per axis of the
-pre-grasp pose, and the grasp succeeds (measured on all three boards) within +-2.8 cm along
-the approach, +-2.1 cm sideways (2.3 cm of clearance between each pad and the bottle) and more
-than +-3.5 cm in height, so the ceiling is success 1.0.
+**Success Conditions.** ``success`` (1/0): after the lift the bottle has risen at least 5 cm,
+both fingers still touch its body (not only the cap), it was never knocked over, it was not
+pushed more than 2 cm (horizontally) from its place before the fingers closed (a gripper
+driven through the bottle's place shoves it along the board: that is a collision, not a
+grasp; the log says when), and it does not hang more than 45 degrees tilted in the hand.
+``knocked_over`` (1/0): the bottle tilted more than 30 degrees at any time (not counting
+a bottle held in the hand; the episode log says at which step). ``bottle_displacement_m``: how far the bottle was
+pushed before the close (the largest horizontal distance from its start). ``in_hand_tilt_deg``:
+the bottle's tilt from upright; after the episode, how it hangs in the hand after the lift (a
+diagnostic of the grasp). ``grasp_pose_distance_m``: distance of the pinch point to the
+pre-grasp pose, per step (for the best step along the trajectory).
 
-Two notes on the gripper model: its finger linkage is closed with joint equalities in this
-scene (the shipped model couples the passive joints only through soft tendons, and its pads
-swivel until a squeezed bottle squirts out), and the passive inner-knuckle links, which sit
-inside the finger gap in the model's open pose, do not collide with the bottle.
+Ceiling: the last step is 3.0 cm; a perfect controller ends within half a final step per axis
+it moves of the pre-grasp pose: 1.5 cm in 1D, 2.1 cm in 2D, 2.6 cm in 3D (the
+``grasp_pose_distance_m`` ceiling; the reference controller may end farther, since it stops as
+soon as no action removes half of the current, larger step). Measured one axis at a time on
+all three boards, the grasp succeeds from -2.5 to +5 cm along the approach (past +3.5 cm the palm
+pushes the bottle back, 1.8 cm at +5 cm), within +-2 cm sideways (2.3 cm of clearance between
+each open pad and the bottle; from 3 cm the pad knocks it over) and from -5 to +4 cm in height,
+so the ceiling is success 1.0. With the reference controller the bottle hangs 0.3 to 16 degrees
+tilted in the hand (runs 0, 10 episodes: 1D at most 5, 2D at most 4, 3D at most 16).
+
+Notes on the gripper model: its finger linkage is closed with stiff joint equalities in this
+scene and the shipped soft coupling tendons are removed. The tendons overpowered the
+equalities (whose force scales with the light finger links), so the pads splayed about 15
+degrees, touched the bottle only with their tips, 2 cm in front of its axis, and a lifted
+bottle pivoted about that edge until its cap rested on the palm (21 to 54 degrees). Now the
+pads stay parallel, the grasp point is placed so that the pads close on the bottle's axis
+(the linkage sweeps them 1.75 cm forward as they close), 8 mm above its centre of mass, and the
+bottle's contacts have torsional friction (condim 4), so a pinched bottle does not swivel
+between the pads. The passive inner-knuckle links, which sit inside the finger gap in the
+model's open pose, do not collide with the bottle.
 """
 
 from __future__ import annotations
@@ -59,26 +84,38 @@ from recovlm.tasks.rotation import DetectorBoxTask
 
 BOTTLE_RADIUS = 0.02
 BOTTLE_HEIGHT = 0.12
-BOTTLE_MASS = 0.25
-BOARD_TOPS = (0.02, 0.28, 0.54)
+BOTTLE_MASS = 0.15
+BOTTLE_TORSION = 0.01  # torsional friction (m) of the bottle's contacts (condim 4)
+BOARD_TOPS = (0.12, 0.34, 0.56)
 LEVELS = ("bottom", "middle", "top")
 BOARD_THICK = 0.02
 SHELF_FRONT_X = 0.68
 SHELF_BACK_X = 0.83
 SHELF_HALF_WIDTH = 0.20
 BOTTLE_X = SHELF_FRONT_X + 0.035
-GRASP_INSET = 0.002  # the pinch point goes this far past the bottle axis (pads centred on it)
+# The 2F-85's parallel linkage sweeps the pads forward as they close: closed on the bottle,
+# the pad centres sit this far beyond the eef frame along the approach axis. The grasp point
+# (where the eef frame stops) is that far short of the bottle axis, so the pads' centres close
+# on the axis, level with the bottle's centre of mass.
+PAD_SWEEP = 0.0175
 GRASP_Y_SHIFT = 0.0  # the pads close symmetrically about this sideways offset of the pinch point
-STANDOFF = 0.07       # pre-grasp: the pinch point this far in front of the grasp point
+STANDOFF = 0.055      # pre-grasp: the pinch point this far in front of the grasp point
 LIFT = 0.10
 IK_SEED_X = 0.62
 APPROACH_MOVES = 5
 LIFT_MOVES = 5
 MIN_RISE = 0.05
-TILT_LIMIT_DEG = 30.0
+TILT_LIMIT_DEG = 30.0       # knocked over: the bottle tilted past this (not while held)
+HAND_TILT_LIMIT_DEG = 45.0  # a lifted bottle hanging tilted past this is not a good grasp
+PUSH_LIMIT_M = 0.02         # the bottle pushed further than this (horizontally) before the close
+LINKAGE_TIMECONST = 0.005  # s: stiff enough that the pads stay parallel under the grip force
+#: the pinch point stays in this box (world frame): its walls are farther from every
+#: pre-grasp pose than the grasp tolerance, so neither the table nor a wall can stop a blind
+#: "down" (or "up", "forward") policy at the grasp pose; the floor keeps the hand off the table
+WORKSPACE = ((0.40, -0.25, 0.09), (0.76, 0.25, 0.72))
 # approach axis +x, closing axis +y, so the fingers close across the bottle from the sides
 HORIZONTAL = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
-SIDE_CAMERA = CameraSpec("side", pos=(0.59, -1.0, 0.34), lookat=(0.66, 0.0, 0.34), fovy=45.0)
+SIDE_CAMERA = CameraSpec("side", pos=(0.59, -1.0, 0.40), lookat=(0.66, 0.0, 0.40), fovy=45.0)
 TOP_CAMERA = CameraSpec("top", pos=(0.64, 0.0, 1.25), lookat=(0.64, 0.0, 0.0), up=(1.0, 0.0, 0.0),
                         fovy=45.0)
 DETECT_LABEL = "water bottle"
@@ -108,8 +145,15 @@ class GraspTask(DetectorBoxTask):
     visual_elements = ("detector_box", "gripper_tape")
     detect_objects = {DETECT_LABEL: ("bottle",)}
     SQUEEZE = 0.10  # rad past first contact: the grip force of a force-limited gripper
-    lower_is_better = {"success": False, "knocked_over": True, "grasp_pose_distance_m": True}
-    ceiling = {"success": 1.0, "knocked_over": 0.0, "grasp_pose_distance_m": 0.015 * 3**0.5}
+    lower_is_better = {"success": False, "knocked_over": True, "grasp_pose_distance_m": True,
+                       "bottle_displacement_m": True, "in_hand_tilt_deg": True}
+    workspace = WORKSPACE
+
+    def __init_subclass__(cls, **kwargs):
+        super().__init_subclass__(**kwargs)
+        if "protocol" in cls.__dict__:  # the ceiling follows from each variant's step schedule
+            cls.ceiling = {"success": 1.0, "knocked_over": 0.0,
+                           "grasp_pose_distance_m": pose_distance_ceiling(cls.protocol, cls.effects)}
 
     def build_world(self) -> World:
         spec = base_scene()
@@ -124,9 +168,12 @@ class GraspTask(DetectorBoxTask):
                 (SHELF_BACK_X + 0.01, 0.0, top_h / 2), SHELF_RGBA)
         bottle = spec.worldbody.add_body(name="bottle", pos=[BOTTLE_X, 0.0, BOARD_TOPS[0] + BOTTLE_HEIGHT / 2])
         bottle.add_freejoint(name="bottle_free")
-        g = bottle.add_geom(name="bottle", type=mujoco.mjtGeom.mjGEOM_BOX,
-                            size=[BOTTLE_RADIUS, BOTTLE_RADIUS, BOTTLE_HEIGHT / 2 - 0.01], pos=[0, 0, -0.01],
-                            rgba=list(BOTTLE_RGBA), mass=BOTTLE_MASS, friction=[1.2, 0.01, 0.0002])
+        # condim 4: the pads' contact patches resist twisting about the closing axis (a point
+        # contact alone would let the bottle pivot between the pads)
+        g = bottle.add_geom(name="bottle", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                            size=[BOTTLE_RADIUS, BOTTLE_HEIGHT / 2 - 0.01, 0], pos=[0, 0, -0.01],
+                            rgba=list(BOTTLE_RGBA), mass=BOTTLE_MASS,
+                            friction=[1.2, BOTTLE_TORSION, 0.0002], condim=4)
         g.group = 2
         cap = bottle.add_geom(name="bottle_cap", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                               size=[0.012, 0.01, 0], pos=[0, 0, BOTTLE_HEIGHT / 2 - 0.01],
@@ -154,7 +201,7 @@ class GraspTask(DetectorBoxTask):
         base = BOARD_TOPS[level]
         self._bottle_start = np.array([BOTTLE_X, bottle_y, base + BOTTLE_HEIGHT / 2])
         w.set_free_body_pose("bottle", self._bottle_start)
-        self._pregrasp = np.array([BOTTLE_X - GRASP_INSET - STANDOFF, bottle_y + GRASP_Y_SHIFT,
+        self._pregrasp = np.array([BOTTLE_X - PAD_SWEEP - STANDOFF, bottle_y + GRASP_Y_SHIFT,
                                    base + BOTTLE_HEIGHT / 2])
         start = self._pregrasp + offset
         # IK from a seed pose it reaches from home, then to the start (continuation)
@@ -164,8 +211,13 @@ class GraspTask(DetectorBoxTask):
             if err < 1e-4:
                 break
         w.settle()
+        self._bottle_xy0 = w.body_pos("bottle")[:2]
         self._success = 0.0
         self._knocked_at: int | None = None
+        self._pushed_at: int | None = None
+        self._max_push = 0.0
+        self._closed = False
+        self._hand_tilt = 0.0
         self._dist_at_finish: float | None = None
         return {"level": LEVELS[level], "bottle_xyz": self._bottle_start.round(4).tolist(),
                 "pregrasp_xyz": self._pregrasp.round(4).tolist(),
@@ -176,24 +228,48 @@ class GraspTask(DetectorBoxTask):
     def bottle_knocked(self) -> bool:
         return bottle_tilt_deg(self.world.body_mat("bottle")) > TILT_LIMIT_DEG
 
+    def bottle_displacement(self) -> float:
+        """Horizontal distance of the bottle from where it stood at the episode start (m)."""
+        return float(np.linalg.norm(self.world.body_pos("bottle")[:2] - self._bottle_xy0))
+
+    def fingers_on_bottle(self) -> bool:
+        """Both fingers touch the bottle's body (a grip on the cap alone does not count)."""
+        m, d = self.world.model, self.world.data
+        body = m.geom("bottle").id
+        sides = set()
+        for c in d.contact[: d.ncon]:
+            if body not in (c.geom1, c.geom2):
+                continue
+            name = m.body(m.geom_bodyid[c.geom2 if c.geom1 == body else c.geom1]).name
+            sides.update(side for side in ("left", "right") if name.startswith(f"gripper/{side}"))
+        return sides == {"left", "right"}
+
     def step(self, action: str) -> StepOutcome:
         outcome = super().step(action)
         if not self.done:  # after the last step finish() has judged the bottle itself
-            self._note_knock(outcome.events, f"step {self.step_index}")
+            self._note_bottle(outcome.events, f"step {self.step_index}")
         outcome.metrics = self.metrics()
         return outcome
 
     def move_continuous(self, delta_xyz, delta_yaw_deg: float = 0.0) -> StepOutcome:
         outcome = super().move_continuous(delta_xyz, delta_yaw_deg)
         if not self.done:  # after the last step finish() has judged the bottle itself
-            self._note_knock(outcome.events, f"step {self.step_index}")
+            self._note_bottle(outcome.events, f"step {self.step_index}")
         outcome.metrics = self.metrics()
         return outcome
 
-    def _note_knock(self, events: list[str], when: str) -> None:
+    def _note_bottle(self, events: list[str], when: str) -> None:
+        """Log (once each) a bottle knocked over or pushed from its place; track the push."""
         if self._knocked_at is None and self.bottle_knocked():
             self._knocked_at = self.step_index
             events.append(f"bottle knocked over ({when})")
+        if self._closed:
+            return
+        push = self.bottle_displacement()
+        self._max_push = max(self._max_push, push)
+        if self._pushed_at is None and push > PUSH_LIMIT_M:
+            self._pushed_at = self.step_index
+            events.append(f"bottle pushed {push * 100:.1f} cm from its place ({when})")
 
     def finish(self) -> list[str]:
         """Approach, close on the bottle (friction grip), lift; decide success in physics."""
@@ -203,13 +279,14 @@ class GraspTask(DetectorBoxTask):
         self._dist_at_finish = float(np.linalg.norm(offset))
         events.append("grasp from " + ", ".join(f"d{a}={v * 100:+.1f} cm" for a, v in zip("xyz", offset))
                       + " of the pre-grasp pose")
-        self._note_knock(events, "before the grasp")
+        self._note_bottle(events, "before the grasp")
         touched: set[str] = set()
         for _ in range(APPROACH_MOVES):  # a slow approach, as a real arm nears an object
             touched.update(w.move_ee([STANDOFF / APPROACH_MOVES, 0.0, 0.0]).contacts)
         if touched:
             events.append(f"approach touched {', '.join(sorted(touched))}")
-        self._note_knock(events, "during the approach")
+        self._note_bottle(events, "during the approach")
+        self._closed = True  # from here on the hand moves the bottle on purpose
         touching = w.close_on("bottle", squeeze=self.SQUEEZE)
         if not touching:
             events.append("grasp: the fingers did not close on the bottle")
@@ -219,18 +296,33 @@ class GraspTask(DetectorBoxTask):
         for _ in range(150):  # hold the lifted pose a moment: a slipping bottle falls now
             mujoco.mj_step(w.model, w.data)
         rise = float(w.body_pos("bottle")[2] - z0)
-        held = w._fingers_touching(w.model.body("bottle").id)
+        held = self.fingers_on_bottle()
+        self._hand_tilt = bottle_tilt_deg(w.body_mat("bottle"))
         if not held:  # a bottle tilted in the hand is not knocked over; one left lying is
-            self._note_knock(events, "during the grasp")
-        self._success = float(rise >= MIN_RISE and held and self._knocked_at is None)
+            self._note_bottle(events, "during the grasp")
+        pushed = self._pushed_at is not None
+        hangs = held and self._hand_tilt > HAND_TILT_LIMIT_DEG
+        self._success = float(rise >= MIN_RISE and held and self._knocked_at is None
+                              and not pushed and not hangs)
+        why = []
+        if pushed:
+            why.append(f"the bottle was pushed {self._max_push * 100:.1f} cm before the fingers closed")
+        if hangs:
+            why.append(f"it hangs {self._hand_tilt:.0f} degrees tilted in the hand")
         events.append(f"grasp {'succeeded' if self._success else 'failed'}: bottle rose "
-                      f"{rise * 100:.1f} cm, {'held' if held else 'not held'} by both fingers")
+                      f"{rise * 100:.1f} cm, {'held' if held else 'not held'} by both fingers, "
+                      f"tilted {self._hand_tilt:.0f} degrees" + "".join(f"; {w_}" for w_ in why))
         return events
 
     def metrics(self) -> dict[str, float]:
+        """``in_hand_tilt_deg`` is the bottle's tilt: after the lift, how it hangs in the hand."""
+        w = self.world
         return {"success": self._success, "knocked_over": float(self._knocked_at is not None),
-                "grasp_pose_distance_m": float(np.linalg.norm(self.world.ee_pos() - self._pregrasp))
-                if not self.done else self._final_distance()}
+                "grasp_pose_distance_m": float(np.linalg.norm(w.ee_pos() - self._pregrasp))
+                if not self.done else self._final_distance(),
+                "bottle_displacement_m": self._max_push if self._closed
+                else max(self._max_push, self.bottle_displacement()),
+                "in_hand_tilt_deg": self._hand_tilt if self._closed else bottle_tilt_deg(w.body_mat("bottle"))}
 
     def _final_distance(self) -> float:
         if not hasattr(self, "_dist_at_finish") or self._dist_at_finish is None:
@@ -242,6 +334,12 @@ class GraspTask(DetectorBoxTask):
                 "goal": "the water bottle in the blue box", "detector": self.detector.name}
 
 
+def pose_distance_ceiling(protocol: MotionProtocol, effects: dict[str, ActionEffect]) -> float:
+    """What a perfect controller stays within: half the final step on each axis it can move."""
+    axes = int(np.count_nonzero(np.max([np.abs(e.translation) for e in effects.values()], axis=0)))
+    return round(0.5 * protocol.last_step * axes**0.5, 4)
+
+
 def _stiffen_finger_linkage(spec: mujoco.MjSpec) -> None:
     """Close each finger's four-bar linkage with joint equalities (pads stay parallel).
 
@@ -249,12 +347,16 @@ def _stiffen_finger_linkage(spec: mujoco.MjSpec) -> None:
     swivel on contact and a squeezed object squirts out; the real 2F-85's linkage is rigid.
     """
     prefix = "gripper/"
+    for tendon in list(spec.tendons):
+        if tendon.name.startswith(prefix) and tendon.name.endswith("_12_cpl"):
+            spec.delete(tendon)
     for driver, side in (("finger_joint", "left"), ("right_outer_knuckle_joint", "right")):
         for passive, coef in ((f"{side}_inner_knuckle_joint", 1.0), (f"{side}_inner_finger_joint", -1.0)):
             eq = spec.add_equality(name=f"linkage_{passive}", type=mujoco.mjtEq.mjEQ_JOINT,
                                    name1=prefix + passive, name2=prefix + driver,
                                    objtype=mujoco.mjtObj.mjOBJ_JOINT)
             eq.data = np.array([0.0, coef, 0.0, 0.0, 0.0] + [0.0] * 7)
+            eq.solref = np.array([LINKAGE_TIMECONST, 1.0])
 
 
 def _signed(rng: np.random.Generator, lo: float, hi: float) -> float:
