@@ -90,3 +90,42 @@ def test_reference_controller_meets_the_threshold(task, reference_runner):
     errors = [ep["metrics"]["final_angle_error_deg"] for ep in episodes]
     assert np.mean(errors) <= 3.0, errors
     assert all(ep["best"]["final_angle_error_deg"]["value"] <= e + 1e-9 for ep, e in zip(episodes, errors))
+
+
+def test_start_offset_is_relative_to_the_block(task):
+    """The contract: the target at a yaw offset of 15 to 35 degrees to either side of the gripper."""
+    from recovlm.tasks.rotation import BLOCK_YAW_DEG, START_OFFSET_DEG
+
+    signs = set()
+    for seed in range(12):
+        task.reset(seed)
+        offset = task.scenario["start_offset_deg"]
+        assert START_OFFSET_DEG[0] <= abs(offset) <= START_OFFSET_DEG[1]
+        assert abs(task.scenario["block_yaw_deg"]) <= BLOCK_YAW_DEG
+        relative = np.rad2deg(np.angle(np.exp(1j * (task.world.ee_yaw() - task.block_yaw()))))
+        assert relative == pytest.approx(offset, abs=0.2)  # relative to the block, not absolute
+        signs.add(np.sign(offset))
+    assert signs == {-1.0, 1.0}
+
+
+def test_docstring_states_the_code():
+    import mujoco
+
+    from recovlm.tasks import rotation as R
+
+    doc = " ".join(R.__doc__.split())
+    assert f"yaw (-{R.BLOCK_YAW_DEG:.0f} to {R.BLOCK_YAW_DEG:.0f} degrees)" in doc
+    assert f"by {R.START_OFFSET_DEG[0]:.0f} to {R.START_OFFSET_DEG[1]:.0f} degrees to a random side" in doc
+    assert f"fingertips about {R.FINGERTIP_GAP * 100:.0f} cm above" in doc
+    # and the gap is what the scene has: the lowest finger box above the block's top face
+    t = make_task("rotation")
+    try:
+        t.reset(0)
+        m, d = t.world.model, t.world.data
+        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+        low = min(float(((corners * m.geom_size[g]) @ d.geom_xmat[g].reshape(3, 3).T + d.geom_xpos[g])[:, 2].min())
+                  for g in range(m.ngeom) if m.body(m.geom_bodyid[g]).name.startswith("gripper/")
+                  and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_BOX)
+        assert low - 2 * R.BLOCK_HALF[2] == pytest.approx(R.FINGERTIP_GAP, abs=0.005)
+    finally:
+        t.close()

@@ -1,6 +1,6 @@
 """Rotation: turn the gripper about its vertical axis until it lines up with the target object.
 
-**Task Description.** The gripper points straight down, its fingertips 3 cm above a yellow
+**Task Description.** The gripper points straight down, its fingertips about 5 cm above a yellow
 block (8 x 3.5 x 3 cm) lying on the table. The gripper is aligned when its closing axis (the
 line through its two fingers, marked by red tape on each fingertip, a key visual element) is
 parallel to the block's long side, so the open fingers (8.5 cm) can close on the block's ends.
@@ -11,8 +11,8 @@ turns the gripper counter-clockwise seen from above (+yaw), ``rotate-right`` clo
 degrees per step, shrinking by 0.98 after every step; 10 steps; ``stop`` ends early.
 
 **Randomizations.** From the episode seed: the block's centre (x in [0.47, 0.53] m, y in
-[-0.03, 0.03] m) and yaw (-40 to 40 degrees), and the gripper's start yaw, offset from the
-aligned yaw by 15 to 35 degrees to a random side.
+[-0.03, 0.03] m) and yaw (-25 to 25 degrees), and the gripper's start yaw, offset from the
+aligned yaw (relative to the block) by 15 to 35 degrees to a random side.
 
 **Success Conditions.** ``final_angle_error_deg``: the absolute angle between the gripper's
 closing axis and the block's long axis, from simulator state, folded to [0, 90] degrees (both
@@ -39,6 +39,8 @@ from recovlm.tasks.registry import register_task
 BLOCK_HALF = (0.04, 0.0175, 0.015)
 YELLOW = (0.95, 0.8, 0.1, 1.0)
 FINGERTIP_GAP = 0.05  # fingertips above the block's top face
+BLOCK_YAW_DEG = 25.0  # the block's yaw is drawn from -BLOCK_YAW_DEG to +BLOCK_YAW_DEG
+START_OFFSET_DEG = (15.0, 35.0)  # the gripper's start yaw relative to the block, either side
 FINGERTIP_BELOW_PINCH = 0.022  # the pads reach this far beyond the gripper's pinch point
 TOP_CAMERA = CameraSpec("top", pos=(0.50, -0.30, 0.42), lookat=(0.50, 0.0, 0.06), fovy=40.0)
 DETECT_LABEL = "yellow block"
@@ -111,8 +113,8 @@ class Rotation(DetectorBoxTask):
 
     def randomize(self, rng: np.random.Generator) -> dict[str, Any]:
         center = np.array([rng.uniform(0.47, 0.53), rng.uniform(-0.03, 0.03)])
-        block_yaw = np.deg2rad(rng.uniform(-25.0, 25.0))
-        offset_deg = rng.uniform(15.0, 35.0) * rng.choice([-1.0, 1.0])
+        block_yaw = np.deg2rad(rng.uniform(-BLOCK_YAW_DEG, BLOCK_YAW_DEG))
+        offset_deg = rng.uniform(*START_OFFSET_DEG) * rng.choice([-1.0, 1.0])
         w = self.world
         bid = w.model.body("block").id
         mocap = w.model.body_mocapid[bid]
