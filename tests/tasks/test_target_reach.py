@@ -39,8 +39,9 @@ def test_actions_move_the_cube_the_documented_way(task, action, axis, sign):
     out = task.step(action)
     after = task.world.body_pos("cube")
     moved = after - before
-    assert moved[axis] == pytest.approx(sign * 0.04, abs=1.5e-3)
-    assert abs(moved[1 - axis]) < 1.5e-3 and abs(moved[2]) < 1.5e-3
+    # the protocol's step, to 1 mm (achieved errors are below 0.1 mm)
+    assert moved[axis] == pytest.approx(sign * 0.04, abs=1e-3)
+    assert abs(moved[1 - axis]) < 1e-3 and abs(moved[2]) < 1e-3
     # and in the image, the way the action's name says
     du, dv = task.world.project("top", after) - img_before
     expected = task.effects[action].image_dirs["top"]
@@ -73,6 +74,37 @@ def test_metrics_at_known_state(task):
     m = task.metrics()
     assert m["coverage"] > 0.99
     assert m["pixel_distance"] < 6.0
+
+
+def _px_per_m(task, axis: int) -> float:
+    """The top view's scale along a table axis at the goal, from the goal square's two edges."""
+    goal = np.array([*task.goal_xy(), 0.0])
+    edge = np.zeros(3)
+    edge[axis] = GOAL_HALF
+    w = task.world
+    return float(np.linalg.norm(w.project("top", goal + edge) - w.project("top", goal - edge)) / (2 * GOAL_HALF))
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+def test_pixel_distance_on_hand_built_states(task, axis):
+    """A cube placed 5 cm off the goal along one axis is the view's scale x 5 cm away in
+    pixels; half-way there, half as far."""
+    task.reset(2)
+    goal = task.goal_xy()
+    scale = _px_per_m(task, axis)
+    assert 400 < scale < 900  # the docstring's "about 6 px/cm"
+    seen = {}
+    for off in (0.05, 0.025, -0.05):
+        target = goal.copy()
+        target[axis] += off
+        cube = task.world.body_pos("cube")
+        task.world.move_ee([target[0] - cube[0], target[1] - cube[1], 0.0])
+        m = task.metrics()
+        assert m["distance_m"] == pytest.approx(abs(off), abs=1e-3)
+        assert m["pixel_distance"] == pytest.approx(scale * abs(off), rel=0.12)
+        assert m["coverage"] == pytest.approx(1.0 - max(0.0, abs(off) + CUBE_HALF - GOAL_HALF) / (2 * CUBE_HALF), abs=0.03)
+        seen[off] = m["pixel_distance"]
+    assert seen[0.025] == pytest.approx(seen[0.05] / 2, rel=0.1)
 
 
 def test_seeded_start_is_reproducible_and_away_from_goal():
