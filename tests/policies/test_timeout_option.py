@@ -59,9 +59,11 @@ def test_run_and_bench_have_a_timeout_option(monkeypatch, tmp_path):
                               "--timeout", "7.5", "--out", str(tmp_path / "r")])
     assert res.exit_code == 2 and "stop here" in res.output
     assert seen["timeout"] == 7.5
+    # the task-level suites take it too, and reject a non-positive one
     res = runner.invoke(app, ["run", "lego-pick", "--policy", "vlm", "--vlm", "openai:m",
-                              "--timeout", "5", "--out", str(tmp_path / "t")])
-    assert res.exit_code == 2 and "--timeout" in res.output
+                              "--base-url", "http://127.0.0.1:9/v1", "--timeout", "0",
+                              "--out", str(tmp_path / "t")])
+    assert res.exit_code == 2 and "--timeout must be a positive" in res.output
     assert "--timeout" in runner.invoke(app, ["bench", "--help"]).output
 
     def cell(policy, model):
