@@ -1,6 +1,6 @@
 """Episode wall time per motion task with the reference controller (no model, no frames saved).
 
-Usage: python benchmarks/bench_episode_time.py [--repeats 5] [--out docs/benchmarks_tasks.md]
+Usage: python benchmarks/bench_episode_time.py [--repeats 5] [--out FILE]   (Markdown; paste into docs/benchmarks.md)
 
 Each task is built once (model compile and renderer are not counted), then ``repeats``
 episodes run on the CLI's default seeds; the median and range of the episode wall time are
@@ -48,7 +48,7 @@ def bench(task_id: str, repeats: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--repeats", type=int, default=5)
-    ap.add_argument("--out", type=Path, default=Path("docs/benchmarks_tasks.md"))
+    ap.add_argument("--out", type=Path, default=None, help="write the Markdown here (default: print it)")
     ap.add_argument("--tasks", nargs="*", default=list(TASKS))
     args = ap.parse_args()
     rows = [bench(t, args.repeats) for t in args.tasks]
@@ -71,8 +71,9 @@ def main() -> None:
                      f"{r['steps']:.1f} | {r['per_step_s']:.3f} | {r['build_s']:.2f} | "
                      f"{r['metric']} = {r['metric_mean']:.4g} |")
     text = "\n".join(lines) + "\n"
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(text)
     sys.stdout.write(text)
 
 

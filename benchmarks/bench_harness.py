@@ -1,4 +1,4 @@
-"""Benchmarks of the sweep harness (``recovlm bench``); results go into docs/benchmarks_harness.md.
+"""Benchmarks of the sweep harness (``recovlm bench``); results go into docs/benchmarks.md (sweep harness section).
 
     .venv/bin/python benchmarks/bench_harness.py                 # all three
     .venv/bin/python benchmarks/bench_harness.py throughput      # concurrent model calls

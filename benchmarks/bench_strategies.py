@@ -5,7 +5,7 @@ server that answers instantly (the test server of ``tests/conftest_servers.py`` 
 TCP_NODELAY), through the real openai SDK over HTTP. What is timed is therefore our side only:
 prompt building, overlays, image encoding, the SDK, JSON validation and logging.
 
-    .venv/bin/python benchmarks/bench_strategies.py [--episodes 2] [--write docs/benchmarks_prompting.md]
+    .venv/bin/python benchmarks/bench_strategies.py [--episodes 2] [--write FILE]   (Markdown; paste into docs/benchmarks.md)
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ A real model answers in 0.5-10 s; this measures everything else (image encoding,
 building, the SDK, parsing, the cache) against a local zero-latency server, so the number
 is the harness's own cost per call. Run from the repository root:
 
-    .venv/bin/python benchmarks/bench_vlm_overhead.py [--calls 200] [--write docs/benchmarks_vlm.md]
+    .venv/bin/python benchmarks/bench_vlm_overhead.py [--calls 200] [--write FILE]   (Markdown; paste into docs/benchmarks.md)
 """
 
 from __future__ import annotations

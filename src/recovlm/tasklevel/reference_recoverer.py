@@ -30,7 +30,7 @@ Honesty note: the thresholds (held-area unit fraction 0.3, shift 0.45 brick widt
 IoU 0.8/0.85, value drop 3, bright-fraction drop 0.05) were set by looking at the generated
 trials themselves (all 150 of seeds 0-4, generator v1), so its perfect score there is a fit.
 Unchanged, it also scored every trial of the held-out seeds 5-14 and 15-24 (300 per suite);
-docs/benchmarks_tasklevel.md has the numbers and the margins: the collapse cues are the
+docs/benchmarks.md (task-level section) has the numbers and the margins: the collapse cues are the
 closest (some trials rest on one cue, e.g. a value drop of 4.3 against the threshold 3).
 """
 
