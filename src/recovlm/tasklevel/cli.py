@@ -116,11 +116,13 @@ def print_tasklevel(summary: dict, console: Console) -> None:
     t = Table(title=f"{summary['task']} | policy={summary['policy']} "
                     f"strategy={summary.get('strategy')} model={summary.get('model')} | "
                     f"{summary['episodes']} trials")
-    for col in ("failure", "n", "D", "A", "P", "P (verified replanning)", "paper GPT-4o D/A/P of 15"):
-        t.add_column(col)
+    for col in ("failure", "n", "D", "A", "P", "P replanned", "paper D/A/P"):
+        t.add_column(col, min_width=34 if col == "failure" else None)
     for row in format_table(summary):
         t.add_row(*row)
     console.print(t)
+    console.print("P replanned: after verified replanning (the verifier's reason sent back, up to "
+                  "K rounds); paper: GPT-4o with the optimized prompt, of 15 trials per type.")
     m = summary["metrics"]
     console.print(" ".join(f"{k}={v['mean']:.3f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]"
                            for k, v in m.items() if v["n"]))

@@ -228,9 +228,10 @@ def format_table(summary: dict[str, Any]) -> list[list[str]]:
         paper = r.get("paper_gpt4o_optimized")
         ptxt = f"{paper['detection']}/{paper['analysis']}/{paper['planning']}" if paper else ""
         label = r["name"] if r["failure_type"] != "none" else "No failure (success trials)"
-        d = f"{r['detection']}/{n}"
-        if r["failure_type"] == "none":
-            d += f" (false alarms {r['false_alarm']})"
-        rows.append([label, str(n), d, f"{r['analysis']}/{n}", f"{r['planning']}/{n}",
-                     f"{r['planning_verified']}/{n}", ptxt])
+        if r["failure_type"] == "none":  # nothing to detect: what counts is a false alarm
+            rows.append([label, str(n), f"false alarms {r['false_alarm']}/{n}", "-", "-", "-",
+                         "not measured"])
+            continue
+        rows.append([label, str(n), f"{r['detection']}/{n}", f"{r['analysis']}/{n}",
+                     f"{r['planning']}/{n}", f"{r['planning_verified']}/{n}", ptxt])
     return rows
