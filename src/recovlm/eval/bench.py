@@ -25,7 +25,6 @@ uninterrupted run's. Workers die with the parent (``PR_SET_PDEATHSIG`` and a par
 
 from __future__ import annotations
 
-import inspect
 import math
 import os
 import queue
@@ -709,7 +708,6 @@ def cli_bench(config: str, out: Path, *, workers: int = 1, max_concurrency: int 
                                log=lambda m: None)
     except OutputDirError as err:
         raise UserError(str(err)) from None
-    from recovlm.eval.tables import all_tables  # noqa: F401  (written by run_bench)
     console.print((Path(out) / "tables.md").read_text(encoding="utf-8"), markup=False)
     for key, msg in result.errors.items():
         console.print(f"[red]error[/] {key}: {msg}")

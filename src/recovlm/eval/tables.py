@@ -235,13 +235,13 @@ def table_two(cells: list[CellData]) -> Table:
                      fmt_metric("coverage", best)])
         long += [_long(f"{label} | {who}", "ours", "coverage", cov, rows[-1][2]),
                  _long(f"{label} | {who}", "ours", "pixel_distance", px, rows[-1][3])]
-    for s, r in paper.items():
+    for r in paper.values():
         long += [{"row": r["label"], "source": "paper", "column": "coverage", "mean": r["coverage"],
                   "text": fmt_paper("coverage", r["coverage"])},
                  {"row": r["label"], "source": "paper", "column": "pixel_distance",
                   "mean": r["pixel_distance"], "text": str(r["pixel_distance"])}]
     if not any(c.policy == "vlm" for c in tr):
-        for s, r in paper.items():
+        for r in paper.values():
             rows.append([r["label"], f"paper only ({spec['model']})", "-", "-",
                          fmt_paper("coverage", r["coverage"]), str(r["pixel_distance"]), "-"])
     ceiling = next((c.summary.get("ceiling") for c in tr if c.summary.get("ceiling")), None)

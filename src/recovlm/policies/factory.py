@@ -49,11 +49,9 @@ def _vlm(strategy: Any = None, vlm: str | None = None, base_url: str | None = No
             raise ValueError("--policy vlm needs a model: pass --vlm BACKEND:MODEL, e.g. "
                              "openai:gpt-4o, anthropic:claude-sonnet-4-5, or openai:MODEL "
                              "--base-url URL for a local OpenAI-compatible server")
-        from recovlm.vlm.cache import ResponseCache
-        from recovlm.vlm.factory import make_client
+        from recovlm.vlm.cache import CACHE_MODES, ResponseCache
+        from recovlm.vlm.factory import make_client, parse_spec
         from recovlm.vlm.images import ImageEncoding
-
-        from recovlm.vlm.cache import CACHE_MODES
 
         if cache_mode is not None and cache_mode not in CACHE_MODES:
             raise ValueError(f"cache mode must be one of {', '.join(CACHE_MODES)}; got "
@@ -65,7 +63,6 @@ def _vlm(strategy: Any = None, vlm: str | None = None, base_url: str | None = No
             store = ResponseCache(cache, cache_mode or "use")
         elif cache_mode in ("refresh", "replay"):
             raise ValueError(f"--cache-mode {cache_mode} needs --cache PATH")
-        from recovlm.vlm.factory import parse_spec
 
         options: dict[str, Any] = {}
         if image_max_side is not None:

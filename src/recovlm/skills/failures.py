@@ -14,7 +14,7 @@ from __future__ import annotations
 from enum import Enum
 from typing import Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel
 
 from .state import Brick, PlacedBrick, ReferenceStructure, Slot, SymbolicState
 

@@ -241,7 +241,7 @@ class LegoWorld:
             self.active.append((idx, bp.color))
             idx += 1
         if layout.held:
-            w.close_on(f"brick0")
+            w.close_on("brick0")
         else:
             w.set_gripper(closed=layout.phase == "pick", settle_steps=150)
         for _ in range(self.SETTLE_STEPS):

@@ -78,7 +78,7 @@ import numpy as np
 from recovlm.sim.markers import add_gripper_tape
 from recovlm.sim.scene import CameraSpec, add_box, add_camera, base_scene
 from recovlm.sim.world import World
-from recovlm.tasks.base import ActionEffect, MotionProtocol, MotionTask, StepOutcome
+from recovlm.tasks.base import ActionEffect, MotionProtocol, StepOutcome
 from recovlm.tasks.registry import register_task
 from recovlm.tasks.rotation import DetectorBoxTask
 

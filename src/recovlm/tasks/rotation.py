@@ -63,7 +63,6 @@ class DetectorBoxTask(MotionTask):
 
     def __init__(self, key_visual_elements: bool | tuple[str, ...] = True,
                  detector: Detector | str | None = None):
-        self._detector_spec = detector
         self.last_boxes: dict[str, list[dict]] = {}
         super().__init__(key_visual_elements)
         self.detector = (detector if detector is not None and not isinstance(detector, str)
