@@ -363,6 +363,21 @@ def _signed(rng: np.random.Generator, lo: float, hi: float) -> float:
     return float(rng.uniform(lo, hi) * rng.choice([-1.0, 1.0]))
 
 
+def _sample_board_and_height_offset(rng: np.random.Generator, lo: float,
+                                    hi: float) -> tuple[int, float]:
+    """A random board and a signed start height offset of ``lo`` to ``hi`` metres from its
+    grasp pose, redrawn (up to 100 times) until the start height lies within 2 cm of the
+    range from the bottom board's grasp height to the top board's (1D and 2D share this)."""
+    level = int(rng.integers(0, 3))
+    grasp_z = BOARD_TOPS[level] + BOTTLE_HEIGHT / 2
+    lo_z, hi_z = BOARD_TOPS[0] + BOTTLE_HEIGHT / 2, BOARD_TOPS[-1] + BOTTLE_HEIGHT / 2
+    for _ in range(100):
+        dz = _signed(rng, lo, hi)
+        if lo_z - 0.02 <= grasp_z + dz <= hi_z + 0.02:
+            break
+    return level, dz
+
+
 @register_task
 class GraspOneD(GraspTask):
     id = "grasp-1d"
@@ -374,13 +389,7 @@ class GraspOneD(GraspTask):
     effects = {a: EFFECTS[a] for a in protocol.actions}
 
     def sample_start(self, rng):
-        level = int(rng.integers(0, 3))
-        grasp_z = BOARD_TOPS[level] + BOTTLE_HEIGHT / 2
-        lo_z, hi_z = BOARD_TOPS[0] + BOTTLE_HEIGHT / 2, BOARD_TOPS[-1] + BOTTLE_HEIGHT / 2
-        for _ in range(100):
-            dz = _signed(rng, 0.06, 0.30)
-            if lo_z - 0.02 <= grasp_z + dz <= hi_z + 0.02:
-                break
+        level, dz = _sample_board_and_height_offset(rng, 0.06, 0.30)
         return level, 0.0, np.array([0.0, 0.0, dz])
 
 
@@ -395,13 +404,7 @@ class GraspTwoD(GraspTask):
     effects = {a: EFFECTS[a] for a in protocol.actions}
 
     def sample_start(self, rng):
-        level = int(rng.integers(0, 3))
-        grasp_z = BOARD_TOPS[level] + BOTTLE_HEIGHT / 2
-        lo_z, hi_z = BOARD_TOPS[0] + BOTTLE_HEIGHT / 2, BOARD_TOPS[-1] + BOTTLE_HEIGHT / 2
-        for _ in range(100):
-            dz = _signed(rng, 0.04, 0.20)
-            if lo_z - 0.02 <= grasp_z + dz <= hi_z + 0.02:
-                break
+        level, dz = _sample_board_and_height_offset(rng, 0.04, 0.20)
         return level, 0.0, np.array([-rng.uniform(0.03, 0.14), 0.0, dz])
 
 
