@@ -153,10 +153,6 @@ def _long(row: str, source: str, column: str, m: dict[str, Any] | None, text: st
             "ci_lo": ci[0], "ci_hi": ci[1], "count": m.get("count"), "n": m.get("n"), "text": text}
 
 
-def _matches(cell: CellData, match: dict[str, Any]) -> bool:
-    return all(getattr(cell, k) == v for k, v in match.items())
-
-
 # ------------------------------------------------------------------------------ Table I
 def table_one(cells: list[CellData]) -> Table:
     spec = paper_results()["table_I"]

@@ -21,7 +21,6 @@ from typing import Any
 import jinja2
 import yaml
 
-PARTS = ("system", "original", "relative", "detector", "correction", "axis")
 ANALYSIS_PLACEHOLDER = ("<<DETECTOR ANALYSIS: filled in at run time with the Failure "
                         "Detector's free-text answer to the previous query>>")
 

@@ -19,7 +19,6 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 Location = Literal["pickup", "place", "discard", "home"]
-LOCATIONS: tuple[str, ...] = ("pickup", "place", "discard", "home")
 
 #: Colour words the plan parser recognises; synonyms map onto these.
 COLORS: tuple[str, ...] = ("red", "green", "blue", "yellow", "orange", "white", "black",

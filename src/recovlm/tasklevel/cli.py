@@ -16,7 +16,6 @@ from rich.table import Table
 
 from .trials import SUITE_TITLES, SUITES
 
-TASKLEVEL_TASKS = tuple(SUITES)
 PAPER_SEEDS = 5  # seeds per (structure set, failure type) in the paper
 DEFAULT_REPLAN_ROUNDS = 2
 
