@@ -226,6 +226,19 @@ def test_token_bucket_limits_requests_and_tokens():
     assert now[0] - t == pytest.approx(30, abs=0.5)
 
 
+def test_rate_limiter_waited_s_counts_the_time_slept():
+    now = [0.0]
+
+    def sleep(s):
+        now[0] += s
+
+    lim = RateLimiter(tpm=600, clock=lambda: now[0], sleep=sleep)
+    lim.acquire(600)
+    lim.acquire(300)  # 30 s at 10 tokens/s, slept in slices of at most 1 s
+    assert now[0] == pytest.approx(30, abs=0.5)
+    assert lim.waited_s == pytest.approx(now[0])
+
+
 def test_rate_limited_client_against_fake_server(openai_server):
     from recovlm.vlm.base import Message
     from recovlm.vlm.openai_backend import OpenAIClient

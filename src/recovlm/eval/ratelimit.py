@@ -86,8 +86,11 @@ class RateLimiter:
                     if self.tokens and tokens:
                         self.tokens.take(tokens)
                     return
-            self.waited_s += wait
-            self._sleep(min(wait, 1.0))
+            # sleep in slices of at most 1 s (another thread may free capacity) and count
+            # only what was slept, not the whole remaining wait at every slice
+            pause = min(wait, 1.0)
+            self.waited_s += pause
+            self._sleep(pause)
 
     def settle(self, estimated: int, actual: int) -> None:
         """Correct the token bucket once the real usage is known."""
