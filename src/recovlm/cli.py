@@ -1,4 +1,6 @@
-"""The ``recovlm`` command line: list tasks, run episodes, fetch the robot assets.
+"""The ``recovlm`` command line: list tasks, run episodes and task-level suites, run the
+paper's release-format cases, dry-run prompts, run sweeps, write reports, fetch the robot
+assets.
 
 Each command is a thin layer over the library: parse options, build the task and the policy,
 call the runner, print a table. Errors a user can fix are printed as one clear line with a

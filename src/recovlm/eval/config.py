@@ -13,10 +13,10 @@ a strategy and a model; a group with several seeds gives one folder per seed.
         policies: [reference]
 
 Ids are checked against what is registered now (task registry, policy factory, strategy
-presets). An id that the design names but that is not implemented in this checkout (e.g. the
-``openvla`` policy before its module lands) does not fail the config: its cells are *skipped*
-with a reason, so the shipped paper config runs offline with whatever exists. Any other id is a
-clear error naming the field (``groups[1].tasks[0]``).
+presets). An id that the design names but that is not registered in this checkout (every one
+is registered now; the rule keeps a partial checkout usable) does not fail the config: its
+cells are *skipped* with a reason, so the shipped paper config runs offline with whatever
+exists. Any other id is a clear error naming the field (``groups[1].tasks[0]``).
 """
 
 from __future__ import annotations

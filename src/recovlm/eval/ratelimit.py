@@ -28,7 +28,8 @@ __all__ = ["TokenBucket", "RateLimiter", "RateLimitedClient", "estimate_request_
 
 
 class TokenBucket:
-    """``capacity`` units, refilled at ``rate_per_s``; ``take(n)`` returns the wait it needs."""
+    """``capacity`` units, refilled at ``rate`` per second; ``wait_for(n)`` says how long until
+    ``n`` units are there, ``take(n)`` spends them."""
 
     def __init__(self, per_minute: float, clock: Callable[[], float] = time.monotonic):
         if per_minute <= 0:
