@@ -20,7 +20,7 @@ from typing import Any
 from pydantic import BaseModel, Field
 
 from recovlm.skills.failures import (DEFAULT_STRUCTURE_SET, FAILURE_IDS, FAILURES,
-                                     FailureType, build_scenario)
+                                     FailureType, build_scenario, failure_list_text)
 from recovlm.skills.grading import CaseSummary, grade_summary
 from recovlm.skills.library import SKILL_NAMES
 from recovlm.vlm.base import AuthenticationError, ImagePart, Message, VLMClient, VLMResponse
@@ -122,9 +122,7 @@ class CasesReport(BaseModel):
 def _grading_prompt(phase: str | None) -> str:
     template = (resources.files("recovlm") / "prompts" / "cases" / "grading.txt").read_text(
         encoding="utf-8")
-    failure_list = "\n".join(f"  - {f.id.value}: {f.name}" for f in FAILURES.values()
-                             if f.id is not FailureType.NONE)  # all eight: no hint
-    return template.format(phase=phase or "pick or place", failure_list=failure_list,
+    return template.format(phase=phase or "pick or place", failure_list=failure_list_text(),
                            skill_list=", ".join(SKILL_NAMES.values()))
 
 

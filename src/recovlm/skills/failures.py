@@ -67,6 +67,13 @@ PICK_FAILURES = tuple(f for f in FailureType if FAILURES[f].phase == "pick")
 PLACE_FAILURES = tuple(f for f in FailureType if FAILURES[f].phase == "place")
 
 
+def failure_list_text() -> str:
+    """The eight failure types as prompt lines (``  - id: name``), in the paper's order: all
+    of them, whatever the phase, so the list gives the model no hint."""
+    return "\n".join(f"  - {f.id.value}: {f.name}" for f in FAILURES.values()
+                     if f.id is not FailureType.NONE)
+
+
 def failure_by_number(number: int, phase: Phase | None = None) -> FailureType:
     """The paper's failure ``number``. Place failures are 5-8; a place folder numbered 1-4
     (``place_fail1``) counts within the place phase, so place 1 is failure 5."""

@@ -29,7 +29,7 @@ from __future__ import annotations
 from importlib import resources
 from typing import Any
 
-from recovlm.skills.failures import FAILURES, FailureType
+from recovlm.skills.failures import failure_list_text
 from recovlm.skills.grading import CaseSummary
 from recovlm.skills.library import SKILL_NAMES
 from recovlm.skills.verifier import verify_plan
@@ -48,10 +48,8 @@ def prompt(name: str) -> str:
 
 
 def _fields(trial: Trial) -> dict[str, str]:
-    failure_list = "\n".join(f"  - {f.id.value}: {f.name}" for f in FAILURES.values()
-                             if f.id is not FailureType.NONE)
     return {"task": trial.task, "phase": trial.phase, "target_color": trial.target_color,
-            "skills": ", ".join(SKILL_NAMES.values()), "failure_list": failure_list}
+            "skills": ", ".join(SKILL_NAMES.values()), "failure_list": failure_list_text()}
 
 
 def _turn(i: int, text: str, images: list[str], resp: VLMResponse, kind: str) -> dict[str, Any]:
