@@ -4,8 +4,8 @@ One generic :class:`MotionEnv` wraps any registered :class:`~recovlm.tasks.base.
 observations are the task's camera images (a Dict of uint8 boxes), actions are the task's
 discrete actions plus ``stop`` (the last index). The reward is the change of the task's main
 metric (signed so that higher is better), which makes the env usable for RL while the episode
-log keeps the paper's metrics. Importing this module registers every task that has a
-``gym_id``.
+log keeps the paper's metrics. Importing this module registers every task with Gymnasium, under
+its ``gym_id`` (``recovlm/<CamelCaseId>-v0`` for a task that sets none).
 """
 
 from __future__ import annotations
