@@ -104,7 +104,7 @@ class CasesReport(BaseModel):
         return "\n".join(lines) + "\n"
 
     def summary_json(self) -> dict[str, Any]:
-        """The task-level metrics of DESIGN section 6: rates with their counts."""
+        """The task-level metrics (detection, analysis, planning): rates with their counts."""
         t = self.total
 
         def rate(k: int) -> dict[str, Any]:

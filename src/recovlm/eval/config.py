@@ -30,7 +30,7 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-#: ids the design fixes (DESIGN.md section 6); registered ones run, the others are skipped
+#: ids the design fixes (the CLI contract in the README); registered ones run, the others are skipped
 CONTRACT_TASKS = ("lego-assembly", "rotation", "target-reach", "grasp-1d", "grasp-2d", "grasp-3d")
 TASK_LEVEL_SUITES = ("lego-pick", "lego-place")
 CONTRACT_POLICIES = ("reference", "vlm", "openvla")

@@ -1,5 +1,5 @@
 # The paper's own numbers (Chen et al., "Automating Robot Failure Recovery Using
-# Vision-Language Models With Optimized Prompts"), as listed in DESIGN.md sections 2 and 3.
+# Vision-Language Models With Optimized Prompts"), from its Tables I, II and III and its text.
 # recovlm.eval.tables prints them beside our results. Rates are fractions; counts are k of n.
 table_I:
   columns:

@@ -30,7 +30,8 @@ def dumps(obj: Any) -> str:
 
 
 def read_episodes(path: Path) -> list[dict]:
-    """Complete episodes in a log; a torn final line is dropped (and repaired on next append)."""
+    """Complete episodes in a log; a line that does not parse (a torn final line after a
+    crash) is skipped, and the next append repairs the tail."""
     if not path.exists():
         return []
     out = []

@@ -1,4 +1,4 @@
-# The paper's whole protocol (DESIGN.md sections 2 and 3), plus the reference controller on
+# The paper's whole protocol (the paper's Tables I-III), plus the reference controller on
 # every motion task so the sweep also runs offline. Cells whose task or policy is not in this
 # checkout are skipped with a reason (see DIR/bench.json).
 #   recovlm bench paper --out runs/paper --dry-run          # what the model cells would cost

@@ -1,5 +1,5 @@
 """Build a client from a ``BACKEND:MODEL`` spec, the form used on the command line and in
-benchmark configs (DESIGN.md section 6)."""
+benchmark configs (see the README)."""
 
 from __future__ import annotations
 
