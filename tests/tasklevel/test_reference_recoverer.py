@@ -5,12 +5,12 @@ import json
 from typer.testing import CliRunner
 
 from recovlm.cli import app
-from recovlm.tasklevel.reference_recoverer import ReferenceRecoverer
+from recovlm.tasklevel.reference_recoverer import ReferencePolicy
 from recovlm.tasklevel.suite import grade_outcome
 
 
 def test_reference_recoverer_scores_the_subset(subset):
-    pol = ReferenceRecoverer()
+    pol = ReferencePolicy()
     misses = []
     for t in subset:
         m, info = grade_outcome(t, pol.run_trial(t))

@@ -36,8 +36,8 @@ def make_recoverer(policy: str, strategy: str | None = None, vlm: str | None = N
     ``image_max_side``: longest image side sent to the model in pixels (0 keeps the size;
     None: the backend's default); ``timeout``: seconds per model request."""
     if policy == "reference":
-        from .reference_recoverer import ReferenceRecoverer
-        return ReferenceRecoverer()
+        from .reference_recoverer import ReferencePolicy
+        return ReferencePolicy()
     if policy == "vlm":
         if not vlm:
             raise ValueError("--policy vlm needs --vlm BACKEND:MODEL, e.g. openai:gpt-4o")

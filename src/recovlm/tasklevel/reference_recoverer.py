@@ -321,7 +321,7 @@ class ReferenceRecoverer:
             det.features["plan_error"] = str(e)
 
 
-class ReferenceRecoverer:
+class ReferencePolicy:
     """:class:`ReferenceRecoverer` behind the suite runner's recoverer interface."""
 
     name = "reference"
