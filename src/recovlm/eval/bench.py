@@ -541,12 +541,13 @@ def estimate_task_level(c: Cell, per_image: int, output_tokens_per_turn: int = 2
     rounds = int(o.get("replan_rounds", DEFAULT_REPLAN_ROUNDS if replan_rounds is None
                        else replan_rounds))
     phase = "pick" if c.task == "lego-pick" else "place"
-    stub = SimpleNamespace(task=task_text(phase, keys[0][0], "green"), phase=phase,
-                           target_color="green")
+    # the prompts depend on the trial only through these fields: a stand-in is enough
+    trial_like = SimpleNamespace(task=task_text(phase, keys[0][0], "green"), phase=phase,
+                                 target_color="green")
     rec = VLMRecoverer.__new__(VLMRecoverer)
     rec.strategy = c.strategy or "decomposed"
-    fields = _fields(stub)  # type: ignore[arg-type]
-    texts = [t for _, t in rec.queries(stub)]  # type: ignore[arg-type]
+    fields = _fields(trial_like)  # type: ignore[arg-type]
+    texts = [t for _, t in rec.queries(trial_like)]  # type: ignore[arg-type]
     texts.append(prompt("summary").format(**fields))
     texts += [prompt("replan").format(reason="x" * 120)] * rounds
     tok = lambda t: len(t) // 4 + 5  # noqa: E731  (as estimate_request_tokens counts text)

@@ -70,6 +70,7 @@ model's open pose, do not collide with the bottle.
 
 from __future__ import annotations
 
+from abc import abstractmethod
 from typing import Any, ClassVar
 
 import mujoco
@@ -191,9 +192,10 @@ class GraspTask(DetectorBoxTask):
         return World(spec)
 
     # ------------------------------------------------------------- scenario
+    @abstractmethod
     def sample_start(self, rng: np.random.Generator) -> tuple[int, float, np.ndarray]:
-        """(board index, bottle y, start offset from the pre-grasp pose)."""
-        raise NotImplementedError
+        """(board index, bottle y, start offset from the pre-grasp pose): each variant (1D, 2D,
+        3D) draws only along the axes it can move."""
 
     def randomize(self, rng: np.random.Generator) -> dict[str, Any]:
         level, bottle_y, offset = self.sample_start(rng)
