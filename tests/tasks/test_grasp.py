@@ -1,8 +1,6 @@
-import gymnasium as gym
 import mujoco
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 from recovlm.tasks import grasp as G
 from recovlm.tasks.registry import get_task_class, make_task
@@ -85,16 +83,6 @@ def test_start_offsets_follow_the_variant():
     finally:
         t.close()
 
-
-@pytest.mark.parametrize("cls", [G.GraspOneD, G.GraspTwoD, G.GraspThreeD])
-def test_gym_env_passes_the_checker(cls):
-    import recovlm.tasks.gym_env  # noqa: F401
-
-    env = gym.make(cls.gym_id)
-    try:
-        check_env(env.unwrapped, skip_render_check=True)
-    finally:
-        env.close()
 
 
 @pytest.mark.slow

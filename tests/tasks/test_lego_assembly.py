@@ -1,7 +1,5 @@
-import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 from recovlm.perception.color import mask
 from recovlm.tasks.lego_assembly import HOVER_CENTER_Z, LegoAssembly
@@ -80,15 +78,6 @@ def test_target_markers_are_switchable():
     finally:
         t.close()
 
-
-def test_gym_env_passes_the_checker():
-    import recovlm.tasks.gym_env  # noqa: F401
-
-    env = gym.make(LegoAssembly.gym_id)
-    try:
-        check_env(env.unwrapped, skip_render_check=True)
-    finally:
-        env.close()
 
 
 @pytest.mark.slow

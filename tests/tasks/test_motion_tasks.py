@@ -1,15 +1,28 @@
-"""Properties every motion task shares: the reference controller acts from images alone, and
-an episode's frames are the same in any process."""
+"""Properties every motion task shares: its Gymnasium env passes the env checker, the
+reference controller acts from images alone, and an episode's frames are the same in any
+process."""
 
 import hashlib
 import subprocess
 import sys
 import textwrap
 
+import gymnasium as gym
 import pytest
+from gymnasium.utils.env_checker import check_env
 
 from recovlm.policies.reference import ReferencePolicy
+from recovlm.tasks.gym_env import GYM_IDS
 from recovlm.tasks import make_task, task_ids
+
+
+@pytest.mark.parametrize("gym_id", GYM_IDS)
+def test_gym_env_passes_the_checker(gym_id):
+    env = gym.make(gym_id)
+    try:
+        check_env(env.unwrapped, skip_render_check=True)
+    finally:
+        env.close()
 
 
 @pytest.mark.parametrize("tid", task_ids())

@@ -1,7 +1,5 @@
-import gymnasium as gym
 import numpy as np
 import pytest
-from gymnasium.utils.env_checker import check_env
 
 from recovlm.perception.color import mask
 from recovlm.sim.world import down_orientation
@@ -73,15 +71,6 @@ def test_detector_box_is_a_switchable_overlay():
     finally:
         t.close()
 
-
-def test_gym_env_passes_the_checker():
-    import recovlm.tasks.gym_env  # noqa: F401
-
-    env = gym.make(Rotation.gym_id)
-    try:
-        check_env(env.unwrapped, skip_render_check=True)
-    finally:
-        env.close()
 
 
 @pytest.mark.slow
