@@ -55,7 +55,7 @@ def first_step(server, tasks, strategy):
 
 
 def test_original_one_continuous_query(server, tasks):
-    _, task, d, bodies = first_step(server, tasks, "original")
+    _, task, d, bodies = first_step(server, tasks, "recovlm_original")
     assert len(bodies) == 1 and len(d.queries) == 1
     assert schema_name(bodies[0]) == "ContinuousMove"
     assert set(bodies[0]["response_format"]["json_schema"]["schema"]["properties"]) >= {"dx", "dy", "dz"}
@@ -70,14 +70,14 @@ def test_original_one_continuous_query(server, tasks):
 
 
 def test_relative_one_discrete_query(server, tasks):
-    _, _, d, bodies = first_step(server, tasks, "relative")
+    _, _, d, bodies = first_step(server, tasks, "recovlm_relative")
     assert len(bodies) == 1 and image_count(bodies[0]) == 1
     enum = bodies[0]["response_format"]["json_schema"]["schema"]["properties"]["action"]["enum"]
     assert enum == ["up", "down", "forward", "backward", "stop"]
     assert d.action == "forward" and "relative position" in all_text(bodies[0])
 
 
-@pytest.mark.parametrize("strategy", ["decomposed", "full"])
+@pytest.mark.parametrize("strategy", ["recovlm_decomposed", "recovlm_full"])
 def test_decomposed_detector_then_per_axis_corrections(server, tasks, strategy):
     policy, task, d, bodies = first_step(server, tasks, strategy)
     assert [schema_name(b) for b in bodies] == [None, "Axis_up_down", "Axis_forward_backward"]
@@ -87,16 +87,16 @@ def test_decomposed_detector_then_per_axis_corrections(server, tasks, strategy):
     assert all(detector_answer in all_text(b) for b in bodies[1:])  # the analysis is passed on
     # up/down is 'large' off, forward/backward 'small': the larger offset wins
     assert d.action == "up" and d.info["chosen_axis"] == "up/down"
-    full = strategy == "full"
+    full = strategy == "recovlm_full"
     assert policy.visual_elements is (True if full else policy.visual_elements)
     assert ("red square" in all_text(bodies[0])) == full
     assert ("Key visual elements" in all_text(bodies[0])) == full
-    assert (set(task.enabled_elements) == {"goal_area", "target_marker", "gripper_tape"}) == full
+    assert (set(task.enabled_elements) == {"goal_area", "target_marker"}) == full
 
 
 def test_malformed_answer_retried_once_then_stop(server, tasks):
     server.push("not json at all", '{"action": "sideways"}')
-    policy, task, d, bodies = first_step(server, tasks, "relative")
+    policy, task, d, bodies = first_step(server, tasks, "recovlm_relative")
     assert len(bodies) == 2  # one retry
     assert d.action == "stop"
     q = d.queries[0]
@@ -118,7 +118,7 @@ def test_axis_combination_rule_round_robin_and_stop():
         client = ScriptedClient([*axis_answer("up", "forward"), *axis_answer("up", "forward"),
                                  *axis_answer("aligned", "backward"),
                                  *axis_answer("aligned", "aligned")])
-        policy = VLMPolicy(client, "relative+axes", "target-reach")
+        policy = VLMPolicy(client, "recovlm_relative+axes", "target-reach")
         obs = task.reset(1)
         policy.reset(task, 1)
         actions = [policy.act(obs).action for _ in range(4)]
@@ -131,7 +131,7 @@ def test_axis_combination_rule_round_robin_and_stop():
 def test_task_with_wrong_elements_is_refused():
     task = make_task("target-reach", key_visual_elements=True)
     try:
-        policy = VLMPolicy(ScriptedClient(), "relative", "target-reach")
+        policy = VLMPolicy(ScriptedClient(), "recovlm_relative", "target-reach")
         with pytest.raises(ValueError, match="key_visual_elements"):
             policy.reset(task, 0)
     finally:
@@ -140,7 +140,7 @@ def test_task_with_wrong_elements_is_refused():
 
 def test_factory_errors():
     with pytest.raises(ValueError, match="--vlm"):
-        make_policy("vlm", strategy="full")
+        make_policy("vlm", strategy="recovlm_full")
     with pytest.raises(ValueError, match="unknown prompt strategy"):
         make_policy("vlm", strategy="fancy", vlm="openai:x", base_url="http://127.0.0.1:9/v1")
     with pytest.raises(ValueError, match="needs --cache"):
@@ -156,7 +156,7 @@ def read_episode(out):
     return json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
 
 
-@pytest.mark.parametrize("strategy", ["original", "relative", "decomposed", "full"])
+@pytest.mark.parametrize("strategy", ["recovlm_original", "recovlm_relative", "recovlm_decomposed", "recovlm_full"])
 def test_cli_run_then_replay_without_server(openai_server, tmp_path, strategy):
     openai_server.default = answer
     fast(openai_server)
@@ -169,7 +169,7 @@ def test_cli_run_then_replay_without_server(openai_server, tmp_path, strategy):
     live = read_episode(tmp_path / "live")
     n_requests = len(openai_server.requests)
     assert n_requests > 0 and live["strategy"] == strategy and live["model"] == "openai:test"
-    per_step = {"original": 1, "relative": 1, "decomposed": 3, "full": 3}[strategy]
+    per_step = {"recovlm_original": 1, "recovlm_relative": 1, "recovlm_decomposed": 3, "recovlm_full": 3}[strategy]
     assert all(len(s["queries"]) == per_step for s in live["steps"])
     openai_server.close()  # no server from here on
     res = run_cli(*common, "--cache-mode", "replay", "--out", str(tmp_path / "replay"))
@@ -188,7 +188,7 @@ def test_cli_run_then_replay_without_server(openai_server, tmp_path, strategy):
 
 
 def test_cli_vlm_errors(tmp_path, monkeypatch):
-    res = run_cli("--policy", "vlm", "--strategy", "full", "--out", str(tmp_path / "a"))
+    res = run_cli("--policy", "vlm", "--strategy", "recovlm_full", "--out", str(tmp_path / "a"))
     assert res.exit_code == 2 and "--vlm" in res.output
     monkeypatch.delenv("OPENAI_API_KEY", raising=False)
     monkeypatch.delenv("OPENAI_BASE_URL", raising=False)
@@ -202,16 +202,16 @@ def test_query_log_shows_http_retries(server, tasks):
     from tests.conftest_servers import openai_error
 
     server.push(openai_error(429, "slow down", retry_after="0.05"))
-    _, _, d, bodies = first_step(server, tasks, "relative")
+    _, _, d, bodies = first_step(server, tasks, "recovlm_relative")
     q = d.queries[0]
     assert len(bodies) == 2 and d.action == "forward"
     assert q["attempts"] == 1 and q["http_attempts"] == 2
     assert q["retry_wait_s"] == pytest.approx(0.05) and "slow down" in q["http_errors"][0]
     server.push("not json at all", openai_error(503, "busy", retry_after="0"))
-    _, _, d, _ = first_step(server, tasks, "relative")
+    _, _, d, _ = first_step(server, tasks, "recovlm_relative")
     q = d.queries[0]
     assert q["attempts"] == 2 and q["http_attempts"] == 3 and len(q["http_errors"]) == 1
-    _, _, d, _ = first_step(server, tasks, "decomposed")
+    _, _, d, _ = first_step(server, tasks, "recovlm_decomposed")
     assert all(q["http_attempts"] == 1 and q["http_errors"] == [] for q in d.queries)
     json.dumps(d.queries)
 
@@ -220,7 +220,7 @@ def test_query_log_http_attempts_cached_and_unknown(tmp_path):
     from recovlm.vlm.cache import CachedClient, ResponseCache
 
     scripted = ScriptedClient(['{"analysis": "x", "action": "forward"}'] * 2)
-    policy = VLMPolicy(scripted, "relative", "target-reach")
+    policy = VLMPolicy(scripted, "recovlm_relative", "target-reach")
     task = make_task("target-reach", key_visual_elements=policy.visual_elements)
     try:
         obs = task.reset(7)
@@ -229,7 +229,7 @@ def test_query_log_http_attempts_cached_and_unknown(tmp_path):
         assert q["http_attempts"] is None and q["retry_wait_s"] == 0.0  # not an HTTP client
         cache = ResponseCache(tmp_path / "c.sqlite")
         cached = CachedClient(ScriptedClient(['{"analysis": "x", "action": "forward"}']), cache)
-        policy = VLMPolicy(cached, "relative", "target-reach")
+        policy = VLMPolicy(cached, "recovlm_relative", "target-reach")
         policy.reset(task, 7)
         policy.act(obs)
         q = policy.act(obs).queries[0]  # the same request again: from the cache

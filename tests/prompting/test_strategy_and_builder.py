@@ -105,7 +105,7 @@ def test_axes_and_their_cameras_come_from_image_dirs():
 
 def test_two_view_task_per_axis_images_and_labels():
     task = TwoViewStub.make()
-    b = PromptBuilder(task, PRESETS["full"])
+    b = PromptBuilder(task, PRESETS["recovlm_full"])
     plan = b.plan(task.obs())
     assert [q.name for q in plan] == ["detector", "correction:up/down", "correction:left/right"]
     det, cu, cl = plan
@@ -122,9 +122,9 @@ def test_two_view_task_per_axis_images_and_labels():
 
 def test_rotation_task_continuous_and_discrete():
     task = RotationStub.make(elements=False)
-    q = PromptBuilder(task, PRESETS["original"]).single(task.obs())
+    q = PromptBuilder(task, PRESETS["recovlm_original"]).single(task.obs())
     assert q.schema is ContinuousRotation and "dyaw_deg" in user_text(q)
-    q = PromptBuilder(task, PRESETS["relative"]).single(task.obs())
+    q = PromptBuilder(task, PRESETS["recovlm_relative"]).single(task.obs())
     assert "counter-clockwise" in user_text(q)
     assert q.schema.model_json_schema()["properties"]["action"]["enum"] == \
         ["rotate-left", "rotate-right", "stop"]
@@ -132,7 +132,7 @@ def test_rotation_task_continuous_and_discrete():
 
 # ----------------------------------------------------------------- target-reach prompts
 def test_original_prompt(target_reach):
-    task, obs, b = target_reach("original")
+    task, obs, b = target_reach("recovlm_original")
     [q] = b.plan(obs)
     text = user_text(q)
     assert q.schema is ContinuousMove and n_images(q) == 1
@@ -143,7 +143,7 @@ def test_original_prompt(target_reach):
 
 
 def test_relative_prompt(target_reach):
-    task, obs, b = target_reach("relative")
+    task, obs, b = target_reach("recovlm_relative")
     [q] = b.plan(obs)
     text = user_text(q)
     assert "What is the relative position of the blue cube to the green goal area" in text
@@ -153,14 +153,14 @@ def test_relative_prompt(target_reach):
 
 
 def test_decomposed_and_full_prompts(target_reach):
-    _, obs, b = target_reach("decomposed")
+    _, obs, b = target_reach("recovlm_decomposed")
     plan = b.plan(obs)
     assert [(q.kind, q.schema is None) for q in plan] == \
         [("detector", True), ("correction", False), ("correction", False)]
     assert "red square" not in " ".join(user_text(q) for q in plan)
-    task, obs, b = target_reach("full")
+    task, obs, b = target_reach("recovlm_full")
     plan = b.plan(obs)
-    assert set(task.enabled_elements) == {"goal_area", "target_marker", "gripper_tape"}
+    assert set(task.enabled_elements) == {"goal_area", "target_marker"}  # no gripper tape (paper)
     for q in plan:
         t = user_text(q)
         assert "Key visual elements" in t and "red square" in t
@@ -168,10 +168,10 @@ def test_decomposed_and_full_prompts(target_reach):
 
 
 def test_templates_are_files_and_overridable(tmp_path, target_reach):
-    task, obs, _ = target_reach("relative")
+    task, obs, _ = target_reach("recovlm_relative")
     (tmp_path / "motion" / "target-reach").mkdir(parents=True)
     (tmp_path / "motion" / "target-reach" / "relative.j2").write_text("CUSTOM {{ tool }}")
-    q = PromptBuilder(task, PRESETS["relative"], prompt_dir=str(tmp_path)).single(obs)
+    q = PromptBuilder(task, PRESETS["recovlm_relative"], prompt_dir=str(tmp_path)).single(obs)
     assert q.messages[-1].parts[-1] == "CUSTOM the blue cube"
     assert q.templates[1] == "motion/target-reach/relative.j2"
 
@@ -184,7 +184,7 @@ def test_overlays_do_not_touch_the_render():
 
 
 # ----------------------------------------------------------------- dry run
-@pytest.mark.parametrize("strategy,n", [("original", 1), ("relative", 1), ("decomposed", 3), ("full", 3)])
+@pytest.mark.parametrize("strategy,n", [("recovlm_original", 1), ("recovlm_relative", 1), ("recovlm_decomposed", 3), ("recovlm_full", 3)])
 def test_dry_run_writes_every_query(tmp_path, strategy, n):
     from typer.testing import CliRunner
 
@@ -204,5 +204,5 @@ def test_dry_run_writes_every_query(tmp_path, strategy, n):
             assert "NOTE: this query depends on the answer of the Failure Detector" in txt
             assert ANALYSIS_PLACEHOLDER in txt and body["analysis_placeholder"]
         assert (body["schema"] is None) == (q["kind"] == "detector")
-    assert index["visual_elements"] == (["goal_area", "target_marker", "gripper_tape"]
-                                        if strategy == "full" else ["goal_area"])
+    assert index["visual_elements"] == (["goal_area", "target_marker"]
+                                        if strategy == "recovlm_full" else ["goal_area"])

@@ -8,7 +8,8 @@ import re
 
 import pytest
 
-from recovlm.prompting import PRESETS, ContinuousRotation, PromptBuilder, visual_elements_for
+from recovlm.prompting import PRESETS, PromptBuilder, visual_elements_for
+from recovlm.prompting.answers import PlainRotation
 from recovlm.prompting.templates import task_facts
 from recovlm.tasks import make_task
 from recovlm.tasks.registry import get_task_class, task_ids
@@ -122,7 +123,7 @@ def test_queries_name_only_what_the_images_show(built, task_id, strategy):
 def test_rotation_asks_for_a_rotation(built):
     _, [q] = built("rotation", "original")
     text = all_text([q])
-    assert q.schema is ContinuousRotation
+    assert q.schema is PlainRotation  # the paper's original answer: the amount alone
     assert "How to rotate the gripper so that it is aligned with the yellow block?" in text
     assert "How to move" not in text and "degrees" in text and "dx" not in text
     _, [q] = built("rotation", "relative")
@@ -130,7 +131,7 @@ def test_rotation_asks_for_a_rotation(built):
     assert "relative orientation of the gripper to the yellow block" in text
     assert "relative position" not in text and "moves" not in text
     assert "towards the" not in text  # a turn has no image direction
-    _, plan = built("rotation", "full")
+    _, plan = built("rotation", "recovlm_full")
     assert "Judge the orientation by these elements" in all_text(plan)
 
 

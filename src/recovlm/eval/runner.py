@@ -82,7 +82,9 @@ def run_episode(task: MotionTask, policy: Policy, seed: int, frames_dir: Path | 
             policy_error = f"{type(err).__name__}: {err}"
             decision = Decision(action="stop", info={"error": policy_error})
             events.append(f"step {task.step_index}: policy error, stopping: {err}")
-        if decision.action is not None:
+        if decision.actions is not None:
+            outcome = task.step_actions(decision.actions)
+        elif decision.action is not None:
             outcome = task.step(decision.action)
         else:
             outcome = task.move_continuous(decision.move_m or (0, 0, 0), decision.yaw_deg or 0.0)
@@ -95,7 +97,9 @@ def run_episode(task: MotionTask, policy: Policy, seed: int, frames_dir: Path | 
             "step": len(steps) + 1, "action": outcome.action, "step_size": outcome.step_size,
             "requested": outcome.requested, "achieved": outcome.achieved,
             "contacts": outcome.contacts, "events": outcome.events, "metrics": outcome.metrics,
-            "decision": {"action": decision.action, "move_m": decision.move_m,
+            "decision": {"action": decision.action,
+                         "actions": list(decision.actions) if decision.actions is not None else None,
+                         "move_m": decision.move_m,
                          "yaw_deg": decision.yaw_deg, "info": decision.info},
             "queries": decision.queries, "frames": frames,
         })

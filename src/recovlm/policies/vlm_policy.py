@@ -1,19 +1,24 @@
 """The VLM as a black-box motion-level controller (Failure Detector + Failure Correction).
 
 Each step, :class:`VLMPolicy` asks the queries its :class:`~recovlm.prompting.Strategy`
-prescribes (see :mod:`recovlm.prompting.builder`), validates the structured answers, and turns
-them into ONE decision:
+prescribes (see :mod:`recovlm.prompting.builder`), in the paper's order (per axis: the
+reasoning query, then its summary in the same conversation), validates the structured
+answers, and turns them into ONE decision:
 
-- ``single`` query: the answer is the action (discrete) or the move (continuous, in metres or
-  degrees; the task clips it to the step size).
-- per-axis queries (``decompose_axes``): each axis answers one of its two actions or
-  ``aligned``, with an ``offset`` of ``large`` or ``small``. **Combination rule:** among the
-  axes that are not aligned, those with a ``large`` offset win; ties go round-robin, starting
-  after the axis moved last (so two misaligned axes alternate instead of one starving the
-  other). All axes aligned -> ``stop``. Continuous per-axis answers are summed into one move.
+- continuous answers (``original``): the move in metres or degrees (the task clips it to
+  the step size); per-axis amounts are summed into one move.
+- discrete answers naming a direction per axis (per-axis queries, or the paper's one
+  ``relative`` query): with ``axis_combination="all"`` (the paper) every axis that is not
+  ``aligned`` moves by one step, together (``Decision.actions``); all aligned is a step with
+  no move, and the episode goes on (or, with ``stop_ends_episode``, ends with ``stop``).
+  With ``axis_combination="one"``: among the axes that are not aligned, those with a
+  ``large`` offset win; ties go round-robin, starting after the axis moved last (so two
+  misaligned axes alternate instead of one starving the other); all aligned -> ``stop``.
+- a one-action answer (``recovlm_relative``): that action, or ``stop``.
 - an answer that is still invalid after the one retry of
-  :func:`~recovlm.vlm.parsing.complete_structured` ends the episode with ``stop``; the
-  query is logged with ``parse_failure: true``.
+  :func:`~recovlm.vlm.parsing.complete_structured` is logged with ``parse_failure: true``.
+  In the paper's loop it is no move along that axis (the release parses an unusable answer
+  as a zero move) and the step goes on; with ``stop_ends_episode`` it ends the episode.
 
 Every query is logged into ``Decision.queries``: texts, image references, answer, parsed
 value, tokens, latency, request bytes, cost, attempts (asking again after an answer that did
@@ -116,22 +121,33 @@ class VLMPolicy:
         b, s = self.builder, self.spec
         records: list[dict[str, Any]] = []
         first = b.first_stage(obs)
-        answers = [self._ask(q, records) for q in first]
         if s.decompose_detector_corrector:
-            analysis = answers[0].text
-            second = b.second_stage(obs, analysis)
-            answers = [self._ask(q, records) for q in second]
-            structured = second
+            if len(first) > 1:  # per axis: reasoning, then its summary, then the next axis
+                structured, answers = [], []
+                for det in first:
+                    text = self._ask(det, records).text
+                    corr = b.correction(obs, text, det, det.axis)
+                    structured.append(corr)
+                    answers.append(self._ask(corr, records))
+            else:
+                det = first[0]
+                text = self._ask(det, records).text
+                structured = b.second_stage(obs, text, [det])
+                answers = [self._ask(q, records) for q in structured]
         else:
             structured = first
+            answers = [self._ask(q, records) for q in first]
         failed = [q.name for q, r in zip(structured, answers) if r.parsed is None]
-        if failed:
+        if failed and (s.stop_ends_episode or structured[0].axis is None and s.continuous):
             return Decision(action="stop", queries=records,
                             info={"stopped": f"no valid answer after a retry: {', '.join(failed)}"})
-        parsed = [r.parsed for r in answers]
-        if structured[0].axis is None:  # one structured answer: the action or the move
-            return self._from_answer(parsed[0], records)
-        return self._combine_axes([q.axis for q in structured], parsed, records)
+        if structured[0].axis is None:  # one structured answer for the whole step
+            if answers[0].parsed is None:
+                return Decision(actions=(), queries=records,
+                                info={"no_move": f"no valid answer after a retry: {failed[0]}"})
+            return self._from_answer(answers[0].parsed, records)
+        return self._combine_axes([q.axis for q in structured], [r.parsed for r in answers],
+                                  records, failed)
 
     # ---------------------------------------------------------------- helpers
     def _ask(self, query: Query, records: list[dict[str, Any]]) -> VLMResponse:
@@ -164,33 +180,64 @@ class VLMPolicy:
         info = {"analysis": getattr(parsed, "analysis", None)}
         if hasattr(parsed, "action"):
             return Decision(action=parsed.action, queries=records, info=info)
+        axes = self.builder.axes if self.builder else []
+        if axes and all(hasattr(parsed, ax.key) for ax in axes):  # one direction per axis
+            return self._combine_axes(axes, [_AxisAnswer(getattr(parsed, ax.key)) for ax in axes],
+                                      records, [], info)
         if hasattr(parsed, "dyaw_deg"):
             return Decision(yaw_deg=float(parsed.dyaw_deg), queries=records, info=info)
         return Decision(move_m=(float(parsed.dx), float(parsed.dy), float(parsed.dz)),
                         queries=records, info=info)
 
-    def _combine_axes(self, axes, parsed, records) -> Decision:
-        answers = {ax.name: p.model_dump(mode="json") for ax, p in zip(axes, parsed)}
+    def _combine_axes(self, axes, parsed, records, failed: list[str],
+                      info: dict[str, Any] | None = None) -> Decision:
+        """One decision from per-axis answers (``None`` where an answer did not parse)."""
+        answers = {ax.name: (p.model_dump(mode="json") if p is not None else None)
+                   for ax, p in zip(axes, parsed)}
+        info = {**(info or {}), "axis_answers": answers}
+        if failed:
+            info["no_move_axes"] = failed
         if self.spec.continuous:
             move = [0.0, 0.0, 0.0]
             yaw = 0.0
             for ax, p in zip(axes, parsed):
+                if p is None:
+                    continue
                 for i in range(3):
                     move[i] += float(p.amount) * ax.translation[i]
                 yaw += float(p.amount) * ax.yaw
-            info = {"axis_answers": answers, "rule": "sum of per-axis amounts"}
+            info["rule"] = "sum of per-axis amounts"
             if any(ax.yaw for ax in axes):
                 return Decision(yaw_deg=yaw, queries=records, info=info)
             return Decision(move_m=tuple(move), queries=records, info=info)
         n = len(axes)
-        moving = [i for i, p in enumerate(parsed) if p.action != ALIGNED]
-        info: dict[str, Any] = {"axis_answers": answers,
-                                "rule": "largest offset first, round-robin on ties; all aligned -> stop"}
+        moving = [i for i, p in enumerate(parsed) if p is not None and p.action != ALIGNED]
+        if self.spec.axis_combination == "all":
+            info["rule"] = ("every axis that is not aligned moves one step, together; "
+                            + ("all aligned -> stop" if self.spec.stop_ends_episode
+                               else "all aligned -> no move"))
+            if not moving and self.spec.stop_ends_episode:
+                return Decision(action="stop", queries=records, info=info)
+            return Decision(actions=tuple(parsed[i].action for i in moving), queries=records,
+                            info=info)
+        info["rule"] = "largest offset first, round-robin on ties; all aligned -> stop"
         if not moving:
+            if not self.spec.stop_ends_episode:
+                return Decision(actions=(), queries=records, info={**info, "chosen_axis": None})
             return Decision(action="stop", queries=records, info={**info, "chosen_axis": None})
-        large = [i for i in moving if parsed[i].offset == "large"]
+        large = [i for i in moving if getattr(parsed[i], "offset", "small") == "large"]
         pool = large or moving
         chosen = min(pool, key=lambda i: (i - self._last_axis - 1) % n)
         self._last_axis = chosen
         return Decision(action=parsed[chosen].action, queries=records,
                         info={**info, "chosen_axis": axes[chosen].name})
+
+
+class _AxisAnswer:
+    """One axis's direction taken from a one-query answer (``{"up_down": "up", ...}``)."""
+
+    def __init__(self, action: str) -> None:
+        self.action = action
+
+    def model_dump(self, mode: str = "json") -> dict[str, Any]:
+        return {"action": self.action}

@@ -101,6 +101,31 @@ def action_meaning(task: MotionTask, action: str, camera_labels: dict[str, str],
     return f"moves {tool} " + "; ".join(pieces)
 
 
+def aligned_meaning(task: MotionTask, axis: Axis, spec: "str | dict[str, str] | None",
+                    camera_labels: dict[str, str], tool: str, target: str, half: str) -> str:
+    """What "aligned" means along ``axis``, in words that hold in that axis's images.
+
+    ``spec`` comes from the task's ``alignment:`` facts: a sentence (``{tool}``,
+    ``{target}``, ``{half}`` are filled in), or which points are compared
+    (``{"tool": "the centre", "target": "the left edge"}``; both default to the centre).
+    A translation axis compares image rows or columns, whichever its actions move the tool
+    along in the axis's camera.
+    """
+    if isinstance(spec, str):
+        return " ".join(spec.format(tool=tool, target=target, half=half).split())
+    spec = spec or {}
+    tool_point = spec.get("tool", "the centre")
+    target_point = spec.get("target", "the centre")
+    if axis.yaw:
+        return f"{tool} is aligned with {target}, to within half a step ({half})"
+    cam = axis.cameras[0]
+    du, dv = task.effects[axis.actions[0]].image_dirs.get(cam, (0.0, 1.0))
+    where = f' in the "{cam}" image' if len(task.cameras) > 1 else " in the image"
+    relation = "at the same height as" if abs(dv) > abs(du) else "at the same left-right position as"
+    return (f"{tool_point} of {tool} is {relation} {target_point} of {target}{where}, "
+            f"to within half a step ({half})")
+
+
 def _world_words(t) -> str:
     i = int(np.argmax(np.abs(t)))
     return f"the world {'+' if t[i] > 0 else '-'}{_WORLD[i]} axis"

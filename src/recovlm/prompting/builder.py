@@ -2,16 +2,25 @@
 
 A step is a short list of :class:`Query` objects, each one request to the VLM:
 
-============================ ======================================================
-strategy parts               queries of a step
-============================ ======================================================
-no decomposition             one ``single`` query (``original``: continuous move;
-                             ``relative``: discrete action), all cameras
-axes only                    one ``axis`` query per axis, with that axis's cameras
-detector/corrector only      ``detector`` (free text, all cameras), then one
-                             ``correction`` (structured) that quotes its analysis
-both (``decomposed``/``full``) ``detector``, then one ``correction`` per axis
-============================ ======================================================
+============================== ====================================================
+strategy parts                 queries of a step
+============================== ====================================================
+no decomposition               one ``single`` query, all cameras (``original``: a
+                               continuous move; ``relative``: one direction per axis,
+                               or with ``axis_combination=one`` one action)
+axes only                      one ``axis`` query per axis, with that axis's cameras
+detector/corrector only        ``detector`` (free text, all cameras), then one
+                               ``correction`` (structured)
+both, ``detector_scope``       per axis: ``detector:AXIS`` (free text, that axis's
+``per_axis`` (``decomposed``,  cameras), then ``correction:AXIS``, its summary turn
+``full``: the paper's)         in the same conversation: 2 requests per axis
+both, ``shared``               ``detector`` (all axes), then ``correction:AXIS``
+(``recovlm_full``)             per axis, quoting its analysis
+============================== ====================================================
+
+A correction continues the detector's conversation (``summary_in_conversation``: the
+detector's messages, its answer as the assistant turn, then the summary question, with no
+image sent again) or is a new request that quotes the analysis and sends the images again.
 
 Texts come from the template files (:mod:`recovlm.prompting.templates`); the facts they need
 (action meanings in the images, axis cameras, names of things) are read from the task, so any
@@ -27,8 +36,9 @@ import numpy as np
 from pydantic import BaseModel
 
 from recovlm.prompting.answers import (ALIGNED, action_model, axis_action_model, axis_move_model,
-                                       move_model)
-from recovlm.prompting.axes import Axis, action_meaning, task_axes, world_axis_meanings
+                                       directions_model, move_model)
+from recovlm.prompting.axes import (Axis, action_meaning, aligned_meaning, task_axes,
+                                    world_axis_meanings)
 from recovlm.prompting.strategy import Strategy
 from recovlm.prompting.templates import (ANALYSIS_PLACEHOLDER, render, task_facts,
                                          template_name)
@@ -47,7 +57,8 @@ class Query:
     schema: type[BaseModel] | None
     axis: Axis | None = None
     images: list[dict[str, Any]] = field(default_factory=list)  # camera, label, annotated
-    uses_analysis: bool = False
+    uses_analysis: bool = False  # depends on an earlier answer of the same step
+    continues: str | None = None  # the query whose conversation this one continues
 
     def texts(self) -> list[dict[str, str]]:
         """Every text part with its role, in order (images are listed in ``images``)."""
@@ -70,7 +81,10 @@ class Query:
         return {"name": self.name, "kind": self.kind, "axis": self.axis.name if self.axis else None,
                 "templates": self.templates, "messages": msgs, "images": self.images,
                 "schema": self.schema.__name__ if self.schema else None,
-                "uses_analysis": self.uses_analysis}
+                "uses_analysis": self.uses_analysis, "continues": self.continues}
+
+    def image_count(self) -> int:
+        return sum(1 for m in self.messages for p in m.parts if isinstance(p, ImagePart))
 
 
 def visual_elements_for(strategy: Strategy, task: "MotionTask | type[MotionTask] | str | None"
@@ -99,6 +113,7 @@ ROTATION_WORDING = {"relation": "orientation", "verb": "rotate", "reach": "align
 
 
 def step_text(size: float, unit: str) -> str:
+    """A step size in words: "4.0 cm", "2.0 mm", "5.0 degrees"."""
     if unit == "deg":
         return f"{size:.1f} degrees"
     if size < 0.01:
@@ -132,6 +147,10 @@ class PromptBuilder:
         element_text = self.facts.get("elements") or {}
         self.elements = ([element_text.get(e, e.replace("_", " ")) for e in task.enabled_elements]
                          if strategy.visual_elements else [])
+        self.alignment = dict(self.facts.get("alignment_with_elements" if shown else "alignment")
+                              or {})
+        self.sizes = list((self.facts.get("sizes_with_elements" if shown else None)
+                           or self.facts.get("sizes") or []))
 
     # ------------------------------------------------------------------ context
     def context(self, obs: Observation) -> dict[str, Any]:
@@ -139,25 +158,40 @@ class PromptBuilder:
         actions = [{"name": a, "meaning": action_meaning(task, a, self.camera_labels, self.tool)}
                    for a in task.protocol.actions]
         meaning = {a["name"]: a["meaning"] for a in actions}
+        half = step_text(obs.step_size / 2, obs.step_unit)
         axes = [{"name": ax.name, "key": ax.key, "cameras": list(ax.cameras),
                  "cameras_text": self._cameras_text(ax.cameras),
                  "actions": [{"name": a, "meaning": meaning[a]} for a in ax.actions],
+                 "aligned": aligned_meaning(task, ax, self.alignment.get(ax.name),
+                                            self.camera_labels, self.tool, self.target, half),
                  "choices": [*ax.actions, ALIGNED]} for ax in self.axes]
         return {
             "task_id": task.id, "task_title": task.title,
             "context": self.facts.get("context") or (f"{self.wording['verb']} {self.tool} to "
                                                      f"{self.wording['reach']} {self.target}."),
             "tool": self.tool, "target": self.target, "elements": self.elements,
+            "sizes": self.sizes,
             "rotation": self.wording["verb"] == "rotate", **self.wording,
             "judge": (self.facts.get("judge") or "").strip() if self.elements else "",
             "cameras": [{"name": c, "label": self.camera_labels[c]} for c in task.cameras],
             "actions": actions, "choices": [*task.protocol.actions, "stop"], "axes": axes,
             "world_axes": world_axis_meanings(task, self.camera_labels, self.tool),
-            "step_text": step_text(obs.step_size, obs.step_unit), "unit": obs.step_unit,
-            "step": obs.step, "max_steps": task.protocol.max_steps,
+            "step_text": step_text(obs.step_size, obs.step_unit), "half_step_text": half,
+            "unit": obs.step_unit, "step": obs.step, "max_steps": task.protocol.max_steps,
             "continuous": s.continuous, "decompose_axes": s.decompose_axes,
-            "analysis": None,
+            "analysis_field": s.analysis_field, "offset_field": self._offset_field,
+            "directions": self._directions, "stop_ends_episode": s.stop_ends_episode,
+            "analysis": None, "axis": None, "in_conversation": False,
         }
+
+    @property
+    def _offset_field(self) -> bool:
+        return self.strategy.axis_combination == "one"
+
+    @property
+    def _directions(self) -> bool:
+        """A one-query answer names a direction per axis (the paper's relative query)."""
+        return not self.strategy.continuous and self.strategy.axis_combination == "all"
 
     def _cameras_text(self, cams) -> str:
         if len(self.task.cameras) <= 1:
@@ -186,68 +220,118 @@ class PromptBuilder:
                          "annotated": bool(label or arrows)})
         return parts, refs
 
-    def _query(self, obs: Observation, name: str, kind: str, part: str, cams,
-               schema: type[BaseModel] | None, axis: Axis | None = None,
-               analysis: str | None = None) -> Query:
+    def _render(self, obs: Observation, part: str, axis: Axis | None = None,
+                analysis: str | None = None, in_conversation: bool = False
+                ) -> tuple[str, str, dict[str, Any]]:
         ctx = self.context(obs)
         ctx["analysis"] = analysis
+        ctx["in_conversation"] = in_conversation
         if axis is not None:
             ctx["axis"] = next(a for a in ctx["axes"] if a["name"] == axis.name)
         system = render(self.task.id, "system", ctx, self.prompt_dir)
         text = render(self.task.id, part, ctx, self.prompt_dir)
+        return system, text, ctx
+
+    def _query(self, obs: Observation, name: str, kind: str, part: str, cams,
+               schema: type[BaseModel] | None, axis: Axis | None = None,
+               analysis: str | None = None) -> Query:
+        system, text, _ = self._render(obs, part, axis, analysis)
         image_parts, refs = self._images(obs, cams)
         msgs = [Message.system(system), Message.user(*image_parts, text)]
         return Query(name, kind, [template_name(self.task.id, "system", self.prompt_dir),
                                   template_name(self.task.id, part, self.prompt_dir)],
                      msgs, schema, axis, refs, uses_analysis=analysis is not None)
 
+    def _follow_up(self, obs: Observation, detector: Query, answer: str, name: str,
+                   schema: type[BaseModel], axis: Axis | None) -> Query:
+        """The summary turn: the detector's conversation, its answer, then the question."""
+        _, text, _ = self._render(obs, "correction", axis, analysis=answer, in_conversation=True)
+        msgs = [*detector.messages, Message.assistant(answer), Message.user(text)]
+        return Query(name, "correction",
+                     [*detector.templates, template_name(self.task.id, "correction",
+                                                         self.prompt_dir)],
+                     msgs, schema, axis, list(detector.images), uses_analysis=True,
+                     continues=detector.name)
+
     def _final_schema(self) -> type[BaseModel]:
-        if self.strategy.continuous:
-            return move_model(self.task.protocol.step_unit)
-        return action_model(self.task.id, tuple(self.task.protocol.actions))
+        s = self.strategy
+        if s.continuous:
+            return move_model(self.task.protocol.step_unit, s.analysis_field)
+        if self._directions:
+            return directions_model(self.task.id, tuple(self.axes), s.analysis_field)
+        return action_model(self.task.id, tuple(self.task.protocol.actions), s.analysis_field)
 
     def _axis_schema(self, axis: Axis) -> type[BaseModel]:
-        if self.strategy.continuous:
-            return axis_move_model(axis, self.task.protocol.step_unit)
-        return axis_action_model(axis)
+        s = self.strategy
+        if s.continuous:
+            return axis_move_model(axis, self.task.protocol.step_unit, s.analysis_field)
+        return axis_action_model(axis, s.analysis_field, self._offset_field)
 
     # ------------------------------------------------------------------ queries
     def single(self, obs: Observation) -> Query:
         part = "original" if self.strategy.continuous else "relative"
         return self._query(obs, "single", "single", part, self.task.cameras, self._final_schema())
 
-    def detector(self, obs: Observation) -> Query:
-        return self._query(obs, "detector", "detector", "detector", self.task.cameras, None)
+    def detector(self, obs: Observation, axis: Axis | None = None) -> Query:
+        if axis is None:
+            return self._query(obs, "detector", "detector", "detector", self.task.cameras, None)
+        return self._query(obs, f"detector:{axis.name}", "detector", "detector", axis.cameras,
+                           None, axis)
 
-    def correction(self, obs: Observation, analysis: str) -> Query:
-        return self._query(obs, "correction", "correction", "correction", self.task.cameras,
-                           self._final_schema(), analysis=analysis)
+    def correction(self, obs: Observation, analysis: str, detector: Query | None = None,
+                   axis: Axis | None = None) -> Query:
+        """The Failure Correction query for ``axis`` (or all axes) from ``analysis``."""
+        schema = self._final_schema() if axis is None else self._axis_schema(axis)
+        name = "correction" if axis is None else f"correction:{axis.name}"
+        if self.strategy.summary_in_conversation and detector is not None:
+            return self._follow_up(obs, detector, analysis, name, schema, axis)
+        if axis is None:
+            return self._query(obs, name, "correction", "correction", self.task.cameras,
+                               schema, analysis=analysis)
+        return self._query(obs, name, "correction", "axis", axis.cameras, schema, axis, analysis)
 
     def axis_query(self, obs: Observation, axis: Axis, analysis: str | None = None) -> Query:
-        name = f"{'correction' if analysis is not None else 'axis'}:{axis.name}"
-        kind = "correction" if analysis is not None else "axis"
-        return self._query(obs, name, kind, "axis", axis.cameras, self._axis_schema(axis), axis,
-                           analysis)
+        if analysis is not None:
+            return self.correction(obs, analysis, axis=axis)
+        return self._query(obs, f"axis:{axis.name}", "axis", "axis", axis.cameras,
+                           self._axis_schema(axis), axis)
 
     def first_stage(self, obs: Observation) -> list[Query]:
         """Queries that need no earlier answer."""
         s = self.strategy
         if s.decompose_detector_corrector:
+            if s.decompose_axes and s.detector_scope == "per_axis":
+                return [self.detector(obs, ax) for ax in self.axes]
             return [self.detector(obs)]
         if s.decompose_axes:
             return [self.axis_query(obs, ax) for ax in self.axes]
         return [self.single(obs)]
 
-    def second_stage(self, obs: Observation, analysis: str) -> list[Query]:
-        """Failure Correction queries built from the detector's analysis (if any)."""
+    def second_stage(self, obs: Observation, analyses: "str | list[str]",
+                     detectors: list[Query] | None = None) -> list[Query]:
+        """Failure Correction queries built from the detectors' answers (if any): one per
+        detector query, or one per axis from a shared detector."""
         s = self.strategy
         if not s.decompose_detector_corrector:
             return []
+        texts = [analyses] if isinstance(analyses, str) else list(analyses)
+        dets = list(detectors) if detectors is not None else [None] * len(texts)
+        if s.decompose_axes and s.detector_scope == "per_axis":
+            if len(texts) != len(self.axes):
+                raise ValueError(f"per-axis corrections need {len(self.axes)} analyses, "
+                                 f"got {len(texts)}")
+            return [self.correction(obs, t, d, ax) for t, d, ax in zip(texts, dets, self.axes)]
         if s.decompose_axes:
-            return [self.axis_query(obs, ax, analysis) for ax in self.axes]
-        return [self.correction(obs, analysis)]
+            return [self.correction(obs, texts[0], dets[0], ax) for ax in self.axes]
+        return [self.correction(obs, texts[0], dets[0])]
 
     def plan(self, obs: Observation, analysis: str = ANALYSIS_PLACEHOLDER) -> list[Query]:
-        """All queries of a step; correction queries carry ``analysis`` (a placeholder by
-        default, for dry runs)."""
-        return self.first_stage(obs) + self.second_stage(obs, analysis)
+        """All queries of a step in the order they are sent; the answers later queries
+        depend on are ``analysis`` (a placeholder by default, for dry runs)."""
+        first = self.first_stage(obs)
+        if not self.strategy.decompose_detector_corrector:
+            return first
+        second = self.second_stage(obs, [analysis] * len(first), first)
+        if len(first) == len(second) > 1:  # per axis: reasoning, summary, next axis...
+            return [q for pair in zip(first, second) for q in pair]
+        return first + second

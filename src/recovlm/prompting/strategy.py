@@ -1,9 +1,15 @@
 """Prompt strategies: the paper's three optimizations as independent switches.
 
-A :class:`Strategy` is a small frozen dataclass of *parts*; the four presets are the rows of
-the paper's ablation ladder (Table II). New strategies are ``Strategy(**parts)``, registered
-with :func:`register_strategy` or parsed from a spec string such as
-``"relative+decompose_axes"`` (a preset, then ``+part`` / ``-part`` switches).
+A :class:`Strategy` is a small frozen dataclass of *parts*; the four presets ``original``,
+``relative``, ``decomposed`` and ``full`` are the rows of the paper's ablation ladder
+(Table II), asked and applied as the paper's code release does (see ``docs/fidelity.md``):
+per-axis reasoning and summary turns in one conversation, every axis moved in the same step,
+"aligned"/stop as no move. recovlm's earlier loop (one shared detector query, one axis per
+step chosen by a large/small offset, stop ends the episode, a reasoning field in every
+answer) is kept as the presets ``recovlm_original`` ... ``recovlm_full`` so an ablation can
+compare the two. New strategies are ``Strategy(**parts)``, registered with
+:func:`register_strategy` or parsed from a spec string such as ``"relative+decompose_axes"``
+or ``"full+axis_combination=one"`` (a preset, then ``+part`` / ``-part`` / ``+part=value``).
 """
 
 from __future__ import annotations
@@ -12,6 +18,14 @@ from dataclasses import asdict, dataclass, fields, replace
 from typing import Any, Literal
 
 ActionSpace = Literal["continuous", "discrete"]
+DetectorScope = Literal["per_axis", "shared"]
+AxisCombination = Literal["all", "one"]
+#: the parts that take one of a few words, with their allowed values
+CHOICE_PARTS: dict[str, tuple[str, ...]] = {
+    "action_space": ("continuous", "discrete"),
+    "detector_scope": ("per_axis", "shared"),
+    "axis_combination": ("all", "one"),
+}
 
 
 @dataclass(frozen=True)
@@ -31,6 +45,23 @@ class Strategy:
       images (a neutral aid; not a key visual element).
     - ``action_arrows``: draw the action directions as labelled arrows in a corner of each
       image (an extra visual prompt, off in every preset).
+
+    How the queries are asked and applied (the paper's loop by default):
+
+    - ``detector_scope`` (with both decompositions): ``per_axis`` asks one free-text
+      reasoning query per axis, each followed by its summary query in the same conversation
+      (the release's ``prompt_relative_decompose_c2``); ``shared`` asks one detector query
+      about all axes whose analysis every per-axis correction quotes.
+    - ``summary_in_conversation``: the Failure Correction query continues the detector's
+      conversation (the images are not sent again; the model reads its own answer). Off: a
+      new request that quotes the analysis and sends the images again.
+    - ``axis_combination``: ``all`` moves every axis that is not aligned in the same step
+      (the release's ``combined_action = hor + ver``); ``one`` moves one axis per step, the
+      one with a ``large`` offset first, round-robin on ties (needs the ``offset`` field).
+    - ``stop_ends_episode``: a ``stop`` answer (every axis aligned) ends the episode. Off (the
+      paper): it is a step with no move and the episode runs to its step limit.
+    - ``analysis_field``: structured answers carry a short ``analysis`` string before the
+      action (the paper's answers are the action alone).
     """
 
     name: str = "custom"
@@ -40,11 +71,18 @@ class Strategy:
     decompose_axes: bool = False
     view_labels: bool = True
     action_arrows: bool = False
+    detector_scope: DetectorScope = "per_axis"
+    summary_in_conversation: bool = True
+    axis_combination: AxisCombination = "all"
+    stop_ends_episode: bool = False
+    analysis_field: bool = False
 
     def __post_init__(self) -> None:
-        if self.action_space not in ("continuous", "discrete"):
-            raise ValueError(f"action_space must be 'continuous' or 'discrete', "
-                             f"not {self.action_space!r}")
+        for part, allowed in CHOICE_PARTS.items():
+            value = getattr(self, part)
+            if value not in allowed:
+                raise ValueError(f"{part} must be one of {', '.join(map(repr, allowed))}, "
+                                 f"not {value!r}")
 
     @property
     def continuous(self) -> bool:
@@ -57,6 +95,10 @@ class Strategy:
         return asdict(self)
 
 
+#: recovlm's loop before it followed the paper's (kept for ablations; see the class docstring)
+RECOVLM_LOOP = dict(detector_scope="shared", summary_in_conversation=False,
+                    axis_combination="one", stop_ends_episode=True, analysis_field=True)
+
 PRESETS: dict[str, Strategy] = {
     "original": Strategy("original", visual_elements=False, action_space="continuous"),
     "relative": Strategy("relative", visual_elements=False, action_space="discrete"),
@@ -65,6 +107,8 @@ PRESETS: dict[str, Strategy] = {
     "full": Strategy("full", visual_elements=True, action_space="discrete",
                      decompose_detector_corrector=True, decompose_axes=True),
 }
+PRESETS.update({f"recovlm_{name}": replace(s, name=f"recovlm_{name}", **RECOVLM_LOOP)
+                for name, s in list(PRESETS.items())})
 STRATEGIES: dict[str, Strategy] = dict(PRESETS)
 
 _BOOL_PARTS = tuple(f.name for f in fields(Strategy) if f.type in ("bool", bool))
@@ -114,14 +158,14 @@ def get_strategy(spec: "str | Strategy | dict[str, Any]") -> Strategy:
         body = _ALIASES.get(body, body)
         if "=" in body:
             key, value = body.split("=", 1)
-            if key == "action_space":
+            if key in CHOICE_PARTS:
                 changes[key] = value
                 continue
             changes[key] = value.lower() in ("1", "true", "yes", "on")
         else:
             key = body
             changes[key] = sign == "+"
-        if key not in _BOOL_PARTS and key != "action_space":
+        if key not in _BOOL_PARTS and key not in CHOICE_PARTS:
             raise ValueError(f"unknown strategy part {key!r} in {spec!r}; parts: "
-                             f"{', '.join(_BOOL_PARTS + ('action_space',))}")
+                             f"{', '.join(_BOOL_PARTS + tuple(CHOICE_PARTS))}")
     return replace(STRATEGIES[head], name=spec, **changes)

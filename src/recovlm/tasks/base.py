@@ -203,6 +203,45 @@ class MotionTask(ABC):
         outcome.metrics = self.metrics()
         return outcome
 
+    def step_actions(self, actions: "tuple[str, ...] | list[str]") -> StepOutcome:
+        """Several discrete actions made together as one step, each by the current step size
+        (the paper's ``combined_action = hor + ver``). No actions is a step with no move: it
+        uses one step of the budget, and the episode goes on to its step limit."""
+        if self.done:
+            raise RuntimeError("episode is over; call reset()")
+        actions = tuple(actions)
+        bad = [a for a in actions if a not in self.effects]
+        if bad:
+            raise ValueError(f"{self.id}: unknown action(s) {bad}; valid: "
+                             f"{list(self.protocol.actions)}")
+        if len(actions) == 1:
+            return self.step(actions[0])
+        size = self.protocol.step_at(self.step_index)
+        delta, dyaw = np.zeros(3), 0.0
+        for a in actions:
+            eff = self.effects[a]
+            if self.protocol.step_unit == "deg":
+                dyaw += np.deg2rad(size) * eff.yaw
+            else:
+                delta = delta + np.asarray(eff.translation, float) * size
+        requested = delta
+        delta, limit_events = self._limit_to_workspace(delta)
+        if actions:
+            yaw0 = self.world.ee_yaw()
+            res = self.world.move_ee(delta, dyaw)
+            dyaw_done = float(np.angle(np.exp(1j * (self.world.ee_yaw() - yaw0))))
+            achieved, contacts = [*res.achieved.tolist(), dyaw_done], res.contacts
+        else:
+            achieved, contacts = [0.0] * 4, []
+        outcome = StepOutcome("+".join(actions) or "hold", size, [*requested.tolist(), dyaw],
+                              achieved, contacts, {}, limit_events)
+        self.step_index += 1
+        if self.step_index >= self.protocol.max_steps:
+            self.done = True
+            outcome.events.extend(self.finish())
+        outcome.metrics = self.metrics()
+        return outcome
+
     def move_continuous(self, delta_xyz, delta_yaw_deg: float = 0.0) -> StepOutcome:
         """A free-form move (the ``original`` strategy and OpenVLA), still one step of the budget.
 

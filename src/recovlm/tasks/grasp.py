@@ -260,6 +260,15 @@ class GraspTask(DetectorBoxTask):
         outcome.metrics = self.metrics()
         return outcome
 
+    def step_actions(self, actions) -> StepOutcome:
+        if len(tuple(actions)) == 1:  # step() notes the bottle
+            return super().step_actions(actions)
+        outcome = super().step_actions(actions)
+        if not self.done:
+            self._note_bottle(outcome.events, f"step {self.step_index}")
+        outcome.metrics = self.metrics()
+        return outcome
+
     def _note_bottle(self, events: list[str], when: str) -> None:
         """Log (once each) a bottle knocked over or pushed from its place; track the push."""
         if self._knocked_at is None and self.bottle_knocked():

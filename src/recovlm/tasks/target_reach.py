@@ -38,7 +38,6 @@ import mujoco
 import numpy as np
 from shapely.geometry import Polygon, box
 
-from recovlm.sim.markers import add_gripper_tape
 from recovlm.sim.scene import BLUE, GREEN, RED, CameraSpec, add_box, add_camera, add_free_body, base_scene
 from recovlm.sim.world import World, down_orientation
 from recovlm.tasks.base import ActionEffect, MotionProtocol, MotionTask
@@ -81,7 +80,9 @@ class TargetReach(MotionTask):
         "forward": ActionEffect((1.0, 0.0, 0.0), image_dirs={"top": (1.0, 0.0)}),
         "backward": ActionEffect((-1.0, 0.0, 0.0), image_dirs={"top": (-1.0, 0.0)}),
     }
-    visual_elements = ("goal_area", "target_marker", "gripper_tape")
+    #: the paper's key visual elements for Target Reach (Sec. III-C): the red square on the goal
+    #: centre, and the blue cube itself as the gripper's element (no tape on the fingers)
+    visual_elements = ("goal_area", "target_marker")
     scene_elements = ("goal_area",)
     lower_is_better = {"pixel_distance": True, "coverage": False, "distance_m": True}
     workspace = ((0.30, -0.32, 0.0), (0.78, 0.32, 0.30))
@@ -97,7 +98,6 @@ class TargetReach(MotionTask):
         cube = add_free_body(spec, "cube", (0.4, 0.0, CUBE_HALF))
         add_box(cube, "cube", (CUBE_HALF,) * 3, (0, 0, 0), BLUE, mass=0.05,
                 friction=[1.5, 0.01, 0.0001])
-        add_gripper_tape(spec)
         eq = spec.add_equality(name="hold", type=mujoco.mjtEq.mjEQ_WELD, name1="gripper/eef",
                                name2="cube", objtype=mujoco.mjtObj.mjOBJ_BODY)
         eq.active = False

@@ -12,8 +12,11 @@ from .cache import CachedClient, ResponseCache
 
 __all__ = ["BACKENDS", "parse_spec", "make_client"]
 
-BACKENDS: tuple[str, ...] = ("openai", "anthropic", "hf")
-_EXAMPLES = "e.g. openai:gpt-4o, openai:qwen2.5vl:7b, anthropic:claude-sonnet-4-5, hf:/path/to/model"
+BACKENDS: tuple[str, ...] = ("openai", "anthropic", "hf", "literal")
+#: backends whose model part may be empty (``literal:`` needs no model)
+MODEL_OPTIONAL = ("literal",)
+_EXAMPLES = ("e.g. openai:gpt-4o, openai:qwen2.5vl:7b, anthropic:claude-sonnet-4-5, "
+             "hf:/path/to/model, literal:")
 
 
 def parse_spec(spec: str) -> tuple[str, str]:
@@ -27,7 +30,7 @@ def parse_spec(spec: str) -> tuple[str, str]:
     if backend not in BACKENDS:
         raise ValueError(f"unknown VLM backend {backend!r} in {spec!r}: valid backends are "
                          f"{', '.join(BACKENDS)} ({_EXAMPLES})")
-    if not model:
+    if not model and backend not in MODEL_OPTIONAL:
         raise ValueError(f"invalid VLM spec {spec!r}: the model after '{backend}:' is empty "
                          f"({_EXAMPLES})")
     return backend, model
@@ -54,6 +57,9 @@ def make_client(spec: str, base_url: str | None = None, cache: ResponseCache | N
     elif backend == "anthropic":
         from .anthropic_backend import AnthropicClient
         client = AnthropicClient(model, base_url=base_url, **options)
+    elif backend == "literal":
+        from .literal import LiteralClient
+        client = LiteralClient(model)
     else:
         if base_url is not None:
             raise ValueError("--base-url does not apply to the hf backend (a local folder); "

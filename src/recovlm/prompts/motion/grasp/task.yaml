@@ -16,3 +16,13 @@ elements:
 cameras:
   side: the view from the robot's right side
   top: the view from straight above
+# what "aligned" means on each axis (the grasp task's pre-grasp pose is defined by these)
+alignment_with_elements:
+  forward/backward:
+    tool: the centre
+    target: the left edge
+  left/right: >-
+    the midpoint between the two pieces of red tape is at the same left-right position as
+    the centre of the blue box in the "top" image, to within half a step ({half})
+sizes:
+  - The water bottle is 4 cm wide.

@@ -9,11 +9,11 @@ context: >-
   it. The height is already right.
 # names used when the key visual elements are hidden
 names:
-  tool: the held Lego brick
+  tool: the held yellow Lego brick
   target: its place on the structure
 # names used when they are shown (one red square in each view)
 names_with_elements:
-  tool: the held Lego brick
+  tool: the held yellow Lego brick
   target: the red square
 elements:
   target_marker: >-
@@ -25,3 +25,5 @@ elements:
 cameras:
   top: the view from above
   side: the view from the left side
+sizes:
+  - The held yellow Lego brick is 3.2 cm long and 1.6 cm wide; in the top view its 1.6 cm side runs up and down the image, in the side view its 3.2 cm side runs left to right.

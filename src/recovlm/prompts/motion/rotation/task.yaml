@@ -33,3 +33,12 @@ elements:
     red tape is wrapped on the tip of each of the two gripper fingers
 cameras:
   top: the view from above the block, looking down at a slant from the robot's right
+# what "aligned" means for the one turning axis, true of the top view
+alignment:
+  rotate-left/rotate-right: >-
+    the line through the two fingertips of {tool} is parallel to the long side of
+    {target} in the image, to within half a step ({half})
+alignment_with_elements:
+  rotate-left/rotate-right: >-
+    the line through the two pieces of red tape is parallel to the long side of the yellow
+    block in the image, to within half a step ({half})

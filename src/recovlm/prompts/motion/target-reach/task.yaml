@@ -15,6 +15,13 @@ names_with_elements:
 elements:
   goal_area: a green square on the table is the goal area
   target_marker: a small red square marks the centre of the goal area; it is the exact target
-  gripper_tape: red tape is wrapped on the gripper fingers
 cameras:
   top: the camera view from above the table
+# true sizes a prompt may state (the literal answerer reads its scale from them)
+sizes:
+  - The blue cube is 4 cm wide.
+  - The green goal area is 12 cm wide.
+sizes_with_elements:
+  - The blue cube is 4 cm wide.
+  - The green goal area is 12 cm wide.
+  - The red square is 2.5 cm wide.

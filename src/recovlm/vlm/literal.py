@@ -1,0 +1,388 @@
+"""The literal answerer (spec ``literal:``): a model stand-in with perfect eyes that trusts the
+prompt, and so measures the *ceiling of the words*.
+
+It answers every query only from the pixels it was sent and the words of the conversation,
+never from simulator state:
+
+1. From the words: which thing is the tool and which the target ("the relative position of
+   X to Y"), what each option does in which image ("moves X towards the top of the image",
+   "turns the gripper counter-clockwise ... in the image"), what ``aligned`` means (which
+   points of X and Y are compared, along image rows or columns, to within how much), and the
+   true sizes the prompt states ("The water bottle is 4 cm wide.") for a pixel scale.
+2. From the pixels: each named thing found by the colour word in its name (the red tape, the
+   blue box, the yellow brick...), by HSV colour segmentation.
+3. It then answers literally: the option that removes the offset it measured, ``aligned`` when
+   the offset is within the stated tolerance, in the requested JSON (or, for a free-text
+   Failure Detector query, a sentence saying what it measured and which way to move).
+
+Where the words do not let it find a thing (no colour is named, or nothing of that colour is
+in the image) it says so in free text and answers a structured query with ``aligned``/
+``stop``: a prompt that names a thing a perceiver cannot find earns no credit. If a perfect
+perceiver who trusts a prompt fails, the prompt is not true of the images.
+
+It speaks the :class:`~recovlm.vlm.base.VLMClient` protocol, so it runs through the same
+policy, cache, logs and report as a real model; its answers cost nothing and are labelled
+``literal`` everywhere.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import cv2
+import numpy as np
+from pydantic import BaseModel
+
+from recovlm.perception.color import HSV_RANGES, blobs, mask
+from recovlm.vlm._backend import finish_response
+from recovlm.vlm.base import ImagePart, Message, Usage, VLMResponse
+from recovlm.vlm.images import load_image
+
+__all__ = ["LiteralClient", "LiteralReadError"]
+
+COLOURS = tuple(HSV_RANGES)  # red, green, blue, yellow
+_DIRS = {"top": (0.0, -1.0), "bottom": (0.0, 1.0), "left": (-1.0, 0.0), "right": (1.0, 0.0),
+         "upper left": (-0.7071, -0.7071), "upper right": (0.7071, -0.7071),
+         "lower left": (-0.7071, 0.7071), "lower right": (0.7071, 0.7071)}
+_OPTION = re.compile(r'^\s*-\s*"(?P<name>[\w/-]+)":\s*(?P<text>.+)$', re.M)
+_MOVES = re.compile(r'towards the (?P<dir>upper left|upper right|lower left|lower right|top|'
+                    r'bottom|left|right)(?: of the image| in (?P<where>.+?))?(?:;|$)')
+_ALIGNED = re.compile(
+    r'(?P<tp>the centre|the left edge|the right edge|the top edge|the bottom edge|'
+    r'the midpoint between the two pieces) of (?P<tool>.+?) is (?:at )?(?P<rel>the same height as|'
+    r'the same left-right position as) (?P<gp>the centre|the left edge|the right edge|'
+    r'the top edge|the bottom edge) of (?P<target>.+?)(?: in (?P<where>the "\w+" image|'
+    r'the image))?, to within half a step \((?P<tol>[\d.]+) (?P<unit>cm|mm|degrees)\)')
+_PARALLEL = re.compile(r'the line through (?P<tool>.+?) is parallel to the long side of '
+                       r'(?P<target>.+?) in the image, to within half a step '
+                       r'\((?P<tol>[\d.]+) degrees\)')
+_SIZE = re.compile(r'The (?P<what>[\w -]+?) is (?P<n>[\d.]+) cm (?:wide|long)')
+_CAMERA_LABEL = re.compile(r'Image \d+: the "(?P<cam>\w+)" camera, (?P<label>[^.]+)\.')
+_STEP = re.compile(r'one step \((?P<n>[\d.]+) (?P<unit>cm|mm|degrees)\)')
+_RELATION = re.compile(r'relative (?:position|orientation) of (?P<tool>.+?) to (?P<target>.+?)'
+                       r'(?: along this direction)?(?:,| and |\?)')
+
+
+class LiteralReadError(ValueError):
+    """The words or the pixels do not let a literal reader answer (logged as its answer)."""
+
+
+def _colour(name: str) -> str | None:
+    words = re.findall(r"[a-z]+", name.lower())
+    return next((w for w in words if w in COLOURS), None)
+
+
+@dataclass
+class _Thing:
+    box: tuple[float, float, float, float]  # x0, y0, x1, y1
+    center: np.ndarray
+    pieces: list[np.ndarray]
+
+
+def _find(image: np.ndarray, name: str) -> _Thing:
+    colour = _colour(name)
+    if colour is None:
+        raise LiteralReadError(f"the words name no colour for {name!r}, so it cannot be found")
+    found = blobs(image, colour, min_area=3)
+    if not found:
+        raise LiteralReadError(f"nothing {colour} ({name}) is visible in the image")
+    if "box" in name.split():  # an outline: its own extent
+        b = max(found, key=lambda x: (x.bbox[2] - x.bbox[0]) * (x.bbox[3] - x.bbox[1]))
+        x0, y0, x1, y1 = b.bbox
+        return _Thing((x0, y0, x1, y1), np.array([(x0 + x1) / 2, (y0 + y1) / 2]), [b.center])
+    if "tape" in name or "pieces" in name:  # small marks, possibly two
+        parts = [b for b in found if b.area >= 0.25 * found[0].area][:2]
+        x0 = min(b.bbox[0] for b in parts); y0 = min(b.bbox[1] for b in parts)
+        x1 = max(b.bbox[2] for b in parts); y1 = max(b.bbox[3] for b in parts)
+        if len(parts) == 1 or "midpoint" in name or "pieces" in name:
+            centre = np.mean([b.center for b in parts], axis=0)
+        else:  # "the red tape" seen as one thing: the largest piece
+            centre = found[0].center
+            x0, y0, x1, y1 = found[0].bbox
+        return _Thing((x0, y0, x1, y1), centre, [b.center for b in parts])
+    b = found[0]
+    if "area" in name.split():  # a region the tool may cover: the middle of its extent
+        x0, y0, x1, y1 = b.bbox
+        return _Thing((x0, y0, x1, y1), np.array([(x0 + x1) / 2, (y0 + y1) / 2]), [b.center])
+    ys, xs = np.nonzero(mask(image, colour))
+    keep = (xs >= b.bbox[0]) & (xs < b.bbox[2]) & (ys >= b.bbox[1]) & (ys < b.bbox[3])
+    centre = np.array([xs[keep].mean(), ys[keep].mean()]) if keep.any() else b.center
+    return _Thing(tuple(float(v) for v in b.bbox), centre, [b.center])
+
+
+def _point(thing: _Thing, which: str) -> np.ndarray:
+    x0, y0, x1, y1 = thing.box
+    return {"the centre": thing.center, "the midpoint between the two pieces": thing.center,
+            "the left edge": np.array([x0, thing.center[1]]),
+            "the right edge": np.array([x1, thing.center[1]]),
+            "the top edge": np.array([thing.center[0], y0]),
+            "the bottom edge": np.array([thing.center[0], y1])}[which]
+
+
+def _long_side_angle(image: np.ndarray, name: str, within: _Thing | None) -> float:
+    colour = _colour(name)
+    if colour is None:
+        raise LiteralReadError(f"the words name no colour for {name!r}")
+    m = mask(image, colour)
+    if colour == "yellow":  # the lit top face, not the shaded sides
+        hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2HSV)
+        m &= hsv[..., 2] > 200
+    if within is not None:
+        x0, y0, x1, y1 = (int(v) for v in within.box)
+        keep = np.zeros_like(m)
+        keep[y0:y1, x0:x1] = True
+        m &= keep
+    pts = np.argwhere(m)[:, ::-1].astype(np.float32)
+    if len(pts) < 30:
+        raise LiteralReadError(f"{name} is not visible")
+    (_, _), (w, h), ang = cv2.minAreaRect(pts)
+    d = np.array([np.cos(np.deg2rad(ang)), np.sin(np.deg2rad(ang))])
+    if h > w:
+        d = np.array([-d[1], d[0]])
+    return float(np.rad2deg(np.arctan2(-d[1], d[0])) % 180.0)
+
+
+def _fold(deg: float) -> float:
+    return float((deg + 90.0) % 180.0 - 90.0)
+
+
+class _Reading:
+    """Everything the words of one conversation say, and its images by camera."""
+
+    def __init__(self, messages: list[Message]) -> None:
+        self.system = " ".join(p for m in messages if m.role == "system" for p in m.parts
+                               if isinstance(p, str))
+        users = [m for m in messages if m.role == "user"]
+        if not users:
+            raise LiteralReadError("no user message")
+        self.question = " ".join(p for p in users[-1].parts if isinstance(p, str))
+        self.first_question = " ".join(p for p in users[0].parts if isinstance(p, str))
+        self.images: dict[str, np.ndarray] = {}
+        self.labels: dict[str, str] = {}
+        for m in users:
+            pending = None
+            for p in m.parts:
+                if isinstance(p, str):
+                    hit = _CAMERA_LABEL.search(p)
+                    if hit:
+                        pending = hit.group("cam")
+                        self.labels[hit.group("label").strip()] = pending
+                elif isinstance(p, ImagePart):
+                    cam = pending or f"image{len(self.images) + 1}"
+                    self.images.setdefault(cam, np.asarray(load_image(p.image).convert("RGB")))
+                    pending = None
+        if not self.images:
+            raise LiteralReadError("the conversation holds no image")
+        rel = _RELATION.search(self.first_question) or _RELATION.search(self.question)
+        self.tool = rel.group("tool").strip() if rel else None
+        self.target = rel.group("target").strip() if rel else None
+        self.sizes = {m.group("what").strip().lower(): float(m.group("n"))
+                      for m in _SIZE.finditer(self.system)}
+        step = _STEP.search(self.question) or _STEP.search(self.first_question)
+        self.step = (float(step.group("n")), step.group("unit")) if step else None
+
+    def image_for(self, where: str | None) -> tuple[str, np.ndarray]:
+        if where:
+            cam = re.search(r'"(\w+)"', where)
+            if cam and cam.group(1) in self.images:
+                return cam.group(1), self.images[cam.group(1)]
+            for label, c in self.labels.items():
+                if label in where and c in self.images:
+                    return c, self.images[c]
+        if len(self.images) == 1 or not where:
+            cam = next(iter(self.images))
+            return cam, self.images[cam]
+        raise LiteralReadError(f"no image matches {where!r}")
+
+    def px_per_cm(self, image: np.ndarray, along: int) -> float:
+        """Pixels per cm from a stated size of a thing that is visible."""
+        for what, cm in self.sizes.items():
+            try:
+                thing = _find(image, "the " + what)
+            except LiteralReadError:
+                continue
+            x0, y0, x1, y1 = thing.box
+            extent = max(x1 - x0, y1 - y0) if "long" in what else (x1 - x0)
+            if extent > 2:
+                return extent / cm
+        raise LiteralReadError("no stated size of a visible thing gives the image scale")
+
+
+@dataclass
+class _Option:
+    name: str
+    text: str
+    direction: np.ndarray | None = None  # image direction of the tool
+    where: str | None = None
+    turn: float = 0.0  # +1 counter-clockwise in the image
+
+
+def _options(block: str) -> list[_Option]:
+    out = []
+    for m in _OPTION.finditer(block):
+        opt = _Option(m.group("name"), m.group("text").strip())
+        if "counter-clockwise in" in opt.text:
+            opt.turn = 1.0
+        elif "clockwise in" in opt.text:
+            opt.turn = -1.0
+        mv = _MOVES.search(opt.text)
+        if mv and not opt.turn:
+            opt.direction = np.array(_DIRS[mv.group("dir")])
+            opt.where = mv.group("where")
+        out.append(opt)
+    return out
+
+
+class LiteralClient:
+    """``literal:`` -- answers from the pixels and the words only (see the module docstring)."""
+
+    def __init__(self, model: str = "", **_ignored_transport: Any) -> None:
+        self.model = model or "literal"
+        self.name = f"literal:{model}" if model else "literal:"
+
+    # -------------------------------------------------------------- protocol
+    def complete(self, messages: list[Message], schema: type[BaseModel] | None = None,
+                 **params: Any) -> VLMResponse:
+        t0 = time.perf_counter()
+        reading = _Reading(messages)
+        if schema is None:
+            text = self._free_text(reading)
+        else:
+            text = json.dumps(self._structured(reading, schema))
+        resp = VLMResponse(text=text, usage=Usage(0, 0), model=self.model, cost_usd=0.0,
+                           latency_s=time.perf_counter() - t0)
+        return finish_response(resp, schema)
+
+    # -------------------------------------------------------------- answers
+    def _decide(self, reading: _Reading, options: list[_Option]) -> tuple[str, str]:
+        """(option name, sentence): the literal choice among one axis's options."""
+        aligned = next((o for o in options if o.name == "aligned"), None)
+        moves = [o for o in options if o.name not in ("aligned", "stop")]
+        spec = aligned.text if aligned else ""
+        par = _PARALLEL.search(spec)
+        if par or any(o.turn for o in moves):
+            return self._decide_turn(reading, moves, par)
+        hit = _ALIGNED.search(spec)
+        if hit is None:
+            raise LiteralReadError("the words do not say what 'aligned' means")
+        cam, image = reading.image_for(hit.group("where") or (moves[0].where if moves else None))
+        tool = _find(image, hit.group("tool") if hit.group("tp") != "the midpoint between the two pieces"
+                     else "pieces of " + hit.group("tool"))
+        target = _find(image, hit.group("target"))
+        offset = _point(target, hit.group("gp")) - _point(tool, hit.group("tp"))
+        rows = hit.group("rel") == "the same height as"
+        axis = np.array([0.0, 1.0]) if rows else np.array([1.0, 0.0])
+        along = float(offset @ axis)
+        scale = reading.px_per_cm(image, 1 if rows else 0)
+        tol_cm = float(hit.group("tol")) / (10.0 if hit.group("unit") == "mm" else 1.0)
+        if abs(along) <= tol_cm * scale:
+            return "aligned", (f"{hit.group('tp')} of {hit.group('tool')} is {abs(along):.0f} px "
+                               f"({abs(along) / scale:.1f} cm) from {hit.group('gp')} of "
+                               f"{hit.group('target')} in the {cam} image: aligned")
+        best = max(moves, key=lambda o: float((o.direction if o.direction is not None
+                                              else np.zeros(2)) @ (axis * along)))
+        return best.name, (f"{hit.group('tool')} is {abs(along):.0f} px ({abs(along) / scale:.1f} "
+                           f"cm) {'above' if rows and along > 0 else 'below' if rows else 'left of' if along > 0 else 'right of'} "
+                           f"{hit.group('gp')} of {hit.group('target')} in the {cam} image; "
+                           f"\"{best.name}\" reduces it")
+
+    def _decide_turn(self, reading: _Reading, moves: list[_Option], par) -> tuple[str, str]:
+        if par is None:
+            raise LiteralReadError("the words do not say what 'aligned' means for the turn")
+        _, image = reading.image_for(None)
+        pieces = _find(image, "pieces of " + par.group("tool"))
+        if len(pieces.pieces) < 2:
+            raise LiteralReadError(f"{par.group('tool')}: two pieces are not visible")
+        d = pieces.pieces[0] - pieces.pieces[1]
+        tool_angle = float(np.rad2deg(np.arctan2(-d[1], d[0])) % 180.0)
+        box = None
+        box_name = next((n for n in (reading.target or "",) if "box" in n), None)
+        if box_name:
+            try:
+                box = _find(image, box_name.split(" in ")[-1])
+            except LiteralReadError:
+                box = None
+        target_angle = _long_side_angle(image, par.group("target"), box)
+        err = _fold(target_angle - tool_angle)  # + : the tool line must turn counter-clockwise
+        if abs(err) <= float(par.group("tol")):
+            return "aligned", f"the two lines differ by {abs(err):.1f} degrees: aligned"
+        best = max(moves, key=lambda o: o.turn * err)
+        return best.name, (f"the line through {par.group('tool')} is {abs(err):.1f} degrees "
+                           f"{'clockwise' if err > 0 else 'counter-clockwise'} of the long side; "
+                           f"\"{best.name}\" turns it back")
+
+    def _axis_blocks(self, text: str) -> list[tuple[str | None, list[_Option]]]:
+        """Per-axis option lists: numbered blocks ("1. up/down ...") or one flat list."""
+        blocks = re.split(r"^\s*\d+\.\s+([\w/-]+)[^\n]*:\s*$", text, flags=re.M)
+        if len(blocks) > 1:
+            return [(blocks[i], _options(blocks[i + 1])) for i in range(1, len(blocks) - 1, 2)]
+        return [(None, _options(text))]
+
+    def _free_text(self, reading: _Reading) -> str:
+        sentences = []
+        for axis, options in self._axis_blocks(reading.question):
+            if not options:
+                continue
+            try:
+                choice, why = self._decide(reading, options)
+                sentences.append(f"{axis + ': ' if axis else ''}{why}; answer \"{choice}\".")
+            except LiteralReadError as err:
+                sentences.append(f"{axis + ': ' if axis else ''}I cannot tell: {err}.")
+        return " ".join(sentences) or "I cannot tell from the words which options there are."
+
+    def _structured(self, reading: _Reading, schema: type[BaseModel]) -> dict[str, Any]:
+        fields = schema.model_fields
+        question = reading.question
+        # the options may be in this turn or, for a summary turn, in the first one
+        blocks = self._axis_blocks(question)
+        if not any(opts for _, opts in blocks):
+            blocks = self._axis_blocks(reading.first_question)
+        out: dict[str, Any] = {}
+        if {"dx", "dy", "dz"} <= set(fields) or "dyaw_deg" in fields or "amount" in fields:
+            raise LiteralReadError("the literal answerer reads discrete options only")
+        if "action" in fields:
+            options = [o for _, opts in blocks for o in opts]
+            if any(o.name == "stop" for o in options):  # one action out of all axes
+                out["action"] = self._one_action(reading, blocks)
+            else:
+                try:
+                    out["action"], _ = self._decide(reading, options)
+                except LiteralReadError:
+                    out["action"] = "aligned"
+                if "offset" in fields:
+                    out["offset"] = self._offset(reading, options, out["action"])
+        else:
+            by_key = {(axis or "").replace("/", "_"): opts for axis, opts in blocks}
+            for key in fields:
+                if key == "analysis":
+                    continue
+                try:
+                    out[key], _ = self._decide(reading, by_key.get(key, []))
+                except LiteralReadError:
+                    out[key] = "aligned"
+        if "analysis" in fields:
+            out["analysis"] = self._free_text(reading)[:300]
+        return out
+
+    def _one_action(self, reading: _Reading, blocks) -> str:
+        """Among all axes' options (one action per step): the first misaligned axis."""
+        options = [o for _, opts in blocks for o in opts if o.name != "stop"]
+        axes: dict[tuple, list[_Option]] = {}
+        for o in options:
+            key = (o.where, None if o.direction is None else tuple(np.abs(o.direction).round(2)))
+            axes.setdefault(key, []).append(o)
+        for opts in axes.values():
+            try:
+                choice, _ = self._decide(reading, opts)
+            except LiteralReadError:
+                continue
+            if choice != "aligned":
+                return choice
+        return "stop"
+
+    def _offset(self, reading: _Reading, options: list[_Option], choice: str) -> str:
+        return "small" if choice == "aligned" else "large"
