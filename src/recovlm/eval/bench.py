@@ -480,6 +480,15 @@ class QueryShape:
     images: int
     input_tokens: int
     uses_analysis: bool = False
+    continues: str | None = None  # the query whose conversation it continues (no new image)
+
+    def describe(self) -> str:
+        """``detector:up/down (1 image)`` / ``correction:up/down (follows detector:up/down,
+        no new image)``: how the dry run shows the structure of a step."""
+        if self.continues:
+            return f"{self.name} (follows {self.continues}, no new image)"
+        quote = ", quotes the detector's answer" if self.uses_analysis else ""
+        return f"{self.name} ({self.images} image{'s' if self.images != 1 else ''}{quote})"
 
 
 _FIRST_STEP: dict[tuple, list[QueryShape] | None] = {}
@@ -509,7 +518,7 @@ def first_step_queries(task: str, strategy: str | None, max_side: int = 768
                 shapes = [QueryShape(q.name, sum(1 for m in q.messages for p in m.parts
                                                  if isinstance(p, ImagePart)),
                                      estimate_request_tokens(q.messages, max_side),
-                                     bool(q.uses_analysis))
+                                     bool(q.uses_analysis), q.continues)
                           for q in PromptBuilder(env, spec).plan(obs)]
             finally:
                 env.close()
@@ -655,6 +664,28 @@ def print_estimate(rows: list[CellEstimate], console: Any) -> None:
     console.print(table)
 
 
+def print_structure(plan: Plan, console: Any) -> None:
+    """Per motion (task, strategy) with a model: the requests of one step, in order, which
+    carry images and which continue an earlier turn (the paper's per-axis summary turns)."""
+    from rich.table import Table
+
+    table = Table(title="query structure of one step (motion cells with a model)")
+    for col in ("task", "strategy", "requests / step", "requests, in order"):
+        table.add_column(col, overflow="fold")
+    seen: set[tuple[str, str | None]] = set()
+    for c in plan.runnable:
+        if c.policy != "vlm" or c.task_level or (c.task, c.strategy) in seen:
+            continue
+        seen.add((c.task, c.strategy))
+        shapes = first_step_queries(c.task, c.strategy)
+        if not shapes:
+            continue
+        table.add_row(c.task, str(c.strategy), str(len(shapes)),
+                      " -> ".join(x.describe() for x in shapes))
+    if seen:
+        console.print(table)
+
+
 def cli_bench(config: str, out: Path, *, workers: int = 1, max_concurrency: int = 8,
               rpm: float | None = None, tpm: float | None = None, resume: bool = False,
               dry_run: bool = False, tasks: str | None = None, policies: str | None = None,
@@ -681,6 +712,7 @@ def cli_bench(config: str, out: Path, *, workers: int = 1, max_concurrency: int 
         console.print(f"[yellow]skip[/] {c.key}: {c.skip}")
     if dry_run:
         rows = estimate_plan(plan)
+        print_structure(plan, console)
         print_estimate(rows, console)
         console.print("images: attached per request (motion: counted from the first step's real "
                       "queries; task level: the reference and observation images, resent with "

@@ -56,8 +56,11 @@ def write_dry_run(task_id: str, strategy: "str | Strategy", seed: int, out: str 
                      f"# task {task_id}, run seed {seed} -> episode seed {ep_seed}, step 0",
                      f"# templates: {', '.join(q.templates)}",
                      f"# answer schema: {q.schema.__name__ if q.schema else 'none (free text)'}"]
+            if q.continues:
+                lines += [f"# continues the conversation of {q.continues}: its messages, its "
+                          "answer as the assistant turn, then this question (no new image)"]
             if q.uses_analysis:
-                lines += ["", PLACEHOLDER_NOTE.format(detector=detector)]
+                lines += ["", PLACEHOLDER_NOTE.format(detector=q.continues or detector)]
             messages = []
             n_img = 0
             for m in q.messages:
@@ -85,11 +88,13 @@ def write_dry_run(task_id: str, strategy: "str | Strategy", seed: int, out: str 
             js.write_text(json.dumps(body, indent=2) + "\n")
             written += [txt, js]
             index.append({"query": i, "name": q.name, "kind": q.kind, "text": txt.name,
-                          "json": js.name, "images": n_img, "depends_on_detector": q.uses_analysis})
+                          "json": js.name, "images": n_img, "new_images": 0 if q.continues else n_img,
+                          "continues": q.continues, "depends_on_detector": q.uses_analysis})
         meta = out / "index.json"
         meta.write_text(json.dumps({
             "task": task_id, "strategy": spec.to_dict(), "seed": seed, "episode_seed": ep_seed,
             "step": 0, "visual_elements": list(task.enabled_elements), "queries": index,
+            "requests_per_step": len(index),
             "note": "what the first step would send; no model was called"}, indent=2) + "\n")
         written.append(meta)
     finally:
