@@ -61,6 +61,8 @@ _PARALLEL = re.compile(r'the line through (?P<tool>.+?) is parallel to the long 
                        r'(?P<target>.+?) in the image, to within half a step '
                        r'\((?P<tol>[\d.]+) degrees\)')
 _SIZE = re.compile(r'The (?P<what>[\w -]+?) is (?P<n>[\d.]+) cm (?:wide|long)')
+_MARKS_CENTRE = re.compile(r'(?:a |the )?(?:small )?(?P<thing>[\w -]+?) marks the centre of '
+                           r'(?P<other>the [\w -]+?)[;.,]')
 _CAMERA_LABEL = re.compile(r'Image \d+: the "(?P<cam>\w+)" camera, (?P<label>[^.]+)\.')
 _STEP = re.compile(r'one step \((?P<n>[\d.]+) (?P<unit>cm|mm|degrees)\)')
 _RELATION = re.compile(r'relative (?:position|orientation) of (?P<tool>.+?) to (?P<target>.+?)'
@@ -105,8 +107,10 @@ def _find(image: np.ndarray, name: str) -> _Thing:
             x0, y0, x1, y1 = found[0].bbox
         return _Thing((x0, y0, x1, y1), centre, [b.center for b in parts])
     b = found[0]
-    if "area" in name.split():  # a region the tool may cover: the middle of its extent
-        x0, y0, x1, y1 = b.bbox
+    if "area" in name.split():  # a region the tool may cover (and split): all of its pieces
+        parts = [p for p in found if p.area >= 0.05 * found[0].area]
+        x0 = min(p.bbox[0] for p in parts); y0 = min(p.bbox[1] for p in parts)
+        x1 = max(p.bbox[2] for p in parts); y1 = max(p.bbox[3] for p in parts)
         return _Thing((x0, y0, x1, y1), np.array([(x0 + x1) / 2, (y0 + y1) / 2]), [b.center])
     ys, xs = np.nonzero(mask(image, colour))
     keep = (xs >= b.bbox[0]) & (xs < b.bbox[2]) & (ys >= b.bbox[1]) & (ys < b.bbox[3])
@@ -182,6 +186,50 @@ class _Reading:
         self.target = rel.group("target").strip() if rel else None
         self.sizes = {m.group("what").strip().lower(): float(m.group("n"))
                       for m in _SIZE.finditer(self.system)}
+        #: "a small red square marks the centre of the goal area": where to look for a marker
+        #: that is hidden (covered by the tool)
+        self.stand_ins = {m.group("thing").strip().lower(): m.group("other").strip()
+                          for m in _MARKS_CENTRE.finditer(self.system)}
+
+    def find(self, image: np.ndarray, name: str) -> "_Thing":
+        """A named thing; if it is not visible and the words say it marks the centre of
+        another thing, the centre of that one."""
+        try:
+            found = _find(image, name)
+            if not self._partly_hidden(image, name, found):
+                return found
+            error: LiteralReadError = LiteralReadError(f"{name} is partly hidden")
+        except LiteralReadError as err:
+            error = err
+        if True:
+            for thing, other in self.stand_ins.items():
+                if thing in name.lower() or name.lower().removeprefix("the ") in thing:
+                    found = _find(image, other)
+                    colour = _colour(other) or ""
+                    if "area" not in other.split() and colour:
+                        return found
+                    x0, y0, x1, y1 = found.box
+                    return _Thing(found.box, np.array([(x0 + x1) / 2, (y0 + y1) / 2]), [])
+            raise error
+
+    def _partly_hidden(self, image: np.ndarray, name: str, found: "_Thing") -> bool:
+        """Narrower than its stated size says (measured against another stated size): a
+        sliver of a covered marker, whose centre would mislead."""
+        key = name.lower().removeprefix("the ").strip()
+        if key not in self.sizes or not self.stand_ins:
+            return False
+        for what, cm in self.sizes.items():
+            if what == key:
+                continue
+            try:
+                other = _find(image, "the " + what)
+            except LiteralReadError:
+                continue
+            width = other.box[2] - other.box[0]
+            if width > 2:
+                expected = self.sizes[key] * width / cm
+                return (found.box[2] - found.box[0]) < 0.75 * expected
+        return False
         step = _STEP.search(self.question) or _STEP.search(self.first_question)
         self.step = (float(step.group("n")), step.group("unit")) if step else None
 
@@ -270,9 +318,9 @@ class LiteralClient:
         if hit is None:
             raise LiteralReadError("the words do not say what 'aligned' means")
         cam, image = reading.image_for(hit.group("where") or (moves[0].where if moves else None))
-        tool = _find(image, hit.group("tool") if hit.group("tp") != "the midpoint between the two pieces"
-                     else "pieces of " + hit.group("tool"))
-        target = _find(image, hit.group("target"))
+        tool = reading.find(image, hit.group("tool") if hit.group("tp") != "the midpoint between the two pieces"
+                            else "pieces of " + hit.group("tool"))
+        target = reading.find(image, hit.group("target"))
         offset = _point(target, hit.group("gp")) - _point(tool, hit.group("tp"))
         rows = hit.group("rel") == "the same height as"
         axis = np.array([0.0, 1.0]) if rows else np.array([1.0, 0.0])

@@ -14,7 +14,7 @@ names_with_elements:
   target: the red square
 elements:
   goal_area: a green square on the table is the goal area
-  target_marker: a small red square marks the centre of the goal area; it is the exact target
+  target_marker: a small red square marks the centre of the green goal area; it is the exact target
 cameras:
   top: the camera view from above the table
 # true sizes a prompt may state (the literal answerer reads its scale from them)
