@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # The main job: set up, then run the paper's protocol (configs/paper.yaml) with the offline
-# reference controller and recoverer (no model needed), and write the report.
+# reference controller and recoverer and the literal answerer (the ceiling of the words; no
+# model, no network needed), and write the report.
 # Extra arguments go to `recovlm bench` (e.g. --workers 2).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 scripts/setup.sh
 out=runs/reference
-.venv/bin/recovlm bench paper --policies reference --out "$out" --resume "$@"
+.venv/bin/recovlm bench paper --policies "reference,literal:" --out "$out" --resume "$@"
 .venv/bin/recovlm report "$out"

@@ -193,7 +193,9 @@ def bench_cmd(
     resume: bool = typer.Option(False, help="Continue a sweep in OUT, skipping finished episodes"),
     dry_run: bool = typer.Option(False, help="Print queries, images, tokens and cost; send nothing"),
     tasks: Optional[str] = typer.Option(None, help="Only these tasks (comma-separated)"),
-    policies: Optional[str] = typer.Option(None, help="Only these policies (comma-separated)"),
+    policies: Optional[str] = typer.Option(
+        None, help="Only these policies (comma-separated); a model spec (e.g. literal:) also "
+                   "selects the cells of that model"),
     frames: Optional[bool] = typer.Option(None, help="Save frames (default: the config's save_frames)"),
     base_url: Optional[str] = typer.Option(None, help="OpenAI-compatible server URL for the model cells"),
     cache: Optional[Path] = typer.Option(None, help="VLM response cache file (SQLite)"),

@@ -145,3 +145,24 @@ def test_axes_of_every_task_have_cameras():
             assert len(task_axes(task)) == AXES[task_id]
         finally:
             task.close()
+
+
+@pytest.mark.parametrize("strategy", ["relative", "decomposed", "full"])
+def test_a_literal_reader_of_every_strategy_moves_towards_the_goal(strategy):
+    """The first step's words and pixels are enough to choose the moves (the start is 10-22 cm
+    off): every option line is readable and true of the image."""
+    from recovlm.vlm.literal import LiteralClient
+
+    spec = PRESETS[strategy]
+    task = make_task("target-reach", key_visual_elements=visual_elements_for(spec, "target-reach"))
+    try:
+        policy = VLMPolicy(LiteralClient(), spec, task)
+        obs = task.reset(4)
+        policy.reset(task, 4)
+        before = task.metrics()["distance_m"]
+        decision = policy.act(obs)
+        assert decision.actions, decision.info
+        task.step_actions(decision.actions)
+        assert task.metrics()["distance_m"] < before
+    finally:
+        task.close()

@@ -246,7 +246,7 @@ def expand(cfg: BenchConfig, source: str = "", only_tasks: list[str] | None = No
                         for seed in seeds:
                             if only_tasks and t not in only_tasks:
                                 continue
-                            if only_policies and p not in only_policies:
+                            if only_policies and p not in only_policies and m not in only_policies:
                                 continue
                             skip = None
                             if t in TASK_LEVEL_SUITES:

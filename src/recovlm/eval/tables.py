@@ -165,6 +165,8 @@ def table_one(cells: list[CellData]) -> Table:
     rows, long = [], []
     for (policy, strategy, model), by_task in sorted(groups.items(), key=lambda kv: tuple(str(x) for x in kv[0])):
         label = " ".join(x for x in (policy, strategy, model) if x)
+        if str(model).startswith("literal"):  # the ceiling of the words, not a model
+            label = f"ceiling of the words ({strategy}, literal answerer)"
         row = [label, "ours"]
         for col, c in cols.items():
             cell = by_task.get(c["task"])
@@ -225,6 +227,8 @@ def table_two(cells: list[CellData]) -> Table:
         p = paper.get(c.strategy) if c.policy == "vlm" else None
         label = paper[c.strategy]["label"] if c.strategy in paper else (c.strategy or "-")
         who = " ".join(x for x in (c.policy, c.model) if x)
+        if str(c.model).startswith("literal"):
+            who = "ceiling of the words (literal answerer)"
         rows.append([label, who, fmt_metric("coverage", cov), fmt_metric("pixel_distance", px),
                      fmt_paper("coverage", p["coverage"]) if p else "-",
                      fmt_paper("pixel_distance", p["pixel_distance"]) if p else "-",

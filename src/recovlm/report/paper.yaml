@@ -33,6 +33,21 @@ groups:
     policies: [vlm]
     strategies: [original, decomposed]
     models: ["openai:gpt-4o"]
+  # The ceiling of the words: the literal answerer (answers from the pixels and the prompt's
+  # words only, no model, no network) through the same prompts and loop, so the tables show
+  # what a perfect perceiver that trusts each prompt reaches beside the geometric ceiling.
+  - name: words-ceiling-I
+    table: I
+    tasks: [lego-assembly, rotation, target-reach, grasp-1d, grasp-2d, grasp-3d]
+    policies: [vlm]
+    strategies: [full]
+    models: ["literal:"]
+  - name: words-ceiling-II
+    table: II
+    tasks: [target-reach]
+    policies: [vlm]
+    strategies: [relative, decomposed]
+    models: ["literal:"]
   - name: reference
     tasks: [lego-assembly, rotation, target-reach, grasp-1d, grasp-2d, grasp-3d]
     policies: [reference]
