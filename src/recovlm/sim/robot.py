@@ -30,6 +30,7 @@ SERVO_KP = np.array([1500.0, 1500.0, 1000.0, 1000.0, 400.0, 400.0, 300.0])
 SERVO_DAMPING_RATIO = 1.0
 ARMATURE = 0.05
 COLLISION_GROUP = 3  # hidden by the default MjvOption
+VISUAL_GROUP = 1  # the arm's and gripper's visual meshes, as shipped
 HELPER_SITE_GROUP = 4
 GRIPPER_PREFIX = "gripper/"
 EEF_BODY = GRIPPER_PREFIX + "eef"

@@ -9,6 +9,8 @@ methods.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import mujoco
@@ -293,6 +295,18 @@ class World:
             return r.render().copy()
         finally:
             r.disable_segmentation_rendering()
+
+    @contextmanager
+    def hidden_geom_groups(self, *groups: int) -> Iterator[None]:
+        """Render (and segment) without the geoms of these groups (the robot's visuals are
+        group 1), e.g. to measure an object's box with nothing in front of it."""
+        saved = self._scene_option.geomgroup.copy()
+        for g in groups:
+            self._scene_option.geomgroup[g] = 0
+        try:
+            yield
+        finally:
+            self._scene_option.geomgroup[:] = saved
 
     def project(self, camera: str, point) -> np.ndarray:
         """Pixel coordinates (u right, v down) of a world point in a camera's image."""

@@ -76,7 +76,10 @@ from typing import Any, ClassVar
 import mujoco
 import numpy as np
 
+from recovlm.perception.detector import Box, OracleSegmentationDetector
+from recovlm.perception.overlay import outline
 from recovlm.sim.markers import add_gripper_tape
+from recovlm.sim.robot import VISUAL_GROUP as ROBOT_VISUAL_GROUP
 from recovlm.sim.scene import CameraSpec, add_box, add_camera, base_scene
 from recovlm.sim.world import World
 from recovlm.tasks.base import ActionEffect, MotionProtocol, StepOutcome
@@ -93,14 +96,17 @@ BOARD_THICK = 0.02
 SHELF_FRONT_X = 0.68
 SHELF_BACK_X = 0.83
 SHELF_HALF_WIDTH = 0.20
-BOTTLE_X = SHELF_FRONT_X + 0.035
+BOTTLE_X = SHELF_FRONT_X + BOTTLE_RADIUS  # the bottle's front is flush with the board's edge
 # The 2F-85's parallel linkage sweeps the pads forward as they close: closed on the bottle,
 # the pad centres sit this far beyond the eef frame along the approach axis. The grasp point
 # (where the eef frame stops) is that far short of the bottle axis, so the pads' centres close
 # on the axis, level with the bottle's centre of mass.
 PAD_SWEEP = 0.0175
 GRASP_Y_SHIFT = 0.0  # the pads close symmetrically about this sideways offset of the pinch point
-STANDOFF = 0.055      # pre-grasp: the pinch point this far in front of the grasp point
+#: the key visual elements the pre-grasp pose aligns: the tape on each finger, and (in the side
+#: view, from the robot's right) the tape on the right finger, the one facing the camera
+TAPES = ("kve_gripper_tape_left", "kve_gripper_tape_right")
+SIDE_TAPE = "kve_gripper_tape_right"
 LIFT = 0.10
 IK_SEED_X = 0.62
 APPROACH_MOVES = 5
@@ -189,7 +195,118 @@ class GraspTask(DetectorBoxTask):
         add_gripper_tape(spec)
         add_camera(spec, SIDE_CAMERA)
         add_camera(spec, TOP_CAMERA)
-        return World(spec)
+        world = World(spec)
+        self._measure_tapes(world)
+        return world
+
+    def _measure_tapes(self, world: World) -> None:
+        """Where the tapes sit relative to the pinch point with the hand open and horizontal
+        (measured once: the tape is painted on the finger, so this is fixed): each tape's
+        centre, and the front end of the side camera's tape (the vertical edge of its outer
+        face farthest forward, the rightmost point of the red tape in the side view)."""
+        world.teleport_ee([IK_SEED_X, 0.0, BOARD_TOPS[1] + BOTTLE_HEIGHT / 2], HORIZONTAL)
+        world.settle()
+        ee = world.ee_pos()
+        self._tape_offset = {name: world.data.geom(name).xpos - ee for name in TAPES}
+        g = world.data.geom(SIDE_TAPE)
+        mat, half = g.xmat.reshape(3, 3), world.model.geom(SIDE_TAPE).size
+        edge = g.xpos.copy()
+        for k in range(3):
+            along, out = mat[0, k], -mat[1, k]  # forward (+x); towards the side camera (-y)
+            for c in (along, out):
+                if abs(c) > 0.9:
+                    edge += np.sign(c) * half[k] * mat[:, k]
+        self._tape_front_offset = edge - ee
+        world.reset()
+
+    # --------------------------------------------------------------- alignment
+    def bottle_boxes(self) -> dict[str, Box]:
+        """The oracle detector's box around the bottle in each camera, with the robot hidden
+        (the box the overlay draws when nothing stands in front of the bottle)."""
+        if not hasattr(self, "_oracle"):
+            self._oracle = OracleSegmentationDetector(self.world, self.detect_objects)
+        with self.world.hidden_geom_groups(ROBOT_VISUAL_GROUP):
+            return {cam: self._oracle.detect(None, [DETECT_LABEL], camera=cam)[0]
+                    for cam in (SIDE_CAMERA.name, TOP_CAMERA.name)}
+
+    def tape_centres_px(self) -> dict[str, dict[str, np.ndarray]]:
+        """Per camera and tape: the centroid (u right, v down, in pixel indices) of the pixels
+        where the camera sees the tape now (the finger hides part of it), from a segmentation
+        rendering, so without the detector's outline; the tape counts even when the key visual
+        elements are switched off."""
+        w = self.world
+        ids = {name: w.model.geom(name).id for name in TAPES}
+        alpha = w.model.geom_rgba[list(ids.values()), 3].copy()
+        out: dict[str, dict[str, np.ndarray]] = {}
+        try:
+            w.model.geom_rgba[list(ids.values()), 3] = 1.0
+            for cam in (SIDE_CAMERA.name, TOP_CAMERA.name):
+                seg = w.render_segmentation(cam)
+                geom_px = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
+                out[cam] = {}
+                for name, g in ids.items():
+                    rows, cols = np.nonzero(geom_px & (seg[..., 0] == g))
+                    if len(rows):
+                        out[cam][name] = np.array([cols.mean(), rows.mean()])
+        finally:
+            w.model.geom_rgba[list(ids.values()), 3] = alpha
+        return out
+
+    def _alignment_targets(self, boxes: dict[str, Box]) -> np.ndarray:
+        """Pixel indices of the blue outline: in the side view the first column of its left
+        side and its centre row; in the top view its centre column."""
+        shape = (self.world.height, self.world.width)
+        sx0, sy0, _, sy1 = outline(boxes[SIDE_CAMERA.name], shape)
+        tx0, _, tx1, _ = outline(boxes[TOP_CAMERA.name], shape)
+        return np.array([sx0 - 1, (sy0 + sy1) / 2, (tx0 + tx1) / 2])
+
+    def alignment_error_px(self, boxes: dict[str, Box] | None = None) -> np.ndarray:
+        """Pixels by which the key visual elements miss the alignment the prompt states, with
+        the hand where it is: side view, the column just past the front (right) end of the
+        tape facing the camera minus the first column of the blue outline's left side (0: the
+        tape touches the box; positive: it reaches into the outline), and that tape's centre
+        row minus the outline's centre row; top view, the column midway between the two tapes
+        minus the outline's centre column. The tape's front end is its projection (it is the
+        rightmost point of the hand), the centres are measured in segmentation renderings."""
+        boxes = self.bottle_boxes() if boxes is None else boxes
+        return self._tape_features(self.world.ee_pos()) - self._alignment_targets(boxes)
+
+    def _tape_features(self, pinch) -> np.ndarray:
+        w = self.world
+        tapes = self.tape_centres_px()
+        front = w.project(SIDE_CAMERA.name, np.asarray(pinch, float) + self._tape_front_offset)[0]
+        return np.array([front, tapes[SIDE_CAMERA.name][SIDE_TAPE][1],
+                         np.mean([tapes[TOP_CAMERA.name][t][0] for t in TAPES])])
+
+    def aligned_pose(self, guess) -> np.ndarray:
+        """The pre-grasp pose: the pinch point where the key visual elements are aligned (see
+        :meth:`alignment_error_px`) to a tenth of a pixel, by Newton's method with the hand
+        placed at each iterate; the Jacobian is the projection's."""
+        w = self.world
+        boxes = self.bottle_boxes()
+        target = self._alignment_targets(boxes)
+
+        def projected(q) -> np.ndarray:  # pixel indices of the projected features (approximate)
+            front = w.project(SIDE_CAMERA.name, q + self._tape_front_offset)[0]
+            row = w.project(SIDE_CAMERA.name, q + self._tape_offset[SIDE_TAPE])[1] - 0.5
+            top = np.mean([w.project(TOP_CAMERA.name, q + self._tape_offset[t])[0] for t in TAPES]) - 0.5
+            return np.array([front, row, top])  # project(): pixel i spans [i, i + 1)
+
+        p = np.asarray(guess, float).copy()
+        jac = np.empty((3, 3))
+        for k in range(3):
+            dp = np.zeros(3)
+            dp[k] = 1e-4
+            jac[:, k] = (projected(p + dp) - projected(p - dp)) / 2e-4
+        p -= np.linalg.solve(jac, projected(p) - target)
+        w.teleport_ee([IK_SEED_X, p[1], p[2]], HORIZONTAL)  # a seed pose the IK reaches from home
+        for _ in range(6):
+            w.teleport_ee(p, HORIZONTAL)
+            r = self._tape_features(p) - target
+            if np.max(np.abs(r)) < 0.1:
+                break
+            p -= np.linalg.solve(jac, r)
+        return p
 
     # ------------------------------------------------------------- scenario
     @abstractmethod
@@ -203,8 +320,12 @@ class GraspTask(DetectorBoxTask):
         base = BOARD_TOPS[level]
         self._bottle_start = np.array([BOTTLE_X, bottle_y, base + BOTTLE_HEIGHT / 2])
         w.set_free_body_pose("bottle", self._bottle_start)
-        self._pregrasp = np.array([BOTTLE_X - PAD_SWEEP - STANDOFF, bottle_y + GRASP_Y_SHIFT,
-                                   base + BOTTLE_HEIGHT / 2])
+        # the grasp point: where the pads close on the bottle's axis, level with its middle
+        self._grasp_point = np.array([BOTTLE_X - PAD_SWEEP, bottle_y + GRASP_Y_SHIFT,
+                                      base + BOTTLE_HEIGHT / 2])
+        self._pregrasp = self.aligned_pose(self._grasp_point - [0.03, 0.0, 0.0])
+        # after the episode the hand advances this far along its approach axis
+        self._advance = float(self._grasp_point[0] - self._pregrasp[0])
         start = self._pregrasp + offset
         # IK from a seed pose it reaches from home, then to the start (continuation)
         w.teleport_ee([IK_SEED_X, start[1], start[2]], HORIZONTAL)
@@ -223,6 +344,8 @@ class GraspTask(DetectorBoxTask):
         self._dist_at_finish: float | None = None
         return {"level": LEVELS[level], "bottle_xyz": self._bottle_start.round(4).tolist(),
                 "pregrasp_xyz": self._pregrasp.round(4).tolist(),
+                "grasp_point_xyz": self._grasp_point.round(4).tolist(),
+                "advance_m": round(self._advance, 4),
                 "start_offset_m": offset.round(4).tolist(), "start_ik_error_m": round(float(err), 5),
                 **self.detector_info()}
 
@@ -284,7 +407,7 @@ class GraspTask(DetectorBoxTask):
         self._note_bottle(events, "before the grasp")
         touched: set[str] = set()
         for _ in range(APPROACH_MOVES):  # a slow approach, as a real arm nears an object
-            touched.update(w.move_ee([STANDOFF / APPROACH_MOVES, 0.0, 0.0]).contacts)
+            touched.update(w.move_ee([self._advance / APPROACH_MOVES, 0.0, 0.0]).contacts)
         if touched:
             events.append(f"approach touched {', '.join(sorted(touched))}")
         self._note_bottle(events, "during the approach")
