@@ -22,6 +22,7 @@ import cv2
 import numpy as np
 
 from recovlm.perception.color import blobs, largest_blob, mask
+from recovlm.perception.overlay import BOX_PAD_PX
 from recovlm.policies.base import Decision
 from recovlm.tasks.base import MotionTask, Observation
 
@@ -161,12 +162,9 @@ def rotation_features(obs: Observation, memory: dict[str, Any]) -> dict[str, Ser
     return {"top": ServoError(np.array([err, 0.0]), 1.0)}
 
 
-# Grasp: facts of the task description (bottle size) and one calibration of the controller:
-# where the red tape sits, in the side view, relative to the top of the bottle's cap when the
-# gripper is at the pre-grasp pose (measured once, like a hand-eye calibration).
+# Grasp: a fact the task description states (the bottle's width) gives the image scale; the
+# rest is the alignment the prompt names, read off the blue outline and the red tape.
 BOTTLE_WIDTH_M = 0.04
-PREGRASP_TAPE_FROM_CAP_M = np.array([-0.034, 0.054])  # image right (m), image down (m)
-BOX_PAD_PX = 3  # the overlay draws the box this far outside the object
 
 
 def _box_or_fail(image: np.ndarray, task: str, cam: str) -> tuple[int, int, int, int]:
@@ -176,26 +174,35 @@ def _box_or_fail(image: np.ndarray, task: str, cam: str) -> tuple[int, int, int,
     return box
 
 
+def _bottle_px_per_m(box: tuple[int, int, int, int]) -> float:
+    """The outline (2 px lines, each covering 3 pixels) runs BOX_PAD_PX outside the bottle."""
+    x0, _, x1, _ = box
+    return (x1 - x0 - 2 * (BOX_PAD_PX + 1)) / BOTTLE_WIDTH_M
+
+
 def grasp_features(obs: Observation, memory: dict[str, Any]) -> dict[str, ServoError]:
-    """Red tape (largest red blob; two in the top view) to the pre-grasp point of the blue box."""
+    """The red tape to the blue box, as the prompt states the alignment: in the side view the
+    tape's front (right) end touches the box's left side and the tape's centre is level with
+    the box's centre; in the top view the midpoint between the two tapes is at the box's centre
+    column."""
     out = {}
     side = obs.images["side"]
     x0, y0, x1, y1 = _box_or_fail(side, obs.task_id, "side")
-    px_per_m = (x1 - x0 - 2 * BOX_PAD_PX) / BOTTLE_WIDTH_M
-    target = np.array([(x0 + x1) / 2, y0 + BOX_PAD_PX]) + PREGRASP_TAPE_FROM_CAP_M * px_per_m
     tape = largest_blob(side, "red", min_area=3)
     if tape is None:
         raise PerceptionError(f"{obs.task_id}: the red tape is not visible in the side view")
-    out["side"] = ServoError(target - tape.center, px_per_m)
+    # the blob's bbox ends one column past the tape; the outline's first column is x0
+    error = np.array([x0 - tape.bbox[2], (y0 + y1 - 1) / 2 - tape.v])
+    out["side"] = ServoError(error, _bottle_px_per_m((x0, y0, x1, y1)))
     if "top" in obs.images:
         top = obs.images["top"]
         x0, y0, x1, y1 = _box_or_fail(top, obs.task_id, "top")
-        px_per_m = (x1 - x0 - 2 * BOX_PAD_PX) / BOTTLE_WIDTH_M
         tapes = blobs(top, "red", min_area=3)[:2]
         if not tapes:
             raise PerceptionError(f"{obs.task_id}: the red tape is not visible in the top view")
         mid = np.mean([t.center for t in tapes], axis=0)
-        out["top"] = ServoError(np.array([(x0 + x1) / 2 - mid[0], 0.0]), px_per_m)
+        out["top"] = ServoError(np.array([(x0 + x1 - 1) / 2 - mid[0], 0.0]),
+                                _bottle_px_per_m((x0, y0, x1, y1)))
     return out
 
 
