@@ -1,7 +1,9 @@
+import cv2
 import mujoco
 import numpy as np
 import pytest
 
+from recovlm.perception.color import blobs, largest_blob, mask
 from recovlm.tasks import grasp as G
 from recovlm.tasks.registry import get_task_class, make_task
 
@@ -218,3 +220,120 @@ def test_pose_distance_ceiling_follows_the_step_schedule():
     for cls, axes in ((G.GraspOneD, 1), (G.GraspTwoD, 2), (G.GraspThreeD, 3)):
         assert cls.ceiling["grasp_pose_distance_m"] == pytest.approx(final_half_step * axes**0.5, abs=1e-4)
         assert cls.ceiling["success"] == 1.0
+
+
+# ------------------------------------------------ the pre-grasp pose is the prompt's alignment
+# raw episode seeds: grasp-2d 11, 1, 0 put the bottle on the bottom, middle and top board;
+# grasp-3d 34, 3, 1, 10 put it at y = -0.06, -0.05, 0.00, +0.055 m
+ALIGNED_CASES = [("grasp-2d", 11), ("grasp-2d", 1), ("grasp-2d", 0),
+                 ("grasp-3d", 34), ("grasp-3d", 3), ("grasp-3d", 1), ("grasp-3d", 10)]
+
+
+def _at_pregrasp(task, seed):
+    task.reset(seed)
+    task.world.teleport_ee(task._pregrasp, G.HORIZONTAL)
+    task.world.settle()
+    return task.observe()
+
+
+def _pixel_alignment(task, obs) -> dict[str, float]:
+    """The prompt's alignment read off the frames by colour alone, as a pixel reader would: the
+    blue outline in the frame the policy gets, the red tape in the same frame rendered
+    without the outline (its left side is drawn where the tape ends)."""
+    raw = {cam: task.world.render(cam) for cam in task.cameras}
+    out = {}
+    bx0, by0, bx1, by1 = largest_blob(obs.images["side"], "blue", min_area=60).bbox
+    tape = largest_blob(raw["side"], "red", min_area=3)
+    out["side_gap_cols"] = bx0 - tape.bbox[2]  # columns between the tape's end and the outline
+    out["side_row_px"] = tape.v - (by0 + by1 - 1) / 2
+    # the tape facing the camera alone (thin slivers of the far finger's tape removed)
+    red = mask(raw["side"], "red").astype(np.uint8)
+    opened = cv2.morphologyEx(red, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(opened, connectivity=8)
+    near = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    out["side_row_near_tape_px"] = cents[near][1] - (by0 + by1 - 1) / 2
+    # in the frame the policy gets the tape is whole, just left of the outline
+    seen = largest_blob(obs.images["side"], "red", min_area=3)
+    out["side_seen_area_ratio"] = seen.area / tape.area
+    if "top" in obs.images:
+        tx0, _, tx1, _ = largest_blob(obs.images["top"], "blue", min_area=60).bbox
+        tapes = blobs(obs.images["top"], "red", min_area=3)[:2]
+        out["top_col_px"] = (tapes[0].u + tapes[1].u) / 2 - (tx0 + tx1 - 1) / 2
+    return out
+
+
+@pytest.mark.parametrize("tid,seed", ALIGNED_CASES)
+def test_at_the_pregrasp_pose_the_tape_meets_the_box_in_the_pixels(tid, seed):
+    """The words of the prompt, checked in the rendered frames: side view, the red tape's front
+    end touches the near (left) side of the blue box and its centre is level with the box's
+    centre; top view, the midpoint of the two tapes is at the box's centre column."""
+    task = make_task(tid)
+    try:
+        obs = _at_pregrasp(task, seed)
+        px = _pixel_alignment(task, obs)
+        assert abs(px["side_gap_cols"]) <= 1, px
+        assert abs(px["side_row_near_tape_px"]) <= 1.5, px
+        # the whole red blob also holds a sliver of the far finger's tape, seen past the near
+        # finger from above or below (the bottom and top boards): it shifts the centre ~2 px
+        assert abs(px["side_row_px"]) <= 2.5, px
+        assert px["side_seen_area_ratio"] > 0.9, px  # the outline does not cut the tape
+        if tid == "grasp-3d":
+            assert abs(px["top_col_px"]) <= 1.0, px
+        # the geometric residual the task solved for, and the boxes the policy sees
+        np.testing.assert_allclose(task.alignment_error_px(), 0.0, atol=0.5)
+        boxes = task.bottle_boxes()  # measured with the robot hidden: nothing in front of them
+        for cam in task.cameras:
+            assert task.last_boxes[cam] == [boxes[cam].to_dict()]
+        # what the words promise in the world: fingertips just in front of the bottle, level
+        # with it and centred on it
+        front = task._bottle_start[0] - G.BOTTLE_RADIUS
+        tip = task.world.ee_pos()[0] + task._tape_front_offset[0]
+        assert 0.005 < front - tip < 0.02
+        assert abs(task._pregrasp[2] - task._bottle_start[2]) < 0.012
+        assert abs(task._pregrasp[1] - task._bottle_start[1]) < 0.002
+    finally:
+        task.close()
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+@pytest.mark.parametrize("sign", [-1.0, 1.0])
+def test_half_a_final_step_off_the_pregrasp_on_one_axis_still_grasps(task3d, axis, sign):
+    offset = np.zeros(3)
+    offset[axis] = sign * G.GraspThreeD.protocol.last_step / 2
+    metrics, events = _grasp_from(task3d, 2, offset)
+    assert metrics["success"] == 1.0, events
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [11, 1, 0])  # grasp-2d: bottom, middle, top board
+def test_half_a_final_step_off_on_every_board(seed):
+    task = make_task("grasp-2d")
+    try:
+        for axis in range(3):
+            for sign in (-1.0, 1.0):
+                offset = np.zeros(3)
+                offset[axis] = sign * task.protocol.last_step / 2
+                metrics, events = _grasp_from(task, seed, offset)
+                assert metrics["success"] == 1.0, (axis, sign, events)
+    finally:
+        task.close()
+
+
+def test_the_hand_at_the_pregrasp_depth_passes_the_boards():
+    """grasp-1d moves only up and down at the pre-grasp depth: the fingertips stay in front of
+    the shelf's boards, so the hand can pass from one level to another."""
+    task = make_task("grasp-1d")
+    try:
+        task.reset(0)
+        w = task.world
+        top = task._pregrasp.copy()
+        top[2] = G.WORKSPACE[1][2] - 0.01
+        w.teleport_ee([G.IK_SEED_X, top[1], top[2]], G.HORIZONTAL)
+        w.teleport_ee(top, G.HORIZONTAL)
+        w.settle()
+        contacts = set()
+        while w.ee_pos()[2] > G.WORKSPACE[0][2] + 0.04:
+            contacts.update(w.move_ee([0.0, 0.0, -0.04]).contacts)
+        assert not any("shelf" in c for c in contacts), contacts
+    finally:
+        task.close()

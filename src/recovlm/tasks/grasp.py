@@ -4,22 +4,41 @@
 0.12, 0.34 and 0.56 m, held by a back panel, open at the front and sides) stands on the table in
 front of the robot; the bottom board is raised so that the table is far outside the grasp
 tolerance. A water bottle (a cylinder 4 cm across and 12 cm tall with a round cap, 0.155 kg)
-stands on one board, its axis 3.5 cm behind the board's front edge. The gripper points
-horizontally at the shelf (approach axis +x, fingers closing along y), open (8.6 cm between the
-pads). Red tape on the fingertips and a blue detector box around the bottle (oracle detector
-by default) are the key visual elements. The policy moves the gripper to the **pre-grasp
-pose**: level with the bottle's middle, centred on it sideways, and 5.5 cm in front of the
-grasp point (so the fingertips stay clear of the shelf while the gripper is moved between
-levels). After the last step (or ``stop``) the grasp runs in physics: the gripper advances
-5.5 cm along its approach axis, closes on the bottle until both pads touch (a friction grip, no
-weld), and lifts 0.1 m.
+stands on one board, its front flush with the board's front edge (its axis 2 cm behind it).
+The gripper points horizontally at the shelf (approach axis +x, fingers closing along y), open
+(8.6 cm between the pads). Red tape on the fingertips and a blue detector box around the
+bottle (oracle detector by default; the outline is drawn 3 px outside the bottle) are the key
+visual elements. The policy moves the gripper to the **pre-grasp pose**, which is defined in
+the images, as the prompt states it:
+
+* side view (camera ``side``, from the robot's right; image right is forward, +x): the red
+  tape facing the camera (on the right finger) *reaches the blue box*: its front (right) end
+  touches the box's near (left) side; and the tape's centre is level with (on the same image
+  row as) the box's centre;
+* top view (camera ``top``, looking down; image right is -y): the midpoint between the two
+  red tapes is on the same image column as the box's centre.
+
+Each episode solves for this pose in the cameras' projection and renderings (the tape seen
+past the finger that hides part of it, the oracle's box with nothing in front of the bottle;
+:meth:`GraspTask.aligned_pose`); measured in the rendered frames by colour, the tape's end
+meets the box's side to the pixel, its centre is within 1 px of the box's centre row (within
+2.5 px for the whole red blob, which on the bottom and top boards also holds a sliver of the
+far finger's tape) and the tapes' midpoint within 0.3 px of the box's centre column. In the
+world this puts the fingertips 1.0 to 1.2 cm in front of the bottle (and of the boards, so the
+hand passes between levels), the pinch point within 1 mm of the bottle's axis sideways and
+within 0.9 cm of its middle in height (the box's centre is seen from below the top board and
+from above the bottom one), 3.8 to 3.9 cm short of the grasp point. After the last step (or
+``stop``) the grasp runs in physics: the gripper advances from wherever it is along its
+approach axis by that distance (the pre-grasp pose's, logged as ``advance_m``), closes on the
+bottle until both pads touch (a friction grip, no weld), and lifts 0.1 m.
 
 Actions (world frame): ``up`` +z, ``down`` -z, ``forward`` +x (towards the shelf),
 ``backward`` -x, ``left`` +y, ``right`` -y. 0.04 m per step, shrinking by 0.98; 15 steps. The
 pinch point stays within x in [0.40, 0.76] m, y in [-0.25, 0.25] m, z in [0.09, 0.72] m (a
 safety box: a move past it is cut at the boundary and the log says so). Its floor keeps the
-hand off the table and is 9 cm below the bottom bottle's middle, its ceiling 10 cm above the top
-one's, so a policy pressing one action against a wall ends outside the grasp tolerance.
+hand off the table and is 10 cm below the bottom board's pre-grasp pose, its ceiling 10 to 11
+cm above the top board's and its front 11.5 cm beyond the pre-grasp depth, so a policy pressing
+one action against a wall ends outside the grasp tolerance.
 
 * ``grasp-1d``: up, down; the gripper starts at the right depth and side, at the wrong height;
   the bottle is on the top, middle or bottom board. Camera ``side`` (from the robot's right).
@@ -30,9 +49,10 @@ one's, so a policy pressing one action against a wall ends outside the grasp tol
   down; decides left/right).
 
 **Randomizations.** From the episode seed: the board (1D, 2D), the bottle's sideways position
-(3D), and the gripper's start offset from the pre-grasp pose: 1D height 0.06 to 0.30 m; 2D
-height 0.04 to 0.20 m and 3 to 14 cm too far back; 3D height 0.03 to 0.12 m, 3 to 12 cm back and
-3 to 10 cm sideways.
+(3D, -6 to 6 cm), and the gripper's start offset from the pre-grasp pose: 1D height 0.06 to
+0.30 m; 2D height 0.04 to 0.20 m and 3 to 14 cm too far back; 3D height 0.03 to 0.12 m, 3 to
+12 cm back and 3 to 10 cm sideways (1D and 2D redraw a height offset that would start the hand
+more than 2 cm outside the range from the bottom bottle's middle to the top one's).
 
 **Success Conditions.** ``success`` (1/0): after the lift the bottle has risen at least 5 cm,
 both fingers still touch its body (not only the cap), it was never knocked over, it was not
@@ -49,12 +69,15 @@ pre-grasp pose, per step (for the best step along the trajectory).
 Ceiling: the last step is 3.0 cm; a perfect controller ends within half a final step per axis
 it moves of the pre-grasp pose: 1.5 cm in 1D, 2.1 cm in 2D, 2.6 cm in 3D (the
 ``grasp_pose_distance_m`` ceiling; the reference controller may end farther, since it stops as
-soon as no action removes half of the current, larger step). Measured one axis at a time on
-all three boards, the grasp succeeds from -2.5 to +5 cm along the approach (past +3.5 cm the palm
-pushes the bottle back, 1.8 cm at +5 cm), within +-2 cm sideways (2.3 cm of clearance between
-each open pad and the bottle; from 3 cm the pad knocks it over) and from -5 to +4 cm in height,
-so the ceiling is success 1.0. With the reference controller the bottle hangs 0.3 to 16 degrees
-tilted in the hand (runs 0, 10 episodes: 1D at most 5, 2D at most 4, 3D at most 16).
+soon as no action removes half of the current, larger step). Measured one axis at a time from
+the pre-grasp pose on all three boards, the grasp succeeds from -2.5 to +5 cm along the approach
+(past +3.5 cm the palm pushes the bottle back, 2 cm at +5 cm; from -3 cm the pads close in
+front of the bottle's axis and can tip it over), within +-2 cm sideways (2.3 cm of clearance
+between each open pad and the bottle; from 3 cm the pad knocks it over) and from -4 to +4 cm
+in height (bottom board -5.5 to +4, middle -5 to +4.5, top -4 to +5), so within half a final
+step (1.5 cm) on every axis and the ceiling is success 1.0. With the reference controller the
+bottle hangs 0.5 to 11 degrees tilted in the hand (run 0, 10 episodes: 1D at most 3.2, 2D at
+most 3.7, 3D at most 10.6).
 
 Notes on the gripper model: its finger linkage is closed with stiff joint equalities in this
 scene and the shipped soft coupling tendons are removed. The tendons overpowered the
@@ -62,7 +85,8 @@ equalities (whose force scales with the light finger links), so the pads splayed
 degrees, touched the bottle only with their tips, 2 cm in front of its axis, and a lifted
 bottle pivoted about that edge until its cap rested on the palm (21 to 54 degrees). Now the
 pads stay parallel, the grasp point is placed so that the pads close on the bottle's axis
-(the linkage sweeps them 1.75 cm forward as they close), 8 mm above its centre of mass, and the
+(the linkage sweeps them 1.75 cm forward as they close) level with its middle, 8 mm above its
+centre of mass, and the
 bottle's contacts have torsional friction (condim 4), so a pinched bottle does not swivel
 between the pads. The passive inner-knuckle links, which sit inside the finger gap in the
 model's open pose, do not collide with the bottle.
