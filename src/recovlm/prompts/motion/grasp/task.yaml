@@ -13,6 +13,9 @@ names_with_elements:
 elements:
   detector_box: an object detector draws a blue box around the water bottle
   gripper_tape: red tape is wrapped on the tips of the gripper fingers
+# real sizes of things in the images (the lead's templates render them)
+sizes:
+  target: the water bottle is 4 cm wide
 cameras:
   side: the view from the robot's right side
   top: the view from straight above
