@@ -305,7 +305,18 @@ class GraspTask(DetectorBoxTask):
     def aligned_pose(self, guess) -> np.ndarray:
         """The pre-grasp pose: the pinch point where the key visual elements are aligned (see
         :meth:`alignment_error_px`) to a tenth of a pixel, by Newton's method with the hand
-        placed at each iterate; the Jacobian is the projection's."""
+        placed at each iterate; the Jacobian is the projection's. The arm is put back where it
+        was, so the episode's start does not depend on the solve."""
+        w = self.world
+        saved = (w.data.qpos.copy(), w.data.qvel.copy(), w.data.ctrl.copy(), w.target_mat.copy())
+        try:
+            return self._solve_alignment(guess)
+        finally:
+            w.data.qpos[:], w.data.qvel[:], w.data.ctrl[:] = saved[:3]
+            w.target_mat = saved[3]
+            mujoco.mj_forward(w.model, w.data)
+
+    def _solve_alignment(self, guess) -> np.ndarray:
         w = self.world
         boxes = self.bottle_boxes()
         target = self._alignment_targets(boxes)
@@ -347,7 +358,12 @@ class GraspTask(DetectorBoxTask):
         # the grasp point: where the pads close on the bottle's axis, level with its middle
         self._grasp_point = np.array([BOTTLE_X - PAD_SWEEP, bottle_y + GRASP_Y_SHIFT,
                                       base + BOTTLE_HEIGHT / 2])
-        self._pregrasp = self.aligned_pose(self._grasp_point - [0.03, 0.0, 0.0])
+        # the same scene has the same pre-grasp pose: solve each board and bottle place once
+        cache = self.__dict__.setdefault("_pregrasp_cache", {})
+        key = (level, float(bottle_y))
+        if key not in cache:
+            cache[key] = self.aligned_pose(self._grasp_point - [0.03, 0.0, 0.0])
+        self._pregrasp = cache[key].copy()
         # after the episode the hand advances this far along its approach axis
         self._advance = float(self._grasp_point[0] - self._pregrasp[0])
         start = self._pregrasp + offset
