@@ -88,7 +88,7 @@ def test_start_offsets_follow_the_variant():
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("tid,needed", [("grasp-1d", 9), ("grasp-2d", 9), ("grasp-3d", 8)])
+@pytest.mark.parametrize("tid,needed", [("grasp-1d", 10), ("grasp-2d", 10), ("grasp-3d", 10)])
 def test_reference_controller_meets_the_threshold(tid, needed, reference_runner):
     task = make_task(tid)
     try:
