@@ -4,22 +4,41 @@
 0.12, 0.34 and 0.56 m, held by a back panel, open at the front and sides) stands on the table in
 front of the robot; the bottom board is raised so that the table is far outside the grasp
 tolerance. A water bottle (a cylinder 4 cm across and 12 cm tall with a round cap, 0.155 kg)
-stands on one board, its axis 3.5 cm behind the board's front edge. The gripper points
-horizontally at the shelf (approach axis +x, fingers closing along y), open (8.6 cm between the
-pads). Red tape on the fingertips and a blue detector box around the bottle (oracle detector
-by default) are the key visual elements. The policy moves the gripper to the **pre-grasp
-pose**: level with the bottle's middle, centred on it sideways, and 5.5 cm in front of the
-grasp point (so the fingertips stay clear of the shelf while the gripper is moved between
-levels). After the last step (or ``stop``) the grasp runs in physics: the gripper advances
-5.5 cm along its approach axis, closes on the bottle until both pads touch (a friction grip, no
-weld), and lifts 0.1 m.
+stands on one board, its front flush with the board's front edge (its axis 2 cm behind it).
+The gripper points horizontally at the shelf (approach axis +x, fingers closing along y), open
+(8.6 cm between the pads). Red tape on the fingertips and a blue detector box around the
+bottle (oracle detector by default; the outline is drawn 3 px outside the bottle) are the key
+visual elements. The policy moves the gripper to the **pre-grasp pose**, which is defined in
+the images, as the prompt states it:
+
+* side view (camera ``side``, from the robot's right; image right is forward, +x): the red
+  tape facing the camera (on the right finger) *reaches the blue box*: its front (right) end
+  touches the box's near (left) side; and the tape's centre is level with (on the same image
+  row as) the box's centre;
+* top view (camera ``top``, looking down; image right is -y): the midpoint between the two
+  red tapes is on the same image column as the box's centre.
+
+Each episode solves for this pose in the cameras' projection and renderings (the tape seen
+past the finger that hides part of it, the oracle's box with nothing in front of the bottle;
+:meth:`GraspTask.aligned_pose`); measured in the rendered frames by colour, the tape's end
+meets the box's side to the pixel, its centre is within 1 px of the box's centre row (within
+2.5 px for the whole red blob, which on the bottom and top boards also holds a sliver of the
+far finger's tape) and the tapes' midpoint within 0.3 px of the box's centre column. In the
+world this puts the fingertips 1.0 to 1.2 cm in front of the bottle (and of the boards, so the
+hand passes between levels), the pinch point within 1 mm of the bottle's axis sideways and
+within 0.9 cm of its middle in height (the box's centre is seen from below the top board and
+from above the bottom one), 3.8 to 3.9 cm short of the grasp point. After the last step (or
+``stop``) the grasp runs in physics: the gripper advances from wherever it is along its
+approach axis by that distance (the pre-grasp pose's, logged as ``advance_m``), closes on the
+bottle until both pads touch (a friction grip, no weld), and lifts 0.1 m.
 
 Actions (world frame): ``up`` +z, ``down`` -z, ``forward`` +x (towards the shelf),
 ``backward`` -x, ``left`` +y, ``right`` -y. 0.04 m per step, shrinking by 0.98; 15 steps. The
 pinch point stays within x in [0.40, 0.76] m, y in [-0.25, 0.25] m, z in [0.09, 0.72] m (a
 safety box: a move past it is cut at the boundary and the log says so). Its floor keeps the
-hand off the table and is 9 cm below the bottom bottle's middle, its ceiling 10 cm above the top
-one's, so a policy pressing one action against a wall ends outside the grasp tolerance.
+hand off the table and is 10 cm below the bottom board's pre-grasp pose, its ceiling 10 to 11
+cm above the top board's and its front 11.5 cm beyond the pre-grasp depth, so a policy pressing
+one action against a wall ends outside the grasp tolerance.
 
 * ``grasp-1d``: up, down; the gripper starts at the right depth and side, at the wrong height;
   the bottle is on the top, middle or bottom board. Camera ``side`` (from the robot's right).
@@ -30,9 +49,10 @@ one's, so a policy pressing one action against a wall ends outside the grasp tol
   down; decides left/right).
 
 **Randomizations.** From the episode seed: the board (1D, 2D), the bottle's sideways position
-(3D), and the gripper's start offset from the pre-grasp pose: 1D height 0.06 to 0.30 m; 2D
-height 0.04 to 0.20 m and 3 to 14 cm too far back; 3D height 0.03 to 0.12 m, 3 to 12 cm back and
-3 to 10 cm sideways.
+(3D, -6 to 6 cm), and the gripper's start offset from the pre-grasp pose: 1D height 0.06 to
+0.30 m; 2D height 0.04 to 0.20 m and 3 to 14 cm too far back; 3D height 0.03 to 0.12 m, 3 to
+12 cm back and 3 to 10 cm sideways (1D and 2D redraw a height offset that would start the hand
+more than 2 cm outside the range from the bottom bottle's middle to the top one's).
 
 **Success Conditions.** ``success`` (1/0): after the lift the bottle has risen at least 5 cm,
 both fingers still touch its body (not only the cap), it was never knocked over, it was not
@@ -49,12 +69,15 @@ pre-grasp pose, per step (for the best step along the trajectory).
 Ceiling: the last step is 3.0 cm; a perfect controller ends within half a final step per axis
 it moves of the pre-grasp pose: 1.5 cm in 1D, 2.1 cm in 2D, 2.6 cm in 3D (the
 ``grasp_pose_distance_m`` ceiling; the reference controller may end farther, since it stops as
-soon as no action removes half of the current, larger step). Measured one axis at a time on
-all three boards, the grasp succeeds from -2.5 to +5 cm along the approach (past +3.5 cm the palm
-pushes the bottle back, 1.8 cm at +5 cm), within +-2 cm sideways (2.3 cm of clearance between
-each open pad and the bottle; from 3 cm the pad knocks it over) and from -5 to +4 cm in height,
-so the ceiling is success 1.0. With the reference controller the bottle hangs 0.3 to 16 degrees
-tilted in the hand (runs 0, 10 episodes: 1D at most 5, 2D at most 4, 3D at most 16).
+soon as no action removes half of the current, larger step). Measured one axis at a time from
+the pre-grasp pose on all three boards, the grasp succeeds from -2.5 to +5 cm along the approach
+(past +3.5 cm the palm pushes the bottle back, 2 cm at +5 cm; from -3 cm the pads close in
+front of the bottle's axis and can tip it over), within +-2 cm sideways (2.3 cm of clearance
+between each open pad and the bottle; from 3 cm the pad knocks it over) and from -4 to +4 cm
+in height (bottom board -5.5 to +4, middle -5 to +4.5, top -4 to +5), so within half a final
+step (1.5 cm) on every axis and the ceiling is success 1.0. With the reference controller the
+bottle hangs 0.5 to 11 degrees tilted in the hand (run 0, 10 episodes: 1D at most 3.2, 2D at
+most 3.7, 3D at most 10.6).
 
 Notes on the gripper model: its finger linkage is closed with stiff joint equalities in this
 scene and the shipped soft coupling tendons are removed. The tendons overpowered the
@@ -62,7 +85,8 @@ equalities (whose force scales with the light finger links), so the pads splayed
 degrees, touched the bottle only with their tips, 2 cm in front of its axis, and a lifted
 bottle pivoted about that edge until its cap rested on the palm (21 to 54 degrees). Now the
 pads stay parallel, the grasp point is placed so that the pads close on the bottle's axis
-(the linkage sweeps them 1.75 cm forward as they close), 8 mm above its centre of mass, and the
+(the linkage sweeps them 1.75 cm forward as they close) level with its middle, 8 mm above its
+centre of mass, and the
 bottle's contacts have torsional friction (condim 4), so a pinched bottle does not swivel
 between the pads. The passive inner-knuckle links, which sit inside the finger gap in the
 model's open pose, do not collide with the bottle.
@@ -76,7 +100,10 @@ from typing import Any, ClassVar
 import mujoco
 import numpy as np
 
+from recovlm.perception.detector import Box, OracleSegmentationDetector
+from recovlm.perception.overlay import outline
 from recovlm.sim.markers import add_gripper_tape
+from recovlm.sim.robot import VISUAL_GROUP as ROBOT_VISUAL_GROUP
 from recovlm.sim.scene import CameraSpec, add_box, add_camera, base_scene
 from recovlm.sim.world import World
 from recovlm.tasks.base import ActionEffect, MotionProtocol, StepOutcome
@@ -93,14 +120,17 @@ BOARD_THICK = 0.02
 SHELF_FRONT_X = 0.68
 SHELF_BACK_X = 0.83
 SHELF_HALF_WIDTH = 0.20
-BOTTLE_X = SHELF_FRONT_X + 0.035
+BOTTLE_X = SHELF_FRONT_X + BOTTLE_RADIUS  # the bottle's front is flush with the board's edge
 # The 2F-85's parallel linkage sweeps the pads forward as they close: closed on the bottle,
 # the pad centres sit this far beyond the eef frame along the approach axis. The grasp point
 # (where the eef frame stops) is that far short of the bottle axis, so the pads' centres close
 # on the axis, level with the bottle's centre of mass.
 PAD_SWEEP = 0.0175
 GRASP_Y_SHIFT = 0.0  # the pads close symmetrically about this sideways offset of the pinch point
-STANDOFF = 0.055      # pre-grasp: the pinch point this far in front of the grasp point
+#: the key visual elements the pre-grasp pose aligns: the tape on each finger, and (in the side
+#: view, from the robot's right) the tape on the right finger, the one facing the camera
+TAPES = ("kve_gripper_tape_left", "kve_gripper_tape_right")
+SIDE_TAPE = "kve_gripper_tape_right"
 LIFT = 0.10
 IK_SEED_X = 0.62
 APPROACH_MOVES = 5
@@ -189,7 +219,129 @@ class GraspTask(DetectorBoxTask):
         add_gripper_tape(spec)
         add_camera(spec, SIDE_CAMERA)
         add_camera(spec, TOP_CAMERA)
-        return World(spec)
+        world = World(spec)
+        self._measure_tapes(world)
+        return world
+
+    def _measure_tapes(self, world: World) -> None:
+        """Where the tapes sit relative to the pinch point with the hand open and horizontal
+        (measured once: the tape is painted on the finger, so this is fixed): each tape's
+        centre, and the front end of the side camera's tape (the vertical edge of its outer
+        face farthest forward, the rightmost point of the red tape in the side view)."""
+        world.teleport_ee([IK_SEED_X, 0.0, BOARD_TOPS[1] + BOTTLE_HEIGHT / 2], HORIZONTAL)
+        world.settle()
+        ee = world.ee_pos()
+        self._tape_offset = {name: world.data.geom(name).xpos - ee for name in TAPES}
+        g = world.data.geom(SIDE_TAPE)
+        mat, half = g.xmat.reshape(3, 3), world.model.geom(SIDE_TAPE).size
+        edge = g.xpos.copy()
+        for k in range(3):
+            along, out = mat[0, k], -mat[1, k]  # forward (+x); towards the side camera (-y)
+            for c in (along, out):
+                if abs(c) > 0.9:
+                    edge += np.sign(c) * half[k] * mat[:, k]
+        self._tape_front_offset = edge - ee
+        world.reset()
+
+    # --------------------------------------------------------------- alignment
+    def bottle_boxes(self) -> dict[str, Box]:
+        """The oracle detector's box around the bottle in each camera, with the robot hidden
+        (the box the overlay draws when nothing stands in front of the bottle)."""
+        if not hasattr(self, "_oracle"):
+            self._oracle = OracleSegmentationDetector(self.world, self.detect_objects)
+        with self.world.hidden_geom_groups(ROBOT_VISUAL_GROUP):
+            return {cam: self._oracle.detect(None, [DETECT_LABEL], camera=cam)[0]
+                    for cam in (SIDE_CAMERA.name, TOP_CAMERA.name)}
+
+    def tape_centres_px(self) -> dict[str, dict[str, np.ndarray]]:
+        """Per camera and tape: the centroid (u right, v down, in pixel indices) of the pixels
+        where the camera sees the tape now (the finger hides part of it), from a segmentation
+        rendering, so without the detector's outline; the tape counts even when the key visual
+        elements are switched off."""
+        w = self.world
+        ids = {name: w.model.geom(name).id for name in TAPES}
+        alpha = w.model.geom_rgba[list(ids.values()), 3].copy()
+        out: dict[str, dict[str, np.ndarray]] = {}
+        try:
+            w.model.geom_rgba[list(ids.values()), 3] = 1.0
+            for cam in (SIDE_CAMERA.name, TOP_CAMERA.name):
+                seg = w.render_segmentation(cam)
+                geom_px = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
+                out[cam] = {}
+                for name, g in ids.items():
+                    rows, cols = np.nonzero(geom_px & (seg[..., 0] == g))
+                    if len(rows):
+                        out[cam][name] = np.array([cols.mean(), rows.mean()])
+        finally:
+            w.model.geom_rgba[list(ids.values()), 3] = alpha
+        return out
+
+    def _alignment_targets(self, boxes: dict[str, Box]) -> np.ndarray:
+        """Pixel indices of the blue outline: in the side view the first column of its left
+        side and its centre row; in the top view its centre column."""
+        shape = (self.world.height, self.world.width)
+        sx0, sy0, _, sy1 = outline(boxes[SIDE_CAMERA.name], shape)
+        tx0, _, tx1, _ = outline(boxes[TOP_CAMERA.name], shape)
+        return np.array([sx0 - 1, (sy0 + sy1) / 2, (tx0 + tx1) / 2])
+
+    def alignment_error_px(self, boxes: dict[str, Box] | None = None) -> np.ndarray:
+        """Pixels by which the key visual elements miss the alignment the prompt states, with
+        the hand where it is: side view, the column just past the front (right) end of the
+        tape facing the camera minus the first column of the blue outline's left side (0: the
+        tape touches the box; positive: it reaches into the outline), and that tape's centre
+        row minus the outline's centre row; top view, the column midway between the two tapes
+        minus the outline's centre column. The tape's front end is its projection (it is the
+        rightmost point of the hand), the centres are measured in segmentation renderings."""
+        boxes = self.bottle_boxes() if boxes is None else boxes
+        return self._tape_features(self.world.ee_pos()) - self._alignment_targets(boxes)
+
+    def _tape_features(self, pinch) -> np.ndarray:
+        w = self.world
+        tapes = self.tape_centres_px()
+        front = w.project(SIDE_CAMERA.name, np.asarray(pinch, float) + self._tape_front_offset)[0]
+        return np.array([front, tapes[SIDE_CAMERA.name][SIDE_TAPE][1],
+                         np.mean([tapes[TOP_CAMERA.name][t][0] for t in TAPES])])
+
+    def aligned_pose(self, guess) -> np.ndarray:
+        """The pre-grasp pose: the pinch point where the key visual elements are aligned (see
+        :meth:`alignment_error_px`) to a tenth of a pixel, by Newton's method with the hand
+        placed at each iterate; the Jacobian is the projection's. The arm is put back where it
+        was, so the episode's start does not depend on the solve."""
+        w = self.world
+        saved = (w.data.qpos.copy(), w.data.qvel.copy(), w.data.ctrl.copy(), w.target_mat.copy())
+        try:
+            return self._solve_alignment(guess)
+        finally:
+            w.data.qpos[:], w.data.qvel[:], w.data.ctrl[:] = saved[:3]
+            w.target_mat = saved[3]
+            mujoco.mj_forward(w.model, w.data)
+
+    def _solve_alignment(self, guess) -> np.ndarray:
+        w = self.world
+        boxes = self.bottle_boxes()
+        target = self._alignment_targets(boxes)
+
+        def projected(q) -> np.ndarray:  # pixel indices of the projected features (approximate)
+            front = w.project(SIDE_CAMERA.name, q + self._tape_front_offset)[0]
+            row = w.project(SIDE_CAMERA.name, q + self._tape_offset[SIDE_TAPE])[1] - 0.5
+            top = np.mean([w.project(TOP_CAMERA.name, q + self._tape_offset[t])[0] for t in TAPES]) - 0.5
+            return np.array([front, row, top])  # project(): pixel i spans [i, i + 1)
+
+        p = np.asarray(guess, float).copy()
+        jac = np.empty((3, 3))
+        for k in range(3):
+            dp = np.zeros(3)
+            dp[k] = 1e-4
+            jac[:, k] = (projected(p + dp) - projected(p - dp)) / 2e-4
+        p -= np.linalg.solve(jac, projected(p) - target)
+        w.teleport_ee([IK_SEED_X, p[1], p[2]], HORIZONTAL)  # a seed pose the IK reaches from home
+        for _ in range(6):
+            w.teleport_ee(p, HORIZONTAL)
+            r = self._tape_features(p) - target
+            if np.max(np.abs(r)) < 0.1:
+                break
+            p -= np.linalg.solve(jac, r)
+        return p
 
     # ------------------------------------------------------------- scenario
     @abstractmethod
@@ -203,8 +355,17 @@ class GraspTask(DetectorBoxTask):
         base = BOARD_TOPS[level]
         self._bottle_start = np.array([BOTTLE_X, bottle_y, base + BOTTLE_HEIGHT / 2])
         w.set_free_body_pose("bottle", self._bottle_start)
-        self._pregrasp = np.array([BOTTLE_X - PAD_SWEEP - STANDOFF, bottle_y + GRASP_Y_SHIFT,
-                                   base + BOTTLE_HEIGHT / 2])
+        # the grasp point: where the pads close on the bottle's axis, level with its middle
+        self._grasp_point = np.array([BOTTLE_X - PAD_SWEEP, bottle_y + GRASP_Y_SHIFT,
+                                      base + BOTTLE_HEIGHT / 2])
+        # the same scene has the same pre-grasp pose: solve each board and bottle place once
+        cache = self.__dict__.setdefault("_pregrasp_cache", {})
+        key = (level, float(bottle_y))
+        if key not in cache:
+            cache[key] = self.aligned_pose(self._grasp_point - [0.03, 0.0, 0.0])
+        self._pregrasp = cache[key].copy()
+        # after the episode the hand advances this far along its approach axis
+        self._advance = float(self._grasp_point[0] - self._pregrasp[0])
         start = self._pregrasp + offset
         # IK from a seed pose it reaches from home, then to the start (continuation)
         w.teleport_ee([IK_SEED_X, start[1], start[2]], HORIZONTAL)
@@ -223,6 +384,8 @@ class GraspTask(DetectorBoxTask):
         self._dist_at_finish: float | None = None
         return {"level": LEVELS[level], "bottle_xyz": self._bottle_start.round(4).tolist(),
                 "pregrasp_xyz": self._pregrasp.round(4).tolist(),
+                "grasp_point_xyz": self._grasp_point.round(4).tolist(),
+                "advance_m": round(self._advance, 4),
                 "start_offset_m": offset.round(4).tolist(), "start_ik_error_m": round(float(err), 5),
                 **self.detector_info()}
 
@@ -293,7 +456,7 @@ class GraspTask(DetectorBoxTask):
         self._note_bottle(events, "before the grasp")
         touched: set[str] = set()
         for _ in range(APPROACH_MOVES):  # a slow approach, as a real arm nears an object
-            touched.update(w.move_ee([STANDOFF / APPROACH_MOVES, 0.0, 0.0]).contacts)
+            touched.update(w.move_ee([self._advance / APPROACH_MOVES, 0.0, 0.0]).contacts)
         if touched:
             events.append(f"approach touched {', '.join(sorted(touched))}")
         self._note_bottle(events, "during the approach")
