@@ -63,6 +63,8 @@ _PARALLEL = re.compile(r'the line through (?P<tool>.+?) is parallel to the long 
 _SIZE = re.compile(r'The (?P<what>[\w -]+?) is (?P<n>[\d.]+) cm (?:wide|long)')
 _MARKS_CENTRE = re.compile(r'(?:a |the )?(?:small )?(?P<thing>[\w -]+?) marks the centre of '
                            r'(?P<other>the [\w -]+?)[;.,]')
+_BOX_AROUND = re.compile(r'(?:draws |is )?(?:a |the )(?P<box>[\w ]*?box) around (?P<thing>the [\w -]+?)'
+                         r'(?:[;.,\n]|$)')
 _CAMERA_LABEL = re.compile(r'Image \d+: the "(?P<cam>\w+)" camera, (?P<label>[^.]+)\.')
 _STEP = re.compile(r'one step \((?P<n>[\d.]+) (?P<unit>cm|mm|degrees)\)')
 _RELATION = re.compile(r'relative (?:position|orientation) of (?P<tool>.+?) to (?P<target>.+?)'
@@ -190,6 +192,10 @@ class _Reading:
         #: that is hidden (covered by the tool)
         self.stand_ins = {m.group("thing").strip().lower(): m.group("other").strip()
                           for m in _MARKS_CENTRE.finditer(self.system)}
+        #: "an object detector draws a blue box around the water bottle": the box shows the
+        #: thing's extent, so the thing is measured by its box
+        self.boxes = {m.group("thing").strip().lower().removeprefix("the "): "the " + m.group("box")
+                      for m in _BOX_AROUND.finditer(self.system)}
 
     def find(self, image: np.ndarray, name: str) -> "_Thing":
         """A named thing; if it is not visible and the words say it marks the centre of
@@ -250,13 +256,12 @@ class _Reading:
         """Pixels per cm from a stated size of a thing that is visible."""
         for what, cm in self.sizes.items():
             try:
-                thing = _find(image, "the " + what)
+                thing = _find(image, self.boxes.get(what, "the " + what))
             except LiteralReadError:
                 continue
             x0, y0, x1, y1 = thing.box
-            extent = max(x1 - x0, y1 - y0) if "long" in what else (x1 - x0)
-            if extent > 2:
-                return extent / cm
+            if x1 - x0 > 2:
+                return (x1 - x0) / cm
         raise LiteralReadError("no stated size of a visible thing gives the image scale")
 
 

@@ -13,19 +13,17 @@ names_with_elements:
 elements:
   detector_box: an object detector draws a blue box around the water bottle
   gripper_tape: red tape is wrapped on the tips of the gripper fingers
-# real sizes of things in the images (the lead's templates render them)
-sizes:
-  target: the water bottle is 4 cm wide
 cameras:
   side: the view from the robot's right side
   top: the view from straight above
 # what "aligned" means on each axis (the grasp task's pre-grasp pose is defined by these)
 alignment_with_elements:
-  forward/backward:
-    tool: the centre
+  forward/backward:  # the tape reaches the box: its front (right) end touches the box's near side
+    tool: the right edge
     target: the left edge
   left/right: >-
     the midpoint between the two pieces of red tape is at the same left-right position as
     the centre of the blue box in the "top" image, to within half a step ({half})
+# true sizes a prompt states (the literal answerer reads its scale from them)
 sizes:
   - The water bottle is 4 cm wide.
