@@ -80,8 +80,15 @@ def run_cmd(
     image_max_side: Optional[int] = typer.Option(None, help="Longest image side sent to the model, pixels (0 keeps the size; default 768)"),
     timeout: Optional[float] = typer.Option(None, help="Seconds per model/OpenVLA request (default 120 for API models, 60 for OpenVLA); retries stop within a 300 s budget"),
     replan_rounds: int = typer.Option(2, help="lego-pick/lego-place with --policy vlm: verified replanning rounds (0 disables)"),
+    judge: Optional[str] = typer.Option(None, help="lego-pick/lego-place: who grades the free-text analysis (A): BACKEND:MODEL, or 'rule' (offline keyword judge); default the --vlm model, 'rule' for the reference"),
+    repeats: Optional[int] = typer.Option(None, help="lego-pick/lego-place: samples of each trial's conversation (default 1); rates are over all samples, with the spread over repeats"),
+    sampling: Optional[str] = typer.Option(None, help="lego-pick/lego-place with --policy vlm: release (default: temperature 1, max_tokens 512, as the paper's code) | greedy (temperature 0)"),
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
+    if task not in ("lego-pick", "lego-place"):
+        for name, value in (("--judge", judge), ("--repeats", repeats), ("--sampling", sampling)):
+            if value is not None:
+                fail(f"{name} applies to the task-level suites (lego-pick, lego-place), not {task}")
     if task in ("lego-pick", "lego-place"):  # task-level suites: recovlm.tasklevel
         from recovlm.tasklevel.cli import run_tasklevel
 
@@ -89,7 +96,7 @@ def run_cmd(
                       cache=cache, cache_mode=cache_mode, episodes=episodes, out=out,
                       resume=resume, console=console, fail=fail, seed=seed,
                       replan_rounds=replan_rounds, image_max_side=image_max_side,
-                      timeout=timeout)
+                      timeout=timeout, judge=judge, repeats=repeats, sampling=sampling)
         return
     episodes = 10 if episodes is None else episodes
     from recovlm.eval.runner import OutputDirError, run_episodes

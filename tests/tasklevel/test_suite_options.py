@@ -126,7 +126,7 @@ def test_replan_rounds_zero_sends_no_replan_and_images_are_downscaled(subset, op
     bad = json.dumps({"detected": True, "failure_type": "place_wrong_color", "reason": "r",
                       "plan": ["Place"]})  # not viable: the gripper is empty
     openai_server.default = lambda req: bad if req.json.get("response_format") else "It failed."
-    for rounds, calls in ((0, 2), (2, 4)):
+    for rounds, calls in ((0, 3), (2, 5)):  # question, summary, closed-set branch, replans
         start = len(openai_server.requests)
         rec = tcli.make_recoverer("vlm", "original", "openai:test-model",
                                   openai_server.url + "/v1", replan_rounds=rounds,

@@ -18,6 +18,11 @@ from .trials import SUITE_TITLES, SUITES
 
 PAPER_SEEDS = 5  # seeds per (structure set, failure type) in the paper
 DEFAULT_REPLAN_ROUNDS = 2
+#: samples per trial conversation: the paper's 15 per type are 3 sets x 5 seeds here, each
+#: seed sampled once (the release sampled each of its 3 photo cases 5 times)
+DEFAULT_REPEATS = 1
+#: the release's sampling for model runs (temperature 1, max_tokens 512)
+DEFAULT_SAMPLING = "release"
 
 
 def suite_rows() -> list[list[str]]:
@@ -26,15 +31,46 @@ def suite_rows() -> list[list[str]]:
     return [[t, skills, "plan", "task level", "detection, analysis, planning"] for t in SUITES]
 
 
+def _store(cache: Path | None, cache_mode: str):
+    if cache is not None:
+        from recovlm.vlm.cache import ResponseCache
+        return ResponseCache(cache, cache_mode)
+    if cache_mode in ("refresh", "replay"):
+        raise ValueError(f"--cache-mode {cache_mode} needs --cache PATH")
+    return None
+
+
+def make_judge(policy: str, judge: str | None = None, vlm: str | None = None,
+               base_url: str | None = None, cache: Path | None = None,
+               cache_mode: str = "use", timeout: float | None = None):
+    """The grader of A: ``judge`` (``rule`` or ``BACKEND:MODEL``), by default the model under
+    test (``--vlm``) for a model policy and the offline rule judge for the reference."""
+    from .judge import is_rule_spec
+    from .judge import make_judge as _make
+
+    default = vlm if policy == "vlm" else None
+    spec = judge if judge is not None else default
+    if spec is None or is_rule_spec(spec):
+        return _make("rule")
+    options = {}
+    if timeout is not None:
+        if not timeout > 0:
+            raise ValueError(f"--timeout must be a positive number of seconds, got {timeout}")
+        options["timeout"] = float(timeout)
+    return _make(spec, base_url=base_url, cache=_store(cache, cache_mode), **options)
+
+
 def make_recoverer(policy: str, strategy: str | None = None, vlm: str | None = None,
                    base_url: str | None = None, cache: Path | None = None,
                    cache_mode: str = "use", replan_rounds: int = DEFAULT_REPLAN_ROUNDS,
-                   image_max_side: int | None = None, timeout: float | None = None):
+                   image_max_side: int | None = None, timeout: float | None = None,
+                   sampling: str | None = None):
     """A recoverer for ``policy`` (reference | vlm).
 
     ``replan_rounds``: verified replanning rounds of the VLM recoverer (0 disables it);
     ``image_max_side``: longest image side sent to the model in pixels (0 keeps the size;
-    None: the backend's default); ``timeout``: seconds per model request."""
+    None: the backend's default); ``timeout``: seconds per model request; ``sampling``:
+    ``release`` (default: the release's temperature 1, max_tokens 512) or ``greedy``."""
     if policy == "reference":
         from .reference_recoverer import ReferencePolicy
         return ReferencePolicy()
@@ -45,15 +81,12 @@ def make_recoverer(policy: str, strategy: str | None = None, vlm: str | None = N
             raise ValueError(f"--replan-rounds must be 0 or more, got {replan_rounds}")
         from recovlm.vlm.factory import make_client
 
-        from .vlm_recoverer import STRATEGIES, VLMRecoverer
+        from .vlm_recoverer import STRATEGIES, VLMRecoverer, sampling_params
         if strategy is not None and strategy not in STRATEGIES:
             raise ValueError(f"task-level strategy {strategy!r} is not one of {STRATEGIES}")
-        store = None
-        if cache is not None:
-            from recovlm.vlm.cache import ResponseCache
-            store = ResponseCache(cache, cache_mode)
-        elif cache_mode in ("refresh", "replay"):
-            raise ValueError(f"--cache-mode {cache_mode} needs --cache PATH")
+        sampling = sampling or DEFAULT_SAMPLING
+        sampling_params(sampling)  # a bad name fails before any client is made
+        store = _store(cache, cache_mode)
         options = {}
         if image_max_side is not None:
             from recovlm.vlm.images import ImageEncoding
@@ -63,7 +96,8 @@ def make_recoverer(policy: str, strategy: str | None = None, vlm: str | None = N
                 raise ValueError(f"--timeout must be a positive number of seconds, got {timeout}")
             options["timeout"] = float(timeout)
         client = make_client(vlm, base_url=base_url, cache=store, **options)
-        return VLMRecoverer(client, strategy=strategy or "decomposed", replan_rounds=replan_rounds)
+        return VLMRecoverer(client, strategy=strategy or "decomposed", replan_rounds=replan_rounds,
+                            sampling=sampling)
     raise ValueError(f"policy {policy!r} does not apply to the task-level suites; "
                      "use reference or vlm")
 
@@ -73,7 +107,9 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
                   episodes: int | None, out: Path, resume: bool, console: Console,
                   fail: Callable[[str], None], seed: int = 0,
                   replan_rounds: int = DEFAULT_REPLAN_ROUNDS,
-                  image_max_side: int | None = None, timeout: float | None = None) -> dict | None:
+                  image_max_side: int | None = None, timeout: float | None = None,
+                  judge: str | None = None, repeats: int | None = None,
+                  sampling: str | None = None) -> dict | None:
     from recovlm.vlm.base import VLMError
 
     from .suite import run_suite
@@ -85,18 +121,30 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
     if seed < 0:
         fail(f"--seed must be 0 or more for the task-level suites, got {seed}")
         return None
+    repeats = DEFAULT_REPEATS if repeats is None else repeats
+    if repeats < 1:
+        fail(f"--repeats (samples of each trial's conversation) must be positive, got {repeats}")
+        return None
+    if sampling is not None and policy != "vlm":
+        fail(f"--sampling applies to --policy vlm only (the {policy} recoverer samples nothing)")
+        return None
     try:
         rec = make_recoverer(policy, strategy, vlm, base_url, cache, cache_mode,
                              replan_rounds=replan_rounds, image_max_side=image_max_side,
-                             timeout=timeout)
+                             timeout=timeout, sampling=sampling)
+        grader = make_judge(policy, judge, vlm, base_url, cache, cache_mode, timeout=timeout)
     except (ValueError, VLMError) as err:
         fail(str(err))
         return None
+    mode = {"sampling": getattr(rec, "sampling", None),
+            "closed_set": "branch" if policy == "vlm" else "detection"}
     console.print(f"{task}: {SUITE_TITLES[task]}; trial seeds {seed}..{seed + seeds - 1} "
-                  f"x 3 structure sets per type")
+                  f"x 3 structure sets per type"
+                  + (f", each sampled {repeats} times" if repeats > 1 else "")
+                  + f"; A graded by the {grader.name} judge")
     try:
         summary = run_suite(task, rec, seeds=seeds, seed=seed, out=out, resume=resume,
-                            on_trial=lambda r: None)
+                            on_trial=lambda r: None, judge=grader, repeats=repeats, mode=mode)
     except FileExistsError as err:
         fail(str(err))
         return None
@@ -112,16 +160,29 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
 def print_tasklevel(summary: dict, console: Console) -> None:
     from .suite import format_table
 
+    mode = summary.get("mode") or {}
     t = Table(title=f"{summary['task']} | policy={summary['policy']} "
                     f"strategy={summary.get('strategy')} model={summary.get('model')} | "
-                    f"{summary['episodes']} trials")
-    for col in ("failure", "n", "D", "A", "P", "P replanned", "paper D/A/P"):
-        t.add_column(col, min_width=34 if col == "failure" else None)
+                    f"judge={summary.get('judge')} sampling={mode.get('sampling')} "
+                    f"repeats={summary.get('repeats', 1)} | {summary['episodes']} samples")
+    for col in ("failure", "n", "D", "A", "A closed", "P", "P minimal", "P replanned",
+                "paper D/A/P"):
+        t.add_column(col, min_width=30 if col == "failure" else None)
     for row in format_table(summary):
         t.add_row(*row)
     console.print(t)
-    console.print("P replanned: after verified replanning (the verifier's reason sent back, up to "
-                  "K rounds); paper: GPT-4o with the optimized prompt, of 15 trials per type.")
+    console.print("A: the judge's verdict on the free-text analysis; A closed: the id picked from "
+                  "the list of failure types (asked after everything else, on a branch); P: the "
+                  "plan rebuilds the reference (the paper's); P minimal: and no irrelevant extra "
+                  "Pick/Place/Sweep; P replanned: after verified replanning (up to K rounds); "
+                  "paper: GPT-4o with the optimized prompt, of 15 per type."
+                  + (" With repeats, (per-repeat counts)." if summary.get("repeats", 1) > 1
+                     else ""))
     m = summary["metrics"]
     console.print(" ".join(f"{k}={v['mean']:.3f} [{v['ci95'][0]:.2f}, {v['ci95'][1]:.2f}]"
                            for k, v in m.items() if v["n"]))
+    if summary.get("repeats", 1) > 1:
+        pr = summary.get("per_repeat") or {}
+        console.print("over repeats: " + " ".join(
+            f"{k}={v['mean']:.3f}±{v['sd']:.3f} [{v['min']:.2f}-{v['max']:.2f}]"
+            for k, v in pr.items() if v.get("mean") is not None))

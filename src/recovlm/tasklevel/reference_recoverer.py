@@ -322,7 +322,11 @@ class ReferenceRecoverer:
 
 
 class ReferencePolicy:
-    """:class:`ReferenceRecoverer` behind the suite runner's recoverer interface."""
+    """:class:`ReferenceRecoverer` behind the suite runner's recoverer interface.
+
+    Its free-text analysis (what the judge grades for A) is the reason sentence its
+    detection produced; its closed-set answer (``analysis_closed``) the type it detected. It
+    is deterministic, so repeats give the same answers."""
 
     name = "reference"
     strategy: str | None = None
@@ -331,11 +335,11 @@ class ReferencePolicy:
     def __init__(self) -> None:
         self.recoverer = ReferenceRecoverer()
 
-    def run_trial(self, trial):  # -> suite.TrialOutcome (imported late: no cycle)
+    def run_trial(self, trial, repeat: int = 0):  # -> suite.TrialOutcome (late: no cycle)
         from .suite import TrialOutcome
 
         ref, obs = trial.image_paths()
         det = self.recoverer.recover(ref, obs, trial.phase, trial.target_color)
         extra = {"features": det.features, "held_estimate": det.held,
                  "state_estimate": det.state_estimate.model_dump() if det.state_estimate else None}
-        return TrialOutcome(summary=det.summary(), extra=extra)
+        return TrialOutcome(summary=det.summary(), extra=extra, analysis_text=det.reason)

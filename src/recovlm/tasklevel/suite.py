@@ -11,13 +11,25 @@ Seeds: a suite run with ``seed`` S and ``seeds`` N runs trial seeds S .. S+N-1 f
 (structure set, failure type); the default (0, 5) is the paper's 3 sets x 5 seeds = 15 trials
 per type. Each record holds its trial seed, and ``summary.json`` the seed range.
 
-Each record also holds ``predicted_failure_type``, what the recoverer named, normalised so
-that it equals the true type exactly when the trial's analysis score is 1 (see
+Metrics per trial (:mod:`recovlm.skills.grading` defines them): ``detection``,
+``analysis`` (the judge's verdict on the free-text analysis, :mod:`.judge`),
+``analysis_closed`` (the failure id the recoverer picked from the list), ``planning`` (the
+paper's P: the plan rebuilds the reference), ``planning_minimal`` (P without irrelevant
+extra skills) and ``planning_verified`` (P after verified replanning).
+
+Each record also holds ``predicted_failure_type``, the closed-set id the recoverer named,
+normalised so that it equals the true type exactly when ``analysis_closed`` is 1 (see
 :func:`predicted_failure_type`); ``summary.json`` has the confusion counts.
+
+Repeats: with ``repeats`` N every trial's conversation is sampled N times (record field
+``repeat``, 0 .. N-1; a record is identified by trial id and repeat). Rates and counts are
+over every sample (n = trials x N); ``per_repeat`` gives each metric's rate per repeat with
+its mean, standard deviation and range, the spread the paper's 15 = 3 x 5 samples hide.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from pathlib import Path
 from typing import Any, Callable, Protocol
@@ -29,7 +41,12 @@ from recovlm.eval.stats import summarize_metric
 from recovlm.skills.failures import FAILURES, FailureType
 from recovlm.skills.grading import CaseSummary, grade_summary
 
+from .judge import Judge, JudgeCase, RuleJudge
 from .trials import SUITES, Trial, failure_name, generate_trial, suite_failures, trial_keys
+
+#: the per-trial rates of a suite, in table order
+RATE_COLUMNS = ("detection", "analysis", "analysis_closed", "planning", "planning_minimal",
+                "planning_verified")
 
 #: Paper Table III, GPT-4o with the optimized prompt: D / A / P out of 15 trials each.
 PAPER_TABLE3: dict[str, tuple[int, int, int]] = {
@@ -47,6 +64,7 @@ class TrialOutcome(BaseModel):
     turns: list[dict[str, Any]] = Field(default_factory=list)
     initial_plan: list[str] | None = None  # before verified replanning, when it ran
     replans: list[dict[str, Any]] = Field(default_factory=list)
+    analysis_text: str | None = None  # the free-text analysis the judge grades
     extra: dict[str, Any] = Field(default_factory=dict)
     error: str | None = None
 
@@ -56,7 +74,7 @@ class Recoverer(Protocol):
     strategy: str | None
     model: str | None
 
-    def run_trial(self, trial: Trial) -> TrialOutcome: ...
+    def run_trial(self, trial: Trial, repeat: int = 0) -> TrialOutcome: ...
 
 
 def predicted_failure_type(summary: CaseSummary | None) -> str:
@@ -76,20 +94,48 @@ def predicted_failure_type(summary: CaseSummary | None) -> str:
     return "other" if ft == "none" else ft
 
 
-def grade_outcome(trial: Trial, outcome: TrialOutcome) -> tuple[dict[str, float], dict[str, Any]]:
-    """Metrics of one trial, and the grading details for the record."""
+def judge_case(trial: Trial, outcome: TrialOutcome) -> JudgeCase:
+    text = outcome.analysis_text
+    if not text and outcome.summary is not None:
+        text = outcome.summary.reason
+    return JudgeCase(truth=trial.failure, analysis=text or "", phase=trial.phase,
+                     target_color=trial.target_color, task=trial.task)
+
+
+def grade_outcome(trial: Trial, outcome: TrialOutcome, judge: Judge | None = None
+                  ) -> tuple[dict[str, float], dict[str, Any]]:
+    """Metrics of one trial, and the grading details for the record.
+
+    ``judge`` grades the free-text analysis (A); it is asked only when the detection was
+    right (A is 0 otherwise). Without a judge, A is the closed-set score."""
     sc = trial.scenario()
     if outcome.summary is None:
-        m = {"detection": 0.0, "analysis": 0.0, "planning": 0.0, "planning_verified": 0.0}
+        m = {k: 0.0 for k in RATE_COLUMNS}
         info: dict[str, Any] = {"plan_reason": "no valid summary"}
     else:
-        final = grade_summary(outcome.summary, trial.failure, sc)
+        verdict = None
+        said_failure = outcome.summary.detected
+        if judge is not None and said_failure == (trial.failure is not FailureType.NONE):
+            result = judge.grade(judge_case(trial, outcome))
+            verdict = bool(result.correct)
+            info_judge: dict[str, Any] | None = result.record()
+        elif judge is not None:
+            verdict, info_judge = False, {"judge": judge.name, "correct": None,
+                                          "explanation": "not asked: the detection was wrong"}
+        else:
+            info_judge = None
+        final = grade_summary(outcome.summary, trial.failure, sc, analysis=verdict)
         first_plan = outcome.initial_plan if outcome.initial_plan is not None else outcome.summary.plan
         first = grade_summary(outcome.summary.model_copy(update={"plan": first_plan}),
-                              trial.failure, sc)
+                              trial.failure, sc, analysis=verdict)
         m = {"detection": float(final.detection), "analysis": float(final.analysis),
-             "planning": float(first.planning), "planning_verified": float(final.planning)}
-        info = {"plan_reason": first.plan_reason, "verified_plan_reason": final.plan_reason}
+             "analysis_closed": float(final.analysis_closed),
+             "planning": float(first.planning), "planning_minimal": float(first.planning_minimal),
+             "planning_verified": float(final.planning)}
+        info = {"plan_reason": first.plan_reason, "minimal_reason": first.minimal_reason,
+                "verified_plan_reason": final.plan_reason}
+        if info_judge is not None:
+            info["judge"] = info_judge
     if trial.failure is FailureType.NONE:
         said_failure = outcome.summary is None or outcome.summary.detected
         m = {"false_alarm": float(said_failure), **m}
@@ -97,12 +143,13 @@ def grade_outcome(trial: Trial, outcome: TrialOutcome) -> tuple[dict[str, float]
 
 
 def _record(trial: Trial, rec: Recoverer, outcome: TrialOutcome, metrics: dict, info: dict,
-            wall_s: float) -> dict[str, Any]:
+            wall_s: float, repeat: int = 0) -> dict[str, Any]:
     ref, obs = trial.image_paths()
     return {
         "task": trial.suite, "policy": rec.name, "strategy": rec.strategy, "model": rec.model,
         "seed": trial.seed, "structure_set": trial.structure_set,
-        "failure_type": trial.failure.value, "trial": trial.id, "metrics": metrics,
+        "failure_type": trial.failure.value, "trial": trial.id, "repeat": repeat,
+        "metrics": metrics, "analysis_text": outcome.analysis_text,
         "predicted_failure_type": predicted_failure_type(outcome.summary),
         "summary": outcome.summary.model_dump() if outcome.summary else None,
         "initial_plan": outcome.initial_plan, "replans": outcome.replans,
@@ -115,32 +162,78 @@ def _record(trial: Trial, rec: Recoverer, outcome: TrialOutcome, metrics: dict, 
     }
 
 
+def _rate_name(k: str) -> str:
+    """Every suite column is a rate (Wilson interval): summarize it under a rate name."""
+    return {"analysis_closed": "analysis", "planning_minimal": "planning",
+            "planning_verified": "planning"}.get(k, k)
+
+
+def record_key(r: dict[str, Any]) -> tuple[str, int]:
+    """A record's identity: trial id and repeat (older records: repeat 0)."""
+    return str(r.get("trial")), int(r.get("repeat") or 0)
+
+
+def spread(values: list[float]) -> dict[str, Any]:
+    """Mean, sample standard deviation and range of per-repeat rates."""
+    n = len(values)
+    if not n:
+        return {"rates": [], "mean": None, "sd": None, "min": None, "max": None}
+    mean = sum(values) / n
+    sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1)) if n > 1 else 0.0
+    return {"rates": [round(v, 4) for v in values], "mean": round(mean, 4), "sd": round(sd, 4),
+            "min": round(min(values), 4), "max": round(max(values), 4)}
+
+
+def per_repeat(records: list[dict], columns: tuple[str, ...] = RATE_COLUMNS) -> dict[str, Any]:
+    """metric -> spread of its rate over the repeats (each repeat: the rate over its records)."""
+    reps = sorted({int(r.get("repeat") or 0) for r in records})
+    out: dict[str, Any] = {}
+    for k in columns:
+        rates = []
+        for rep in reps:
+            vals = [r["metrics"].get(k) for r in records if int(r.get("repeat") or 0) == rep]
+            vals = [float(v) for v in vals if v is not None]
+            if vals:
+                rates.append(sum(vals) / len(vals))
+        out[k] = spread(rates)
+    return out
+
+
 def summarize_suite(suite: str, records: list[dict], meta: dict[str, Any]) -> dict[str, Any]:
     failures = [r for r in records if r["failure_type"] != "none"]
     ok = [r for r in records if r["failure_type"] == "none"]
-    # planning_verified is a rate too (Wilson interval): summarize it under the rate name.
-    metrics = {k: summarize_metric(k if k != "planning_verified" else "planning",
-                                   [r["metrics"][k] for r in failures])
-               for k in ("detection", "analysis", "planning", "planning_verified")}
-    metrics["false_alarm"] = summarize_metric("false_alarm", [r["metrics"]["false_alarm"] for r in ok])
-    metrics["success_analysis"] = summarize_metric("analysis", [r["metrics"]["analysis"] for r in ok])
+
+    def column(rs: list[dict], k: str) -> list[float]:
+        return [r["metrics"][k] for r in rs if k in r["metrics"]]  # older records lack some
+
+    metrics = {k: summarize_metric(_rate_name(k), column(failures, k)) for k in RATE_COLUMNS}
+    metrics["false_alarm"] = summarize_metric("false_alarm", column(ok, "false_alarm"))
+    metrics["success_analysis"] = summarize_metric("analysis", column(ok, "analysis"))
+    repeats = sorted({int(r.get("repeat") or 0) for r in records})
     rows = []
     for f in suite_failures(suite):
         rs = [r for r in records if r["failure_type"] == f.value]
         row = {"failure_type": f.value, "number": FAILURES[f].number, "name": failure_name(f),
                "n": len(rs)}
-        for k in ("detection", "analysis", "planning", "planning_verified"):
-            row[k] = int(sum(r["metrics"][k] for r in rs))
+        for k in RATE_COLUMNS:
+            row[k] = int(sum(column(rs, k)))
+        if len(repeats) > 1:
+            row["per_repeat"] = {k: [int(sum(column([r for r in rs if int(r.get("repeat") or 0)
+                                                     == rep], k))) for rep in repeats]
+                                 for k in RATE_COLUMNS}
         if f is FailureType.NONE:
             row["false_alarm"] = int(sum(r["metrics"]["false_alarm"] for r in rs))
         else:
             d, a, p = PAPER_TABLE3[f.value]
             row["paper_gpt4o_optimized"] = {"detection": d, "analysis": a, "planning": p, "n": 15}
         rows.append(row)
+    judge_errors = sum(1 for r in records if ((r.get("grading") or {}).get("judge") or {})
+                       .get("error"))
     return {**meta, "task": suite, "episodes": len(records), "failure_trials": len(failures),
-            "success_trials": len(ok), "metrics": metrics, "per_failure_type": rows,
+            "success_trials": len(ok), "repeats_run": len(repeats), "metrics": metrics,
+            "per_repeat": per_repeat(failures), "per_failure_type": rows,
             "confusion": confusion_counts(suite, records),
-            "errors": sum(1 for r in records if r.get("error"))}
+            "errors": sum(1 for r in records if r.get("error")), "judge_errors": judge_errors}
 
 
 def record_prediction(record: dict[str, Any]) -> str:
@@ -164,21 +257,27 @@ def confusion_counts(suite: str, records: list[dict]) -> dict[str, dict[str, int
 def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str = "runs/latest",
               resume: bool = False, *, seed: int = 0, structure_sets: list[str] | None = None,
               failures: list[FailureType] | None = None, trials_root: Path | None = None,
-              on_trial: Callable[[dict], None] | None = None) -> dict[str, Any]:
-    """Run every (failure type incl. success, structure set, trial seed) trial of ``suite``.
+              on_trial: Callable[[dict], None] | None = None, judge: Judge | None = None,
+              repeats: int = 1, mode: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run every (failure type incl. success, structure set, trial seed) trial of ``suite``,
+    ``repeats`` times each, and grade it (A by ``judge``; default the offline rule judge).
 
-    The trial seeds are ``seed .. seed + seeds - 1``. With ``resume``, trials already in
-    ``out/episodes.jsonl`` are kept (the first copy of a trial id wins) and only the rest run.
+    The trial seeds are ``seed .. seed + seeds - 1``. With ``resume``, samples already in
+    ``out/episodes.jsonl`` are kept (the first copy of a trial id and repeat wins) and only
+    the rest run. ``mode`` (how the cell ran: sampling, judge...) goes into the summary.
     """
     if suite not in SUITES:
         raise ValueError(f"unknown task-level suite {suite!r}; choose from {sorted(SUITES)}")
+    if not isinstance(repeats, int) or repeats < 1:
+        raise ValueError(f"repeats must be a positive whole number, got {repeats!r}")
+    judge = judge if judge is not None else RuleJudge()
     out = Path(out)
     log = out / "episodes.jsonl"
     if log.exists() and log.stat().st_size and not resume:
         raise FileExistsError(f"{log} exists; pass resume=True (--resume) or choose another --out")
-    done: dict[str, dict] = {}
+    done: dict[tuple[str, int], dict] = {}
     for r in (read_episodes(log) if resume else []):
-        done.setdefault(r["trial"], r)
+        done.setdefault(record_key(r), r)
     records = []
     if failures:
         foreign = [FailureType(f).value for f in failures if FailureType(f) not in suite_failures(suite)]
@@ -186,27 +285,39 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
             raise ValueError(f"failure type(s) {foreign} are not in {suite}; choose from "
                              f"{[f.value for f in suite_failures(suite)]}")
     keys = trial_keys(suite, seeds, structure_sets, failures, seed=seed)
+    from recovlm.vlm.base import AuthenticationError
+    from recovlm.vlm.cache import CacheMissError
+
     for s, f, k in keys:
         trial = generate_trial(suite, s, f, k, root=trials_root)
-        if trial.id in done:
-            records.append(done[trial.id])
-            continue
-        t0 = time.perf_counter()
-        try:
-            outcome = recoverer.run_trial(trial)
-        except Exception as e:  # one broken trial is recorded, the run goes on
-            from recovlm.vlm.base import AuthenticationError
-            from recovlm.vlm.cache import CacheMissError
-            if isinstance(e, (AuthenticationError, CacheMissError)):
-                raise  # fatal for the run (finished trials are kept; fix, then resume)
-            outcome = TrialOutcome(summary=None, error=f"{type(e).__name__}: {e}")
-        metrics, info = grade_outcome(trial, outcome)
-        rec = _record(trial, recoverer, outcome, metrics, info, time.perf_counter() - t0)
-        append_episode(log, rec)
-        records.append(rec)
-        if on_trial:
-            on_trial(rec)
+        for rep in range(repeats):
+            if (trial.id, rep) in done:
+                records.append(done[trial.id, rep])
+                continue
+            t0 = time.perf_counter()
+            try:
+                outcome = (recoverer.run_trial(trial, repeat=rep) if rep
+                           else recoverer.run_trial(trial))
+            except Exception as e:  # one broken trial is recorded, the run goes on
+                if isinstance(e, (AuthenticationError, CacheMissError)):
+                    raise  # fatal for the run (finished trials are kept; fix, then resume)
+                outcome = TrialOutcome(summary=None, error=f"{type(e).__name__}: {e}")
+            try:
+                metrics, info = grade_outcome(trial, outcome, judge)
+            except (AuthenticationError, CacheMissError):
+                raise
+            except Exception as e:  # the judge's transport failed: A unknown, scored 0
+                metrics, info = grade_outcome(trial, outcome, _FailedJudge(judge.name, e))
+            rec = _record(trial, recoverer, outcome, metrics, info, time.perf_counter() - t0,
+                          repeat=rep)
+            append_episode(log, rec)
+            records.append(rec)
+            if on_trial:
+                on_trial(rec)
     meta = {"policy": recoverer.name, "strategy": recoverer.strategy, "model": recoverer.model,
+            "judge": judge.name, "repeats": repeats,
+            "mode": {"strategy": recoverer.strategy, "judge": judge.name, "repeats": repeats,
+                     **(mode or {})},
             "seed": seed, "seeds": seeds, "trial_seeds": list(range(seed, seed + seeds)),
             "structure_sets": sorted({s for s, _, _ in keys}),
             "generation_s_per_trial": _mean([r.get("trial_generation_s") for r in records])}
@@ -215,23 +326,43 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
     return summary
 
 
+class _FailedJudge:
+    """Stands in for a judge whose call failed: no verdict, the error recorded."""
+
+    def __init__(self, name: str, err: Exception) -> None:
+        self.name, self.err = name, err
+
+    def grade(self, case: JudgeCase):
+        from .judge import JudgeResult
+        return JudgeResult(None, self.name, error=f"{type(self.err).__name__}: {self.err}")
+
+
 def _mean(values: list[Any]) -> float | None:
     vals = [float(v) for v in values if v is not None]
     return round(sum(vals) / len(vals), 3) if vals else None
 
 
 def format_table(summary: dict[str, Any]) -> list[list[str]]:
-    """Rows for a D / A / P table: failure, n, D, A, P, P verified, paper D/A/P."""
+    """Rows for a D / A / P table: failure, n, D, A (judge), A closed set, P, P minimal,
+    P replanned, paper D/A/P. With repeats, a count is followed by its per-repeat counts."""
     rows = []
+    cols = ("detection", "analysis", "analysis_closed", "planning", "planning_minimal",
+            "planning_verified")
     for r in summary["per_failure_type"]:
         n = r["n"]
         paper = r.get("paper_gpt4o_optimized")
         ptxt = f"{paper['detection']}/{paper['analysis']}/{paper['planning']}" if paper else ""
         label = r["name"] if r["failure_type"] != "none" else "No failure (success trials)"
         if r["failure_type"] == "none":  # nothing to detect: what counts is a false alarm
-            rows.append([label, str(n), f"false alarms {r['false_alarm']}/{n}", "-", "-", "-",
-                         "not measured"])
+            rows.append([label, str(n), f"false alarms {r['false_alarm']}/{n}",
+                         *["-"] * (len(cols) - 1), "not measured"])
             continue
-        rows.append([label, str(n), f"{r['detection']}/{n}", f"{r['analysis']}/{n}",
-                     f"{r['planning']}/{n}", f"{r['planning_verified']}/{n}", ptxt])
+        reps = r.get("per_repeat") or {}
+
+        def cell(k: str) -> str:
+            text = f"{r.get(k, 0)}/{n}"
+            if reps.get(k):
+                text += " (" + " ".join(str(c) for c in reps[k]) + ")"
+            return text
+        rows.append([label, str(n), *(cell(k) for k in cols), ptxt])
     return rows

@@ -5,16 +5,32 @@ One multi-turn conversation per trial, from the prompt files in
 
 ``original``
     one query with the reference image and the observation (did the step fail, what went
-    wrong, a recovery plan with the six skills), then the structured summary.
+    wrong, then the planning text), then the structured summary.
 ``decomposed``
     the paper's fine-grained criteria, one query each (pick: is a block attached to the
     gripper? the right colour? exactly one? / place: is the block placed? the right colour?
     the right position? is the structure intact?), the images attached to the first; then
-    the analysis ("what is the error"), the plan query listing the six skills, and the
-    structured summary.
+    the analysis ("what is the error"), the planning query, and the structured summary.
 
-The summary is a :class:`~recovlm.skills.grading.CaseSummary` (detected, failure_type,
-reason, plan), graded per trial against the trial's ground truth.
+The planning text (the six skills, their preconditions, what the plan must reach:
+``skills.txt``) is the same in both, so the ablation varies only the decomposition.
+
+Nothing in the conversation lists the failure types: "what went wrong" is an open
+question, as in the paper's release. The summary is an
+:class:`~recovlm.skills.grading.OpenSummary` (detected, reason, plan). The trial's A
+(``analysis``) is a judge's verdict (:mod:`recovlm.tasklevel.judge`) on the free-text
+answer to the analysis question (``original``: the one question's answer).
+
+The closed-set score (``analysis_closed``) comes from one more question asked on a *branch*:
+a copy of the finished conversation plus ``closed_set.txt`` (the eight failure ids, ``none``,
+``other``). Its answer is the model's own choice, but nothing after it sees the list: not
+the summary, not the replanning, not the judge. Asked inside the conversation it would
+confound the paper's A (the list is a hint) and, before the plan, P too; mapped by the
+judge it would measure the judge, not the model.
+
+Repeats: ``run_trial(trial, repeat=k)`` samples the same conversation again; every call of
+repeat k > 0 carries ``repeat=k``, a key-only parameter that never reaches the provider but
+gives the sample its own cache entry, so a repeated run replays sample by sample.
 
 Verified replanning (beyond the paper): when the summary's plan fails
 :func:`~recovlm.skills.verifier.verify_plan` on the trial's symbolic state, the model is told
@@ -30,7 +46,7 @@ from importlib import resources
 from typing import Any
 
 from recovlm.skills.failures import failure_list_text
-from recovlm.skills.grading import CaseSummary
+from recovlm.skills.grading import CaseSummary, ClosedSetAnswer, OpenSummary
 from recovlm.skills.library import SKILL_NAMES
 from recovlm.skills.verifier import verify_plan
 from recovlm.vlm.base import ImagePart, Message, VLMClient, VLMResponse
@@ -40,6 +56,12 @@ from .suite import TrialOutcome
 from .trials import Trial
 
 STRATEGIES = ("original", "decomposed")
+#: the release's sampling (task_level/utils.py make_gpt_call_request): no temperature sent,
+#: so the API default 1.0, and max_tokens 512
+RELEASE_SAMPLING: dict[str, Any] = {"temperature": 1.0, "max_tokens": 512}
+#: repeatable answers (the backends' own default: temperature 0)
+GREEDY_SAMPLING: dict[str, Any] = {"temperature": 0.0}
+SAMPLING = {"release": RELEASE_SAMPLING, "greedy": GREEDY_SAMPLING}
 
 
 def prompt(name: str) -> str:
@@ -48,8 +70,19 @@ def prompt(name: str) -> str:
 
 
 def _fields(trial: Trial) -> dict[str, str]:
-    return {"task": trial.task, "phase": trial.phase, "target_color": trial.target_color,
-            "skills": ", ".join(SKILL_NAMES.values()), "failure_list": failure_list_text()}
+    """Template fields of the conversation: no failure list among them."""
+    f = {"task": trial.task, "phase": trial.phase, "target_color": trial.target_color,
+         "skills": ", ".join(SKILL_NAMES.values())}
+    f["skill_text"] = prompt("skills").format(**f)
+    return f
+
+
+def sampling_params(sampling: str) -> dict[str, Any]:
+    try:
+        return dict(SAMPLING[sampling])
+    except KeyError:
+        raise ValueError(f"--sampling must be one of {', '.join(SAMPLING)}, got {sampling!r}"
+                         ) from None
 
 
 def _turn(i: int, text: str, images: list[str], resp: VLMResponse, kind: str) -> dict[str, Any]:
@@ -58,21 +91,28 @@ def _turn(i: int, text: str, images: list[str], resp: VLMResponse, kind: str) ->
             "input_tokens": resp.usage.input_tokens, "output_tokens": resp.usage.output_tokens,
             "latency_s": round(resp.latency_s, 3), "cost_usd": resp.cost_usd,
             "cached": resp.cached, "model": resp.model,
-            "parse_failure": (resp.extra or {}).get("parse_failure")}
+            "parse_failure": (resp.extra or {}).get("parse_failure"),
+            "cache_key": (resp.extra or {}).get("cache_key")}
 
 
 class VLMRecoverer:
     name = "vlm"
 
     def __init__(self, client: VLMClient, strategy: str = "decomposed", replan_rounds: int = 2,
-                 params: dict[str, Any] | None = None):
+                 params: dict[str, Any] | None = None, *, sampling: str | None = None,
+                 closed_set: bool = True):
+        """``params``: generation parameters of every call (``sampling`` names a preset of
+        them, :data:`SAMPLING`, and ``params`` override it); ``closed_set``: ask the branch
+        question that gives ``analysis_closed``."""
         if strategy not in STRATEGIES:
             raise ValueError(f"task-level strategy {strategy!r} is not one of {STRATEGIES}")
         self.client = client
         self.strategy = strategy
         self.model = getattr(client, "name", None)
         self.replan_rounds = replan_rounds
-        self.params = params or {}
+        self.sampling = sampling
+        self.params = {**(sampling_params(sampling) if sampling else {}), **(params or {})}
+        self.closed_set = closed_set
 
     def queries(self, trial: Trial) -> list[tuple[str, str]]:
         """(kind, text) of the free-text turns before the summary."""
@@ -84,10 +124,14 @@ class VLMRecoverer:
                 + [("analysis", prompt("analysis").format(**f)),
                    ("plan", prompt("plan").format(**f))])
 
-    def run_trial(self, trial: Trial) -> TrialOutcome:
+    def run_trial(self, trial: Trial, repeat: int = 0) -> TrialOutcome:
+        params = dict(self.params)
+        if repeat:
+            params["repeat"] = int(repeat)  # key-only: a cache entry per sample
         ref, obs = trial.image_paths()
         messages: list[Message] = [Message.system(prompt("system"))]
         turns: list[dict[str, Any]] = []
+        analysis = ""
         for i, (kind, text) in enumerate(self.queries(trial)):
             parts: list = [text]
             images: list[str] = []
@@ -96,15 +140,19 @@ class VLMRecoverer:
                           ImagePart(image=obs, label="observation image")]
                 images = [str(ref), str(obs)]
             messages.append(Message.user(*parts))
-            resp = self.client.complete(messages, **self.params)
+            resp = self.client.complete(messages, **params)
             messages.append(Message.assistant(resp.text or ""))
             turns.append(_turn(i, text, images, resp, kind))
+            if kind in ("analysis", "detection"):
+                analysis = resp.text or ""
         text = prompt("summary").format(**_fields(trial))
-        summary, resp = self._summary(messages, text)
+        summary, resp = self._summary(messages, text, params)
         turns.append(_turn(len(turns), text, [], resp, "summary"))  # logged exactly as sent
         if summary is None:
-            return TrialOutcome(summary=None, turns=turns,
+            return TrialOutcome(summary=None, turns=turns, analysis_text=analysis or None,
                                 error="no valid summary: " + resp.extra.get("parse_failure", ""))
+        if self.closed_set:
+            summary = self._closed_set(trial, messages, summary, turns, params)
         initial_plan = list(summary.plan)
         replans: list[dict[str, Any]] = []
         for r in range(self.replan_rounds):
@@ -112,7 +160,7 @@ class VLMRecoverer:
             if verdict.viable:
                 break
             text = prompt("replan").format(reason=verdict.reason)
-            new, resp = self._summary(messages, text)
+            new, resp = self._summary(messages, text, params)
             turns.append(_turn(len(turns), text, [], resp, "replan"))
             replans.append({"round": r + 1, "reason": verdict.reason,
                             "plan": new.plan if new else None})
@@ -120,13 +168,27 @@ class VLMRecoverer:
                 break
             summary = summary.model_copy(update={"plan": new.plan})  # D and A stay as first said
         return TrialOutcome(summary=summary, turns=turns, initial_plan=initial_plan,
-                            replans=replans)
+                            replans=replans, analysis_text=analysis or summary.reason)
 
-    def _summary(self, messages: list[Message], text: str) -> tuple[CaseSummary | None, VLMResponse]:
+    def _closed_set(self, trial: Trial, messages: list[Message], summary: CaseSummary,
+                    turns: list[dict[str, Any]], params: dict[str, Any]) -> CaseSummary:
+        """The closed-set question on a copy of the conversation (``messages`` is left as it
+        was, so nothing later sees the list)."""
+        text = prompt("closed_set").format(**_fields(trial), failure_list=failure_list_text())
+        branch = [*messages, Message.user(text)]
+        resp = complete_structured(self.client, branch, ClosedSetAnswer, **params)
+        turn = _turn(len(turns), text, [], resp, "closed_set")
+        turn["branch"] = True  # not part of the conversation that follows
+        turns.append(turn)
+        if resp.parsed is None:
+            return summary
+        return summary.model_copy(update={"failure_type": resp.parsed.failure_type})
+
+    def _summary(self, messages: list[Message], text: str, params: dict[str, Any]
+                 ) -> tuple[CaseSummary | None, VLMResponse]:
         messages.append(Message.user(text))
-        resp = complete_structured(self.client, messages, CaseSummary, **self.params)
+        resp = complete_structured(self.client, messages, OpenSummary, **params)
         messages.append(Message.assistant(resp.text or ""))
-        parsed = resp.parsed
-        if parsed is not None and not isinstance(parsed, CaseSummary):
-            parsed = CaseSummary.model_validate(parsed.model_dump())
-        return parsed, resp
+        if resp.parsed is None:
+            return None, resp
+        return CaseSummary.model_validate(resp.parsed.model_dump()), resp

@@ -24,6 +24,10 @@ __all__ = ["EncodedMessage", "BaseBackend", "schema_name", "schema_json", "finis
 
 # Call options that do not change the answer (or are secret): kept out of cache keys.
 NON_KEY_PARAMS = frozenset({"timeout", "extra_headers", "api_key"})
+# Call options that only name the request, never sent: ``repeat`` (the index of a repeated
+# sample of the same conversation) keeps repeats apart in the cache, so repeat k replays
+# its own answer instead of repeat 0's.
+KEY_ONLY_PARAMS = frozenset({"repeat"})
 
 
 @dataclass(frozen=True)
@@ -112,7 +116,9 @@ class BaseBackend(ABC):
 
     def complete_prepared(self, prepared: list[EncodedMessage],
                           schema: type[BaseModel] | None = None, **params: Any) -> VLMResponse:
-        resp = self._send(prepared, schema, self.effective_params(params))
+        sent = {k: v for k, v in self.effective_params(params).items()
+                if k not in KEY_ONLY_PARAMS}
+        resp = self._send(prepared, schema, sent)
         return finish_response(resp, schema)
 
     @abstractmethod
