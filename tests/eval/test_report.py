@@ -32,6 +32,8 @@ def _vlm_answer(req) -> str:
     import json as _json
     if not req.json.get("response_format"):
         return "No block is attached to the gripper."
+    if req.json["response_format"]["json_schema"]["name"] == "JudgeVerdict":
+        return _json.dumps({"correct": True, "explanation": "it says the gripper is empty"})
     return _json.dumps({"detected": True, "failure_type": "fail_to_pick",
                         "reason": "the gripper is empty", "plan": GOOD_PLAN})
 
@@ -51,7 +53,7 @@ def _task_level_cells(root: Path) -> None:
     trial of the single structure set, and the VLM recoverer (original prompt, against the fake
     OpenAI server) on three trials, one of which needs verified replanning."""
     from tests.conftest_servers import make_openai_server
-    from recovlm.tasklevel.cli import make_recoverer
+    from recovlm.tasklevel.cli import make_judge, make_recoverer
     from recovlm.tasklevel.suite import run_suite
 
     run_suite("lego-pick", make_recoverer("reference"), seeds=1, out=root / REF_CELL,
@@ -60,8 +62,10 @@ def _task_level_cells(root: Path) -> None:
     server.default = _vlm_answer
     try:
         rec = make_recoverer("vlm", "original", "openai:test-model", server.url + "/v1")
+        judge = make_judge("vlm", vlm="openai:test-model", base_url=server.url + "/v1")
         run_suite("lego-pick", rec, seeds=1, out=root / VLM_CELL, structure_sets=["single"],
-                  failures=["fail_to_pick", "pick_multiple", "none"])
+                  failures=["fail_to_pick", "pick_multiple", "none"], judge=judge,
+                  mode={"sampling": rec.sampling, "closed_set": "branch"})
     finally:
         server.close()
 
@@ -75,15 +79,32 @@ def test_tables_have_ours_paper_and_counts(sweep):
     cells = load_cells(sweep)
     t3 = table_three(cells)
     vlm_eps = next(c for c in cells if c.key == VLM_CELL).episodes
+    col = {h: i for i, h in enumerate(t3.header)}
     fail_row = next(r for r in t3.rows if r[0].startswith("(1)") and "vlm" in r[2])
-    assert fail_row[3] == "1" and fail_row[4].startswith("1/1") and fail_row[5].startswith("1/1")
-    assert fail_row[7] == "15 / 15 / 8"
-    assert any(r[0].startswith("(1)") and "reference" in r[2] for r in t3.rows)
-    # costs: the task-level cell's turns are its queries (the reference cell has none)
+    assert fail_row[col["samples"]] == "1" and fail_row[col["D"]].startswith("1/1")
+    assert fail_row[col["A (judge)"]].startswith("1/1")
+    assert fail_row[col["A closed set"]].startswith("1/1")
+    assert fail_row[col["P (rebuilds)"]].startswith("1/1")
+    assert fail_row[col["paper D / A / P"]] == "- (paper: totals only)"  # an original cell
+    assert "judge openai:test-model" in fail_row[col["mode"]]
+    assert "sampling release" in fail_row[col["mode"]]
+    # pick multiple: the judge said yes, but it named fail_to_pick from the list
+    pm = next(r for r in t3.rows if r[0].startswith("(2)") and "vlm" in r[2])
+    assert pm[col["A (judge)"]].startswith("1/1") and pm[col["A closed set"]].startswith("0/1")
+    ref = next(r for r in t3.rows if r[0].startswith("(1)") and "reference" in r[2])
+    assert ref[col["paper D / A / P"]] == "15 / 15 / 8" and "judge rule" in ref[col["mode"]]
+    summary = next(r for r in t3.rows if r[0].startswith("**Summary") and "vlm" in r[2])
+    assert "109 / 103 / 79 (original prompt, of 120)" in summary[col["paper D / A / P"]]
+    ref_sum = next(r for r in t3.rows if r[0].startswith("**Summary") and "reference" in r[2])
+    assert "116 / 110 / 88 (optimized, of 120)" in ref_sum[col["paper D / A / P"]]
+    # costs: the task-level cell's turns and judge calls are its queries (the reference: none)
     costs = table_costs(cells)
     by_cell = {r[0]: r for r in costs.rows}
-    turns = [t for ep in vlm_eps for t in ep["turns"]]
-    assert len(turns) >= 6  # detection + summary per trial, plus replanning rounds
+    judged = [ep["grading"]["judge"]["turn"] for ep in vlm_eps
+              if (ep["grading"].get("judge") or {}).get("turn")]
+    assert len(judged) == 2  # the two failure trials, both detected; none for the success one
+    turns = [t for ep in vlm_eps for t in ep["turns"]] + judged
+    assert len(turns) >= 8  # detection + summary + branch per trial, replans, judge calls
     row = by_cell[VLM_CELL]
     assert row[1] == "3" and row[3] == str(len(turns))
     assert row[4] == str(sum(t["input_tokens"] for t in turns)) != "0"
@@ -110,6 +131,11 @@ def test_report_files_stay_inside_the_folder(sweep):
     assert (sweep / "report_assets" / f"confusion_{VLM_CELL}.png").exists()
     assert (sweep / "report_assets" / f"confusion_{REF_CELL}.png").exists()
     assert "This report is a folder" in html and "This report is a folder" in md
+    # the task-level cells name their mode; the new columns are shown per trial
+    assert "judge openai:test-model, sampling release, 1 repeat" in html
+    assert "judge rule, 1 repeat" in html and "Mode: judge rule" in md
+    assert "A closed set" in html and "P minimal" in html and "free-text analysis" in html
+    assert "No block is attached to the gripper." in html  # the judged text
 
 
 def test_report_shows_task_level_trials(sweep):

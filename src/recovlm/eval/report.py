@@ -302,16 +302,27 @@ def trial_data(c: CellData, ep: dict[str, Any], assets: Path | None) -> dict[str
             "parse_failure": t.get("parse_failure")})
     summary = ep.get("summary")
     extra = ep.get("extra") or {}
+    judge = grading.get("judge") or {}
+    jt = judge.get("turn") or {}
     return {
-        "kind": "trial", "index": ep.get("trial"), "seed": ep.get("seed"),
+        "kind": "trial", "index": ep.get("trial"), "repeat": ep.get("repeat") or 0,
+        "seed": ep.get("seed"),
         "structure_set": ep.get("structure_set"), "true_type": ep.get("failure_type"),
         "predicted": _predicted_type(ep), "metrics": m, "images": images, "missing": missing,
         "turns": turns, "summary": summary, "error": ep.get("error"),
         "right": ep.get("failure_type") == _predicted_type(ep),
         "grade": {"D": m.get("detection"), "A": m.get("analysis"), "P": m.get("planning"),
+                  "A_closed": m.get("analysis_closed"), "P_minimal": m.get("planning_minimal"),
                   "P_verified": m.get("planning_verified"), "false_alarm": m.get("false_alarm"),
                   "plan_reason": grading.get("plan_reason"),
+                  "minimal_reason": grading.get("minimal_reason"),
                   "verified_plan_reason": grading.get("verified_plan_reason")},
+        "analysis_text": _clip(ep.get("analysis_text")),
+        "judge": {"name": judge.get("judge"), "correct": judge.get("correct"),
+                  "explanation": judge.get("explanation"), "error": judge.get("error"),
+                  "usage": (f"{jt.get('input_tokens', 0)} in / {jt.get('output_tokens', 0)} out"
+                            + (", cached" if jt.get("cached") else "")) if jt else None}
+        if judge else None,
         "initial_plan": ep.get("initial_plan"), "replans": ep.get("replans") or [],
         "extra": _clip(json.dumps(extra, indent=1, default=str), 1500) if extra else None,
         "wall_s": ep.get("wall_s"), "gif": None}
@@ -349,7 +360,12 @@ def browser_data(root: Path, cells: list[CellData], assets: Path | None = None) 
                              "metrics": ep.get("metrics", {}), "events": ep.get("events", []),
                              "n_steps": ep.get("n_steps"), "steps": steps, "gif": None,
                              "extra": {k: ep[k] for k in ("failure_type", "plan", "answer") if k in ep}})
+        mode = None
+        if any(e["kind"] == "trial" for e in episodes):
+            from recovlm.eval.tables import cell_mode
+            mode = cell_mode(c)
         out.append({"key": c.key, "label": c.label, "task": c.task, "summary": c.summary,
+                    "mode": mode,
                     "task_level": any(e["kind"] == "trial" for e in episodes),
                     "episodes": episodes})
     return out

@@ -79,8 +79,9 @@ def load_cells(root: Path, with_episodes: bool = True) -> list[CellData]:
             continue
         eps = read_episodes(summary_path.parent / "episodes.jsonl") if with_episodes else []
         seen, unique = set(), []
-        for i, ep in enumerate(eps):  # first copy of an index (task level: trial id) only
-            key = ep.get("episode", ep.get("trial", i))
+        for i, ep in enumerate(eps):  # first copy of an index (task level: trial, repeat) only
+            key = ep.get("episode", (ep["trial"], int(ep.get("repeat") or 0)) if "trial" in ep
+                         else i)
             if key in seen:
                 continue
             seen.add(key)
@@ -282,56 +283,145 @@ def _rate(eps: list[dict], metric: str) -> dict[str, Any]:
     return {"mean": k / n if n else math.nan, "count": k, "n": n, "ci95": list(wilson(k, n))}
 
 
+#: Table III's columns: (metric, header); A and P as the paper grades them first
+TABLE3_COLUMNS = (("detection", "D"), ("analysis", "A (judge)"),
+                  ("analysis_closed", "A closed set"), ("planning", "P (rebuilds)"),
+                  ("planning_minimal", "P minimal"))
+
+
+def cell_mode(c: CellData) -> str:
+    """How a task-level cell ran, in words: who judged A, the sampling, the repeats."""
+    s = c.summary
+    mode = s.get("mode") or {}
+    judge = mode.get("judge", s.get("judge"))
+    parts = [f"judge {judge}" if judge else "A by closed set (no judge)"]
+    if mode.get("sampling"):
+        parts.append(f"sampling {mode['sampling']}")
+    reps = int(mode.get("repeats", s.get("repeats", 1)) or 1)
+    parts.append(f"{reps} repeat{'s' if reps != 1 else ''}")
+    if mode.get("closed_set"):
+        parts.append(f"closed set by {mode['closed_set']}")
+    return ", ".join(parts)
+
+
+def _repeat_spread(eps: list[dict], metric: str) -> str:
+    """`` (per repeat mean ± sd, min-max)`` when the records hold several repeats."""
+    reps = sorted({int(ep.get("repeat") or 0) for ep in eps})
+    if len(reps) < 2:
+        return ""
+    rates = []
+    for r in reps:
+        vals = [float(ep["metrics"][metric]) for ep in eps
+                if int(ep.get("repeat") or 0) == r and metric in (ep.get("metrics") or {})]
+        if vals:
+            rates.append(sum(vals) / len(vals))
+    if len(rates) < 2:
+        return ""
+    mean = sum(rates) / len(rates)
+    sd = math.sqrt(sum((x - mean) ** 2 for x in rates) / (len(rates) - 1))
+    return f"; per repeat {100 * mean:.0f}% ± {100 * sd:.0f} ({100 * min(rates):.0f}-{100 * max(rates):.0f}%)"
+
+
+def _dap_cells(eps: list[dict], key: str, long: list[dict]) -> list[str]:
+    out = []
+    for metric, _ in TABLE3_COLUMNS:
+        m = _rate(eps, metric)
+        text = fmt_metric(metric, m) + (_repeat_spread(eps, metric) if m["n"] else "")
+        out.append(text)
+        long.append(_long(key, "ours", metric, m, text))
+    return out
+
+
+def _paper_dap(d: dict[str, Any], what: str) -> str:
+    return f"{d['D']} / {d['A']} / {d['P']} ({what}, of {d['n']})"
+
+
 def table_three(cells: list[CellData]) -> Table:
     spec = paper_results()["table_III"]
-    header = ["failure type", "suite", "policy / strategy / model", "trials",
-              "D (ours)", "A (ours)", "P (ours)", "D / A / P (paper, of 15)"]
+    n15 = spec["n_per_type"]
+    header = ["failure type", "suite", "policy / strategy / model", "mode", "samples",
+              *(h for _, h in TABLE3_COLUMNS), "paper D / A / P"]
     tl = [c for c in cells if c.task in ("lego-pick", "lego-place")]
     rows, long = [], []
+    blank = ["-"] * (len(TABLE3_COLUMNS) - 1)
+    groups: dict[tuple, list[CellData]] = {}
     for c in tl:
         by_type: dict[str, list[dict]] = {}
         for ep in c.episodes:
             by_type.setdefault(failure_type_of(ep) or "unlabelled", []).append(ep)
         who = " ".join(x for x in (c.policy, c.strategy, c.model) if x)
+        mode = cell_mode(c)
+        original = c.strategy == "original"
+        groups.setdefault((who, mode, original), []).append(c)
+
         def key(item: tuple[str, list]) -> tuple:
             t = match_failure_type(item[0])
             return (t["id"] if t else 99, item[0])
         for raw, eps in sorted(by_type.items(), key=key):
             t = match_failure_type(raw)
-            d, a, p = (_rate(eps, m) for m in ("detection", "analysis", "planning"))
-            paper = f"{t['D']} / {t['A']} / {t['P']}" if t else "-"
+            if original:  # the paper gives the original prompt's totals only
+                paper = "- (paper: totals only)" if t else "-"
+            else:
+                paper = f"{t['D']} / {t['A']} / {t['P']}" if t else "-"
             name = f"({t['id']}) {t['name']}" if t else (
                 "no failure (success trials)" if raw == "none" else raw)
             if raw == "none":  # success trials: what matters is a false alarm, not D/A/P
                 fa = _rate(eps, "false_alarm")
-                rows.append([name, c.task, who, str(len(eps)), "false alarms " + fmt_metric("false_alarm", fa),
-                             "-", "-", "not measured"])
+                rows.append([name, c.task, who, mode, str(len(eps)),
+                             "false alarms " + fmt_metric("false_alarm", fa), *blank,
+                             "not measured"])
                 long.append(_long(f"{name} | {who}", "ours", "false_alarm", fa, fmt_metric("false_alarm", fa)))
                 continue
-            rows.append([name, c.task, who, str(len(eps)), fmt_metric("detection", d),
-                         fmt_metric("analysis", a), fmt_metric("planning", p), paper])
-            for col, m in (("detection", d), ("analysis", a), ("planning", p)):
-                long.append(_long(f"{name} | {who}", "ours", col, m, fmt_metric(col, m)))
+            rows.append([name, c.task, who, mode, str(len(eps)),
+                         *_dap_cells(eps, f"{name} | {who}", long), paper])
         alle = [ep for ep in c.episodes if failure_type_of(ep) != "none"]  # failure trials
-        d, a, p = (_rate(alle, m) for m in ("detection", "analysis", "planning"))
-        rows.append([f"**total {c.task} (failure trials)**", c.task, who, str(len(alle)), fmt_metric("detection", d),
-                     fmt_metric("analysis", a), fmt_metric("planning", p), "-"])
+        suite_types = [t for t in spec["failure_types"] if t["suite"] == c.task]
+        paper_suite = {k: sum(t[k] for t in suite_types) for k in ("D", "A", "P")}
+        paper_suite["n"] = n15 * len(suite_types)
+        rows.append([f"**total {c.task} (failure trials)**", c.task, who, mode, str(len(alle)),
+                     *_dap_cells(alle, f"total {c.task} | {who}", long),
+                     "-" if original else _paper_dap(paper_suite, "optimized")])
+    tot, orig = spec["total"], spec["original_prompt_total"]
+    for (who, mode, original), cs in groups.items():  # the paper's Summary row: both suites
+        suites = sorted({c.task for c in cs})
+        alle = [ep for c in cs for ep in c.episodes if failure_type_of(ep) != "none"]
+        label = "**Summary (pick + place)**" if len(suites) == 2 else \
+            f"**Summary ({suites[0]} only)**"
+        paper = _paper_dap(orig, "original prompt") if original else _paper_dap(tot, "optimized")
+        rows.append([label, " + ".join(suites), who, mode, str(len(alle)),
+                     *_dap_cells(alle, f"summary | {who} | {mode}", long), paper])
     for t in spec["failure_types"]:
         for col in ("D", "A", "P"):
             long.append({"row": f"({t['id']}) {t['name']}", "source": "paper", "column": col,
-                         "count": t[col], "n": spec["n_per_type"], "mean": t[col] / spec["n_per_type"],
-                         "text": f"{t[col]}/{spec['n_per_type']}"})
+                         "count": t[col], "n": n15, "mean": t[col] / n15,
+                         "text": f"{t[col]}/{n15}"})
+    for label, d in (("summary (optimized prompt)", tot), ("summary (original prompt)", orig)):
+        for col in ("D", "A", "P"):
+            long.append({"row": label, "source": "paper", "column": col, "count": d[col],
+                         "n": d["n"], "mean": d[col] / d["n"], "text": f"{d[col]}/{d['n']}"})
     if not tl:
         for t in spec["failure_types"]:
             rows.append([f"({t['id']}) {t['name']}", t["suite"], "paper only (gpt-4o, optimized)",
-                         str(spec["n_per_type"]), "-", "-", "-", f"{t['D']} / {t['A']} / {t['P']}"])
-    tot, orig = spec["total"], spec["original_prompt_total"]
-    notes = [f"Paper totals (of {tot['n']}): optimized prompt D/A/P {tot['D']}/{tot['A']}/{tot['P']}; "
-             f"original prompt {orig['D']}/{orig['A']}/{orig['P']}.",
-             "D: detected a failure; A: named the right failure; P: the failure was detected and the "
-             "recovery plan rebuilds the reference structure when executed on the symbolic state, "
-             "with no more Pick/Place/Sweep skills than a shortest recovery (the paper's "
-             "'irrelevant extra skills'; redundant moves are tolerated)."]
+                         "-", str(n15), "-", "-", "-", "-", "-",
+                         f"{t['D']} / {t['A']} / {t['P']}"])
+        rows.append(["**Summary**", "lego-pick + lego-place", "paper only (gpt-4o)", "-",
+                     str(tot["n"]), "-", "-", "-", "-", "-",
+                     f"{_paper_dap(tot, 'optimized')}; {_paper_dap(orig, 'original prompt')}"])
+    notes = [f"Paper Summary (of {tot['n']}): optimized prompt D/A/P {tot['D']}/{tot['A']}/{tot['P']}; "
+             f"original prompt {orig['D']}/{orig['A']}/{orig['P']} (the paper gives the original "
+             "prompt's totals only, so its per-type cells are empty).",
+             "D: said there is a failure. A (judge): the free-text analysis names the true failure, "
+             "as judged against the ground truth by the cell's judge (the paper's A; the model is "
+             "never shown the list of failure types). A closed set: the failure id it picks from "
+             "the list, asked after everything else on a branch of the conversation. "
+             "P (rebuilds): the failure was detected and the plan, executed on the symbolic state "
+             "with every skill succeeding, meets every precondition and rebuilds the reference (the "
+             "paper's P). P minimal: and no more Pick/Place/Sweep skills than a shortest recovery "
+             "(the paper's 'irrelevant extra skills' as a rule; extra moves are tolerated).",
+             "Samples: trials x repeats; with several repeats each cell also gives the mean, "
+             "standard deviation and range of the per-repeat rates.",
+             "The paper's 15 per type are 3 structure sets x 5 samples; here 3 sets x 5 rendered "
+             "seeds (x repeats)."]
     if not tl:
         notes.append("No task-level results in this sweep.")
     return Table("table_III", "Table III: task-level failure detection, analysis and planning",
@@ -351,9 +441,12 @@ def query_usage(q: dict[str, Any]) -> tuple[int, int, float | None, bool]:
 
 def episode_queries(ep: dict[str, Any]) -> list[dict[str, Any]]:
     """Every model call of a record: a motion episode's ``steps[].queries``, or a task-level
-    suite trial's ``turns`` (one call each, with its tokens, cost and latency)."""
+    suite trial's ``turns`` (one call each, with its tokens, cost and latency) and its
+    judge's call (``grading.judge.turn``; none for the rule judge)."""
     if "turns" in ep or "trial" in ep:
-        return [t for t in ep.get("turns") or [] if isinstance(t, dict)]
+        out = [t for t in ep.get("turns") or [] if isinstance(t, dict)]
+        judge = ((ep.get("grading") or {}).get("judge") or {}).get("turn")
+        return out + ([judge] if isinstance(judge, dict) else [])
     return [q for s in ep.get("steps") or [] for q in s.get("queries") or []]
 
 
