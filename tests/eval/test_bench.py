@@ -195,13 +195,38 @@ def test_dry_run_prints_queries_and_cost_and_sends_nothing(tmp_path):
     ld = tr["lego-pick__vlm__decomposed__openai-gpt-4o"]
     pd = tr["lego-place__vlm__decomposed__openai-gpt-4o"]
     assert lo.episodes == ld.episodes == pd.episodes == 75
-    assert lo.queries == 75 * (1 + 1 + 2)  # question, summary, 2 replanning rounds
-    assert ld.queries == 75 * (3 + 2 + 1 + 2)  # 3 pick criteria, analysis, plan, summary, replans
-    assert pd.queries == 75 * (4 + 2 + 1 + 2)  # 4 place criteria
+    # question, summary, closed-set branch, 2 replanning rounds, the judge (gpt-4o by default)
+    assert lo.queries == 75 * (1 + 1 + 1 + 2 + 1) and lo.judge_queries == 75
+    assert ld.queries == 75 * (3 + 2 + 1 + 1 + 2 + 1)  # 3 pick criteria, analysis, plan, ...
+    assert pd.queries == 75 * (4 + 2 + 1 + 1 + 2 + 1)  # 4 place criteria
+    assert lo.repeats == 1 and lo.steps == 6
     assert lo.images == ld.images == 2 * 75  # reference + observation, first turn
     assert ld.input_tokens > lo.input_tokens > lo.queries * 500  # images resent with the history
     assert ld.cost_usd and ld.cost_usd > lo.cost_usd > 0
     assert "lego-pick__vlm__decomposed" in result.output
+    assert "of which judge" in result.output
+
+
+def test_dry_run_counts_repeats_and_the_judge(tmp_path):
+    """Repeats multiply every call; a rule judge costs nothing, another model's judge calls
+    are priced at that model's rate."""
+    def plan(options: str):
+        cfg = tmp_path / f"c{abs(hash(options))}.yaml"
+        cfg.write_text("name: t\ngroups:\n  - tasks: [lego-pick]\n    policies: [vlm]\n"
+                       "    strategies: [original]\n    models: ['openai:gpt-4o']\n"
+                       f"    episodes: 1\n    options: {options}\n")
+        (row,) = estimate_plan(load_plan(cfg))
+        return row
+    one = plan("{}")
+    three = plan("{repeats: 3}")
+    rule = plan("{judge: rule}")
+    mini = plan("{judge: 'openai:gpt-4o-mini'}")
+    assert one.episodes == 15 and three.episodes == 45 and three.repeats == 3
+    assert three.queries == 3 * one.queries and three.judge_queries == 3 * one.judge_queries
+    assert three.input_tokens == 3 * one.input_tokens
+    assert rule.judge_queries == 0 and rule.queries == one.queries - one.judge_queries
+    assert rule.cost_usd < mini.cost_usd < one.cost_usd
+    assert mini.judge_queries == one.judge_queries == 15
 
 
 # ------------------------------------------------------------------------------ rate limits

@@ -64,8 +64,7 @@ def _task_level_cells(root: Path) -> None:
         rec = make_recoverer("vlm", "original", "openai:test-model", server.url + "/v1")
         judge = make_judge("vlm", vlm="openai:test-model", base_url=server.url + "/v1")
         run_suite("lego-pick", rec, seeds=1, out=root / VLM_CELL, structure_sets=["single"],
-                  failures=["fail_to_pick", "pick_multiple", "none"], judge=judge,
-                  mode={"sampling": rec.sampling, "closed_set": "branch"})
+                  failures=["fail_to_pick", "pick_multiple", "none"], judge=judge)
     finally:
         server.close()
 

@@ -104,7 +104,7 @@ def test_bench_with_model_cells_end_to_end_then_replay(tmp_path, openai_server, 
         ["fail_to_pick", "pick_multiple", "pick_wrong_color", "pick_multiple_wrong_color", "none"])
     assert all(r["structure_set"] == "single" and r["seed"] == 0 and not r["error"] for r in lp)
     assert all(r["turns"] and r["predicted_failure_type"] for r in lp)
-    # the structured summary was asked with the CaseSummary schema and answered by it
+    # the structured summary was asked with the OpenSummary schema and answered by it
     asked = [b["response_format"]["json_schema"]["schema"] for b in openai_server.bodies
              if b.get("response_format")]
     assert any("detected" in s.get("properties", {}) for s in asked)
@@ -140,8 +140,8 @@ def test_bench_with_model_cells_end_to_end_then_replay(tmp_path, openai_server, 
     assert cols[1:5] == ["fail_to_pick", "pick_multiple", "pick_wrong_color",
                          "pick_multiple_wrong_color"] and {"none", "other"} <= set(cols)
     predicted = {r["predicted_failure_type"] for r in lp}
-    right = sum(r["metrics"]["analysis"] for r in lp)
-    assert f"{LP_CELL}: {int(right)} of 5 trials named right" in md
+    right = sum(r["metrics"]["analysis_closed"] for r in lp)  # the confusion is the closed set
+    assert f"{LP_CELL}: {int(right)} of 5 trials named right from the list" in md
     assert predicted <= set(cols)
     assert f"confusion_{LP_CELL}.png" in (out / "report.html").read_text()
     assert f"confusion_{TR_CELL}" not in md  # motion cells have no failure types

@@ -393,20 +393,30 @@ def _run_pool(jobs: list[dict], opts: BenchOptions, threads: int, land: Callable
 
 
 # --------------------------------------------------------------------------- task level
+def _repeats(cell: Cell) -> int:
+    from recovlm.tasklevel.cli import DEFAULT_REPEATS
+
+    return int(dict(cell.options).get("repeats", DEFAULT_REPEATS))
+
+
 def suite_trial_counts(cell: Cell, out: Path, resume: bool) -> tuple[int, int]:
-    """(trials of a task-level cell, of which already in its log when resuming)."""
+    """(samples of a task-level cell: trials x repeats, of which already in its log when
+    resuming)."""
     from recovlm.eval.records import read_episodes
+    from recovlm.tasklevel.suite import record_key
     from recovlm.tasklevel.trials import trial_keys
 
     o = dict(cell.options)
     try:
         keys = trial_keys(cell.task, cell.episodes, o.get("structure_sets"), o.get("failures"),
                           seed=cell.seed)
-    except ValueError:
+        reps = _repeats(cell)
+    except (ValueError, TypeError):
         return 0, 0  # run_task_level reports the cause
-    ids = {f"{cell.task}/{s}/{f.value}/seed{k}" for s, f, k in keys}
+    ids = {(f"{cell.task}/{s}/{f.value}/seed{k}", r) for s, f, k in keys for r in range(reps)}
     log = Path(out) / cell.key / "episodes.jsonl"
-    done = {r.get("trial") for r in read_episodes(log)} & ids if resume and log.exists() else set()
+    done = ({record_key(r) for r in read_episodes(log)} & ids if resume and log.exists()
+            else set())
     return len(ids), len(done)
 
 
@@ -417,25 +427,34 @@ def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: Any,
     ``episodes`` is read as the number of trial seeds per (failure type, structure set) and the
     cell's seed as the first one, as ``recovlm run lego-pick --episodes N --seed S`` does (the
     paper: seeds 0-4 x 3 structure sets). A group's ``options`` may hold ``structure_sets``
-    and ``failures`` (lists, to run part of a suite), ``replan_rounds`` and ``image_max_side``.
-    Crash safety comes from the suite: each trial is one fsynced line, and ``--resume`` runs
-    only the trials not in the log.
+    and ``failures`` (lists, to run part of a suite), ``replan_rounds``, ``image_max_side``,
+    ``judge`` (``rule`` or ``BACKEND:MODEL``; default the cell's model, the rule judge for the
+    reference), ``repeats`` (samples per trial conversation) and ``sampling`` (``release`` |
+    ``greedy``). Crash safety comes from the suite: each sample is one fsynced line, and
+    ``--resume`` runs only the samples not in the log.
     """
-    from recovlm.tasklevel.cli import DEFAULT_REPLAN_ROUNDS, make_recoverer
+    from recovlm.tasklevel.cli import (DEFAULT_REPLAN_ROUNDS, DEFAULT_REPEATS, make_judge,
+                                       make_recoverer)
     from recovlm.tasklevel.suite import run_suite
 
     o = dict(cell.options)
     cache = opts.cache or cfg.cache
-    rec = make_recoverer(cell.policy, cell.strategy, cell.model, opts.base_url or cfg.base_url,
-                         Path(cache) if cache else None, opts.cache_mode or cfg.cache_mode or "use",
+    base_url = opts.base_url or cfg.base_url
+    mode = opts.cache_mode or cfg.cache_mode or "use"
+    timeout = opts.timeout if cell.model is not None else None
+    rec = make_recoverer(cell.policy, cell.strategy, cell.model, base_url,
+                         Path(cache) if cache else None, mode,
                          replan_rounds=int(o.get("replan_rounds", DEFAULT_REPLAN_ROUNDS)),
-                         image_max_side=o.get("image_max_side"),
-                         timeout=opts.timeout if cell.model is not None else None)
+                         image_max_side=o.get("image_max_side"), timeout=timeout,
+                         sampling=o.get("sampling"))
+    judge = make_judge(cell.policy, o.get("judge"), cell.model, base_url,
+                       Path(cache) if cache else None, mode, timeout=timeout)
     cell_out = out / cell.key
     cell_out.mkdir(parents=True, exist_ok=True)
     return run_suite(cell.task, rec, seeds=cell.episodes, seed=cell.seed, out=cell_out,
                      resume=opts.resume, structure_sets=o.get("structure_sets"),
-                     failures=o.get("failures"), on_trial=on_trial)
+                     failures=o.get("failures"), on_trial=on_trial, judge=judge,
+                     repeats=int(o.get("repeats", DEFAULT_REPEATS)))
 
 
 # ------------------------------------------------------------------------------ dry run
@@ -450,6 +469,8 @@ class CellEstimate:
     input_tokens: int
     output_tokens: int
     cost_usd: float | None
+    judge_queries: int = 0  # task level: judge calls among ``queries`` (their cost included)
+    repeats: int = 1  # task level: samples per trial (``episodes`` counts them all)
 
 
 def queries_per_step(strategy: str | None, n_actions: int) -> tuple[int, int]:
@@ -519,20 +540,39 @@ def first_step_queries(task: str, strategy: str | None, max_side: int = 768
     return _FIRST_STEP[key]
 
 
-def estimate_task_level(c: Cell, per_image: int, output_tokens_per_turn: int = 200,
-                        replan_rounds: int | None = None) -> tuple[int, int, int, int, int]:
-    """(trials, queries, images, input tokens, output tokens) of a task-level VLM cell, upper
-    bound (every verified replanning round used).
+@dataclass
+class TaskLevelEstimate:
+    samples: int  # trials x repeats
+    queries: int  # the recoverer's turns (the closed-set branch included)
+    images: int
+    input_tokens: int
+    output_tokens: int
+    judge: str | None  # the judge's model spec; None: the offline rule judge
+    judge_queries: int = 0
+    judge_input_tokens: int = 0
+    judge_output_tokens: int = 0
+    repeats: int = 1
+    turns_per_sample: int = 0
 
-    Trials: structure sets x failure types (incl. success) x seeds. Turns per trial:
-    ``original`` one question, ``decomposed`` one per criterion plus analysis and plan; then
-    the structured summary and up to ``replan_rounds`` replans. The two images go with the
-    first turn and every later turn resends the whole conversation (system, earlier
-    questions and answers, the images) as its context.
+
+def estimate_task_level(c: Cell, per_image: int, output_tokens_per_turn: int = 200,
+                        replan_rounds: int | None = None) -> TaskLevelEstimate:
+    """What a task-level VLM cell would send, upper bound (every verified replanning round
+    used, and a judge call for every sample).
+
+    Samples: structure sets x failure types (incl. success) x seeds x ``repeats``. Turns per
+    sample: ``original`` one question, ``decomposed`` one per criterion plus analysis and
+    plan; then the structured summary, the closed-set branch and up to ``replan_rounds``
+    replans. The two images go with the first turn and every later turn resends the whole
+    conversation (system, earlier questions and answers, the images) as its context. The
+    judge (``options.judge``, default the cell's model; none for ``rule``) reads one
+    text-only prompt with the analysis per sample.
     """
     from types import SimpleNamespace
 
-    from recovlm.tasklevel.cli import DEFAULT_REPLAN_ROUNDS
+    from recovlm.skills.failures import FailureType, failure_list_text
+    from recovlm.tasklevel.cli import DEFAULT_REPLAN_ROUNDS, DEFAULT_REPEATS
+    from recovlm.tasklevel.judge import JudgeCase, is_rule_spec, judge_messages
     from recovlm.tasklevel.trials import task_text, trial_keys
     from recovlm.tasklevel.vlm_recoverer import VLMRecoverer, _fields, prompt
 
@@ -540,6 +580,7 @@ def estimate_task_level(c: Cell, per_image: int, output_tokens_per_turn: int = 2
     keys = trial_keys(c.task, c.episodes, o.get("structure_sets"), o.get("failures"), seed=c.seed)
     rounds = int(o.get("replan_rounds", DEFAULT_REPLAN_ROUNDS if replan_rounds is None
                        else replan_rounds))
+    repeats = int(o.get("repeats", DEFAULT_REPEATS))
     phase = "pick" if c.task == "lego-pick" else "place"
     # the prompts depend on the trial only through these fields: a stand-in is enough
     trial_like = SimpleNamespace(task=task_text(phase, keys[0][0], "green"), phase=phase,
@@ -549,7 +590,7 @@ def estimate_task_level(c: Cell, per_image: int, output_tokens_per_turn: int = 2
     fields = _fields(trial_like)  # type: ignore[arg-type]
     texts = [t for _, t in rec.queries(trial_like)]  # type: ignore[arg-type]
     texts.append(prompt("summary").format(**fields))
-    texts += [prompt("replan").format(reason="x" * 120)] * rounds
+    branch = prompt("closed_set").format(**fields, failure_list=failure_list_text())
     tok = lambda t: len(t) // 4 + 5  # noqa: E731  (as estimate_request_tokens counts text)
     context = tok(prompt("system")) + 2 * per_image
     inp = 0
@@ -557,8 +598,25 @@ def estimate_task_level(c: Cell, per_image: int, output_tokens_per_turn: int = 2
         context += tok(t)
         inp += context
         context += output_tokens_per_turn  # its answer joins the history
-    n = len(keys)
-    return n, n * len(texts), 2 * n, n * inp, n * len(texts) * output_tokens_per_turn
+    inp += context + tok(branch)  # the branch: the whole conversation plus its question
+    for t in [prompt("replan").format(reason="x" * 120)] * rounds:
+        context += tok(t)
+        inp += context
+        context += output_tokens_per_turn
+    turns = len(texts) + 1 + rounds
+    n = len(keys) * repeats
+    spec = o.get("judge", c.model)
+    judge = None if spec is None or is_rule_spec(spec) else str(spec)
+    est = TaskLevelEstimate(n, n * turns, 2 * n, n * inp, n * turns * output_tokens_per_turn,
+                            judge, repeats=repeats, turns_per_sample=turns)
+    if judge is not None:
+        sample = JudgeCase(truth=FailureType.PICK_MULTIPLE_WRONG_COLOR, phase=phase,
+                           target_color="green", task=trial_like.task,
+                           analysis="x" * (4 * output_tokens_per_turn))
+        j_in = sum(tok(str(m.parts[0])) for m in judge_messages(sample))
+        est.judge_queries, est.judge_input_tokens = n, n * j_in
+        est.judge_output_tokens = n * 60
+    return est
 
 
 def estimate_plan(plan: Plan, max_side: int = 768, output_tokens_per_query: int = 150,
@@ -586,9 +644,17 @@ def estimate_plan(plan: Plan, max_side: int = 768, output_tokens_per_query: int 
             side = o.get("image_max_side") or max_side
             s = min(1.0, side / 640)
             per_image = _image_tokens(int(640 * s), int(480 * s))
-            n, q, img, inp, outp = estimate_task_level(c, per_image)
-            rows.append(CellEstimate(c.key, c.model, n, q // max(n, 1), q, img, inp, outp,
-                                     cost_of(c.model, inp, outp)))
+            e = estimate_task_level(c, per_image)
+            cost = cost_of(c.model, e.input_tokens, e.output_tokens)
+            if e.judge is not None:
+                jc = cost_of(e.judge, e.judge_input_tokens, e.judge_output_tokens)
+                cost = None if cost is None or jc is None else cost + jc
+            rows.append(CellEstimate(c.key, c.model, e.samples,
+                                     e.turns_per_sample + (1 if e.judge else 0),
+                                     e.queries + e.judge_queries, e.images,
+                                     e.input_tokens + e.judge_input_tokens,
+                                     e.output_tokens + e.judge_output_tokens, cost,
+                                     judge_queries=e.judge_queries, repeats=e.repeats))
             continue
         cls = get_task_class(c.task)
         steps = cls.protocol.max_steps
@@ -634,14 +700,17 @@ def print_estimate(rows: list[CellEstimate], console: Any) -> None:
     from rich.table import Table
 
     table = Table(title="dry run: what the model cells would send (upper bound: every step, and "
-                        "every replanning round, used)")
-    for col in ("cell", "model", "episodes / trials", "steps / turns", "queries", "images",
-                "input tok", "output tok", "cost (USD)"):
+                        "every replanning round, used; task level: trials x repeats, each with "
+                        "its closed-set branch and its judge call)")
+    for col in ("cell", "model", "episodes / trials", "steps / turns", "queries",
+                "of which judge", "images", "input tok", "output tok", "cost (USD)"):
         table.add_column(col)
     tot = [0, 0, 0, 0, 0.0]
     unknown = False
     for r in rows:
-        table.add_row(r.cell, str(r.model), str(r.episodes), str(r.steps), str(r.queries), str(r.images),
+        trials = str(r.episodes) + (f" ({r.repeats} repeats)" if r.repeats > 1 else "")
+        table.add_row(r.cell, str(r.model), trials, str(r.steps), str(r.queries),
+                      str(r.judge_queries) if r.judge_queries else "-", str(r.images),
                       f"{r.input_tokens:,}", f"{r.output_tokens:,}",
                       "unknown" if r.cost_usd is None else f"{r.cost_usd:.2f}")
         tot[0] += r.queries
@@ -650,7 +719,8 @@ def print_estimate(rows: list[CellEstimate], console: Any) -> None:
         tot[3] += r.output_tokens
         tot[4] += r.cost_usd or 0.0
         unknown |= r.cost_usd is None and r.model != "openvla"
-    table.add_row("total", "", "", "", str(tot[0]), str(tot[1]), f"{tot[2]:,}", f"{tot[3]:,}",
+    table.add_row("total", "", "", "", str(tot[0]), str(sum(r.judge_queries for r in rows)),
+                  str(tot[1]), f"{tot[2]:,}", f"{tot[3]:,}",
                   f"{tot[4]:.2f}" + (" + unknown" if unknown else ""))
     console.print(table)
 

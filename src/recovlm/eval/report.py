@@ -130,7 +130,7 @@ def confusion_matrix(episodes: list[dict[str, Any]]) -> tuple[list[str], list[st
     """(true types, predicted types, counts) of a task-level cell; None when nothing to show.
 
     The predicted axis always has ``none`` and ``other`` besides the true types, so a miss
-    and a wrong name are visible; the diagonal is the analysis count.
+    and a wrong name are visible; the diagonal is the closed-set count (analysis_closed).
     """
     from recovlm.eval.tables import failure_type_of
 

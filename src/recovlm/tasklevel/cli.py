@@ -136,15 +136,14 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
     except (ValueError, VLMError) as err:
         fail(str(err))
         return None
-    mode = {"sampling": getattr(rec, "sampling", None),
-            "closed_set": "branch" if policy == "vlm" else "detection"}
+
     console.print(f"{task}: {SUITE_TITLES[task]}; trial seeds {seed}..{seed + seeds - 1} "
                   f"x 3 structure sets per type"
                   + (f", each sampled {repeats} times" if repeats > 1 else "")
                   + f"; A graded by the {grader.name} judge")
     try:
         summary = run_suite(task, rec, seeds=seeds, seed=seed, out=out, resume=resume,
-                            on_trial=lambda r: None, judge=grader, repeats=repeats, mode=mode)
+                            on_trial=lambda r: None, judge=grader, repeats=repeats)
     except FileExistsError as err:
         fail(str(err))
         return None

@@ -331,6 +331,7 @@ class ReferencePolicy:
     name = "reference"
     strategy: str | None = None
     model: str | None = None
+    closed_set_source = "detection"  # its closed-set answer is the type it detected
 
     def __init__(self) -> None:
         self.recoverer = ReferenceRecoverer()

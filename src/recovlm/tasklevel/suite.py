@@ -317,7 +317,8 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
     meta = {"policy": recoverer.name, "strategy": recoverer.strategy, "model": recoverer.model,
             "judge": judge.name, "repeats": repeats,
             "mode": {"strategy": recoverer.strategy, "judge": judge.name, "repeats": repeats,
-                     **(mode or {})},
+                     "sampling": getattr(recoverer, "sampling", None),
+                     "closed_set": getattr(recoverer, "closed_set_source", None), **(mode or {})},
             "seed": seed, "seeds": seeds, "trial_seeds": list(range(seed, seed + seeds)),
             "structure_sets": sorted({s for s, _, _ in keys}),
             "generation_s_per_trial": _mean([r.get("trial_generation_s") for r in records])}

@@ -113,6 +113,7 @@ class VLMRecoverer:
         self.sampling = sampling
         self.params = {**(sampling_params(sampling) if sampling else {}), **(params or {})}
         self.closed_set = closed_set
+        self.closed_set_source = "branch" if closed_set else "off"  # for the summary's mode
 
     def queries(self, trial: Trial) -> list[tuple[str, str]]:
         """(kind, text) of the free-text turns before the summary."""
