@@ -24,27 +24,66 @@ def _case(root, name, images=("ref.jpg", "obs.jpg")):
     return folder
 
 
+def _answer(req):
+    """Free text for the conversation; for each schema the object it asks for."""
+    fmt = ((req.json.get("response_format") or {}).get("json_schema") or {}).get("name")
+    if fmt == "OpenSummary":
+        return json.dumps({"detected": True, "reason": "nothing in the gripper",
+                           "plan": ["Pick"]})
+    if fmt == "ClosedSetAnswer":
+        return json.dumps({"failure_type": "fail_to_pick"})
+    if fmt == "JudgeVerdict":
+        return json.dumps({"correct": True, "explanation": "it says nothing was picked"})
+    return "The block was not picked up."
+
+
 def test_cases_command_runs_a_folder(tmp_path, openai_server):
+    """The release's protocol by default: 5 samples per case at temperature 1, max_tokens 512,
+    each graded by the same model as judge."""
     cases = tmp_path / "cases"
     _case(cases, "pick_fail1_case1")
     broken = _case(cases, "pick_fail2_case1")
     (broken / "obs.jpg").unlink()  # a missing image: this case errors, the other runs
-    summary = {"detected": True, "failure_type": "fail_to_pick", "reason": "nothing in the gripper",
-               "plan": ["Pick"]}
-    openai_server.push("I see the correct result.", "The gripper is empty.",
-                       "The block was not picked up.", json.dumps(summary))
+    openai_server.default = _answer
     out = tmp_path / "out"
     result = runner.invoke(app, ["cases", str(cases), "--vlm", "openai:test-model",
                                  "--base-url", openai_server.url + "/v1", "--out", str(out)],
                            env={"OPENAI_API_KEY": "sk-test-SECRET123"})
     assert result.exit_code == 0, result.output
     answers = json.loads((out / "pick_fail1_case1" / "answers.json").read_text())
-    assert len(answers["turns"]) == 3
+    assert len(answers["turns"]) == 3 and answers["grade"]["analysis"]
+    assert answers["grade"]["judge"]["judge"] == "openai:test-model"
+    assert all((out / "pick_fail1_case1" / f"answers_r{k}.json").is_file() for k in range(1, 5))
     assert "pick_fail2_case1" in result.output  # its error is reported
-    assert len(openai_server.requests) == 4  # three turns + the grading summary, none for the broken case
+    # 5 x (three turns, the summary, the closed-set branch, the judge); none for the broken case
+    assert len(openai_server.requests) == 5 * 6
+    convo = [b for b in openai_server.bodies if b.get("temperature") == 1.0]
+    assert len(convo) == 5 * 5 and all(b["max_tokens"] == 512 for b in convo)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["repeats"] == 5 and summary["metrics"]["analysis"]["n"] == 5
+    assert summary["per_repeat"]["detection"]["rates"] == [1.0] * 5
     for path in out.rglob("*"):
         if path.is_file():
             assert b"sk-test-SECRET123" not in path.read_bytes()
+
+
+def test_cases_command_repeats_rule_judge_and_bad_input(tmp_path, openai_server):
+    cases = tmp_path / "cases"
+    _case(cases, "pick_fail1_case1")
+    openai_server.default = _answer
+    base = ["cases", str(cases), "--vlm", "openai:test-model", "--base-url",
+            openai_server.url + "/v1", "--out", str(tmp_path / "o")]
+    result = runner.invoke(app, base + ["--repeats", "1", "--judge", "rule",
+                                        "--sampling", "greedy"])
+    assert result.exit_code == 0, result.output
+    assert len(openai_server.requests) == 3 + 2  # no judge call: the rule judge is offline
+    assert all(b["temperature"] == 0.0 and "max_tokens" not in b for b in openai_server.bodies)
+    answers = json.loads((tmp_path / "o" / "pick_fail1_case1" / "answers.json").read_text())
+    assert answers["grade"]["judge"]["judge"] == "rule" and answers["grade"]["analysis"]
+    for bad, msg in ((["--repeats", "0"], "--repeats"), (["--sampling", "hot"], "--sampling"),
+                     (["--judge", "nope:"], "--judge")):
+        result = runner.invoke(app, base + bad)
+        assert result.exit_code == 2 and msg in result.output, result.output
 
 
 def test_cases_command_requires_a_key_for_openai(tmp_path):

@@ -147,19 +147,30 @@ def cases_cmd(
     keep_colors: bool = typer.Option(False, help="Grade plans with the colours they name"),
     skip_missing_images: bool = typer.Option(False, help="Send a turn without an image that is missing"),
     grade: bool = typer.Option(True, help="Ask the model to summarize, then grade D/A/P"),
+    judge: Optional[str] = typer.Option(None, help="Who grades the free-text analysis (A): BACKEND:MODEL or 'rule' (offline keywords); default the --vlm model"),
+    repeats: int = typer.Option(5, help="Samples of each case's conversation (the release's default: 5; its 3 cases x 5 are the paper's 15 per type)"),
+    sampling: str = typer.Option("release", help="release (temperature 1, max_tokens 512, as the paper's code) | greedy (temperature 0)"),
 ) -> None:
     """Run task-level cases in the paper's folder format (query.json + images) with a VLM."""
     from recovlm.cases.runner import run_cases
+    from recovlm.tasklevel.judge import VLMJudge, make_judge
+    from recovlm.tasklevel.vlm_recoverer import sampling_params
     from recovlm.vlm.base import VLMError
     from recovlm.vlm.cache import ResponseCache
     from recovlm.vlm.factory import make_client
 
+    if repeats < 1:
+        fail(f"--repeats (samples of each case's conversation) must be positive, got {repeats}")
     try:
+        params = sampling_params(sampling)
         store = ResponseCache(cache, cache_mode) if cache else None
         client = make_client(vlm, base_url=base_url, cache=store)
+        grader = VLMJudge(client) if judge is None else make_judge(judge, base_url=base_url,
+                                                                   cache=store)
         report = run_cases(list(dirs), client, out, grade=grade, structure_set=structure_set,
                            ignore_colors=not keep_colors,
-                           missing_images="skip" if skip_missing_images else "error")
+                           missing_images="skip" if skip_missing_images else "error",
+                           params=params, judge=grader, repeats=repeats)
     except (ValueError, VLMError, FileNotFoundError) as err:
         fail(str(err))
     console.print(report.to_markdown())

@@ -64,9 +64,11 @@ class ScriptedClient:
 
     name = "scripted:test"
 
-    def __init__(self, summaries: dict[str, str] | None = None, fail_on: str | None = None):
+    def __init__(self, summaries: dict[str, str] | None = None, fail_on: str | None = None,
+                 verdicts: dict[str, bool] | None = None):
         self.summaries = summaries or {}
         self.fail_on = fail_on
+        self.verdicts = verdicts or {}  # first query text -> the judge's verdict (default yes)
         self.calls: list[tuple[list[Message], type[BaseModel] | None]] = []
 
     def _case(self, messages: list[Message]) -> str:
@@ -79,6 +81,11 @@ class ScriptedClient:
         key = first_user.parts[0]
         if self.fail_on and self.fail_on in key:
             raise RuntimeError("server exploded")
+        if schema is not None and schema.__name__ == "JudgeVerdict":
+            step = key.split("The robot's step: ", 1)[1].split("\n", 1)[0]
+            text = json.dumps({"correct": self.verdicts.get(step, True), "explanation": "x"})
+            return VLMResponse(text=text, parsed=schema.model_validate_json(text),
+                               usage=Usage(3, 2), model="scripted")
         if schema is not None:
             text = self.summaries.get(key, summary_json())
             try:
@@ -112,8 +119,8 @@ def test_conversation_turns_and_images_in_order(tmp_path):
     report = run_cases([tmp_path / "in"], client, tmp_path / "out")
     rec = report.records[0]
     assert rec.error is None and len(rec.turns) == 6
-    # 6 conversation calls + 1 grading call
-    assert len(client.calls) == 7
+    # 6 conversation calls, the summary, the closed-set branch, the judge
+    assert len(client.calls) == 9
     for i, (msgs, schema) in enumerate(client.calls[:6]):
         assert schema is None
         assert msgs[0].role == "system" and msgs[0].parts == [SYSTEM]
@@ -123,8 +130,19 @@ def test_conversation_turns_and_images_in_order(tmp_path):
         assert [m.parts[0] for m in msgs[1:] if m.role == "assistant"] == \
             [f"answer {k + 1}" for k in range(i)]
     last_msgs, schema = client.calls[6]
-    assert schema is not None and schema.__name__ == "CaseSummary"
+    assert schema is not None and schema.__name__ == "OpenSummary"
     assert last_msgs[-1].role == "user" and "JSON" in last_msgs[-1].parts[0]
+    assert "pick_multiple" not in last_msgs[-1].parts[0]  # no failure list in the summary
+    branch, schema = client.calls[7]
+    assert schema.__name__ == "ClosedSetAnswer" and "pick_multiple" in branch[-1].parts[0]
+    assert branch[:-2] == last_msgs  # the conversation, its summary, then the branch question
+    judged, schema = client.calls[8]
+    assert schema.__name__ == "JudgeVerdict"
+    assert not any(isinstance(p, ImagePart) for m in judged for p in m.parts)
+    # the judged analysis: the answers after the images, before the recovery question
+    assert "answer 3\n\nanswer 4" in judged[-1].parts[0] and rec.analysis_text == \
+        "answer 3\n\nanswer 4"
+    assert rec.grade.judge["correct"] is True and rec.grade.analysis
     images = [[p.image.name for p in m.parts if isinstance(p, ImagePart)]
               for m in last_msgs if m.role == "user"]
     assert images == [["ref.jpg"], ["obs.jpg"], [], [], ["ref.jpg", "obs.jpg"], [], []]
@@ -190,8 +208,8 @@ def test_broken_cases_recorded_others_complete(tmp_path):
     assert "no query.json" in by["place_fail6_case1"].error
     for name, rec in by.items():  # every case, broken or not, has its answers.json
         assert load_answers(tmp_path / "out" / name).error == rec.error
-    # no model call was spent on a broken case: 2 good cases x 7 calls
-    assert len(client.calls) == 14
+    # no model call was spent on a broken case: 2 good cases x 9 calls
+    assert len(client.calls) == 18
     assert report.total.errors == 7 and report.total.n == 2
 
 
@@ -270,10 +288,12 @@ def test_dap_grading_and_table(tmp_path):
     # summary that never validates: scored as a miss, flagged
     case("place_fail5_case1", "t6")
     scripts["t6"] = "I think it went fine."
-    report = run_cases([root], ScriptedClient(summaries=scripts), tmp_path / "out")
+    client = ScriptedClient(summaries=scripts, verdicts={"t2": False})
+    report = run_cases([root], client, tmp_path / "out")
     rows = {r.failure_type: r for r in report.rows}
     pm = rows["pick_multiple"]
     assert (pm.n, pm.detection, pm.analysis, pm.planning) == (3, 2, 1, 1)
+    assert (pm.analysis_closed, pm.planning_minimal) == (1, 1)
     wp = rows["place_wrong_position"]
     assert (wp.n, wp.detection, wp.analysis, wp.planning) == (1, 1, 1, 0)
     by = {r.case: r for r in report.records}
@@ -289,7 +309,10 @@ def test_dap_grading_and_table(tmp_path):
     t = report.total
     assert (t.n, t.detection, t.analysis, t.planning, t.errors) == (6, 4, 3, 2, 0)
     md = report.to_markdown()
-    assert "| Pick multiple blocks | 3 | 2/3 | 1/3 | 1/3 | 0 |" in md
+    assert "| Pick multiple blocks | 3 | 2/3 | 1/3 | 1/3 | 1/3 | 1/3 | 0 |" in md
+    # the judge was asked only where the detection was right (not for the missed t3)
+    judged = [c for c in client.calls if c[1] is not None and c[1].__name__ == "JudgeVerdict"]
+    assert len(judged) == 4
 
 
 def test_discover_accepts_parents_and_cases(tmp_path):
@@ -323,7 +346,9 @@ def test_through_real_openai_backend_over_http(tmp_path, openai_server):
     make_case(root, "pick_fail3_case2", raw="[]")  # broken: the run must go on
     openai_server.push("It shows one green block.", "The gripper holds a red block.",
                        "1. Move to discard location\n2. Place\n3. Move to pickup location\n"
-                       "4. Pick", summary_json(failure_type="pick_wrong_color"))
+                       "4. Pick", summary_json(failure_type="pick_wrong_color"),
+                       json.dumps({"failure_type": "pick_wrong_color"}),
+                       json.dumps({"correct": True, "explanation": "a red block, not green"}))
     client = factory.make_client("openai:test-model", base_url=openai_server.url + "/v1")
     report = run_cases([root], client, tmp_path / "out")
     by = {r.case: r for r in report.records}
@@ -335,9 +360,10 @@ def test_through_real_openai_backend_over_http(tmp_path, openai_server):
     assert (rec.grade.detection, rec.grade.analysis, rec.grade.planning) == (True, True, True)
 
     bodies = openai_server.bodies
-    assert len(bodies) == 4
-    assert bodies[-1].get("response_format") is not None  # the structured summary
-    last = bodies[-1]["messages"]
+    assert len(bodies) == 6  # 3 turns, the summary, the closed-set branch, the judge
+    assert bodies[3].get("response_format") is not None  # the structured summary
+    assert bodies[5]["response_format"]["json_schema"]["name"] == "JudgeVerdict"
+    last = bodies[3]["messages"]
     assert [m["role"] for m in last] == ["system", "user", "assistant", "user", "assistant",
                                          "user", "assistant", "user"]
 

@@ -3,10 +3,21 @@
 The release graded these 24 conversations by hand. Here each case runs as the one
 multi-turn conversation its ``query.json`` describes, every answer is saved as it arrives
 (a crash or a rate limit late in a run loses nothing), and one extra structured question asks
-the model to summarize its own answers, which is then graded mechanically: D and A against the
-folder's label, P by executing the plan on the symbolic scenario of that failure type
-(:mod:`recovlm.skills`). A broken case is recorded with its error and the run goes on;
-only an authentication failure, which would fail every case alike, stops it.
+the model to summarize its own answers (detected, reason, plan: no list of failure types),
+which is then graded: D against the folder's label; A by a judge
+(:mod:`recovlm.tasklevel.judge`; by default the model itself) reading the conversation's
+free-text analysis (the answers after the last image turn and before the recovery question:
+the release's "what's the error?" turns) against the label; P by executing the plan on the
+symbolic scenario of that failure type (:mod:`recovlm.skills`), with ``planning_minimal``
+beside it. The closed-set score (``analysis_closed``) is one more question on a branch of the
+finished conversation, as in :mod:`recovlm.tasklevel.vlm_recoverer`.
+
+Repeats: ``repeats`` N samples each case's conversation N times (the release's
+``run_case_experiment_sequential`` default is 5, and the paper's 15 per type are its 3 cases
+x 5); repeat 0 is saved as ``OUT/<case>/answers.json``, repeat k as ``answers_r<k>.json``.
+
+A broken case is recorded with its error and the run goes on; only an authentication failure,
+which would fail every case alike, stops it.
 """
 
 from __future__ import annotations
@@ -19,9 +30,11 @@ from typing import Any
 
 from pydantic import BaseModel, Field
 
+import re
+
 from recovlm.skills.failures import (DEFAULT_STRUCTURE_SET, FAILURE_IDS, FAILURES,
                                      FailureType, build_scenario, failure_list_text)
-from recovlm.skills.grading import CaseSummary, grade_summary
+from recovlm.skills.grading import CaseSummary, ClosedSetAnswer, OpenSummary, grade_summary
 from recovlm.skills.library import SKILL_NAMES
 from recovlm.vlm.base import AuthenticationError, ImagePart, Message, VLMClient, VLMResponse
 from recovlm.vlm.parsing import complete_structured
@@ -29,6 +42,11 @@ from recovlm.vlm.parsing import complete_structured
 from .format import Case, CaseFormatError, discover_cases, label_from_name, load_case
 
 ANSWERS_FILE = "answers.json"
+#: the release's repeats per case (run_case_experiment_sequential's default)
+RELEASE_REPEATS = 5
+_PLAN_TURN = re.compile(r"\b(actions?|skills?)\b", re.I)
+_COLOR = re.compile(r"\b(green|red|blue|yellow|orange|purple|white|black)\b"
+                    r"(?:\s+lego)?\s+(?:block|brick)", re.I)
 
 
 class TurnRecord(BaseModel):
@@ -46,10 +64,14 @@ class TurnRecord(BaseModel):
 
 class GradeRecord(BaseModel):
     detection: bool
-    analysis: bool
-    planning: bool
+    analysis: bool  # the judge's verdict on the free-text analysis
+    planning: bool  # the plan rebuilds the reference (the paper's P)
+    analysis_closed: bool = False  # the id picked from the list (branch question)
+    planning_minimal: bool = False  # P and no irrelevant extra Pick/Place/Sweep
     plan_reason: str = ""
+    minimal_reason: str = ""
     structure_set: str = DEFAULT_STRUCTURE_SET
+    judge: dict[str, Any] | None = None  # the judge's verdict, explanation and call
 
 
 class CaseRecord(BaseModel):
@@ -58,6 +80,7 @@ class CaseRecord(BaseModel):
     case: str
     path: str
     client: str = ""
+    repeat: int = 0
     label: str | None = None
     phase: str | None = None
     system_msg: str = ""
@@ -67,6 +90,8 @@ class CaseRecord(BaseModel):
     summary: CaseSummary | None = None
     summary_text: str = ""
     summary_turn: TurnRecord | None = None  # the grading question, its usage and latency
+    closed_set_turn: TurnRecord | None = None  # the branch question (failure id from a list)
+    analysis_text: str = ""  # what the judge read
     grade: GradeRecord | None = None
     error: str | None = None  # the case could not be run (or finished): not scored
     grading_error: str | None = None  # the summary could not be parsed: scored as a miss
@@ -77,11 +102,13 @@ class CaseRecord(BaseModel):
 class TypeRow(BaseModel):
     failure_type: str
     name: str
-    n: int = 0  # scored cases
+    n: int = 0  # scored samples (cases x repeats)
     detection: int = 0
     analysis: int = 0
     planning: int = 0
-    errors: int = 0  # cases not scored because they could not run
+    analysis_closed: int = 0
+    planning_minimal: int = 0
+    errors: int = 0  # samples not scored because they could not run
 
 
 class CasesReport(BaseModel):
@@ -91,12 +118,18 @@ class CasesReport(BaseModel):
     rows: list[TypeRow]
     total: TypeRow
 
+    judge: str = ""
+    repeats: int = 1
+
     def to_markdown(self) -> str:
-        lines = [f"Task-level cases, {self.client}: D / A / P out of n scored cases", "",
-                 "| failure | n | D | A | P | errors |", "|---|---|---|---|---|---|"]
+        lines = [f"Task-level cases, {self.client}: D / A / P out of n scored samples "
+                 f"(cases x {self.repeats} repeat(s)); A judged by {self.judge or '-'}", "",
+                 "| failure | n | D | A | P | A closed set | P minimal | errors |",
+                 "|---|---|---|---|---|---|---|---|"]
         for r in [*self.rows, self.total]:
             lines.append(f"| {r.name} | {r.n} | {r.detection}/{r.n} | {r.analysis}/{r.n} | "
-                         f"{r.planning}/{r.n} | {r.errors} |")
+                         f"{r.planning}/{r.n} | {r.analysis_closed}/{r.n} | "
+                         f"{r.planning_minimal}/{r.n} | {r.errors} |")
         errs = [rec for rec in self.records if rec.error]
         if errs:
             lines += ["", "Cases that could not run:"]
@@ -110,10 +143,23 @@ class CasesReport(BaseModel):
         def rate(k: int) -> dict[str, Any]:
             return {"mean": k / t.n if t.n else None, "count": k, "n": t.n}
 
+        from recovlm.tasklevel.suite import spread
+
+        cols = ("detection", "analysis", "planning", "analysis_closed", "planning_minimal")
+        per_repeat = {}
+        for k in cols:
+            rates = []
+            for rep in sorted({r.repeat for r in self.records}):
+                graded = [r.grade for r in self.records if r.repeat == rep and r.grade
+                          and r.error is None and r.label is not None]
+                if graded:
+                    rates.append(sum(getattr(g, k) for g in graded) / len(graded))
+            per_repeat[k] = spread(rates)
         return {
-            "task": "lego-cases", "client": self.client, "episodes": len(self.records),
-            "metrics": {"detection": rate(t.detection), "analysis": rate(t.analysis),
-                        "planning": rate(t.planning)},
+            "task": "lego-cases", "client": self.client, "judge": self.judge,
+            "repeats": self.repeats, "episodes": len(self.records),
+            "metrics": {k: rate(getattr(t, k)) for k in cols},
+            "per_repeat": per_repeat,
             "errors": t.errors,
             "per_failure_type": [r.model_dump() for r in self.rows],
         }
@@ -122,15 +168,42 @@ class CasesReport(BaseModel):
 def _grading_prompt(phase: str | None) -> str:
     template = (resources.files("recovlm") / "prompts" / "cases" / "grading.txt").read_text(
         encoding="utf-8")
-    return template.format(phase=phase or "pick or place", failure_list=failure_list_text(),
+    return template.format(phase=phase or "pick or place",
                            skill_list=", ".join(SKILL_NAMES.values()))
 
 
-def _save(record: CaseRecord, case_out: Path) -> None:
+def _closed_set_prompt() -> str:
+    template = (resources.files("recovlm") / "prompts" / "tasklevel" / "closed_set.txt"
+                ).read_text(encoding="utf-8").strip()
+    return template.format(failure_list=failure_list_text())
+
+
+def analysis_turns(case: Case) -> list[int]:
+    """The turns whose answers are the case's free-text analysis: before the first turn that
+    asks for actions / skills (the recovery question) and after the last turn with images
+    before it: the release's "what's the error?" turns. Without a recovery question, every
+    turn after the last one with images."""
+    plan = next((i for i, t in enumerate(case.turns) if _PLAN_TURN.search(t.text)),
+                len(case.turns))
+    last_image = max((i for i, t in enumerate(case.turns[:plan]) if t.images), default=-1)
+    return list(range(last_image + 1, plan))
+
+
+def target_color(case: Case) -> str | None:
+    """The colour the case's step works with, from its first query ("pick one green lego
+    block"); None when no query names one."""
+    for t in case.turns:
+        m = _COLOR.search(t.text)
+        if m:
+            return m.group(1).lower()
+    return None
+
+
+def _save(record: CaseRecord, case_out: Path, name: str = ANSWERS_FILE) -> None:
     case_out.mkdir(parents=True, exist_ok=True)
-    tmp = case_out / (ANSWERS_FILE + ".tmp")
+    tmp = case_out / (name + ".tmp")
     tmp.write_text(record.model_dump_json(indent=2), encoding="utf-8")
-    tmp.replace(case_out / ANSWERS_FILE)
+    tmp.replace(case_out / name)
 
 
 def load_answers(path: Path) -> CaseRecord:
@@ -158,23 +231,31 @@ def _record_points(rp: Any, turns: list[TurnRecord]) -> dict[str, str]:
     return out
 
 
+def answers_file(repeat: int) -> str:
+    return ANSWERS_FILE if not repeat else f"answers_r{repeat}.json"
+
+
 def run_case(case_dir: Path, client: VLMClient, out: Path, *, grade: bool = True,
              structure_set: str = DEFAULT_STRUCTURE_SET, ignore_colors: bool = True,
              missing_images: str = "error", params: dict[str, Any] | None = None,
-             out_name: str | None = None) -> CaseRecord:
-    """Run one case folder; always returns a record (with ``error`` set on failure)."""
+             out_name: str | None = None, judge: Any = None, repeat: int = 0) -> CaseRecord:
+    """Run one case folder (sample ``repeat`` of it); always returns a record (with ``error``
+    set on failure). ``judge`` grades A (default: ``client`` itself as the judge)."""
     case_dir = Path(case_dir)
-    params = params or {}
+    params = dict(params or {})
+    if repeat:
+        params["repeat"] = int(repeat)  # key-only: a cache entry per sample
     t0 = time.perf_counter()
     phase, label = label_from_name(case_dir.name)
     record = CaseRecord(case=case_dir.name, path=str(case_dir), client=getattr(client, "name", ""),
-                        label=label.value if label else None, phase=phase)
+                        label=label.value if label else None, phase=phase, repeat=repeat)
     case_out = Path(out) / (out_name or case_dir.name)
+    name = answers_file(repeat)
     try:
         case: Case = load_case(case_dir, missing_images=missing_images)
     except CaseFormatError as e:
         record.error = str(e)
-        _save(record, case_out)
+        _save(record, case_out, name)
         return record
     record.system_msg, record.record_points = case.system_msg, case.record_points
     record.warnings = list(case.warnings)
@@ -188,43 +269,75 @@ def run_case(case_dir: Path, client: VLMClient, out: Path, *, grade: bool = True
             resp = client.complete(messages, **params)
             messages.append(Message.assistant(resp.text or ""))
             record.turns.append(_turn_record(i, turn.text, turn.images, resp))
-            _save(record, case_out)
+            _save(record, case_out, name)
         record.recorded = _record_points(case.record_points, record.turns)
         if grade and case.label is not None:
-            _grade(record, case, messages, client, params, structure_set, ignore_colors)
+            _grade(record, case, messages, client, params, structure_set, ignore_colors,
+                   judge)
     except AuthenticationError:
         record.error = "authentication failed"
-        _save(record, case_out)
+        _save(record, case_out, name)
         raise
     except Exception as e:  # a model or transport failure ends this case, not the run
         record.error = f"{type(e).__name__}: {e}"
     record.wall_s = time.perf_counter() - t0
-    _save(record, case_out)
+    _save(record, case_out, name)
     return record
 
 
 def _grade(record: CaseRecord, case: Case, messages: list[Message], client: VLMClient,
-           params: dict[str, Any], structure_set: str, ignore_colors: bool) -> None:
+           params: dict[str, Any], structure_set: str, ignore_colors: bool,
+           judge: Any = None) -> None:
+    from recovlm.tasklevel.judge import JudgeCase, VLMJudge
+
     prompt = _grading_prompt(case.phase)
-    resp = complete_structured(client, messages + [Message.user(prompt)], CaseSummary, **params)
+    resp = complete_structured(client, messages + [Message.user(prompt)], OpenSummary, **params)
     record.summary_text = resp.text or ""
     record.summary_turn = _turn_record(len(record.turns), prompt, [], resp)
-    summary = resp.parsed
-    if summary is None:
+    if resp.parsed is None:
         record.grading_error = resp.extra.get("parse_failure", "no structured summary")
         record.grade = GradeRecord(detection=False, analysis=False, planning=False,
                                    plan_reason="no valid summary", structure_set=structure_set)
         return
-    if not isinstance(summary, CaseSummary):
-        summary = CaseSummary.model_validate(summary.model_dump())
+    summary = CaseSummary.model_validate(resp.parsed.model_dump())
+    # the closed-set question, on a branch: the summary's answer joins the copy, not the case
+    closed = _closed_set_prompt()
+    branch = [*messages, Message.user(prompt), Message.assistant(resp.text or ""),
+              Message.user(closed)]
+    cresp = complete_structured(client, branch, ClosedSetAnswer, **params)
+    record.closed_set_turn = _turn_record(len(record.turns) + 1, closed, [], cresp)
+    if cresp.parsed is not None:
+        summary = summary.model_copy(update={"failure_type": cresp.parsed.failure_type})
     record.summary = summary
+    answers = [record.turns[i].answer for i in analysis_turns(case) if i < len(record.turns)]
+    record.analysis_text = "\n\n".join(a for a in answers if a.strip()) or summary.reason
+    verdict, judged = None, None
+    if summary.detected == (case.label is not FailureType.NONE):  # A needs a right detection
+        judge = judge if judge is not None else VLMJudge(client)
+        jc = JudgeCase(truth=case.label, analysis=record.analysis_text, phase=case.phase,
+                       target_color=target_color(case), task=case.turns[0].text if case.turns
+                       else "")
+        try:
+            res = judge.grade(jc)
+        except AuthenticationError:
+            raise
+        except Exception as e:  # the judge's transport: A unknown, scored 0
+            from recovlm.tasklevel.judge import JudgeResult
+            res = JudgeResult(None, getattr(judge, "name", "judge"),
+                              error=f"{type(e).__name__}: {e}")
+        verdict, judged = bool(res.correct), res.record()
     scenario = build_scenario(case.label, structure_set, phase=case.phase)
-    g = grade_summary(summary, case.label, scenario, ignore_colors=ignore_colors)
+    g = grade_summary(summary, case.label, scenario, ignore_colors=ignore_colors,
+                      analysis=verdict if judged is not None else False)
     record.grade = GradeRecord(detection=g.detection, analysis=g.analysis, planning=g.planning,
-                               plan_reason=g.plan_reason, structure_set=structure_set)
+                               analysis_closed=g.analysis_closed,
+                               planning_minimal=g.planning_minimal, plan_reason=g.plan_reason,
+                               minimal_reason=g.minimal_reason, structure_set=structure_set,
+                               judge=judged)
 
 
-def summarize(records: list[CaseRecord], client: str = "", out: str = "") -> CasesReport:
+def summarize(records: list[CaseRecord], client: str = "", out: str = "", *, judge: str = "",
+              repeats: int = 1) -> CasesReport:
     """Counts per failure type, in the paper's order (success cases last, if any)."""
     order = [*FAILURE_IDS, FailureType.NONE.value]
     rows = {fid: TypeRow(failure_type=fid, name=FAILURES[FailureType(fid)].name)
@@ -245,14 +358,17 @@ def summarize(records: list[CaseRecord], client: str = "", out: str = "") -> Cas
             r.detection += rec.grade.detection
             r.analysis += rec.grade.analysis
             r.planning += rec.grade.planning
+            r.analysis_closed += rec.grade.analysis_closed
+            r.planning_minimal += rec.grade.planning_minimal
     used = [r for fid, r in rows.items() if fid != "none" or r.n or r.errors]
-    return CasesReport(client=client, out=out, records=records, rows=used, total=total)
+    return CasesReport(client=client, out=out, records=records, rows=used, total=total,
+                       judge=judge, repeats=repeats)
 
 
 def run_cases(dirs: list[Path] | Path, client: VLMClient, out: Path, *, grade: bool = True,
               structure_set: str = DEFAULT_STRUCTURE_SET, ignore_colors: bool = True,
-              missing_images: str = "error", params: dict[str, Any] | None = None
-              ) -> CasesReport:
+              missing_images: str = "error", params: dict[str, Any] | None = None,
+              judge: Any = None, repeats: int = 1) -> CasesReport:
     """Run every case among ``dirs`` (case folders, or parents of case folders) with
     ``client``; write ``OUT/<case>/answers.json``, ``OUT/cases.jsonl``, ``OUT/summary.json``
     and ``OUT/summary.md``.
@@ -272,10 +388,13 @@ def run_cases(dirs: list[Path] | Path, client: VLMClient, out: Path, *, grade: b
         while name in names:  # the same case name under two parents
             name, k = f"{case_dir.name}-{k}", k + 1
         names.add(name)
-        records.append(run_case(case_dir, client, out, grade=grade, structure_set=structure_set,
-                                ignore_colors=ignore_colors, missing_images=missing_images,
-                                params=params, out_name=name))
-    report = summarize(records, client=getattr(client, "name", ""), out=str(out))
+        for rep in range(repeats):
+            records.append(run_case(case_dir, client, out, grade=grade,
+                                    structure_set=structure_set, ignore_colors=ignore_colors,
+                                    missing_images=missing_images, params=params,
+                                    out_name=name, judge=judge, repeat=rep))
+    report = summarize(records, client=getattr(client, "name", ""), out=str(out),
+                       judge=getattr(judge, "name", "") if grade else "", repeats=repeats)
     with (out / "cases.jsonl").open("w", encoding="utf-8") as f:
         for rec in records:
             f.write(rec.model_dump_json() + "\n")
