@@ -163,3 +163,51 @@ def test_timeout_reaches_the_task_level_client():
     assert rec.client.timeout == 7.5
     with pytest.raises(ValueError, match="--timeout must be a positive"):
         make_recoverer("vlm", "decomposed", "openai:test-model", "http://127.0.0.1:9/v1", timeout=0)
+
+
+def test_cli_judge_repeats_sampling_reach_the_suite(monkeypatch, tmp_path, openai_server):
+    """Defaults: one sample per trial at the release's sampling, judged by the model under
+    test (the rule judge for the reference); bad values get one line."""
+    seen = _capture(monkeypatch)
+    base = ["run", "lego-pick", "--policy", "vlm", "--vlm", "openai:test-model", "--base-url",
+            openai_server.url + "/v1", "--out", str(tmp_path)]
+    runner.invoke(app, base)
+    assert seen["repeats"] == 1 and seen["judge"].name == "openai:test-model"
+    assert seen["rec"].sampling == "release"
+    assert seen["rec"].params == {"temperature": 1.0, "max_tokens": 512}
+    runner.invoke(app, base + ["--repeats", "3", "--judge", "rule", "--sampling", "greedy"])
+    assert seen["repeats"] == 3 and seen["judge"].name == "rule"
+    assert seen["rec"].params == {"temperature": 0.0}
+    runner.invoke(app, ["run", "lego-place", "--out", str(tmp_path)])
+    assert seen["judge"].name == "rule" and seen["rec"].name == "reference"
+    for args, msg in ((base + ["--repeats", "0"], "--repeats"),
+                      (base + ["--sampling", "hot"], "--sampling"),
+                      (base + ["--judge", "nope:x"], "--judge"),
+                      (["run", "lego-pick", "--sampling", "greedy", "--out", str(tmp_path)],
+                       "--sampling applies to --policy vlm"),
+                      (["run", "target-reach", "--repeats", "2", "--out", str(tmp_path)],
+                       "task-level suites")):
+        res = runner.invoke(app, args)
+        assert res.exit_code == 2 and msg in res.output, res.output
+
+
+def test_reference_repeats_resume_by_trial_and_repeat(tmp_path, trials_root):
+    """Samples are identified by (trial, repeat): a resumed run keeps what is there and
+    adds only the missing repeats; the reference's repeats are identical."""
+    from recovlm.tasklevel.cli import make_recoverer
+
+    kw = dict(seeds=1, structure_sets=["single"], failures=["pick_multiple"],
+              trials_root=trials_root, out=tmp_path)
+    s1 = run_suite("lego-pick", make_recoverer("reference"), repeats=1, **kw)
+    s3 = run_suite("lego-pick", make_recoverer("reference"), repeats=3, resume=True, **kw)
+    recs = [json.loads(x) for x in (tmp_path / "episodes.jsonl").read_text().splitlines()]
+    assert sorted((r["trial"].split("/")[2], r["repeat"]) for r in recs) == [
+        ("pick_multiple", 0), ("pick_multiple", 1), ("pick_multiple", 2)]
+    assert s1["episodes"] == 1 and s3["episodes"] == 3 and s3["repeats"] == 3
+    assert s3["per_repeat"]["analysis"] == {"rates": [1.0, 1.0, 1.0], "mean": 1.0, "sd": 0.0,
+                                            "min": 1.0, "max": 1.0}
+    row = next(r for r in s3["per_failure_type"] if r["failure_type"] == "pick_multiple")
+    assert row["n"] == 3 and row["per_repeat"]["planning"] == [1, 1, 1]
+    assert s3["mode"]["judge"] == "rule" and s3["mode"]["closed_set"] == "detection"
+    with pytest.raises(ValueError, match="repeats"):
+        run_suite("lego-pick", make_recoverer("reference"), repeats=0, **kw)
