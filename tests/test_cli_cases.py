@@ -38,7 +38,7 @@ def _answer(req):
 
 
 def test_cases_command_runs_a_folder(tmp_path, openai_server):
-    """The release's protocol by default: 5 samples per case at temperature 1, max_tokens 512,
+    """The release's protocol by default: 5 samples per case, no temperature sent (the provider's default), max_tokens 512,
     each graded by the same model as judge."""
     cases = tmp_path / "cases"
     _case(cases, "pick_fail1_case1")
@@ -57,7 +57,7 @@ def test_cases_command_runs_a_folder(tmp_path, openai_server):
     assert "pick_fail2_case1" in result.output  # its error is reported
     # 5 x (three turns, the summary, the closed-set branch, the judge); none for the broken case
     assert len(openai_server.requests) == 5 * 6
-    convo = [b for b in openai_server.bodies if b.get("temperature") == 1.0]
+    convo = [b for b in openai_server.bodies if "temperature" not in b]
     assert len(convo) == 5 * 5 and all(b["max_tokens"] == 512 for b in convo)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["repeats"] == 5 and summary["metrics"]["analysis"]["n"] == 5

@@ -174,7 +174,7 @@ def test_cli_judge_repeats_sampling_reach_the_suite(monkeypatch, tmp_path, opena
     runner.invoke(app, base)
     assert seen["repeats"] == 1 and seen["judge"].name == "openai:test-model"
     assert seen["rec"].sampling == "release"
-    assert seen["rec"].params == {"temperature": 1.0, "max_tokens": 512}
+    assert seen["rec"].params == {"temperature": None, "max_tokens": 512}
     runner.invoke(app, base + ["--repeats", "3", "--judge", "rule", "--sampling", "greedy"])
     assert seen["repeats"] == 3 and seen["judge"].name == "rule"
     assert seen["rec"].params == {"temperature": 0.0}

@@ -187,7 +187,7 @@ def test_the_judge_grades_the_free_text_through_the_same_client_stack(subset, op
 
 def test_repeats_are_sampled_at_the_release_settings_with_their_own_cache_entries(
         subset, openai_server, tmp_path, trials_root):
-    """Two repeats of each trial: different answers, temperature 1 and max_tokens 512 on the
+    """Two repeats of each trial: different answers, no temperature (the provider's default) and max_tokens 512 on the
     wire, no 'repeat' field sent; a replay gives each repeat back its own answers."""
     def answer(req):
         body = req.json
@@ -207,7 +207,7 @@ def test_repeats_are_sampled_at_the_release_settings_with_their_own_cache_entrie
     s = run_suite("lego-pick", rec, out=tmp_path / "a", **kw)
     bodies = openai_server.bodies
     assert len(bodies) == 2 * 3
-    assert all(b["temperature"] == 1.0 and b["max_tokens"] == 512 and "repeat" not in b
+    assert all("temperature" not in b and b["max_tokens"] == 512 and "repeat" not in b
                for b in bodies)
     recs = [json.loads(x) for x in (tmp_path / "a" / "episodes.jsonl").read_text().splitlines()]
     assert [r["repeat"] for r in recs] == [0, 1]

@@ -30,7 +30,7 @@ groups:
     # episodes = seeds per (failure type, structure set): 5 seeds x 3 structure sets = 15 trials
     # Defaults, as the release ran: each trial's conversation sampled once (repeats: 1; the
     # release sampled each photo case 5 times) at its settings (sampling: release, i.e.
-    # temperature 1, max_tokens 512); A graded from free text by the same model (judge:
+    # no temperature sent, so OpenAI's default 1, and max_tokens 512); A graded from free text by the same model (judge:
     # the cell's model; 'rule' for the offline keyword judge).
     episodes: 5
     tasks: [lego-pick, lego-place]

@@ -21,7 +21,8 @@ DEFAULT_REPLAN_ROUNDS = 2
 #: samples per trial conversation: the paper's 15 per type are 3 sets x 5 seeds here, each
 #: seed sampled once (the release sampled each of its 3 photo cases 5 times)
 DEFAULT_REPEATS = 1
-#: the release's sampling for model runs (temperature 1, max_tokens 512)
+#: the release's sampling for model runs (no temperature sent: the provider's default, 1 for
+#: OpenAI; max_tokens 512)
 DEFAULT_SAMPLING = "release"
 
 
@@ -70,7 +71,7 @@ def make_recoverer(policy: str, strategy: str | None = None, vlm: str | None = N
     ``replan_rounds``: verified replanning rounds of the VLM recoverer (0 disables it);
     ``image_max_side``: longest image side sent to the model in pixels (0 keeps the size;
     None: the backend's default); ``timeout``: seconds per model request; ``sampling``:
-    ``release`` (default: the release's temperature 1, max_tokens 512) or ``greedy``."""
+    ``release`` (default: as the release, no temperature, max_tokens 512) or ``greedy``."""
     if policy == "reference":
         from .reference_recoverer import ReferencePolicy
         return ReferencePolicy()

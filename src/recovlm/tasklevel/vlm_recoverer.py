@@ -56,9 +56,10 @@ from .suite import TrialOutcome
 from .trials import Trial
 
 STRATEGIES = ("original", "decomposed")
-#: the release's sampling (task_level/utils.py make_gpt_call_request): no temperature sent,
-#: so the API default 1.0, and max_tokens 512
-RELEASE_SAMPLING: dict[str, Any] = {"temperature": 1.0, "max_tokens": 512}
+#: the release's sampling (task_level/utils.py make_gpt_call_request sends model, messages and
+#: max_tokens 512, nothing else): no temperature, so the provider's default (OpenAI: 1.0).
+#: ``None`` removes the backends' own default temperature 0 from the request.
+RELEASE_SAMPLING: dict[str, Any] = {"temperature": None, "max_tokens": 512}
 #: repeatable answers (the backends' own default: temperature 0)
 GREEDY_SAMPLING: dict[str, Any] = {"temperature": 0.0}
 SAMPLING = {"release": RELEASE_SAMPLING, "greedy": GREEDY_SAMPLING}
