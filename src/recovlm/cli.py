@@ -80,8 +80,15 @@ def run_cmd(
     image_max_side: Optional[int] = typer.Option(None, help="Longest image side sent to the model, pixels (0 keeps the size; default 768)"),
     timeout: Optional[float] = typer.Option(None, help="Seconds per model/OpenVLA request (default 120 for API models, 60 for OpenVLA); retries stop within a 300 s budget"),
     replan_rounds: int = typer.Option(2, help="lego-pick/lego-place with --policy vlm: verified replanning rounds (0 disables)"),
+    judge: Optional[str] = typer.Option(None, help="lego-pick/lego-place: who grades the free-text analysis (A): BACKEND:MODEL, or 'rule' (offline keyword judge); default the --vlm model, 'rule' for the reference"),
+    repeats: Optional[int] = typer.Option(None, help="lego-pick/lego-place: samples of each trial's conversation (default 1); rates are over all samples, with the spread over repeats"),
+    sampling: Optional[str] = typer.Option(None, help="lego-pick/lego-place with --policy vlm: release (default, as the paper's code: no temperature sent, so the provider's default, 1 for OpenAI; max_tokens 512) | greedy (temperature 0)"),
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
+    if task not in ("lego-pick", "lego-place"):
+        for name, value in (("--judge", judge), ("--repeats", repeats), ("--sampling", sampling)):
+            if value is not None:
+                fail(f"{name} applies to the task-level suites (lego-pick, lego-place), not {task}")
     if task in ("lego-pick", "lego-place"):  # task-level suites: recovlm.tasklevel
         from recovlm.tasklevel.cli import run_tasklevel
 
@@ -89,7 +96,7 @@ def run_cmd(
                       cache=cache, cache_mode=cache_mode, episodes=episodes, out=out,
                       resume=resume, console=console, fail=fail, seed=seed,
                       replan_rounds=replan_rounds, image_max_side=image_max_side,
-                      timeout=timeout)
+                      timeout=timeout, judge=judge, repeats=repeats, sampling=sampling)
         return
     episodes = 10 if episodes is None else episodes
     from recovlm.eval.runner import OutputDirError, run_episodes
@@ -140,19 +147,30 @@ def cases_cmd(
     keep_colors: bool = typer.Option(False, help="Grade plans with the colours they name"),
     skip_missing_images: bool = typer.Option(False, help="Send a turn without an image that is missing"),
     grade: bool = typer.Option(True, help="Ask the model to summarize, then grade D/A/P"),
+    judge: Optional[str] = typer.Option(None, help="Who grades the free-text analysis (A): BACKEND:MODEL or 'rule' (offline keywords); default the --vlm model"),
+    repeats: int = typer.Option(5, help="Samples of each case's conversation (the release's default: 5; its 3 cases x 5 are the paper's 15 per type)"),
+    sampling: str = typer.Option("release", help="release (as the paper's code: no temperature sent, so the provider's default, 1 for OpenAI; max_tokens 512) | greedy (temperature 0)"),
 ) -> None:
     """Run task-level cases in the paper's folder format (query.json + images) with a VLM."""
     from recovlm.cases.runner import run_cases
+    from recovlm.tasklevel.judge import VLMJudge, make_judge
+    from recovlm.tasklevel.vlm_recoverer import sampling_params
     from recovlm.vlm.base import VLMError
     from recovlm.vlm.cache import ResponseCache
     from recovlm.vlm.factory import make_client
 
+    if repeats < 1:
+        fail(f"--repeats (samples of each case's conversation) must be positive, got {repeats}")
     try:
+        params = sampling_params(sampling)
         store = ResponseCache(cache, cache_mode) if cache else None
         client = make_client(vlm, base_url=base_url, cache=store)
+        grader = VLMJudge(client) if judge is None else make_judge(judge, base_url=base_url,
+                                                                   cache=store)
         report = run_cases(list(dirs), client, out, grade=grade, structure_set=structure_set,
                            ignore_colors=not keep_colors,
-                           missing_images="skip" if skip_missing_images else "error")
+                           missing_images="skip" if skip_missing_images else "error",
+                           params=params, judge=grader, repeats=repeats)
     except (ValueError, VLMError, FileNotFoundError) as err:
         fail(str(err))
     console.print(report.to_markdown())
