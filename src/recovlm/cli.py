@@ -23,9 +23,34 @@ console = Console()
 err_console = Console(stderr=True, soft_wrap=True)  # errors stay greppable, one line
 
 
+#: the most episodes (or trial seeds) one command accepts: a typo like --episodes 10000000
+#: is refused at once instead of planning a run that never ends
+MAX_EPISODES = 100_000
+
+
 def fail(message: str, code: int = 2) -> None:
-    err_console.print(f"[bold red]error:[/] {message}")
+    from rich.markup import escape  # a message with [values] must print them, not eat them
+
+    err_console.print(f"[bold red]error:[/] {escape(str(message))}")
     raise typer.Exit(code)
+
+
+def check_counts(episodes: Optional[int], seed: int) -> None:
+    """``--episodes`` and ``--seed`` of run: one clear line for values that cannot work."""
+    if seed < 0:
+        fail(f"--seed must be 0 or more, got {seed}")
+    if episodes is not None and not 0 < episodes <= MAX_EPISODES:
+        fail(f"--episodes must be between 1 and {MAX_EPISODES}, got {episodes}")
+
+
+def check_base_url(url: Optional[str], option: str = "--base-url") -> None:
+    from recovlm.vlm.urls import URLError, check_url
+
+    if url is not None:
+        try:
+            check_url(url, option)
+        except URLError as err:
+            fail(str(err))
 
 
 @app.command("tasks")
@@ -82,6 +107,9 @@ def run_cmd(
     replan_rounds: int = typer.Option(2, help="lego-pick/lego-place with --policy vlm: verified replanning rounds (0 disables)"),
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
+    check_counts(episodes, seed)
+    check_base_url(base_url)
+    check_base_url(openvla_url, "--openvla-url")
     if task in ("lego-pick", "lego-place"):  # task-level suites: recovlm.tasklevel
         from recovlm.tasklevel.cli import run_tasklevel
 
@@ -110,13 +138,18 @@ def run_cmd(
         fail(str(err))
     meta = {"task": task, "policy": policy, "strategy": getattr(pol, "strategy", strategy),
             "model": vlm}
+    from recovlm.eval.runner import run_identity
+
+    identity = run_identity(meta, seed, {"image_max_side": image_max_side,
+                                         "unnorm_key": unnorm_key if policy == "openvla" else None})
     progress = Progress(TextColumn(f"{task} [{policy}]"), BarColumn(), MofNCompleteColumn(),
                         TimeElapsedColumn(), console=console)
     try:
         with progress:
             bar = progress.add_task("episodes", total=episodes)
             summary = run_episodes(env, pol, episodes, seed, out, meta, resume=resume,
-                                   save_frames=frames, on_episode=lambda _: progress.advance(bar))
+                                   save_frames=frames, on_episode=lambda _: progress.advance(bar),
+                                   identity=identity)
     except OutputDirError as err:
         fail(str(err))
     except VLMError as err:  # fatal for the run (auth, replay miss): finished episodes are kept

@@ -16,7 +16,9 @@ from typing import Any
 import imageio.v3 as iio
 import numpy as np
 
-from recovlm.eval.records import append_episode, read_episodes, write_json_atomic
+from recovlm.eval.outdir import OutputDirError, check_identity, lock_output
+from recovlm.eval.records import (EpisodeLogError, append_episode, read_episodes, repair_tail,
+                                  write_json_atomic)
 from recovlm.eval.stats import summarize_metric
 from recovlm.policies.base import Decision, Policy
 from recovlm.tasks.base import MotionTask, Observation
@@ -34,19 +36,19 @@ def episode_seeds(seed: int, episodes: int) -> list[int]:
     return [int(s) for s in np.random.SeedSequence(seed).generate_state(max(episodes, 1))][:episodes]
 
 
-class OutputDirError(RuntimeError):
-    """The output directory cannot be used (unwritable, or holds another run)."""
-
-
 def _save_frames(obs: Observation, frames_dir: Path | None, step: int, root: Path | None) -> dict[str, str]:
     if frames_dir is None:
         return {}
-    frames_dir.mkdir(parents=True, exist_ok=True)
     paths = {}
-    for cam, image in obs.images.items():
-        path = frames_dir / f"step{step:02d}_{cam}.jpg"
-        iio.imwrite(path, image, quality=90)
-        paths[cam] = str(path.relative_to(root)) if root else str(path)
+    try:
+        frames_dir.mkdir(parents=True, exist_ok=True)
+        for cam, image in obs.images.items():
+            path = frames_dir / f"step{step:02d}_{cam}.jpg"
+            iio.imwrite(path, image, quality=90)
+            paths[cam] = str(path.relative_to(root)) if root else str(path)
+    except OSError as err:  # a full disk or a read-only frames/ folder ends the run, not one episode
+        raise OutputDirError(f"cannot write frames to {frames_dir}: {err.strerror or err} "
+                             "(pass --no-frames to run without them)") from None
     return paths
 
 
@@ -134,7 +136,7 @@ def summarize(episodes: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str,
             "seeds": [ep["seed"] for ep in episodes]}
 
 
-def prepare_output(out: Path, resume: bool) -> Path:
+def prepare_output(out: Path, resume: bool, save_frames: bool = False) -> Path:
     out = Path(out)
     try:
         out.mkdir(parents=True, exist_ok=True)
@@ -143,32 +145,80 @@ def prepare_output(out: Path, resume: bool) -> Path:
         probe.unlink()
     except OSError as err:
         raise OutputDirError(f"cannot write to output directory {out}: {err.strerror or err}") from err
+    if save_frames:
+        frames = out / "frames"
+        try:
+            frames.mkdir(exist_ok=True)
+            probe = frames / ".write-test"
+            probe.write_text("ok")
+            probe.unlink()
+        except OSError as err:
+            raise OutputDirError(f"cannot write frames to {frames}: {err.strerror or err} "
+                                 "(pass --no-frames to run without them)") from None
     log = out / "episodes.jsonl"
-    if log.exists() and read_episodes(log) and not resume:
+    if log.exists() and read_log(log) and not resume:
         raise OutputDirError(f"{log} already holds episodes; pass --resume to continue that run "
                              "or choose another --out")
     return out
 
 
+def read_log(log: Path) -> list[dict[str, Any]]:
+    """:func:`read_episodes`, with a damaged log as an :class:`OutputDirError`."""
+    try:
+        return read_episodes(log)
+    except (EpisodeLogError, OSError) as err:
+        raise OutputDirError(str(err)) from None
+
+
+def run_identity(meta: dict[str, Any], seed: int, options: dict[str, Any] | None = None,
+                 kind: str = "motion") -> dict[str, Any]:
+    """What a run folder's results are results of (see :mod:`recovlm.eval.outdir`)."""
+    return {"kind": kind, "task": meta.get("task"), "policy": meta.get("policy"),
+            "strategy": meta.get("strategy"), "model": meta.get("model"), "seed": seed,
+            "options": {k: v for k, v in sorted((options or {}).items()) if v is not None}}
+
+
+def open_run(out: Path, identity: dict[str, Any], resume: bool, save_frames: bool = False) -> list[dict]:
+    """Check ``out`` for a run with ``identity`` (the caller holds its lock): writable, not
+    holding another run, the log readable; a torn last line is cut. Returns the records."""
+    out = prepare_output(out, resume, save_frames)
+    log = out / "episodes.jsonl"
+    records = read_log(log)
+    check_identity(out, identity, records)
+    if log.exists():
+        try:
+            repair_tail(log)
+        except OSError as err:
+            raise OutputDirError(f"cannot repair {log}: {err.strerror or err}") from None
+    return records
+
+
 def run_episodes(task: MotionTask, policy: Policy, episodes: int, seed: int, out: Path,
                  meta: dict[str, Any], resume: bool = False, save_frames: bool = True,
-                 on_episode: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
-    """Run (or resume) ``episodes`` episodes; returns the summary written to ``summary.json``."""
+                 on_episode: Callable[[dict[str, Any]], None] | None = None,
+                 identity: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Run (or resume) ``episodes`` episodes; returns the summary written to ``summary.json``.
+
+    The output folder is locked for the run, and a resume must have the same ``identity``
+    (default: task, policy, strategy, model and seed from ``meta``) as the run that wrote it."""
     if episodes <= 0:
         raise ValueError(f"episodes must be a positive number, got {episodes}")
-    out = prepare_output(out, resume)
-    log = out / "episodes.jsonl"
-    done = finished_episodes(out, seed, episodes)
-    for index, ep_seed in enumerate(episode_seeds(seed, episodes)):
-        if index in done:
-            continue
-        frames_dir = episode_frames_dir(out, index) if save_frames else None
-        record = episode_record(index, run_episode(task, policy, ep_seed, frames_dir, root=out), meta)
-        append_episode(log, record)
-        done[index] = record
-        if on_episode:
-            on_episode(record)
-    return write_summary(out, done, episodes, seed, meta)
+    identity = identity or run_identity(meta, seed)
+    with lock_output(out):
+        open_run(out, identity, resume, save_frames)
+        out = Path(out)
+        log = out / "episodes.jsonl"
+        done = finished_episodes(out, seed, episodes)
+        for index, ep_seed in enumerate(episode_seeds(seed, episodes)):
+            if index in done:
+                continue
+            frames_dir = episode_frames_dir(out, index) if save_frames else None
+            record = episode_record(index, run_episode(task, policy, ep_seed, frames_dir, root=out), meta)
+            append_episode(log, record)
+            done[index] = record
+            if on_episode:
+                on_episode(record)
+        return write_summary(out, done, episodes, seed, meta)
 
 
 # Building blocks of run_episodes, shared with the sweep harness (recovlm.eval.bench), which
@@ -188,8 +238,11 @@ def finished_episodes(out: Path, seed: int, episodes: int) -> dict[int, dict[str
     log = Path(out) / "episodes.jsonl"
     seeds = episode_seeds(seed, episodes)
     done: dict[int, dict[str, Any]] = {}
-    for ep in read_episodes(log):
-        index = ep["episode"]
+    for ep in read_log(log):
+        index = ep.get("episode")
+        if index is None:
+            raise OutputDirError(f"{log} holds task-level trials, not motion episodes; "
+                                 "choose another --out")
         if index in done:
             continue
         if index < episodes and ep["seed"] != seeds[index]:

@@ -19,7 +19,9 @@ from pydantic import BaseModel
 from ._backend import BaseBackend, EncodedMessage, schema_json, schema_name
 from .base import AuthenticationError, Usage, VLMResponse
 from .images import EncodedImage, ImageEncoding
-from .retry import RetryPolicy, call_with_retry, sdk_error_classifier
+from .retry import (BadReplyError, RetryPolicy, call_with_retry, sdk_error_classifier,
+                    with_deadline)
+from .urls import check_url
 from .usage import estimate_cost
 
 __all__ = ["AnthropicClient"]
@@ -35,6 +37,23 @@ def _import_anthropic() -> Any:
     return anthropic
 
 
+
+
+def _message_of(raw: Any) -> Any:
+    """The ``Message`` of a raw 200 reply, or :class:`BadReplyError` when the body is not one
+    (a gateway's HTML page, a body that does not parse): an outage, retried."""
+    from anthropic.types import Message as AnthropicMessage
+
+    ctype = raw.headers.get("content-type", "?")
+    try:
+        msg = raw.parse()
+    except Exception as err:  # noqa: BLE001 - the SDK's JSON or model errors
+        raise BadReplyError(f"HTTP {raw.status_code} reply ({ctype}) is not a message: "
+                            f"{type(err).__name__}: {str(err)[:120]}") from None
+    if not isinstance(msg, AnthropicMessage) or not isinstance(msg.content, list):
+        raise BadReplyError(f"HTTP {raw.status_code} reply ({ctype}) is not a message: "
+                            f"{str(msg)[:120]!r}")
+    return msg  # an empty content list is the model's (empty) answer: a parse failure at most
 
 
 class AnthropicClient(BaseBackend):
@@ -56,6 +75,8 @@ class AnthropicClient(BaseBackend):
             raise ValueError("structured must be 'tool' or 'json'")
         self.structured = structured
         self.base_url = base_url or os.environ.get("ANTHROPIC_BASE_URL") or None
+        if self.base_url is not None:
+            check_url(self.base_url, "--base-url" if base_url else "ANTHROPIC_BASE_URL")
         key = api_key or os.environ.get("ANTHROPIC_API_KEY") or None
         if key is None:
             raise AuthenticationError("no Anthropic API key: set the ANTHROPIC_API_KEY "
@@ -124,14 +145,18 @@ class AnthropicClient(BaseBackend):
             kwargs["tool_choice"] = {"type": "tool", "name": tool}
         stats: dict[str, Any] = {}
 
-        def once(attempt_timeout: float) -> Any:
+        def attempt(attempt_timeout: float) -> Any:
             raw = self._client.with_options(timeout=attempt_timeout) \
                 .messages.with_raw_response.create(**kwargs)
-            return raw, raw.parse()
+            return raw, _message_of(raw)
+
+        def once(attempt_timeout: float) -> Any:
+            return with_deadline(lambda: attempt(attempt_timeout), attempt_timeout)
 
         t0 = time.perf_counter()
         raw, msg = call_with_retry(once, self.retry, self._classify,
-                                   what=f"{self.name} request",
+                                   what=f"{self.name} request to "
+                                        f"{self.base_url or 'https://api.anthropic.com'}",
                                    auth_hint="Check ANTHROPIC_API_KEY.",
                                    secrets=[self._secret], timeout_s=timeout, stats=stats)
         latency = time.perf_counter() - t0

@@ -19,7 +19,9 @@ from pydantic import BaseModel
 from ._backend import BaseBackend, EncodedMessage, schema_json, schema_name
 from .base import AuthenticationError, Usage, VLMResponse
 from .images import EncodedImage, ImageEncoding
-from .retry import RetryPolicy, call_with_retry, sdk_error_classifier
+from .retry import (BadReplyError, RetryPolicy, call_with_retry, sdk_error_classifier,
+                    with_deadline)
+from .urls import check_url
 from .usage import estimate_cost
 
 __all__ = ["OpenAIClient", "StructuredMode"]
@@ -33,6 +35,31 @@ def _is_official(base_url: str | None) -> bool:
 
 
 classify_openai = sdk_error_classifier(openai)
+
+
+def completion_of(raw: Any) -> Any:
+    """The ``ChatCompletion`` of a raw 200 reply, or :class:`BadReplyError` when the body is
+    not one (a gateway's HTML page, a body that does not parse, ``choices: []``): that is an
+    outage, retried like a 5xx, never an empty answer."""
+    from openai.types.chat import ChatCompletion
+
+    ctype = raw.headers.get("content-type", "?")
+    try:
+        completion = raw.parse()
+    except Exception as err:  # noqa: BLE001 - the SDK's JSON or model errors
+        raise BadReplyError(f"HTTP {raw.status_code} reply ({ctype}) is not a chat completion: "
+                            f"{type(err).__name__}: {str(err)[:120]}") from None
+    if not isinstance(completion, ChatCompletion):
+        body = str(completion)[:120]
+        raise BadReplyError(f"HTTP {raw.status_code} reply ({ctype}) is not a chat completion: "
+                            f"{body!r}")
+    choices = completion.choices
+    if not isinstance(choices, list) or not choices:
+        raise BadReplyError(f"HTTP {raw.status_code} reply has no choices (the server "
+                            "returned no answer)")
+    if getattr(choices[0], "message", None) is None:
+        raise BadReplyError(f"HTTP {raw.status_code} reply's first choice has no message")
+    return completion
 
 
 class OpenAIClient(BaseBackend):
@@ -56,6 +83,8 @@ class OpenAIClient(BaseBackend):
         self.structured: StructuredMode = structured
         self.image_detail = image_detail
         self.base_url = base_url or os.environ.get("OPENAI_BASE_URL") or None
+        if self.base_url is not None:
+            check_url(self.base_url, "--base-url" if base_url else "OPENAI_BASE_URL")
         key = api_key or os.environ.get("OPENAI_API_KEY") or None
         if key is None:
             if _is_official(self.base_url):
@@ -116,25 +145,26 @@ class OpenAIClient(BaseBackend):
             kwargs["response_format"] = fmt
         stats: dict[str, Any] = {}
 
-        def once(attempt_timeout: float) -> Any:
+        def attempt(attempt_timeout: float) -> Any:
             raw = self._client.with_options(timeout=attempt_timeout) \
                 .chat.completions.with_raw_response.create(**kwargs)
-            return raw, raw.parse()
+            return raw, completion_of(raw)
+
+        def once(attempt_timeout: float) -> Any:
+            return with_deadline(lambda: attempt(attempt_timeout), attempt_timeout)
 
         t0 = time.perf_counter()
         raw, completion = call_with_retry(
-            once, self.retry, classify_openai, what=f"{self.name} request",
+            once, self.retry, classify_openai,
+            what=f"{self.name} request to {self.base_url or 'https://' + OFFICIAL_HOST + '/v1'}",
             auth_hint="Check OPENAI_API_KEY"
                       + (f" for {self.base_url}." if self.base_url else "."),
             secrets=[self._secret], timeout_s=timeout, stats=stats)
         latency = time.perf_counter() - t0
-        if not completion.choices:
-            text, finish, refusal = "", None, None
-        else:
-            choice = completion.choices[0]
-            text = choice.message.content or ""
-            finish = choice.finish_reason
-            refusal = getattr(choice.message, "refusal", None)
+        choice = completion.choices[0]
+        text = choice.message.content or ""
+        finish = choice.finish_reason
+        refusal = getattr(choice.message, "refusal", None)
         u = completion.usage
         usage = Usage(int(getattr(u, "prompt_tokens", 0) or 0),
                       int(getattr(u, "completion_tokens", 0) or 0))

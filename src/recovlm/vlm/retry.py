@@ -1,8 +1,12 @@
 """One retry policy for every network call (VLM APIs, the OpenVLA server).
 
 Benchmarks send thousands of requests; rate limits and flaky servers are normal, so
-transient failures (429, 5xx, connection errors, timeouts) are retried with exponential
-backoff and full jitter, honouring the server's ``Retry-After``. Credentials problems are
+transient failures (429, 5xx, connection errors, timeouts, and an HTTP 200 whose body is not
+an answer at all: a proxy's HTML page, a body that does not parse, no choices) are retried
+with exponential backoff and full jitter, honouring the server's ``Retry-After``. Only a
+completion that parses but whose content fails the schema is the model's answer (a parse
+failure, handled by :func:`recovlm.vlm.parsing.complete_structured`); everything else that
+fails is an outage, and the caller stops rather than record it as a result. Credentials problems are
 not transient: they fail at once, so a run does not spend minutes retrying a wrong key.
 The SDKs' own retries are switched off so that this policy is the only one, and so that
 tests can inject the sleep function and run instantly.
@@ -11,7 +15,9 @@ tests can inject the sleep function and run instantly.
 from __future__ import annotations
 
 import email.utils
+import os
 import random
+import threading
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Iterable, Literal, Mapping, TypeVar
@@ -21,7 +27,8 @@ import httpx
 from .base import AuthenticationError, VLMError
 
 __all__ = ["RetryPolicy", "Failure", "call_with_retry", "parse_retry_after",
-           "classify_status", "classify_httpx_exception", "scrub"]
+           "classify_status", "classify_httpx_exception", "scrub", "BadReplyError",
+           "DeadlineExceeded", "with_deadline"]
 
 T = TypeVar("T")
 
@@ -29,14 +36,62 @@ RETRY_STATUSES = frozenset({408, 409, 429}) | frozenset(range(500, 600))
 AUTH_STATUSES = frozenset({401, 403})
 
 
+class BadReplyError(Exception):
+    """An HTTP 200 whose body is not a completion: the server did not answer (retried)."""
+
+
+class DeadlineExceeded(Exception):
+    """A reply that did not arrive in full within the per-request timeout (a slow trickle
+    resets a socket's read timeout with every byte; this bounds the whole reply)."""
+
+
+def with_deadline(fn: Callable[[], T], seconds: float) -> T:
+    """``fn()``, or :class:`DeadlineExceeded` after ``seconds`` of wall-clock time.
+
+    ``fn`` runs in a daemon thread; when the deadline passes it is abandoned (its socket is
+    closed by its own timeouts or at exit) and the caller moves on to the next attempt."""
+    box: dict[str, Any] = {}
+    done = threading.Event()
+
+    def target() -> None:
+        try:
+            box["value"] = fn()
+        except BaseException as err:  # noqa: BLE001 - re-raised in the caller's thread
+            box["error"] = err
+        finally:
+            done.set()
+
+    threading.Thread(target=target, daemon=True, name="recovlm-request").start()
+    if not done.wait(max(0.001, float(seconds))):
+        raise DeadlineExceeded(f"timed out: no complete reply within {seconds:g} s")
+    if "error" in box:
+        raise box["error"]
+    return box["value"]
+
+
+def _env_number(name: str, default: float, cast: Callable[[str], Any] = float) -> Any:
+    """A retry knob from the environment (``RECOVLM_RETRY_ATTEMPTS``, ``RECOVLM_RETRY_BASE_S``,
+    ``RECOVLM_RETRY_BUDGET_S``), e.g. to fail fast against a local server; a bad value is
+    ignored."""
+    raw = os.environ.get(name)
+    try:
+        value = cast(raw) if raw is not None else None
+    except ValueError:
+        value = None
+    return value if value is not None and value > 0 else cast(default)
+
+
 @dataclass
 class RetryPolicy:
     """Bounded by ``max_attempts`` and by ``max_total_s``: waiting and, when the caller passes
-    its per-request timeout to :func:`call_with_retry`, time spent in requests included."""
+    its per-request timeout to :func:`call_with_retry`, time spent in requests included.
+    The defaults (6 attempts, 1 s base delay, 300 s budget) can be changed with the
+    environment variables ``RECOVLM_RETRY_ATTEMPTS``, ``RECOVLM_RETRY_BASE_S`` and
+    ``RECOVLM_RETRY_BUDGET_S``."""
 
-    max_attempts: int = 6
-    max_total_s: float = 300.0
-    base_delay_s: float = 1.0
+    max_attempts: int = field(default_factory=lambda: _env_number("RECOVLM_RETRY_ATTEMPTS", 6, int))
+    max_total_s: float = field(default_factory=lambda: _env_number("RECOVLM_RETRY_BUDGET_S", 300.0))
+    base_delay_s: float = field(default_factory=lambda: _env_number("RECOVLM_RETRY_BASE_S", 1.0))
     max_delay_s: float = 60.0
     sleep: Callable[[float], None] = time.sleep
     clock: Callable[[], float] = time.monotonic
@@ -105,6 +160,8 @@ def classify_httpx_exception(exc: BaseException) -> Failure | None:
                                f"HTTP {exc.response.status_code}: {exc.response.text[:300]}")
     if isinstance(exc, httpx.TimeoutException):
         return Failure("retry", f"timed out ({type(exc).__name__})")
+    if isinstance(exc, (BadReplyError, DeadlineExceeded)):
+        return Failure("retry", str(exc))
     if isinstance(exc, httpx.TransportError):
         return Failure("retry", f"connection error: {exc}")
     return None
@@ -196,6 +253,10 @@ def sdk_error_classifier(sdk: Any) -> Callable[[BaseException], "Failure | None"
     connection errors retried, any other API error fatal.
     """
     def classify(exc: BaseException) -> Failure | None:
+        if isinstance(exc, (BadReplyError, DeadlineExceeded)):
+            return Failure("retry", str(exc))
+        if isinstance(exc, sdk.APIResponseValidationError):  # a 200 that is not a completion
+            return Failure("retry", f"the reply is not a completion: {exc}")
         if isinstance(exc, sdk.APIStatusError):
             return classify_status(exc.status_code, exc.response.headers, exc.message)
         if isinstance(exc, sdk.APITimeoutError):
