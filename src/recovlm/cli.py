@@ -39,8 +39,8 @@ def check_counts(episodes: Optional[int], seed: int) -> None:
     """``--episodes`` and ``--seed`` of run: one clear line for values that cannot work."""
     if seed < 0:
         fail(f"--seed must be 0 or more, got {seed}")
-    if episodes is not None and not 0 < episodes <= MAX_EPISODES:
-        fail(f"--episodes must be between 1 and {MAX_EPISODES}, got {episodes}")
+    if episodes is not None and episodes > MAX_EPISODES:
+        fail(f"--episodes must be at most {MAX_EPISODES}, got {episodes}")
 
 
 def check_base_url(url: Optional[str], option: str = "--base-url") -> None:

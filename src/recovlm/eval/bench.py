@@ -17,6 +17,12 @@ other episode touches. Threads exist for model latency: with ``max_concurrency``
 workers, a sweep with model policies runs ceil(C / W) threads per worker, so C model calls can
 be in flight while simulation stays in W processes; rendering inside one process is serialized.
 
+One sweep at a time: ``DIR`` is locked for the whole sweep (a second ``bench`` or a ``run``
+into it is refused), and each cell folder holds a ``run.json`` with the cell's identity, so
+``--resume`` with a config whose cell of the same name means something else (other options,
+another seed) is refused instead of mixing results. An outage (a model that fails after its
+retries) stops the sweep; the episode in flight is not recorded and ``--resume`` redoes it.
+
 Crash safety: an episode counts once its line is in ``episodes.jsonl``. Killed at any moment,
 ``--resume`` re-reads every cell's log (a torn last line is dropped), skips finished episodes
 (first copy of an index wins) and runs the rest with the same seeds, so the results equal an
@@ -40,8 +46,28 @@ from typing import Any
 
 from recovlm.eval.config import Cell, Plan
 from recovlm.eval.records import append_episode, write_json_atomic
-from recovlm.eval.runner import (OutputDirError, episode_frames_dir, episode_record, episode_seeds,
-                                 finished_episodes, prepare_output, run_episode, write_summary)
+from recovlm.eval.outdir import lock_output
+from recovlm.eval.runner import (FATAL_ERRORS, OutputDirError, episode_frames_dir, episode_record,
+                                 episode_seeds, finished_episodes, open_run, run_episode,
+                                 run_identity, write_summary)
+
+#: group options that change how a cell is run but not its answers: not part of its identity
+TRANSPORT_OPTIONS = frozenset({"timeout", "cache", "cache_mode", "base_url", "openvla_url"})
+
+
+def cell_identity(cell: Cell) -> dict[str, Any]:
+    """What a cell folder's results are results of (see :mod:`recovlm.eval.outdir`)."""
+    options = {k: v for k, v in cell.options if k not in TRANSPORT_OPTIONS}
+    return run_identity(cell.meta, cell.seed, options,
+                        kind="task-level" if cell.task_level else "motion")
+
+
+def is_outage(err: BaseException) -> bool:
+    """A model or server that failed after its retries (or refused the key, or a replay
+    cache without the answer, or a cache that cannot be read): the sweep stops, and the
+    episode is not recorded."""
+    from recovlm.vlm.base import ParseError
+    return isinstance(err, FATAL_ERRORS) and not isinstance(err, ParseError)
 
 
 @dataclass
@@ -65,6 +91,7 @@ class BenchResult:
     cells: dict[str, dict[str, Any]] = field(default_factory=dict)  # key -> summary
     skipped: dict[str, str] = field(default_factory=dict)  # key -> reason
     errors: dict[str, str] = field(default_factory=dict)  # key -> message
+    outage: str | None = None  # the outage that stopped the sweep, if one did
     ran: int = 0  # motion episodes run by this invocation
     trials: int = 0  # task-level suite trials run by this invocation
     wall_s: float = 0.0
@@ -206,7 +233,9 @@ def _worker_main(jobs: Any, results: Any, threads: int, rpm: float | None, tpm: 
                     record = runner.run(job)
                     results.put(("ok", job["cell"], job["index"], record))
                 except BaseException as err:  # report, keep the worker alive
-                    results.put(("error", job["cell"], job["index"],
+                    fatal = is_outage(err) or isinstance(err, OutputDirError)
+                    results.put(("fatal" if fatal else "error", job["cell"],
+                                 job["index"],
                                  f"{type(err).__name__}: {err}\n{traceback.format_exc()}"))
         finally:
             runner.close()
@@ -220,9 +249,10 @@ def _worker_main(jobs: Any, results: Any, threads: int, rpm: float | None, tpm: 
 
 # ------------------------------------------------------------------------------ the sweep
 def _jobs_for(cell: Cell, out: Path, opts: BenchOptions, cfg: Any) -> tuple[list[dict], dict]:
-    cell_out = prepare_output(out / cell.key, opts.resume)
-    done = finished_episodes(cell_out, cell.seed, cell.episodes)
     save = cfg.save_frames if opts.save_frames is None else opts.save_frames
+    cell_out = out / cell.key
+    open_run(cell_out, cell_identity(cell), opts.resume, bool(save))
+    done = finished_episodes(cell_out, cell.seed, cell.episodes)
     popts = policy_options(cell, opts, {"base_url": cfg.base_url, "cache": cfg.cache,
                                         "cache_mode": cfg.cache_mode})
     jobs = [{"cell": cell.key, "task": cell.task, "policy": cell.policy, "policy_options": popts,
@@ -257,8 +287,16 @@ def run_bench(plan: Plan, out: Path, opts: BenchOptions | None = None,
     """
     opts = opts or BenchOptions()
     out = Path(out)
-    t0 = time.perf_counter()
     _check_out(out, plan, opts.resume)
+    with lock_output(out):
+        return _run_bench(plan, out, opts, on_episode, on_start, log)
+
+
+def _run_bench(plan: Plan, out: Path, opts: BenchOptions,
+               on_episode: Callable[[str, dict[str, Any]], None] | None,
+               on_start: Callable[[int, int], None] | None,
+               log: Callable[[str], None]) -> BenchResult:
+    t0 = time.perf_counter()
     cfg = plan.config
     result = BenchResult(out)
     for c in plan.skipped:
@@ -316,11 +354,18 @@ def run_bench(plan: Plan, out: Path, opts: BenchOptions | None = None,
             on_episode(key, record)
 
     for c in suites:
+        if result.outage:
+            result.errors[c.key] = f"not run: the sweep stopped on an outage ({result.outage})"
+            continue
         try:
             result.cells[c.key] = run_task_level(
                 c, out, opts, cfg, on_trial=lambda r, k=c.key: trial_landed(k, r))
+        except OutputDirError:
+            raise
         except Exception as err:
             result.errors[c.key] = f"{type(err).__name__}: {err}"
+            if is_outage(err):
+                result.outage = result.errors[c.key]
             log(f"error {c.key}: {err}")
     result.wall_s = time.perf_counter() - t0
     from recovlm.eval.tables import write_tables
@@ -345,8 +390,13 @@ def _run_inline(jobs: list[dict], opts: BenchOptions, land: Callable, result: Be
         for job in jobs:
             try:
                 record = runner.run(job)
+            except OutputDirError:
+                raise
             except Exception as err:
                 result.errors[f"{job['cell']}#{job['index']}"] = f"{type(err).__name__}: {err}"
+                if is_outage(err):  # stop: every later model call would meet the same outage
+                    result.outage = result.errors[f"{job['cell']}#{job['index']}"]
+                    return
                 continue
             land(job["cell"], job["index"], record)
     finally:
@@ -385,8 +435,13 @@ def _run_pool(jobs: list[dict], opts: BenchOptions, threads: int, land: Callable
                 land(key, index, payload)
             else:
                 result.errors[f"{key}#{index}"] = payload.splitlines()[0]
+                if kind == "fatal":  # stop the sweep; episodes in flight are not recorded
+                    result.outage = result.errors[f"{key}#{index}"]
+                    break
     finally:
         for p in procs:
+            if result.outage:
+                p.kill()
             p.join(timeout=5)
             if p.is_alive():
                 p.kill()
@@ -435,7 +490,8 @@ def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: Any,
     cell_out.mkdir(parents=True, exist_ok=True)
     return run_suite(cell.task, rec, seeds=cell.episodes, seed=cell.seed, out=cell_out,
                      resume=opts.resume, structure_sets=o.get("structure_sets"),
-                     failures=o.get("failures"), on_trial=on_trial)
+                     failures=o.get("failures"), on_trial=on_trial,
+                     identity=cell_identity(cell))
 
 
 # ------------------------------------------------------------------------------ dry run
@@ -673,10 +729,17 @@ def cli_bench(config: str, out: Path, *, workers: int = 1, max_concurrency: int 
         raise UserError("--rpm and --tpm must be positive")
     if timeout is not None and not timeout > 0:
         raise UserError("--timeout must be a positive number of seconds")
+    from recovlm.vlm.urls import URLError, check_url
     try:
         plan = load_plan(config, _split(tasks), _split(policies))
-    except ConfigError as err:
+        for url, name in ((base_url, "--base-url"), (openvla_url, "--openvla-url"),
+                          (plan.config.base_url, "base_url in the config")):
+            if url is not None:
+                check_url(url, name)
+    except (ConfigError, URLError) as err:
         raise UserError(str(err)) from None
+    for line in plan.merged:
+        console.print(f"[yellow]merged[/] {line}")
     for c in plan.skipped:
         console.print(f"[yellow]skip[/] {c.key}: {c.skip}")
     if dry_run:
@@ -690,6 +753,14 @@ def cli_bench(config: str, out: Path, *, workers: int = 1, max_concurrency: int 
         return None
     if not plan.runnable:
         raise UserError(f"{plan.source}: no runnable cell (all {len(plan.cells)} skipped)")
+    cache_file = cache or plan.config.cache
+    if cache_file and any(c.model for c in plan.runnable):  # check it once, here: one line
+        from recovlm.vlm.base import VLMError
+        from recovlm.vlm.cache import ResponseCache
+        try:
+            ResponseCache(cache_file, cache_mode or plan.config.cache_mode or "use").close()
+        except (VLMError, ValueError) as err:
+            raise UserError(str(err)) from None
     opts = BenchOptions(workers=workers, max_concurrency=max_concurrency, rpm=rpm, tpm=tpm,
                         resume=resume, save_frames=frames, base_url=base_url,
                         cache=str(cache) if cache else None, cache_mode=cache_mode,
@@ -711,7 +782,8 @@ def cli_bench(config: str, out: Path, *, workers: int = 1, max_concurrency: int 
         raise UserError(str(err)) from None
     console.print((Path(out) / "tables.md").read_text(encoding="utf-8"), markup=False)
     for key, msg in result.errors.items():
-        console.print(f"[red]error[/] {key}: {msg}")
+        from rich.markup import escape
+        console.print(f"[red]error[/] {escape(key)}: {escape(msg)}")
     console.print(f"{result.ran} episodes and {result.trials} trials run in {result.wall_s:.1f} s; "
                   f"results in {out}/ "
                   f"(tables.md, table_*.csv, one folder per cell); `recovlm report {out}` for the report")

@@ -17,15 +17,21 @@ presets). An id that the design names but that is not registered in this checkou
 is registered now; the rule keeps a partial checkout usable) does not fail the config: its
 cells are *skipped* with a reason, so the shipped paper config runs offline with whatever
 exists. Any other id is a clear error naming the field (``groups[1].tasks[0]``).
+
+Configs are read defensively: at most :data:`MAX_CONFIG_BYTES`, UTF-8 text, no YAML anchors or
+aliases (a "billion laughs" config expands to gigabytes), group ``options`` limited to the
+keys the cells use (:data:`MOTION_OPTIONS`, :data:`TASK_LEVEL_OPTIONS`), non-negative seeds,
+and each cell named by one group only: two groups that name the same folder are refused, since
+one of them would silently be dropped.
 """
 
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -43,6 +49,33 @@ class ConfigError(ValueError):
     """A config that cannot be used; the message names the file and the field."""
 
 
+#: the largest config file read (the shipped paper.yaml is ~3 KB)
+MAX_CONFIG_BYTES = 1_000_000
+#: the most cells one config may expand to
+MAX_CELLS = 10_000
+#: group ``options`` for motion cells (passed to recovlm.policies.factory.make_policy)
+MOTION_OPTIONS = frozenset({"image_max_side", "prompt_dir", "params", "scale", "unnorm_key",
+                            "openvla_url", "timeout", "cache", "cache_mode", "base_url"})
+#: group ``options`` for the task-level suites (recovlm.eval.bench.run_task_level)
+TASK_LEVEL_OPTIONS = frozenset({"structure_sets", "failures", "replan_rounds", "image_max_side"})
+
+
+class _NoAliasLoader(yaml.SafeLoader):
+    """safe_load without anchors and aliases: a config never needs them, and nested aliases
+    are how a few hundred bytes of YAML become gigabytes."""
+
+    def compose_node(self, parent: Any, index: Any) -> Any:  # type: ignore[override]
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise ConfigError(f"line {event.start_mark.line + 1}: YAML aliases (*name) are not "
+                              "allowed in a sweep config; write the values out")
+        event = self.peek_event()
+        if getattr(event, "anchor", None):
+            raise ConfigError(f"line {event.start_mark.line + 1}: YAML anchors (&name) are not "
+                              "allowed in a sweep config; write the values out")
+        return super().compose_node(parent, index)
+
+
 class Group(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -51,8 +84,8 @@ class Group(BaseModel):
     policies: list[str] = Field(default_factory=lambda: ["reference"], min_length=1)
     strategies: list[str | None] = Field(default_factory=lambda: [None], min_length=1)
     models: list[str | None] = Field(default_factory=lambda: [None], min_length=1)
-    seeds: list[int] | None = None
-    episodes: int | None = Field(default=None, gt=0)
+    seeds: list[Annotated[int, Field(ge=0)]] | None = None
+    episodes: int | None = Field(default=None, gt=0, le=100_000)
     #: which paper table the group reproduces ("I", "II", "III"), for the report
     table: str | None = None
     #: extra options for make_policy (e.g. cache settings, OpenVLA url)
@@ -64,8 +97,8 @@ class BenchConfig(BaseModel):
 
     name: str = "bench"
     description: str = ""
-    episodes: int = Field(default=10, gt=0)
-    seed: int = 0
+    episodes: int = Field(default=10, gt=0, le=100_000)
+    seed: int = Field(default=0, ge=0)
     save_frames: bool = True
     base_url: str | None = None
     cache: str | None = None
@@ -122,6 +155,7 @@ class Plan:
     config: BenchConfig
     cells: list[Cell] = field(default_factory=list)
     source: str = ""
+    merged: list[str] = field(default_factory=list)  # cells two groups named, merged into one
 
     @property
     def runnable(self) -> list[Cell]:
@@ -196,9 +230,25 @@ def _loc(loc: tuple) -> str:
 def load_config(path: str | Path) -> BenchConfig:
     path = resolve_config(path)
     try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+        size = path.stat().st_size
+        if size > MAX_CONFIG_BYTES:
+            raise ConfigError(f"{path}: {size:,} bytes is too large for a sweep config (at most "
+                              f"{MAX_CONFIG_BYTES:,})")
+        data = path.read_bytes()
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot be read: {err.strerror or err}") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: not a text file (not UTF-8); a sweep config is YAML") from None
+    if "\x00" in text:
+        raise ConfigError(f"{path}: not a text file (it holds NUL bytes); a sweep config is YAML")
+    try:
+        raw = yaml.load(text, Loader=_NoAliasLoader)  # noqa: S506 - a SafeLoader subclass
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from None
     except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML: {err}") from err
+        raise ConfigError(f"{path}: not valid YAML: {' '.join(str(err).split())}") from None
     if not isinstance(raw, dict):
         raise ConfigError(f"{path}: expected a mapping with 'groups', got {type(raw).__name__}")
     try:
@@ -214,7 +264,7 @@ def expand(cfg: BenchConfig, source: str = "", only_tasks: list[str] | None = No
     tasks, policies, strategies, tasklevel = _registered()
     known_strategies = strategies if strategies is not None else set(CONTRACT_STRATEGIES)
     plan = Plan(cfg, source=source)
-    seen: set[str] = set()
+    seen: dict[str, tuple[int, str]] = {}
     for gi, g in enumerate(cfg.groups):
         where = f"groups[{gi}]"
         for ti, t in enumerate(g.tasks):
@@ -236,6 +286,13 @@ def expand(cfg: BenchConfig, source: str = "", only_tasks: list[str] | None = No
                     parse_spec(m)
                 except ValueError as err:
                     raise ConfigError(f"{source}: {where}.models[{mi}]: {err}") from None
+        allowed = (MOTION_OPTIONS if all(t not in TASK_LEVEL_SUITES for t in g.tasks) else
+                   TASK_LEVEL_OPTIONS if all(t in TASK_LEVEL_SUITES for t in g.tasks) else
+                   MOTION_OPTIONS | TASK_LEVEL_OPTIONS)
+        unknown = sorted(set(g.options) - allowed)
+        if unknown:
+            raise ConfigError(f"{source}: {where}.options: unknown option(s) {unknown}; a group "
+                              f"of these tasks takes {', '.join(sorted(allowed))}")
         seeds = g.seeds or [cfg.seed]
         episodes = g.episodes or cfg.episodes
         for t in g.tasks:
@@ -262,10 +319,40 @@ def expand(cfg: BenchConfig, source: str = "", only_tasks: list[str] | None = No
                             cell = Cell(t, p, s, m, seed, episodes, g.name or f"group{gi}", g.table,
                                         tuple(sorted(g.options.items())), len(seeds) > 1, skip)
                             if cell.key in seen:
-                                continue  # the same folder from two groups: run it once
-                            seen.add(cell.key)
+                                _merge(plan, seen, cell, where, source)
+                                continue
+                            seen[cell.key] = (len(plan.cells), where)
                             plan.cells.append(cell)
+                            if len(plan.cells) > MAX_CELLS:
+                                raise ConfigError(f"{source}: more than {MAX_CELLS:,} cells; "
+                                                  "split the sweep into several configs")
     return plan
+
+
+#: what two groups naming one cell must agree on to be merged into that one cell
+_MERGE_FIELDS = ("seed", "episodes", "options", "skip")
+
+
+def _merge(plan: Plan, seen: dict[str, tuple[int, str]], cell: Cell, where: str,
+           source: str) -> None:
+    """A cell named by a second group: merged into the first (one folder, both groups and
+    tables recorded, and said in ``plan.merged``) when they agree on what it runs; else the
+    config is refused, since one of them would be dropped."""
+    index, first = seen[cell.key]
+    old = plan.cells[index]
+    if first == where:
+        raise ConfigError(f"{source}: {where} names the cell {cell.key} twice; remove the "
+                          "duplicate")
+    diffs = [f"{f} {getattr(old, f)!r} in {first}, {getattr(cell, f)!r} in {where}"
+             for f in _MERGE_FIELDS if getattr(old, f) != getattr(cell, f)]
+    if diffs:
+        raise ConfigError(f"{source}: {first} and {where} both name the cell {cell.key} but "
+                          f"differ ({'; '.join(diffs)}); one folder holds one run: make them "
+                          "agree or remove the cell from one group")
+    tables = [t for t in dict.fromkeys((old.table or "").split("+") + [cell.table or ""]) if t]
+    plan.cells[index] = replace(old, group=f"{old.group}+{cell.group}",
+                                table="+".join(tables) or None)
+    plan.merged.append(f"{cell.key}: {first} and {where} (same seed, episodes and options)")
 
 
 def _composable(spec: str) -> bool:

@@ -94,10 +94,17 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
         return None
     console.print(f"{task}: {SUITE_TITLES[task]}; trial seeds {seed}..{seed + seeds - 1} "
                   f"x 3 structure sets per type")
+    from recovlm.eval.outdir import OutputDirError
+    from recovlm.eval.runner import run_identity
+
+    identity = run_identity({"task": task, "policy": rec.name, "strategy": rec.strategy,
+                             "model": rec.model}, seed,
+                            {"replan_rounds": replan_rounds if policy == "vlm" else None,
+                             "image_max_side": image_max_side}, kind="task-level")
     try:
         summary = run_suite(task, rec, seeds=seeds, seed=seed, out=out, resume=resume,
-                            on_trial=lambda r: None)
-    except FileExistsError as err:
+                            on_trial=lambda r: None, identity=identity)
+    except (FileExistsError, OutputDirError) as err:
         fail(str(err))
         return None
     except VLMError as err:  # auth, replay miss: finished trials are kept

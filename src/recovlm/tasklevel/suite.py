@@ -164,20 +164,48 @@ def confusion_counts(suite: str, records: list[dict]) -> dict[str, dict[str, int
 def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str = "runs/latest",
               resume: bool = False, *, seed: int = 0, structure_sets: list[str] | None = None,
               failures: list[FailureType] | None = None, trials_root: Path | None = None,
-              on_trial: Callable[[dict], None] | None = None) -> dict[str, Any]:
+              on_trial: Callable[[dict], None] | None = None,
+              identity: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run every (failure type incl. success, structure set, trial seed) trial of ``suite``.
 
     The trial seeds are ``seed .. seed + seeds - 1``. With ``resume``, trials already in
     ``out/episodes.jsonl`` are kept (the first copy of a trial id wins) and only the rest run.
+    ``out`` is locked for the run, and a resume must have the same ``identity`` (default:
+    suite, recoverer, strategy, model, first seed; see :mod:`recovlm.eval.outdir`).
+    A model outage (:class:`~recovlm.vlm.base.VLMError` other than a parse failure) stops the
+    run with the trial in flight unrecorded; any other error is recorded with its trial.
     """
     if suite not in SUITES:
         raise ValueError(f"unknown task-level suite {suite!r}; choose from {sorted(SUITES)}")
+    from recovlm.eval.outdir import lock_output
+    from recovlm.eval.runner import run_identity
+
     out = Path(out)
     log = out / "episodes.jsonl"
     if log.exists() and log.stat().st_size and not resume:
         raise FileExistsError(f"{log} exists; pass resume=True (--resume) or choose another --out")
+    identity = identity or run_identity(
+        {"task": suite, "policy": recoverer.name, "strategy": recoverer.strategy,
+         "model": recoverer.model}, seed, kind="task-level")
+    with lock_output(out):
+        return _run_suite(suite, recoverer, seeds, out, resume, seed, structure_sets, failures,
+                          trials_root, on_trial, identity)
+
+
+def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: bool, seed: int,
+               structure_sets: list[str] | None, failures: list[FailureType] | None,
+               trials_root: Path | None, on_trial: Callable[[dict], None] | None,
+               identity: dict[str, Any]) -> dict[str, Any]:
+    from recovlm.eval.runner import open_run
+
+    log = out / "episodes.jsonl"
+    existing = open_run(out, identity, resume)
     done: dict[str, dict] = {}
-    for r in (read_episodes(log) if resume else []):
+    for r in (existing if resume else []):
+        if "trial" not in r:
+            from recovlm.eval.outdir import OutputDirError
+            raise OutputDirError(f"{log} holds motion episodes, not task-level trials; "
+                                 "choose another --out")
         done.setdefault(r["trial"], r)
     records = []
     if failures:
@@ -195,10 +223,9 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
         try:
             outcome = recoverer.run_trial(trial)
         except Exception as e:  # one broken trial is recorded, the run goes on
-            from recovlm.vlm.base import AuthenticationError
-            from recovlm.vlm.cache import CacheMissError
-            if isinstance(e, (AuthenticationError, CacheMissError)):
-                raise  # fatal for the run (finished trials are kept; fix, then resume)
+            from recovlm.vlm.base import ParseError, VLMError
+            if isinstance(e, VLMError) and not isinstance(e, ParseError):
+                raise  # an outage (or auth, replay miss): fatal for the run, trial unrecorded
             outcome = TrialOutcome(summary=None, error=f"{type(e).__name__}: {e}")
         metrics, info = grade_outcome(trial, outcome)
         rec = _record(trial, recoverer, outcome, metrics, info, time.perf_counter() - t0)

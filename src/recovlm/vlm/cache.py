@@ -7,6 +7,11 @@ threads and processes of a benchmark can share it. The key is a SHA-256 over the
 model, generation parameters, backend settings, the messages with the *encoded* image bytes
 and the schema; only the response (text, usage, latency, cost) and a description of the
 request (prompts, image hashes) are stored: never keys or headers.
+
+The file is checked when it is opened (SQLite's ``quick_check``, the ``responses`` table, the
+schema version in ``PRAGMA user_version``), and every entry is checked when it is read. A
+problem is a :class:`CacheError`, a :class:`VLMError`: it stops the run with one line, like an
+outage, and is never taken for the model's answer or for a policy error.
 """
 
 from __future__ import annotations
@@ -24,8 +29,12 @@ from pydantic import BaseModel
 from ._backend import BaseBackend, finish_response
 from .base import ImagePart, Message, ParseError, Usage, VLMError, VLMResponse, VLMClient
 
-__all__ = ["CacheMode", "CACHE_MODES", "CacheMissError", "ResponseCache", "CachedClient",
-           "request_key"]
+__all__ = ["CacheMode", "CACHE_MODES", "CacheMissError", "CacheError", "ResponseCache",
+           "CachedClient", "request_key", "CACHE_SCHEMA"]
+
+#: ``PRAGMA user_version`` of a cache file this recovlm writes (0: a file from before the
+#: version was recorded, same layout)
+CACHE_SCHEMA = 1
 
 CacheMode = Literal["use", "refresh", "replay", "off"]
 CACHE_MODES: tuple[str, ...] = ("use", "refresh", "replay", "off")
@@ -43,6 +52,13 @@ CREATE TABLE IF NOT EXISTS responses (
 
 class CacheMissError(VLMError):
     """Replay mode found no recorded answer for a request."""
+
+
+class CacheError(VLMError):
+    """The cache file cannot be used (not a database, damaged, another schema)."""
+
+
+_RECORD_FIELDS = {"text": str, "input_tokens": int, "output_tokens": int}
 
 
 def _canonical(obj: Any) -> str:
@@ -86,36 +102,92 @@ class ResponseCache:
         self.misses = 0
         self.writes = 0
         if mode != "off":
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._conn()  # create the file and table now: fail early on a bad path
+            if self.path.is_dir():
+                raise CacheError(f"cache {self.path} is a directory; give a file path, e.g. "
+                                 f"{self.path / 'cache.sqlite'}")
+            try:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+            except OSError as err:
+                raise CacheError(f"cannot create the folder of cache {self.path}: "
+                                 f"{err.strerror or err}") from None
+            self._check(self._conn())  # create or check the file now: fail early, one line
+
+    def _fail(self, err: BaseException, doing: str) -> CacheError:
+        return CacheError(f"cache {self.path} cannot be {doing}: {err} (is it a recovlm "
+                          "response cache? delete it, or pass another --cache)")
 
     def _conn(self) -> sqlite3.Connection:
         conn = getattr(self._local, "conn", None)
         if conn is None:
-            conn = sqlite3.connect(self.path, timeout=self.timeout_s, isolation_level=None)
-            conn.execute(f"PRAGMA busy_timeout = {int(self.timeout_s * 1000)}")
-            conn.execute("PRAGMA journal_mode = WAL")
-            conn.execute("PRAGMA synchronous = NORMAL")
-            conn.execute(_SCHEMA)
+            try:
+                conn = sqlite3.connect(self.path, timeout=self.timeout_s, isolation_level=None)
+                conn.execute(f"PRAGMA busy_timeout = {int(self.timeout_s * 1000)}")
+                conn.execute("PRAGMA journal_mode = WAL")
+                conn.execute("PRAGMA synchronous = NORMAL")
+                conn.execute(_SCHEMA)
+            except sqlite3.Error as err:
+                raise self._fail(err, "opened") from None
             self._local.conn = conn
         return conn
 
+    def _check(self, conn: sqlite3.Connection) -> None:
+        """The file's integrity, table layout and schema version, once, when opened."""
+        try:
+            problems = [r[0] for r in conn.execute("PRAGMA quick_check").fetchall()]
+            if problems != ["ok"]:
+                raise CacheError(f"cache {self.path} is damaged (SQLite quick_check: "
+                                 f"{'; '.join(map(str, problems[:3]))}); delete it, or pass "
+                                 "another --cache")
+            cols = {r[1] for r in conn.execute("PRAGMA table_info(responses)").fetchall()}
+            need = {"key", "backend", "model", "created_at", "request", "response"}
+            if not need <= cols:
+                raise CacheError(f"cache {self.path} has a 'responses' table without the "
+                                 f"columns {sorted(need - cols)}: it is not a recovlm response "
+                                 "cache; pass another --cache")
+            version = conn.execute("PRAGMA user_version").fetchone()[0]
+            if version > CACHE_SCHEMA:
+                raise CacheError(f"cache {self.path} has schema version {version}; this "
+                                 f"recovlm reads version {CACHE_SCHEMA} (a newer recovlm wrote "
+                                 "it): upgrade recovlm or pass another --cache")
+            if version < CACHE_SCHEMA:
+                conn.execute(f"PRAGMA user_version = {CACHE_SCHEMA}")
+        except sqlite3.Error as err:
+            raise self._fail(err, "checked") from None
+
     def get(self, key: str) -> VLMResponse | None:
-        row = self._conn().execute("SELECT response FROM responses WHERE key = ?",
-                                   (key,)).fetchone()
+        try:
+            row = self._conn().execute("SELECT response FROM responses WHERE key = ?",
+                                       (key,)).fetchone()
+        except sqlite3.Error as err:
+            raise self._fail(err, "read") from None
         with self._lock:
             if row is None:
                 self.misses += 1
             else:
                 self.hits += 1
-        return None if row is None else _record_to_response(json.loads(row[0]))
+        if row is None:
+            return None
+        try:
+            rec = json.loads(row[0])
+            for name, kind in _RECORD_FIELDS.items():
+                if not isinstance(rec.get(name), kind):
+                    raise ValueError(f"field {name!r} is not a {kind.__name__}")
+            rec["text"].encode("utf-8")  # lone surrogates: not text any JSON log can hold
+            return _record_to_response(rec)
+        except (TypeError, ValueError, KeyError, AttributeError, UnicodeError) as err:
+            raise CacheError(f"cache {self.path}: the entry {key[:12]}... is damaged "
+                             f"({type(err).__name__}: {str(err)[:120]}); delete the file or "
+                             "rerun with --cache-mode refresh") from None
 
     def put(self, key: str, material: dict[str, Any], resp: VLMResponse) -> None:
-        self._conn().execute(
-            "INSERT OR REPLACE INTO responses (key, backend, model, created_at, request, "
-            "response) VALUES (?, ?, ?, ?, ?, ?)",
-            (key, str(material.get("backend", "")), str(material.get("model", "")),
-             time.time(), _canonical(material), _canonical(_response_to_record(resp))))
+        try:
+            self._conn().execute(
+                "INSERT OR REPLACE INTO responses (key, backend, model, created_at, request, "
+                "response) VALUES (?, ?, ?, ?, ?, ?)",
+                (key, str(material.get("backend", "")), str(material.get("model", "")),
+                 time.time(), _canonical(material), _canonical(_response_to_record(resp))))
+        except sqlite3.Error as err:
+            raise self._fail(err, "written") from None
         with self._lock:
             self.writes += 1
 
