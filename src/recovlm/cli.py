@@ -173,20 +173,35 @@ def cases_cmd(
     keep_colors: bool = typer.Option(False, help="Grade plans with the colours they name"),
     skip_missing_images: bool = typer.Option(False, help="Send a turn without an image that is missing"),
     grade: bool = typer.Option(True, help="Ask the model to summarize, then grade D/A/P"),
+    max_turns: int = typer.Option(50, help="Most turns a case may have (each turn resends the whole conversation); longer cases are refused"),
+    resume: bool = typer.Option(False, help="Keep the cases in OUT whose answers are finished; run the others"),
 ) -> None:
     """Run task-level cases in the paper's folder format (query.json + images) with a VLM."""
     from recovlm.cases.runner import run_cases
-    from recovlm.vlm.base import VLMError
+    from recovlm.eval.outdir import OutputDirError
+    from recovlm.vlm.base import AuthenticationError, VLMError
     from recovlm.vlm.cache import ResponseCache
     from recovlm.vlm.factory import make_client
 
+    check_base_url(base_url)
+    if max_turns < 1:
+        fail(f"--max-turns must be at least 1, got {max_turns}")
     try:
         store = ResponseCache(cache, cache_mode) if cache else None
         client = make_client(vlm, base_url=base_url, cache=store)
+    except (ValueError, VLMError) as err:
+        fail(str(err))
+    try:
         report = run_cases(list(dirs), client, out, grade=grade, structure_set=structure_set,
                            ignore_colors=not keep_colors,
-                           missing_images="skip" if skip_missing_images else "error")
-    except (ValueError, VLMError, FileNotFoundError) as err:
+                           missing_images="skip" if skip_missing_images else "error",
+                           max_turns=max_turns, resume=resume)
+    except AuthenticationError as err:
+        fail(str(err))
+    except VLMError as err:  # an outage: finished cases are kept
+        fail(f"{err}\nfinished cases are kept in {out}/; fix the cause and rerun with --resume",
+             code=1)
+    except (ValueError, FileNotFoundError, OutputDirError) as err:
         fail(str(err))
     console.print(report.to_markdown())
     console.print(f"answers in {out}/ (per case answers.json, cases.jsonl, summary.json)")

@@ -24,6 +24,14 @@ from pydantic import BaseModel, Field
 from recovlm.skills.failures import FailureType, Phase, failure_by_number
 
 QUERY_FILE = "query.json"
+#: the most pixels an image of a case may have, checked from its header before it is decoded
+#: (the release's phone photos have 12-16 million; a decompression bomb has billions)
+MAX_IMAGE_PIXELS = 64_000_000
+#: the most turns a case may have by default (the release's have 6-8); each turn resends the
+#: whole conversation, so a case of thousands of turns would run for hours
+MAX_TURNS = 50
+#: the largest query.json read
+MAX_QUERY_BYTES = 2_000_000
 _NAME = re.compile(r"^(?P<phase>pick|place)_(?:fail(?P<num>\d+)|(?P<ok>success))"
                    r"(?:_case(?P<case>\d+))?", re.I)
 
@@ -80,23 +88,35 @@ def _safe_image(case_dir: Path, name: Any, where: str) -> str:
     return name
 
 
-def image_problem(path: Path) -> str | None:
-    """Why ``path`` cannot be sent as an image (None when it decodes): opened and verified
-    with PIL, then decoded in full, since ``verify`` alone misses a truncated JPEG."""
+def image_problem(path: Path, max_pixels: int = MAX_IMAGE_PIXELS) -> str | None:
+    """Why ``path`` cannot be sent as an image (None when it decodes): its size read from the
+    header and bounded by ``max_pixels`` before anything is decoded (a decompression bomb is
+    a small file that decodes to gigabytes), then verified with PIL and decoded in full, since
+    ``verify`` alone misses a truncated JPEG."""
     from PIL import Image, UnidentifiedImageError
 
     try:
-        with Image.open(path) as im:
+        with Image.open(path) as im:  # reads the header only
+            w, h = im.size
+            if w * h > max_pixels:
+                return (f"{w}x{h} = {w * h:,} pixels, more than the {max_pixels:,} an image "
+                        "of a case may have (a decompression bomb?)")
             im.verify()
         with Image.open(path) as im:
             im.load()
-    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as e:
+    except Image.DecompressionBombError as e:
+        return f"too many pixels to decode safely ({e})"
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError, MemoryError) as e:
         return f"{type(e).__name__}: {e}"
     return None
 
 
-def load_case(case_dir: Path, *, missing_images: str = "error") -> Case:
+def load_case(case_dir: Path, *, missing_images: str = "error", max_turns: int = MAX_TURNS
+              ) -> Case:
     """Read and check one case folder.
+
+    ``max_turns`` bounds the conversation: a case with more turns is refused (each turn
+    resends the whole history, so the cost grows with the square of the turns).
 
     ``missing_images``: ``"error"`` rejects the case when a named image is absent;
     ``"skip"`` drops the image from its turn and records a warning (the release has such
@@ -111,9 +131,12 @@ def load_case(case_dir: Path, *, missing_images: str = "error") -> Case:
         raise CaseFormatError(f"{case_dir} is not a folder")
     if not qf.is_file():
         raise CaseFormatError(f"{name}: no {QUERY_FILE} in the case folder")
+    if qf.stat().st_size > MAX_QUERY_BYTES:
+        raise CaseFormatError(f"{name}: {QUERY_FILE} is {qf.stat().st_size:,} bytes, more than "
+                              f"the {MAX_QUERY_BYTES:,} a case may have")
     try:
         data = json.loads(qf.read_text(encoding="utf-8-sig"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
         raise CaseFormatError(f"{name}: {QUERY_FILE} is not valid JSON ({e})") from None
     if not isinstance(data, dict):
         raise CaseFormatError(f"{name}: {QUERY_FILE} must hold an object with 'system_msg' "
@@ -125,6 +148,9 @@ def load_case(case_dir: Path, *, missing_images: str = "error") -> Case:
     if not isinstance(query, list) or not query:
         raise CaseFormatError(f"{name}: 'query' must be a non-empty list of "
                               "[text, [image names] or null] pairs")
+    if len(query) > max_turns:
+        raise CaseFormatError(f"{name}: {len(query)} turns, more than the {max_turns} a case may "
+                              "have (--max-turns)")
     turns: list[Turn] = []
     warnings: list[str] = []
     for i, item in enumerate(query):

@@ -5,8 +5,12 @@ multi-turn conversation its ``query.json`` describes, every answer is saved as i
 (a crash or a rate limit late in a run loses nothing), and one extra structured question asks
 the model to summarize its own answers, which is then graded mechanically: D and A against the
 folder's label, P by executing the plan on the symbolic scenario of that failure type
-(:mod:`recovlm.skills`). A broken case is recorded with its error and the run goes on;
-only an authentication failure, which would fail every case alike, stops it.
+(:mod:`recovlm.skills`). A broken case (a folder that cannot be read, an image that is not
+one or has too many pixels, too many turns, an answer that is not valid) is recorded with its
+error and the run goes on. A model outage (a server that fails after its retries, a rejected
+key, a cache that cannot be read) would fail every later case alike: it stops the run, the case
+in flight is recorded with the outage as its error and is not scored, and ``resume=True``
+(``--resume``) runs again every case that has no finished answers.
 """
 
 from __future__ import annotations
@@ -23,10 +27,12 @@ from recovlm.skills.failures import (DEFAULT_STRUCTURE_SET, FAILURE_IDS, FAILURE
                                      FailureType, build_scenario, failure_list_text)
 from recovlm.skills.grading import CaseSummary, grade_summary
 from recovlm.skills.library import SKILL_NAMES
-from recovlm.vlm.base import AuthenticationError, ImagePart, Message, VLMClient, VLMResponse
+from recovlm.vlm.base import (AuthenticationError, ImagePart, Message, ParseError, VLMClient,
+                              VLMError, VLMResponse)
 from recovlm.vlm.parsing import complete_structured
 
-from .format import Case, CaseFormatError, discover_cases, label_from_name, load_case
+from .format import (MAX_TURNS, Case, CaseFormatError, discover_cases, label_from_name,
+                     load_case)
 
 ANSWERS_FILE = "answers.json"
 
@@ -161,8 +167,9 @@ def _record_points(rp: Any, turns: list[TurnRecord]) -> dict[str, str]:
 def run_case(case_dir: Path, client: VLMClient, out: Path, *, grade: bool = True,
              structure_set: str = DEFAULT_STRUCTURE_SET, ignore_colors: bool = True,
              missing_images: str = "error", params: dict[str, Any] | None = None,
-             out_name: str | None = None) -> CaseRecord:
-    """Run one case folder; always returns a record (with ``error`` set on failure)."""
+             out_name: str | None = None, max_turns: int = MAX_TURNS) -> CaseRecord:
+    """Run one case folder; returns its record (with ``error`` set when it failed), or raises
+    the :class:`VLMError` of a model outage after saving the record with that error."""
     case_dir = Path(case_dir)
     params = params or {}
     t0 = time.perf_counter()
@@ -171,9 +178,13 @@ def run_case(case_dir: Path, client: VLMClient, out: Path, *, grade: bool = True
                         label=label.value if label else None, phase=phase)
     case_out = Path(out) / (out_name or case_dir.name)
     try:
-        case: Case = load_case(case_dir, missing_images=missing_images)
+        case: Case = load_case(case_dir, missing_images=missing_images, max_turns=max_turns)
     except CaseFormatError as e:
         record.error = str(e)
+        _save(record, case_out)
+        return record
+    except Exception as e:  # anything else about the folder: this case fails, the run goes on
+        record.error = f"the case folder cannot be read: {type(e).__name__}: {e}"
         _save(record, case_out)
         return record
     record.system_msg, record.record_points = case.system_msg, case.record_points
@@ -196,6 +207,14 @@ def run_case(case_dir: Path, client: VLMClient, out: Path, *, grade: bool = True
         record.error = "authentication failed"
         _save(record, case_out)
         raise
+    except VLMError as e:
+        if isinstance(e, ParseError):  # an answer that is not valid: this case's problem
+            record.error = f"{type(e).__name__}: {e}"
+        else:  # an outage: not this case's fault, and it would fail every case; stop
+            record.error = f"model outage (not scored): {e}"
+            record.wall_s = time.perf_counter() - t0
+            _save(record, case_out)
+            raise
     except Exception as e:  # a model or transport failure ends this case, not the run
         record.error = f"{type(e).__name__}: {e}"
     record.wall_s = time.perf_counter() - t0
@@ -251,8 +270,8 @@ def summarize(records: list[CaseRecord], client: str = "", out: str = "") -> Cas
 
 def run_cases(dirs: list[Path] | Path, client: VLMClient, out: Path, *, grade: bool = True,
               structure_set: str = DEFAULT_STRUCTURE_SET, ignore_colors: bool = True,
-              missing_images: str = "error", params: dict[str, Any] | None = None
-              ) -> CasesReport:
+              missing_images: str = "error", params: dict[str, Any] | None = None,
+              max_turns: int = MAX_TURNS, resume: bool = False) -> CasesReport:
     """Run every case among ``dirs`` (case folders, or parents of case folders) with
     ``client``; write ``OUT/<case>/answers.json``, ``OUT/cases.jsonl``, ``OUT/summary.json``
     and ``OUT/summary.md``.
@@ -260,21 +279,50 @@ def run_cases(dirs: list[Path] | Path, client: VLMClient, out: Path, *, grade: b
     ``structure_set`` is the symbolic stand-in the plans are executed on, and
     ``ignore_colors`` drops the colours plans name, because a photo's colours are not the
     stand-in's. ``missing_images``: ``"error"`` or ``"skip"`` (see :func:`load_case`).
+    ``max_turns``: cases with more turns are refused. ``resume``: keep the cases of ``out``
+    whose answers are finished (no error) and run the others. ``out`` is locked for the run.
     """
+    from recovlm.eval.outdir import lock_output
+
     if isinstance(dirs, (str, Path)):
         dirs = [Path(dirs)]
+    if max_turns < 1:
+        raise ValueError(f"--max-turns must be at least 1, got {max_turns}")
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    records: list[CaseRecord] = []
-    names: set[str] = set()
-    for case_dir in discover_cases(list(dirs)):
-        name, k = case_dir.name, 2
-        while name in names:  # the same case name under two parents
-            name, k = f"{case_dir.name}-{k}", k + 1
-        names.add(name)
-        records.append(run_case(case_dir, client, out, grade=grade, structure_set=structure_set,
-                                ignore_colors=ignore_colors, missing_images=missing_images,
-                                params=params, out_name=name))
+    case_dirs = discover_cases(list(dirs))
+    with lock_output(out):
+        records: list[CaseRecord] = []
+        names: set[str] = set()
+        try:
+            for case_dir in case_dirs:
+                name, k = case_dir.name, 2
+                while name in names:  # the same case name under two parents
+                    name, k = f"{case_dir.name}-{k}", k + 1
+                names.add(name)
+                done = _finished(out / name, case_dir, grade) if resume else None
+                records.append(done or run_case(
+                    case_dir, client, out, grade=grade, structure_set=structure_set,
+                    ignore_colors=ignore_colors, missing_images=missing_images,
+                    params=params, out_name=name, max_turns=max_turns))
+        finally:  # an outage stops the run: what finished is summarized all the same
+            report = _write_report(records, client, out)
+    return report
+
+
+def _finished(case_out: Path, case_dir: Path, grade: bool) -> CaseRecord | None:
+    """The saved record of a case that finished (no error, graded when asked), for resume."""
+    try:
+        rec = load_answers(case_out)
+    except Exception:  # missing or unreadable: run it again
+        return None
+    if rec.error is not None or rec.path != str(case_dir):
+        return None
+    if grade and rec.label is not None and rec.grade is None:
+        return None
+    return rec
+
+
+def _write_report(records: list[CaseRecord], client: VLMClient, out: Path) -> CasesReport:
     report = summarize(records, client=getattr(client, "name", ""), out=str(out))
     with (out / "cases.jsonl").open("w", encoding="utf-8") as f:
         for rec in records:

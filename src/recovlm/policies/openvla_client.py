@@ -153,5 +153,8 @@ class OpenVLAClient:
                                f"[dx, dy, dz, droll, dpitch, dyaw, gripper], got shape "
                                f"{arr.shape}")
         if not np.all(np.isfinite(arr)):
-            raise OpenVLAError(f"OpenVLA action has non-finite values: {arr.tolist()}")
+            names = ("dx", "dy", "dz", "droll", "dpitch", "dyaw", "gripper")
+            values = ", ".join(f"{n}={v!r}" for n, v in zip(names, arr.tolist()))
+            raise OpenVLAError(f"OpenVLA action has non-finite values (NaN or infinity): "
+                               f"{values}")
         return arr
