@@ -5,8 +5,11 @@ The OpenAI-compatible server answers ``POST /v1/chat/completions``, the Anthropi
 server). Each runs a stdlib ``ThreadingHTTPServer`` on 127.0.0.1 with a free port, records every
 request it receives, and answers from a script: a queue of replies, then a default. A reply
 can be a status code with headers (429 + Retry-After, 500, 401), a delay (to trigger client
-timeouts), or a body. Fixtures ``openai_server``, ``anthropic_server`` and ``openvla_server``
-start one per test and stop it at teardown.
+timeouts), or a body; it can also misbehave the way proxies and overloaded servers do: close
+the connection mid-body (``cut_at``) or trickle the body a few bytes at a time (``trickle_s``).
+:func:`fault_reply` names the faults the reliability tests inject (``FAULTS``). Fixtures
+``openai_server``, ``anthropic_server`` and ``openvla_server`` start one per test and stop it
+at teardown.
 
 Use from any test folder: ``tests/conftest.py`` lists this module in ``pytest_plugins``.
 """
@@ -28,7 +31,8 @@ import pytest
 __all__ = [
     "Reply", "RecordedRequest", "FakeServer", "chat_reply", "anthropic_reply",
     "json_numpy_encode", "json_numpy_decode", "openai_error", "anthropic_error",
-    "make_openai_server", "make_anthropic_server", "make_openvla_server",
+    "make_openai_server", "make_anthropic_server", "make_openvla_server", "FAULTS",
+    "OUTAGE_FAULTS", "fault_reply",
 ]
 
 
@@ -40,6 +44,8 @@ class Reply:
     body: Any = None
     headers: dict[str, str] = field(default_factory=dict)
     delay_s: float = 0.0
+    cut_at: int | None = None  # send this many body bytes of a full Content-Length, then close
+    trickle_s: float = 0.0  # pause between chunks of 8 body bytes
 
 
 @dataclass
@@ -188,7 +194,7 @@ class FakeServer:
         reply = self._resolve(script, req, wrap)
         if reply.delay_s and self._stop.wait(reply.delay_s):
             return
-        self._send(h, reply)
+        self._send(h, reply, self._stop)
 
     @staticmethod
     def _resolve(script: Script, req: RecordedRequest, wrap: Callable[[str], Reply]) -> Reply:
@@ -201,7 +207,7 @@ class FakeServer:
         return Reply(body=script)
 
     @staticmethod
-    def _send(h: BaseHTTPRequestHandler, reply: Reply) -> None:
+    def _send(h: BaseHTTPRequestHandler, reply: Reply, stop: threading.Event | None = None) -> None:
         body = reply.body
         if isinstance(body, bytes):
             data, ctype = body, "application/octet-stream"
@@ -217,8 +223,22 @@ class FakeServer:
                 if k.lower() != "content-type":
                     h.send_header(k, v)
             h.end_headers()
+            if reply.cut_at is not None:  # a proxy that drops the connection mid-body
+                h.wfile.write(data[:reply.cut_at])
+                h.wfile.flush()
+                h.close_connection = True
+                h.connection.shutdown(2)
+                return
+            if reply.trickle_s:  # an overloaded server: every read gets a few bytes, slowly
+                h.wfile.flush()
+                for i in range(0, len(data), 8):
+                    if stop is not None and stop.wait(reply.trickle_s):
+                        return
+                    h.wfile.write(data[i:i + 8])
+                    h.wfile.flush()
+                return
             h.wfile.write(data)
-        except (BrokenPipeError, ConnectionResetError):  # client gave up (timeout tests)
+        except (BrokenPipeError, ConnectionResetError, OSError):  # client gave up (timeouts)
             pass
 
 
@@ -243,6 +263,38 @@ def anthropic_error(status: int, message: str = "fake error", *,
     if retry_after is not None:
         reply.headers["retry-after"] = retry_after
     return reply
+
+
+#: the faults the reliability suite injects (tests/test_faults.py, docs/reliability.md)
+FAULTS = ("500", "401", "timeout", "mid-body-close", "html-200", "empty-choices", "wrong-enum",
+          "slow-trickle")
+#: the faults that are outages (no answer from the model); "wrong-enum" is an answer that
+#: fails validation: a parse failure, which is a result
+OUTAGE_FAULTS = tuple(f for f in FAULTS if f != "wrong-enum")
+
+
+def fault_reply(fault: str, *, delay_s: float = 5.0) -> Reply:
+    """One misbehaving reply of an OpenAI-compatible server, by name (see ``FAULTS``)."""
+    if fault == "500":
+        return openai_error(500, "internal server error")
+    if fault == "401":
+        return openai_error(401, "invalid api key")
+    if fault == "timeout":
+        return Reply(body=chat_reply('{"action": "stop"}').body, delay_s=delay_s)
+    if fault == "mid-body-close":
+        return Reply(body=chat_reply('{"action": "stop"}').body, cut_at=40)
+    if fault == "html-200":
+        return Reply(body="<html><body><h1>502 Bad Gateway</h1>nginx</body></html>",
+                     headers={"Content-Type": "text/html"})
+    if fault == "empty-choices":
+        reply = chat_reply("unused")
+        reply.body["choices"] = []
+        return reply
+    if fault == "wrong-enum":
+        return chat_reply('{"action": "sideways", "detected": "maybe", "failure_type": "x"}')
+    if fault == "slow-trickle":
+        return Reply(body=chat_reply('{"action": "stop"}').body, trickle_s=0.5)
+    raise ValueError(f"unknown fault {fault!r}; known: {FAULTS}")
 
 
 def make_openai_server() -> FakeServer:

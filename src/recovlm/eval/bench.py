@@ -212,8 +212,9 @@ def _die_with_parent() -> None:
 
 
 def _worker_main(jobs: Any, results: Any, threads: int, rpm: float | None, tpm: float | None,
-                 parent: int) -> None:
-    """A worker process: ``threads`` episode threads pulling jobs until a ``None`` arrives."""
+                 parent: int, stop: Any = None) -> None:
+    """A worker process: ``threads`` episode threads pulling jobs until a ``None`` arrives
+    (or ``stop`` is set: the sweep met an outage; episodes in flight finish first)."""
     _die_with_parent()
     import recovlm.sim.gl  # noqa: F401  (choose the OpenGL backend before mujoco loads)
     limiter = None
@@ -226,8 +227,10 @@ def _worker_main(jobs: Any, results: Any, threads: int, rpm: float | None, tpm: 
         runner = _EpisodeThread(limiter, lock)
         try:
             while True:
+                if stop is not None and stop.is_set():
+                    return
                 job = jobs.get()
-                if job is None or os.getppid() != parent:
+                if job is None or os.getppid() != parent or (stop is not None and stop.is_set()):
                     return
                 try:
                     record = runner.run(job)
@@ -416,7 +419,9 @@ def _run_pool(jobs: list[dict], opts: BenchOptions, threads: int, land: Callable
         jq.put(None)
     rpm = opts.rpm / workers if opts.rpm else None
     tpm = opts.tpm / workers if opts.tpm else None
-    procs = [ctx.Process(target=_worker_main, args=(jq, rq, threads, rpm, tpm, os.getpid()),
+    stop = ctx.Event()
+    procs = [ctx.Process(target=_worker_main,
+                         args=(jq, rq, threads, rpm, tpm, os.getpid(), stop),
                          daemon=True) for _ in range(workers)]
     for p in procs:
         p.start()
@@ -427,6 +432,8 @@ def _run_pool(jobs: list[dict], opts: BenchOptions, threads: int, land: Callable
                 kind, key, index, payload = rq.get(timeout=1.0)
             except queue.Empty:
                 if not any(p.is_alive() for p in procs):
+                    if stop.is_set():
+                        break  # stopped on an outage: the jobs not started stay unrecorded
                     raise RuntimeError(f"all workers exited with {pending} episodes left "
                                        f"(exit codes {[p.exitcode for p in procs]})") from None
                 continue
@@ -435,13 +442,12 @@ def _run_pool(jobs: list[dict], opts: BenchOptions, threads: int, land: Callable
                 land(key, index, payload)
             else:
                 result.errors[f"{key}#{index}"] = payload.splitlines()[0]
-                if kind == "fatal":  # stop the sweep; episodes in flight are not recorded
+                if kind == "fatal" and not stop.is_set():
+                    # stop the sweep: no new episode starts; those in flight finish and land
                     result.outage = result.errors[f"{key}#{index}"]
-                    break
+                    stop.set()
     finally:
         for p in procs:
-            if result.outage:
-                p.kill()
             p.join(timeout=5)
             if p.is_alive():
                 p.kill()
