@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import random
 import signal
 import subprocess
 import sys
@@ -138,36 +139,59 @@ def test_resume_after_torn_line_and_duplicate(tmp_path):
     assert sorted({e["episode"] for e in eps}) == [0, 1]
 
 
-def test_sigkill_then_resume_equals_uninterrupted(tmp_path):
+def _bench_cmd(cfg: Path, workers: int) -> list[str]:
+    return [sys.executable, "-m", "recovlm.cli", "bench", str(cfg), "--workers", str(workers)]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    """The 6-episode sweep run once without interruption (inline executor)."""
+    root = tmp_path_factory.mktemp("straight")
+    cfg = write(root, TR.format(episodes=6))
+    env = dict(os.environ, COLUMNS="200")
+    done = subprocess.run(_bench_cmd(cfg, 1) + ["--out", str(root / "out")], env=env,
+                          capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr
+    return root / "out" / "target-reach__reference__-__-"
+
+
+@pytest.mark.parametrize("workers", [1, 2], ids=["inline", "pool"])
+def test_random_sigkills_then_resume_equal_uninterrupted(tmp_path, workers, uninterrupted):
+    """Property: killed (SIGKILL) at random moments, twice, then resumed, a sweep ends with
+    the episodes of an uninterrupted run: none lost, none twice, the same results. The kill
+    points are drawn from a seeded RNG: after 0-2 more episodes have landed, plus a random
+    delay, so a kill may hit start-up, an episode in flight or an append in progress."""
+    rng = random.Random(20260 + workers)
     cfg = write(tmp_path, TR.format(episodes=6))
     env = dict(os.environ, COLUMNS="200")
-    cmd = [sys.executable, "-m", "recovlm.cli", "bench", str(cfg), "--workers", "2"]
-    killed = tmp_path / "killed"
-    log = killed / "target-reach__reference__-__-" / "episodes.jsonl"
-    proc = subprocess.Popen(cmd + ["--out", str(killed)], env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
-    deadline = time.time() + 240  # worker start-up is slow on a loaded 2-core machine
-    while time.time() < deadline and len(read_episodes(log)) < 2 and proc.poll() is None:
-        time.sleep(0.05)
-    landed = len(read_episodes(log))
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
-    assert 2 <= landed, "no episodes landed before the kill"
-    time.sleep(0.3)  # the workers die with the parent (PR_SET_PDEATHSIG)
-    resumed = subprocess.run(cmd + ["--out", str(killed), "--resume"], env=env,
-                             capture_output=True, text=True, timeout=120)
-    assert resumed.returncode == 0, resumed.stderr
-    straight = subprocess.run(cmd[:-2] + ["--workers", "1", "--out", str(tmp_path / "straight")],
-                              env=env, capture_output=True, text=True, timeout=120)
-    assert straight.returncode == 0, straight.stderr
+    cmd = _bench_cmd(cfg, workers) + ["--out", str(tmp_path / "killed")]
+    log = tmp_path / "killed" / uninterrupted.name / "episodes.jsonl"
+    kills = []
+    for round_ in range(2):
+        target = len(read_episodes(log)) + rng.randint(0, 2)
+        delay = rng.uniform(0.0, 0.6)
+        proc = subprocess.Popen(cmd + (["--resume"] if round_ else []), env=env,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        deadline = time.time() + 240  # worker start-up is slow on a loaded 2-core machine
+        while time.time() < deadline and len(read_episodes(log)) < target and proc.poll() is None:
+            time.sleep(0.02)
+        time.sleep(delay)
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        kills.append((target, round(delay, 2), len(read_episodes(log))))
+        time.sleep(0.3)  # the workers die with the parent (PR_SET_PDEATHSIG)
+    resumed = subprocess.run(cmd + ["--resume"], env=env, capture_output=True, text=True,
+                             timeout=240)
+    assert resumed.returncode == 0, (kills, resumed.stderr)
     a = _by_episode(log)
-    b = _by_episode(tmp_path / "straight" / log.parent.name / "episodes.jsonl")
-    assert sorted(a) == sorted(b) == list(range(6))
+    b = _by_episode(uninterrupted / "episodes.jsonl")
+    assert sorted(a) == sorted(b) == list(range(6)), kills
     for i in range(6):
-        assert _fingerprint(a[i]) == _fingerprint(b[i]), f"episode {i} differs"
+        assert _fingerprint(a[i]) == _fingerprint(b[i]), f"episode {i} differs after kills {kills}"
     sa = json.loads((log.parent / "summary.json").read_text())
-    sb = json.loads((tmp_path / "straight" / log.parent.name / "summary.json").read_text())
+    sb = json.loads((uninterrupted / "summary.json").read_text())
     assert sa["metrics"] == sb["metrics"] and sa["seeds"] == sb["seeds"] and sa["episodes"] == 6
+    assert len(log.read_text().splitlines()) == 6  # no torn line or duplicate kept
 
 
 # ------------------------------------------------------------------------------ dry run

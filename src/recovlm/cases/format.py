@@ -99,13 +99,14 @@ def image_problem(path: Path, max_pixels: int = MAX_IMAGE_PIXELS) -> str | None:
         with Image.open(path) as im:  # reads the header only
             w, h = im.size
             if w * h > max_pixels:
-                return (f"{w}x{h} = {w * h:,} pixels, more than the {max_pixels:,} an image "
-                        "of a case may have (a decompression bomb?)")
+                return (f"{w}x{h} = {w * h:,} pixels: more than the {max_pixels:,} pixels an "
+                        "image of a case may have (a decompression bomb?)")
             im.verify()
         with Image.open(path) as im:
             im.load()
-    except Image.DecompressionBombError as e:
-        return f"too many pixels to decode safely ({e})"
+    except Image.DecompressionBombError as e:  # PIL's own, coarser bound hit first
+        return (f"more than the {max_pixels:,} pixels an image of a case may have (a "
+                f"decompression bomb?): {e}")
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError, MemoryError) as e:
         return f"{type(e).__name__}: {e}"
     return None
