@@ -185,24 +185,31 @@ def test_stale_lock_of_a_killed_process_is_taken_over(tmp_path):
     assert result.exit_code == 0, result.output
 
 
-def test_two_concurrent_benches_one_wins(tmp_path):
+def test_two_concurrent_writers_one_is_refused(tmp_path):
+    """A second ``bench --resume``, and a ``run --resume`` into one of its cell folders, while a
+    sweep is writing: both refused, and every episode is in the log exactly once."""
     cfg = tmp_path / "cfg.yaml"
-    cfg.write_text(BENCH.format(scale=1.0))
+    cfg.write_text(BENCH.format(scale=1.0).replace("episodes: 2", "episodes: 8"))
     out = tmp_path / "b"
+    log = out / "target-reach__reference__-__-" / "episodes.jsonl"
     cmd = [sys.executable, "-m", "recovlm.cli", "bench", str(cfg), "--out", str(out)]
     first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 60
-    while not (out / ".recovlm.lock").exists() and time.time() < deadline:
-        time.sleep(0.05)
+    deadline = time.time() + 120
+    while time.time() < deadline and first.poll() is None and len(read_episodes(log)) < 1:
+        time.sleep(0.02)
+    assert first.poll() is None, "the first sweep ended before the second writer could start"
     second = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=120)
-    first.wait(timeout=240)
-    if second.returncode == 0:  # the first had already finished: then it is a plain resume
-        assert first.returncode == 0
-    else:
-        assert "in use by another recovlm run" in second.stderr
-        assert "Traceback" not in second.stderr
-    eps = read_episodes(out / "target-reach__reference__-__-" / "episodes.jsonl")
-    assert sorted(e["episode"] for e in eps) == [0, 1]
+    third = subprocess.run([sys.executable, "-m", "recovlm.cli", "run", "target-reach",
+                            "--episodes", "8", "--no-frames", "--resume", "--out", str(log.parent)],
+                           capture_output=True, text=True, timeout=120)
+    overlapped = first.poll() is None
+    assert first.wait(timeout=300) == 0, first.stderr.read()
+    assert overlapped, "the first sweep ended while the others ran; nothing was concurrent"
+    for other in (second, third):
+        assert other.returncode == 2 and "in use by another recovlm run" in other.stderr
+        assert "Traceback" not in other.stderr
+    eps = read_episodes(log)
+    assert sorted(e["episode"] for e in eps) == list(range(8))  # each once, none interleaved
 
 
 # --------------------------------------------------------------------- 3. corrupt caches

@@ -31,6 +31,7 @@ uninterrupted run's. Workers die with the parent (``PR_SET_PDEATHSIG`` and a par
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import queue
@@ -291,7 +292,10 @@ def run_bench(plan: Plan, out: Path, opts: BenchOptions | None = None,
     opts = opts or BenchOptions()
     out = Path(out)
     _check_out(out, plan, opts.resume)
-    with lock_output(out):
+    with lock_output(out), contextlib.ExitStack() as cell_locks:
+        for c in plan.runnable:  # a `run` into one cell folder is refused too
+            if not c.task_level:  # (suites lock their own folder)
+                cell_locks.enter_context(lock_output(out / c.key))
         return _run_bench(plan, out, opts, on_episode, on_start, log)
 
 
