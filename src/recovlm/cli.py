@@ -271,11 +271,12 @@ def report_cmd(
     gif_episodes: Optional[int] = typer.Option(None, help="Animated GIFs per run cell (default: every episode)"),
 ) -> None:
     """Write OUT/report.html and OUT/report.md: tables, plots, GIFs and an episode browser."""
+    from recovlm.eval.records import EpisodeLogError
     from recovlm.eval.report import ReportError, write_report
 
     try:
         html, md = write_report(out, gif_episodes=gif_episodes)
-    except ReportError as err:
+    except (ReportError, EpisodeLogError) as err:
         fail(str(err))
     console.print(f"report: {html} and {md}")
 

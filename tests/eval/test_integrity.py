@@ -398,6 +398,7 @@ def test_log_line_that_is_json_but_not_an_episode_is_one_line(tmp_path):
     assert "line 1" in line and "not an episode" in line
     with pytest.raises(EpisodeLogError):
         read_episodes(log)
+    assert "not an episode" in _one_error_line(runner.invoke(app, ["report", str(out)]))
 
 
 def test_torn_last_line_followed_by_a_newline_is_not_kept(tmp_path):
