@@ -24,7 +24,7 @@ from typing import Any, Callable, Protocol
 
 from pydantic import BaseModel, Field
 
-from recovlm.eval.records import append_episode, read_episodes, write_json_atomic
+from recovlm.eval.records import append_episode, write_json_atomic
 from recovlm.eval.stats import summarize_metric
 from recovlm.skills.failures import FAILURES, FailureType
 from recovlm.skills.grading import CaseSummary, grade_summary
