@@ -23,9 +23,34 @@ console = Console()
 err_console = Console(stderr=True, soft_wrap=True)  # errors stay greppable, one line
 
 
+#: the most episodes (or trial seeds) one command accepts: a typo like --episodes 10000000
+#: is refused at once instead of planning a run that never ends
+MAX_EPISODES = 100_000
+
+
 def fail(message: str, code: int = 2) -> None:
-    err_console.print(f"[bold red]error:[/] {message}")
+    from rich.markup import escape  # a message with [values] must print them, not eat them
+
+    err_console.print(f"[bold red]error:[/] {escape(str(message))}")
     raise typer.Exit(code)
+
+
+def check_counts(episodes: Optional[int], seed: int) -> None:
+    """``--episodes`` and ``--seed`` of run: one clear line for values that cannot work."""
+    if seed < 0:
+        fail(f"--seed must be 0 or more, got {seed}")
+    if episodes is not None and episodes > MAX_EPISODES:
+        fail(f"--episodes must be at most {MAX_EPISODES}, got {episodes}")
+
+
+def check_base_url(url: Optional[str], option: str = "--base-url") -> None:
+    from recovlm.vlm.urls import URLError, check_url
+
+    if url is not None:
+        try:
+            check_url(url, option)
+        except URLError as err:
+            fail(str(err))
 
 
 @app.command("tasks")
@@ -89,6 +114,9 @@ def run_cmd(
         for name, value in (("--judge", judge), ("--repeats", repeats), ("--sampling", sampling)):
             if value is not None:
                 fail(f"{name} applies to the task-level suites (lego-pick, lego-place), not {task}")
+    check_counts(episodes, seed)
+    check_base_url(base_url)
+    check_base_url(openvla_url, "--openvla-url")
     if task in ("lego-pick", "lego-place"):  # task-level suites: recovlm.tasklevel
         from recovlm.tasklevel.cli import run_tasklevel
 
@@ -117,13 +145,18 @@ def run_cmd(
         fail(str(err))
     meta = {"task": task, "policy": policy, "strategy": getattr(pol, "strategy", strategy),
             "model": vlm}
+    from recovlm.eval.runner import run_identity
+
+    identity = run_identity(meta, seed, {"image_max_side": image_max_side,
+                                         "unnorm_key": unnorm_key if policy == "openvla" else None})
     progress = Progress(TextColumn(f"{task} [{policy}]"), BarColumn(), MofNCompleteColumn(),
                         TimeElapsedColumn(), console=console)
     try:
         with progress:
             bar = progress.add_task("episodes", total=episodes)
             summary = run_episodes(env, pol, episodes, seed, out, meta, resume=resume,
-                                   save_frames=frames, on_episode=lambda _: progress.advance(bar))
+                                   save_frames=frames, on_episode=lambda _: progress.advance(bar),
+                                   identity=identity)
     except OutputDirError as err:
         fail(str(err))
     except VLMError as err:  # fatal for the run (auth, replay miss): finished episodes are kept
@@ -150,28 +183,43 @@ def cases_cmd(
     judge: Optional[str] = typer.Option(None, help="Who grades the free-text analysis (A): BACKEND:MODEL or 'rule' (offline keywords); default the --vlm model"),
     repeats: int = typer.Option(5, help="Samples of each case's conversation (the release's default: 5; its 3 cases x 5 are the paper's 15 per type)"),
     sampling: str = typer.Option("release", help="release (as the paper's code: no temperature sent, so the provider's default, 1 for OpenAI; max_tokens 512) | greedy (temperature 0)"),
+    max_turns: int = typer.Option(50, help="Most turns a case may have (each turn resends the whole conversation); longer cases are refused"),
+    resume: bool = typer.Option(False, help="Keep the cases in OUT whose answers are finished; run the others"),
 ) -> None:
     """Run task-level cases in the paper's folder format (query.json + images) with a VLM."""
     from recovlm.cases.runner import run_cases
+    from recovlm.eval.outdir import OutputDirError
     from recovlm.tasklevel.judge import VLMJudge, make_judge
     from recovlm.tasklevel.vlm_recoverer import sampling_params
-    from recovlm.vlm.base import VLMError
+    from recovlm.vlm.base import AuthenticationError, VLMError
     from recovlm.vlm.cache import ResponseCache
     from recovlm.vlm.factory import make_client
 
     if repeats < 1:
         fail(f"--repeats (samples of each case's conversation) must be positive, got {repeats}")
+    check_base_url(base_url)
+    if max_turns < 1:
+        fail(f"--max-turns must be at least 1, got {max_turns}")
     try:
         params = sampling_params(sampling)
         store = ResponseCache(cache, cache_mode) if cache else None
         client = make_client(vlm, base_url=base_url, cache=store)
         grader = VLMJudge(client) if judge is None else make_judge(judge, base_url=base_url,
                                                                    cache=store)
+    except (ValueError, VLMError) as err:
+        fail(str(err))
+    try:
         report = run_cases(list(dirs), client, out, grade=grade, structure_set=structure_set,
                            ignore_colors=not keep_colors,
                            missing_images="skip" if skip_missing_images else "error",
-                           params=params, judge=grader, repeats=repeats)
-    except (ValueError, VLMError, FileNotFoundError) as err:
+                           params=params, judge=grader, repeats=repeats,
+                           max_turns=max_turns, resume=resume)
+    except AuthenticationError as err:
+        fail(str(err))
+    except VLMError as err:  # an outage: finished cases are kept
+        fail(f"{err}\nfinished cases are kept in {out}/; fix the cause and rerun with --resume",
+             code=1)
+    except (ValueError, FileNotFoundError, OutputDirError) as err:
         fail(str(err))
     console.print(report.to_markdown())
     console.print(f"answers in {out}/ (per case answers.json, cases.jsonl, summary.json)")
@@ -243,11 +291,12 @@ def report_cmd(
     gif_episodes: Optional[int] = typer.Option(None, help="Animated GIFs per run cell (default: every episode)"),
 ) -> None:
     """Write OUT/report.html and OUT/report.md: tables, plots, GIFs and an episode browser."""
+    from recovlm.eval.records import EpisodeLogError
     from recovlm.eval.report import ReportError, write_report
 
     try:
         html, md = write_report(out, gif_episodes=gif_episodes)
-    except ReportError as err:
+    except (ReportError, EpisodeLogError) as err:
         fail(str(err))
     console.print(f"report: {html} and {md}")
 

@@ -142,10 +142,19 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
                   f"x 3 structure sets per type"
                   + (f", each sampled {repeats} times" if repeats > 1 else "")
                   + f"; A graded by the {grader.name} judge")
+    from recovlm.eval.outdir import OutputDirError
+    from recovlm.eval.runner import run_identity
+
+    identity = run_identity({"task": task, "policy": rec.name, "strategy": rec.strategy,
+                             "model": rec.model}, seed,
+                            {"replan_rounds": replan_rounds if policy == "vlm" else None,
+                             "image_max_side": image_max_side, "judge": grader.name,
+                             "repeats": repeats, "sampling": sampling}, kind="task-level")
     try:
         summary = run_suite(task, rec, seeds=seeds, seed=seed, out=out, resume=resume,
-                            on_trial=lambda r: None, judge=grader, repeats=repeats)
-    except FileExistsError as err:
+                            on_trial=lambda r: None, judge=grader, repeats=repeats,
+                            identity=identity)
+    except (FileExistsError, OutputDirError) as err:
         fail(str(err))
         return None
     except VLMError as err:  # auth, replay miss: finished trials are kept

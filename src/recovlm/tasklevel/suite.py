@@ -36,7 +36,7 @@ from typing import Any, Callable, Protocol
 
 from pydantic import BaseModel, Field
 
-from recovlm.eval.records import append_episode, read_episodes, write_json_atomic
+from recovlm.eval.records import append_episode, write_json_atomic
 from recovlm.eval.stats import summarize_metric
 from recovlm.skills.failures import FAILURES, FailureType
 from recovlm.skills.grading import CaseSummary, grade_summary
@@ -258,25 +258,57 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
               resume: bool = False, *, seed: int = 0, structure_sets: list[str] | None = None,
               failures: list[FailureType] | None = None, trials_root: Path | None = None,
               on_trial: Callable[[dict], None] | None = None, judge: Judge | None = None,
-              repeats: int = 1, mode: dict[str, Any] | None = None) -> dict[str, Any]:
+              repeats: int = 1, mode: dict[str, Any] | None = None,
+              identity: dict[str, Any] | None = None) -> dict[str, Any]:
     """Run every (failure type incl. success, structure set, trial seed) trial of ``suite``,
     ``repeats`` times each, and grade it (A by ``judge``; default the offline rule judge).
 
     The trial seeds are ``seed .. seed + seeds - 1``. With ``resume``, samples already in
     ``out/episodes.jsonl`` are kept (the first copy of a trial id and repeat wins) and only
     the rest run. ``mode`` (how the cell ran: sampling, judge...) goes into the summary.
+    ``out`` is locked for the run, and a resume must have the same ``identity`` (default:
+    suite, recoverer, strategy, model, first seed; see :mod:`recovlm.eval.outdir`).
+    A model outage (:class:`~recovlm.vlm.base.VLMError` other than a parse failure), in the
+    recoverer or the judge, stops the run with the trial in flight unrecorded; any other error
+    is recorded with its trial.
     """
     if suite not in SUITES:
         raise ValueError(f"unknown task-level suite {suite!r}; choose from {sorted(SUITES)}")
     if not isinstance(repeats, int) or repeats < 1:
         raise ValueError(f"repeats must be a positive whole number, got {repeats!r}")
     judge = judge if judge is not None else RuleJudge()
+    from recovlm.eval.outdir import lock_output
+    from recovlm.eval.runner import run_identity
+
     out = Path(out)
     log = out / "episodes.jsonl"
     if log.exists() and log.stat().st_size and not resume:
         raise FileExistsError(f"{log} exists; pass resume=True (--resume) or choose another --out")
+    identity = identity or run_identity(
+        {"task": suite, "policy": recoverer.name, "strategy": recoverer.strategy,
+         "model": recoverer.model}, seed, {"judge": judge.name, "repeats": repeats},
+        kind="task-level")
+    with lock_output(out):
+        return _run_suite(suite, recoverer, seeds, out, resume, seed, structure_sets, failures,
+                          trials_root, on_trial, identity, judge, repeats, mode)
+
+
+def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: bool, seed: int,
+               structure_sets: list[str] | None, failures: list[FailureType] | None,
+               trials_root: Path | None, on_trial: Callable[[dict], None] | None,
+               identity: dict[str, Any], judge: Judge, repeats: int,
+               mode: dict[str, Any] | None) -> dict[str, Any]:
+    from recovlm.eval.outdir import OutputDirError
+    from recovlm.eval.runner import open_run
+    from recovlm.vlm.base import ParseError, VLMError
+
+    log = out / "episodes.jsonl"
+    existing = open_run(out, identity, resume)
     done: dict[tuple[str, int], dict] = {}
-    for r in (read_episodes(log) if resume else []):
+    for r in (existing if resume else []):
+        if "trial" not in r:
+            raise OutputDirError(f"{log} holds motion episodes, not task-level trials; "
+                                 "choose another --out")
         done.setdefault(record_key(r), r)
     records = []
     if failures:
@@ -285,8 +317,9 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
             raise ValueError(f"failure type(s) {foreign} are not in {suite}; choose from "
                              f"{[f.value for f in suite_failures(suite)]}")
     keys = trial_keys(suite, seeds, structure_sets, failures, seed=seed)
-    from recovlm.vlm.base import AuthenticationError
-    from recovlm.vlm.cache import CacheMissError
+
+    def outage(e: Exception) -> bool:
+        return isinstance(e, VLMError) and not isinstance(e, ParseError)
 
     for s, f, k in keys:
         trial = generate_trial(suite, s, f, k, root=trials_root)
@@ -299,14 +332,15 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
                 outcome = (recoverer.run_trial(trial, repeat=rep) if rep
                            else recoverer.run_trial(trial))
             except Exception as e:  # one broken trial is recorded, the run goes on
-                if isinstance(e, (AuthenticationError, CacheMissError)):
-                    raise  # fatal for the run (finished trials are kept; fix, then resume)
+                if outage(e):
+                    raise  # an outage (or auth, replay miss): fatal, the trial unrecorded
                 outcome = TrialOutcome(summary=None, error=f"{type(e).__name__}: {e}")
             try:
                 metrics, info = grade_outcome(trial, outcome, judge)
-            except (AuthenticationError, CacheMissError):
-                raise
-            except Exception as e:  # the judge's transport failed: A unknown, scored 0
+            except Exception as e:
+                if outage(e):
+                    raise
+                # the judge failed otherwise: A unknown, scored 0, the error recorded
                 metrics, info = grade_outcome(trial, outcome, _FailedJudge(judge.name, e))
             rec = _record(trial, recoverer, outcome, metrics, info, time.perf_counter() - t0,
                           repeat=rep)
