@@ -63,7 +63,9 @@ def bench(task_id: str, strategy: str, episodes: int, server) -> dict:
                 reqs.append(len(d.queries))
                 http.append(sum(q["latency_s"] for q in d.queries))
                 t0 = time.perf_counter()
-                if d.action is not None:
+                if d.actions is not None:  # the paper's combined move (or no move)
+                    task.step_actions(d.actions)
+                elif d.action is not None:
                     task.step(d.action if d.action != "stop" else task.protocol.actions[0])
                 else:
                     task.move_continuous(d.move_m or (0, 0, 0), d.yaw_deg or 0.0)

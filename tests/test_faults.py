@@ -53,7 +53,7 @@ def _episodes(log: Path) -> list[int]:
 
 # --------------------------------------------------------------------------------------- run
 def _run(server, out: Path, env: dict, *extra: str):
-    return runner.invoke(app, ["run", "target-reach", "--policy", "vlm", "--strategy", "relative",
+    return runner.invoke(app, ["run", "target-reach", "--policy", "vlm", "--strategy", "recovlm_relative",
                                "--vlm", "openai:fake", "--base-url", server.url + "/v1",
                                "--episodes", "2", "--no-frames", "--timeout", "1",
                                "--out", str(out), *extra], env=env)
@@ -91,7 +91,7 @@ def test_run_under_fault(fault, tmp_path, openai_server, env):
 
 
 # ------------------------------------------------------------------------------------- bench
-CELL = "target-reach__vlm__relative__openai-fake"
+CELL = "target-reach__vlm__recovlm_relative__openai-fake"
 
 
 def _bench(server, cfg: Path, out: Path, env: dict, *extra: str):
@@ -109,7 +109,7 @@ BENCH_CASES = ([(f, "inline") for f in FAULTS]
 def test_bench_under_fault(fault, executor, tmp_path, openai_server, env):
     cfg = tmp_path / "cfg.yaml"
     cfg.write_text("episodes: 2\nsave_frames: false\ngroups:\n  - tasks: [target-reach]\n"
-                   "    policies: [vlm]\n    strategies: [relative]\n    models: ['openai:fake']\n")
+                   "    policies: [vlm]\n    strategies: [recovlm_relative]\n    models: ['openai:fake']\n")
     out = tmp_path / "bench"
     openai_server.push(STOP)
     openai_server.default = fault_reply(fault)
@@ -157,7 +157,8 @@ def _case(root: Path, name: str) -> None:
 
 def _cases(server, root: Path, out: Path, env: dict, *extra: str):
     return runner.invoke(app, ["cases", str(root), "--vlm", "openai:fake", "--base-url",
-                               server.url + "/v1", "--out", str(out), *extra], env=env)
+                               server.url + "/v1", "--out", str(out), "--repeats", "1",
+                               "--judge", "rule", *extra], env=env)
 
 
 @pytest.mark.parametrize("fault", FAULTS)
@@ -166,7 +167,8 @@ def test_cases_under_fault(fault, tmp_path, openai_server, env):
     _case(root, "pick_fail1_case1")
     _case(root, "pick_fail1_case2")
     out = tmp_path / "cases"
-    openai_server.push("ok", "ok", "ok", SUMMARY)  # the first case gets its answers
+    # the first case gets its answers: three turns, the summary, the closed-set branch
+    openai_server.push("ok", "ok", "ok", SUMMARY, SUMMARY)
     openai_server.default = fault_reply(fault)
     first = _cases(openai_server, root, out, env)
     second = json.loads((out / "pick_fail1_case2" / "answers.json").read_text())
@@ -184,6 +186,6 @@ def test_cases_under_fault(fault, tmp_path, openai_server, env):
     before = len(openai_server.requests)
     again = _cases(openai_server, root, out, env, "--resume")
     assert again.exit_code == 0, again.output
-    assert len(openai_server.requests) - before == (4 if fault in OUTAGE_FAULTS else 0)
+    assert len(openai_server.requests) - before == (5 if fault in OUTAGE_FAULTS else 0)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["metrics"]["detection"]["n"] == 2 and summary["errors"] == 0

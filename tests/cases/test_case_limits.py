@@ -70,7 +70,8 @@ def test_decompression_bomb_is_that_case_failure_and_the_run_goes_on(tmp_path):
     by = {r.case: r for r in report.records}
     assert f"more than the {MAX_IMAGE_PIXELS:,} pixels" in by["pick_fail1_case1"].error
     assert by["pick_fail1_case2"].grade is not None
-    assert client.calls == 3 + 1  # only the good case was sent
+    # only the good case was sent: 3 turns, the summary, the closed-set branch, the judge
+    assert client.calls == 3 + 3
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["errors"] == 1 and summary["metrics"]["detection"]["n"] == 1
 
@@ -84,7 +85,7 @@ def test_turns_per_case_are_bounded_and_configurable(tmp_path):
     by = {r.case: r for r in report.records}
     assert f"more than the {MAX_TURNS}" in by["pick_fail1_case1"].error
     assert "--max-turns" in by["pick_fail1_case1"].error
-    assert client.calls == 4
+    assert client.calls == 6  # 3 turns, the summary, the closed-set branch, the judge
     result = runner.invoke(app, ["cases", str(root / "pick_fail1_case1"), "--vlm", "openai:x",
                                  "--base-url", "http://127.0.0.1:9/v1", "--max-turns", "0",
                                  "--out", str(tmp_path / "o")], env={"OPENAI_API_KEY": "sk-x"})

@@ -40,4 +40,6 @@ def answer(req) -> str:
                            "offset": "large" if first == "up" else "small"})
     if name.startswith("Action_"):
         return json.dumps({"analysis": "left of the goal", "action": "forward"})
+    if name.startswith("Directions_"):  # one direction per axis: the first of each
+        return json.dumps({k: v["enum"][0] for k, v in props.items() if "enum" in v})
     return json.dumps({"analysis": "roughly", "dx": 0.03, "dy": -0.05, "dz": 0.01})

@@ -176,10 +176,19 @@ def read_log(log: Path) -> list[dict[str, Any]]:
 
 def run_identity(meta: dict[str, Any], seed: int, options: dict[str, Any] | None = None,
                  kind: str = "motion") -> dict[str, Any]:
-    """What a run folder's results are results of (see :mod:`recovlm.eval.outdir`)."""
-    return {"kind": kind, "task": meta.get("task"), "policy": meta.get("policy"),
-            "strategy": meta.get("strategy"), "model": meta.get("model"), "seed": seed,
-            "options": {k: v for k, v in sorted((options or {}).items()) if v is not None}}
+    """What a run folder's results are results of (see :mod:`recovlm.eval.outdir`): for a
+    motion run the strategy's parts too, so a preset whose loop changed, or a spec string
+    that names other parts, is not resumed into the folder."""
+    identity = {"kind": kind, "task": meta.get("task"), "policy": meta.get("policy"),
+                "strategy": meta.get("strategy"), "model": meta.get("model"), "seed": seed,
+                "options": {k: v for k, v in sorted((options or {}).items()) if v is not None}}
+    if kind == "motion" and meta.get("strategy"):
+        from recovlm.prompting.strategy import get_strategy
+        try:
+            identity["strategy_parts"] = get_strategy(meta["strategy"]).parts()
+        except ValueError:  # a policy's own strategy label (not a prompt strategy)
+            pass
+    return identity
 
 
 def open_run(out: Path, identity: dict[str, Any], resume: bool, save_frames: bool = False) -> list[dict]:

@@ -149,7 +149,7 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
                              "model": rec.model}, seed,
                             {"replan_rounds": replan_rounds if policy == "vlm" else None,
                              "image_max_side": image_max_side, "judge": grader.name,
-                             "repeats": repeats, "sampling": sampling}, kind="task-level")
+                             "sampling": sampling}, kind="task-level")  # repeats may grow
     try:
         summary = run_suite(task, rec, seeds=seeds, seed=seed, out=out, resume=resume,
                             on_trial=lambda r: None, judge=grader, repeats=repeats,

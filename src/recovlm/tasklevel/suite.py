@@ -267,7 +267,8 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
     ``out/episodes.jsonl`` are kept (the first copy of a trial id and repeat wins) and only
     the rest run. ``mode`` (how the cell ran: sampling, judge...) goes into the summary.
     ``out`` is locked for the run, and a resume must have the same ``identity`` (default:
-    suite, recoverer, strategy, model, first seed; see :mod:`recovlm.eval.outdir`).
+    suite, recoverer, strategy, model, first seed, judge; see :mod:`recovlm.eval.outdir`);
+    the number of repeats is not part of it, so a resume may add repeats.
     A model outage (:class:`~recovlm.vlm.base.VLMError` other than a parse failure), in the
     recoverer or the judge, stops the run with the trial in flight unrecorded; any other error
     is recorded with its trial.
@@ -286,8 +287,7 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
         raise FileExistsError(f"{log} exists; pass resume=True (--resume) or choose another --out")
     identity = identity or run_identity(
         {"task": suite, "policy": recoverer.name, "strategy": recoverer.strategy,
-         "model": recoverer.model}, seed, {"judge": judge.name, "repeats": repeats},
-        kind="task-level")
+         "model": recoverer.model}, seed, {"judge": judge.name}, kind="task-level")
     with lock_output(out):
         return _run_suite(suite, recoverer, seeds, out, resume, seed, structure_sets, failures,
                           trials_root, on_trial, identity, judge, repeats, mode)
