@@ -42,7 +42,8 @@ def _vlm_answer(req) -> str:
 def sweep(tmp_path_factory, trials_root) -> Path:
     root = tmp_path_factory.mktemp("sweep")
     cfg = root / "cfg.yaml"
-    cfg.write_text("name: rep\nepisodes: 2\ngroups:\n  - tasks: [target-reach]\n    policies: [reference]\n")
+    cfg.write_text("name: rep\ndescription: \"MuJoCo's scenes & <b>tags</b>\"\n"
+                   "episodes: 2\ngroups:\n  - tasks: [target-reach]\n    policies: [reference]\n")
     run_bench(load_plan(cfg), root / "out", BenchOptions())
     _task_level_cells(root / "out")
     return root / "out"
@@ -135,6 +136,21 @@ def test_report_files_stay_inside_the_folder(sweep):
     assert "judge rule, 1 repeat" in html and "Mode: judge rule" in md
     assert "A closed set" in html and "P minimal" in html and "free-text analysis" in html
     assert "No block is attached to the gripper." in html  # the judged text
+
+
+def test_markdown_is_not_html_escaped_and_html_is(sweep):
+    """report.md is Markdown: quotes, ampersands and angle brackets stay as written (each
+    table's Markdown verbatim); report.html escapes them."""
+    write_report(sweep)
+    md = (sweep / "report.md").read_text()
+    page = (sweep / "report.html").read_text()
+    assert "MuJoCo's scenes & <b>tags</b>" in md  # the config's description
+    escape = re.search(r".{0,30}&(#\d+|#x[0-9a-f]+|amp|lt|gt|quot|apos);.{0,30}", md)
+    assert escape is None, escape.group(0)
+    for t in write_tables(sweep):
+        assert t.markdown() in md, t.name
+    assert "MuJoCo&#39;s scenes &amp; &lt;b&gt;tags&lt;/b&gt;" in page
+    assert "<b>tags</b>" not in page
 
 
 def test_report_shows_task_level_trials(sweep):

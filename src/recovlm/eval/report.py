@@ -382,8 +382,10 @@ def _table_html(t: Table) -> dict[str, Any]:
 def _env():
     from jinja2 import Environment, PackageLoader, select_autoescape
 
+    # HTML is escaped; Markdown is not (an escape there shows as `&#39;` in every viewer)
     env = Environment(loader=PackageLoader("recovlm", "report"),
-                      autoescape=select_autoescape(["html", "j2"]), trim_blocks=True, lstrip_blocks=True)
+                      autoescape=select_autoescape(["html", "html.j2"], default=False),
+                      trim_blocks=True, lstrip_blocks=True)
     env.filters["num"] = lambda v: "n/a" if v is None else (f"{v:.4g}" if isinstance(v, float) else v)
     return env
 
