@@ -4,8 +4,9 @@ One generic :class:`MotionEnv` wraps any registered :class:`~recovlm.tasks.base.
 observations are the task's camera images (a Dict of uint8 boxes), actions are the task's
 discrete actions plus ``stop`` (the last index). The reward is the change of the task's main
 metric (signed so that higher is better), which makes the env usable for RL while the episode
-log keeps the paper's metrics. Importing this module registers every task with Gymnasium, under
-its ``gym_id`` (``recovlm/<CamelCaseId>-v0`` for a task that sets none).
+log keeps the paper's metrics. ``import recovlm`` registers the shipped tasks with Gymnasium
+(:mod:`recovlm.tasks.gym_ids`); importing this module also registers any other task, under its
+``gym_id`` (``recovlm/<CamelCaseId>-v0`` for a task that sets none).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from recovlm.tasks.gym_ids import ENTRY_POINT, register_gym_ids
 from recovlm.tasks.registry import get_task_class, task_ids
 
 
@@ -74,15 +76,22 @@ def _camel(task_id: str) -> str:
     return "".join(part.capitalize() for part in task_id.split("-"))
 
 
+def gym_id_of(task_id: str) -> str:
+    cls = get_task_class(task_id)
+    return getattr(cls, "gym_id", None) or f"recovlm/{_camel(task_id)}-v0"
+
+
 def register_all() -> list[str]:
-    """Register ``recovlm/<Name>-v0`` for every task; returns the ids."""
+    """Register ``recovlm/<Name>-v0`` for every task; returns the ids. The shipped tasks are
+    already registered on ``import recovlm`` (:mod:`recovlm.tasks.gym_ids`); this adds any
+    task registered since."""
+    register_gym_ids()
     ids = []
     for tid in task_ids():
-        cls = get_task_class(tid)
-        gym_id = getattr(cls, "gym_id", None) or f"recovlm/{_camel(tid)}-v0"
+        gym_id = gym_id_of(tid)
         if gym_id not in gym.registry:
-            gym.register(id=gym_id, entry_point=MotionEnv, kwargs={"task_id": tid},
-                         max_episode_steps=cls.protocol.max_steps)
+            gym.register(id=gym_id, entry_point=ENTRY_POINT, kwargs={"task_id": tid},
+                         max_episode_steps=get_task_class(tid).protocol.max_steps)
         ids.append(gym_id)
     return ids
 
