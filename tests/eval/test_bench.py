@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import re
 import signal
 import subprocess
 import sys
@@ -227,8 +228,33 @@ def test_dry_run_prints_queries_and_cost_and_sends_nothing(tmp_path):
     assert lo.images == ld.images == 2 * 75  # reference + observation, first turn
     assert ld.input_tokens > lo.input_tokens > lo.queries * 500  # images resent with the history
     assert ld.cost_usd and ld.cost_usd > lo.cost_usd > 0
-    assert "lego-pick__vlm__decomposed" in result.output
-    assert "of which judge" in result.output
+    assert re.search(r"^ ?lego-pick +decomposed +75 ", result.output, re.M)
+    assert "model openai:gpt-4o" in result.output and "judge" in result.output
+
+
+def test_dry_run_tables_are_readable_at_80_columns(tmp_path):
+    """As a user sees it in an 80-column terminal: no line wider, nothing cut (no ellipsis),
+    and every row's task, strategy and model whole."""
+    src = str(Path(__file__).resolve().parents[2] / "src")
+    env = dict(os.environ, COLUMNS="80", PYTHONPATH=src + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.run([sys.executable, "-m", "recovlm.cli", "bench", "paper", "--out",
+                           str(tmp_path / "o"), "--dry-run"], capture_output=True, text=True,
+                          env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    out = proc.stdout
+    lines = out.splitlines()
+    assert all(len(line) <= 80 for line in lines), max(lines, key=len)
+    assert "\u2026" not in out and "..." not in out
+    rows = estimate_plan(load_plan("paper"))
+    assert len(rows) > 20
+    for r in rows:
+        assert f"model {r.model}" in out
+        strategy = re.escape(r.strategy or "-")
+        row = re.compile(rf"^ ?{re.escape(r.task)} +{strategy} +{r.episodes} +{r.steps} ", re.M)
+        assert row.search(out), (r.task, r.strategy, r.model)
+    for task, strategy in {(r.task, r.strategy) for r in rows if r.model == "openai:gpt-4o"
+                           and r.task not in ("lego-pick", "lego-place")}:
+        assert re.search(rf"^ ?{task} +{strategy} +\d+ +1 ", out, re.M), (task, strategy)
 
 
 def test_dry_run_counts_repeats_and_the_judge(tmp_path):

@@ -537,6 +537,9 @@ class CellEstimate:
     cost_usd: float | None
     judge_queries: int = 0  # task level: judge calls among ``queries`` (their cost included)
     repeats: int = 1  # task level: samples per trial (``episodes`` counts them all)
+    task: str = ""  # the cell's parts, for a table that fits 80 columns
+    strategy: str | None = None
+    seed: int | None = None  # set when the sweep runs several seeds (part of the cell key)
 
 
 def queries_per_step(strategy: str | None, n_actions: int) -> tuple[int, int]:
@@ -714,6 +717,7 @@ def estimate_plan(plan: Plan, max_side: int = 768, output_tokens_per_query: int 
     for c in plan.runnable:
         if c.policy not in ("vlm", "openvla") or (c.task_level and c.policy != "vlm"):
             continue
+        parts = {"task": c.task, "strategy": c.strategy, "seed": c.seed if c.multi_seed else None}
         if c.task_level:
             o = dict(c.options)
             side = o.get("image_max_side") or max_side
@@ -729,7 +733,7 @@ def estimate_plan(plan: Plan, max_side: int = 768, output_tokens_per_query: int 
                                      e.queries + e.judge_queries, e.images,
                                      e.input_tokens + e.judge_input_tokens,
                                      e.output_tokens + e.judge_output_tokens, cost,
-                                     judge_queries=e.judge_queries, repeats=e.repeats))
+                                     judge_queries=e.judge_queries, repeats=e.repeats, **parts))
             continue
         cls = get_task_class(c.task)
         steps = cls.protocol.max_steps
@@ -741,7 +745,7 @@ def estimate_plan(plan: Plan, max_side: int = 768, output_tokens_per_query: int 
         if c.policy == "openvla":
             q, qi = 1, 1
             rows.append(CellEstimate(c.key, "openvla", c.episodes, steps, q * steps * c.episodes,
-                                     qi * steps * c.episodes, 0, 0, 0.0))
+                                     qi * steps * c.episodes, 0, 0, 0.0, **parts))
             continue
         shapes = first_step_queries(c.task, c.strategy, max_side)
         if shapes:
@@ -758,7 +762,7 @@ def estimate_plan(plan: Plan, max_side: int = 768, output_tokens_per_query: int 
         inp = per_step_in * steps * c.episodes
         outp = n_q * output_tokens_per_query
         rows.append(CellEstimate(c.key, c.model, c.episodes, steps, n_q, n_img, inp, outp,
-                                 cost_of(c.model, inp, outp)))
+                                 cost_of(c.model, inp, outp), **parts))
     return rows
 
 
@@ -771,43 +775,92 @@ def _split(text: str | None) -> list[str] | None:
     return [t.strip() for t in text.split(",") if t.strip()] if text else None
 
 
-def print_estimate(rows: list[CellEstimate], console: Any) -> None:
+def _short_count(n: int) -> str:
+    """``950``, ``9950``, ``12.8k``, ``891k``, ``1.67M``: a count in five characters."""
+    if n < 10_000:
+        return str(n)
+    if n < 1_000_000:
+        return f"{n / 1000:.3g}k"
+    return f"{n / 1e6:.3g}M"
+
+
+def _compact_table(title: str | None, **kw: Any) -> Any:
+    """A rich table without vertical rules or outer padding, so that its names and counts
+    fit 80 columns."""
+    from rich import box
     from rich.table import Table
 
-    table = Table(title="dry run: what the model cells would send (upper bound: every step, and "
-                        "every replanning round, used; task level: trials x repeats, each with "
-                        "its closed-set branch and its judge call)")
-    for col in ("cell", "model", "episodes / trials", "steps / turns", "queries",
-                "of which judge", "images", "input tok", "output tok", "cost (USD)"):
-        table.add_column(col)
-    tot = [0, 0, 0, 0, 0.0]
-    unknown = False
+    return Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 1), collapse_padding=True,
+                 pad_edge=False, title_justify="left", **kw)
+
+
+def _usd(cost: float | None) -> str:
+    return "?" if cost is None else f"{cost:.2f}"
+
+
+def print_estimate(rows: list[CellEstimate], console: Any) -> None:
+    """The dry run's cost table, one per model, a row per cell named by its task and
+    strategy (never cut) and counts in five characters: readable at 80 columns."""
+    console.print("[bold]dry run: the calls, images, tokens and cost of the model cells[/] "
+                  "(upper bound: every step, and every replanning round, used)")
+    by_model: dict[str, list[CellEstimate]] = {}
     for r in rows:
-        trials = str(r.episodes) + (f" ({r.repeats} repeats)" if r.repeats > 1 else "")
-        table.add_row(r.cell, str(r.model), trials, str(r.steps), str(r.queries),
-                      str(r.judge_queries) if r.judge_queries else "-", str(r.images),
-                      f"{r.input_tokens:,}", f"{r.output_tokens:,}",
-                      "unknown" if r.cost_usd is None else f"{r.cost_usd:.2f}")
-        tot[0] += r.queries
-        tot[1] += r.images
-        tot[2] += r.input_tokens
-        tot[3] += r.output_tokens
-        tot[4] += r.cost_usd or 0.0
-        unknown |= r.cost_usd is None and r.model != "openvla"
-    table.add_row("total", "", "", "", str(tot[0]), str(sum(r.judge_queries for r in rows)),
-                  str(tot[1]), f"{tot[2]:,}", f"{tot[3]:,}",
-                  f"{tot[4]:.2f}" + (" + unknown" if unknown else ""))
-    console.print(table)
+        by_model.setdefault(str(r.model or "-"), []).append(r)
+    for model, group in by_model.items():
+        table = _compact_table(f"model {model}")
+        table.add_column("task", no_wrap=True)
+        table.add_column("strategy", overflow="fold", min_width=8)
+        for col in ("eps", "steps", "calls", "judge", "imgs", "in", "out", "USD"):
+            table.add_column(col, justify="right", no_wrap=True)
+        for r in group:
+            task = r.task or r.cell
+            if r.seed is not None:
+                task += f" s{r.seed}"
+            table.add_row(task, r.strategy or "-",
+                          str(r.episodes) + (f"x{r.repeats}" if r.repeats > 1 else ""),
+                          str(r.steps), _short_count(r.queries),
+                          _short_count(r.judge_queries) if r.judge_queries else "-",
+                          _short_count(r.images), _short_count(r.input_tokens),
+                          _short_count(r.output_tokens), _usd(r.cost_usd))
+        console.print(table)
+    unknown = any(r.cost_usd is None and r.model != "openvla" for r in rows)
+    cost = sum(r.cost_usd or 0.0 for r in rows)
+    console.print(
+        f"total: {sum(r.queries for r in rows):,} calls ({sum(r.judge_queries for r in rows):,} "
+        f"of them judge calls), {sum(r.images for r in rows):,} images, "
+        f"{sum(r.input_tokens for r in rows):,} input and {sum(r.output_tokens for r in rows):,} "
+        f"output tokens, {cost:.2f} USD" + (" + unknown (USD ?: no price for the model)"
+                                            if unknown else ""))
+    console.print("eps: episodes, or task-level trials x repeats (x3: each trial sampled 3 "
+                  "times); steps: steps per episode, or turns per trial (its closed-set branch "
+                  "and judge call included); calls: requests to the model, judge calls "
+                  "included; in, out: input and output tokens; k, M: thousands, millions.")
+
+
+def step_structure(shapes: list[QueryShape]) -> list[str]:
+    """One line per request of a step, numbered: ``1 detector:up/down, 1 image`` and
+    ``2 correction:up/down, continues 1`` (the same conversation, no new image)."""
+    number = {x.name: i for i, x in enumerate(shapes, 1)}
+    lines = []
+    for i, x in enumerate(shapes, 1):
+        if x.continues:
+            how = f"continues {number.get(x.continues, x.continues)}"
+        else:
+            how = f"{x.images} image{'s' if x.images != 1 else ''}"
+            if x.uses_analysis:
+                how += ", quotes the detector"
+        lines.append(f"{i} {x.name}, {how}")
+    return lines
 
 
 def print_structure(plan: Plan, console: Any) -> None:
     """Per motion (task, strategy) with a model: the requests of one step, in order, which
     carry images and which continue an earlier turn (the paper's per-axis summary turns)."""
-    from rich.table import Table
-
-    table = Table(title="query structure of one step (motion cells with a model)")
-    for col in ("task", "strategy", "requests / step", "requests, in order"):
-        table.add_column(col, overflow="fold")
+    table = _compact_table("query structure of one step (motion cells with a model)")
+    table.add_column("task", no_wrap=True)
+    table.add_column("strategy", no_wrap=True)
+    table.add_column("n", justify="right")
+    table.add_column("requests of one step, in order", overflow="fold")
     seen: set[tuple[str, str | None]] = set()
     for c in plan.runnable:
         if c.policy != "vlm" or c.task_level or (c.task, c.strategy) in seen:
@@ -816,8 +869,7 @@ def print_structure(plan: Plan, console: Any) -> None:
         shapes = first_step_queries(c.task, c.strategy)
         if not shapes:
             continue
-        table.add_row(c.task, str(c.strategy), str(len(shapes)),
-                      " -> ".join(x.describe() for x in shapes))
+        table.add_row(c.task, str(c.strategy), str(len(shapes)), "\n".join(step_structure(shapes)))
     if seen:
         console.print(table)
 
