@@ -572,14 +572,6 @@ class QueryShape:
     uses_analysis: bool = False
     continues: str | None = None  # the query whose conversation it continues (no new image)
 
-    def describe(self) -> str:
-        """``detector:up/down (1 image)`` / ``correction:up/down (follows detector:up/down,
-        no new image)``: how the dry run shows the structure of a step."""
-        if self.continues:
-            return f"{self.name} (follows {self.continues}, no new image)"
-        quote = ", quotes the detector's answer" if self.uses_analysis else ""
-        return f"{self.name} ({self.images} image{'s' if self.images != 1 else ''}{quote})"
-
 
 _FIRST_STEP: dict[tuple, list[QueryShape] | None] = {}
 
