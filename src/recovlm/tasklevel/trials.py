@@ -172,15 +172,35 @@ def _world() -> LegoWorld:
 
 def generate_trial(suite: str, structure_set: str, failure: FailureType | str, seed: int,
                    root: Path | None = None, force: bool = False) -> Trial:
-    """The trial for (suite, set, failure, seed), from the cache or freshly rendered."""
+    """The trial for (suite, set, failure, seed), from the cache or freshly rendered.
+
+    Safe for processes sharing one cache (parallel tests, two suites at once): a trial is
+    rendered under an exclusive lock on its folder, and the others wait and read it."""
     failure = FailureType(failure)
-    phase = SUITES[suite]
     folder = Path(root or cache_dir()) / suite / structure_set / failure.value / f"seed{seed}"
     meta = folder / "trial.json"
     if meta.exists() and not force:
-        t = Trial.model_validate_json(meta.read_text(encoding="utf-8"))
-        t.folder = str(folder)
-        return t
+        return _read_trial(meta)
+    import fcntl
+
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder.parent / f"{folder.name}.lock", "a") as lock:
+        fcntl.flock(lock.fileno(), fcntl.LOCK_EX)  # released when the file closes
+        if meta.exists() and not force:  # rendered by another process while we waited
+            return _read_trial(meta)
+        return _render_trial(suite, structure_set, failure, seed, folder)
+
+
+def _read_trial(meta: Path) -> Trial:
+    t = Trial.model_validate_json(meta.read_text(encoding="utf-8"))
+    t.folder = str(meta.parent)
+    return t
+
+
+def _render_trial(suite: str, structure_set: str, failure: FailureType, seed: int,
+                  folder: Path) -> Trial:
+    phase = SUITES[suite]
+    meta = folder / "trial.json"
     t0 = time.perf_counter()
     sc = build_scenario(failure, structure_set, phase=phase)
     # Seed stream from the trial key, so a trial does not depend on which others were made.
