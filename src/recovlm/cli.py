@@ -14,7 +14,6 @@ from typing import Optional
 
 import typer
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
@@ -149,13 +148,14 @@ def run_cmd(
 
     identity = run_identity(meta, seed, {"image_max_side": image_max_side,
                                          "unnorm_key": unnorm_key if policy == "openvla" else None})
-    progress = Progress(TextColumn(f"{task} [{policy}]"), BarColumn(), MofNCompleteColumn(),
-                        TimeElapsedColumn(), console=console)
+    from recovlm.eval.progress import progress_for
+
+    progress = progress_for(console, f"{task} [{policy}] episodes")  # plain lines off a terminal
     try:
         with progress:
-            bar = progress.add_task("episodes", total=episodes)
+            progress.start(episodes)
             summary = run_episodes(env, pol, episodes, seed, out, meta, resume=resume,
-                                   save_frames=frames, on_episode=lambda _: progress.advance(bar),
+                                   save_frames=frames, on_episode=lambda _: progress.advance(),
                                    identity=identity)
     except OutputDirError as err:
         fail(str(err))

@@ -283,11 +283,13 @@ def _check_out(out: Path, plan: Plan, resume: bool) -> None:
 def run_bench(plan: Plan, out: Path, opts: BenchOptions | None = None,
               on_episode: Callable[[str, dict[str, Any]], None] | None = None,
               on_start: Callable[[int, int], None] | None = None,
-              log: Callable[[str], None] = lambda m: None) -> BenchResult:
+              log: Callable[[str], None] = lambda m: None,
+              on_cells: Callable[[dict[str, int]], None] | None = None) -> BenchResult:
     """Run every runnable cell of ``plan`` under ``out``; returns summaries per cell.
 
-    ``on_start(total, already_done)`` is called once with the episode counts; ``on_episode``
-    after each episode lands in its log.
+    ``on_start(total, already_done)`` is called once with the episode counts (after
+    ``on_cells(left)``, the episodes or trials left per cell); ``on_episode`` after each
+    episode lands in its log.
     """
     opts = opts or BenchOptions()
     out = Path(out)
@@ -296,13 +298,14 @@ def run_bench(plan: Plan, out: Path, opts: BenchOptions | None = None,
         for c in plan.runnable:  # a `run` into one cell folder is refused too
             if not c.task_level:  # (suites lock their own folder)
                 cell_locks.enter_context(lock_output(out / c.key))
-        return _run_bench(plan, out, opts, on_episode, on_start, log)
+        return _run_bench(plan, out, opts, on_episode, on_start, log, on_cells)
 
 
 def _run_bench(plan: Plan, out: Path, opts: BenchOptions,
                on_episode: Callable[[str, dict[str, Any]], None] | None,
                on_start: Callable[[int, int], None] | None,
-               log: Callable[[str], None]) -> BenchResult:
+               log: Callable[[str], None],
+               on_cells: Callable[[dict[str, int]], None] | None = None) -> BenchResult:
     t0 = time.perf_counter()
     cfg = plan.config
     result = BenchResult(out)
@@ -329,6 +332,9 @@ def _run_bench(plan: Plan, out: Path, opts: BenchOptions,
     suite_counts = {c.key: suite_trial_counts(c, out, opts.resume) for c in suites}
     total += sum(n for n, _ in suite_counts.values())
     already += sum(d for _, d in suite_counts.values())
+    if on_cells:
+        on_cells({**{c.key: c.episodes - len(done[c.key]) for c in motion},
+                  **{k: n - d for k, (n, d) in suite_counts.items()}})
     if on_start:
         on_start(total, already)
 
@@ -873,7 +879,6 @@ def cli_bench(config: str, out: Path, *, workers: int = 1, max_concurrency: int 
               cache_mode: str | None = None, openvla_url: str | None = None,
               timeout: float | None = None, console: Any = None) -> BenchResult | None:
     from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
     from recovlm.eval.config import ConfigError, load_plan
 
@@ -921,19 +926,15 @@ def cli_bench(config: str, out: Path, *, workers: int = 1, max_concurrency: int 
                         resume=resume, save_frames=frames, base_url=base_url,
                         cache=str(cache) if cache else None, cache_mode=cache_mode,
                         openvla_url=openvla_url, timeout=timeout)
-    progress = Progress(TextColumn("bench (episodes and trials)"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
-                        console=console)
-    bar = None
+    from recovlm.eval.progress import progress_for
 
-    def on_start(total: int, already: int) -> None:
-        nonlocal bar
-        bar = progress.add_task("episodes and trials", total=total, completed=already)
-
+    progress = progress_for(console, "bench")
+    left: dict[str, int] = {}
     try:
         with progress:
-            result = run_bench(plan, Path(out), opts, on_start=on_start,
-                               on_episode=lambda k, r: progress.advance(bar),
-                               log=lambda m: None)
+            result = run_bench(plan, Path(out), opts, on_cells=left.update,
+                               on_start=lambda total, already: progress.start(total, already, left),
+                               on_episode=lambda k, r: progress.advance(k), log=lambda m: None)
     except OutputDirError as err:
         raise UserError(str(err)) from None
     console.print((Path(out) / "tables.md").read_text(encoding="utf-8"), markup=False)

@@ -1,0 +1,85 @@
+"""Long work is not silent off a terminal: plain progress lines, flushed as they happen."""
+
+from __future__ import annotations
+
+import io
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from rich.console import Console
+
+from recovlm.eval.progress import BarProgress, PlainProgress, progress_for
+
+SRC = str(Path(__file__).resolve().parents[2] / "src")
+
+
+def _popen(args: list[str]) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    env.pop("FORCE_COLOR", None)
+    env.pop("TTY_COMPATIBLE", None)
+    return subprocess.Popen([sys.executable, "-m", "recovlm.cli", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, env=env)
+
+
+def _lines_as_they_come(proc: subprocess.Popen) -> list[tuple[str, bool]]:
+    """Every line with whether the process was still running when the line arrived."""
+    got = []
+    for line in proc.stdout:
+        got.append((line.rstrip("\n"), proc.poll() is None))
+    proc.wait(timeout=300)
+    return got
+
+
+def test_bench_into_a_pipe_prints_a_line_per_cell_while_it_runs(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("name: p\nepisodes: 3\ngroups:\n  - tasks: [target-reach, rotation]\n"
+                   "    policies: [reference]\n")
+    proc = _popen(["bench", str(cfg), "--out", str(tmp_path / "o"), "--no-frames"])
+    got = _lines_as_they_come(proc)
+    assert proc.returncode == 0, "\n".join(t for t, _ in got)[-2000:]
+    text = [t for t, _ in got]
+    assert "bench: 6 to run, in 2 cells" in text
+    cell_lines = [(t, live) for t, live in got if t.startswith("bench: cell ")]
+    assert [t.split()[2] for t, _ in cell_lines] == ["target-reach__reference__-__-",
+                                                     "rotation__reference__-__-"]
+    assert "3/6 done" in cell_lines[0][0] and "6/6 done" in cell_lines[1][0]
+    assert cell_lines[0][1], "the first cell's line came only when the process had ended"
+    assert any(t.startswith("bench: 5/6 done") for t in text)  # every 5 episodes
+    assert not any("\u2501" in t for t in text)  # no progress bar drawn into the pipe
+
+
+def test_run_into_a_pipe_prints_every_few_episodes(tmp_path):
+    proc = _popen(["run", "target-reach", "--episodes", "6", "--no-frames", "--out",
+                   str(tmp_path / "r")])
+    got = _lines_as_they_come(proc)
+    assert proc.returncode == 0, "\n".join(t for t, _ in got)[-2000:]
+    lines = [(t, live) for t, live in got if t.startswith("target-reach [reference] episodes: ")]
+    assert [t.split(": ", 1)[1].split(",")[0] for t, _ in lines] == ["6 to run", "5/6 done",
+                                                                      "6/6 done"]
+    assert lines[1][1]  # printed while the run was still going
+
+
+def test_plain_progress_counts_cells_and_intervals():
+    out = io.StringIO()
+    console = Console(file=out, width=200)
+    now = [0.0]
+    p = PlainProgress(console, "x", every=2, clock=lambda: now[0])
+    p.start(5, already=1, cells={"a": 2, "b": 2, "done-before": 0})
+    for cell in ("a", "a", "b", "b"):
+        now[0] += 1.5
+        p.advance(cell)
+    assert out.getvalue().splitlines() == [
+        "x: 4 to run, 1 already done, in 2 cells",
+        "x: 2/5 done, 2 s (cell a)",
+        "x: cell a done (2 run; cell 1/2), 3/5 done, 3 s",
+        "x: 4/5 done, 4 s (cell b)",
+        "x: cell b done (2 run; cell 2/2), 5/5 done, 6 s"]
+
+
+def test_a_terminal_gets_the_bar_and_a_pipe_the_lines():
+    assert isinstance(progress_for(Console(file=io.StringIO()), "x"), PlainProgress)
+    assert isinstance(progress_for(Console(file=io.StringIO(), force_terminal=True), "x"),
+                      BarProgress)
