@@ -289,13 +289,14 @@ def bench_cmd(
 def report_cmd(
     out: Path = typer.Argument(..., help="A sweep folder written by `recovlm bench` (or a `run` folder)"),
     gif_episodes: Optional[int] = typer.Option(None, help="Animated GIFs per run cell (default: every episode)"),
+    single_file: bool = typer.Option(False, "--single-file", help="Also write OUT/report_single.html, one self-contained file with its images embedded (downscaled), that can be sent alone"),
 ) -> None:
     """Write OUT/report.html and OUT/report.md: tables, plots, GIFs and an episode browser."""
     from recovlm.eval.records import EpisodeLogError
     from recovlm.eval.report import ReportError, write_report
 
     try:
-        html, md = write_report(out, gif_episodes=gif_episodes)
+        html, md = write_report(out, gif_episodes=gif_episodes, single_file=single_file)
     except (ReportError, EpisodeLogError) as err:
         fail(str(err))
     console.print(f"report: {html} and {md}")

@@ -153,6 +153,38 @@ def test_markdown_is_not_html_escaped_and_html_is(sweep):
     assert "<b>tags</b>" not in page
 
 
+def test_single_file_report_opens_alone(sweep, tmp_path):
+    """--single-file: one HTML file that holds its images, so a copy of it alone, away from
+    its folder, still refers to no local file."""
+    import base64
+    import io
+
+    from PIL import Image
+
+    result = runner.invoke(app, ["report", str(sweep), "--single-file"])
+    assert result.exit_code == 0, result.output
+    folder_page = (sweep / "report.html").read_text()
+    alone = tmp_path / "elsewhere" / "report.html"
+    alone.parent.mkdir()
+    shutil.copy(sweep / "report_single.html", alone)
+    page = alone.read_text()
+    refs = re.findall(r'(?:src|href)\s*=\s*["\']([^"\']*)["\']', page)
+    assert refs
+    local = [r for r in refs if not r.startswith(("data:", "#", "http://", "https://"))]
+    assert not local, local[:5]
+    assert "url(" not in page  # no stylesheet reference either
+    srcs = re.findall(r'src="([^"]+)"', page)
+    assert len(srcs) == len(re.findall(r'src="([^"]+)"', folder_page))  # every image kept
+    kinds = {s.split(";")[0] for s in srcs}
+    assert kinds == {"data:image/png", "data:image/jpeg", "data:image/gif"}, kinds
+    for s in srcs:
+        with Image.open(io.BytesIO(base64.b64decode(s.split(",", 1)[1]))) as im:
+            im.load()  # a real image
+            if not s.startswith("data:image/png"):  # frames and GIFs downscaled
+                assert im.width <= 320 * 2, im.size  # (a GIF: cameras side by side)
+    assert "one self-contained file" in page and "This report is a folder" not in page
+
+
 def test_report_shows_task_level_trials(sweep):
     """Suite records (trial, turns, summary; no episode or n_steps) get their own browser
     entries: images, each turn's question and answer, summary, grade, replanning, types."""

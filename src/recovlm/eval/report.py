@@ -2,7 +2,9 @@
 
 The report is a folder, not a file: everything the HTML shows lives inside DIR and is
 referenced by relative paths, so DIR must be moved, copied or zipped as a whole (the HTML
-alone shows no images). It holds the tables, matplotlib plots of each metric against the step
+alone shows no images); ``--single-file`` also writes ``report_single.html``, the same page
+with every image embedded as a data URI (frames downscaled, GIFs written again smaller), which
+opens alone. It holds the tables, matplotlib plots of each metric against the step
 (mean over episodes, per policy/strategy, per task), a confusion matrix of failure types for
 task-level cells, an animated GIF of every episode's annotated frames (downscaled; ``gif_episodes``
 caps the number per cell), and a browser: per motion episode each step's images, the model's
@@ -417,10 +419,83 @@ def write_gifs(root: Path, cells: list[CellData], browser: list[dict[str, Any]],
     return sum(1 for _, _, eb, _ in todo if eb["gif"])
 
 
-def write_report(root: Path, gif_episodes: int | None = None, gif_width: int = GIF_WIDTH
-                 ) -> tuple[Path, Path]:
+# ------------------------------------------------------------------------------ one file
+SINGLE_FILE = "report_single.html"
+SINGLE_FRAME_WIDTH = 240  # pixels: the browser shows step images 120 px high
+SINGLE_GIF_WIDTH = 160  # pixels per camera of an embedded GIF
+
+
+def _data_uri(data: bytes, mime: str) -> str:
+    import base64
+
+    return f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"
+
+
+def _embedded_image(path: Path, max_width: int | None) -> str | None:
+    """``path`` as a data URI: PNGs as they are (plots), other images as JPEG no wider than
+    ``max_width``; None when it cannot be read."""
+    import io
+
+    from PIL import Image
+
+    try:
+        if path.suffix.lower() == ".png" and max_width is None:
+            return _data_uri(path.read_bytes(), "image/png")
+        with Image.open(path) as im:
+            im = im.convert("RGB")
+            if max_width and im.width > max_width:
+                im = im.resize((max_width, max(1, round(im.height * max_width / im.width))),
+                               Image.BILINEAR)
+            buf = io.BytesIO()
+            im.save(buf, "JPEG", quality=75)
+        return _data_uri(buf.getvalue(), "image/jpeg")
+    except OSError:
+        return None
+
+
+def _embed_images(root: Path, cells: list[CellData], ctx: dict[str, Any], gif_dir: Path,
+                  gif_episodes: int | None) -> dict[str, Any]:
+    """A copy of the report's context whose every image is inside it: plots and confusion
+    matrices as PNG data URIs, step and trial images downscaled to JPEG, each GIF written
+    again at :data:`SINGLE_GIF_WIDTH` and embedded (``gif_episodes`` caps them per cell)."""
+    import copy
+
+    def embed(items: list[dict[str, Any]], key: str, width: int | None) -> list[dict[str, Any]]:
+        for item in items:
+            item[key] = _embedded_image(root / item[key], width)
+        return [item for item in items if item[key]]  # one that cannot be read is left out
+
+    ctx = copy.deepcopy(ctx)
+    gif_dir.mkdir(parents=True, exist_ok=True)
+    ctx["plots"] = embed(ctx["plots"], "path", None)
+    ctx["confusion"] = embed(ctx["confusion"], "path", None)
+    n_gifs = 0
+    for c, b in zip(cells, ctx["cells"]):
+        gifs = 0
+        for ep, eb in zip(c.episodes, b["episodes"]):
+            eb["images"] = embed(eb.get("images", []), "src", SINGLE_FRAME_WIDTH)
+            for step in eb.get("steps", []):
+                step["images"] = embed(step["images"], "src", SINGLE_FRAME_WIDTH)
+            if eb["kind"] != "episode":
+                continue
+            eb["gif"] = None
+            if gif_episodes is not None and 0 <= gif_episodes <= gifs:
+                continue
+            gif = gif_dir / f"{_slug(c.key)}_ep{ep.get('episode', 0):03d}.gif"
+            if episode_gif(c.path, ep, gif, SINGLE_GIF_WIDTH):
+                eb["gif"] = _data_uri(gif.read_bytes(), "image/gif")
+                gifs += 1
+        n_gifs += gifs
+    ctx["single_file"], ctx["n_gifs"] = True, n_gifs
+    return ctx
+
+
+def write_report(root: Path, gif_episodes: int | None = None, gif_width: int = GIF_WIDTH,
+                 single_file: bool = False) -> tuple[Path, Path]:
     """Write ``report.html`` and ``report.md`` into ``root``; ``gif_episodes``: GIFs per cell
-    (None or a negative number: every episode)."""
+    (None or a negative number: every episode). ``single_file``: also write
+    ``report_single.html``, which holds its images (downscaled) and so opens alone, and
+    return it in place of ``report.html``."""
     root = Path(root)
     if not root.is_dir():
         raise ReportError(f"{root} is not a folder")
@@ -442,10 +517,14 @@ def write_report(root: Path, gif_episodes: int | None = None, gif_width: int = G
            "root": root.name, "tables": [_table_html(t) for t in tables], "plots": plots,
            "confusion": confusion, "cells": browser, "skipped": skipped,
            "description": bench.get("config", {}).get("description", ""),
-           "n_gifs": n_gifs, "n_motion": n_motion, "gif_cap": gif_episodes
+           "n_gifs": n_gifs, "n_motion": n_motion, "single_file": False, "gif_cap": gif_episodes
            if gif_episodes is not None and gif_episodes >= 0 else None}
     env = _env()
     html_path, md_path = root / "report.html", root / "report.md"
     html_path.write_text(env.get_template("report.html.j2").render(**ctx), encoding="utf-8")
     md_path.write_text(env.get_template("report.md.j2").render(**ctx), encoding="utf-8")
+    if single_file:
+        one = _embed_images(root, cells, ctx, assets / "single", gif_episodes)
+        html_path = root / SINGLE_FILE
+        html_path.write_text(env.get_template("report.html.j2").render(**one), encoding="utf-8")
     return html_path, md_path
