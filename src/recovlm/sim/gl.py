@@ -87,7 +87,9 @@ def configure_gl() -> str:
             os.environ["PYOPENGL_PLATFORM"] = backend
             try:
                 cached.parent.mkdir(parents=True, exist_ok=True)
-                cached.write_text(backend + "\n")
+                tmp = cached.with_name(f"{cached.name}.{os.getpid()}.tmp")
+                tmp.write_text(backend + "\n")
+                tmp.replace(cached)  # atomic: processes starting together never read half
             except OSError:
                 pass  # a read-only home only costs a probe per process
             return backend
