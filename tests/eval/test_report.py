@@ -42,7 +42,8 @@ def _vlm_answer(req) -> str:
 def sweep(tmp_path_factory, trials_root) -> Path:
     root = tmp_path_factory.mktemp("sweep")
     cfg = root / "cfg.yaml"
-    cfg.write_text("name: rep\nepisodes: 2\ngroups:\n  - tasks: [target-reach]\n    policies: [reference]\n")
+    cfg.write_text("name: rep\ndescription: \"MuJoCo's scenes & <b>tags</b>\"\n"
+                   "episodes: 2\ngroups:\n  - tasks: [target-reach]\n    policies: [reference]\n")
     run_bench(load_plan(cfg), root / "out", BenchOptions())
     _task_level_cells(root / "out")
     return root / "out"
@@ -135,6 +136,53 @@ def test_report_files_stay_inside_the_folder(sweep):
     assert "judge rule, 1 repeat" in html and "Mode: judge rule" in md
     assert "A closed set" in html and "P minimal" in html and "free-text analysis" in html
     assert "No block is attached to the gripper." in html  # the judged text
+
+
+def test_markdown_is_not_html_escaped_and_html_is(sweep):
+    """report.md is Markdown: quotes, ampersands and angle brackets stay as written (each
+    table's Markdown verbatim); report.html escapes them."""
+    write_report(sweep)
+    md = (sweep / "report.md").read_text()
+    page = (sweep / "report.html").read_text()
+    assert "MuJoCo's scenes & <b>tags</b>" in md  # the config's description
+    escape = re.search(r".{0,30}&(#\d+|#x[0-9a-f]+|amp|lt|gt|quot|apos);.{0,30}", md)
+    assert escape is None, escape.group(0)
+    for t in write_tables(sweep):
+        assert t.markdown() in md, t.name
+    assert "MuJoCo&#39;s scenes &amp; &lt;b&gt;tags&lt;/b&gt;" in page
+    assert "<b>tags</b>" not in page
+
+
+def test_single_file_report_opens_alone(sweep, tmp_path):
+    """--single-file: one HTML file that holds its images, so a copy of it alone, away from
+    its folder, still refers to no local file."""
+    import base64
+    import io
+
+    from PIL import Image
+
+    result = runner.invoke(app, ["report", str(sweep), "--single-file"])
+    assert result.exit_code == 0, result.output
+    folder_page = (sweep / "report.html").read_text()
+    alone = tmp_path / "elsewhere" / "report.html"
+    alone.parent.mkdir()
+    shutil.copy(sweep / "report_single.html", alone)
+    page = alone.read_text()
+    refs = re.findall(r'(?:src|href)\s*=\s*["\']([^"\']*)["\']', page)
+    assert refs
+    local = [r for r in refs if not r.startswith(("data:", "#", "http://", "https://"))]
+    assert not local, local[:5]
+    assert "url(" not in page  # no stylesheet reference either
+    srcs = re.findall(r'src="([^"]+)"', page)
+    assert len(srcs) == len(re.findall(r'src="([^"]+)"', folder_page))  # every image kept
+    kinds = {s.split(";")[0] for s in srcs}
+    assert kinds == {"data:image/png", "data:image/jpeg", "data:image/gif"}, kinds
+    for s in srcs:
+        with Image.open(io.BytesIO(base64.b64decode(s.split(",", 1)[1]))) as im:
+            im.load()  # a real image
+            if not s.startswith("data:image/png"):  # frames and GIFs downscaled
+                assert im.width <= 320 * 2, im.size  # (a GIF: cameras side by side)
+    assert "one self-contained file" in page and "This report is a folder" not in page
 
 
 def test_report_shows_task_level_trials(sweep):
