@@ -235,12 +235,7 @@ class MotionTask(ABC):
             achieved, contacts = [0.0] * 4, []
         outcome = StepOutcome("+".join(actions) or "hold", size, [*requested.tolist(), dyaw],
                               achieved, contacts, {}, limit_events)
-        self.step_index += 1
-        if self.step_index >= self.protocol.max_steps:
-            self.done = True
-            outcome.events.extend(self.finish())
-        outcome.metrics = self.metrics()
-        return outcome
+        return self._end_step(outcome)
 
     def move_continuous(self, delta_xyz, delta_yaw_deg: float = 0.0) -> StepOutcome:
         """A free-form move (the ``original`` strategy and OpenVLA), still one step of the budget.
@@ -262,6 +257,10 @@ class MotionTask(ABC):
         res = self.world.move_ee(delta, np.deg2rad(dyaw))
         outcome = StepOutcome("move", size, [*requested.tolist(), dyaw], [*res.achieved.tolist(), dyaw],
                               res.contacts, {}, limit_events)
+        return self._end_step(outcome)
+
+    def _end_step(self, outcome: StepOutcome) -> StepOutcome:
+        """Count a made step against the budget; after the last one, ``finish()``."""
         self.step_index += 1
         if self.step_index >= self.protocol.max_steps:
             self.done = True

@@ -207,16 +207,12 @@ class _Reading:
             error: LiteralReadError = LiteralReadError(f"{name} is partly hidden")
         except LiteralReadError as err:
             error = err
-        if True:
-            for thing, other in self.stand_ins.items():
-                if thing in name.lower() or name.lower().removeprefix("the ") in thing:
-                    found = _find(image, other)
-                    colour = _colour(other) or ""
-                    if "area" not in other.split() and colour:
-                        return found
-                    x0, y0, x1, y1 = found.box
-                    return _Thing(found.box, np.array([(x0 + x1) / 2, (y0 + y1) / 2]), [])
-            raise error
+        for thing, other in self.stand_ins.items():
+            if thing in name.lower() or name.lower().removeprefix("the ") in thing:
+                found = _find(image, other)
+                x0, y0, x1, y1 = found.box
+                return _Thing(found.box, np.array([(x0 + x1) / 2, (y0 + y1) / 2]), [])
+        raise error
 
     def _partly_hidden(self, image: np.ndarray, name: str, found: "_Thing") -> bool:
         """Narrower than its stated size says (measured against another stated size): a
@@ -422,20 +418,12 @@ class LiteralClient:
         return out
 
     def _one_action(self, reading: _Reading, blocks) -> str:
-        """Among all axes' options (one action per step): the first misaligned axis."""
-        options = [o for _, opts in blocks for o in opts if o.name != "stop"]
-        axes: dict[tuple, list[_Option]] = {}
-        for o in options:
-            key = (o.where, None if o.direction is None else tuple(np.abs(o.direction).round(2)))
-            axes.setdefault(key, []).append(o)
-        for opts in axes.values():
-            try:
-                choice, _ = self._decide(reading, opts)
-            except LiteralReadError:
-                continue
-            if choice != "aligned":
-                return choice
+        """A one-action query (``recovlm_relative``): its words define no tolerance for
+        ``stop`` ("has reached the target"), so a literal reader cannot tell when to move and
+        stops. That is a finding about those words, reported as is."""
         return "stop"
 
     def _offset(self, reading: _Reading, options: list[_Option], choice: str) -> str:
+        """The ``offset`` field of the one-axis-per-step answers: any misaligned axis is
+        called "large", so the round-robin of that rule decides between them."""
         return "small" if choice == "aligned" else "large"
