@@ -156,7 +156,8 @@ def read_episode(out):
     return json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
 
 
-@pytest.mark.parametrize("strategy", ["recovlm_original", "recovlm_relative", "recovlm_decomposed", "recovlm_full"])
+@pytest.mark.parametrize("strategy", ["recovlm_original", "recovlm_relative", "recovlm_decomposed",
+                                      "recovlm_full", "original", "relative", "full"])
 def test_cli_run_then_replay_without_server(openai_server, tmp_path, strategy):
     openai_server.default = answer
     fast(openai_server)
@@ -169,8 +170,12 @@ def test_cli_run_then_replay_without_server(openai_server, tmp_path, strategy):
     live = read_episode(tmp_path / "live")
     n_requests = len(openai_server.requests)
     assert n_requests > 0 and live["strategy"] == strategy and live["model"] == "openai:test"
-    per_step = {"recovlm_original": 1, "recovlm_relative": 1, "recovlm_decomposed": 3, "recovlm_full": 3}[strategy]
+    per_step = {"recovlm_original": 1, "recovlm_relative": 1, "recovlm_decomposed": 3,
+                "recovlm_full": 3, "original": 1, "relative": 1, "full": 4}[strategy]
     assert all(len(s["queries"]) == per_step for s in live["steps"])
+    if strategy in ("relative", "full"):  # the paper's loop: every step, to the step limit
+        assert live["n_steps"] == 20 and not live["stopped_early"]
+        assert all(s["decision"]["actions"] is not None for s in live["steps"])
     openai_server.close()  # no server from here on
     res = run_cli(*common, "--cache-mode", "replay", "--out", str(tmp_path / "replay"))
     assert res.exit_code == 0, res.output
@@ -178,6 +183,8 @@ def test_cli_run_then_replay_without_server(openai_server, tmp_path, strategy):
     assert len(openai_server.requests) == n_requests
     assert replay["metrics"] == live["metrics"]
     assert [s["action"] for s in replay["steps"]] == [s["action"] for s in live["steps"]]
+    assert [s["decision"]["actions"] for s in replay["steps"]] == \
+        [s["decision"]["actions"] for s in live["steps"]]
     assert [s["decision"]["move_m"] for s in replay["steps"]] == \
         [s["decision"]["move_m"] for s in live["steps"]]
     assert all(q["cached"] for s in replay["steps"] for q in s["queries"])
