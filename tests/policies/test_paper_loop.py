@@ -166,3 +166,17 @@ def test_a_literal_reader_of_every_strategy_moves_towards_the_goal(strategy):
         assert task.metrics()["distance_m"] < before
     finally:
         task.close()
+
+
+def test_an_unusable_answer_is_no_move_in_the_paper_loop():
+    """The release parses an answer it cannot use as a zero move; here it is logged as a parse
+    failure, that axis (or the whole one-query step) does not move, and the episode goes on."""
+    task = make_task("target-reach", key_visual_elements=("goal_area",))
+    try:
+        _, decision, client = _policy_step(task, "original", ["not json", "still not json"])
+        assert decision.actions == () and "no_move" in decision.info and len(client.calls) == 2
+        assert decision.queries[0]["parse_failure"]
+        _, decision, _ = _policy_step(task, "recovlm_original", ["not json", "still not json"])
+        assert decision.action == "stop"  # recovlm's earlier loop ends the episode
+    finally:
+        task.close()

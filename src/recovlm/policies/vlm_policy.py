@@ -138,7 +138,7 @@ class VLMPolicy:
             structured = first
             answers = [self._ask(q, records) for q in first]
         failed = [q.name for q, r in zip(structured, answers) if r.parsed is None]
-        if failed and (s.stop_ends_episode or structured[0].axis is None and s.continuous):
+        if failed and s.stop_ends_episode:
             return Decision(action="stop", queries=records,
                             info={"stopped": f"no valid answer after a retry: {', '.join(failed)}"})
         if structured[0].axis is None:  # one structured answer for the whole step
