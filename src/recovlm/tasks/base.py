@@ -172,34 +172,18 @@ class MotionTask(ABC):
                            task_id=self.id, key_visual_elements=self.enabled_elements)
 
     def step(self, action: str) -> StepOutcome:
-        """Apply one discrete action (or ``stop``) with the current step size."""
+        """Apply one discrete action (or ``stop``, which ends the episode) with the current
+        step size."""
         if self.done:
             raise RuntimeError("episode is over; call reset()")
         if action != "stop" and action not in self.effects:
             raise ValueError(f"{self.id}: unknown action {action!r}; valid: "
                              f"{list(self.protocol.actions) + ['stop']}")
-        size = self.protocol.step_at(self.step_index)
-        if action == "stop":
-            outcome = StepOutcome(action, 0.0, [0.0] * 4, [0.0] * 4, [], {})
-            self.done = True
-        else:
-            eff = self.effects[action]
-            if self.protocol.step_unit == "deg":
-                delta, dyaw = np.zeros(3), np.deg2rad(size) * eff.yaw
-            else:
-                delta, dyaw = np.asarray(eff.translation) * size, 0.0
-            requested = delta
-            delta, limit_events = self._limit_to_workspace(delta)
-            yaw0 = self.world.ee_yaw()
-            res = self.world.move_ee(delta, dyaw)
-            dyaw_done = float(np.angle(np.exp(1j * (self.world.ee_yaw() - yaw0))))
-            outcome = StepOutcome(action, size, [*requested.tolist(), dyaw], [*res.achieved.tolist(), dyaw_done],
-                                  res.contacts, {}, limit_events)
-            self.step_index += 1
-            if self.step_index >= self.protocol.max_steps:
-                self.done = True
-        if self.done:
-            outcome.events.extend(self.finish())
+        if action != "stop":
+            return self.step_actions((action,))
+        outcome = StepOutcome(action, 0.0, [0.0] * 4, [0.0] * 4, [], {})
+        self.done = True
+        outcome.events.extend(self.finish())
         outcome.metrics = self.metrics()
         return outcome
 
@@ -214,8 +198,6 @@ class MotionTask(ABC):
         if bad:
             raise ValueError(f"{self.id}: unknown action(s) {bad}; valid: "
                              f"{list(self.protocol.actions)}")
-        if len(actions) == 1:
-            return self.step(actions[0])
         size = self.protocol.step_at(self.step_index)
         delta, dyaw = np.zeros(3), 0.0
         for a in actions:
@@ -259,12 +241,18 @@ class MotionTask(ABC):
                               res.contacts, {}, limit_events)
         return self._end_step(outcome)
 
+    def after_step(self, outcome: StepOutcome) -> None:
+        """Called after every step but the last (which ``finish()`` judges): a task may log
+        what the move did to the scene into ``outcome.events``. The default does nothing."""
+
     def _end_step(self, outcome: StepOutcome) -> StepOutcome:
         """Count a made step against the budget; after the last one, ``finish()``."""
         self.step_index += 1
         if self.step_index >= self.protocol.max_steps:
             self.done = True
             outcome.events.extend(self.finish())
+        else:
+            self.after_step(outcome)
         outcome.metrics = self.metrics()
         return outcome
 

@@ -409,28 +409,8 @@ class GraspTask(DetectorBoxTask):
             sides.update(side for side in ("left", "right") if name.startswith(f"gripper/{side}"))
         return sides == {"left", "right"}
 
-    def step(self, action: str) -> StepOutcome:
-        outcome = super().step(action)
-        if not self.done:  # after the last step finish() has judged the bottle itself
-            self._note_bottle(outcome.events, f"step {self.step_index}")
-        outcome.metrics = self.metrics()
-        return outcome
-
-    def move_continuous(self, delta_xyz, delta_yaw_deg: float = 0.0) -> StepOutcome:
-        outcome = super().move_continuous(delta_xyz, delta_yaw_deg)
-        if not self.done:  # after the last step finish() has judged the bottle itself
-            self._note_bottle(outcome.events, f"step {self.step_index}")
-        outcome.metrics = self.metrics()
-        return outcome
-
-    def step_actions(self, actions) -> StepOutcome:
-        if len(tuple(actions)) == 1:  # step() notes the bottle
-            return super().step_actions(actions)
-        outcome = super().step_actions(actions)
-        if not self.done:
-            self._note_bottle(outcome.events, f"step {self.step_index}")
-        outcome.metrics = self.metrics()
-        return outcome
+    def after_step(self, outcome: StepOutcome) -> None:
+        self._note_bottle(outcome.events, f"step {self.step_index}")
 
     def _note_bottle(self, events: list[str], when: str) -> None:
         """Log (once each) a bottle knocked over or pushed from its place; track the push."""
