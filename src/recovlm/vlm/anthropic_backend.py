@@ -19,8 +19,8 @@ from pydantic import BaseModel
 from ._backend import BaseBackend, EncodedMessage, schema_json, schema_name
 from .base import AuthenticationError, Usage, VLMResponse
 from .images import EncodedImage, ImageEncoding
-from .retry import (BadReplyError, RetryPolicy, call_with_retry, sdk_error_classifier,
-                    with_deadline)
+from .retry import (BadReplyError, RetryPolicy, call_with_retry, parse_reply,
+                    sdk_error_classifier, with_deadline)
 from .urls import check_url
 from .usage import estimate_cost
 
@@ -44,15 +44,9 @@ def _message_of(raw: Any) -> Any:
     (a gateway's HTML page, a body that does not parse): an outage, retried."""
     from anthropic.types import Message as AnthropicMessage
 
-    ctype = raw.headers.get("content-type", "?")
-    try:
-        msg = raw.parse()
-    except Exception as err:  # noqa: BLE001 - the SDK's JSON or model errors
-        raise BadReplyError(f"HTTP {raw.status_code} reply ({ctype}) is not a message: "
-                            f"{type(err).__name__}: {str(err)[:120]}") from None
-    if not isinstance(msg, AnthropicMessage) or not isinstance(msg.content, list):
-        raise BadReplyError(f"HTTP {raw.status_code} reply ({ctype}) is not a message: "
-                            f"{str(msg)[:120]!r}")
+    msg = parse_reply(raw, AnthropicMessage, "a message")
+    if not isinstance(msg.content, list):
+        raise BadReplyError(f"HTTP {raw.status_code} reply is not a message: {str(msg)[:120]!r}")
     return msg  # an empty content list is the model's (empty) answer: a parse failure at most
 
 

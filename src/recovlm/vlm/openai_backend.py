@@ -19,8 +19,8 @@ from pydantic import BaseModel
 from ._backend import BaseBackend, EncodedMessage, schema_json, schema_name
 from .base import AuthenticationError, Usage, VLMResponse
 from .images import EncodedImage, ImageEncoding
-from .retry import (BadReplyError, RetryPolicy, call_with_retry, sdk_error_classifier,
-                    with_deadline)
+from .retry import (BadReplyError, RetryPolicy, call_with_retry, parse_reply,
+                    sdk_error_classifier, with_deadline)
 from .urls import check_url
 from .usage import estimate_cost
 
@@ -43,16 +43,7 @@ def completion_of(raw: Any) -> Any:
     outage, retried like a 5xx, never an empty answer."""
     from openai.types.chat import ChatCompletion
 
-    ctype = raw.headers.get("content-type", "?")
-    try:
-        completion = raw.parse()
-    except Exception as err:  # noqa: BLE001 - the SDK's JSON or model errors
-        raise BadReplyError(f"HTTP {raw.status_code} reply ({ctype}) is not a chat completion: "
-                            f"{type(err).__name__}: {str(err)[:120]}") from None
-    if not isinstance(completion, ChatCompletion):
-        body = str(completion)[:120]
-        raise BadReplyError(f"HTTP {raw.status_code} reply ({ctype}) is not a chat completion: "
-                            f"{body!r}")
+    completion = parse_reply(raw, ChatCompletion, "a chat completion")
     choices = completion.choices
     if not isinstance(choices, list) or not choices:
         raise BadReplyError(f"HTTP {raw.status_code} reply has no choices (the server "

@@ -28,7 +28,7 @@ from .base import AuthenticationError, VLMError
 
 __all__ = ["RetryPolicy", "Failure", "call_with_retry", "parse_retry_after",
            "classify_status", "classify_httpx_exception", "scrub", "BadReplyError",
-           "DeadlineExceeded", "with_deadline"]
+           "DeadlineExceeded", "with_deadline", "parse_reply"]
 
 T = TypeVar("T")
 
@@ -38,6 +38,22 @@ AUTH_STATUSES = frozenset({401, 403})
 
 class BadReplyError(Exception):
     """An HTTP 200 whose body is not a completion: the server did not answer (retried)."""
+
+
+def parse_reply(raw: Any, expected: type, what: str) -> Any:
+    """The SDK's parsed object of a raw 200 reply, or :class:`BadReplyError` when the body
+    does not parse into ``expected`` (a gateway's HTML page, a truncated body): an outage,
+    retried like a 5xx, never an empty answer. ``what`` names it in the error."""
+    ctype = raw.headers.get("content-type", "?")
+    try:
+        parsed = raw.parse()
+    except Exception as err:  # noqa: BLE001 - the SDK's JSON or model errors
+        raise BadReplyError(f"HTTP {raw.status_code} reply ({ctype}) is not {what}: "
+                            f"{type(err).__name__}: {str(err)[:120]}") from None
+    if not isinstance(parsed, expected):
+        raise BadReplyError(f"HTTP {raw.status_code} reply ({ctype}) is not {what}: "
+                            f"{str(parsed)[:120]!r}")
+    return parsed
 
 
 class DeadlineExceeded(Exception):
