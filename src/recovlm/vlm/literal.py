@@ -87,6 +87,12 @@ class _Thing:
     pieces: list[np.ndarray]
 
 
+def _union(parts) -> tuple[float, float, float, float]:
+    """The bounding box of several blobs (a thing seen in pieces)."""
+    return (min(p.bbox[0] for p in parts), min(p.bbox[1] for p in parts),
+            max(p.bbox[2] for p in parts), max(p.bbox[3] for p in parts))
+
+
 def _find(image: np.ndarray, name: str) -> _Thing:
     colour = _colour(name)
     if colour is None:
@@ -100,8 +106,7 @@ def _find(image: np.ndarray, name: str) -> _Thing:
         return _Thing((x0, y0, x1, y1), np.array([(x0 + x1) / 2, (y0 + y1) / 2]), [b.center])
     if "tape" in name or "pieces" in name:  # small marks, possibly two
         parts = [b for b in found if b.area >= 0.25 * found[0].area][:2]
-        x0 = min(b.bbox[0] for b in parts); y0 = min(b.bbox[1] for b in parts)
-        x1 = max(b.bbox[2] for b in parts); y1 = max(b.bbox[3] for b in parts)
+        x0, y0, x1, y1 = _union(parts)
         if len(parts) == 1 or "midpoint" in name or "pieces" in name:
             centre = np.mean([b.center for b in parts], axis=0)
         else:  # "the red tape" seen as one thing: the largest piece
@@ -111,8 +116,7 @@ def _find(image: np.ndarray, name: str) -> _Thing:
     b = found[0]
     if "area" in name.split():  # a region the tool may cover (and split): all of its pieces
         parts = [p for p in found if p.area >= 0.05 * found[0].area]
-        x0 = min(p.bbox[0] for p in parts); y0 = min(p.bbox[1] for p in parts)
-        x1 = max(p.bbox[2] for p in parts); y1 = max(p.bbox[3] for p in parts)
+        x0, y0, x1, y1 = _union(parts)
         return _Thing((x0, y0, x1, y1), np.array([(x0 + x1) / 2, (y0 + y1) / 2]), [b.center])
     ys, xs = np.nonzero(mask(image, colour))
     keep = (xs >= b.bbox[0]) & (xs < b.bbox[2]) & (ys >= b.bbox[1]) & (ys < b.bbox[3])
