@@ -83,3 +83,15 @@ def test_a_terminal_gets_the_bar_and_a_pipe_the_lines():
     assert isinstance(progress_for(Console(file=io.StringIO()), "x"), PlainProgress)
     assert isinstance(progress_for(Console(file=io.StringIO(), force_terminal=True), "x"),
                       BarProgress)
+
+
+def test_task_level_run_into_a_pipe_prints_progress_lines(tmp_path):
+    """`run lego-pick` off a terminal: a start line, then a line every 5 trials while it runs."""
+    proc = _popen(["run", "lego-pick", "--episodes", "1", "--out", str(tmp_path / "t")])
+    got = _lines_as_they_come(proc)
+    assert proc.returncode == 0, "\n".join(t for t, _ in got)[-2000:]
+    lines = [(t, live) for t, live in got if t.startswith("lego-pick [reference] trials: ")]
+    counts = [t.split(": ", 1)[1].split(",")[0] for t, _ in lines]
+    assert counts[0] == "15 to run"  # (4 failure types + success) x 3 structure sets x 1 seed
+    assert counts[1:] == ["5/15 done", "10/15 done", "15/15 done"]
+    assert lines[1][1], "the first progress line came only when the process had ended"

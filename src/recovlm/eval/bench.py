@@ -473,22 +473,15 @@ def _repeats(cell: Cell) -> int:
 def suite_trial_counts(cell: Cell, out: Path, resume: bool) -> tuple[int, int]:
     """(samples of a task-level cell: trials x repeats, of which already in its log when
     resuming)."""
-    from recovlm.eval.records import read_episodes
-    from recovlm.tasklevel.suite import record_key
-    from recovlm.tasklevel.trials import trial_keys
+    from recovlm.tasklevel.suite import sample_counts
 
     o = dict(cell.options)
     try:
-        keys = trial_keys(cell.task, cell.episodes, o.get("structure_sets"), o.get("failures"),
-                          seed=cell.seed)
-        reps = _repeats(cell)
+        return sample_counts(cell.task, cell.episodes, cell.seed, o.get("structure_sets"),
+                             o.get("failures"), _repeats(cell),
+                             Path(out) / cell.key / "episodes.jsonl", resume)
     except (ValueError, TypeError):
         return 0, 0  # run_task_level reports the cause
-    ids = {(f"{cell.task}/{s}/{f.value}/seed{k}", r) for s, f, k in keys for r in range(reps)}
-    log = Path(out) / cell.key / "episodes.jsonl"
-    done = ({record_key(r) for r in read_episodes(log)} & ids if resume and log.exists()
-            else set())
-    return len(ids), len(done)
 
 
 def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: Any,

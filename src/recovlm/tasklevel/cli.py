@@ -150,10 +150,19 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
                             {"replan_rounds": replan_rounds if policy == "vlm" else None,
                              "image_max_side": image_max_side, "judge": grader.name,
                              "sampling": sampling}, kind="task-level")  # repeats may grow
+    from recovlm.eval.progress import progress_for
+
+    from .suite import sample_counts
+
+    total, already = sample_counts(task, seeds, seed, repeats=repeats,
+                                   log=Path(out) / "episodes.jsonl", resume=resume)
+    progress = progress_for(console, f"{task} [{policy}] trials")  # plain lines off a terminal
     try:
-        summary = run_suite(task, rec, seeds=seeds, seed=seed, out=out, resume=resume,
-                            on_trial=lambda r: None, judge=grader, repeats=repeats,
-                            identity=identity)
+        with progress:
+            progress.start(total, already)
+            summary = run_suite(task, rec, seeds=seeds, seed=seed, out=out, resume=resume,
+                                on_trial=lambda r: progress.advance(), judge=grader,
+                                repeats=repeats, identity=identity)
     except (FileExistsError, OutputDirError) as err:
         fail(str(err))
         return None

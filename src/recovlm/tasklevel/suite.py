@@ -42,7 +42,8 @@ from recovlm.skills.failures import FAILURES, FailureType
 from recovlm.skills.grading import CaseSummary, grade_summary
 
 from .judge import Judge, JudgeCase, RuleJudge
-from .trials import SUITES, Trial, failure_name, generate_trial, suite_failures, trial_keys
+from .trials import (SUITES, Trial, failure_name, generate_trial, suite_failures, trial_id,
+                     trial_keys)
 
 #: the per-trial rates of a suite, in table order
 RATE_COLUMNS = ("detection", "analysis", "analysis_closed", "planning", "planning_minimal",
@@ -171,6 +172,21 @@ def _rate_name(k: str) -> str:
 def record_key(r: dict[str, Any]) -> tuple[str, int]:
     """A record's identity: trial id and repeat (older records: repeat 0)."""
     return str(r.get("trial")), int(r.get("repeat") or 0)
+
+
+def sample_counts(suite: str, seeds: int, seed: int = 0, structure_sets: list[str] | None = None,
+                  failures: list[FailureType] | None = None, repeats: int = 1,
+                  log: Path | None = None, resume: bool = False) -> tuple[int, int]:
+    """(samples a suite run has: trials x repeats, of which already in ``log`` when resuming):
+    what a progress display needs before the first trial runs."""
+    from recovlm.eval.records import read_episodes
+
+    ids = {(trial_id(suite, s, f, k), r)
+           for s, f, k in trial_keys(suite, seeds, structure_sets, failures, seed=seed)
+           for r in range(repeats)}
+    done = ({record_key(r) for r in read_episodes(log)} & ids
+            if resume and log is not None and log.exists() else set())
+    return len(ids), len(done)
 
 
 def spread(values: list[float]) -> dict[str, Any]:

@@ -72,7 +72,7 @@ class Trial(BaseModel):
 
     @property
     def id(self) -> str:
-        return f"{self.suite}/{self.structure_set}/{self.failure.value}/seed{self.seed}"
+        return trial_id(self.suite, self.structure_set, self.failure, self.seed)
 
     def scenario(self) -> FailureScenario:
         return FailureScenario(failure=self.failure, phase=self.phase,  # type: ignore[arg-type]
@@ -249,6 +249,11 @@ def _render_trial(suite: str, structure_set: str, failure: FailureType, seed: in
     tmp.write_text(trial.model_dump_json(indent=2), encoding="utf-8")
     tmp.replace(meta)
     return trial
+
+
+def trial_id(suite: str, structure_set: str, failure: FailureType, seed: int) -> str:
+    """A trial's id, as its records and its folder name it."""
+    return f"{suite}/{structure_set}/{failure.value}/seed{seed}"
 
 
 def trial_keys(suite: str, seeds: int = 5, structure_sets: list[str] | None = None,
