@@ -25,15 +25,17 @@ VOLATILE = frozenset({"latency_s", "retry_wait_s", "wall_s", "trial_generation_s
                       "record_schema"})
 
 
-def canonical(value: Any) -> Any:
+def canonical(value: Any, trials: str = "\0") -> Any:
     """A record without its timings, floats to 9 significant digits (a last-bit libm
-    difference is not a different episode)."""
+    difference is not a different episode), paths into the trial cache ``trials`` relative."""
     if isinstance(value, dict):
-        return {k: canonical(v) for k, v in sorted(value.items()) if k not in VOLATILE}
+        return {k: canonical(v, trials) for k, v in sorted(value.items()) if k not in VOLATILE}
     if isinstance(value, list):
-        return [canonical(v) for v in value]
+        return [canonical(v, trials) for v in value]
     if isinstance(value, float):
         return float(f"{value:.9g}")
+    if isinstance(value, str) and value.startswith(trials):
+        return "<trials>" + value[len(trials):]
     return value
 
 
@@ -48,12 +50,13 @@ def run_pin(out: Path) -> dict[str, dict[str, Any]]:
     from recovlm.eval.bench import BenchOptions, run_bench
     from recovlm.eval.config import load_plan
     from recovlm.eval.records import read_episodes
+    from recovlm.tasklevel.trials import cache_dir
 
     result = run_bench(load_plan(str(CONFIG)), out, BenchOptions())
     assert not result.errors, result.errors
     cells: dict[str, dict[str, Any]] = {}
     for log in sorted(out.glob("*/episodes.jsonl")):
-        cells[log.parent.name] = {record_id(r): canonical(r) for r in read_episodes(log)}
+        cells[log.parent.name] = {record_id(r): canonical(r, str(cache_dir())) for r in read_episodes(log)}
     return cells
 
 
