@@ -103,7 +103,7 @@ class RateLimiter:
                     self.tokens.give(estimated - actual)
 
 
-def _image_tokens(width: int, height: int) -> int:
+def image_tokens(width: int, height: int) -> int:
     """OpenAI's high-detail rule: fit 2048, shortest side 768, 170 per 512 tile + 85."""
     scale = min(1.0, 2048 / max(width, height))
     w, h = width * scale, height * scale
@@ -121,7 +121,7 @@ def estimate_request_tokens(messages: list[Message], max_side: int = 768) -> int
                 shape = getattr(part.image, "shape", None)
                 h, w = (shape[0], shape[1]) if shape is not None else (max_side, max_side)
                 s = min(1.0, max_side / max(h, w))
-                total += _image_tokens(int(w * s), int(h * s))
+                total += image_tokens(int(w * s), int(h * s))
             else:
                 total += len(str(part)) // 4 + 1
         total += 4

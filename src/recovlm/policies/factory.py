@@ -41,9 +41,9 @@ def _vlm(strategy: Any = None, vlm: str | None = None, base_url: str | None = No
     the task must show; ``timeout``: seconds per HTTP request (API backends; the retry budget
     caps it further; a local ``hf`` model has none)."""
     from recovlm.policies.vlm_policy import VLMPolicy
-    from recovlm.prompting.strategy import get_strategy
+    from recovlm.prompting.strategy import DEFAULT_STRATEGY, get_strategy
 
-    spec = get_strategy(strategy or "full")  # unknown strategy -> ValueError, before any client
+    spec = get_strategy(strategy or DEFAULT_STRATEGY)  # unknown strategy -> ValueError, before any client
     if client is None:
         if not vlm:
             raise ValueError("--policy vlm needs a model: pass --vlm BACKEND:MODEL, e.g. "

@@ -110,6 +110,8 @@ PRESETS: dict[str, Strategy] = {
 PRESETS.update({f"recovlm_{name}": replace(s, name=f"recovlm_{name}", **RECOVLM_LOOP)
                 for name, s in list(PRESETS.items())})
 STRATEGIES: dict[str, Strategy] = dict(PRESETS)
+#: the motion-level strategy when none is named: the paper's full optimizations
+DEFAULT_STRATEGY = "full"
 
 _BOOL_PARTS = tuple(f.name for f in fields(Strategy) if f.type in ("bool", bool))
 _ALIASES = {"kve": "visual_elements", "elements": "visual_elements",

@@ -82,7 +82,7 @@ def make_recoverer(policy: str, strategy: str | None = None, vlm: str | None = N
             raise ValueError(f"--replan-rounds must be 0 or more, got {replan_rounds}")
         from recovlm.vlm.factory import make_client
 
-        from .vlm_recoverer import STRATEGIES, VLMRecoverer, sampling_params
+        from .vlm_recoverer import DEFAULT_STRATEGY, STRATEGIES, VLMRecoverer, sampling_params
         if strategy is not None and strategy not in STRATEGIES:
             raise ValueError(f"task-level strategy {strategy!r} is not one of {STRATEGIES}")
         sampling = sampling or DEFAULT_SAMPLING
@@ -97,7 +97,7 @@ def make_recoverer(policy: str, strategy: str | None = None, vlm: str | None = N
                 raise ValueError(f"--timeout must be a positive number of seconds, got {timeout}")
             options["timeout"] = float(timeout)
         client = make_client(vlm, base_url=base_url, cache=store, **options)
-        return VLMRecoverer(client, strategy=strategy or "decomposed", replan_rounds=replan_rounds,
+        return VLMRecoverer(client, strategy=strategy or DEFAULT_STRATEGY, replan_rounds=replan_rounds,
                             sampling=sampling)
     raise ValueError(f"policy {policy!r} does not apply to the task-level suites; "
                      "use reference or vlm")

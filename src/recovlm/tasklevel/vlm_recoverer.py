@@ -56,6 +56,8 @@ from .suite import TrialOutcome
 from .trials import Trial
 
 STRATEGIES = ("original", "decomposed")
+#: the task-level strategy when none is named (the paper's optimized prompt)
+DEFAULT_STRATEGY = "decomposed"
 #: the release's sampling (task_level/utils.py make_gpt_call_request sends model, messages and
 #: max_tokens 512, nothing else): no temperature, so the provider's default (OpenAI: 1.0).
 #: ``None`` removes the backends' own default temperature 0 from the request.
@@ -70,12 +72,42 @@ def prompt(name: str) -> str:
         encoding="utf-8").strip()
 
 
-def _fields(trial: Trial) -> dict[str, str]:
-    """Template fields of the conversation: no failure list among them."""
-    f = {"task": trial.task, "phase": trial.phase, "target_color": trial.target_color,
+def prompt_fields(task: str, phase: str, target_color: str) -> dict[str, str]:
+    """Template fields of the conversation: no failure list among them. A trial's prompts
+    depend on it only through these three values (so a cost estimate needs no trial)."""
+    f = {"task": task, "phase": phase, "target_color": target_color,
          "skills": ", ".join(SKILL_NAMES.values())}
     f["skill_text"] = prompt("skills").format(**f)
     return f
+
+
+def _fields(trial: Trial) -> dict[str, str]:
+    return prompt_fields(trial.task, trial.phase, trial.target_color)
+
+
+def free_text_queries(strategy: str, phase: str, fields: dict[str, str]) -> list[tuple[str, str]]:
+    """(kind, text) of the free-text turns before the summary, for ``strategy``."""
+    if strategy == "original":
+        return [("detection", prompt("original").format(**fields))]
+    crit = prompt(f"criteria_{phase}").format(**fields).split("\n---\n")
+    return ([("criterion", c.strip()) for c in crit]
+            + [("analysis", prompt("analysis").format(**fields)),
+               ("plan", prompt("plan").format(**fields))])
+
+
+def summary_text(fields: dict[str, str]) -> str:
+    """The structured-summary question that ends the free-text turns."""
+    return prompt("summary").format(**fields)
+
+
+def closed_set_text(fields: dict[str, str]) -> str:
+    """The branch question that lists the failure ids (``analysis_closed``)."""
+    return prompt("closed_set").format(**fields, failure_list=failure_list_text())
+
+
+def replan_text(reason: str) -> str:
+    """The question of a replanning round, quoting the verifier's reason."""
+    return prompt("replan").format(reason=reason)
 
 
 def sampling_params(sampling: str) -> dict[str, Any]:
@@ -99,7 +131,7 @@ def _turn(i: int, text: str, images: list[str], resp: VLMResponse, kind: str) ->
 class VLMRecoverer:
     name = "vlm"
 
-    def __init__(self, client: VLMClient, strategy: str = "decomposed", replan_rounds: int = 2,
+    def __init__(self, client: VLMClient, strategy: str = DEFAULT_STRATEGY, replan_rounds: int = 2,
                  params: dict[str, Any] | None = None, *, sampling: str | None = None,
                  closed_set: bool = True):
         """``params``: generation parameters of every call (``sampling`` names a preset of
@@ -118,13 +150,7 @@ class VLMRecoverer:
 
     def queries(self, trial: Trial) -> list[tuple[str, str]]:
         """(kind, text) of the free-text turns before the summary."""
-        f = _fields(trial)
-        if self.strategy == "original":
-            return [("detection", prompt("original").format(**f))]
-        crit = prompt(f"criteria_{trial.phase}").format(**f).split("\n---\n")
-        return ([("criterion", c.strip()) for c in crit]
-                + [("analysis", prompt("analysis").format(**f)),
-                   ("plan", prompt("plan").format(**f))])
+        return free_text_queries(self.strategy, trial.phase, _fields(trial))
 
     def run_trial(self, trial: Trial, repeat: int = 0) -> TrialOutcome:
         params = dict(self.params)
@@ -147,7 +173,7 @@ class VLMRecoverer:
             turns.append(_turn(i, text, images, resp, kind))
             if kind in ("analysis", "detection"):
                 analysis = resp.text or ""
-        text = prompt("summary").format(**_fields(trial))
+        text = summary_text(_fields(trial))
         summary, resp = self._summary(messages, text, params)
         turns.append(_turn(len(turns), text, [], resp, "summary"))  # logged exactly as sent
         if summary is None:
@@ -161,7 +187,7 @@ class VLMRecoverer:
             verdict = verify_plan(trial.state, summary.plan, trial.reference)
             if verdict.viable:
                 break
-            text = prompt("replan").format(reason=verdict.reason)
+            text = replan_text(verdict.reason)
             new, resp = self._summary(messages, text, params)
             turns.append(_turn(len(turns), text, [], resp, "replan"))
             replans.append({"round": r + 1, "reason": verdict.reason,
@@ -176,7 +202,7 @@ class VLMRecoverer:
                     turns: list[dict[str, Any]], params: dict[str, Any]) -> CaseSummary:
         """The closed-set question on a copy of the conversation (``messages`` is left as it
         was, so nothing later sees the list)."""
-        text = prompt("closed_set").format(**_fields(trial), failure_list=failure_list_text())
+        text = closed_set_text(_fields(trial))
         branch = [*messages, Message.user(text)]
         resp = complete_structured(self.client, branch, ClosedSetAnswer, **params)
         turn = _turn(len(turns), text, [], resp, "closed_set")
