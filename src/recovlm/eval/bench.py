@@ -694,7 +694,7 @@ def estimate_plan(plan: Plan, max_side: int = 768, output_tokens_per_query: int 
     every replanning round). Motion cells: the first step's real queries, built offline by
     the prompting builder, times the steps; task-level cells: :func:`estimate_task_level`.
     ``episodes`` of a task-level row is its number of trials and ``steps`` its turns per trial."""
-    from recovlm.eval.ratelimit import _image_tokens
+    from recovlm.eval.ratelimit import image_tokens
     from recovlm.tasks.registry import get_task_class
     from recovlm.vlm.factory import parse_spec
     from recovlm.vlm.usage import price_for
@@ -713,7 +713,7 @@ def estimate_plan(plan: Plan, max_side: int = 768, output_tokens_per_query: int 
             o = dict(c.options)
             side = o.get("image_max_side") or max_side
             s = min(1.0, side / 640)
-            per_image = _image_tokens(int(640 * s), int(480 * s))
+            per_image = image_tokens(int(640 * s), int(480 * s))
             e = estimate_task_level(c, per_image)
             cost = cost_of(c.model, e.input_tokens, e.output_tokens)
             if e.judge is not None:
@@ -731,7 +731,7 @@ def estimate_plan(plan: Plan, max_side: int = 768, output_tokens_per_query: int 
         world = getattr(cls, "image_size", None) or (480, 640)
         h, w = world
         s = min(1.0, max_side / max(h, w))
-        per_image = _image_tokens(int(w * s), int(h * s))
+        per_image = image_tokens(int(w * s), int(h * s))
         n_cams = len(cls.cameras)
         if c.policy == "openvla":
             q, qi = 1, 1
