@@ -8,8 +8,10 @@ golden file on purpose, and says so in its commit::
 
     PYTHONPATH=src python tests/eval/test_pin_episodes.py --write
 
-Timing fields (wall clock, latency, waits) are left out; floats are compared to a relative
-1e-6, so that the pin holds across CPUs whose last bits of physics differ.
+Timing fields (wall clock, latency, waits) are left out, paths into the task-level trial
+cache are written relative to it (``<trials>/...``, so the pin holds on a machine whose cache
+is elsewhere), and floats are compared to a relative 1e-6, so that the pin holds across CPUs
+whose last bits of physics differ.
 """
 
 from __future__ import annotations
@@ -30,11 +32,13 @@ TIMING_FIELDS = frozenset({"wall_s", "latency_s", "trial_generation_s", "retry_w
                            "waited_s", "last_latency_s"})
 
 
-def _strip(value: Any) -> Any:
+def _strip(value: Any, trials: str) -> Any:
     if isinstance(value, dict):
-        return {k: _strip(v) for k, v in value.items() if k not in TIMING_FIELDS}
+        return {k: _strip(v, trials) for k, v in value.items() if k not in TIMING_FIELDS}
     if isinstance(value, list):
-        return [_strip(v) for v in value]
+        return [_strip(v, trials) for v in value]
+    if isinstance(value, str) and value.startswith(trials):
+        return "<trials>" + value[len(trials):]
     return value
 
 
@@ -48,13 +52,14 @@ def sweep_records(out: Path) -> dict[str, list[dict[str, Any]]]:
     from typer.testing import CliRunner
 
     from recovlm.cli import app
+    from recovlm.tasklevel.trials import cache_dir
 
     result = CliRunner().invoke(app, ["bench", str(CONFIG), "--out", str(out)])
     assert result.exit_code == 0, result.output[-3000:]
     cells = {}
     for log in sorted(out.glob("*/episodes.jsonl")):
         rows = [json.loads(line) for line in log.read_text(encoding="utf-8").splitlines()]
-        cells[log.parent.name] = [_strip(r) for r in sorted(rows, key=_order)]
+        cells[log.parent.name] = [_strip(r, str(cache_dir())) for r in sorted(rows, key=_order)]
     return cells
 
 
