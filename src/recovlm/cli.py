@@ -10,7 +10,7 @@ non-zero exit code, never as a traceback.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import NoReturn, Optional
 
 import typer
 from rich.console import Console
@@ -27,7 +27,7 @@ err_console = Console(stderr=True, soft_wrap=True)  # errors stay greppable, one
 MAX_EPISODES = 100_000
 
 
-def fail(message: str, code: int = 2) -> None:
+def fail(message: str, code: int = 2) -> NoReturn:
     from rich.markup import escape  # a message with [values] must print them, not eat them
 
     err_console.print(f"[bold red]error:[/] {escape(str(message))}")
@@ -270,19 +270,93 @@ def bench_cmd(
     timeout: Optional[float] = typer.Option(None, help="Seconds per model/OpenVLA request (model and openvla cells)"),
 ) -> None:
     """Run a sweep (tasks x policies x strategies x models x seeds) from a config; write tables."""
-    from recovlm.eval import bench
+    if workers < 1 or max_concurrency < 1:
+        fail("--workers and --max-concurrency must be at least 1")
+    if (rpm is not None and rpm <= 0) or (tpm is not None and tpm <= 0):
+        fail("--rpm and --tpm must be positive")
+    if timeout is not None and not timeout > 0:
+        fail("--timeout must be a positive number of seconds")
+    plan = load_bench_plan(config, tasks, policies, base_url, openvla_url)
+    for line in plan.merged:
+        console.print(f"[yellow]merged[/] {line}")
+    for c in plan.skipped:
+        console.print(f"[yellow]skip[/] {c.key}: {c.skip}")
+    if dry_run:
+        print_dry_run(plan)
+        return
+    if not plan.runnable:
+        fail(f"{plan.source}: no runnable cell (all {len(plan.cells)} skipped)")
+    check_cache(cache or plan.config.cache, cache_mode or plan.config.cache_mode, plan)
+    from recovlm.eval.options import BenchOptions
 
-    try:
-        result = bench.cli_bench(config, out, workers=workers, max_concurrency=max_concurrency,
-                                 rpm=rpm, tpm=tpm, resume=resume, dry_run=dry_run, tasks=tasks,
-                                 policies=policies, frames=frames, base_url=base_url, cache=cache,
-                                 cache_mode=cache_mode, openvla_url=openvla_url, timeout=timeout,
-                                 console=console)
-    except bench.UserError as err:
-        fail(str(err))
-    if result is not None and result.errors:
+    opts = BenchOptions(workers=workers, max_concurrency=max_concurrency, rpm=rpm, tpm=tpm,
+                        resume=resume, save_frames=frames, base_url=base_url,
+                        cache=str(cache) if cache else None, cache_mode=cache_mode,
+                        openvla_url=openvla_url, timeout=timeout)
+    result = run_sweep(plan, out, opts)
+    console.print((Path(out) / "tables.md").read_text(encoding="utf-8"), markup=False)
+    from rich.markup import escape
+
+    for key, msg in result.errors.items():
+        console.print(f"[red]error[/] {escape(key)}: {escape(msg)}")
+    console.print(f"{result.ran} episodes and {result.trials} trials run in {result.wall_s:.1f} s; "
+                  f"results in {out}/ (tables.md, table_*.csv, one folder per cell); "
+                  f"`recovlm report {out}` for the report")
+    if result.errors:
         fail(f"{len(result.errors)} episodes or cells failed (listed above) and were not recorded; "
              "fix the cause and rerun with --resume", code=1)
+
+
+def _split(text: Optional[str]) -> Optional[list[str]]:
+    return [t.strip() for t in text.split(",") if t.strip()] if text else None
+
+
+def load_bench_plan(config: str, tasks: Optional[str], policies: Optional[str],
+                    base_url: Optional[str], openvla_url: Optional[str]):
+    """The sweep's plan, its URLs checked; a bad config or URL is one line."""
+    from recovlm.eval.config import ConfigError, load_plan
+    from recovlm.vlm.urls import URLError, check_url
+
+    try:
+        plan = load_plan(config, _split(tasks), _split(policies))
+        for url, name in ((base_url, "--base-url"), (openvla_url, "--openvla-url"),
+                          (plan.config.base_url, "base_url in the config")):
+            if url is not None:
+                check_url(url, name)
+    except (ConfigError, URLError) as err:
+        fail(str(err))
+    return plan
+
+
+def check_cache(cache_file, cache_mode: Optional[str], plan) -> None:
+    """Open the response cache once, here, when a model cell will use it: a cache that
+    cannot be read is one line before anything runs."""
+    if not cache_file or not any(c.model for c in plan.runnable):
+        return
+    from recovlm.vlm.base import VLMError
+    from recovlm.vlm.cache import ResponseCache
+
+    try:
+        ResponseCache(cache_file, cache_mode or "use").close()
+    except (VLMError, ValueError) as err:
+        fail(str(err))
+
+
+def run_sweep(plan, out: Path, opts):
+    """Run the sweep with progress (a bar on a terminal, plain lines otherwise)."""
+    from recovlm.eval.bench import run_bench
+    from recovlm.eval.outdir import OutputDirError
+    from recovlm.eval.progress import progress_for
+
+    progress = progress_for(console, "bench")
+    left: dict[str, int] = {}
+    try:
+        with progress:
+            return run_bench(plan, Path(out), opts, on_cells=left.update,
+                             on_start=lambda total, already: progress.start(total, already, left),
+                             on_episode=lambda key, record: progress.advance(key))
+    except OutputDirError as err:
+        fail(str(err))
 
 
 @app.command("report")
@@ -322,6 +396,121 @@ def print_summary(summary: dict) -> None:
                         "(see 'events' in episodes.jsonl)")
     for line in warnings:
         console.print(f"[bold yellow]warning:[/] {line}")
+
+
+# ------------------------------------------------------------- bench: the dry run's tables
+def print_dry_run(plan) -> None:
+    """What the sweep would send (structure of a step, calls, tokens, cost); sends nothing."""
+    from recovlm.eval.estimate import estimate_plan
+
+    rows = estimate_plan(plan)
+    print_structure(plan, console)
+    print_estimate(rows, console)
+    console.print("images: attached per request (motion: counted from the first step's real "
+                  "queries; task level: the reference and observation images, resent with "
+                  "the history of every later turn, which the input tokens include)")
+    console.print(f"{len(plan.runnable)} runnable cells, {len(plan.skipped)} skipped; "
+                  "nothing was sent (dry run)")
+
+
+def _short_count(n: int) -> str:
+    """``950``, ``9950``, ``12.8k``, ``891k``, ``1.67M``: a count in five characters."""
+    if n < 10_000:
+        return str(n)
+    if n < 1_000_000:
+        return f"{n / 1000:.3g}k"
+    return f"{n / 1e6:.3g}M"
+
+
+def _compact_table(title: Optional[str], **kw) -> Table:
+    """A rich table without vertical rules or outer padding, so that its names and counts
+    fit 80 columns."""
+    from rich import box
+
+    return Table(title=title, box=box.SIMPLE_HEAD, padding=(0, 1), collapse_padding=True,
+                 pad_edge=False, title_justify="left", **kw)
+
+
+def _usd(cost: Optional[float]) -> str:
+    return "?" if cost is None else f"{cost:.2f}"
+
+
+def print_estimate(rows: list, console: Console) -> None:
+    """The dry run's cost table, one per model, a row per cell named by its task and
+    strategy (never cut) and counts in five characters: readable at 80 columns."""
+    console.print("[bold]dry run: the calls, images, tokens and cost of the model cells[/] "
+                  "(upper bound: every step, and every replanning round, used)")
+    by_model: dict[str, list] = {}
+    for r in rows:
+        by_model.setdefault(str(r.model or "-"), []).append(r)
+    for model, group in by_model.items():
+        table = _compact_table(f"model {model}")
+        table.add_column("task", no_wrap=True)
+        table.add_column("strategy", overflow="fold", min_width=8)
+        for col in ("eps", "steps", "calls", "judge", "imgs", "in", "out", "USD"):
+            table.add_column(col, justify="right", no_wrap=True)
+        for r in group:
+            task = r.task or r.cell
+            if r.seed is not None:
+                task += f" s{r.seed}"
+            table.add_row(task, r.strategy or "-",
+                          str(r.episodes) + (f"x{r.repeats}" if r.repeats > 1 else ""),
+                          str(r.steps), _short_count(r.queries),
+                          _short_count(r.judge_queries) if r.judge_queries else "-",
+                          _short_count(r.images), _short_count(r.input_tokens),
+                          _short_count(r.output_tokens), _usd(r.cost_usd))
+        console.print(table)
+    unknown = any(r.cost_usd is None and r.model != "openvla" for r in rows)
+    cost = sum(r.cost_usd or 0.0 for r in rows)
+    console.print(
+        f"total: {sum(r.queries for r in rows):,} calls ({sum(r.judge_queries for r in rows):,} "
+        f"of them judge calls), {sum(r.images for r in rows):,} images, "
+        f"{sum(r.input_tokens for r in rows):,} input and {sum(r.output_tokens for r in rows):,} "
+        f"output tokens, {cost:.2f} USD" + (" + unknown (USD ?: no price for the model)"
+                                            if unknown else ""))
+    console.print("eps: episodes, or task-level trials x repeats (x3: each trial sampled 3 "
+                  "times); steps: steps per episode, or turns per trial (its closed-set branch "
+                  "and judge call included); calls: requests to the model, judge calls "
+                  "included; in, out: input and output tokens; k, M: thousands, millions.")
+
+
+def step_structure(shapes) -> list[str]:
+    """One line per request of a step, numbered: ``1 detector:up/down, 1 image`` and
+    ``2 correction:up/down, continues 1`` (the same conversation, no new image)."""
+    number = {x.name: i for i, x in enumerate(shapes, 1)}
+    lines = []
+    for i, x in enumerate(shapes, 1):
+        if x.continues:
+            how = f"continues {number.get(x.continues, x.continues)}"
+        else:
+            how = f"{x.images} image{'s' if x.images != 1 else ''}"
+            if x.uses_analysis:
+                how += ", quotes the detector"
+        lines.append(f"{i} {x.name}, {how}")
+    return lines
+
+
+def print_structure(plan, console: Console) -> None:
+    """Per motion (task, strategy) with a model: the requests of one step, in order, which
+    carry images and which continue an earlier turn (the paper's per-axis summary turns)."""
+    from recovlm.eval.estimate import first_step_queries
+
+    table = _compact_table("query structure of one step (motion cells with a model)")
+    table.add_column("task", no_wrap=True)
+    table.add_column("strategy", no_wrap=True)
+    table.add_column("n", justify="right")
+    table.add_column("requests of one step, in order", overflow="fold")
+    seen: set[tuple[str, Optional[str]]] = set()
+    for c in plan.runnable:
+        if c.policy != "vlm" or c.task_level or (c.task, c.strategy) in seen:
+            continue
+        seen.add((c.task, c.strategy))
+        shapes = first_step_queries(c.task, c.strategy)
+        if not shapes:
+            continue
+        table.add_row(c.task, str(c.strategy), str(len(shapes)), "\n".join(step_structure(shapes)))
+    if seen:
+        console.print(table)
 
 
 def main() -> None:

@@ -16,7 +16,8 @@ import pytest
 from typer.testing import CliRunner
 
 from recovlm.cli import app
-from recovlm.eval.bench import BenchOptions, estimate_plan, run_bench
+from recovlm.eval.bench import BenchOptions, run_bench
+from recovlm.eval.estimate import estimate_plan
 from recovlm.eval.config import ConfigError, load_config, load_plan, resolve_config
 from recovlm.eval.ratelimit import RateLimiter, RateLimitedClient
 from recovlm.eval.records import read_episodes
@@ -210,7 +211,7 @@ def test_dry_run_prints_queries_and_cost_and_sends_nothing(tmp_path):
     assert full.queries > orig.queries == 20 * 10  # one query a step; full decomposes
     assert full.cost_usd and full.cost_usd > 0
     # every query of a decomposed step attaches its camera image(s), corrections included
-    from recovlm.eval.bench import first_step_queries
+    from recovlm.eval.estimate import first_step_queries
     shapes = first_step_queries("target-reach", "decomposed")
     assert shapes and len(shapes) > 1 and all(x.images >= 1 for x in shapes)
     dec = tr["target-reach__vlm__decomposed__openai-gpt-4o"]
@@ -326,7 +327,7 @@ def test_rate_limited_client_against_fake_server(openai_server):
 
 
 def test_vlm_policy_client_is_wrapped_by_the_limiter(openai_server):
-    from recovlm.eval.bench import wrap_policy_client
+    from recovlm.eval.wiring import wrap_policy_client
     from recovlm.policies.factory import make_policy
 
     pol = make_policy("vlm", strategy="full", vlm="openai:gpt-4o", task="target-reach",

@@ -10,7 +10,8 @@ import pytest
 from typer.testing import CliRunner
 
 from recovlm.cli import app
-from recovlm.eval.bench import BenchOptions, policy_options
+from recovlm.eval.options import BenchOptions
+from recovlm.eval.wiring import policy_options
 from recovlm.eval.config import Cell
 from recovlm.policies.factory import make_policy
 from recovlm.vlm.base import Message

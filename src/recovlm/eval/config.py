@@ -56,7 +56,7 @@ MAX_CELLS = 10_000
 #: group ``options`` for motion cells (passed to recovlm.policies.factory.make_policy)
 MOTION_OPTIONS = frozenset({"image_max_side", "prompt_dir", "params", "scale", "unnorm_key",
                             "openvla_url", "timeout", "cache", "cache_mode", "base_url"})
-#: group ``options`` for the task-level suites (recovlm.eval.bench.run_task_level)
+#: group ``options`` for the task-level suites (recovlm.eval.suite_cell.run_task_level)
 TASK_LEVEL_OPTIONS = frozenset({"structure_sets", "failures", "replan_rounds", "image_max_side",
                                 "judge", "repeats", "sampling"})
 

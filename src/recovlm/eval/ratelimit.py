@@ -7,7 +7,7 @@ and :meth:`RateLimiter.settle` corrects the token bucket with the usage the serv
 
 How it is wired: the VLM policy calls its model through a :class:`~recovlm.vlm.base.VLMClient`;
 ``recovlm bench`` wraps that client in :class:`RateLimitedClient` (see
-:func:`recovlm.eval.bench.wrap_policy_client`), so the policy needs no hook. Each worker process
+:func:`recovlm.eval.wiring.wrap_policy_client`), so the policy needs no hook. Each worker process
 gets its own limiter with ``rpm / workers`` and ``tpm / workers``, so the sweep as a whole never
 exceeds the limits (a conservative split: an idle worker's share is not lent to the others).
 """

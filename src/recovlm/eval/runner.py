@@ -31,6 +31,14 @@ from recovlm.vlm.base import VLMError
 FATAL_ERRORS = (VLMError,)
 
 
+def is_outage(err: BaseException) -> bool:
+    """A model or server that failed after its retries (or refused the key, or a replay
+    cache without the answer, or a cache that cannot be read): the run or sweep stops, and
+    the episode is not recorded. A parse failure is not one: it is the model's answer."""
+    from recovlm.vlm.base import ParseError
+    return isinstance(err, FATAL_ERRORS) and not isinstance(err, ParseError)
+
+
 def episode_seeds(seed: int, episodes: int) -> list[int]:
     """Per-episode seeds derived from the run seed: stable, distinct, independent of N."""
     return [int(s) for s in np.random.SeedSequence(seed).generate_state(max(episodes, 1))][:episodes]
@@ -234,7 +242,7 @@ def run_episodes(task: MotionTask, policy: Policy, episodes: int, seed: int, out
         return write_summary(out, done, episodes, seed, meta)
 
 
-# Building blocks of run_episodes, shared with the sweep harness (recovlm.eval.bench), which
+# Building blocks of run_episodes, shared with the sweep (recovlm.eval.bench) and its executors, which
 # runs the same episodes in worker processes and appends their records from the parent.
 def episode_frames_dir(out: Path, index: int) -> Path:
     return Path(out) / "frames" / f"ep{index:03d}"

@@ -15,60 +15,60 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from recovlm.eval.config import Cell
+from recovlm.eval.config import BenchConfig, Cell
+from recovlm.eval.options import BenchOptions
+from recovlm.eval.wiring import cell_identity
+
+
+def _repeats(cell: Cell) -> int:
+    from recovlm.tasklevel.cli import DEFAULT_REPEATS
+
+    return int(dict(cell.options).get("repeats", DEFAULT_REPEATS))
 
 
 def suite_trial_counts(cell: Cell, out: Path, resume: bool) -> tuple[int, int]:
     """(samples of a task-level cell: trials x repeats, of which already in its log when
     resuming). (0, 0) when the cell's options do not name a suite; running it says why."""
-    from recovlm.eval.records import read_episodes
-    from recovlm.tasklevel.cli import DEFAULT_REPEATS
-    from recovlm.tasklevel.suite import record_key
-    from recovlm.tasklevel.trials import trial_keys
+    from recovlm.tasklevel.suite import sample_counts
 
     o = dict(cell.options)
     try:
-        keys = trial_keys(cell.task, cell.episodes, o.get("structure_sets"), o.get("failures"),
-                          seed=cell.seed)
-        reps = int(o.get("repeats", DEFAULT_REPEATS))
+        return sample_counts(cell.task, cell.episodes, cell.seed, o.get("structure_sets"),
+                             o.get("failures"), _repeats(cell),
+                             Path(out) / cell.key / "episodes.jsonl", resume)
     except (ValueError, TypeError):
         return 0, 0
-    ids = {(f"{cell.task}/{s}/{f.value}/seed{k}", r) for s, f, k in keys for r in range(reps)}
-    log = Path(out) / cell.key / "episodes.jsonl"
-    done = ({record_key(r) for r in read_episodes(log)} & ids if resume and log.exists()
-            else set())
-    return len(ids), len(done)
 
 
-def run_task_level(cell: Cell, out: Path, model: dict[str, Any], resume: bool,
-                   identity: dict[str, Any],
+def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: BenchConfig,
                    on_trial: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Run a task-level cell into ``out/<cell key>`` and return its summary.
 
-    ``model``: the sweep's ``base_url``, ``cache``, ``cache_mode`` and ``timeout`` (already
-    resolved from the command line and the config). A group's ``options`` may hold
-    ``structure_sets`` and ``failures`` (lists, to run part of a suite), ``replan_rounds``,
-    ``image_max_side``, ``judge`` (``rule`` or ``BACKEND:MODEL``; default the cell's model,
-    the rule judge for the reference), ``repeats`` (samples per trial conversation) and
-    ``sampling`` (``release`` | ``greedy``).
+    The transport (``base_url``, ``cache``, ``cache_mode``) comes from the command line, else
+    the config; ``timeout`` from the command line, for model cells. A group's ``options`` may
+    hold ``structure_sets`` and ``failures`` (lists, to run part of a suite),
+    ``replan_rounds``, ``image_max_side``, ``judge`` (``rule`` or ``BACKEND:MODEL``; default
+    the cell's model, the rule judge for the reference), ``repeats`` (samples per trial
+    conversation) and ``sampling`` (``release`` | ``greedy``).
     """
-    from recovlm.tasklevel.cli import (DEFAULT_REPEATS, DEFAULT_REPLAN_ROUNDS, make_judge,
-                                       make_recoverer)
+    from recovlm.tasklevel.cli import DEFAULT_REPLAN_ROUNDS, make_judge, make_recoverer
     from recovlm.tasklevel.suite import run_suite
 
     o = dict(cell.options)
-    cache = Path(model["cache"]) if model.get("cache") else None
-    mode = model.get("cache_mode") or "use"
-    timeout = model.get("timeout") if cell.model is not None else None
-    rec = make_recoverer(cell.policy, cell.strategy, cell.model, model.get("base_url"), cache,
-                         mode, replan_rounds=int(o.get("replan_rounds", DEFAULT_REPLAN_ROUNDS)),
+    cache_file = opts.cache or cfg.cache
+    cache = Path(cache_file) if cache_file else None
+    base_url = opts.base_url or cfg.base_url
+    mode = opts.cache_mode or cfg.cache_mode or "use"
+    timeout = opts.timeout if cell.model is not None else None
+    rec = make_recoverer(cell.policy, cell.strategy, cell.model, base_url, cache, mode,
+                         replan_rounds=int(o.get("replan_rounds", DEFAULT_REPLAN_ROUNDS)),
                          image_max_side=o.get("image_max_side"), timeout=timeout,
                          sampling=o.get("sampling"))
-    judge = make_judge(cell.policy, o.get("judge"), cell.model, model.get("base_url"), cache,
-                       mode, timeout=timeout)
+    judge = make_judge(cell.policy, o.get("judge"), cell.model, base_url, cache, mode,
+                       timeout=timeout)
     cell_out = out / cell.key
     cell_out.mkdir(parents=True, exist_ok=True)
     return run_suite(cell.task, rec, seeds=cell.episodes, seed=cell.seed, out=cell_out,
-                     resume=resume, structure_sets=o.get("structure_sets"),
+                     resume=opts.resume, structure_sets=o.get("structure_sets"),
                      failures=o.get("failures"), on_trial=on_trial, judge=judge,
-                     repeats=int(o.get("repeats", DEFAULT_REPEATS)), identity=identity)
+                     repeats=_repeats(cell), identity=cell_identity(cell))

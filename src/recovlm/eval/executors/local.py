@@ -1,0 +1,201 @@
+"""Executors on this machine: :class:`InlineExecutor` runs episodes one after another in this
+process; :class:`ProcessExecutor` runs them in ``workers`` spawned processes with ``threads``
+episode threads each.
+
+Threads exist for model latency: with ``max_concurrency`` C and W workers, a sweep with model
+policies runs ceil(C / W) threads per worker (:func:`local_executor`), so C model calls can be
+in flight while simulation stays in W processes; rendering inside one process is serialized
+by its GL lock. Rate limits are split evenly over the workers. Workers die with the parent
+(``PR_SET_PDEATHSIG`` and a parent check), and a cancelled pool starts no new episode.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import queue
+import signal
+import sys
+import threading
+import traceback
+from collections.abc import Iterable, Iterator, Sequence
+from typing import Any
+
+from recovlm.eval.executors.base import EpisodeJob, EpisodeResult, Executor
+from recovlm.eval.executors.episode import EpisodeRunner
+from recovlm.eval.options import BenchOptions
+from recovlm.eval.outdir import OutputDirError
+from recovlm.eval.runner import is_outage
+
+
+def _limiter(rpm: float | None, tpm: float | None) -> Any:
+    if not (rpm or tpm):
+        return None
+    from recovlm.eval.ratelimit import RateLimiter
+    return RateLimiter(rpm, tpm)
+
+
+class InlineExecutor:
+    """Episodes one after another in this process. An output folder that cannot be written
+    raises at once (as a single ``run`` does); any other error is a result."""
+
+    def __init__(self, rpm: float | None = None, tpm: float | None = None):
+        self.rpm, self.tpm = rpm, tpm
+        self.jobs: list[EpisodeJob] = []
+        self.cancelled = False
+
+    def submit(self, jobs: Iterable[EpisodeJob]) -> None:
+        self.jobs.extend(jobs)
+
+    def results(self) -> Iterator[EpisodeResult]:
+        runner = EpisodeRunner(_limiter(self.rpm, self.tpm), threading.Lock())
+        try:
+            for job in self.jobs:
+                if self.cancelled:
+                    return
+                try:
+                    record = runner.run(job)
+                except OutputDirError:
+                    raise
+                except Exception as err:
+                    yield EpisodeResult(job, error=f"{type(err).__name__}: {err}",
+                                        fatal=is_outage(err), detail=traceback.format_exc())
+                    continue
+                yield EpisodeResult(job, record=record)
+        finally:
+            runner.close()
+
+    def cancel(self) -> None:
+        self.cancelled = True
+
+    def __enter__(self) -> "InlineExecutor":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.cancel()
+
+
+def _die_with_parent() -> None:
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except Exception:  # not Linux's libc: the parent check in the loop still holds
+            pass
+
+
+def _run_job(runner: EpisodeRunner, job: EpisodeJob) -> EpisodeResult:
+    try:
+        return EpisodeResult(job, record=runner.run(job))
+    except BaseException as err:  # report it, keep the worker alive
+        fatal = is_outage(err) or isinstance(err, OutputDirError)
+        return EpisodeResult(job, error=f"{type(err).__name__}: {err}".splitlines()[0],
+                             fatal=fatal, detail=traceback.format_exc())
+
+
+def _worker_main(jobs: Any, results: Any, threads: int, rpm: float | None, tpm: float | None,
+                 parent: int, stop: Any) -> None:
+    """A worker process: ``threads`` episode threads pulling jobs until a ``None`` arrives
+    (or ``stop`` is set: the sweep was cancelled; episodes in flight finish first)."""
+    _die_with_parent()
+    import recovlm.sim.gl  # noqa: F401  (choose the OpenGL backend before mujoco loads)
+    limiter = _limiter(rpm, tpm)
+    gl_lock = threading.Lock()
+
+    def loop() -> None:
+        runner = EpisodeRunner(limiter, gl_lock)
+        try:
+            while not stop.is_set():
+                job = jobs.get()
+                if job is None or os.getppid() != parent or stop.is_set():
+                    return
+                results.put(_run_job(runner, job))
+        finally:
+            runner.close()
+
+    pool = [threading.Thread(target=loop, daemon=True) for _ in range(threads)]
+    for t in pool:
+        t.start()
+    for t in pool:
+        t.join()
+
+
+class ProcessExecutor:
+    """Episodes in ``workers`` spawned processes, ``threads`` episode threads each; started
+    when ``results`` is first iterated, with no more workers than jobs."""
+
+    def __init__(self, workers: int, threads: int = 1, rpm: float | None = None,
+                 tpm: float | None = None):
+        import multiprocessing as mp
+
+        self.ctx = mp.get_context("spawn")
+        self.workers, self.threads, self.rpm, self.tpm = workers, threads, rpm, tpm
+        self.jobs: list[EpisodeJob] = []
+        self.stop = self.ctx.Event()
+        self.procs: list[Any] = []
+        self.queues: tuple[Any, Any] | None = None
+
+    def submit(self, jobs: Iterable[EpisodeJob]) -> None:
+        if self.procs:
+            raise RuntimeError("submit every job before iterating the results")
+        self.jobs.extend(jobs)
+
+    def _start(self) -> Any:
+        workers = max(1, min(self.workers, len(self.jobs)))
+        # held on self: a queue collected before the workers unpickle it is gone for them
+        self.queues = jq, rq = self.ctx.Queue(), self.ctx.Queue()
+        for job in self.jobs:
+            jq.put(job)
+        for _ in range(workers * self.threads):
+            jq.put(None)
+        rpm = self.rpm / workers if self.rpm else None
+        tpm = self.tpm / workers if self.tpm else None
+        self.procs = [self.ctx.Process(target=_worker_main, daemon=True,
+                                       args=(jq, rq, self.threads, rpm, tpm, os.getpid(),
+                                             self.stop))
+                      for _ in range(workers)]
+        for p in self.procs:
+            p.start()
+        return rq
+
+    def results(self) -> Iterator[EpisodeResult]:
+        if not self.jobs:
+            return
+        rq = self._start()
+        pending = len(self.jobs)
+        while pending:
+            try:
+                result = rq.get(timeout=1.0)
+            except queue.Empty:
+                if not any(p.is_alive() for p in self.procs):
+                    if self.stop.is_set():
+                        return  # cancelled: the jobs not started stay unrun
+                    raise RuntimeError(f"all workers exited with {pending} episodes left "
+                                       f"(exit codes {[p.exitcode for p in self.procs]})"
+                                       ) from None
+                continue
+            pending -= 1
+            yield result
+
+    def cancel(self) -> None:
+        self.stop.set()
+
+    def __enter__(self) -> "ProcessExecutor":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        for p in self.procs:
+            p.join(timeout=5)
+            if p.is_alive():
+                p.kill()
+
+
+def local_executor(opts: BenchOptions, jobs: Sequence[EpisodeJob]) -> Executor:
+    """The executor for ``jobs`` on this machine: threads for model latency when any job
+    calls a model, worker processes when asked for; inline when neither is needed."""
+    uses_model = any(job.uses_model for job in jobs)
+    workers = max(opts.workers, 1)
+    threads = max(1, math.ceil(opts.max_concurrency / workers)) if uses_model else 1
+    if opts.workers <= 1 and threads == 1:
+        return InlineExecutor(opts.rpm, opts.tpm)
+    return ProcessExecutor(opts.workers, threads, opts.rpm, opts.tpm)

@@ -1,0 +1,59 @@
+"""From a sweep cell to the things that run it: the cell's identity (what its folder's
+results are results of), the keyword options of its policy, and its model client put behind
+the sweep's rate limiter.
+
+The executors call these in whichever process runs the episode, so they take and return plain
+data (the cell, the options) and never hold state.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from recovlm.eval.config import Cell
+from recovlm.eval.options import BenchOptions
+from recovlm.eval.runner import run_identity
+
+#: group options that change how a cell is run but not its answers: not part of its identity
+TRANSPORT_OPTIONS = frozenset({"timeout", "cache", "cache_mode", "base_url", "openvla_url"})
+
+
+def cell_identity(cell: Cell) -> dict[str, Any]:
+    """What a cell folder's results are results of (see :mod:`recovlm.eval.outdir`)."""
+    options = {k: v for k, v in cell.options if k not in TRANSPORT_OPTIONS}
+    return run_identity(cell.meta, cell.seed, options,
+                        kind="task-level" if cell.task_level else "motion")
+
+
+def policy_options(cell: Cell, opts: BenchOptions, cfg_defaults: dict[str, Any]) -> dict[str, Any]:
+    """Keyword options for :func:`recovlm.policies.factory.make_policy`: the cell's own, its
+    strategy and model, and the transport settings (command line first, then the config's)."""
+    out: dict[str, Any] = {"task": cell.task, **dict(cell.options)}
+    if cell.strategy is not None:
+        out["strategy"] = cell.strategy
+    if cell.model is not None:
+        out["vlm"] = cell.model
+        for name in ("base_url", "cache", "cache_mode"):
+            value = getattr(opts, name) or cfg_defaults.get(name)
+            if value is not None:
+                out[name] = str(value)
+    if cell.policy == "openvla" and opts.openvla_url:
+        out["openvla_url"] = opts.openvla_url
+    if opts.timeout is not None and (cell.model is not None or cell.policy == "openvla"):
+        out["timeout"] = opts.timeout
+    return out
+
+
+def wrap_policy_client(policy: Any, limiter: Any) -> bool:
+    """Put the policy's VLM client behind ``limiter``; True when there was one to wrap."""
+    if limiter is None:
+        return False
+    from recovlm.eval.ratelimit import RateLimitedClient
+    from recovlm.vlm.base import VLMClient
+
+    for attr in ("client", "vlm", "_client"):
+        client = getattr(policy, attr, None)
+        if isinstance(client, VLMClient) and not isinstance(client, RateLimitedClient):
+            setattr(policy, attr, RateLimitedClient(client, limiter=limiter))
+            return True
+    return False
