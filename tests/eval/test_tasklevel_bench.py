@@ -155,6 +155,8 @@ def test_report_reads_the_prediction_of_older_suite_records(tmp_path):
            {"failure_type": "collapse", "summary": {"detected": False, "failure_type": "none"}},
            {"failure_type": "none", "summary": {"detected": True, "failure_type": "none"}},
            {"failure_type": "none", "summary": None}]
+    for i, ep in enumerate(eps):  # older suite records had trial ids too
+        ep["trial"] = f"lego-place/single/{ep['failure_type']}/seed{i}"
     truth, pred, m = confusion_matrix(eps)
     assert truth == ["collapse", "none"]
     assert pred == ["collapse", "none", "other", "no_answer"]

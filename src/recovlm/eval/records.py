@@ -7,8 +7,14 @@ the next append. Anything else that is not an episode (a line that does not pars
 last one, a JSON value that is not an episode record) is :class:`EpisodeLogError`: the log was
 edited or damaged, and resuming on top of it would mix results with garbage.
 
-Every record carries ``record_schema`` (:data:`RECORD_SCHEMA`); records without it were written
-before the field existed and have the same layout as schema 1.
+Every record is one of two typed layouts, shared by every writer and reader:
+:class:`EpisodeRecord` (a motion episode, identified by its ``episode`` index) and
+:class:`TrialRecord` (a task-level sample, identified by its ``trial`` id and ``repeat``).
+Both carry ``record_schema`` (:data:`RECORD_SCHEMA`); records without it were written before
+the field existed and have the same layout as schema 1, and a record of a newer schema is
+refused with a clear error instead of being misread. The models name the fields that readers
+rely on and keep every other field as it was written (``extra="allow"``), so a record reads
+back exactly as it was logged.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, StrictStr, ValidationError
 
 #: the layout of an episode record; bumped when a field changes meaning, so that ``--resume``
 #: never mixes records of two layouts in one run
@@ -43,14 +50,64 @@ def dumps(obj: Any) -> str:
     return json.dumps(obj, default=_default, separators=(",", ":"))
 
 
-def _is_record(value: Any) -> bool:
-    """A motion episode (``episode`` index) or a task-level trial (``trial`` id), with metrics."""
-    if not isinstance(value, dict) or not isinstance(value.get("metrics"), dict):
-        return False
-    index = value.get("episode")
-    if index is not None:
-        return isinstance(index, int) and not isinstance(index, bool) and index >= 0
-    return isinstance(value.get("trial"), str)
+class EpisodeRecord(BaseModel):
+    """A motion episode as ``episodes.jsonl`` holds it (written by
+    :func:`recovlm.eval.runner.episode_record`): metrics after the last step, the best step,
+    events, and ``steps`` with every action, move, contact and model query."""
+
+    model_config = ConfigDict(extra="allow")
+
+    record_schema: StrictInt = RECORD_SCHEMA
+    episode: StrictInt = Field(ge=0)
+    seed: StrictInt | None = None
+    metrics: dict[str, Any]
+    steps: list[dict[str, Any]] = Field(default_factory=list)
+
+
+class TrialRecord(BaseModel):
+    """A task-level sample as ``episodes.jsonl`` holds it (written by
+    :mod:`recovlm.tasklevel.suite`): the trial's ground truth, the recoverer's conversation
+    (``turns``), its structured summary, the failure type it named
+    (``predicted_failure_type``) and the grades (``metrics``, ``grading``)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    record_schema: StrictInt = RECORD_SCHEMA
+    trial: StrictStr
+    repeat: StrictInt = Field(default=0, ge=0)
+    metrics: dict[str, Any]
+    turns: list[dict[str, Any]] = Field(default_factory=list)
+
+
+def is_trial(record: dict[str, Any]) -> bool:
+    """A task-level sample (a ``trial`` id) rather than a motion episode (an ``episode`` index)."""
+    return "trial" in record and "episode" not in record
+
+
+def record_key(record: dict[str, Any]) -> int | tuple[str, int]:
+    """A record's identity in its log: a motion episode's index, or a trial's (id, repeat)."""
+    if is_trial(record):
+        return str(record["trial"]), int(record.get("repeat") or 0)
+    return int(record["episode"])
+
+
+def check_record(value: Any) -> EpisodeRecord | TrialRecord:
+    """``value`` as the typed record it is; ValueError saying what is wrong otherwise."""
+    if not isinstance(value, dict):
+        raise ValueError(f"a record is a JSON object, not {type(value).__name__}")
+    schema = value.get("record_schema", RECORD_SCHEMA)
+    if isinstance(schema, int) and schema > RECORD_SCHEMA:
+        raise ValueError(f"of record_schema {schema}, written by a newer recovlm (this one "
+                         f"reads record_schema {RECORD_SCHEMA} and older); upgrade recovlm to "
+                         "read it")
+    model = TrialRecord if is_trial(value) else EpisodeRecord
+    try:
+        return model.model_validate(value)
+    except ValidationError as err:
+        first = err.errors()[0]
+        where = ".".join(str(x) for x in first["loc"]) or "record"
+        kind = "a task-level trial" if model is TrialRecord else "an episode"
+        raise ValueError(f"not {kind} record ({where}: {first['msg']})") from None
 
 
 def _lines(path: Path) -> list[bytes]:
@@ -84,10 +141,11 @@ def read_episodes(path: Path) -> list[dict]:
             raise EpisodeLogError(f"{path}: line {n} is not JSON (the log was edited or "
                                   "damaged); fix or remove that line, or choose another --out"
                                   ) from None
-        if not _is_record(value):
-            raise EpisodeLogError(f"{path}: line {n} is JSON but not an episode record (no "
-                                  "'episode' index or 'trial' id with 'metrics'); fix or remove "
-                                  "that line, or choose another --out")
+        try:
+            check_record(value)
+        except ValueError as err:
+            raise EpisodeLogError(f"{path}: line {n} is JSON but {err}; fix or remove that "
+                                  "line, or choose another --out") from None
         out.append(value)
     return out
 
@@ -96,7 +154,9 @@ def append_episode(path: Path, record: dict) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     repair_tail(path)
     record = {**record, "record_schema": record.get("record_schema", RECORD_SCHEMA)}
-    line = dumps(record) + "\n"
+    line = dumps(record)
+    check_record(json.loads(line))  # a writer's mistake fails here, not in a reader
+    line += "\n"
     with open(path, "a", encoding="utf-8") as fh:
         fh.write(line)
         fh.flush()

@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 
+from recovlm.eval.records import is_trial
 from recovlm.eval.tables import CellData, Table, all_tables, load_cells, write_tables
 
 ASSETS = "report_assets"
@@ -92,27 +93,11 @@ def metric_plots(cells: list[CellData], assets: Path) -> list[dict[str, str]]:
 
 
 def _predicted_type(ep: dict[str, Any]) -> str | None:
-    """The failure type a task-level record's recoverer named.
+    """The failure type a task-level record's recoverer named, as the suite reads it
+    (:func:`recovlm.tasklevel.suite.record_prediction`); None for a motion episode."""
+    from recovlm.tasklevel.suite import record_prediction
 
-    ``predicted_failure_type`` (what ``recovlm.tasklevel.suite`` records) or a similar key;
-    for older suite records, derived from the structured ``summary`` the same way the suite
-    does: ``no_answer`` without a summary, ``none`` for "no failure", the named type for a
-    detected failure, ``other`` for a summary that contradicts itself.
-    """
-    for src in (ep, ep.get("grading") or {}, ep.get("answer") or {}, ep.get("result") or {}):
-        if isinstance(src, dict):
-            for key in ("predicted_failure_type", "predicted_type", "predicted"):
-                if src.get(key) is not None:
-                    return str(src[key])
-    if "summary" in ep and ep.get("failure_type") is not None:
-        s = ep["summary"]
-        if not isinstance(s, dict) or "detected" not in s:
-            return "no_answer"
-        ft = str(s.get("failure_type") or "other")
-        if not s["detected"]:
-            return "none" if ft == "none" else "other"
-        return "other" if ft == "none" else ft
-    return None
+    return record_prediction(ep) if is_trial(ep) else None
 
 
 _TAIL = ("none", "other", "no_answer")
@@ -246,11 +231,6 @@ def _clip(text: Any, limit: int = TEXT_LIMIT) -> str:
     if len(text) <= limit:
         return text
     return text[:limit] + f"\n... ({len(text) - limit} more characters; full text in episodes.jsonl)"
-
-
-def is_trial(ep: dict[str, Any]) -> bool:
-    """A task-level suite record (``trial``, ``turns``, ``summary``) rather than a motion episode."""
-    return "trial" in ep and "episode" not in ep
 
 
 def _slug(text: str) -> str:

@@ -24,7 +24,7 @@ from typing import Any
 
 import yaml
 
-from recovlm.eval.records import read_episodes
+from recovlm.eval.records import is_trial, read_episodes, record_key
 from recovlm.eval.stats import wilson
 
 
@@ -80,8 +80,7 @@ def load_cells(root: Path, with_episodes: bool = True) -> list[CellData]:
         eps = read_episodes(summary_path.parent / "episodes.jsonl") if with_episodes else []
         seen, unique = set(), []
         for i, ep in enumerate(eps):  # first copy of an index (task level: trial, repeat) only
-            key = ep.get("episode", (ep["trial"], int(ep.get("repeat") or 0)) if "trial" in ep
-                         else i)
+            key = record_key(ep)
             if key in seen:
                 continue
             seen.add(key)
@@ -447,7 +446,7 @@ def episode_queries(ep: dict[str, Any]) -> list[dict[str, Any]]:
     """Every model call of a record: a motion episode's ``steps[].queries``, or a task-level
     suite trial's ``turns`` (one call each, with its tokens, cost and latency) and its
     judge's call (``grading.judge.turn``; none for the rule judge)."""
-    if "turns" in ep or "trial" in ep:
+    if is_trial(ep):
         out = [t for t in ep.get("turns") or [] if isinstance(t, dict)]
         judge = ((ep.get("grading") or {}).get("judge") or {}).get("turn")
         return out + ([judge] if isinstance(judge, dict) else [])
@@ -467,7 +466,7 @@ def table_costs(cells: list[CellData]) -> Table:
             steps += ep.get("n_steps", 0)
             wall += ep.get("wall_s", 0) or 0
             pf += ep.get("parse_failures", 0) or 0
-            if "trial" in ep:  # task level: a turn whose structured answer did not parse
+            if is_trial(ep):  # task level: a turn whose structured answer did not parse
                 pf += sum(1 for t in episode_queries(ep) if t.get("parse_failure"))
             errs += sum(1 for e in ep.get("events", []) if "policy error" in e)
             for qq in episode_queries(ep):

@@ -36,7 +36,8 @@ from typing import Any, Callable, Protocol
 
 from pydantic import BaseModel, Field
 
-from recovlm.eval.records import append_episode, write_json_atomic
+from recovlm.eval.records import append_episode, is_trial, write_json_atomic
+from recovlm.eval.records import record_key as records_key
 from recovlm.eval.stats import summarize_metric
 from recovlm.skills.failures import FAILURES, FailureType
 from recovlm.skills.grading import CaseSummary, grade_summary
@@ -155,7 +156,7 @@ def _record(trial: Trial, rec: Recoverer, outcome: TrialOutcome, metrics: dict, 
         "summary": outcome.summary.model_dump() if outcome.summary else None,
         "initial_plan": outcome.initial_plan, "replans": outcome.replans,
         "grading": info, "error": outcome.error, "extra": outcome.extra,
-        "turns": outcome.turns, "steps": outcome.turns,
+        "turns": outcome.turns,
         "images": {"reference": str(ref), "observation": str(obs)},
         "ground_truth": {"failure_type": trial.failure.value, "state": trial.state.model_dump(),
                          "reference": trial.reference.model_dump()},
@@ -171,7 +172,10 @@ def _rate_name(k: str) -> str:
 
 def record_key(r: dict[str, Any]) -> tuple[str, int]:
     """A record's identity: trial id and repeat (older records: repeat 0)."""
-    return str(r.get("trial")), int(r.get("repeat") or 0)
+    key = records_key(r)
+    if not isinstance(key, tuple):
+        raise ValueError(f"a motion episode (index {key}) is not a task-level trial")
+    return key
 
 
 def sample_counts(suite: str, seeds: int, seed: int = 0, structure_sets: list[str] | None = None,
@@ -184,7 +188,7 @@ def sample_counts(suite: str, seeds: int, seed: int = 0, structure_sets: list[st
     ids = {(trial_id(suite, s, f, k), r)
            for s, f, k in trial_keys(suite, seeds, structure_sets, failures, seed=seed)
            for r in range(repeats)}
-    done = ({record_key(r) for r in read_episodes(log)} & ids
+    done = ({record_key(r) for r in read_episodes(log) if is_trial(r)} & ids
             if resume and log is not None and log.exists() else set())
     return len(ids), len(done)
 
@@ -257,7 +261,11 @@ def record_prediction(record: dict[str, Any]) -> str:
     if record.get("predicted_failure_type") is not None:
         return str(record["predicted_failure_type"])
     s = record.get("summary")
-    return predicted_failure_type(CaseSummary.model_validate(s) if s else None)
+    try:
+        summary = CaseSummary.model_validate(s) if s else None
+    except ValueError:  # pydantic's ValidationError: a summary that is not one, no answer
+        summary = None
+    return predicted_failure_type(summary)
 
 
 def confusion_counts(suite: str, records: list[dict]) -> dict[str, dict[str, int]]:
@@ -322,7 +330,7 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
     existing = open_run(out, identity, resume)
     done: dict[tuple[str, int], dict] = {}
     for r in (existing if resume else []):
-        if "trial" not in r:
+        if not is_trial(r):
             raise OutputDirError(f"{log} holds motion episodes, not task-level trials; "
                                  "choose another --out")
         done.setdefault(record_key(r), r)
