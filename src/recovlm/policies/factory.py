@@ -1,4 +1,6 @@
-"""Policy ids -> constructors. A new policy is a module with a class and one entry here.
+"""Policy ids -> constructors (:data:`POLICIES`, a :class:`recovlm.registry.Registry`). A new
+policy is a module with a class and a constructor registered here with
+``@POLICIES.register("name")``.
 
 Every constructor takes keyword options and ignores those it does not use, so the CLI and the
 benchmark harness can pass one option set (``strategy``, ``vlm``, ``task``...) to any policy.
@@ -10,6 +12,14 @@ from collections.abc import Callable
 from typing import Any
 
 from recovlm.policies.base import Policy
+from recovlm.registry import Registry, UnknownNameError
+
+
+class UnknownPolicyError(UnknownNameError):
+    """A policy id that is not registered."""
+
+
+POLICIES: Registry[Callable[..., Policy]] = Registry("policy", error=UnknownPolicyError)
 
 
 def _positive_timeout(value: Any) -> float:
@@ -20,6 +30,7 @@ def _positive_timeout(value: Any) -> float:
     return t
 
 
+@POLICIES.register("reference")
 def _reference(strategy: Any = None, **_: Any) -> Policy:
     from recovlm.policies.reference import ReferencePolicy
 
@@ -30,6 +41,7 @@ def _reference(strategy: Any = None, **_: Any) -> Policy:
     return ReferencePolicy()
 
 
+@POLICIES.register("vlm")
 def _vlm(strategy: Any = None, vlm: str | None = None, base_url: str | None = None,
          cache: Any = None, cache_mode: str | None = None, image_max_side: int | None = None,
          task: Any = None, client: Any = None, prompt_dir: str | None = None,
@@ -73,6 +85,7 @@ def _vlm(strategy: Any = None, vlm: str | None = None, base_url: str | None = No
     return VLMPolicy(client, spec, task, prompt_dir=prompt_dir, params=params)
 
 
+@POLICIES.register("openvla")
 def _openvla(openvla_url: str | None = None, unnorm_key: str | None = None, task: Any = None,
              scale: float = 1.0, client: Any = None, timeout: float | None = None,
              **_: Any) -> Policy:
@@ -87,18 +100,5 @@ def _openvla(openvla_url: str | None = None, unnorm_key: str | None = None, task
     return OpenVLAPolicy(client, task, scale=scale)
 
 
-POLICIES: dict[str, Callable[..., Policy]] = {"reference": _reference, "vlm": _vlm,
-                                              "openvla": _openvla}
-
-
-class UnknownPolicyError(KeyError):
-    def __str__(self) -> str:
-        return self.args[0]
-
-
 def make_policy(policy_id: str, **options: Any) -> Policy:
-    try:
-        factory = POLICIES[policy_id]
-    except KeyError:
-        raise UnknownPolicyError(f"unknown policy {policy_id!r}; known: {', '.join(POLICIES)}") from None
-    return factory(**options)
+    return POLICIES.get(policy_id)(**options)

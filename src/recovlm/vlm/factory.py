@@ -1,18 +1,54 @@
 """Build a client from a ``BACKEND:MODEL`` spec, the form used on the command line and in
-benchmark configs (see the README)."""
+benchmark configs (see the README).
+
+:data:`BACKENDS` is a :class:`recovlm.registry.Registry` of constructors ``(model, base_url,
+options) -> VLMClient``; a new backend is a module with a client class and one constructor
+registered here with ``@BACKENDS.register("name")`` (its SDK imported inside it, so that an
+optional dependency costs nothing until it is used)."""
 
 from __future__ import annotations
 
 import os
 
+from collections.abc import Callable
 from typing import Any
+
+from recovlm.registry import Registry
 
 from .base import VLMClient
 from .cache import CachedClient, ResponseCache
 
 __all__ = ["BACKENDS", "parse_spec", "make_client"]
 
-BACKENDS: tuple[str, ...] = ("openai", "anthropic", "hf", "literal")
+BACKENDS: Registry[Callable[[str, str | None, dict[str, Any]], VLMClient]] = Registry("VLM backend")
+
+
+@BACKENDS.register("openai")
+def _openai(model: str, base_url: str | None, options: dict[str, Any]) -> VLMClient:
+    from .openai_backend import OpenAIClient
+    return OpenAIClient(model, base_url=base_url, **options)
+
+
+@BACKENDS.register("anthropic")
+def _anthropic(model: str, base_url: str | None, options: dict[str, Any]) -> VLMClient:
+    from .anthropic_backend import AnthropicClient
+    return AnthropicClient(model, base_url=base_url, **options)
+
+
+@BACKENDS.register("hf")
+def _hf(model: str, base_url: str | None, options: dict[str, Any]) -> VLMClient:
+    if base_url is not None:
+        raise ValueError("--base-url does not apply to the hf backend (a local folder); "
+                         "for a served model use openai:MODEL with --base-url")
+    from .hf_backend import HFClient
+    return HFClient(model, **options)
+
+
+@BACKENDS.register("literal")
+def _literal(model: str, base_url: str | None, options: dict[str, Any]) -> VLMClient:
+    from .literal import LiteralClient
+    return LiteralClient(model)
+
 #: backends whose model part may be empty (``literal:`` needs no model)
 MODEL_OPTIONAL = ("literal",)
 _EXAMPLES = ("e.g. openai:gpt-4o, openai:qwen2.5vl:7b, anthropic:claude-sonnet-4-5, "
@@ -28,8 +64,7 @@ def parse_spec(spec: str) -> tuple[str, str]:
     backend = backend.strip().lower()
     model = model.strip()
     if backend not in BACKENDS:
-        raise ValueError(f"unknown VLM backend {backend!r} in {spec!r}: valid backends are "
-                         f"{', '.join(BACKENDS)} ({_EXAMPLES})")
+        raise ValueError(f"{BACKENDS.unknown_message(backend)} (in {spec!r}; {_EXAMPLES})")
     if not model and backend not in MODEL_OPTIONAL:
         raise ValueError(f"invalid VLM spec {spec!r}: the model after '{backend}:' is empty "
                          f"({_EXAMPLES})")
@@ -51,21 +86,7 @@ def make_client(spec: str, base_url: str | None = None, cache: ResponseCache | N
             and not os.environ.get(env_key)):
         # A replay never reaches the network, so it must not need a key: give the SDK a dummy.
         options["api_key"] = "replay-needs-no-key"
-    if backend == "openai":
-        from .openai_backend import OpenAIClient
-        client = OpenAIClient(model, base_url=base_url, **options)
-    elif backend == "anthropic":
-        from .anthropic_backend import AnthropicClient
-        client = AnthropicClient(model, base_url=base_url, **options)
-    elif backend == "literal":
-        from .literal import LiteralClient
-        client = LiteralClient(model)
-    else:
-        if base_url is not None:
-            raise ValueError("--base-url does not apply to the hf backend (a local folder); "
-                             "for a served model use openai:MODEL with --base-url")
-        from .hf_backend import HFClient
-        client = HFClient(model, **options)
+    client = BACKENDS.get(backend)(model, base_url, options)
     if cache is not None and cache.mode != "off":
         client = CachedClient(client, cache)
     return client

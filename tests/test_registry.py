@@ -1,0 +1,51 @@
+"""One registry pattern: register, get, list, and an unknown name answered with the closest."""
+
+from __future__ import annotations
+
+import pytest
+
+from recovlm.registry import Registry, UnknownNameError
+
+
+def test_register_get_list_and_did_you_mean():
+    reg: Registry[int] = Registry("widget")
+    reg.register("alpha", 1)
+
+    @reg.register("beta")
+    def beta() -> int:
+        return 2
+
+    assert reg.names() == ["alpha", "beta"] and "alpha" in reg and "gamma" not in reg
+    assert reg.get("alpha") == 1 and reg.get("beta") is beta
+    with pytest.raises(UnknownNameError) as err:
+        reg.get("alpah")
+    assert str(err.value) == "unknown widget 'alpah'; did you mean 'alpha'? known: alpha, beta"
+    with pytest.raises(UnknownNameError, match=r"unknown widget 'zzz'; known: alpha, beta"):
+        reg.get("zzz")
+    with pytest.raises(ValueError, match="registered twice"):
+        reg.register("alpha", 3)
+
+
+@pytest.mark.parametrize("lookup, wrong, right", [
+    ("recovlm.tasks.registry:get_task_class", "target-rech", "target-reach"),
+    ("recovlm.policies.factory:make_policy", "refrence", "reference"),
+    ("recovlm.vlm.factory:parse_spec", "opnai:gpt-4o", "openai"),
+])
+def test_every_registry_suggests_the_closest_name(lookup, wrong, right):
+    import importlib
+
+    module, name = lookup.split(":")
+    with pytest.raises((KeyError, ValueError)) as err:
+        getattr(importlib.import_module(module), name)(wrong)
+    assert f"did you mean '{right}'" in str(err.value)
+
+
+def test_the_kinds_list_what_the_project_ships():
+    from recovlm.policies.factory import POLICIES
+    from recovlm.tasks.registry import TASKS
+    from recovlm.vlm.factory import BACKENDS
+
+    assert set(TASKS.names()) == {"target-reach", "rotation", "lego-assembly", "grasp-1d",
+                                  "grasp-2d", "grasp-3d"}
+    assert POLICIES.names() == ["reference", "vlm", "openvla"]
+    assert BACKENDS.names() == ["openai", "anthropic", "hf", "literal"]
