@@ -49,3 +49,14 @@ def test_the_kinds_list_what_the_project_ships():
                                   "grasp-2d", "grasp-3d"}
     assert POLICIES.names() == ["reference", "vlm", "openvla"]
     assert BACKENDS.names() == ["openai", "anthropic", "hf", "literal"]
+
+
+def test_strategies_and_recoverers_answer_unknown_names_the_same_way():
+    from recovlm.prompting.strategy import get_strategy
+    from recovlm.tasklevel.cli import RECOVERERS, make_recoverer
+
+    with pytest.raises(ValueError, match="did you mean 'full'"):
+        get_strategy("ful")
+    assert RECOVERERS.names() == ["reference", "vlm"]
+    with pytest.raises(ValueError, match="unknown task-level recoverer 'vlmm'; did you mean 'vlm'"):
+        make_recoverer("vlmm")

@@ -18,6 +18,13 @@ from typing import Generic, TypeVar
 T = TypeVar("T")
 
 
+def unknown_message(kind: str, name: object, known: list[str]) -> str:
+    """``unknown task 'target-rech'; did you mean 'target-reach'? known: ...``"""
+    close = difflib.get_close_matches(str(name), known, n=3, cutoff=0.6)
+    hint = f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ";"
+    return f"unknown {kind} {name!r}{hint} known: {', '.join(known)}"
+
+
 class UnknownNameError(KeyError):
     """A name that is not registered; the message lists the closest and the known names."""
 
@@ -70,8 +77,4 @@ class Registry(Generic[T]):
             raise self.error(self.unknown_message(name)) from None
 
     def unknown_message(self, name: object) -> str:
-        """``unknown task 'target-rech'; did you mean 'target-reach'? known: ...``"""
-        known = self.names()
-        close = difflib.get_close_matches(str(name), known, n=3, cutoff=0.6)
-        hint = f"; did you mean {' or '.join(repr(c) for c in close)}?" if close else ";"
-        return f"unknown {self.kind} {name!r}{hint} known: {', '.join(known)}"
+        return unknown_message(self.kind, name, self.names())

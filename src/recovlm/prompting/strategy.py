@@ -152,8 +152,9 @@ def get_strategy(spec: "str | Strategy | dict[str, Any]") -> Strategy:
     tokens = spec.replace("-", " -").replace("+", " +").split()
     head, mods = tokens[0], tokens[1:]
     if head not in STRATEGIES:
-        raise ValueError(f"unknown prompt strategy {head!r}; known: {', '.join(STRATEGIES)} "
-                         f"(compose as e.g. 'relative+decompose_axes')")
+        from recovlm.registry import unknown_message
+        raise ValueError(unknown_message("prompt strategy", head, list(STRATEGIES))
+                         + " (compose as e.g. 'relative+decompose_axes')")
     changes: dict[str, Any] = {}
     for tok in mods:
         sign, body = tok[0], tok[1:]

@@ -9,10 +9,12 @@ trials.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 from rich.console import Console
 from rich.table import Table
+
+from recovlm.registry import Registry, UnknownNameError
 
 from .trials import SUITE_TITLES, SUITES
 
@@ -61,46 +63,67 @@ def make_judge(policy: str, judge: str | None = None, vlm: str | None = None,
     return _make(spec, base_url=base_url, cache=_store(cache, cache_mode), **options)
 
 
+class UnknownRecovererError(UnknownNameError, ValueError):
+    """A policy that has no task-level recoverer."""
+
+
+#: task-level recoverers by policy name: constructors taking make_recoverer's options
+RECOVERERS: Registry[Callable[..., Any]] = Registry("task-level recoverer",
+                                                    error=UnknownRecovererError)
+
+
+@RECOVERERS.register("reference")
+def _reference_recoverer(**_options: Any) -> Any:
+    """The offline recoverer reads no model options: there is nothing for them to change."""
+    from .reference_recoverer import ReferencePolicy
+    return ReferencePolicy()
+
+
+@RECOVERERS.register("vlm")
+def _vlm_recoverer(strategy: str | None, vlm: str | None, base_url: str | None,
+                   cache: Path | None, cache_mode: str, replan_rounds: int,
+                   image_max_side: int | None, timeout: float | None,
+                   sampling: str | None) -> Any:
+    if not vlm:
+        raise ValueError("--policy vlm needs --vlm BACKEND:MODEL, e.g. openai:gpt-4o")
+    if replan_rounds < 0:
+        raise ValueError(f"--replan-rounds must be 0 or more, got {replan_rounds}")
+    from recovlm.vlm.factory import make_client
+
+    from .vlm_recoverer import DEFAULT_STRATEGY, STRATEGIES, VLMRecoverer, sampling_params
+    if strategy is not None and strategy not in STRATEGIES:
+        raise ValueError(f"task-level strategy {strategy!r} is not one of {STRATEGIES}")
+    sampling = sampling or DEFAULT_SAMPLING
+    sampling_params(sampling)  # a bad name fails before any client is made
+    store = _store(cache, cache_mode)
+    options: dict[str, Any] = {}
+    if image_max_side is not None:
+        from recovlm.vlm.images import ImageEncoding
+        options["image"] = ImageEncoding(max_side=int(image_max_side) or None)
+    if timeout is not None:
+        if not timeout > 0:
+            raise ValueError(f"--timeout must be a positive number of seconds, got {timeout}")
+        options["timeout"] = float(timeout)
+    client = make_client(vlm, base_url=base_url, cache=store, **options)
+    return VLMRecoverer(client, strategy=strategy or DEFAULT_STRATEGY,
+                        replan_rounds=replan_rounds, sampling=sampling)
+
+
 def make_recoverer(policy: str, strategy: str | None = None, vlm: str | None = None,
                    base_url: str | None = None, cache: Path | None = None,
                    cache_mode: str = "use", replan_rounds: int = DEFAULT_REPLAN_ROUNDS,
                    image_max_side: int | None = None, timeout: float | None = None,
                    sampling: str | None = None):
-    """A recoverer for ``policy`` (reference | vlm).
+    """A recoverer for ``policy`` (:data:`RECOVERERS`: reference | vlm).
 
     ``replan_rounds``: verified replanning rounds of the VLM recoverer (0 disables it);
     ``image_max_side``: longest image side sent to the model in pixels (0 keeps the size;
     None: the backend's default); ``timeout``: seconds per model request; ``sampling``:
     ``release`` (default: as the release, no temperature, max_tokens 512) or ``greedy``."""
-    if policy == "reference":
-        from .reference_recoverer import ReferencePolicy
-        return ReferencePolicy()
-    if policy == "vlm":
-        if not vlm:
-            raise ValueError("--policy vlm needs --vlm BACKEND:MODEL, e.g. openai:gpt-4o")
-        if replan_rounds < 0:
-            raise ValueError(f"--replan-rounds must be 0 or more, got {replan_rounds}")
-        from recovlm.vlm.factory import make_client
-
-        from .vlm_recoverer import DEFAULT_STRATEGY, STRATEGIES, VLMRecoverer, sampling_params
-        if strategy is not None and strategy not in STRATEGIES:
-            raise ValueError(f"task-level strategy {strategy!r} is not one of {STRATEGIES}")
-        sampling = sampling or DEFAULT_SAMPLING
-        sampling_params(sampling)  # a bad name fails before any client is made
-        store = _store(cache, cache_mode)
-        options = {}
-        if image_max_side is not None:
-            from recovlm.vlm.images import ImageEncoding
-            options["image"] = ImageEncoding(max_side=int(image_max_side) or None)
-        if timeout is not None:
-            if not timeout > 0:
-                raise ValueError(f"--timeout must be a positive number of seconds, got {timeout}")
-            options["timeout"] = float(timeout)
-        client = make_client(vlm, base_url=base_url, cache=store, **options)
-        return VLMRecoverer(client, strategy=strategy or DEFAULT_STRATEGY, replan_rounds=replan_rounds,
-                            sampling=sampling)
-    raise ValueError(f"policy {policy!r} does not apply to the task-level suites; "
-                     "use reference or vlm")
+    return RECOVERERS.get(policy)(
+        strategy=strategy, vlm=vlm, base_url=base_url, cache=cache, cache_mode=cache_mode,
+        replan_rounds=replan_rounds, image_max_side=image_max_side, timeout=timeout,
+        sampling=sampling)
 
 
 def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | None,
