@@ -211,3 +211,13 @@ def test_reference_repeats_resume_by_trial_and_repeat(tmp_path, trials_root):
     assert s3["mode"]["judge"] == "rule" and s3["mode"]["closed_set"] == "detection"
     with pytest.raises(ValueError, match="repeats"):
         run_suite("lego-pick", make_recoverer("reference"), repeats=0, **kw)
+
+
+def test_the_papers_table_iii_has_one_copy_covering_every_failure_type():
+    from recovlm.skills.failures import FAILURE_IDS
+    from recovlm.tasklevel.suite import paper_table3
+
+    table = paper_table3()
+    assert sorted(table) == sorted(FAILURE_IDS)
+    assert table["fail_to_pick"] == (15, 15, 8) and table["collapse"] == (15, 15, 15)
+    assert sum(d for d, _, _ in table.values()) == 116  # the paper's total D of 120

@@ -50,13 +50,14 @@ from .trials import (SUITES, Trial, failure_name, generate_trial, suite_failures
 RATE_COLUMNS = ("detection", "analysis", "analysis_closed", "planning", "planning_minimal",
                 "planning_verified")
 
-#: Paper Table III, GPT-4o with the optimized prompt: D / A / P out of 15 trials each.
-PAPER_TABLE3: dict[str, tuple[int, int, int]] = {
-    "fail_to_pick": (15, 15, 8), "pick_multiple": (13, 13, 7), "pick_wrong_color": (15, 15, 13),
-    "pick_multiple_wrong_color": (15, 10, 10), "fail_to_place": (15, 15, 12),
-    "place_wrong_color": (15, 15, 13), "place_wrong_position": (13, 12, 10),
-    "collapse": (15, 15, 15),
-}
+def paper_table3() -> dict[str, tuple[int, int, int]]:
+    """Paper Table III, GPT-4o with the optimized prompt: D / A / P out of 15 trials each, by
+    failure id, read from ``recovlm/eval/paper_results.yaml`` (the one copy of the paper's
+    numbers; an entry's first alias is its failure id)."""
+    from recovlm.eval.tables import paper_results
+
+    return {t["aliases"][0]: (t["D"], t["A"], t["P"])
+            for t in paper_results()["table_III"]["failure_types"]}
 
 
 class TrialOutcome(BaseModel):
@@ -244,7 +245,7 @@ def summarize_suite(suite: str, records: list[dict], meta: dict[str, Any]) -> di
         if f is FailureType.NONE:
             row["false_alarm"] = int(sum(r["metrics"]["false_alarm"] for r in rs))
         else:
-            d, a, p = PAPER_TABLE3[f.value]
+            d, a, p = paper_table3()[f.value]
             row["paper_gpt4o_optimized"] = {"detection": d, "analysis": a, "planning": p, "n": 15}
         rows.append(row)
     judge_errors = sum(1 for r in records if ((r.get("grading") or {}).get("judge") or {})
