@@ -6,6 +6,8 @@ import pytest
 
 from recovlm.registry import Registry, UnknownNameError
 
+SLOW: Registry[int] = Registry("widget")  # replaced by the thread test
+
 
 def test_register_get_list_and_did_you_mean():
     reg: Registry[int] = Registry("widget")
@@ -60,3 +62,33 @@ def test_strategies_and_recoverers_answer_unknown_names_the_same_way():
     assert RECOVERERS.names() == ["reference", "vlm"]
     with pytest.raises(ValueError, match="unknown task-level recoverer 'vlmm'; did you mean 'vlm'"):
         make_recoverer("vlmm")
+
+
+def test_threads_never_see_a_half_loaded_registry(tmp_path, monkeypatch):
+    """Episode threads look tasks up at once: each must find every registered name."""
+    import sys
+    import threading
+    import time
+
+    module = tmp_path / "slow_widgets.py"
+    module.write_text("import time\nfrom tests.test_registry import SLOW\n"
+                      "time.sleep(0.2)\nSLOW.register('w', 1)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    global SLOW
+    SLOW = Registry("widget", ("slow_widgets",))
+    got: list[object] = []
+
+    def look() -> None:
+        try:
+            got.append(SLOW.get("w"))
+        except UnknownNameError as err:
+            got.append(err)
+
+    threads = [threading.Thread(target=look) for _ in range(4)]
+    for t in threads:
+        t.start()
+        time.sleep(0.01)
+    for t in threads:
+        t.join()
+    sys.modules.pop("slow_widgets", None)
+    assert got == [1, 1, 1, 1]

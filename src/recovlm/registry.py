@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import threading
 from collections.abc import Callable, Iterator
 from typing import Generic, TypeVar
 
@@ -40,6 +41,7 @@ class Registry(Generic[T]):
         self.kind, self.modules, self.error = kind, modules, error
         self._items: dict[str, T] = {}
         self._loaded = not modules
+        self._lock = threading.RLock()  # re-entrant: a module may look names up as it loads
 
     def register(self, name: str, value: T | None = None) -> Callable[[T], T] | T:
         """``@registry.register("name")`` over a class or function, or
@@ -53,10 +55,15 @@ class Registry(Generic[T]):
         return add if value is None else add(value)
 
     def _load(self) -> None:
-        if not self._loaded:
-            self._loaded = True
-            for module in self.modules:
-                importlib.import_module(module)
+        # under a lock, and marked loaded only once every module is in: another thread (an
+        # executor's episode threads) must never see a half-filled registry
+        if self._loaded:
+            return
+        with self._lock:
+            if not self._loaded:
+                for module in self.modules:
+                    importlib.import_module(module)
+                self._loaded = True
 
     def names(self) -> list[str]:
         self._load()
