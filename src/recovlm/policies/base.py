@@ -32,8 +32,14 @@ class Decision:
 
 
 class Policy(Protocol):
+    """What the episode loop and its callers use of a policy: ``visual_elements`` is what the
+    task must show (``key_visual_elements=`` of the task built for it: True for all of them),
+    ``model_name`` the model it asks (None for a policy that asks none)."""
+
     id: str
     strategy: str | None
+    visual_elements: bool | tuple[str, ...]
+    model_name: str | None
 
     def reset(self, task: MotionTask, seed: int) -> None: ...
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, ClassVar
 
 import cv2
 import numpy as np
@@ -55,6 +55,8 @@ class PerceptionError(RuntimeError):
 class ReferencePolicy:
     id: str = "reference"
     strategy: str | None = None
+    visual_elements: ClassVar[bool] = True  # it reads the key visual elements: all shown
+    model_name: ClassVar[None] = None
     stop_threshold: float = 0.5  # in steps: stop when no action removes half a step of error
     memory: dict[str, Any] = field(default_factory=dict)
 

@@ -72,7 +72,7 @@ class EpisodeRunner:
     def run(self, job: EpisodeJob) -> dict[str, Any]:
         """The episode's record, as :func:`recovlm.eval.runner.run_episode` returns it."""
         policy = self.policy(job)
-        task = self.task(job.task, getattr(policy, "visual_elements", True))
+        task = self.task(job.task, policy.visual_elements)
         out = Path(job.out)
         frames = episode_frames_dir(out, job.index) if job.save_frames else None
         return run_episode(task, policy, job.seed, frames, root=out)
