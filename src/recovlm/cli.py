@@ -125,31 +125,38 @@ def run_cmd(
                       replan_rounds=replan_rounds, image_max_side=image_max_side,
                       timeout=timeout, judge=judge, repeats=repeats, sampling=sampling)
         return
-    episodes = 10 if episodes is None else episodes
-    from recovlm.eval.runner import OutputDirError, run_episodes
+    run_motion(task, policy, strategy, vlm, 10 if episodes is None else episodes, seed, out,
+               resume, frames, base_url, cache, cache_mode, openvla_url, unnorm_key,
+               image_max_side, timeout)
+
+
+def run_motion(task: str, policy: str, strategy: Optional[str], vlm: Optional[str],
+               episodes: int, seed: int, out: Path, resume: bool, frames: bool,
+               base_url: Optional[str], cache: Optional[Path], cache_mode: str,
+               openvla_url: Optional[str], unnorm_key: Optional[str],
+               image_max_side: Optional[int], timeout: Optional[float]) -> None:
+    """``recovlm run`` for a motion task: build the policy and the task, run the episodes
+    with progress, print the summary."""
+    from recovlm.eval.runner import OutputDirError, run_episodes, run_identity
+    from recovlm.eval.progress import progress_for
     from recovlm.policies.factory import UnknownPolicyError, make_policy
     from recovlm.tasks.registry import UnknownTaskError, make_task
+    from recovlm.vlm.base import VLMError
 
     if episodes <= 0:
         fail(f"--episodes must be a positive number, got {episodes}")
-    from recovlm.vlm.base import VLMError
-
     try:
         pol = make_policy(policy, strategy=strategy, vlm=vlm, task=task, base_url=base_url,
                           cache=cache, cache_mode=cache_mode, openvla_url=openvla_url,
                           unnorm_key=unnorm_key, image_max_side=image_max_side,
                           timeout=timeout)
-        env = make_task(task, key_visual_elements=getattr(pol, "visual_elements", True))
+        env = make_task(task, key_visual_elements=pol.visual_elements)
     except (UnknownTaskError, UnknownPolicyError, ValueError, VLMError) as err:
         fail(str(err))
     meta = {"task": task, "policy": policy, "strategy": getattr(pol, "strategy", strategy),
             "model": vlm}
-    from recovlm.eval.runner import run_identity
-
     identity = run_identity(meta, seed, {"image_max_side": image_max_side,
                                          "unnorm_key": unnorm_key if policy == "openvla" else None})
-    from recovlm.eval.progress import progress_for
-
     progress = progress_for(console, f"{task} [{policy}] episodes")  # plain lines off a terminal
     try:
         with progress:

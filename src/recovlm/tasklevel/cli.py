@@ -9,7 +9,7 @@ trials.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, NoReturn
 
 from rich.console import Console
 from rich.table import Table
@@ -126,32 +126,36 @@ def make_recoverer(policy: str, strategy: str | None = None, vlm: str | None = N
         sampling=sampling)
 
 
+def _check_counts(policy: str, seeds: int, seed: int, repeats: int, sampling: str | None,
+                  fail: Callable[[str], NoReturn]) -> None:
+    if seeds < 1:
+        fail(f"--episodes (seeds per structure set and failure type) must be positive, got {seeds}")
+    if seed < 0:
+        fail(f"--seed must be 0 or more for the task-level suites, got {seed}")
+    if repeats < 1:
+        fail(f"--repeats (samples of each trial's conversation) must be positive, got {repeats}")
+    if sampling is not None and policy != "vlm":
+        fail(f"--sampling applies to --policy vlm only (the {policy} recoverer samples nothing)")
+
+
 def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | None,
                   base_url: str | None, cache: Path | None, cache_mode: str,
                   episodes: int | None, out: Path, resume: bool, console: Console,
-                  fail: Callable[[str], None], seed: int = 0,
+                  fail: Callable[[str], NoReturn], seed: int = 0,
                   replan_rounds: int = DEFAULT_REPLAN_ROUNDS,
                   image_max_side: int | None = None, timeout: float | None = None,
                   judge: str | None = None, repeats: int | None = None,
-                  sampling: str | None = None) -> dict | None:
+                  sampling: str | None = None) -> dict:
+    """``recovlm run lego-pick|lego-place``: check the options, build the recoverer and the
+    judge, run the suite with progress, print its D / A / P table. ``fail`` (which raises)
+    reports a problem the user can fix as one line."""
+    from recovlm.eval.outdir import OutputDirError
+    from recovlm.eval.runner import run_identity
     from recovlm.vlm.base import VLMError
 
-    from .suite import run_suite
-
     seeds = PAPER_SEEDS if episodes is None else episodes
-    if seeds < 1:
-        fail(f"--episodes (seeds per structure set and failure type) must be positive, got {seeds}")
-        return None
-    if seed < 0:
-        fail(f"--seed must be 0 or more for the task-level suites, got {seed}")
-        return None
     repeats = DEFAULT_REPEATS if repeats is None else repeats
-    if repeats < 1:
-        fail(f"--repeats (samples of each trial's conversation) must be positive, got {repeats}")
-        return None
-    if sampling is not None and policy != "vlm":
-        fail(f"--sampling applies to --policy vlm only (the {policy} recoverer samples nothing)")
-        return None
+    _check_counts(policy, seeds, seed, repeats, sampling, fail)
     try:
         rec = make_recoverer(policy, strategy, vlm, base_url, cache, cache_mode,
                              replan_rounds=replan_rounds, image_max_side=image_max_side,
@@ -159,43 +163,44 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
         grader = make_judge(policy, judge, vlm, base_url, cache, cache_mode, timeout=timeout)
     except (ValueError, VLMError) as err:
         fail(str(err))
-        return None
-
     console.print(f"{task}: {SUITE_TITLES[task]}; trial seeds {seed}..{seed + seeds - 1} "
                   f"x 3 structure sets per type"
                   + (f", each sampled {repeats} times" if repeats > 1 else "")
                   + f"; A graded by the {grader.name} judge")
-    from recovlm.eval.outdir import OutputDirError
-    from recovlm.eval.runner import run_identity
-
     identity = run_identity({"task": task, "policy": rec.name, "strategy": rec.strategy,
                              "model": rec.model}, seed,
                             {"replan_rounds": replan_rounds if policy == "vlm" else None,
                              "image_max_side": image_max_side, "judge": grader.name,
                              "sampling": sampling}, kind="task-level")  # repeats may grow
-    from recovlm.eval.progress import progress_for
-
-    from .suite import sample_counts
-
-    total, already = sample_counts(task, seeds, seed, repeats=repeats,
-                                   log=Path(out) / "episodes.jsonl", resume=resume)
-    progress = progress_for(console, f"{task} [{policy}] trials")  # plain lines off a terminal
     try:
-        with progress:
-            progress.start(total, already)
-            summary = run_suite(task, rec, seeds=seeds, seed=seed, out=out, resume=resume,
-                                on_trial=lambda r: progress.advance(), judge=grader,
-                                repeats=repeats, identity=identity)
+        summary = _run_with_progress(task, policy, rec, grader, seeds, seed, repeats, out,
+                                     resume, identity, console)
     except (FileExistsError, OutputDirError) as err:
         fail(str(err))
-        return None
     except VLMError as err:  # auth, replay miss: finished trials are kept
         fail(f"{err}\nfinished trials are kept in {out}/episodes.jsonl; fix the cause and "
              "rerun with --resume")
-        return None
     print_tasklevel(summary, console)
     console.print(f"results in {out}/ (episodes.jsonl, summary.json)")
     return summary
+
+
+def _run_with_progress(task: str, policy: str, rec: Any, grader: Any, seeds: int, seed: int,
+                       repeats: int, out: Path, resume: bool, identity: dict[str, Any],
+                       console: Console) -> dict:
+    """The suite, with a progress bar on a terminal and plain lines otherwise."""
+    from recovlm.eval.progress import progress_for
+
+    from .suite import run_suite, sample_counts
+
+    total, already = sample_counts(task, seeds, seed, repeats=repeats,
+                                   log=Path(out) / "episodes.jsonl", resume=resume)
+    progress = progress_for(console, f"{task} [{policy}] trials")
+    with progress:
+        progress.start(total, already)
+        return run_suite(task, rec, seeds=seeds, seed=seed, out=out, resume=resume,
+                         on_trial=lambda r: progress.advance(), judge=grader,
+                         repeats=repeats, identity=identity)
 
 
 def print_tasklevel(summary: dict, console: Console) -> None:
