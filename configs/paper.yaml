@@ -52,6 +52,12 @@ groups:
     policies: [vlm]
     strategies: [relative, decomposed]
     models: ["literal:"]
+  # ... and without the key visual elements, where the words say what each thing looks like
+  - name: words-ceiling-decomposed
+    tasks: [lego-assembly, rotation, grasp-1d, grasp-2d, grasp-3d]
+    policies: [vlm]
+    strategies: [decomposed]
+    models: ["literal:"]
   - name: reference
     tasks: [lego-assembly, rotation, target-reach, grasp-1d, grasp-2d, grasp-3d]
     policies: [reference]

@@ -1,6 +1,7 @@
 """The words are true: a perceiver that reads only the pixels and the prompt's words, and
 trusts them (the literal answerer), succeeds on every motion task under the paper's `full`
-prompts (and on Target Reach without the key visual elements too). A prompt that says
+prompts and, without the key visual elements, under `decomposed` (where the words say what
+the unmarked things look like). A prompt that says
 something false of its images (a calibration it does not state, an action that moves the
 other way, an "aligned" that is not the goal) fails here."""
 
@@ -25,8 +26,7 @@ BARS = {  # metric, the bar of the method issue (per episode here: every episode
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task_id,strategy", [(t, "full") for t in BARS]
-                         + [("target-reach", "decomposed")])
+@pytest.mark.parametrize("task_id,strategy", [(t, s) for t in BARS for s in ("full", "decomposed")])
 def test_literal_answerer_meets_the_bar(task_id, strategy):
     spec = PRESETS[strategy]
     task = make_task(task_id, key_visual_elements=visual_elements_for(spec, task_id))

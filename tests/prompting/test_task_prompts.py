@@ -169,3 +169,16 @@ def test_no_task_yaml_hidden_elements_get_plain_names():
     task = TwoViewStub.make(elements=True)
     b = PromptBuilder(task, PRESETS["full"])
     assert (b.tool, b.target) == ("the red tape on the gripper", "the red squares")
+
+
+@pytest.mark.parametrize("strategy", STRATEGIES)
+@pytest.mark.parametrize("task_id", ["lego-assembly", "rotation", "grasp-3d"])
+def test_what_things_look_like_is_said_only_without_the_elements(built, task_id, strategy):
+    """The key visual elements stand in for the "What you see:" line (optimization 1): it is
+    in every system message without them and in none with them."""
+    _, queries = built(task_id, strategy)
+    looks = [" ".join(s.split()) for s in task_facts(task_id)["looks"]]
+    for q in queries:
+        system = q.messages[0].parts[0]
+        said = all(s in " ".join(system.split()) for s in looks)
+        assert said == (strategy != "full"), (q.name, system[-400:])

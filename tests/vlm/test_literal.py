@@ -105,3 +105,102 @@ def test_a_thing_named_without_a_colour_cannot_be_found():
     assert "cannot tell" in resp.text and "no colour" in resp.text
     structured = ask(scene((200, 400)), text, axis_action_model(UP, False, False))
     assert structured.parsed.action == ALIGNED  # no credit for words a perceiver cannot use
+
+
+# ----------------------------------------------------------------- things without a marker
+# Without the key visual elements the words name things by what they look like ("What you
+# see: The water bottle is pale cyan, with a white cap ..."); the reader finds them by those
+# words, and only by them.
+PALE_CYAN, WHITE, BROWN = (200, 230, 240), (250, 250, 250), (150, 90, 40)
+
+
+def looks_question(rel: str, tool_point="the centre", target_point="the centre") -> str:
+    return ("Consider only the up/down direction. What is the relative position of the red "
+            "tape to the water bottle along this direction, and in which direction should the "
+            'red tape move?\n- "up": moves the red tape towards the top of the image\n'
+            '- "down": moves the red tape towards the bottom of the image\n'
+            f'- "aligned": {tool_point} of the red tape is {rel} {target_point} of the water '
+            "bottle in the image, to within half a step (1.0 cm); no move along this direction.")
+
+
+def ask_with(system, image, text, schema=None):
+    msgs = [Message.system(system), Message.user(ImagePart(image), text)]
+    return LiteralClient().complete(msgs, schema)
+
+
+def bottle_scene(tape_row: int, cap: bool = True) -> np.ndarray:
+    img = np.zeros((480, 640, 3), np.uint8)
+    img[200:300, 300:340] = PALE_CYAN        # the body: rows 200-300, 40 px = 4 cm
+    if cap:
+        img[100:200, 310:330] = WHITE        # a tall white cap on top: the bottle is 100-300
+    img[tape_row - 4:tape_row + 4, 150:170] = (230, 20, 20)
+    return img
+
+
+@pytest.mark.parametrize("looks,expected", [
+    ("The water bottle is pale cyan, with a white cap.", ALIGNED),  # the cap is part of it
+    ("The water bottle is pale cyan.", "down"),  # the words leave the cap out: body only
+    ("", None),  # no words about it: it cannot be found
+])
+def test_a_thing_is_found_by_what_the_words_say_it_looks_like(looks, expected):
+    system = f"What you see: {looks} Sizes: The water bottle is 4 cm wide."
+    text = looks_question("at the same height as")
+    resp = ask_with(system, bottle_scene(200), text, axis_action_model(UP, False, False))
+    if expected is None:
+        assert resp.parsed.action == ALIGNED
+        assert "no colour" in ask_with(system, bottle_scene(200), text).text
+    else:
+        assert resp.parsed.action == expected
+
+
+def test_a_gap_the_words_state_is_kept():
+    system = "What you see: The water bottle is pale cyan. Sizes: The water bottle is 4 cm wide."
+    text = looks_question("about 3 cm above", "the bottom edge", "the top edge")
+    # bottle top at row 200 (no cap), 10 px/cm: the tape's bottom edge should be at row 170
+    for row, answer in ((166, ALIGNED), (120, "down"), (205, "up")):
+        resp = ask_with(system, bottle_scene(row, cap=False), text,
+                        axis_action_model(UP, False, False))
+        assert resp.parsed.action == answer, row
+
+
+def test_a_later_clause_is_used_where_the_first_shade_is_not_in_view():
+    # seen from above the bottle is "a white circle on the brown board": a white square on the
+    # cream floor nearby is not it
+    img = np.full((480, 640, 3), (240, 230, 200), np.uint8)
+    img[100:300, 200:500] = BROWN
+    yy, xx = np.mgrid[:480, :640]
+    img[(yy - 200) ** 2 + (xx - 260) ** 2 < 20 ** 2] = WHITE   # the bottle, at column 260
+    img[380:440, 420:480] = WHITE                               # a white square on the floor
+    img[196:204, 396:404] = (230, 20, 20)                       # the tape, at column 400
+    system = ("What you see: The water bottle is pale cyan, with a white cap; seen from above it "
+              "is a white circle on the brown board. Sizes: The water bottle is 4 cm wide.")
+    text = (looks_question("at the same left-right position as")
+            .replace("up/down", "left/right").replace('"up": moves the red tape towards the top',
+                                                      '"left": moves the red tape towards the left')
+            .replace('"down": moves the red tape towards the bottom',
+                     '"right": moves the red tape towards the right'))
+    lr = Axis("left/right", ("left", "right"), ("top",), (0.0, 1.0, 0.0))
+    resp = ask_with(system, img, text, axis_action_model(lr, False, False))
+    assert resp.parsed.action == "left"
+
+
+def test_the_lowest_pieces_the_words_name_are_taken_over_bigger_ones_above():
+    # two small grey pads low in the image, a big grey rim above them: "the lowest" decides
+    img = np.full((480, 640, 3), (230, 200, 160), np.uint8)
+    img[80:120, 200:440] = (170, 170, 170)     # the rim: large, high
+    img[300:340, 250:264] = (150, 150, 150)    # left pad
+    img[260:300, 380:394] = (150, 150, 150)    # right pad, higher: the line rises to the right
+    img[250:290, 260:400] = (250, 220, 20)     # the yellow block, long side level
+    system = ("What you see: The fingertips of the gripper are two small grey pads, one at the end "
+              "of each of its black fingers, and they are the lowest grey parts of the gripper in "
+              "the image.")
+    text = ("What is the relative orientation of the gripper to the yellow block, and which way "
+            'should the gripper rotate?\n- "rotate-left": turns the gripper counter-clockwise as seen '
+            'from above (counter-clockwise in the image)\n- "rotate-right": turns the gripper '
+            'clockwise as seen from above (clockwise in the image)\n- "aligned": the line through '
+            "the two fingertips of the gripper is parallel to the long side of the yellow block in "
+            "the image, to within half a step (2.5 degrees); no move along this direction.")
+    rot = Axis("rotate-left/rotate-right", ("rotate-left", "rotate-right"), ("top",),
+               (0.0, 0.0, 0.0), 1.0)
+    resp = ask_with(system, img, text, axis_action_model(rot, False, False))
+    assert resp.parsed.action == "rotate-right"  # the pads' line turns clockwise onto level

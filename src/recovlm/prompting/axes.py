@@ -107,7 +107,9 @@ def aligned_meaning(task: MotionTask, axis: Axis, spec: "str | dict[str, str] | 
 
     ``spec`` comes from the task's ``alignment:`` facts: a sentence (``{tool}``,
     ``{target}``, ``{half}`` are filled in), or which points are compared
-    (``{"tool": "the centre", "target": "the left edge"}``; both default to the centre).
+    (``{"tool": "the centre", "target": "the left edge"}``; both default to the centre), and,
+    where the goal leaves a gap between them, how far and on which side
+    (``{"gap_cm": 1, "side": "left of"}``: the tool stops about 1 cm left of the target).
     A translation axis compares image rows or columns, whichever its actions move the tool
     along in the axis's camera.
     """
@@ -122,6 +124,8 @@ def aligned_meaning(task: MotionTask, axis: Axis, spec: "str | dict[str, str] | 
     du, dv = task.effects[axis.actions[0]].image_dirs.get(cam, (0.0, 1.0))
     where = f' in the "{cam}" image' if len(task.cameras) > 1 else " in the image"
     relation = "at the same height as" if abs(dv) > abs(du) else "at the same left-right position as"
+    if spec.get("gap_cm"):
+        relation = f"about {float(spec['gap_cm']):g} cm {spec['side']}"
     return (f"{tool_point} of {tool} is {relation} {target_point} of {target}{where}, "
             f"to within half a step ({half})")
 

@@ -151,6 +151,9 @@ class PromptBuilder:
                               or {})
         self.sizes = list((self.facts.get("sizes_with_elements" if shown else None)
                            or self.facts.get("sizes") or []))
+        # what the unmarked things look like: the key visual elements stand in for these
+        # words when they are shown (optimization 1), so they are said only without them
+        self.looks = [] if shown else list(self.facts.get("looks") or [])
 
     # ------------------------------------------------------------------ context
     def context(self, obs: Observation) -> dict[str, Any]:
@@ -170,7 +173,7 @@ class PromptBuilder:
             "context": self.facts.get("context") or (f"{self.wording['verb']} {self.tool} to "
                                                      f"{self.wording['reach']} {self.target}."),
             "tool": self.tool, "target": self.target, "elements": self.elements,
-            "sizes": self.sizes,
+            "sizes": self.sizes, "looks": self.looks,
             "rotation": self.wording["verb"] == "rotate", **self.wording,
             "judge": (self.facts.get("judge") or "").strip() if self.elements else "",
             "cameras": [{"name": c, "label": self.camera_labels[c]} for c in task.cameras],

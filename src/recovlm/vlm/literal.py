@@ -10,7 +10,13 @@ never from simulator state:
    points of X and Y are compared, along image rows or columns, to within how much), and the
    true sizes the prompt states ("The water bottle is 4 cm wide.") for a pixel scale.
 2. From the pixels: each named thing found by the colour word in its name (the red tape, the
-   blue box, the yellow brick...), by HSV colour segmentation.
+   blue box, the yellow brick...), by HSV colour segmentation; a thing whose name has no
+   colour (the scene without key visual elements: "the gripper", "the water bottle") by what
+   the words say it looks like ("What you see: The water bottle is pale cyan, with a white
+   cap; seen from above it is a white circle on the brown board."): its shade (``SHADES``),
+   the parts of other shades joined to it ("with ..."), an alternative clause for a view
+   where the first shade is not in sight, and a few cues of place and shape ("on the brown
+   ...", "a ... circle", "the lowest ...").
 3. It then answers literally: the option that removes the offset it measured, ``aligned`` when
    the offset is within the stated tolerance, in the requested JSON (or, for a free-text
    Failure Detector query, a sentence saying what it measured and which way to move).
@@ -37,7 +43,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel
 
-from recovlm.perception.color import HSV_RANGES, blobs, mask
+from recovlm.perception.color import HSV_RANGES, Blob, blobs, mask
 from recovlm.vlm._backend import finish_response
 from recovlm.vlm.base import ImagePart, Message, Usage, VLMResponse
 from recovlm.vlm.images import load_image
@@ -54,7 +60,8 @@ _MOVES = re.compile(r'towards the (?P<dir>upper left|upper right|lower left|lowe
 _ALIGNED = re.compile(
     r'(?P<tp>the centre|the left edge|the right edge|the top edge|the bottom edge|'
     r'the midpoint between the two pieces) of (?P<tool>.+?) is (?:at )?(?P<rel>the same height as|'
-    r'the same left-right position as) (?P<gp>the centre|the left edge|the right edge|'
+    r'the same left-right position as|about (?P<gap>[\d.]+) cm (?P<side>left of|right of|above|'
+    r'below)) (?P<gp>the centre|the left edge|the right edge|'
     r'the top edge|the bottom edge) of (?P<target>.+?)(?: in (?P<where>the "\w+" image|'
     r'the image))?, to within half a step \((?P<tol>[\d.]+) (?P<unit>cm|mm|degrees)\)')
 _PARALLEL = re.compile(r'the line through (?P<tool>.+?) is parallel to the long side of '
@@ -66,7 +73,6 @@ _MARKS_CENTRE = re.compile(r'(?:a |the )?(?:small )?(?P<thing>[\w -]+?) marks th
 _BOX_AROUND = re.compile(r'(?:draws |is )?(?:a |the )(?P<box>[\w ]*?box) around (?P<thing>the [\w -]+?)'
                          r'(?:[;.,\n]|$)')
 _CAMERA_LABEL = re.compile(r'Image \d+: the "(?P<cam>\w+)" camera, (?P<label>[^.]+)\.')
-_STEP = re.compile(r'one step \((?P<n>[\d.]+) (?P<unit>cm|mm|degrees)\)')
 _RELATION = re.compile(r'relative (?:position|orientation) of (?P<tool>.+?) to (?P<target>.+?)'
                        r'(?: along this direction)?(?:,| and |\?)')
 
@@ -75,9 +81,74 @@ class LiteralReadError(ValueError):
     """The words or the pixels do not let a literal reader answer (logged as its answer)."""
 
 
-def _colour(name: str) -> str | None:
-    words = re.findall(r"[a-z]+", name.lower())
-    return next((w for w in words if w in COLOURS), None)
+#: Shades the words may use for things that carry no key visual element ("The structure is
+#: light bluish grey."), as HSV bounds on OpenCV's scale: (hue or None for any, saturation,
+#: value). The primaries (red, green, blue, yellow) are the reference perception's own.
+SHADES: dict[str, tuple[tuple[int, int] | None, tuple[int, int], tuple[int, int]]] = {
+    "light bluish grey": ((95, 130), (6, 60), (60, 235)),
+    "pale cyan": ((90, 104), (21, 45), (110, 255)),
+    "grey": (None, (0, 12), (90, 190)),
+    "white": (None, (0, 12), (215, 255)),
+    "black": (None, (0, 60), (8, 70)),  # a black thing on a black (V = 0) background too
+    "brown": ((5, 20), (90, 255), (40, 255)),
+}
+#: shades too common in a scene (a cover's rim, a lit table) to take every blob of them
+_COMMON_SHADES = ("grey", "white")
+_OPEN = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (9, 9))
+_SHADE_WORDS = r"light bluish grey|pale cyan|grey|white|black|brown|red|green|blue|yellow"
+#: "The structure is light bluish grey." / "The fingertips of the gripper are small grey pads"
+_LOOKS = re.compile(r"The (?P<what>[\w' -]+?) (?:is|are) (?:a |an |the |two |small |made of )*"
+                    rf"(?P<shade>{_SHADE_WORDS})\b")
+
+
+def _colour(name: str, looks: dict[str, str] | None = None) -> str | None:
+    """The colour a name carries ("the red tape") or the words say its thing has."""
+    low = name.lower()
+    named = [(m.start(), -len(shade), shade) for shade in (*SHADES, *COLOURS)
+             for m in re.finditer(rf"\b{shade}\b", low)]
+    if named:  # the first colour word of the name ("the yellow block in the blue box")
+        return min(named)[2]
+    what = _looks_for(name, looks)
+    return _LOOKS.match(looks[what]).group("shade") if what else None
+
+
+def _looks_for(name: str, looks: dict[str, str] | None) -> str | None:
+    """The thing of a "The X is/are ..." sentence that ``name`` refers to (longest first)."""
+    low = name.lower()
+    return next((w for w in sorted(looks or {}, key=len, reverse=True) if w in low), None)
+
+
+def _mask(image: np.ndarray, colour: str) -> np.ndarray:
+    if colour in HSV_RANGES:
+        return mask(image, colour)
+    hue, sat, val = SHADES[colour]
+    hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2HSV).astype(np.int16)
+    m = ((hsv[..., 1] >= sat[0]) & (hsv[..., 1] <= sat[1])
+         & (hsv[..., 2] >= val[0]) & (hsv[..., 2] <= val[1]))
+    if hue is not None:
+        m &= (hsv[..., 0] >= hue[0]) & (hsv[..., 0] <= hue[1])
+    return m
+
+
+def _blobs(image: np.ndarray, colour: str, min_area: int = 3) -> list[Blob]:
+    """Connected blobs of a colour, largest first. A shade (grey, white...) is common in a
+    scene, so only blobs that could be one object are kept: after thin strokes are opened
+    away (a shaded rim, the stripes of a cover, a seam that joins a pad to it), the solid
+    ones (at least half of their bounding box) that the image frame does not cut."""
+    if colour in HSV_RANGES:
+        return blobs(image, colour, min_area=min_area)
+    m = cv2.morphologyEx(_mask(image, colour).astype(np.uint8), cv2.MORPH_OPEN, _OPEN)
+    n, _, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
+    h, w = m.shape
+    found = []
+    for i in range(1, n):
+        x, y, bw, bh, area = (int(v) for v in stats[i])
+        if area < max(min_area, 30) or (colour in _COMMON_SHADES and area < 0.5 * bw * bh):
+            continue
+        if x == 0 or y == 0 or x + bw >= w or y + bh >= h:
+            continue
+        found.append(Blob(float(cents[i][0]), float(cents[i][1]), area, (x, y, x + bw, y + bh)))
+    return sorted(found, key=lambda b: -b.area)
 
 
 @dataclass
@@ -93,18 +164,35 @@ def _union(parts) -> tuple[float, float, float, float]:
             max(p.bbox[2] for p in parts), max(p.bbox[3] for p in parts))
 
 
-def _find(image: np.ndarray, name: str) -> _Thing:
-    colour = _colour(name)
-    if colour is None:
+def _find(image: np.ndarray, name: str, looks: dict[str, str] | None = None) -> _Thing:
+    # the name's own colour ("the red tape"), else each clause of what the words say the
+    # thing looks like ("pale cyan, with a white cap; seen from above it is a white circle on
+    # the brown board"): the first clause whose shade is in view decides, with its cues
+    own = _colour(name)
+    what = _looks_for(name, looks)
+    clauses = [(own, "")] if own else [
+        (c, clause) for clause in (looks[what].split(";") if what else [])
+        for c in re.findall(_SHADE_WORDS, clause)[:1]]
+    if not clauses:
         raise LiteralReadError(f"the words name no colour for {name!r}, so it cannot be found")
-    found = blobs(image, colour, min_area=3)
-    if not found:
-        raise LiteralReadError(f"nothing {colour} ({name}) is visible in the image")
+    for colour, sentence in clauses:
+        found = _blobs(image, colour, min_area=3)
+        if found:
+            break
+    else:
+        raise LiteralReadError(f"nothing {clauses[0][0]} ({name}) is visible in the image")
+    on = re.search(rf" on the (?P<shade>{_SHADE_WORDS})\b", sentence)
+    if on:  # "... a white circle on the brown board": what that shade surrounds
+        found = [b for b in found if _surrounded_by(image, b, on.group("shade"))] or found
+    if " circle" in sentence:  # "... it is a white circle"
+        found = sorted(found, key=lambda x: -_roundness(image, colour, x))
     if "box" in name.split():  # an outline: its own extent
         b = max(found, key=lambda x: (x.bbox[2] - x.bbox[0]) * (x.bbox[3] - x.bbox[1]))
         x0, y0, x1, y1 = b.bbox
         return _Thing((x0, y0, x1, y1), np.array([(x0 + x1) / 2, (y0 + y1) / 2]), [b.center])
     if "tape" in name or "pieces" in name:  # small marks, possibly two
+        if "the lowest" in sentence:  # "... the lowest grey parts of ..."
+            found = sorted(found, key=lambda x: -x.bbox[3])
         parts = [b for b in found if b.area >= 0.25 * found[0].area][:2]
         x0, y0, x1, y1 = _union(parts)
         if len(parts) == 1 or "midpoint" in name or "pieces" in name:
@@ -114,14 +202,66 @@ def _find(image: np.ndarray, name: str) -> _Thing:
             x0, y0, x1, y1 = found[0].bbox
         return _Thing((x0, y0, x1, y1), centre, [b.center for b in parts])
     b = found[0]
+    if " with " in sentence:
+        return _with_parts(image, b, colour, sentence)
     if "area" in name.split():  # a region the tool may cover (and split): all of its pieces
         parts = [p for p in found if p.area >= 0.05 * found[0].area]
         x0, y0, x1, y1 = _union(parts)
         return _Thing((x0, y0, x1, y1), np.array([(x0 + x1) / 2, (y0 + y1) / 2]), [b.center])
-    ys, xs = np.nonzero(mask(image, colour))
+    ys, xs = np.nonzero(_mask(image, colour))
     keep = (xs >= b.bbox[0]) & (xs < b.bbox[2]) & (ys >= b.bbox[1]) & (ys < b.bbox[3])
     centre = np.array([xs[keep].mean(), ys[keep].mean()]) if keep.any() else b.center
     return _Thing(tuple(float(v) for v in b.bbox), centre, [b.center])
+
+
+def _surrounded_by(image: np.ndarray, blob: Blob, shade: str) -> bool:
+    """Most of a thin ring just outside the blob's box is ``shade``."""
+    x0, y0, x1, y1 = blob.bbox
+    h, w = image.shape[:2]
+    pad = max(3, (x1 - x0) // 6)
+    X0, Y0, X1, Y1 = max(0, x0 - pad), max(0, y0 - pad), min(w, x1 + pad), min(h, y1 + pad)
+    ring = np.ones((Y1 - Y0, X1 - X0), bool)
+    ring[y0 - Y0:y1 - Y0, x0 - X0:x1 - X0] = False
+    return bool(_mask(image[Y0:Y1, X0:X1], shade)[ring].mean() >= 0.5)
+
+
+def _roundness(image: np.ndarray, colour: str, blob: Blob) -> float:
+    """4 pi area / perimeter^2 of a blob's outline: 1 for a disc, less for anything else."""
+    x0, y0, x1, y1 = blob.bbox
+    m = cv2.morphologyEx(_mask(image, colour).astype(np.uint8), cv2.MORPH_OPEN, _OPEN)
+    contours, _ = cv2.findContours(np.ascontiguousarray(m[y0:y1, x0:x1]), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return 0.0
+    c = max(contours, key=cv2.contourArea)
+    perimeter = cv2.arcLength(c, True)
+    return float(4 * np.pi * cv2.contourArea(c) / perimeter ** 2) if perimeter else 0.0
+
+
+def _with_parts(image: np.ndarray, anchor: Blob, colour: str, sentence: str) -> _Thing:
+    """A thing the words describe as one shade *with* parts of others ("The water bottle is
+    pale cyan, with a white cap"; "The gripper is black, with grey and white fingers"): its
+    blob of the first shade and everything of its shades joined to that blob. Its centre is
+    the centre of that extent, unless the image frame cuts it (an arm that comes into view
+    from outside), when only the first shade's blob is whole enough to say where it is."""
+    shades = list(dict.fromkeys(re.findall(_SHADE_WORDS, sentence.split(" with ", 1)[1])))
+    own = _mask(image, colour)
+    joined = own.copy()
+    for shade in shades:
+        joined |= _mask(image, shade)
+    _, labels = cv2.connectedComponents(joined.astype(np.uint8), connectivity=8)
+    ax0, ay0, ax1, ay1 = anchor.bbox
+    inside = labels[ay0:ay1, ax0:ax1][own[ay0:ay1, ax0:ax1]]
+    region = np.isin(labels, np.unique(inside[inside > 0]))
+    ys, xs = np.nonzero(region)
+    box = (float(xs.min()), float(ys.min()), float(xs.max() + 1), float(ys.max() + 1))
+    h, w = region.shape
+    if box[0] == 0 or box[1] == 0 or box[2] >= w or box[3] >= h:
+        ys, xs = np.nonzero(own[ay0:ay1, ax0:ax1])
+        centre = np.array([xs.mean() + ax0, ys.mean() + ay0])
+    else:
+        centre = np.array([(box[0] + box[2]) / 2, (box[1] + box[3]) / 2])
+    return _Thing(box, centre, [anchor.center])
 
 
 def _point(thing: _Thing, which: str) -> np.ndarray:
@@ -192,6 +332,10 @@ class _Reading:
         self.target = rel.group("target").strip() if rel else None
         self.sizes = {m.group("what").strip().lower(): float(m.group("n"))
                       for m in _SIZE.finditer(self.system)}
+        #: "The structure is light bluish grey.": how to find a thing the names give no
+        #: colour (the scene without key visual elements)
+        self.looks = {m.group("what").strip().lower(): self.system[m.start():].split(".")[0]
+                      for m in _LOOKS.finditer(self.system)}
         #: "a small red square marks the centre of the goal area": where to look for a marker
         #: that is hidden (covered by the tool)
         self.stand_ins = {m.group("thing").strip().lower(): m.group("other").strip()
@@ -205,7 +349,7 @@ class _Reading:
         """A named thing; if it is not visible and the words say it marks the centre of
         another thing, the centre of that one."""
         try:
-            found = _find(image, name)
+            found = _find(image, name, self.looks)
             if not self._partly_hidden(image, name, found):
                 return found
             error: LiteralReadError = LiteralReadError(f"{name} is partly hidden")
@@ -213,7 +357,7 @@ class _Reading:
             error = err
         for thing, other in self.stand_ins.items():
             if thing in name.lower() or name.lower().removeprefix("the ") in thing:
-                found = _find(image, other)
+                found = _find(image, other, self.looks)
                 x0, y0, x1, y1 = found.box
                 return _Thing(found.box, np.array([(x0 + x1) / 2, (y0 + y1) / 2]), [])
         raise error
@@ -228,7 +372,7 @@ class _Reading:
             if what == key:
                 continue
             try:
-                other = _find(image, "the " + what)
+                other = _find(image, "the " + what, self.looks)
             except LiteralReadError:
                 continue
             width = other.box[2] - other.box[0]
@@ -236,8 +380,6 @@ class _Reading:
                 expected = self.sizes[key] * width / cm
                 return (found.box[2] - found.box[0]) < 0.75 * expected
         return False
-        step = _STEP.search(self.question) or _STEP.search(self.first_question)
-        self.step = (float(step.group("n")), step.group("unit")) if step else None
 
     def image_for(self, where: str | None) -> tuple[str, np.ndarray]:
         if where:
@@ -256,7 +398,7 @@ class _Reading:
         """Pixels per cm from a stated size of a thing that is visible."""
         for what, cm in self.sizes.items():
             try:
-                thing = _find(image, self.boxes.get(what, "the " + what))
+                thing = _find(image, self.boxes.get(what, "the " + what), self.looks)
             except LiteralReadError:
                 continue
             x0, y0, x1, y1 = thing.box
@@ -327,10 +469,13 @@ class LiteralClient:
                             else "pieces of " + hit.group("tool"))
         target = reading.find(image, hit.group("target"))
         offset = _point(target, hit.group("gp")) - _point(tool, hit.group("tp"))
-        rows = hit.group("rel") == "the same height as"
+        rows = hit.group("rel") == "the same height as" or hit.group("side") in ("above", "below")
         axis = np.array([0.0, 1.0]) if rows else np.array([1.0, 0.0])
         along = float(offset @ axis)
         scale = reading.px_per_cm(image, 1 if rows else 0)
+        if hit.group("gap"):  # "about 1 cm left of": the tool stops that far short
+            sign = 1.0 if hit.group("side") in ("left of", "above") else -1.0
+            along -= sign * float(hit.group("gap")) * scale
         tol_cm = float(hit.group("tol")) / (10.0 if hit.group("unit") == "mm" else 1.0)
         if abs(along) <= tol_cm * scale:
             return "aligned", (f"{hit.group('tp')} of {hit.group('tool')} is {abs(along):.0f} px "
@@ -347,7 +492,7 @@ class LiteralClient:
         if par is None:
             raise LiteralReadError("the words do not say what 'aligned' means for the turn")
         _, image = reading.image_for(None)
-        pieces = _find(image, "pieces of " + par.group("tool"))
+        pieces = _find(image, "pieces of " + par.group("tool"), reading.looks)
         if len(pieces.pieces) < 2:
             raise LiteralReadError(f"{par.group('tool')}: two pieces are not visible")
         d = pieces.pieces[0] - pieces.pieces[1]
@@ -356,7 +501,7 @@ class LiteralClient:
         box_name = next((n for n in (reading.target or "",) if "box" in n), None)
         if box_name:
             try:
-                box = _find(image, box_name.split(" in ")[-1])
+                box = _find(image, box_name.split(" in ")[-1], reading.looks)
             except LiteralReadError:
                 box = None
         target_angle = _long_side_angle(image, par.group("target"), box)

@@ -6,6 +6,21 @@
 names:
   tool: the gripper
   target: the water bottle
+# what the unmarked things look like (said only when the key visual elements are hidden)
+looks:
+  - The gripper is black, with grey and white fingers that point towards the shelf, at the end
+    of the white arm.
+  - The water bottle is pale cyan, with a white cap; seen from above it is a white circle on
+    the brown board.
+# what "aligned" means without the key visual elements: the fingertips (the gripper's front
+# end) stop about 1 cm short of the bottle (measured in the side view at the pre-grasp pose
+# that tasks/grasp.py solves from the elements: 0.7 to 0.9 cm on every board)
+alignment:
+  forward/backward:
+    tool: the right edge
+    target: the left edge
+    gap_cm: 1
+    side: left of
 # names used when they are shown (the paper's "red tape" -> "blue bounding box")
 names_with_elements:
   tool: the red tape on the gripper

@@ -3,14 +3,18 @@
 # red square in each view is the key visual element added by optimization 1 (paper,
 # Sec. IV-A), so none of the elements belongs to the scene.
 context: >-
-  The gripper holds a yellow Lego brick just above a small structure of two grey Lego bricks
-  on a green baseplate. Move the held brick in the horizontal plane until it is exactly over
+  The gripper holds a yellow Lego brick just above a small structure of two light bluish grey
+  Lego bricks on a green baseplate. Move the held brick in the horizontal plane until it is exactly over
   the structure, its studs over the structure's studs, so that it can be pressed down onto
   it. The height is already right.
 # names used when the key visual elements are hidden
 names:
   tool: the held yellow Lego brick
-  target: its place on the structure
+  target: the structure
+# what the unmarked things look like (said only when the key visual elements are hidden)
+looks:
+  - The structure is light bluish grey, the same size as the held brick and straight below
+    its place; the gripper's fingers are plain grey.
 # names used when they are shown (one red square in each view)
 names_with_elements:
   tool: the held yellow Lego brick

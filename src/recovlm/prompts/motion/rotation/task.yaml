@@ -11,6 +11,10 @@ context: >-
 names:
   tool: the gripper
   target: the yellow block
+# what the unmarked things look like (said only when the key visual elements are hidden)
+looks:
+  - The fingertips of the gripper are two small grey pads, one at the end of each of its black
+    fingers, and they are the lowest grey parts of the gripper in the image.
 # names used when they are shown
 names_with_elements:
   tool: the red tape on the gripper fingers
