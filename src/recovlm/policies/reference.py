@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -25,6 +25,9 @@ from recovlm.perception.color import blobs, largest_blob, mask
 from recovlm.perception.overlay import BOX_PAD_PX
 from recovlm.policies.base import Decision
 from recovlm.tasks.base import MotionTask, Observation
+
+if TYPE_CHECKING:
+    from recovlm.spec import TaskSpec
 
 
 @dataclass
@@ -47,6 +50,11 @@ def features_for(task_id: str) -> Callable[[FeatureFn], FeatureFn]:
     return register
 
 
+def has_features(name: str) -> bool:
+    """Whether a reference perception is registered under ``name`` (a task id)."""
+    return name in _FEATURES
+
+
 class PerceptionError(RuntimeError):
     """A key visual element the reference controller needs is not in the image."""
 
@@ -58,11 +66,21 @@ class ReferencePolicy:
     stop_threshold: float = 0.5  # in steps: stop when no action removes half a step of error
     memory: dict[str, Any] = field(default_factory=dict)
 
-    def reset(self, task: MotionTask, seed: int) -> None:
-        if task.id not in _FEATURES:
-            raise ValueError(f"the reference controller has no features for task {task.id!r}")
-        self.task = task
-        self.features = _FEATURES[task.id]
+    def reset(self, task: "MotionTask | TaskSpec", seed: int) -> None:
+        """``task``: a simulated task or a :class:`~recovlm.spec.TaskSpec` (its
+        ``perception`` names the feature function: a YAML task over a simulated scene, or a
+        real setup that looks like one, reuses that scene's perception)."""
+        from recovlm.spec import as_spec
+
+        spec = as_spec(task)
+        name = spec.perception or spec.id
+        if name not in _FEATURES:
+            raise ValueError(f"the reference controller has no features for task {spec.id!r}"
+                             + ("" if spec.perception else
+                                f"; a task spec may name one as perception: "
+                                f"{', '.join(sorted(_FEATURES))}"))
+        self.task = spec
+        self.features = _FEATURES[name]
         self.memory = {}
 
     def act(self, obs: Observation) -> Decision:

@@ -37,6 +37,7 @@ from recovlm.policies.base import Decision
 from recovlm.prompting.answers import ALIGNED
 from recovlm.prompting.builder import PromptBuilder, Query, visual_elements_for
 from recovlm.prompting.strategy import Strategy, get_strategy
+from recovlm.spec import TaskSpec, as_spec
 from recovlm.tasks.base import MotionTask, Observation
 from recovlm.vlm.base import Message, ParseError, VLMClient, VLMResponse
 from recovlm.vlm.parsing import complete_structured
@@ -73,7 +74,8 @@ class _CallLog:
                 "http_errors": [e for r in live for e in r.extra.get("http_errors") or ()]}
 
 
-def _expected_elements(task: MotionTask, wanted: bool | tuple[str, ...]) -> tuple[str, ...]:
+def _expected_elements(task: "MotionTask | TaskSpec", wanted: bool | tuple[str, ...]
+                       ) -> tuple[str, ...]:
     if wanted is True:
         return tuple(task.visual_elements)
     return () if wanted is False else tuple(wanted)
@@ -105,14 +107,17 @@ class VLMPolicy:
             task.set_visual_elements(self.visual_elements)
 
     # ---------------------------------------------------------------- protocol
-    def reset(self, task: MotionTask, seed: int) -> None:
-        expected = _expected_elements(task, visual_elements_for(self.spec, task))
-        if set(task.enabled_elements) != set(expected):
+    def reset(self, task: "MotionTask | TaskSpec", seed: int) -> None:
+        """``task``: a simulated task, a :class:`~recovlm.spec.TaskSpec`, or a robot
+        episode that carries one; only the spec is read."""
+        spec = as_spec(task, self.prompt_dir)
+        expected = _expected_elements(spec, visual_elements_for(self.spec, spec))
+        if set(spec.shown_elements) != set(expected):
             raise ValueError(
                 f"strategy {self.strategy!r} needs the task built with key_visual_elements="
-                f"{list(expected)}, but {task.id} shows {list(task.enabled_elements)}; build it "
+                f"{list(expected)}, but {spec.id} shows {list(spec.shown_elements)}; build it "
                 f"with key_visual_elements=policy.visual_elements")
-        self.builder = PromptBuilder(task, self.spec, self.prompt_dir)
+        self.builder = PromptBuilder(spec, self.spec, self.prompt_dir)
         self._last_axis = -1
 
     def act(self, obs: Observation) -> Decision:

@@ -23,8 +23,9 @@ detector's messages, its answer as the assistant turn, then the summary question
 image sent again) or is a new request that quotes the analysis and sends the images again.
 
 Texts come from the template files (:mod:`recovlm.prompting.templates`); the facts they need
-(action meanings in the images, axis cameras, names of things) are read from the task, so any
-:class:`~recovlm.tasks.base.MotionTask` works without code here.
+(action meanings in the images, axis cameras, names of things) are read from the task's
+:class:`~recovlm.spec.TaskSpec`, so any simulated task, or a real setup described in one YAML
+file, works without code here.
 """
 
 from __future__ import annotations
@@ -40,8 +41,8 @@ from recovlm.prompting.answers import (ALIGNED, action_model, axis_action_model,
 from recovlm.prompting.axes import (Axis, action_meaning, aligned_meaning, task_axes,
                                     world_axis_meanings)
 from recovlm.prompting.strategy import Strategy
-from recovlm.prompting.templates import (ANALYSIS_PLACEHOLDER, render, task_facts,
-                                         template_name)
+from recovlm.prompting.templates import ANALYSIS_PLACEHOLDER, render, template_name
+from recovlm.spec import TaskSpec, as_spec
 from recovlm.tasks.base import MotionTask, Observation
 from recovlm.vlm.base import ImagePart, Message
 
@@ -122,15 +123,20 @@ def step_text(size: float, unit: str) -> str:
 
 
 class PromptBuilder:
-    """Turns observations into :class:`Query` lists for one task and one strategy."""
+    """Turns observations into :class:`Query` lists for one task and one strategy.
 
-    def __init__(self, task: MotionTask, strategy: Strategy, prompt_dir: str | None = None):
+    ``task`` is a :class:`~recovlm.spec.TaskSpec`, or a simulated task (its spec is taken);
+    nothing here needs the simulator."""
+
+    def __init__(self, task: "MotionTask | TaskSpec", strategy: Strategy,
+                 prompt_dir: str | None = None):
+        task = as_spec(task, prompt_dir)
         self.task = task
         self.strategy = strategy
         self.prompt_dir = prompt_dir
-        self.facts = task_facts(task.id, prompt_dir)
+        self.facts = task.prompt_facts()
         self.axes = task_axes(task)
-        shown = strategy.visual_elements and bool(task.enabled_elements)
+        shown = strategy.visual_elements and bool(task.shown_elements)
         names = dict(self.facts.get("names_with_elements" if shown else "names") or {})
         # MotionTask.description() names the things by their key visual elements, so it can
         # only stand in for a missing task.yaml when the elements are in the images
@@ -145,7 +151,7 @@ class PromptBuilder:
         labels = self.facts.get("cameras") or {}
         self.camera_labels = {c: labels.get(c, f"the {c} camera view") for c in task.cameras}
         element_text = self.facts.get("elements") or {}
-        self.elements = ([element_text.get(e, e.replace("_", " ")) for e in task.enabled_elements]
+        self.elements = ([element_text.get(e, e.replace("_", " ")) for e in task.shown_elements]
                          if strategy.visual_elements else [])
         self.alignment = dict(self.facts.get("alignment_with_elements" if shown else "alignment")
                               or {})

@@ -179,6 +179,8 @@ class GraspTask(DetectorBoxTask):
     lower_is_better = {"success": False, "knocked_over": True, "grasp_pose_distance_m": True,
                        "bottle_displacement_m": True, "in_hand_tilt_deg": True}
     workspace = WORKSPACE
+    #: what a real driver does after the last step (recovlm.spec.FinishSpec); finish() here
+    finish_spec: ClassVar[dict] = {"close_gripper": True, "lift_m": LIFT}
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
