@@ -107,8 +107,30 @@ def run_cmd(
     judge: Optional[str] = typer.Option(None, help="lego-pick/lego-place: who grades the free-text analysis (A): BACKEND:MODEL, or 'rule' (offline keyword judge); default the --vlm model, 'rule' for the reference"),
     repeats: Optional[int] = typer.Option(None, help="lego-pick/lego-place: samples of each trial's conversation (default 1); rates are over all samples, with the spread over repeats"),
     sampling: Optional[str] = typer.Option(None, help="lego-pick/lego-place with --policy vlm: release (default, as the paper's code: no temperature sent, so the provider's default, 1 for OpenAI; max_tokens 512) | greedy (temperature 0)"),
+    robot: Optional[str] = typer.Option(None, help="Run on the robot served at this URL (`recovlm robot-server`); TASK may then be a task spec YAML file"),
+    confirm_episodes: bool = typer.Option(False, help="With --robot: wait for Enter before each episode (the operator sets the scene)"),
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
+    from recovlm.spec import is_spec_path
+
+    if robot is not None or is_spec_path(task):
+        if robot is None:
+            fail(f"{task} is a task spec file: it runs on a robot; pass --robot URL (try the "
+                 "simulator: recovlm robot-server --sim target-reach)")
+        check_counts(episodes, seed)
+        if episodes is not None and episodes <= 0:
+            fail(f"--episodes must be a positive number, got {episodes}")
+        check_base_url(base_url)
+        check_base_url(robot, "--robot")
+        from recovlm.robot.cli import run_on_robot
+
+        run_on_robot(task, robot, policy=policy, strategy=strategy, vlm=vlm, base_url=base_url,
+                     cache=cache, cache_mode=cache_mode, openvla_url=openvla_url,
+                     unnorm_key=unnorm_key, image_max_side=image_max_side, timeout=timeout,
+                     episodes=10 if episodes is None else episodes, seed=seed, out=out,
+                     resume=resume, frames=frames, confirm=confirm_episodes, console=console,
+                     fail=fail, print_summary=print_summary)
+        return
     if task not in ("lego-pick", "lego-place"):
         for name, value in (("--judge", judge), ("--repeats", repeats), ("--sampling", sampling)):
             if value is not None:
@@ -166,6 +188,26 @@ def run_cmd(
         env.close()
     print_summary(summary)
     console.print(f"results in {out}/ (episodes.jsonl, summary.json, frames/)")
+
+
+@app.command("robot-server")
+def robot_server_cmd(
+    sim: Optional[str] = typer.Option(None, help="Serve the simulator of this task (e.g. target-reach)"),
+    kinova: Optional[Path] = typer.Option(None, help="Serve a Kinova Gen3: a YAML config (address, cameras, home pose; see docs/real-robot.md)"),
+    host: str = typer.Option("127.0.0.1", help="Address to listen on"),
+    port: int = typer.Option(8765, help="Port (0 picks a free one)"),
+    workspace: Optional[str] = typer.Option(None, help="Box the tool may not leave: xmin,ymin,zmin,xmax,ymax,zmax (metres, base frame); the simulator's own by default, required for a real arm"),
+    max_translation_m: float = typer.Option(0.10, help="Refuse any single move longer than this (metres)"),
+    max_yaw_deg: float = typer.Option(30.0, help="Refuse any single turn larger than this (degrees)"),
+    image_format: Optional[str] = typer.Option(None, help="jpeg | png (default: png for the simulator, lossless; jpeg for cameras)"),
+    elements: Optional[str] = typer.Option(None, help="Real robot: the key visual elements in the scene, comma-separated (e.g. gripper_tape,target_marker)"),
+) -> None:
+    """Serve a robot over HTTP for `recovlm run TASK --robot URL` (POST /stop halts it)."""
+    from recovlm.robot.cli import serve
+
+    serve(sim, kinova, host, port, workspace, max_translation_m, max_yaw_deg, image_format,
+          elements, echo=lambda line: print(line, flush=True),
+          fail=fail)
 
 
 @app.command("cases")

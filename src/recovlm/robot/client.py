@@ -21,7 +21,7 @@ import base64
 import io
 import time
 import uuid
-from typing import Any
+from typing import Any, Callable
 
 import httpx
 import numpy as np
@@ -142,6 +142,8 @@ class RobotEpisode:
         self.scenario: dict[str, Any] = {}
         self._metrics: dict[str, float] = {}
         self._episode_id: str | None = None
+        #: called with the seed before each episode (a real robot: the operator sets the scene)
+        self.before_episode: Callable[[int], Any] | None = None
 
     # the MotionTask face the runner and the policies read
     id = property(lambda self: self.task_spec.id)
@@ -175,6 +177,8 @@ class RobotEpisode:
         self.seed = int(seed)
         self.step_index = 0
         self.done = False
+        if self.before_episode is not None:
+            self.before_episode(self.seed)
         want = (list(self.task_spec.shown_elements) if self.robot.switchable_elements else None)
         info = self.client.start_episode(self.seed, want)
         self._episode_id = info.episode_id

@@ -1,0 +1,156 @@
+"""The command-line side of :mod:`recovlm.robot`: ``recovlm robot-server`` and
+``recovlm run TASK --robot URL``. Thin over the library, like every command: parse, build,
+call the runner, one clear line for errors a user can fix."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable, Optional
+
+from recovlm.robot.base import RobotError
+
+
+def parse_box(text: str) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """``xmin,ymin,zmin,xmax,ymax,zmax`` (metres) -> a box; a clear error otherwise."""
+    try:
+        v = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise ValueError(f"--workspace {text!r}: six numbers, xmin,ymin,zmin,xmax,ymax,zmax "
+                         "(metres)") from None
+    if len(v) != 6:
+        raise ValueError(f"--workspace {text!r}: six numbers, xmin,ymin,zmin,xmax,ymax,zmax, "
+                         f"got {len(v)}")
+    lo, hi = tuple(v[:3]), tuple(v[3:])
+    if any(a >= b for a, b in zip(lo, hi)):
+        raise ValueError(f"--workspace {text!r}: every min must be below its max")
+    return lo, hi  # type: ignore[return-value]
+
+
+def build_robot(sim: Optional[str], kinova: Optional[Path], elements: Optional[str],
+                max_translation_m: float, max_yaw_deg: float) -> Any:
+    if (sim is None) == (kinova is None):
+        raise ValueError("robot-server serves one robot: pass --sim TASK (the simulator) or "
+                         "--kinova CONFIG.yaml (a Kinova Gen3)")
+    if sim is not None:
+        from recovlm.robot.sim import SimRobot
+        from recovlm.tasks.registry import make_task
+
+        if elements is not None:
+            raise ValueError("--elements is for a real robot; the simulator switches its key "
+                             "visual elements per episode")
+        return SimRobot(make_task(sim), max_translation_m, max_yaw_deg)
+    from recovlm.robot.kinova import KinovaConfig, KinovaRobot
+
+    config = KinovaConfig.from_yaml(kinova)
+    if elements is not None:
+        config = config.model_copy(update={
+            "visual_elements": [e for e in elements.split(",") if e]})
+    return KinovaRobot(config)
+
+
+def serve(sim: Optional[str], kinova: Optional[Path], host: str, port: int,
+          workspace: Optional[str], max_translation_m: float, max_yaw_deg: float,
+          image_format: Optional[str], elements: Optional[str], echo: Callable[[str], None],
+          fail: Callable[[str], None]) -> None:
+    from recovlm.robot.server import Limits, RobotServer
+    from recovlm.tasks.registry import UnknownTaskError
+
+    try:
+        box = parse_box(workspace) if workspace else None
+        if max_translation_m <= 0 or max_yaw_deg <= 0:
+            raise ValueError("--max-translation-m and --max-yaw-deg must be positive")
+        if image_format not in (None, "jpeg", "png"):
+            raise ValueError(f"--image-format must be jpeg or png, not {image_format!r}")
+        robot = build_robot(sim, kinova, elements, max_translation_m, max_yaw_deg)
+    except (ValueError, UnknownTaskError, RobotError) as err:
+        fail(str(err))
+        return
+    info = robot.info()
+    # lossless by default for the simulator, so a run through the server sees the pixels an
+    # in-process run sees; JPEG for cameras, where bandwidth matters and pixels are noisy anyway
+    fmt = image_format or ("png" if info.simulated else "jpeg")
+    limits = Limits(workspace=box or info.workspace, max_translation_m=max_translation_m,
+                    max_yaw_deg=max_yaw_deg)
+    try:
+        server = RobotServer(robot, host, port, limits, image_format=fmt)
+    except (RobotError, OSError) as err:
+        robot.close()
+        fail(f"cannot serve on {host}:{port}: {err}")
+        return
+    echo(f"robot-server: {info.name} on {server.url} (cameras {', '.join(info.cameras)}; "
+         f"workspace {limits.workspace}; largest move {max_translation_m} m, turn "
+         f"{max_yaw_deg} deg; images {fmt}); POST {server.url}/stop halts it")
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        robot.close()
+
+
+def resolve_spec(task: str):
+    """A task id (its spec, with no simulator built) or a YAML spec file."""
+    from recovlm.spec import is_spec_path, load_spec, spec_of
+    from recovlm.tasks.registry import get_task_class
+
+    if is_spec_path(task):
+        return load_spec(task)
+    return spec_of(get_task_class(task))
+
+
+def run_on_robot(task: str, robot_url: str, *, policy: str, strategy: Optional[str],
+                 vlm: Optional[str], base_url: Optional[str], cache: Any, cache_mode: str,
+                 openvla_url: Optional[str], unnorm_key: Optional[str],
+                 image_max_side: Optional[int], timeout: Optional[float], episodes: int,
+                 seed: int, out: Path, resume: bool, frames: bool, confirm: bool,
+                 console: Any, fail: Callable[..., None],
+                 print_summary: Callable[[dict], None]) -> None:
+    from recovlm.eval.progress import progress_for
+    from recovlm.eval.runner import OutputDirError, run_episodes, run_identity
+    from recovlm.policies.factory import UnknownPolicyError, make_policy
+    from recovlm.robot.client import RobotClient, RobotEpisode
+    from recovlm.spec import SpecError
+    from recovlm.tasks.registry import UnknownTaskError
+    from recovlm.vlm.base import VLMError
+
+    env = None
+    try:
+        spec = resolve_spec(task)
+        pol = make_policy(policy, strategy=strategy, vlm=vlm, task=spec, base_url=base_url,
+                          cache=cache, cache_mode=cache_mode, openvla_url=openvla_url,
+                          unnorm_key=unnorm_key, image_max_side=image_max_side,
+                          timeout=timeout)
+        env = RobotEpisode(spec, RobotClient(robot_url),
+                           key_visual_elements=getattr(pol, "visual_elements", True))
+        if confirm:
+            env.before_episode = lambda seed_: console.input(
+                f"set the scene for the episode with seed {seed_}, then press Enter ")
+    except (SpecError, UnknownTaskError, UnknownPolicyError, ValueError, VLMError,
+            RobotError) as err:
+        if env is not None:
+            env.close()
+        fail(str(err))
+        return
+    meta = {"task": spec.id, "policy": policy, "strategy": getattr(pol, "strategy", strategy),
+            "model": vlm}
+    # a run on a robot is its own run: not resumed into an in-process folder, nor the reverse
+    identity = run_identity(meta, seed, {"robot": True, "image_max_side": image_max_side,
+                                         "unnorm_key": unnorm_key if policy == "openvla" else None})
+    progress = progress_for(console, f"{spec.id} [{policy}] on {env.robot.name}")
+    try:
+        with progress:
+            progress.start(episodes)
+            summary = run_episodes(env, pol, episodes, seed, out, meta, resume=resume,
+                                   save_frames=frames, on_episode=lambda _: progress.advance(),
+                                   identity=identity)
+    except OutputDirError as err:
+        fail(str(err))
+        return
+    except (RobotError, VLMError) as err:
+        fail(f"{err}\nfinished episodes are kept in {out}/episodes.jsonl; fix the cause and "
+             "rerun with --resume", code=1)
+        return
+    finally:
+        env.close()
+    print_summary(summary)
+    console.print(f"results in {out}/ (episodes.jsonl, summary.json, frames/)")
