@@ -110,6 +110,9 @@ class EpisodeStart(BaseModel):
 
     seed: int = Field(ge=0)
     visual_elements: list[str] | None = None
+    #: what to do after the last step (the task spec's ``finish``); the simulator runs its
+    #: task's own ``finish()`` and ignores this
+    finish: dict[str, Any] | None = None
 
 
 class EpisodeInfo(BaseModel):
@@ -149,7 +152,8 @@ class Robot(Protocol):
 
     def info(self) -> RobotInfo: ...
 
-    def start_episode(self, seed: int, visual_elements: list[str] | None) -> EpisodeInfo: ...
+    def start_episode(self, seed: int, visual_elements: list[str] | None,
+                      finish: dict[str, Any] | None = None) -> EpisodeInfo: ...
 
     def observe(self) -> dict[str, np.ndarray]:
         """An RGB uint8 image (H, W, 3) per camera name."""

@@ -96,9 +96,11 @@ class RobotClient:
                              f"{PROTOCOL_VERSION}: use the same recovlm version on both sides")
         return info
 
-    def start_episode(self, seed: int, visual_elements: list[str] | None = None) -> EpisodeInfo:
+    def start_episode(self, seed: int, visual_elements: list[str] | None = None,
+                      finish: dict[str, Any] | None = None) -> EpisodeInfo:
         return EpisodeInfo.model_validate(self._request(
-            "POST", "/episodes", {"seed": int(seed), "visual_elements": visual_elements}))
+            "POST", "/episodes", {"seed": int(seed), "visual_elements": visual_elements,
+                                  "finish": finish}))
 
     def observe(self, episode_id: str) -> dict[str, np.ndarray]:
         data = self._request("GET", "/observe", params={"episode_id": episode_id})
@@ -180,7 +182,8 @@ class RobotEpisode:
         if self.before_episode is not None:
             self.before_episode(self.seed)
         want = (list(self.task_spec.shown_elements) if self.robot.switchable_elements else None)
-        info = self.client.start_episode(self.seed, want)
+        info = self.client.start_episode(self.seed, want,
+                                         self.task_spec.finish.model_dump())
         self._episode_id = info.episode_id
         self.scenario = {**info.scenario, "robot": self.robot.name}
         self._metrics = dict(info.metrics)

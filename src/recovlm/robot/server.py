@@ -178,7 +178,8 @@ class RobotServer:
 
     def start_episode(self, req: EpisodeStart) -> EpisodeInfo:
         with self._lock:
-            info = self._call(self.robot.start_episode, req.seed, req.visual_elements)
+            info = self._call(self.robot.start_episode, req.seed, req.visual_elements,
+                              req.finish)
             episode = _Episode(uuid.uuid4().hex)
             self._episode = episode
             self._stopped.clear()

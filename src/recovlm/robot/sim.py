@@ -39,7 +39,9 @@ class SimRobot:
                          task=t.id, workspace=ws, max_translation_m=self.max_translation_m,
                          max_yaw_deg=self.max_yaw_deg)
 
-    def start_episode(self, seed: int, visual_elements: list[str] | None) -> EpisodeInfo:
+    def start_episode(self, seed: int, visual_elements: list[str] | None,
+                      finish: dict | None = None) -> EpisodeInfo:
+        """``finish`` is ignored: the simulated task runs its own ``finish()``."""
         t = self.task
         if visual_elements is not None:
             try:
