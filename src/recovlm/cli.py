@@ -210,6 +210,24 @@ def robot_server_cmd(
           fail=fail)
 
 
+@app.command("grade")
+def grade_cmd(
+    run: Path = typer.Argument(..., help="A run folder (recovlm run ... --robot URL) whose episodes lack their metric"),
+    metric: Optional[str] = typer.Option(None, help="Metric to ask for (default: the task's, e.g. success)"),
+    regrade: bool = typer.Option(False, help="Ask again for episodes that already have it"),
+) -> None:
+    """Enter each episode's metric by hand (one question per episode), e.g. grasp success on a real arm."""
+    from recovlm.eval.records import EpisodeLogError
+    from recovlm.robot.metrics import GradeError, grade_run
+
+    try:
+        summary = grade_run(run, ask=lambda q: typer.prompt(q), say=console.print,
+                            metric=metric, regrade=regrade)
+    except (GradeError, EpisodeLogError) as err:
+        fail(str(err))
+    print_summary(summary)
+
+
 @app.command("cases")
 def cases_cmd(
     dirs: list[Path] = typer.Argument(..., help="Case folders (or folders of case folders) in the paper's release format"),

@@ -193,6 +193,14 @@ def test_reference_policy_reaches_the_goal_through_server_and_driver(arm, tmp_pa
                                save_frames=True)
         env.close()
     assert summary["episodes"] == 1
+    # no simulator measures it: the metric comes from the camera image, and the log says so
+    import json
+    ep = json.loads((tmp_path / "episodes.jsonl").read_text().splitlines()[0])
+    assert ep["scenario"]["metrics_source"] == "images"
+    off_px = 600 * np.hypot(arm.pose[0] - arm.goal[0], arm.pose[1] - arm.goal[1])
+    assert ep["metrics"]["coverage"] == 1.0
+    assert abs(ep["metrics"]["pixel_distance"] - off_px) < 2  # the camera's 600 px/m
+    assert ep["start_metrics"]["coverage"] == 0.0
     assert np.hypot(arm.pose[0] - arm.goal[0], arm.pose[1] - arm.goal[1]) < 0.02
     assert (tmp_path / "frames" / "ep000" / "step00_top.jpg").is_file()
 

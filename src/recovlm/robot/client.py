@@ -144,6 +144,7 @@ class RobotEpisode:
         self.scenario: dict[str, Any] = {}
         self._metrics: dict[str, float] = {}
         self._episode_id: str | None = None
+        self._obs: Observation | None = None  # this step's observation, fetched once
         #: called with the seed before each episode (a real robot: the operator sets the scene)
         self.before_episode: Callable[[int], Any] | None = None
 
@@ -186,18 +187,33 @@ class RobotEpisode:
                                          self.task_spec.finish.model_dump())
         self._episode_id = info.episode_id
         self.scenario = {**info.scenario, "robot": self.robot.name}
-        self._metrics = dict(info.metrics)
+        self._obs = None
+        self._metrics = self._measured(dict(info.metrics))
         return self.observe()
+
+    def _measured(self, metrics: dict[str, float]) -> dict[str, float]:
+        """The robot's metrics; where it has none (a real arm), the ones the task's
+        reference perception reads from this step's images (``metrics_source``)."""
+        if metrics:  # the simulator measures them, as in process
+            return metrics
+        from recovlm.robot.metrics import image_metrics
+
+        measured = image_metrics(self.task_spec.perception, self.observe().images)
+        self.scenario["metrics_source"] = "images" if measured else "none (recovlm grade)"
+        return measured
 
     def observe(self) -> Observation:
         if self._episode_id is None:
             raise RuntimeError("observe() before reset()")
+        if self._obs is not None and self._obs.step == self.step_index:
+            return self._obs
         images = self.client.observe(self._episode_id)
         p = self.task_spec.protocol
-        return Observation(images={c: images[c] for c in self.task_spec.cameras},
+        self._obs = Observation(images={c: images[c] for c in self.task_spec.cameras},
                            step=self.step_index, step_size=p.step_at(self.step_index),
                            step_unit=p.step_unit, actions=p.actions, task_id=self.id,
                            key_visual_elements=self.task_spec.shown_elements)
+        return self._obs
 
     def metrics(self) -> dict[str, float]:
         """The robot's metrics where it measures them (the simulator); ``{}`` on a real arm
@@ -210,9 +226,10 @@ class RobotEpisode:
         self._check_open()
         res = self._send(Move(kind="stop", label="stop"))
         self.done = True
-        self._metrics = dict(res.metrics)
+        self._obs = None  # the scene after the stop (and the task's finish) is new
+        self._metrics = self._measured(dict(res.metrics))
         return StepOutcome("stop", 0.0, [0.0] * 4, list(res.achieved), list(res.contacts),
-                           dict(res.metrics), list(res.events))
+                           dict(self._metrics), list(res.events))
 
     def step_actions(self, actions: "tuple[str, ...] | list[str]") -> StepOutcome:
         """Several actions as one step, each by this step's size; none is a step with no
@@ -266,6 +283,6 @@ class RobotEpisode:
         res = self._send(move.model_copy(update={"final": final}))
         self.step_index += 1
         self.done = final or res.done
-        self._metrics = dict(res.metrics)
+        self._metrics = self._measured(dict(res.metrics))
         return StepOutcome(label, size, requested, list(res.achieved), list(res.contacts),
-                           dict(res.metrics), list(res.events))
+                           dict(self._metrics), list(res.events))

@@ -308,6 +308,8 @@ class KinovaRobot:
         finally:
             self.base.Unsubscribe(handle)
         if outcome["event"] == k.Base_pb2.ACTION_ABORT:
+            if self._halted.is_set():  # our own Base.Stop() aborted it
+                raise RobotError(f"{what} stopped (POST /stop)")
             detail = outcome.get("why")
             raise RobotError(f"the arm aborted the {what}"
                              + (f" ({k.Base_pb2.SubErrorCodes.Name(detail)})"
