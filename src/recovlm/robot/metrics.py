@@ -6,7 +6,7 @@ reports no metrics gets them one of two ways:
 - **from the images** (:func:`image_metrics`), by the reference perception the task spec names
   (``perception:``) where one can measure the metric: target-reach's ``coverage`` (the share
   of the blue cube's box inside the green goal area's box in the top view) and
-  ``pixel_distance`` (cube centre to the red marker, or the goal centre). They are image-plane
+  ``pixel_distance`` (cube centre to the goal area's centre). They are image-plane
   measures: with a camera looking straight down they are the paper's; at a slant they are an
   approximation, and the episode log says ``metrics_source: images``;
 - **from the operator** (:func:`grade_run`, ``recovlm grade RUN``): one question per episode
@@ -59,9 +59,9 @@ def _target_reach(images: dict[str, np.ndarray]) -> dict[str, float]:
     cx0, cy0, cx1, cy1 = cube.bbox
     inter = max(0, min(gx1, cx1) - max(gx0, cx0)) * max(0, min(gy1, cy1) - max(gy0, cy0))
     area = max(1, (cx1 - cx0) * (cy1 - cy0))
-    marker = largest_blob(image, "red", min_area=20)
-    centre = (marker.center if marker is not None and gx0 <= marker.u <= gx1
-              and gy0 <= marker.v <= gy1 else np.array([(gx0 + gx1) / 2, (gy0 + gy1) / 2]))
+    # the goal area's box centre, not the red marker's: the cube hides part of the marker
+    # as it arrives, which would pull the marker's blob centre away from the true centre
+    centre = np.array([(gx0 + gx1) / 2, (gy0 + gy1) / 2])
     return {"coverage": float(min(1.0, inter / area)),
             "pixel_distance": float(np.linalg.norm(np.asarray(cube.center) - centre))}
 
