@@ -210,6 +210,23 @@ def robot_server_cmd(
           fail=fail)
 
 
+@app.command("spec")
+def spec_cmd(
+    task: str = typer.Argument(..., help="A task id, or a task spec YAML file to check"),
+) -> None:
+    """Print a task's spec as YAML (actions and their image directions, cameras, protocol,
+    prompt facts): the starting point of a real setup's own task file."""
+    from recovlm.robot.cli import resolve_spec
+    from recovlm.spec import SpecError, dump_spec
+    from recovlm.tasks.registry import UnknownTaskError
+
+    try:
+        spec = resolve_spec(task)
+    except (SpecError, UnknownTaskError) as err:
+        fail(str(err))
+    print(dump_spec(spec), end="")
+
+
 @app.command("grade")
 def grade_cmd(
     run: Path = typer.Argument(..., help="A run folder (recovlm run ... --robot URL) whose episodes lack their metric"),

@@ -304,7 +304,17 @@ def dump_spec(spec: TaskSpec) -> str:
     """YAML text of a spec, loadable by :func:`load_spec` (``recovlm spec TASK`` prints it)."""
     data = spec.model_dump(mode="json", exclude_defaults=False)
     data.pop("enabled_elements", None)
-    return yaml.safe_dump(data, sort_keys=False, allow_unicode=True)
+
+    class _Dumper(yaml.SafeDumper):
+        pass
+
+    def _list(dumper, items):  # [0.0, 1.0, 0.0] on one line; lists of sentences one a line
+        flow = all(isinstance(v, (int, float, list)) or (isinstance(v, str) and len(v) < 20)
+                   for v in items)
+        return dumper.represent_sequence("tag:yaml.org,2002:seq", items, flow_style=flow)
+
+    _Dumper.add_representer(list, _list)
+    return yaml.dump(data, Dumper=_Dumper, sort_keys=False, allow_unicode=True, width=96)
 
 
 def is_spec_path(name: str) -> bool:

@@ -214,3 +214,15 @@ def test_a_real_robot_server_needs_a_workspace(arm):
             RobotServer(robot)
     finally:
         robot.close()
+
+
+def test_the_shipped_examples_load():
+    from pathlib import Path
+
+    from recovlm.spec import load_spec
+
+    root = Path(__file__).resolve().parents[2] / "examples"
+    spec = load_spec(root / "table-push.yaml")
+    assert spec.perception == "target-reach" and spec.cameras == ("top",)
+    config = KinovaConfig.from_yaml(root / "kinova-gen3.yaml")
+    assert set(config.cameras) == {"top", "side"} and config.rotate_joint == 0
