@@ -63,6 +63,8 @@ def test_user_errors_are_one_line(tmp_path):
     assert r.exit_code == 2 and "six numbers" in r.output
     r = runner.invoke(app, ["robot-server", "--sim", "no-such-task"])
     assert r.exit_code == 2 and "unknown task" in r.output
+    r = runner.invoke(app, ["robot-server", "--kinova", str(tmp_path / "none.yaml")])
+    assert r.exit_code == 2 and "cannot read Kinova config" in r.output
 
 
 def test_grade_asks_once_per_episode_and_rewrites_the_summary(tmp_path):
