@@ -286,6 +286,8 @@ def test_yaml_only_task_runs_through_the_server(sim_server, tmp_path):
     data.update(id="cube-to-pad", title="Cube to pad", perception="target-reach")
     data["protocol"].update(max_steps=8, step_size=0.05, shrink=0.95)
     data["facts"]["names"] = {"tool": "the blue cube", "target": "the green pad"}
+    data["facts"]["names_with_elements"] = {"tool": "the blue cube",
+                                            "target": "the red dot on the pad"}
     path = tmp_path / "cube-to-pad.yaml"
     path.write_text(yaml.safe_dump(data))
     spec = load_spec(path)
@@ -303,7 +305,8 @@ def test_yaml_only_task_runs_through_the_server(sim_server, tmp_path):
     texts = " ".join(p.get("text", "") if isinstance(p, dict) else str(p)
                      for q in eps[0]["steps"][0]["queries"] for m in q["messages"]
                      for p in m["parts"])
-    assert "the green pad" in texts or "the red square" in texts
+    assert "the red dot on the pad" in texts and "the red square" not in texts
+    assert eps[0]["metrics"]["coverage"] > 0.5  # the literal reading of these words works
 
 
 def test_a_task_needs_the_robot_to_have_its_cameras(sim_server):
