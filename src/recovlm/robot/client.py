@@ -210,9 +210,9 @@ class RobotEpisode:
         images = self.client.observe(self._episode_id)
         p = self.task_spec.protocol
         self._obs = Observation(images={c: images[c] for c in self.task_spec.cameras},
-                           step=self.step_index, step_size=p.step_at(self.step_index),
-                           step_unit=p.step_unit, actions=p.actions, task_id=self.id,
-                           key_visual_elements=self.task_spec.shown_elements)
+                                step=self.step_index, step_size=p.step_at(self.step_index),
+                                step_unit=p.step_unit, actions=p.actions, task_id=self.id,
+                                key_visual_elements=self.task_spec.shown_elements)
         return self._obs
 
     def metrics(self) -> dict[str, float]:
@@ -275,7 +275,10 @@ class RobotEpisode:
             raise RuntimeError("episode is over; call reset()")
 
     def _send(self, move: Move) -> StepResult:
-        return self.client.step(self._episode_id, self.step_index, move)
+        res = self.client.step(self._episode_id, self.step_index, move)
+        if res.replayed:  # the log says a request was retried (it moved once)
+            res.events.append("the robot answered a retried request from its record")
+        return res
 
     def _made_step(self, label: str, size: float, requested: list[float],
                    move: Move) -> StepOutcome:

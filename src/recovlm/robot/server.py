@@ -187,7 +187,7 @@ class RobotServer:
 
     def observe(self, episode_id: str | None) -> dict[str, Any]:
         with self._lock:
-            self._current(episode_id, for_step=False)
+            self._current(episode_id)
             images = self._call(self.robot.observe)
         return {"episode_id": episode_id, "images": {
             cam: {"format": self.image_format,
@@ -196,7 +196,7 @@ class RobotServer:
 
     def step(self, req: StepRequest) -> StepResult:
         with self._lock:
-            ep = self._current(req.episode_id, for_step=True)
+            ep = self._current(req.episode_id)
             seen = ep.results.get(req.step_id)
             if seen is not None:  # a retry of a step that ran: answer it, do not move again
                 if seen.index != req.index:
@@ -239,7 +239,7 @@ class RobotServer:
             return self._call(self.robot.tool_pose).model_dump()
 
     # ------------------------------------------------------------------ helpers
-    def _current(self, episode_id: str | None, for_step: bool) -> _Episode:
+    def _current(self, episode_id: str | None) -> _Episode:
         ep = self._episode
         if ep is None:
             raise _HTTPError(409, "no episode started: POST /episodes first")
