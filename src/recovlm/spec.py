@@ -100,6 +100,8 @@ class PromptFacts(BaseModel):
     cameras: dict[str, str] = Field(default_factory=dict)
     sizes: list[str] = Field(default_factory=list)
     sizes_with_elements: list[str] = Field(default_factory=list)
+    #: what the unmarked things look like, said only when the key visual elements are hidden
+    looks: list[str] = Field(default_factory=list)
     alignment: dict[str, Any] = Field(default_factory=dict)
     alignment_with_elements: dict[str, Any] = Field(default_factory=dict)
     wording: dict[str, str] = Field(default_factory=dict)
