@@ -226,3 +226,36 @@ def test_the_shipped_examples_load():
     assert spec.perception == "target-reach" and spec.cameras == ("top",)
     config = KinovaConfig.from_yaml(root / "kinova-gen3.yaml")
     assert set(config.cameras) == {"top", "side"} and config.rotate_joint == 0
+
+
+def test_post_stop_reaches_the_arm_while_a_step_runs(arm):
+    """The server's /stop does not wait for the move in flight: it calls Base.Stop() and the
+    step in flight ends with an error saying so; later moves are refused."""
+    from recovlm.robot.client import RobotClient
+    from recovlm.robot.server import Limits, RobotServer
+
+    arm.TIME_SCALE = 5.0  # 3 cm at 5 cm/s: 3 s
+    robot = KinovaRobot(_config(action_timeout_s=10))
+    box = ((0.0, -0.5, 0.0), (0.9, 0.5, 0.6))
+    with RobotServer(robot, limits=Limits(workspace=box)) as server:
+        client = RobotClient(server.url)
+        ep = client.start_episode(0, None)
+        errors = []
+
+        def step():
+            try:
+                client.step(ep.episode_id, 0, Move(kind="move", translation_m=(0.03, 0, 0)))
+            except RobotError as err:
+                errors.append(str(err))
+
+        t = threading.Thread(target=step)
+        t0 = time.monotonic()
+        t.start()
+        time.sleep(0.3)
+        RobotClient(server.url).stop()
+        t.join(timeout=5)
+        assert time.monotonic() - t0 < 2.0 and arm.stops >= 1
+        assert errors and "relative move stopped (POST /stop)" in errors[0]
+        with pytest.raises(RobotError, match="stopped"):
+            client.step(ep.episode_id, 0, Move(kind="move", translation_m=(0.01, 0, 0)))
+        client.close()

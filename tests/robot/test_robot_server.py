@@ -322,3 +322,15 @@ def test_no_server_is_a_clear_error():
         client.info()
     with pytest.raises(RobotError, match="--robot"):
         RobotClient("ftp://robot")
+
+
+def test_the_operator_is_asked_before_each_episode(sim_server, tmp_path):
+    server = sim_server()
+    env = RobotEpisode(spec_of(get_task_class(TASK)), RobotClient(server.url))
+    asked = []
+    env.before_episode = asked.append  # --confirm-episodes waits for Enter here
+    try:
+        run_episodes(env, make_policy("reference"), 2, 0, tmp_path, META, save_frames=False)
+    finally:
+        env.close()
+    assert asked == [ep["seed"] for ep in _episodes(tmp_path / "episodes.jsonl")]
