@@ -334,3 +334,24 @@ def test_the_operator_is_asked_before_each_episode(sim_server, tmp_path):
     finally:
         env.close()
     assert asked == [ep["seed"] for ep in _episodes(tmp_path / "episodes.jsonl")]
+
+
+def test_openvla_through_the_server_equals_in_process(sim_server, openvla_server, tmp_path):
+    """Any policy: the OpenVLA client's free moves go through the server as in process."""
+    meta = {**META, "policy": "openvla", "model": "openvla"}
+
+    def policy(task):
+        return make_policy("openvla", openvla_url=openvla_server.url, task=task)
+
+    local = _in_process(TASK, policy(TASK), 1, tmp_path / "local", meta)
+    server = sim_server()
+    spec = spec_of(get_task_class(TASK))
+    remote = _remote(server.url, spec, policy(spec), 1, tmp_path / "remote", meta)
+    # in process a free move logs its requested turn as achieved (MotionTask.move_continuous);
+    # the robot reports the turn it measured: that one number may differ, nothing else
+    strip = lambda eps: [{**ep, "steps": [{**s, "achieved": s["achieved"][:3], "queries": [
+        {k: v for k, v in q.items() if k != "latency_s"} for q in s["queries"]]}
+        for s in ep["steps"]]} for ep in eps]
+    assert strip(remote) == strip(local)
+    assert remote[0]["steps"][0]["action"] == "move"
+    assert all(abs(s["achieved"][3]) < 1e-3 for s in remote[0]["steps"])

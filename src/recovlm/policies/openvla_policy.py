@@ -30,12 +30,13 @@ import numpy as np
 from recovlm.policies.base import Decision
 from recovlm.prompting.builder import PromptBuilder, visual_elements_for
 from recovlm.prompting.strategy import PRESETS
-from recovlm.prompting.templates import task_facts
 from recovlm.tasks.base import MotionTask, Observation
 
 
 def instruction_for(task: MotionTask) -> str:
-    facts = task_facts(task.id)
+    from recovlm.spec import as_spec
+
+    facts = as_spec(task).prompt_facts()  # a simulated task's task.yaml, or a spec's facts
     if facts.get("openvla_instruction"):
         return str(facts["openvla_instruction"])
     b = PromptBuilder(task, PRESETS["original"])
