@@ -161,11 +161,11 @@ def test_a_retry_after_a_lost_answer_gets_the_record(sim_server):
 
     def apply_slowly(move):
         import time
-        time.sleep(0.6)
+        time.sleep(2.0)  # well past the client's timeout, however loaded the machine
         return slow(move)
 
     robot.apply = apply_slowly
-    client = RobotClient(server.url, timeout=0.3, retry_pauses=(0.1, 0.1, 0.5, 0.5))
+    client = RobotClient(server.url, timeout=1.0, retry_pauses=(0.2, 0.5, 1.0, 2.0, 4.0, 8.0))
     try:
         ep = client.start_episode(3, None)
         x0 = robot.tool_pose().xyz[0]
