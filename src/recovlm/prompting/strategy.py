@@ -110,6 +110,8 @@ PRESETS: dict[str, Strategy] = {
 PRESETS.update({f"recovlm_{name}": replace(s, name=f"recovlm_{name}", **RECOVLM_LOOP)
                 for name, s in list(PRESETS.items())})
 STRATEGIES: dict[str, Strategy] = dict(PRESETS)
+#: the motion-level strategy when none is named: the paper's full optimizations
+DEFAULT_STRATEGY = "full"
 
 _BOOL_PARTS = tuple(f.name for f in fields(Strategy) if f.type in ("bool", bool))
 _ALIASES = {"kve": "visual_elements", "elements": "visual_elements",
@@ -150,8 +152,9 @@ def get_strategy(spec: "str | Strategy | dict[str, Any]") -> Strategy:
     tokens = spec.replace("-", " -").replace("+", " +").split()
     head, mods = tokens[0], tokens[1:]
     if head not in STRATEGIES:
-        raise ValueError(f"unknown prompt strategy {head!r}; known: {', '.join(STRATEGIES)} "
-                         f"(compose as e.g. 'relative+decompose_axes')")
+        from recovlm.registry import unknown_message
+        raise ValueError(unknown_message("prompt strategy", head, list(STRATEGIES))
+                         + " (compose as e.g. 'relative+decompose_axes')")
     changes: dict[str, Any] = {}
     for tok in mods:
         sign, body = tok[0], tok[1:]
