@@ -5,7 +5,8 @@ from .failures import (DEFAULT_STRUCTURE_SET, FAILURE_IDS, FAILURES, STRUCTURE_S
                        FailureInfo, FailureScenario, FailureType, StructureSet, all_scenarios,
                        build_scenario, failure_by_number)
 from .grading import CaseSummary, Grade, grade_summary
-from .library import SKILL_NAMES, PreconditionError, Skill, SkillCall, apply_skill
+from .library import (SKILL_NAMES, PreconditionError, Skill, SkillCall, SkillEffect, apply_effect,
+                      apply_skill, resolve_skill)
 from .planner import NoPlanError, search_plan
 from .state import (Brick, PlacedBrick, ReferenceStructure, Slot, SymbolicState,
                     snap_to_slot)
@@ -15,7 +16,7 @@ __all__ = [
     "Brick", "CaseSummary", "DEFAULT_STRUCTURE_SET", "FAILURES", "FAILURE_IDS", "FailureInfo",
     "FailureScenario", "FailureType", "Grade", "NoPlanError", "PlacedBrick", "PlanVerdict",
     "PreconditionError", "ReferenceStructure", "SKILL_NAMES", "STRUCTURE_SETS", "Skill",
-    "SkillCall", "Slot", "StructureSet", "SymbolicState", "Violation", "all_scenarios",
-    "apply_skill", "build_scenario", "failure_by_number", "grade_summary", "parse_plan",
+    "SkillCall", "SkillEffect", "Slot", "StructureSet", "SymbolicState", "Violation", "all_scenarios",
+    "apply_effect", "apply_skill", "build_scenario", "resolve_skill", "failure_by_number", "grade_summary", "parse_plan",
     "search_plan", "snap_to_slot", "verify_plan",
 ]

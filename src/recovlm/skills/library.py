@@ -36,9 +36,11 @@ from __future__ import annotations
 
 from enum import Enum
 
-from pydantic import BaseModel
+from typing import Literal
 
-from .state import Brick, Location, SymbolicState, normalize_color
+from pydantic import BaseModel, Field
+
+from .state import Location, Slot, SymbolicState, normalize_color
 
 
 class Skill(str, Enum):
@@ -91,7 +93,28 @@ class PreconditionError(Exception):
         self.message = message
 
 
-def _pick(state: SymbolicState, color: str | None) -> None:
+class SkillEffect(BaseModel):
+    """What one skill call does to the world, decided from the world before it runs.
+
+    This is the single source of skill semantics: :func:`resolve_skill` checks the
+    preconditions and chooses the bricks (which one Pick takes, where Place puts the held
+    stack, which bricks Sweep clears); :func:`apply_effect` applies that choice to a
+    symbolic state (the verifier and the planner), and the physical executor
+    (:mod:`recovlm.tasklevel.execution`) carries out the same choice with the arm. Indices
+    refer to the lists of the state the effect was resolved on.
+    """
+
+    skill: Skill
+    move_to: Location | None = None
+    take_from: Literal["pickup", "structure"] | None = None  # Pick
+    take_index: int | None = None  # index into state.pickup_area / state.structure
+    put: Literal["structure", "discard"] | None = None  # Place: onto the build position, or away
+    put_slot: Slot | None = None  # the slot the lowest held brick lands in
+    sweep_from: Literal["pickup", "structure"] | None = None  # Sweep away
+    sweep_indices: list[int] = Field(default_factory=list)
+
+
+def _resolve_pick(state: SymbolicState, color: str | None) -> SkillEffect:
     if state.held:
         raise PreconditionError(
             "gripper_empty",
@@ -103,12 +126,12 @@ def _pick(state: SymbolicState, color: str | None) -> None:
         want = color or state.target_color
         for i, b in enumerate(state.pickup_area):
             if b.upright and b.color == want:
-                state.held.append(state.pickup_area.pop(i))
-                return
+                return SkillEffect(skill=Skill.PICK, take_from="pickup", take_index=i)
         raise PreconditionError(
             "block_available", f"Pick: there is no upright {want} brick left in the pickup area")
     if loc == "place":
-        for b in reversed(state.structure):
+        for i in reversed(range(len(state.structure))):
+            b = state.structure[i]
             if state.is_free_on_top(b) and (color is None or b.color == color):
                 if b.tilted:
                     if color is None:
@@ -117,9 +140,7 @@ def _pick(state: SymbolicState, color: str | None) -> None:
                             f"Pick: the {b.describe()} is tilted and cannot be grasped; "
                             "use Sweep away")
                     continue
-                state.structure.remove(b)
-                state.held.append(b.model_copy(update={"slot": None}))
-                return
+                return SkillEffect(skill=Skill.PICK, take_from="structure", take_index=i)
         what = f"upright {color} brick" if color else "upright brick"
         raise PreconditionError(
             "block_available", f"Pick: there is no free {what} on the structure to lift")
@@ -129,16 +150,14 @@ def _pick(state: SymbolicState, color: str | None) -> None:
         "Move to pickup location first")
 
 
-def _place(state: SymbolicState) -> None:
+def _resolve_place(state: SymbolicState) -> SkillEffect:
     loc = state.gripper_location
     if not state.held:
         raise PreconditionError(
             "block_held", "Place needs a block in the gripper, but the gripper is empty; "
             "Pick a block first")
     if loc == "discard":
-        state.discarded.extend(state.held)
-        state.held.clear()
-        return
+        return SkillEffect(skill=Skill.PLACE, put="discard")
     if loc != "place":
         raise PreconditionError(
             "at_place_location",
@@ -157,13 +176,10 @@ def _place(state: SymbolicState) -> None:
             raise PreconditionError(
                 "place_supported",
                 f"Place: nothing seated under the build position {slot} to hold the brick")
-    for b in state.held:  # several held bricks land as a stack
-        state.structure.append(b.model_copy(update={"slot": slot}))
-        slot = slot.above()
-    state.held.clear()
+    return SkillEffect(skill=Skill.PLACE, put="structure", put_slot=slot)
 
 
-def _sweep(state: SymbolicState) -> None:
+def _resolve_sweep(state: SymbolicState) -> SkillEffect:
     loc = state.gripper_location
     if loc == "place":
         tilted = [b for b in state.structure if b.tilted]
@@ -172,43 +188,71 @@ def _sweep(state: SymbolicState) -> None:
                 "tilted_block_present",
                 "Sweep away needs a tilted block at the place location, but none is tilted; "
                 "an upright wrong block is removed with Pick, Move to discard location, Place")
-        doomed: list[Brick] = []
+        doomed: list[int] = []
         for t in tilted:  # what rests on a tilted brick goes with it
-            doomed += [b for b in state.structure
+            doomed += [i for i, b in enumerate(state.structure)
                        if b.slot and t.slot and (b.slot.x, b.slot.y) == (t.slot.x, t.slot.y)
-                       and b.slot.level >= t.slot.level and b not in doomed]
-        for b in doomed:
-            state.structure.remove(b)
-            state.discarded.append(b.model_copy(update={"slot": None}))
-        return
+                       and b.slot.level >= t.slot.level and i not in doomed]
+        return SkillEffect(skill=Skill.SWEEP_AWAY, sweep_from="structure",
+                           sweep_indices=sorted(doomed))
     if loc == "pickup":
-        tilted = [b for b in state.pickup_area if b.tilted]
-        if tilted:
-            state.pickup_area = [b for b in state.pickup_area if b.upright]
-            state.discarded.extend(tilted)
-            return
+        tilted_i = [i for i, b in enumerate(state.pickup_area) if b.tilted]
+        if tilted_i:
+            return SkillEffect(skill=Skill.SWEEP_AWAY, sweep_from="pickup",
+                               sweep_indices=tilted_i)
     raise PreconditionError(
         "tilted_block_present",
         f"Sweep away needs a tilted block at the current ({loc}) location, and there is none")
 
 
-def apply_skill(state: SymbolicState, call: SkillCall) -> SymbolicState:
-    """Run one skill on a copy of ``state``; raise :class:`PreconditionError` if it cannot."""
-    s = state.model_copy(deep=True)
+def resolve_skill(state: SymbolicState, call: SkillCall) -> SkillEffect:
+    """Check ``call``'s preconditions on ``state`` and decide what it does; raise
+    :class:`PreconditionError` if it cannot run. ``state`` is not changed."""
     if call.skill is Skill.UNKNOWN:
         raise PreconditionError(
             "known_skill",
             f"{call.text!r} is not one of the skills "
             f"[{', '.join(SKILL_NAMES.values())}]")
     if call.skill in MOVE_TARGETS:
-        s.gripper_location = MOVE_TARGETS[call.skill]
-    elif call.skill is Skill.PICK:
-        _pick(s, call.color)
-    elif call.skill is Skill.PLACE:
-        _place(s)
-    elif call.skill is Skill.SWEEP_AWAY:
-        _sweep(s)
+        return SkillEffect(skill=call.skill, move_to=MOVE_TARGETS[call.skill])
+    if call.skill is Skill.PICK:
+        return _resolve_pick(state, call.color)
+    if call.skill is Skill.PLACE:
+        return _resolve_place(state)
+    return _resolve_sweep(state)
+
+
+def apply_effect(state: SymbolicState, effect: SkillEffect) -> SymbolicState:
+    """The state after ``effect`` (resolved on ``state``), as a new state."""
+    s = state.model_copy(deep=True)
+    if effect.move_to is not None:
+        s.gripper_location = effect.move_to
+    elif effect.take_from == "pickup":
+        s.held.append(s.pickup_area.pop(effect.take_index))
+    elif effect.take_from == "structure":
+        b = s.structure.pop(effect.take_index)
+        s.held.append(b.model_copy(update={"slot": None}))
+    elif effect.put == "discard":
+        s.discarded.extend(s.held)
+        s.held.clear()
+    elif effect.put == "structure":
+        slot = effect.put_slot
+        for b in s.held:  # several held bricks land as a stack
+            s.structure.append(b.model_copy(update={"slot": slot}))
+            slot = slot.above()
+        s.held.clear()
+    elif effect.sweep_from is not None:
+        source = s.structure if effect.sweep_from == "structure" else s.pickup_area
+        doomed = set(effect.sweep_indices)
+        gone = [b for i, b in enumerate(source) if i in doomed]
+        source[:] = [b for i, b in enumerate(source) if i not in doomed]
+        s.discarded.extend(b.model_copy(update={"slot": None}) for b in gone)
     return s
+
+
+def apply_skill(state: SymbolicState, call: SkillCall) -> SymbolicState:
+    """Run one skill on a copy of ``state``; raise :class:`PreconditionError` if it cannot."""
+    return apply_effect(state, resolve_skill(state, call))
 
 
 def skill_menu() -> list[SkillCall]:
