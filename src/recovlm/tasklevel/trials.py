@@ -197,11 +197,29 @@ def _read_trial(meta: Path) -> Trial:
     return t
 
 
-def _render_trial(suite: str, structure_set: str, failure: FailureType, seed: int,
-                  folder: Path) -> Trial:
+class TrialScene(BaseModel):
+    """Everything needed to lay a trial out in physics, derived from its key alone."""
+
+    scenario: FailureScenario
+    state: SymbolicState  # the observation's ground truth (pickup area with distractors)
+    reference_state: SymbolicState
+    items: list[Any]  # spare bricks on the mat: (colour, position, quaternion)
+    tilt: dict[str, Any] | None  # how the collapsed brick is dropped
+    distractors: list[str]
+
+    def observation_layout(self) -> Layout:
+        return _layout(self.state, self.scenario.phase, self.items, self.tilt)
+
+    def reference_layout(self) -> Layout:
+        return _layout(self.reference_state, self.scenario.phase, self.items, None)
+
+
+def trial_scene(suite: str, structure_set: str, failure: FailureType | str, seed: int
+                ) -> TrialScene:
+    """The seeded scene of a trial: the same layout every time for the same key, so a plan
+    can be executed from the very failure state the observation image shows."""
+    failure = FailureType(failure)
     phase = SUITES[suite]
-    meta = folder / "trial.json"
-    t0 = time.perf_counter()
     sc = build_scenario(failure, structure_set, phase=phase)
     # Seed stream from the trial key, so a trial does not depend on which others were made.
     key = [ord(ch) for ch in f"{suite}|{structure_set}|{failure.value}"]
@@ -224,17 +242,33 @@ def _render_trial(suite: str, structure_set: str, failure: FailureType, seed: in
         axis = [0.0, sign, 0.0] if rng.random() < 0.5 else [sign, 0.0, 0.0]
         tilt = {"angle_deg": float(rng.uniform(80, 90)), "axis": axis,
                 "dx": float(rng.uniform(-0.004, 0.004)), "dy": float(rng.uniform(-0.004, 0.004))}
+    return TrialScene(scenario=sc, state=state, reference_state=ref_state, items=items,
+                      tilt=tilt, distractors=distract)
+
+
+def jitter_rng(structure_set: str, seed: int) -> np.random.Generator:
+    """The stream of a trial's camera and light jitter."""
+    return np.random.default_rng([seed, 99, *(ord(ch) for ch in structure_set)])
+
+
+def _render_trial(suite: str, structure_set: str, failure: FailureType, seed: int,
+                  folder: Path) -> Trial:
+    phase = SUITES[suite]
+    meta = folder / "trial.json"
+    t0 = time.perf_counter()
+    ts = trial_scene(suite, structure_set, failure, seed)
+    sc, state, ref_state, tilt, distract = (ts.scenario, ts.state, ts.reference_state, ts.tilt,
+                                            ts.distractors)
 
     lw = _world()
-    jitter_state = np.random.default_rng([seed, 99, *(ord(ch) for ch in structure_set)])
-    scene_params = lw.apply_jitter(jitter_state)
+    scene_params = lw.apply_jitter(jitter_rng(structure_set, seed))
     scene_params |= {"distractors": distract, "collapse_drop": tilt}
     cam = scenes.CAMERAS[phase].name
     folder.mkdir(parents=True, exist_ok=True)
-    lw.setup(_layout(ref_state, phase, items, None))
+    lw.setup(ts.reference_layout())
     ref_img = lw.render(phase)
     phys_ref = lw.measure()
-    lw.setup(_layout(state, phase, items, tilt))
+    lw.setup(ts.observation_layout())
     obs_img = lw.render(phase)
     phys = lw.measure()
     Image.fromarray(ref_img).save(folder / "reference.png")
