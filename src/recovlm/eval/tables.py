@@ -290,7 +290,8 @@ def _rate(eps: list[dict], metric: str) -> dict[str, Any]:
 #: Table III's columns: (metric, header); A and P as the paper grades them first
 TABLE3_COLUMNS = (("detection", "D"), ("analysis", "A (judge)"),
                   ("analysis_closed", "A closed set"), ("planning", "P (rebuilds)"),
-                  ("planning_minimal", "P minimal"))
+                  ("planning_minimal", "P minimal"), ("recovered", "R (executed)"),
+                  ("agreement", "verifier = physics"))
 
 
 def cell_mode(c: CellData) -> str:
@@ -406,10 +407,10 @@ def table_three(cells: list[CellData]) -> Table:
     if not tl:
         for t in spec["failure_types"]:
             rows.append([f"({t['id']}) {t['name']}", t["suite"], "paper only (gpt-4o, optimized)",
-                         "-", str(n15), "-", "-", "-", "-", "-",
+                         "-", str(n15), *["-"] * len(TABLE3_COLUMNS),
                          f"{t['D']} / {t['A']} / {t['P']}"])
         rows.append(["**Summary**", "lego-pick + lego-place", "paper only (gpt-4o)", "-",
-                     str(tot["n"]), "-", "-", "-", "-", "-",
+                     str(tot["n"]), *["-"] * len(TABLE3_COLUMNS),
                      f"{_paper_dap(tot, 'optimized')}; {_paper_dap(orig, 'original prompt')}"])
     notes = [f"Paper Summary (of {tot['n']}): optimized prompt D/A/P {tot['D']}/{tot['A']}/{tot['P']}; "
              f"original prompt {orig['D']}/{orig['A']}/{orig['P']} (the paper gives the original "
@@ -422,6 +423,12 @@ def table_three(cells: list[CellData]) -> Table:
              "with every skill succeeding, meets every precondition and rebuilds the reference (the "
              "paper's P). P minimal: and no more Pick/Place/Sweep skills than a shortest recovery "
              "(the paper's 'irrelevant extra skills' as a rule; extra moves are tolerated).",
+             "R (executed): the plan (the first answer), executed by the simulated Kinova from "
+             "the trial's failure state, leaves every reference brick within half a stud of its "
+             "slot, of the right colour and upright, nothing else on the baseplate, and the "
+             "gripper holding what the reference holds (not in the paper, which stopped at P). "
+             "verifier = physics: the verifier's prediction for every executed plan (first and "
+             "replanned) equals the physical outcome; each disagreement is in summary.json.",
              "Samples: trials x repeats; with several repeats each cell also gives the mean, "
              "standard deviation and range of the per-repeat rates.",
              "The paper's 15 per type are 3 structure sets x 5 samples; here 3 sets x 5 rendered "

@@ -175,7 +175,7 @@ def print_tasklevel(summary: dict, console: Console) -> None:
                     f"judge={summary.get('judge')} sampling={mode.get('sampling')} "
                     f"repeats={summary.get('repeats', 1)} | {summary['episodes']} samples")
     for col in ("failure", "n", "D", "A", "A closed", "P", "P minimal", "P replanned",
-                "paper D/A/P"):
+                "R", "paper D/A/P"):
         t.add_column(col, min_width=30 if col == "failure" else None)
     for row in format_table(summary):
         t.add_row(*row)
@@ -183,7 +183,8 @@ def print_tasklevel(summary: dict, console: Console) -> None:
     console.print("A: the judge's verdict on the free-text analysis; A closed: the id picked from "
                   "the list of failure types (asked after everything else, on a branch); P: the "
                   "plan rebuilds the reference (the paper's); P minimal: and no irrelevant extra "
-                  "Pick/Place/Sweep; P replanned: after verified replanning (up to K rounds); "
+                  "Pick/Place/Sweep; P replanned: after verified replanning (up to K rounds); R: the "
+                  "plan executed by the simulated arm rebuilds the reference; "
                   "paper: GPT-4o with the optimized prompt, of 15 per type."
                   + (" With repeats, (per-repeat counts)." if summary.get("repeats", 1) > 1
                      else ""))

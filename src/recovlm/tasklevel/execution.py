@@ -587,3 +587,79 @@ def _execute(trial, lw: LegoWorld, calls: list[SkillCall], frames: list[np.ndarr
     result.final_bricks = lw.measure()["bricks"]
     result.wall_s = round(time.perf_counter() - t0, 3)
     return result
+
+
+# ----------------------------------------------------------------------------- grading
+def _cache_path(trial, calls: list[SkillCall]):
+    """Where the execution of ``calls`` on ``trial`` is kept: the trial's own cache folder,
+    keyed by the plan's skill calls and the executor version (physics is deterministic, so
+    the same plan on the same trial always ends the same way)."""
+    import hashlib
+    import json
+    from pathlib import Path
+
+    if not getattr(trial, "folder", ""):
+        return None
+    key = json.dumps([EXECUTOR_VERSION, [str(c) for c in calls]])
+    return Path(trial.folder) / "executions" / (hashlib.sha1(key.encode()).hexdigest()[:16]
+                                                 + ".json")
+
+
+def execute_cached(trial, plan: Iterable[SkillCall | str] | str) -> ExecutionResult:
+    """:func:`execute_plan`, read back from the trial's cache when this plan ran before."""
+    calls = coerce_plan(plan)
+    path = _cache_path(trial, calls)
+    if path is not None and path.exists():
+        return ExecutionResult.model_validate_json(path.read_text(encoding="utf-8"))
+    result = execute_plan(trial, calls)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{id(result)}.tmp")
+        tmp.write_text(result.model_dump_json(), encoding="utf-8")
+        tmp.replace(path)
+    return result
+
+
+def outcome_plans(outcome) -> list[tuple[str, list[str]]]:
+    """Every plan a recoverer produced for a trial, labelled: the first answer, then each
+    replanning round's (``TrialOutcome`` of :mod:`.suite`). No usable answer is the empty
+    plan: the robot does nothing and the failure stays."""
+    summary = outcome.summary
+    first = outcome.initial_plan if outcome.initial_plan is not None else (
+        summary.plan if summary is not None else [])
+    plans = [("initial", list(first))]
+    for r in outcome.replans:
+        if r.get("plan") is not None:
+            plans.append((f"replan {r['round']}", list(r["plan"])))
+    return plans
+
+
+def grade_execution(trial, outcome) -> tuple[dict[str, float], dict]:
+    """Execute every plan of ``outcome`` from ``trial``'s failure state and grade it.
+
+    Metrics: ``recovered`` (R: the first plan, executed, rebuilds the reference; beside the
+    paper's P, which grades the same plan on the symbolic state), ``recovered_verified`` (R of
+    the last plan, after replanning) and ``agreement`` (the verifier's prediction equals the
+    physical outcome for every executed plan). The record's details keep each execution's
+    skill reports, and every disagreement with its reason."""
+    runs = []
+    disagreements = []
+    for label, plan in outcome_plans(outcome):
+        res = execute_cached(trial, plan)
+        failed = next((s for s in res.skills if not s.ok), None)
+        entry = {"label": label, "plan": res.plan, "recovered": res.recovered,
+                 "predicted": res.predicted, "agree": res.agree, "completed": res.completed,
+                 "differences": res.differences, "predicted_reason": res.predicted_reason,
+                 "failed_skill": failed.model_dump(mode="json") if failed else None,
+                 "skills": [{"call": s.call, "ok": s.ok, "message": s.message,
+                             "wall_s": s.wall_s} for s in res.skills],
+                 "wall_s": res.wall_s}
+        runs.append(entry)
+        if not res.agree:
+            disagreements.append({"trial": trial.id, **{k: entry[k] for k in (
+                "label", "plan", "predicted", "recovered", "predicted_reason", "differences",
+                "failed_skill")}})
+    metrics = {"recovered": float(runs[0]["recovered"]),
+               "recovered_verified": float(runs[-1]["recovered"]),
+               "agreement": float(all(r["agree"] for r in runs))}
+    return metrics, {"executions": runs, "disagreements": disagreements}

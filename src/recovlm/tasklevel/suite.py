@@ -46,7 +46,10 @@ from .trials import SUITES, Trial, failure_name, generate_trial, suite_failures,
 
 #: the per-trial rates of a suite, in table order
 RATE_COLUMNS = ("detection", "analysis", "analysis_closed", "planning", "planning_minimal",
-                "planning_verified")
+                "planning_verified", "recovered", "recovered_verified", "agreement")
+
+#: the columns that come from executing the plans in physics (:mod:`.execution`)
+EXECUTED_COLUMNS = ("recovered", "recovered_verified", "agreement")
 
 #: Paper Table III, GPT-4o with the optimized prompt: D / A / P out of 15 trials each.
 PAPER_TABLE3: dict[str, tuple[int, int, int]] = {
@@ -165,7 +168,7 @@ def _record(trial: Trial, rec: Recoverer, outcome: TrialOutcome, metrics: dict, 
 def _rate_name(k: str) -> str:
     """Every suite column is a rate (Wilson interval): summarize it under a rate name."""
     return {"analysis_closed": "analysis", "planning_minimal": "planning",
-            "planning_verified": "planning"}.get(k, k)
+            "planning_verified": "planning", "recovered_verified": "recovered"}.get(k, k)
 
 
 def record_key(r: dict[str, Any]) -> tuple[str, int]:
@@ -209,14 +212,17 @@ def summarize_suite(suite: str, records: list[dict], meta: dict[str, Any]) -> di
     metrics = {k: summarize_metric(_rate_name(k), column(failures, k)) for k in RATE_COLUMNS}
     metrics["false_alarm"] = summarize_metric("false_alarm", column(ok, "false_alarm"))
     metrics["success_analysis"] = summarize_metric("analysis", column(ok, "analysis"))
+    metrics["success_recovered"] = summarize_metric("recovered", column(ok, "recovered"))
+    metrics["success_agreement"] = summarize_metric("agreement", column(ok, "agreement"))
     repeats = sorted({int(r.get("repeat") or 0) for r in records})
     rows = []
     for f in suite_failures(suite):
         rs = [r for r in records if r["failure_type"] == f.value]
         row = {"failure_type": f.value, "number": FAILURES[f].number, "name": failure_name(f),
                "n": len(rs)}
-        for k in RATE_COLUMNS:
-            row[k] = int(sum(column(rs, k)))
+        for k in RATE_COLUMNS:  # None: not measured (e.g. run without executing plans)
+            vals = column(rs, k)
+            row[k] = int(sum(vals)) if vals or k not in EXECUTED_COLUMNS else None
         if len(repeats) > 1:
             row["per_repeat"] = {k: [int(sum(column([r for r in rs if int(r.get("repeat") or 0)
                                                      == rep], k))) for rep in repeats]
@@ -229,11 +235,15 @@ def summarize_suite(suite: str, records: list[dict], meta: dict[str, Any]) -> di
         rows.append(row)
     judge_errors = sum(1 for r in records if ((r.get("grading") or {}).get("judge") or {})
                        .get("error"))
+    disagreements = [d for r in records
+                     for d in ((r.get("grading") or {}).get("execution") or {})
+                     .get("disagreements", [])]
     return {**meta, "task": suite, "episodes": len(records), "failure_trials": len(failures),
             "success_trials": len(ok), "repeats_run": len(repeats), "metrics": metrics,
             "per_repeat": per_repeat(failures), "per_failure_type": rows,
             "confusion": confusion_counts(suite, records),
-            "errors": sum(1 for r in records if r.get("error")), "judge_errors": judge_errors}
+            "errors": sum(1 for r in records if r.get("error")), "judge_errors": judge_errors,
+            "disagreements": disagreements}
 
 
 def record_prediction(record: dict[str, Any]) -> str:
@@ -259,14 +269,16 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
               failures: list[FailureType] | None = None, trials_root: Path | None = None,
               on_trial: Callable[[dict], None] | None = None, judge: Judge | None = None,
               repeats: int = 1, mode: dict[str, Any] | None = None,
-              identity: dict[str, Any] | None = None) -> dict[str, Any]:
+              identity: dict[str, Any] | None = None, execute: bool = True) -> dict[str, Any]:
     """Run every (failure type incl. success, structure set, trial seed) trial of ``suite``,
     ``repeats`` times each, and grade it (A by ``judge``; default the offline rule judge).
 
     The trial seeds are ``seed .. seed + seeds - 1``. With ``resume``, samples already in
     ``out/episodes.jsonl`` are kept (the first copy of a trial id and repeat wins) and only
     the rest run. ``mode`` (how the cell ran: sampling, judge...) goes into the summary.
-    ``out`` is locked for the run, and a resume must have the same ``identity`` (default:
+    With ``execute`` (the default) every plan is also executed by the simulated arm from the
+    trial's failure state (:func:`.execution.grade_execution`: R, and whether the verifier
+    predicted the physical outcome). ``out`` is locked for the run, and a resume must have the same ``identity`` (default:
     suite, recoverer, strategy, model, first seed, judge; see :mod:`recovlm.eval.outdir`);
     the number of repeats is not part of it, so a resume may add repeats.
     A model outage (:class:`~recovlm.vlm.base.VLMError` other than a parse failure), in the
@@ -290,14 +302,14 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
          "model": recoverer.model}, seed, {"judge": judge.name}, kind="task-level")
     with lock_output(out):
         return _run_suite(suite, recoverer, seeds, out, resume, seed, structure_sets, failures,
-                          trials_root, on_trial, identity, judge, repeats, mode)
+                          trials_root, on_trial, identity, judge, repeats, mode, execute)
 
 
 def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: bool, seed: int,
                structure_sets: list[str] | None, failures: list[FailureType] | None,
                trials_root: Path | None, on_trial: Callable[[dict], None] | None,
                identity: dict[str, Any], judge: Judge, repeats: int,
-               mode: dict[str, Any] | None) -> dict[str, Any]:
+               mode: dict[str, Any] | None, execute: bool = True) -> dict[str, Any]:
     from recovlm.eval.outdir import OutputDirError
     from recovlm.eval.runner import open_run
     from recovlm.vlm.base import ParseError, VLMError
@@ -342,6 +354,11 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
                     raise
                 # the judge failed otherwise: A unknown, scored 0, the error recorded
                 metrics, info = grade_outcome(trial, outcome, _FailedJudge(judge.name, e))
+            if execute:
+                from .execution import grade_execution
+
+                exec_metrics, info["execution"] = grade_execution(trial, outcome)
+                metrics.update(exec_metrics)
             rec = _record(trial, recoverer, outcome, metrics, info, time.perf_counter() - t0,
                           repeat=rep)
             append_episode(log, rec)
@@ -353,7 +370,7 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
             "mode": {"strategy": recoverer.strategy, "judge": judge.name, "repeats": repeats,
                      "sampling": getattr(recoverer, "sampling", None),
                      "closed_set": getattr(recoverer, "closed_set_source", None), **(mode or {})},
-            "seed": seed, "seeds": seeds, "trial_seeds": list(range(seed, seed + seeds)),
+            "executed": execute, "seed": seed, "seeds": seeds, "trial_seeds": list(range(seed, seed + seeds)),
             "structure_sets": sorted({s for s, _, _ in keys}),
             "generation_s_per_trial": _mean([r.get("trial_generation_s") for r in records])}
     summary = summarize_suite(suite, records, meta)
@@ -382,7 +399,7 @@ def format_table(summary: dict[str, Any]) -> list[list[str]]:
     P replanned, paper D/A/P. With repeats, a count is followed by its per-repeat counts."""
     rows = []
     cols = ("detection", "analysis", "analysis_closed", "planning", "planning_minimal",
-            "planning_verified")
+            "planning_verified", "recovered")
     for r in summary["per_failure_type"]:
         n = r["n"]
         paper = r.get("paper_gpt4o_optimized")
@@ -395,6 +412,8 @@ def format_table(summary: dict[str, Any]) -> list[list[str]]:
         reps = r.get("per_repeat") or {}
 
         def cell(k: str) -> str:
+            if k in EXECUTED_COLUMNS and r.get(k) is None:
+                return "-"
             text = f"{r.get(k, 0)}/{n}"
             if reps.get(k):
                 text += " (" + " ".join(str(c) for c in reps[k]) + ")"
