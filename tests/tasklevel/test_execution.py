@@ -185,3 +185,27 @@ def test_a_vlm_recoverer_over_http_has_each_plan_executed(tmp_path, trials_root,
     assert ex[0]["skills"][0]["message"].startswith("Place needs a block in the gripper")
     assert r["metrics"]["recovered"] == 0.0 and r["metrics"]["recovered_verified"] == 1.0
     assert r["metrics"]["planning"] == 0.0 and r["metrics"]["agreement"] == 1.0
+
+
+def test_workers_execute_the_same_plans_as_the_parent(tmp_path, trials_root):
+    from recovlm.tasklevel.reference_recoverer import ReferencePolicy
+
+    kw = dict(seeds=1, seed=3, trials_root=trials_root, structure_sets=["single"],
+              failures=["fail_to_place", "place_wrong_color"])
+    one = run_suite("lego-place", ReferencePolicy(), out=tmp_path / "one", execute=True, **kw)
+    import shutil
+    for r in (tmp_path / "one" / "episodes.jsonl").read_text().splitlines():
+        folder = __import__("pathlib").Path(json.loads(r)["images"]["reference"]).parent
+        shutil.rmtree(folder / "executions")  # so the workers really execute them again
+    two = run_suite("lego-place", ReferencePolicy(), out=tmp_path / "two", workers=2, **kw)
+
+    def recs(d):
+        return [json.loads(x) for x in (tmp_path / d / "episodes.jsonl").read_text().splitlines()]
+    a, b = recs("one"), recs("two")
+    assert [r["trial"] for r in a] == [r["trial"] for r in b]
+    assert [r["metrics"] for r in a] == [r["metrics"] for r in b]
+    assert [r["grading"]["execution"]["executions"][0]["differences"] for r in a] == \
+        [r["grading"]["execution"]["executions"][0]["differences"] for r in b]
+    assert one["metrics"]["recovered"] == two["metrics"]["recovered"]
+    with pytest.raises(ValueError, match="workers must be a positive whole number"):
+        run_suite("lego-place", ReferencePolicy(), out=tmp_path / "z", workers=0, **kw)

@@ -526,7 +526,7 @@ def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: Any,
                      resume=opts.resume, structure_sets=o.get("structure_sets"),
                      failures=o.get("failures"), on_trial=on_trial, judge=judge,
                      repeats=int(o.get("repeats", DEFAULT_REPEATS)),
-                     identity=cell_identity(cell))
+                     identity=cell_identity(cell), workers=opts.workers)
 
 
 # ------------------------------------------------------------------------------ dry run

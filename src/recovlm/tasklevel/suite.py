@@ -30,7 +30,10 @@ its mean, standard deviation and range, the spread the paper's 15 = 3 x 5 sample
 from __future__ import annotations
 
 import math
+import multiprocessing as mp
 import time
+from collections import deque
+from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Callable, Protocol
 
@@ -269,7 +272,8 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
               failures: list[FailureType] | None = None, trials_root: Path | None = None,
               on_trial: Callable[[dict], None] | None = None, judge: Judge | None = None,
               repeats: int = 1, mode: dict[str, Any] | None = None,
-              identity: dict[str, Any] | None = None, execute: bool = True) -> dict[str, Any]:
+              identity: dict[str, Any] | None = None, execute: bool = True,
+              workers: int = 1) -> dict[str, Any]:
     """Run every (failure type incl. success, structure set, trial seed) trial of ``suite``,
     ``repeats`` times each, and grade it (A by ``judge``; default the offline rule judge).
 
@@ -278,7 +282,10 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
     the rest run. ``mode`` (how the cell ran: sampling, judge...) goes into the summary.
     With ``execute`` (the default) every plan is also executed by the simulated arm from the
     trial's failure state (:func:`.execution.grade_execution`: R, and whether the verifier
-    predicted the physical outcome). ``out`` is locked for the run, and a resume must have the same ``identity`` (default:
+    predicted the physical outcome). With ``workers`` > 1 the physics runs in that many worker
+    processes: the missing trials are rendered there first, and each plan's execution is
+    handed to them while the recoverer goes on with the next trial (records still land in
+    trial order). ``out`` is locked for the run, and a resume must have the same ``identity`` (default:
     suite, recoverer, strategy, model, first seed, judge; see :mod:`recovlm.eval.outdir`);
     the number of repeats is not part of it, so a resume may add repeats.
     A model outage (:class:`~recovlm.vlm.base.VLMError` other than a parse failure), in the
@@ -287,6 +294,8 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
     """
     if suite not in SUITES:
         raise ValueError(f"unknown task-level suite {suite!r}; choose from {sorted(SUITES)}")
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive whole number, got {workers!r}")
     if not isinstance(repeats, int) or repeats < 1:
         raise ValueError(f"repeats must be a positive whole number, got {repeats!r}")
     judge = judge if judge is not None else RuleJudge()
@@ -302,14 +311,16 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
          "model": recoverer.model}, seed, {"judge": judge.name}, kind="task-level")
     with lock_output(out):
         return _run_suite(suite, recoverer, seeds, out, resume, seed, structure_sets, failures,
-                          trials_root, on_trial, identity, judge, repeats, mode, execute)
+                          trials_root, on_trial, identity, judge, repeats, mode, execute,
+                          workers)
 
 
 def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: bool, seed: int,
                structure_sets: list[str] | None, failures: list[FailureType] | None,
                trials_root: Path | None, on_trial: Callable[[dict], None] | None,
                identity: dict[str, Any], judge: Judge, repeats: int,
-               mode: dict[str, Any] | None, execute: bool = True) -> dict[str, Any]:
+               mode: dict[str, Any] | None, execute: bool = True,
+               workers: int = 1) -> dict[str, Any]:
     from recovlm.eval.outdir import OutputDirError
     from recovlm.eval.runner import open_run
     from recovlm.vlm.base import ParseError, VLMError
@@ -333,38 +344,72 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
     def outage(e: Exception) -> bool:
         return isinstance(e, VLMError) and not isinstance(e, ParseError)
 
-    for s, f, k in keys:
-        trial = generate_trial(suite, s, f, k, root=trials_root)
-        for rep in range(repeats):
-            if (trial.id, rep) in done:
-                records.append(done[trial.id, rep])
-                continue
-            t0 = time.perf_counter()
-            try:
-                outcome = (recoverer.run_trial(trial, repeat=rep) if rep
-                           else recoverer.run_trial(trial))
-            except Exception as e:  # one broken trial is recorded, the run goes on
-                if outage(e):
-                    raise  # an outage (or auth, replay miss): fatal, the trial unrecorded
-                outcome = TrialOutcome(summary=None, error=f"{type(e).__name__}: {e}")
-            try:
-                metrics, info = grade_outcome(trial, outcome, judge)
-            except Exception as e:
-                if outage(e):
-                    raise
-                # the judge failed otherwise: A unknown, scored 0, the error recorded
-                metrics, info = grade_outcome(trial, outcome, _FailedJudge(judge.name, e))
-            if execute:
-                from .execution import grade_execution
+    from .execution import grade_execution
 
-                exec_metrics, info["execution"] = grade_execution(trial, outcome)
-                metrics.update(exec_metrics)
-            rec = _record(trial, recoverer, outcome, metrics, info, time.perf_counter() - t0,
-                          repeat=rep)
-            append_episode(log, rec)
-            records.append(rec)
-            if on_trial:
-                on_trial(rec)
+    pool = _physics_pool(workers) if workers > 1 else None
+    pending: deque[tuple[int, Future, Trial, TrialOutcome, dict, dict, float, int]] = deque()
+
+    def land(i: int, trial: Trial, outcome: TrialOutcome, metrics: dict, info: dict,
+             t0: float, rep: int) -> None:
+        rec = _record(trial, recoverer, outcome, metrics, info, time.perf_counter() - t0,
+                      repeat=rep)
+        append_episode(log, rec)
+        records[i] = rec
+        if on_trial:
+            on_trial(rec)
+
+    def flush(block: bool) -> None:
+        while pending and (block or pending[0][1].done()):
+            i, fut, trial, outcome, metrics, info, t0, rep = pending.popleft()
+            exec_metrics, info["execution"] = fut.result()
+            metrics.update(exec_metrics)
+            land(i, trial, outcome, metrics, info, t0, rep)
+
+    try:
+        if pool is not None:  # render the missing trials in the workers, all at once
+            list(pool.map(_render, [(suite, s, f, k, trials_root) for s, f, k in keys]))
+        for s, f, k in keys:
+            trial = generate_trial(suite, s, f, k, root=trials_root)
+            for rep in range(repeats):
+                if (trial.id, rep) in done:
+                    records.append(done[trial.id, rep])
+                    continue
+                t0 = time.perf_counter()
+                try:
+                    outcome = (recoverer.run_trial(trial, repeat=rep) if rep
+                               else recoverer.run_trial(trial))
+                except Exception as e:  # one broken trial is recorded, the run goes on
+                    if outage(e):
+                        raise  # an outage (or auth, replay miss): fatal, the trial unrecorded
+                    outcome = TrialOutcome(summary=None, error=f"{type(e).__name__}: {e}")
+                try:
+                    metrics, info = grade_outcome(trial, outcome, judge)
+                except Exception as e:
+                    if outage(e):
+                        raise
+                    # the judge failed otherwise: A unknown, scored 0, the error recorded
+                    metrics, info = grade_outcome(trial, outcome, _FailedJudge(judge.name, e))
+                records.append({})
+                if execute and pool is not None:
+                    pending.append((len(records) - 1, pool.submit(grade_execution, trial,
+                                                                  outcome),
+                                    trial, outcome, metrics, info, t0, rep))
+                    flush(block=False)
+                    continue
+                if execute:
+                    exec_metrics, info["execution"] = grade_execution(trial, outcome)
+                    metrics.update(exec_metrics)
+                land(len(records) - 1, trial, outcome, metrics, info, t0, rep)
+        flush(block=True)
+    except BaseException:
+        try:  # what finished before the error is kept (a resume then skips it)
+            flush(block=True)
+        except Exception:
+            pass
+        raise
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     meta = {"policy": recoverer.name, "strategy": recoverer.strategy, "model": recoverer.model,
             "judge": judge.name, "repeats": repeats,
             "mode": {"strategy": recoverer.strategy, "judge": judge.name, "repeats": repeats,
@@ -376,6 +421,17 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
     summary = summarize_suite(suite, records, meta)
     write_json_atomic(out / "summary.json", summary)
     return summary
+
+
+def _physics_pool(workers: int) -> ProcessPoolExecutor:
+    """Worker processes for rendering and executing (spawned: the parent may hold a GL
+    context, which a forked child must not share)."""
+    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+
+
+def _render(key: tuple[str, str, FailureType, int, Path | None]) -> str:
+    suite, s, f, k, root = key
+    return generate_trial(suite, s, f, k, root=root).id
 
 
 class _FailedJudge:
