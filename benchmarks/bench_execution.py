@@ -89,7 +89,7 @@ def main() -> int:
               "|---|---|---|---|---|"]
     for f, rs in per_type.items():
         n = len(rs)
-        p = sum(r["metrics"]["planning"] for r in rs) if f != "none" else "-"
+        p = int(sum(r["metrics"]["planning"] for r in rs)) if f != "none" else "-"
         rr = sum(r["metrics"]["recovered"] for r in rs)
         ag = sum(r["metrics"]["agreement"] for r in rs)
         lines.append(f"| {f} | {n} | {p}/{n} | {int(rr)}/{n} | {int(ag)}/{n} |"
