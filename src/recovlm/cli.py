@@ -103,7 +103,7 @@ def run_cmd(
     unnorm_key: Optional[str] = typer.Option(None, help="OpenVLA action un-normalization key (default bridge_orig)"),
     image_max_side: Optional[int] = typer.Option(None, help="Longest image side sent to the model, pixels (0 keeps the size; default 768)"),
     timeout: Optional[float] = typer.Option(None, help="Seconds per model/OpenVLA request (default 120 for API models, 60 for OpenVLA); retries stop within a 300 s budget"),
-    replan_rounds: int = typer.Option(2, help="lego-pick/lego-place with --policy vlm: verified replanning rounds (0 disables)"),
+    replan_rounds: int = typer.Option(2, help="lego-pick/lego-place with --policy vlm: verified replanning rounds (0 disables); lego-build: recovery rounds per failure"),
     judge: Optional[str] = typer.Option(None, help="lego-pick/lego-place: who grades the free-text analysis (A): BACKEND:MODEL, or 'rule' (offline keyword judge); default the --vlm model, 'rule' for the reference"),
     repeats: Optional[int] = typer.Option(None, help="lego-pick/lego-place: samples of each trial's conversation (default 1); rates are over all samples, with the spread over repeats"),
     sampling: Optional[str] = typer.Option(None, help="lego-pick/lego-place with --policy vlm: release (default, as the paper's code: no temperature sent, so the provider's default, 1 for OpenAI; max_tokens 512) | greedy (temperature 0)"),
@@ -116,6 +116,20 @@ def run_cmd(
     check_counts(episodes, seed)
     check_base_url(base_url)
     check_base_url(openvla_url, "--openvla-url")
+    if task == "lego-build":  # monitored builds: recovlm.tasklevel.build
+        from recovlm.tasklevel.build import print_builds, run_builds
+
+        n = 20 if episodes is None else episodes
+        if n <= 0:
+            fail(f"--episodes (builds) must be a positive number, got {n}")
+        try:
+            summary = run_builds(list(range(seed, seed + n)), out, policy=policy,
+                                 rounds=replan_rounds)
+        except (ValueError, FileExistsError) as err:
+            fail(str(err))
+        print_builds(summary, console)
+        console.print(f"results in {out}/ (episodes.jsonl, summary.json)")
+        return
     if task in ("lego-pick", "lego-place"):  # task-level suites: recovlm.tasklevel
         from recovlm.tasklevel.cli import run_tasklevel
 

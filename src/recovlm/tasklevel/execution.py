@@ -47,16 +47,19 @@ from recovlm.skills.verifier import coerce_plan, verify_plan
 from . import scenes
 from .scenes import LegoWorld
 
-EXECUTOR_VERSION = "1"
+EXECUTOR_VERSION = "2"
 
 TRAVEL_Z = 0.13  # pinch-point height for moves between locations: above any stack + held pair
 DISCARD_Z = 0.09  # release height over the discard tray
 PREGRASP_CTRL = 0.22  # finger servo target before a grasp: pads about 55 mm apart, so the
 #                      fingers fit between a brick and its neighbours on the mat (the
 #                      fully open hand spans 87 mm and would land on them)
+RELEASE_CTRL = 0.1  # finger servo target to let go: wider than the pre-grasp opening, so no
+#                    pad stays on a brick held off-centre (the pads then span about 75 mm)
 GRASP_ABOVE_BOTTOM = 0.026  # pinch height above a brick's bottom face: the 34 mm pads (centred 5 mm below the pinch when open) then
 #                             clear whatever the brick stands on
-PLACE_GAP = 0.0015  # the held brick's bottom this far above its support when released
+PLACE_GAP = 0.0004  # the held brick's bottom this far above its support when released: a
+#                    1.5 mm drop slid a brick by a millimetre on landing
 SWEEP_CLEARANCE = 0.005  # the closed fist's lowest point this far above the support's top,
 #                          so it pushes the fallen brick (lying, 32 mm tall), not the one beneath
 SWEEP_RUN = 0.2  # how far the fist pushes (m), from one side of the brick past the plate
@@ -251,9 +254,12 @@ class SkillExecutor:
         """A gripper yaw square to brick ``idx`` whose closing axis has the most room on both
         sides among the other bricks at the pads' height (neighbours on a stack or the mat)."""
         pos, mat = self._pose(idx)
-        base = _quat_yaw(mat)
-        skip = {idx, *exclude}
-        best, best_room = None, -1.0
+        return self._roomy_yaw(pos, _quat_yaw(mat), {idx, *exclude})
+
+    def _roomy_yaw(self, pos: np.ndarray, base: float, skip: set[int]) -> float:
+        """Of the yaws ``base + k * 90 deg``, the one whose finger closing axis has the most
+        room at ``pos`` (preferring the least wrist turn among equally roomy ones)."""
+        best, best_room = base, -1.0
         for k in range(4):
             yaw = _wrap(base + k * math.pi / 2)
             axis = np.array([math.cos(yaw), math.sin(yaw)])  # fingers close along gripper x
@@ -268,7 +274,6 @@ class SkillExecutor:
                 rel = p[:2] - pos[:2]
                 if abs(rel @ side) < 2 * scenes.BRICK_HALF + 0.012:
                     room = min(room, abs(rel @ axis))
-            # prefer the least wrist turn among equally roomy yaws
             score = room - 1e-3 * abs(_wrap(yaw - self.yaw))
             if score > best_room:
                 best, best_room = yaw, score
@@ -296,9 +301,23 @@ class SkillExecutor:
             self._move([pos[0], pos[1], TRAVEL_Z])
             raise SkillError(f"the fingers did not close on the {dict(self.lw.active)[idx]} "
                              "brick")
+        self._secure(idx)
+        self._move([pos[0], pos[1], TRAVEL_Z])
+        self._wait_pose()
+
+    def _wait_pose(self) -> None:
+        """Back to where the gripper waits at its location (the pose the trials' images are
+        taken in): after a pick, with the held brick's centre where the trials hold it."""
+        pos, yaw = location_pose(self.location, self.place_slot)
+        held = self.held_indices()
+        if self.location == "pickup" and held:
+            pos = pos + (self.w.ee_pos() - self._pose(held[0])[0]) * [0, 0, 1]
+        self._travel(pos, yaw)
+
+    def _secure(self, idx: int) -> None:
+        """The fingers touch the brick on both sides: hold it (the weld ``World.hold`` uses)."""
         self.lw._weld(self.lw.eq_hold, self.w.eef_id, self.lw.brick_ids[idx])
         self.w.held_body = self.lw.brick_ids[idx]
-        self._move([pos[0], pos[1], TRAVEL_Z])
 
     def _finger_bottom(self, geoms: list[int] | None = None) -> float:
         """The lowest point (world z) of the finger pads and tips, or of ``geoms``, from each
@@ -311,11 +330,14 @@ class SkillExecutor:
             low = min(low, d.geom_xpos[g][2] + float(r[2] @ c) - float(np.abs(r[2]) @ half))
         return float(low)
 
-    def _release(self) -> None:
+    def _release(self, aim: Callable[[], None] | None = None) -> None:
         """Open the fingers, then let go. The pads leave the brick before the hold is
         released, so their drag (the 2F-85 linkage opens its two pads unevenly) cannot tip a
-        brick seated 1.5 mm above its support."""
-        self._gripper(PREGRASP_CTRL, 300)
+        brick seated 1.5 mm above its support; with the pads off, ``aim`` puts the brick
+        where it belongs once more (the squeeze had pushed it by up to a millimetre)."""
+        self._gripper(RELEASE_CTRL, 300)
+        if aim is not None:
+            aim()
         d = self.w.data
         d.eq_active[self.lw.eq_hold] = 0
         d.eq_active[self.lw.eq_stack] = 0
@@ -336,22 +358,32 @@ class SkillExecutor:
         low = held[-1]  # the lowest held brick lands in the slot
         goal = scenes.slot_center(effect.put_slot)
         # square the held brick to the plate: turn the wrist by the brick's yaw off the grid
-        _, mat = self._pose(low)
-        off = _wrap(_quat_yaw(mat))
-        off = _wrap(off - round(off / (math.pi / 2)) * (math.pi / 2))
-        self._move(self.w.ee_pos(), self.yaw - off)
+        # and the fingers' closing axis to the side with room at the slot (a brick set beside
+        # a neighbour must not have a pad between the two); measured again after each turn
+        for attempt in range(3):
+            _, mat = self._pose(low)
+            off = _wrap(_quat_yaw(mat))
+            off = _wrap(off - round(off / (math.pi / 2)) * (math.pi / 2))
+            if attempt and abs(off) < 2e-3:
+                break
+            yaw = (self._roomy_yaw(goal, self.yaw - off, set(held)) if attempt == 0
+                   else self.yaw - off)
+            self._move(self.w.ee_pos(), yaw)
         # The pads may reach below the held brick (the failure scenes hold a brick at the
         # pinch point, our Pick grasps it high): then it is let go from where the pads just
         # clear the support, and falls the rest of the way.
         p, _ = self._pose(low)
         protrude = max(0.0, (p[2] - scenes.BRICK_H / 2) - self._finger_bottom())
-        for height in (0.02 + protrude, PLACE_GAP + protrude):  # approach, then the last mm
+        def aim(height: float) -> None:
             p, _ = self._pose(low)
-            target = self.w.ee_pos() + (goal + [0, 0, height] - p)
-            self._move(target)
-        self._release()
+            self._move(self.w.ee_pos() + (goal + [0, 0, height] - p))
+
+        for height in (0.02 + protrude, 0.006 + protrude, PLACE_GAP + protrude):
+            aim(height)  # approach, then the last millimetres, re-aimed each time
+        self._release(lambda: aim(PLACE_GAP + protrude))
         ee = self.w.ee_pos()
         self._move([ee[0], ee[1], ee[2] + 0.04])
+        self._wait_pose()
         self.order = [i for i in self.order if i not in held] + list(reversed(held))
 
     def _do_sweep(self, idxs: list[int], obs: Observed) -> None:
