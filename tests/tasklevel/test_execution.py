@@ -209,3 +209,21 @@ def test_workers_execute_the_same_plans_as_the_parent(tmp_path, trials_root):
     assert one["metrics"]["recovered"] == two["metrics"]["recovered"]
     with pytest.raises(ValueError, match="workers must be a positive whole number"):
         run_suite("lego-place", ReferencePolicy(), out=tmp_path / "z", workers=0, **kw)
+
+
+def test_report_shows_r_and_a_gif_of_the_executed_plan(tmp_path, trials_root):
+    import imageio.v3 as iio
+
+    from recovlm.eval.report import write_report
+    from recovlm.tasklevel.reference_recoverer import ReferencePolicy
+
+    cell = tmp_path / "cell"
+    run_suite("lego-place", ReferencePolicy(), seeds=1, out=cell, trials_root=trials_root,
+              structure_sets=["single"], failures=["collapse"])
+    html, _ = write_report(tmp_path)
+    gifs = list((tmp_path / "report_assets").glob("*_exec.gif"))
+    assert len(gifs) == 1  # the one collapse trial
+    frames = iio.imread(sorted(gifs)[0], index=None)
+    assert len(frames) > 5 and np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 1
+    text = html.read_text()
+    assert "first plan executed: R 1" in text and "executed (initial)" in text

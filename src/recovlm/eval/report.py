@@ -316,6 +316,7 @@ def trial_data(c: CellData, ep: dict[str, Any], assets: Path | None) -> dict[str
         "grade": {"D": m.get("detection"), "A": m.get("analysis"), "P": m.get("planning"),
                   "A_closed": m.get("analysis_closed"), "P_minimal": m.get("planning_minimal"),
                   "P_verified": m.get("planning_verified"), "false_alarm": m.get("false_alarm"),
+                  "R": m.get("recovered"), "R_verified": m.get("recovered_verified"),
                   "plan_reason": grading.get("plan_reason"),
                   "minimal_reason": grading.get("minimal_reason"),
                   "verified_plan_reason": grading.get("verified_plan_reason")},
@@ -327,6 +328,9 @@ def trial_data(c: CellData, ep: dict[str, Any], assets: Path | None) -> dict[str
         if judge else None,
         "initial_plan": ep.get("initial_plan"), "replans": ep.get("replans") or [],
         "extra": _clip(json.dumps(extra, indent=1, default=str), 1500) if extra else None,
+        "executions": (grading.get("execution") or {}).get("executions") or [],
+        "trial_folder": str(Path(str((ep.get("images") or {}).get("reference", ""))).parent)
+        if (ep.get("images") or {}).get("reference") else None,
         "wall_s": ep.get("wall_s"), "gif": None}
 
 
@@ -416,7 +420,45 @@ def write_gifs(root: Path, cells: list[CellData], browser: list[dict[str, Any]],
 
     with ThreadPoolExecutor(max_workers=workers) as pool:
         list(pool.map(one, todo))
-    return sum(1 for _, _, eb, _ in todo if eb["gif"])
+    n_trials = write_trial_gifs(root, cells, browser, assets,
+                                TRIAL_GIFS if gif_episodes is None else gif_episodes, width)
+    return sum(1 for _, _, eb, _ in todo if eb["gif"]) + n_trials
+
+
+#: executed-plan GIFs per task-level cell by default: each one runs the plan again in physics
+#: with frames (1-4 s), so a 75-trial cell would add minutes; --gif-episodes N sets it
+TRIAL_GIFS = 3
+
+
+def write_trial_gifs(root: Path, cells: list[CellData], browser: list[dict[str, Any]],
+                     assets: Path, limit: int, width: int = GIF_WIDTH) -> int:
+    """A GIF of the first plan of each of the first ``limit`` (-1: all) trials of every
+    task-level cell, executed again by the arm from the trial's failure state (in this
+    process, one after the other: the scene's renderer is one GL context)."""
+    from PIL import Image
+
+    n = 0
+    for c, b in zip(cells, browser):
+        trials = [eb for eb in b["episodes"] if eb["kind"] == "trial" and eb.get("executions")]
+        for eb in trials if limit < 0 else trials[:limit]:
+            meta = Path(eb["trial_folder"] or "") / "trial.json"
+            if not meta.exists():
+                continue
+            from recovlm.tasklevel.execution import execute_plan
+            from recovlm.tasklevel.trials import _read_trial
+
+            frames: list[np.ndarray] = []
+            execute_plan(_read_trial(meta), eb["executions"][0]["plan"], frames=frames)
+            small = [np.asarray(Image.fromarray(f).resize(
+                (width, round(f.shape[0] * width / f.shape[1])), Image.BILINEAR))
+                for f in frames]
+            name = f"{_slug(c.key)}_{_slug(str(eb['index']))}_exec.gif"
+            import imageio.v3 as iio
+            iio.imwrite(assets / name, np.stack(small), extension=".gif",
+                        duration=int(1000 * GIF_FRAME_S), loop=0)
+            eb["gif"] = f"{ASSETS}/{name}"
+            n += 1
+    return n
 
 
 # ------------------------------------------------------------------------------ one file
@@ -477,6 +519,9 @@ def _embed_images(root: Path, cells: list[CellData], ctx: dict[str, Any], gif_di
             for step in eb.get("steps", []):
                 step["images"] = embed(step["images"], "src", SINGLE_FRAME_WIDTH)
             if eb["kind"] != "episode":
+                if eb.get("gif"):  # a trial's executed plan: the GIF written for the folder
+                    g = root / eb["gif"]
+                    eb["gif"] = _data_uri(g.read_bytes(), "image/gif") if g.exists() else None
                 continue
             eb["gif"] = None
             if gif_episodes is not None and 0 <= gif_episodes <= gifs:
