@@ -47,7 +47,7 @@ from recovlm.skills.verifier import coerce_plan, verify_plan
 from . import scenes
 from .scenes import LegoWorld
 
-EXECUTOR_VERSION = "2"
+EXECUTOR_VERSION = "3"
 
 TRAVEL_Z = 0.13  # pinch-point height for moves between locations: above any stack + held pair
 DISCARD_Z = 0.09  # release height over the discard tray
@@ -307,10 +307,11 @@ class SkillExecutor:
 
     def _wait_pose(self) -> None:
         """Back to where the gripper waits at its location (the pose the trials' images are
-        taken in): after a pick, with the held brick's centre where the trials hold it."""
+        taken in), a held brick's centre where the trials hold it (our Pick grasps a brick
+        16 mm below the pinch point; the trials' layouts hold it at the pinch point)."""
         pos, yaw = location_pose(self.location, self.place_slot)
         held = self.held_indices()
-        if self.location == "pickup" and held:
+        if held:
             pos = pos + (self.w.ee_pos() - self._pose(held[0])[0]) * [0, 0, 1]
         self._travel(pos, yaw)
 
