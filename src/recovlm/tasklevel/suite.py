@@ -39,13 +39,15 @@ from typing import Any, Callable, Protocol
 
 from pydantic import BaseModel, Field
 
-from recovlm.eval.records import append_episode, write_json_atomic
+from recovlm.eval.records import append_episode, is_trial, write_json_atomic
+from recovlm.eval.records import record_key as records_key
 from recovlm.eval.stats import summarize_metric
 from recovlm.skills.failures import FAILURES, FailureType
 from recovlm.skills.grading import CaseSummary, grade_summary
 
 from .judge import Judge, JudgeCase, RuleJudge
-from .trials import SUITES, Trial, failure_name, generate_trial, suite_failures, trial_keys
+from .trials import (SUITES, Trial, failure_name, generate_trial, suite_failures, trial_id,
+                     trial_keys)
 
 #: the per-trial rates of a suite, in table order
 RATE_COLUMNS = ("detection", "analysis", "analysis_closed", "planning", "planning_minimal",
@@ -54,13 +56,14 @@ RATE_COLUMNS = ("detection", "analysis", "analysis_closed", "planning", "plannin
 #: the columns that come from executing the plans in physics (:mod:`.execution`)
 EXECUTED_COLUMNS = ("recovered", "recovered_verified", "agreement")
 
-#: Paper Table III, GPT-4o with the optimized prompt: D / A / P out of 15 trials each.
-PAPER_TABLE3: dict[str, tuple[int, int, int]] = {
-    "fail_to_pick": (15, 15, 8), "pick_multiple": (13, 13, 7), "pick_wrong_color": (15, 15, 13),
-    "pick_multiple_wrong_color": (15, 10, 10), "fail_to_place": (15, 15, 12),
-    "place_wrong_color": (15, 15, 13), "place_wrong_position": (13, 12, 10),
-    "collapse": (15, 15, 15),
-}
+def paper_table3() -> dict[str, tuple[int, int, int]]:
+    """Paper Table III, GPT-4o with the optimized prompt: D / A / P out of 15 trials each, by
+    failure id, read from ``recovlm/eval/paper_results.yaml`` (the one copy of the paper's
+    numbers; an entry's first alias is its failure id)."""
+    from recovlm.eval.tables import paper_results
+
+    return {t["aliases"][0]: (t["D"], t["A"], t["P"])
+            for t in paper_results()["table_III"]["failure_types"]}
 
 
 class TrialOutcome(BaseModel):
@@ -160,7 +163,7 @@ def _record(trial: Trial, rec: Recoverer, outcome: TrialOutcome, metrics: dict, 
         "summary": outcome.summary.model_dump() if outcome.summary else None,
         "initial_plan": outcome.initial_plan, "replans": outcome.replans,
         "grading": info, "error": outcome.error, "extra": outcome.extra,
-        "turns": outcome.turns, "steps": outcome.turns,
+        "turns": outcome.turns,
         "images": {"reference": str(ref), "observation": str(obs)},
         "ground_truth": {"failure_type": trial.failure.value, "state": trial.state.model_dump(),
                          "reference": trial.reference.model_dump()},
@@ -176,7 +179,25 @@ def _rate_name(k: str) -> str:
 
 def record_key(r: dict[str, Any]) -> tuple[str, int]:
     """A record's identity: trial id and repeat (older records: repeat 0)."""
-    return str(r.get("trial")), int(r.get("repeat") or 0)
+    key = records_key(r)
+    if not isinstance(key, tuple):
+        raise ValueError(f"a motion episode (index {key}) is not a task-level trial")
+    return key
+
+
+def sample_counts(suite: str, seeds: int, seed: int = 0, structure_sets: list[str] | None = None,
+                  failures: list[FailureType] | None = None, repeats: int = 1,
+                  log: Path | None = None, resume: bool = False) -> tuple[int, int]:
+    """(samples a suite run has: trials x repeats, of which already in ``log`` when resuming):
+    what a progress display needs before the first trial runs."""
+    from recovlm.eval.records import read_episodes
+
+    ids = {(trial_id(suite, s, f, k), r)
+           for s, f, k in trial_keys(suite, seeds, structure_sets, failures, seed=seed)
+           for r in range(repeats)}
+    done = ({record_key(r) for r in read_episodes(log) if is_trial(r)} & ids
+            if resume and log is not None and log.exists() else set())
+    return len(ids), len(done)
 
 
 def spread(values: list[float]) -> dict[str, Any]:
@@ -233,7 +254,7 @@ def summarize_suite(suite: str, records: list[dict], meta: dict[str, Any]) -> di
         if f is FailureType.NONE:
             row["false_alarm"] = int(sum(r["metrics"]["false_alarm"] for r in rs))
         else:
-            d, a, p = PAPER_TABLE3[f.value]
+            d, a, p = paper_table3()[f.value]
             row["paper_gpt4o_optimized"] = {"detection": d, "analysis": a, "planning": p, "n": 15}
         rows.append(row)
     judge_errors = sum(1 for r in records if ((r.get("grading") or {}).get("judge") or {})
@@ -254,7 +275,11 @@ def record_prediction(record: dict[str, Any]) -> str:
     if record.get("predicted_failure_type") is not None:
         return str(record["predicted_failure_type"])
     s = record.get("summary")
-    return predicted_failure_type(CaseSummary.model_validate(s) if s else None)
+    try:
+        summary = CaseSummary.model_validate(s) if s else None
+    except ValueError:  # pydantic's ValidationError: a summary that is not one, no answer
+        summary = None
+    return predicted_failure_type(summary)
 
 
 def confusion_counts(suite: str, records: list[dict]) -> dict[str, dict[str, int]]:
@@ -329,7 +354,7 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
     existing = open_run(out, identity, resume)
     done: dict[tuple[str, int], dict] = {}
     for r in (existing if resume else []):
-        if "trial" not in r:
+        if not is_trial(r):
             raise OutputDirError(f"{log} holds motion episodes, not task-level trials; "
                                  "choose another --out")
         done.setdefault(record_key(r), r)
