@@ -71,4 +71,5 @@ def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: BenchConfig,
     return run_suite(cell.task, rec, seeds=cell.episodes, seed=cell.seed, out=cell_out,
                      resume=opts.resume, structure_sets=o.get("structure_sets"),
                      failures=o.get("failures"), on_trial=on_trial, judge=judge,
-                     repeats=_repeats(cell), identity=cell_identity(cell))
+                     repeats=_repeats(cell), identity=cell_identity(cell),
+                     workers=opts.workers)

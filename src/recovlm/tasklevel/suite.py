@@ -30,7 +30,10 @@ its mean, standard deviation and range, the spread the paper's 15 = 3 x 5 sample
 from __future__ import annotations
 
 import math
+import multiprocessing as mp
 import time
+from collections import deque
+from concurrent.futures import Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Callable, Protocol
 
@@ -48,7 +51,10 @@ from .trials import (SUITES, Trial, failure_name, generate_trial, suite_failures
 
 #: the per-trial rates of a suite, in table order
 RATE_COLUMNS = ("detection", "analysis", "analysis_closed", "planning", "planning_minimal",
-                "planning_verified")
+                "planning_verified", "recovered", "recovered_verified", "agreement")
+
+#: the columns that come from executing the plans in physics (:mod:`.execution`)
+EXECUTED_COLUMNS = ("recovered", "recovered_verified", "agreement")
 
 def paper_table3() -> dict[str, tuple[int, int, int]]:
     """Paper Table III, GPT-4o with the optimized prompt: D / A / P out of 15 trials each, by
@@ -168,7 +174,7 @@ def _record(trial: Trial, rec: Recoverer, outcome: TrialOutcome, metrics: dict, 
 def _rate_name(k: str) -> str:
     """Every suite column is a rate (Wilson interval): summarize it under a rate name."""
     return {"analysis_closed": "analysis", "planning_minimal": "planning",
-            "planning_verified": "planning"}.get(k, k)
+            "planning_verified": "planning", "recovered_verified": "recovered"}.get(k, k)
 
 
 def record_key(r: dict[str, Any]) -> tuple[str, int]:
@@ -230,14 +236,17 @@ def summarize_suite(suite: str, records: list[dict], meta: dict[str, Any]) -> di
     metrics = {k: summarize_metric(_rate_name(k), column(failures, k)) for k in RATE_COLUMNS}
     metrics["false_alarm"] = summarize_metric("false_alarm", column(ok, "false_alarm"))
     metrics["success_analysis"] = summarize_metric("analysis", column(ok, "analysis"))
+    metrics["success_recovered"] = summarize_metric("recovered", column(ok, "recovered"))
+    metrics["success_agreement"] = summarize_metric("agreement", column(ok, "agreement"))
     repeats = sorted({int(r.get("repeat") or 0) for r in records})
     rows = []
     for f in suite_failures(suite):
         rs = [r for r in records if r["failure_type"] == f.value]
         row = {"failure_type": f.value, "number": FAILURES[f].number, "name": failure_name(f),
                "n": len(rs)}
-        for k in RATE_COLUMNS:
-            row[k] = int(sum(column(rs, k)))
+        for k in RATE_COLUMNS:  # None: not measured (e.g. run without executing plans)
+            vals = column(rs, k)
+            row[k] = int(sum(vals)) if vals or k not in EXECUTED_COLUMNS else None
         if len(repeats) > 1:
             row["per_repeat"] = {k: [int(sum(column([r for r in rs if int(r.get("repeat") or 0)
                                                      == rep], k))) for rep in repeats]
@@ -250,11 +259,15 @@ def summarize_suite(suite: str, records: list[dict], meta: dict[str, Any]) -> di
         rows.append(row)
     judge_errors = sum(1 for r in records if ((r.get("grading") or {}).get("judge") or {})
                        .get("error"))
+    disagreements = [d for r in records
+                     for d in ((r.get("grading") or {}).get("execution") or {})
+                     .get("disagreements", [])]
     return {**meta, "task": suite, "episodes": len(records), "failure_trials": len(failures),
             "success_trials": len(ok), "repeats_run": len(repeats), "metrics": metrics,
             "per_repeat": per_repeat(failures), "per_failure_type": rows,
             "confusion": confusion_counts(suite, records),
-            "errors": sum(1 for r in records if r.get("error")), "judge_errors": judge_errors}
+            "errors": sum(1 for r in records if r.get("error")), "judge_errors": judge_errors,
+            "disagreements": disagreements}
 
 
 def record_prediction(record: dict[str, Any]) -> str:
@@ -284,14 +297,20 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
               failures: list[FailureType] | None = None, trials_root: Path | None = None,
               on_trial: Callable[[dict], None] | None = None, judge: Judge | None = None,
               repeats: int = 1, mode: dict[str, Any] | None = None,
-              identity: dict[str, Any] | None = None) -> dict[str, Any]:
+              identity: dict[str, Any] | None = None, execute: bool = True,
+              workers: int = 1) -> dict[str, Any]:
     """Run every (failure type incl. success, structure set, trial seed) trial of ``suite``,
     ``repeats`` times each, and grade it (A by ``judge``; default the offline rule judge).
 
     The trial seeds are ``seed .. seed + seeds - 1``. With ``resume``, samples already in
     ``out/episodes.jsonl`` are kept (the first copy of a trial id and repeat wins) and only
     the rest run. ``mode`` (how the cell ran: sampling, judge...) goes into the summary.
-    ``out`` is locked for the run, and a resume must have the same ``identity`` (default:
+    With ``execute`` (the default) every plan is also executed by the simulated arm from the
+    trial's failure state (:func:`.execution.grade_execution`: R, and whether the verifier
+    predicted the physical outcome). With ``workers`` > 1 the physics runs in that many worker
+    processes: the missing trials are rendered there first, and each plan's execution is
+    handed to them while the recoverer goes on with the next trial (records still land in
+    trial order). ``out`` is locked for the run, and a resume must have the same ``identity`` (default:
     suite, recoverer, strategy, model, first seed, judge; see :mod:`recovlm.eval.outdir`);
     the number of repeats is not part of it, so a resume may add repeats.
     A model outage (:class:`~recovlm.vlm.base.VLMError` other than a parse failure), in the
@@ -300,6 +319,8 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
     """
     if suite not in SUITES:
         raise ValueError(f"unknown task-level suite {suite!r}; choose from {sorted(SUITES)}")
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive whole number, got {workers!r}")
     if not isinstance(repeats, int) or repeats < 1:
         raise ValueError(f"repeats must be a positive whole number, got {repeats!r}")
     judge = judge if judge is not None else RuleJudge()
@@ -315,14 +336,16 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
          "model": recoverer.model}, seed, {"judge": judge.name}, kind="task-level")
     with lock_output(out):
         return _run_suite(suite, recoverer, seeds, out, resume, seed, structure_sets, failures,
-                          trials_root, on_trial, identity, judge, repeats, mode)
+                          trials_root, on_trial, identity, judge, repeats, mode, execute,
+                          workers)
 
 
 def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: bool, seed: int,
                structure_sets: list[str] | None, failures: list[FailureType] | None,
                trials_root: Path | None, on_trial: Callable[[dict], None] | None,
                identity: dict[str, Any], judge: Judge, repeats: int,
-               mode: dict[str, Any] | None) -> dict[str, Any]:
+               mode: dict[str, Any] | None, execute: bool = True,
+               workers: int = 1) -> dict[str, Any]:
     from recovlm.eval.outdir import OutputDirError
     from recovlm.eval.runner import open_run
     from recovlm.vlm.base import ParseError, VLMError
@@ -346,44 +369,94 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
     def outage(e: Exception) -> bool:
         return isinstance(e, VLMError) and not isinstance(e, ParseError)
 
-    for s, f, k in keys:
-        trial = generate_trial(suite, s, f, k, root=trials_root)
-        for rep in range(repeats):
-            if (trial.id, rep) in done:
-                records.append(done[trial.id, rep])
-                continue
-            t0 = time.perf_counter()
-            try:
-                outcome = (recoverer.run_trial(trial, repeat=rep) if rep
-                           else recoverer.run_trial(trial))
-            except Exception as e:  # one broken trial is recorded, the run goes on
-                if outage(e):
-                    raise  # an outage (or auth, replay miss): fatal, the trial unrecorded
-                outcome = TrialOutcome(summary=None, error=f"{type(e).__name__}: {e}")
-            try:
-                metrics, info = grade_outcome(trial, outcome, judge)
-            except Exception as e:
-                if outage(e):
-                    raise
-                # the judge failed otherwise: A unknown, scored 0, the error recorded
-                metrics, info = grade_outcome(trial, outcome, _FailedJudge(judge.name, e))
-            rec = _record(trial, recoverer, outcome, metrics, info, time.perf_counter() - t0,
-                          repeat=rep)
-            append_episode(log, rec)
-            records.append(rec)
-            if on_trial:
-                on_trial(rec)
+    from .execution import grade_execution
+
+    pool = _physics_pool(workers) if workers > 1 else None
+    pending: deque[tuple[int, Future, Trial, TrialOutcome, dict, dict, float, int]] = deque()
+
+    def land(i: int, trial: Trial, outcome: TrialOutcome, metrics: dict, info: dict,
+             t0: float, rep: int) -> None:
+        rec = _record(trial, recoverer, outcome, metrics, info, time.perf_counter() - t0,
+                      repeat=rep)
+        append_episode(log, rec)
+        records[i] = rec
+        if on_trial:
+            on_trial(rec)
+
+    def flush(block: bool) -> None:
+        while pending and (block or pending[0][1].done()):
+            i, fut, trial, outcome, metrics, info, t0, rep = pending.popleft()
+            exec_metrics, info["execution"] = fut.result()
+            metrics.update(exec_metrics)
+            land(i, trial, outcome, metrics, info, t0, rep)
+
+    try:
+        if pool is not None:  # render the missing trials in the workers, all at once
+            list(pool.map(_render, [(suite, s, f, k, trials_root) for s, f, k in keys]))
+        for s, f, k in keys:
+            trial = generate_trial(suite, s, f, k, root=trials_root)
+            for rep in range(repeats):
+                if (trial.id, rep) in done:
+                    records.append(done[trial.id, rep])
+                    continue
+                t0 = time.perf_counter()
+                try:
+                    outcome = (recoverer.run_trial(trial, repeat=rep) if rep
+                               else recoverer.run_trial(trial))
+                except Exception as e:  # one broken trial is recorded, the run goes on
+                    if outage(e):
+                        raise  # an outage (or auth, replay miss): fatal, the trial unrecorded
+                    outcome = TrialOutcome(summary=None, error=f"{type(e).__name__}: {e}")
+                try:
+                    metrics, info = grade_outcome(trial, outcome, judge)
+                except Exception as e:
+                    if outage(e):
+                        raise
+                    # the judge failed otherwise: A unknown, scored 0, the error recorded
+                    metrics, info = grade_outcome(trial, outcome, _FailedJudge(judge.name, e))
+                records.append({})
+                if execute and pool is not None:
+                    pending.append((len(records) - 1, pool.submit(grade_execution, trial,
+                                                                  outcome),
+                                    trial, outcome, metrics, info, t0, rep))
+                    flush(block=False)
+                    continue
+                if execute:
+                    exec_metrics, info["execution"] = grade_execution(trial, outcome)
+                    metrics.update(exec_metrics)
+                land(len(records) - 1, trial, outcome, metrics, info, t0, rep)
+        flush(block=True)
+    except BaseException:
+        try:  # what finished before the error is kept (a resume then skips it)
+            flush(block=True)
+        except Exception:
+            pass
+        raise
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
     meta = {"policy": recoverer.name, "strategy": recoverer.strategy, "model": recoverer.model,
             "judge": judge.name, "repeats": repeats,
             "mode": {"strategy": recoverer.strategy, "judge": judge.name, "repeats": repeats,
                      "sampling": getattr(recoverer, "sampling", None),
                      "closed_set": getattr(recoverer, "closed_set_source", None), **(mode or {})},
-            "seed": seed, "seeds": seeds, "trial_seeds": list(range(seed, seed + seeds)),
+            "executed": execute, "seed": seed, "seeds": seeds, "trial_seeds": list(range(seed, seed + seeds)),
             "structure_sets": sorted({s for s, _, _ in keys}),
             "generation_s_per_trial": _mean([r.get("trial_generation_s") for r in records])}
     summary = summarize_suite(suite, records, meta)
     write_json_atomic(out / "summary.json", summary)
     return summary
+
+
+def _physics_pool(workers: int) -> ProcessPoolExecutor:
+    """Worker processes for rendering and executing (spawned: the parent may hold a GL
+    context, which a forked child must not share)."""
+    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+
+
+def _render(key: tuple[str, str, FailureType, int, Path | None]) -> str:
+    suite, s, f, k, root = key
+    return generate_trial(suite, s, f, k, root=root).id
 
 
 class _FailedJudge:
@@ -407,7 +480,7 @@ def format_table(summary: dict[str, Any]) -> list[list[str]]:
     P replanned, paper D/A/P. With repeats, a count is followed by its per-repeat counts."""
     rows = []
     cols = ("detection", "analysis", "analysis_closed", "planning", "planning_minimal",
-            "planning_verified")
+            "planning_verified", "recovered")
     for r in summary["per_failure_type"]:
         n = r["n"]
         paper = r.get("paper_gpt4o_optimized")
@@ -420,6 +493,8 @@ def format_table(summary: dict[str, Any]) -> list[list[str]]:
         reps = r.get("per_repeat") or {}
 
         def cell(k: str) -> str:
+            if k in EXECUTED_COLUMNS and r.get(k) is None:
+                return "-"
             text = f"{r.get(k, 0)}/{n}"
             if reps.get(k):
                 text += " (" + " ".join(str(c) for c in reps[k]) + ")"
