@@ -14,6 +14,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from recovlm.sim.variation import Distractor, SceneVariation
 from recovlm.sim.world import World
 
 
@@ -95,9 +96,17 @@ class MotionTask(ABC):
     #: past it is cut at the boundary and logged, so a wandering policy cannot drive the arm
     #: out of reach or into the table
     workspace: ClassVar[tuple[tuple[float, float, float], tuple[float, float, float]] | None] = None
+    #: objects a scene variation (``mild``/``hard``) may place, each sharing one trait (colour
+    #: or shape, never both) with a key element; see :mod:`recovlm.sim.variation`
+    distractors: ClassVar[tuple[Distractor, ...]] = ()
+    #: geoms whose size a variation may change: only those whose size no prompt states
+    variable_sizes: ClassVar[tuple[str, ...]] = ()
 
-    def __init__(self, key_visual_elements: bool | tuple[str, ...] = True):
+    def __init__(self, key_visual_elements: bool | tuple[str, ...] = True,
+                 variation: str | None = "clean"):
+        self.variation = SceneVariation(variation, self.distractors, self.variable_sizes)
         self.world = self.build_world()
+        self.variation.bind(self.world)
         self.set_visual_elements(key_visual_elements)
         self.step_index = 0
         self.done = False
@@ -115,6 +124,17 @@ class MotionTask(ABC):
     @abstractmethod
     def metrics(self) -> dict[str, float]:
         """Metrics of the current state, from simulator geometry."""
+
+    def make_world(self, spec) -> World:
+        """Compile a task's finished spec into its World, with the variation's textures and
+        distractors added first (nothing is added at ``clean``)."""
+        self.variation.add_to_spec(spec)
+        return World(spec)
+
+    def keepout(self) -> list[tuple[tuple[float, float], float]]:
+        """Circles ((x, y), radius) on the table where this episode's distractors may not go
+        (the target, the tool's path); called after :meth:`randomize`."""
+        return []
 
     def finish(self) -> list[str]:
         """Called once after the last step (e.g. grasp and lift); returns logged events."""
@@ -160,11 +180,21 @@ class MotionTask(ABC):
         self.step_index = 0
         self.done = False
         self.world.reset()
+        # the look of the episode first (a camera-defined pose is solved in these cameras);
+        # it draws from its own seed stream, so the start poses are the ones clean draws
+        varied = self.variation.apply(self.world, self.seed)
         self.scenario = self.randomize(np.random.default_rng(self.seed))
+        if self.variation.active:
+            varied["distractors"] = self.variation.place_distractors(self.world, self.seed,
+                                                                     self.keepout())
+            varied["sensor"] = self.variation.sensor_settings(self.cameras, self.seed)
+        self.scenario["variation"] = varied
         return self.observe()
 
     def observe(self) -> Observation:
         images = {cam: self.world.render(cam) for cam in self.cameras}
+        # the camera's own flaws on the raw frame; a detector then draws on what it saw
+        images = self.variation.sensor(images, self.seed or 0, self.step_index)
         images = self.annotate(images)
         return Observation(images=images, step=self.step_index,
                            step_size=self.protocol.step_at(self.step_index),

@@ -104,7 +104,8 @@ from recovlm.perception.detector import Box, OracleSegmentationDetector
 from recovlm.perception.overlay import outline
 from recovlm.sim.markers import add_gripper_tape
 from recovlm.sim.robot import VISUAL_GROUP as ROBOT_VISUAL_GROUP
-from recovlm.sim.scene import CameraSpec, add_box, add_camera, base_scene
+from recovlm.sim.scene import BLUE, RED, CameraSpec, add_box, add_camera, base_scene
+from recovlm.sim.variation import Distractor
 from recovlm.sim.world import World
 from recovlm.tasks.base import ActionEffect, MotionProtocol, StepOutcome
 from recovlm.tasks.registry import register_task
@@ -154,6 +155,23 @@ SHELF_RGBA = (0.55, 0.36, 0.2, 1.0)
 BOTTLE_RGBA = (0.82, 0.9, 0.92, 1.0)
 CAP_RGBA = (0.95, 0.95, 0.95, 1.0)
 
+# Beside and behind the target bottle (y > 0, 4.5 cm or more further back), on any board: it
+# never overlaps the bottle or its box in either view, and nothing can stand
+# between a camera and the bottle, the tape or the boards' front edges. Visual only, so no
+# distractor can block the hand (they are drawn, not collided with).
+_BOARDS = ((SHELF_FRONT_X + 0.085, SHELF_BACK_X - 0.025), (0.11, 0.18))
+DISTRACTORS = (
+    Distractor("orange_can", "cylinder", (BOTTLE_RADIUS, 0.045), (0.95, 0.45, 0.08, 1.0),
+               "shape of the water bottle", region=_BOARDS, z=BOARD_TOPS),
+    Distractor("second_bottle", "cylinder", (BOTTLE_RADIUS, BOTTLE_HEIGHT / 2), BOTTLE_RGBA,
+               "shape and colour of the water bottle (only the target has the blue box)",
+               levels=("hard",), region=_BOARDS, z=BOARD_TOPS),
+    Distractor("red_block", "box", (0.012, 0.012, 0.012), RED, "colour of the red tape",
+               levels=("hard",), region=_BOARDS, z=BOARD_TOPS),
+    Distractor("blue_can", "cylinder", (0.015, 0.03), BLUE, "colour of the blue box",
+               levels=("hard",), region=_BOARDS, z=BOARD_TOPS),
+)
+
 EFFECTS = {
     "up": ActionEffect((0.0, 0.0, 1.0), image_dirs={"side": (0.0, -1.0)}),
     "down": ActionEffect((0.0, 0.0, -1.0), image_dirs={"side": (0.0, 1.0)}),
@@ -179,6 +197,7 @@ class GraspTask(DetectorBoxTask):
     lower_is_better = {"success": False, "knocked_over": True, "grasp_pose_distance_m": True,
                        "bottle_displacement_m": True, "in_hand_tilt_deg": True}
     workspace = WORKSPACE
+    distractors = DISTRACTORS
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
@@ -219,7 +238,7 @@ class GraspTask(DetectorBoxTask):
         add_gripper_tape(spec)
         add_camera(spec, SIDE_CAMERA)
         add_camera(spec, TOP_CAMERA)
-        world = World(spec)
+        world = self.make_world(spec)
         self._measure_tapes(world)
         return world
 
@@ -360,7 +379,8 @@ class GraspTask(DetectorBoxTask):
                                       base + BOTTLE_HEIGHT / 2])
         # the same scene has the same pre-grasp pose: solve each board and bottle place once
         cache = self.__dict__.setdefault("_pregrasp_cache", {})
-        key = (level, float(bottle_y))
+        cams = self.world.model
+        key = (level, float(bottle_y), cams.cam_pos.tobytes(), cams.cam_quat.tobytes())
         if key not in cache:
             cache[key] = self.aligned_pose(self._grasp_point - [0.03, 0.0, 0.0])
         self._pregrasp = cache[key].copy()

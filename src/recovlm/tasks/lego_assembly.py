@@ -43,7 +43,8 @@ from typing import Any
 import mujoco
 import numpy as np
 
-from recovlm.sim.scene import GREEN, RED, CameraSpec, add_box, add_camera, add_free_body, base_scene
+from recovlm.sim.scene import BLUE, GREEN, RED, CameraSpec, add_box, add_camera, add_free_body, base_scene
+from recovlm.sim.variation import Distractor
 from recovlm.sim.world import World, down_orientation
 from recovlm.tasks.base import ActionEffect, MotionProtocol, MotionTask
 from recovlm.tasks.registry import register_task
@@ -58,6 +59,19 @@ STRUCTURE_XY = (0.50, 0.0)
 YELLOW = (0.95, 0.8, 0.1, 1.0)
 GREY = (0.62, 0.63, 0.66, 1.0)
 MARKER_HALF = 0.003
+# On the baseplate's far half from the side camera (y < 0) and behind the structure from the
+# top camera, so no distractor can hide a red square or the held brick in either view.
+_PLATE = ((0.45, 0.55), (-0.055, -0.028))
+DISTRACTORS = (
+    Distractor("orange_square", "box", (MARKER_HALF, MARKER_HALF, 0.0003), (0.95, 0.45, 0.08, 1.0),
+               "shape of the red squares", region=_PLATE, z=(0.0032,), flat=True),
+    Distractor("blue_brick", "box", (0.008, 0.004, 0.0048), BLUE, "shape of a Lego brick",
+               region=_PLATE, z=(0.0032,)),
+    Distractor("red_stud", "cylinder", (0.0028, 0.0006), RED, "colour of the red squares",
+               levels=("hard",), region=_PLATE, z=(0.0032,), flat=True),
+    Distractor("yellow_round", "cylinder", (0.004, 0.003), YELLOW,
+               "colour of the held yellow brick", levels=("hard",), region=_PLATE, z=(0.0032,)),
+)
 
 
 def _brick(body: mujoco.MjsBody, name: str, nx: int, ny: int, rgba, z0: float = 0.0,
@@ -106,6 +120,7 @@ class LegoAssembly(MotionTask):
     visual_elements = ("target_marker",)
     lower_is_better = {"final_distance_m": True}
     ceiling = {"final_distance_m": round(0.5 * 0.002 * 0.98**19 * 2**0.5, 5)}
+    distractors = DISTRACTORS
 
     def build_world(self) -> World:
         spec = base_scene()
@@ -127,7 +142,10 @@ class LegoAssembly(MotionTask):
         eq.active = False
         add_camera(spec, TOP_CAMERA)
         add_camera(spec, SIDE_CAMERA)
-        return World(spec)
+        return self.make_world(spec)
+
+    def keepout(self) -> list[tuple[tuple[float, float], float]]:
+        return [(STRUCTURE_XY, 0.03)]
 
     def target(self) -> np.ndarray:
         return np.array([*STRUCTURE_XY, HOVER_CENTER_Z])

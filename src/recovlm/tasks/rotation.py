@@ -31,7 +31,8 @@ import numpy as np
 from recovlm.perception.detector import Detector, make_detector
 from recovlm.perception.overlay import draw_boxes
 from recovlm.sim.markers import add_gripper_tape
-from recovlm.sim.scene import CameraSpec, add_box, add_camera, base_scene
+from recovlm.sim.scene import BLUE, RED, CameraSpec, add_box, add_camera, base_scene
+from recovlm.sim.variation import Distractor
 from recovlm.sim.world import World, down_orientation
 from recovlm.tasks.base import ActionEffect, MotionProtocol, MotionTask
 from recovlm.tasks.registry import register_task
@@ -44,6 +45,20 @@ START_OFFSET_DEG = (15.0, 35.0)  # the gripper's start yaw relative to the block
 FINGERTIP_BELOW_PINCH = 0.022  # the pads reach this far beyond the gripper's pinch point
 TOP_CAMERA = CameraSpec("top", pos=(0.50, -0.30, 0.42), lookat=(0.50, 0.0, 0.06), fovy=40.0)
 DETECT_LABEL = "yellow block"
+_TABLE = ((0.38, 0.64), (-0.06, 0.14))  # what the top camera sees of the table
+#: each shares one trait with the block or a key element, never both
+DISTRACTORS = (
+    Distractor("orange_block", "box", BLOCK_HALF, (0.95, 0.45, 0.08, 1.0),
+               "shape of the yellow block", region=_TABLE),
+    Distractor("grey_can", "cylinder", (0.012, 0.02), (0.6, 0.6, 0.62, 1.0),
+               "neither (clutter)", region=_TABLE),
+    Distractor("red_can", "cylinder", (0.008, 0.012), RED, "colour of the red tape",
+               levels=("hard",), region=_TABLE),
+    Distractor("yellow_disc", "cylinder", (0.016, 0.003), YELLOW, "colour of the yellow block",
+               levels=("hard",), region=_TABLE),
+    Distractor("blue_bar", "box", (0.025, 0.004, 0.002), BLUE, "colour of the blue box",
+               levels=("hard",), region=_TABLE),
+)
 
 
 def angle_between_axes_deg(a: float, b: float) -> float:
@@ -62,9 +77,9 @@ class DetectorBoxTask(MotionTask):
     detect_objects: dict[str, tuple[str, ...]] = {}
 
     def __init__(self, key_visual_elements: bool | tuple[str, ...] = True,
-                 detector: Detector | str | None = None):
+                 detector: Detector | str | None = None, variation: str | None = "clean"):
         self.last_boxes: dict[str, list[dict]] = {}
-        super().__init__(key_visual_elements)
+        super().__init__(key_visual_elements, variation=variation)
         self.detector = (detector if detector is not None and not isinstance(detector, str)
                          else make_detector(detector, self.world, self.detect_objects))
 
@@ -101,6 +116,8 @@ class Rotation(DetectorBoxTask):
     detect_objects = {DETECT_LABEL: ("block",)}
     lower_is_better = {"final_angle_error_deg": True}
     ceiling = {"final_angle_error_deg": round(0.5 * 5.0 * 0.98**9, 2)}
+    distractors = DISTRACTORS
+    variable_sizes = ("block",)  # no prompt states the block's size
 
     def build_world(self) -> World:
         spec = base_scene()
@@ -108,7 +125,10 @@ class Rotation(DetectorBoxTask):
         add_box(block, "block", BLOCK_HALF, (0, 0, 0), YELLOW)
         add_gripper_tape(spec)
         add_camera(spec, TOP_CAMERA)
-        return World(spec)
+        return self.make_world(spec)
+
+    def keepout(self) -> list[tuple[tuple[float, float], float]]:
+        return [(tuple(self.scenario["block_xy"]), 0.075)]
 
     def randomize(self, rng: np.random.Generator) -> dict[str, Any]:
         center = np.array([rng.uniform(0.47, 0.53), rng.uniform(-0.03, 0.03)])
@@ -117,9 +137,10 @@ class Rotation(DetectorBoxTask):
         w = self.world
         bid = w.model.body("block").id
         mocap = w.model.body_mocapid[bid]
-        w.data.mocap_pos[mocap] = [center[0], center[1], BLOCK_HALF[2]]
+        half_z = BLOCK_HALF[2] * self.variation.scale_of("block", w)  # on the table at any size
+        w.data.mocap_pos[mocap] = [center[0], center[1], half_z]
         w.data.mocap_quat[mocap] = [np.cos(block_yaw / 2), 0.0, 0.0, np.sin(block_yaw / 2)]
-        z = 2 * BLOCK_HALF[2] + FINGERTIP_GAP + FINGERTIP_BELOW_PINCH
+        z = 2 * half_z + FINGERTIP_GAP + FINGERTIP_BELOW_PINCH
         w.teleport_ee([center[0], center[1], z], down_orientation(block_yaw + np.deg2rad(offset_deg)))
         w.settle()
         return {"block_xy": center.round(4).tolist(), "block_yaw_deg": round(float(np.rad2deg(block_yaw)), 2),

@@ -39,6 +39,7 @@ import numpy as np
 from shapely.geometry import Polygon, box
 
 from recovlm.sim.scene import BLUE, GREEN, RED, CameraSpec, add_box, add_camera, add_free_body, base_scene
+from recovlm.sim.variation import Distractor
 from recovlm.sim.world import World, down_orientation
 from recovlm.tasks.base import ActionEffect, MotionProtocol, MotionTask
 from recovlm.tasks.registry import register_task
@@ -49,6 +50,25 @@ MARKER_HALF = 0.0125
 HOVER_GAP = 0.008  # cube bottom above the table
 TOP_CAMERA = CameraSpec("top", pos=(0.55, -0.55, 0.80), lookat=(0.55, 0.04, 0.0), up=(0, 0, 1),
                         fovy=45.0)
+
+
+ORANGE = (0.95, 0.45, 0.08, 1.0)
+WHITE = (0.9, 0.9, 0.88, 1.0)
+_TABLE = ((0.33, 0.75), (-0.22, 0.30))  # what the top camera sees of the table
+#: each shares one trait with a key element, never both: no other red square, blue cube or
+#: green square is ever on the table
+DISTRACTORS = (
+    Distractor("orange_square", "box", (MARKER_HALF, MARKER_HALF, 0.0005), ORANGE,
+               "shape of the red square", region=_TABLE, flat=True),
+    Distractor("grey_cube", "box", (CUBE_HALF,) * 3, WHITE, "shape of the blue cube",
+               region=_TABLE),
+    Distractor("red_disc", "cylinder", (0.012, 0.0005), RED, "colour of the red square",
+               levels=("hard",), region=_TABLE, flat=True),
+    Distractor("blue_can", "cylinder", (0.014, 0.02), BLUE, "colour of the blue cube",
+               levels=("hard",), region=_TABLE),
+    Distractor("green_disc", "cylinder", (0.035, 0.0005), GREEN,
+               "colour of the green goal area", levels=("hard",), region=_TABLE, flat=True),
+)
 
 
 def square(cx: float, cy: float, half: float, yaw: float = 0.0) -> Polygon:
@@ -87,6 +107,7 @@ class TargetReach(MotionTask):
     lower_is_better = {"pixel_distance": True, "coverage": False, "distance_m": True}
     workspace = ((0.30, -0.32, 0.0), (0.78, 0.32, 0.30))
     ceiling = {"coverage": 1.0, "distance_m": 0.0135 * 2**0.5, "pixel_distance": 12.0}
+    distractors = DISTRACTORS
 
     def build_world(self) -> World:
         spec = base_scene()
@@ -102,7 +123,13 @@ class TargetReach(MotionTask):
                                name2="cube", objtype=mujoco.mjtObj.mjOBJ_BODY)
         eq.active = False
         add_camera(spec, TOP_CAMERA)
-        return World(spec)
+        return self.make_world(spec)
+
+    def keepout(self) -> list[tuple[tuple[float, float], float]]:
+        """The goal area and the cube's straight path to it stay clear."""
+        goal, start = np.array(self.scenario["goal_xy"]), np.array(self.scenario["start_xy"])
+        path = [tuple(start + t * (goal - start)) for t in (0.0, 0.33, 0.66)]
+        return [(tuple(goal), GOAL_HALF * 1.5), *((p, 0.05) for p in path)]
 
     def randomize(self, rng: np.random.Generator) -> dict[str, Any]:
         goal = np.array([rng.uniform(0.47, 0.60), rng.uniform(-0.10, 0.10)])

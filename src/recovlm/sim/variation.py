@@ -1,0 +1,417 @@
+"""Scene variation levels ``clean | mild | hard``: the same task under other light, another
+camera placement, textured surfaces, distractors and a worse sensor, seeded from the episode.
+
+Why: the paper ran on a real robot, where light, camera placement and clutter change between
+trials; a clean simulated scene lets a policy that only matches colours look as good as one
+that understands the scene. ``clean`` is the paper's protocol and today's scenes, bit for bit:
+at ``clean`` nothing here touches the model, the renderer or the images.
+
+What varies (:class:`LevelSpec` holds each level's ranges; :data:`LEVEL_SPECS` the values):
+
+* **light**: the key light's direction (tilted about the point it lights on the table),
+  colour (per channel tint) and intensity, and the headlight's ambient level;
+* **camera**: every camera's position (a share of its distance to the table centre) and
+  angle (small rotations about its own axes), bounded so that each action's image direction
+  keeps its sign and a target stays in view: the words "up moves towards the top of the
+  image" stay true;
+* **textures**: the table and the floor get a procedural texture (grain, blotches or tiles)
+  and a tint, drawn once per episode and uploaded to the GPU once (not per frame);
+* **distractors**: objects that share a key element's colour *or* its shape, never both (a
+  red disc near a red square, an orange square, a second bottle outside the detector box), so
+  every sentence a prompt says about the key elements stays true (:class:`Distractor`);
+* **sensor**: Gaussian blur, pixel noise and JPEG compression of every camera frame, applied
+  to the raw frame before any overlay (a detector draws its box on what the camera saw).
+
+Object sizes vary only where no prompt states them (distractors, the rotation block); a size
+a prompt states ("the water bottle is 4 cm wide") never changes. Everything is drawn from
+seeds derived from the episode seed and the level, so the same seed gives the same scene, and
+the task's own random stream (start poses) is the one ``clean`` draws: a level changes the
+look of an episode, not its start. Each episode's scenario records what varied.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import cv2
+import mujoco
+import numpy as np
+from pydantic import BaseModel, ConfigDict
+
+__all__ = ["LEVELS", "LEVEL_SPECS", "Distractor", "LevelSpec", "SceneVariation",
+           "VariationLevel", "check_level"]
+
+VariationLevel = Literal["clean", "mild", "hard"]
+LEVELS: tuple[str, ...] = ("clean", "mild", "hard")
+#: salt of each level's seed stream, so levels draw independent scenes from one episode seed
+_SALT = {"clean": 0, "mild": 0x6D696C64, "hard": 0x68617264}
+TEX_SIZE = 128
+#: geoms of the shared scene (:func:`recovlm.sim.scene.base_scene`) that get a texture
+TEXTURED = ("table_top", "floor")
+
+
+def check_level(level: str | None) -> str:
+    """The level, or a clear error naming the valid ones (``None`` is ``clean``)."""
+    if level is None:
+        return "clean"
+    if level not in LEVELS:
+        raise ValueError(f"unknown variation level {level!r}; choose one of {', '.join(LEVELS)}")
+    return str(level)
+
+
+class LevelSpec(BaseModel):
+    """The ranges one level draws from (each value is a bound of a uniform draw)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    light_tilt_deg: float  # the key light's direction turns by up to this
+    light_gain: tuple[float, float]  # intensity factor of the key light
+    light_tint: float  # per channel colour factor within 1 +- this
+    ambient_gain: tuple[float, float]  # headlight ambient factor
+    camera_shift: float  # camera moves up to this share of its distance to the table centre
+    camera_tilt_deg: float  # and turns up to this about each of its axes
+    texture_contrast: float  # 0: flat colour; texture values span 1 - this .. 1
+    surface_tint: float  # table and floor colour factor within 1 +- this per channel
+    distractors: tuple[int, int]  # how many distractors are placed (inclusive range)
+    distractor_scale: tuple[float, float]  # their size factor
+    object_scale: float  # size factor 1 +- this for task objects whose size no prompt states
+    blur_sigma: tuple[float, float]  # Gaussian blur (pixels); 0 is none
+    noise_sigma: float  # pixel noise standard deviation (0..255 scale)
+    jpeg_quality: tuple[int, int]  # JPEG quality range (100: no compression step)
+
+
+LEVEL_SPECS: dict[str, LevelSpec] = {
+    "mild": LevelSpec(light_tilt_deg=15.0, light_gain=(0.8, 1.15), light_tint=0.06,
+                      ambient_gain=(0.85, 1.1), camera_shift=0.01, camera_tilt_deg=1.0,
+                      texture_contrast=0.12, surface_tint=0.06, distractors=(1, 2),
+                      distractor_scale=(0.8, 1.0), object_scale=0.05, blur_sigma=(0.0, 0.6),
+                      noise_sigma=2.0, jpeg_quality=(75, 92)),
+    "hard": LevelSpec(light_tilt_deg=30.0, light_gain=(0.6, 1.3), light_tint=0.15,
+                      ambient_gain=(0.65, 1.2), camera_shift=0.025, camera_tilt_deg=2.5,
+                      texture_contrast=0.3, surface_tint=0.12, distractors=(3, 4),
+                      distractor_scale=(0.9, 1.3), object_scale=0.12, blur_sigma=(0.5, 1.2),
+                      noise_sigma=5.0, jpeg_quality=(40, 65)),
+}
+
+
+@dataclass(frozen=True)
+class Distractor:
+    """An object placed at ``mild``/``hard`` that shares one trait with a key element.
+
+    ``shares`` says which, in words, for the log and the docs (e.g. "colour of the red
+    square"); it must never share both the colour and the shape of an element a prompt names
+    (then "the red square" would no longer name one thing). ``size`` is MuJoCo's half sizes.
+    The object sits on a surface at one of the heights ``z`` (table top 0), somewhere in the
+    box ``region`` ((x lo, x hi), (y lo, y hi)) and away from the task's keep-out circles.
+    ``collide`` makes it a physical obstacle; by default it is visual only.
+    """
+
+    name: str
+    shape: Literal["box", "cylinder", "sphere"]
+    size: tuple[float, ...]
+    rgba: tuple[float, float, float, float]
+    shares: str
+    levels: tuple[str, ...] = ("mild", "hard")
+    region: tuple[tuple[float, float], tuple[float, float]] = ((0.3, 0.7), (-0.3, 0.3))
+    z: tuple[float, ...] = (0.0,)
+    collide: bool = False
+    flat: bool = False  # a patch lying on the surface (drawn just above it)
+
+    @property
+    def half_height(self) -> float:
+        return {"box": self.size[2] if len(self.size) > 2 else 0.0005,
+                "cylinder": self.size[1], "sphere": self.size[0]}[self.shape]
+
+
+_GEOM = {"box": mujoco.mjtGeom.mjGEOM_BOX, "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
+         "sphere": mujoco.mjtGeom.mjGEOM_SPHERE}
+PARK_Z = -2.0  # unused distractors wait under the floor, out of every camera
+
+
+def _pad(size: Sequence[float]) -> list[float]:
+    return [*size, *([0.0] * (3 - len(size)))]
+
+
+class SceneVariation:
+    """One task's variation machinery: built into its spec once, applied once per episode.
+
+    Use: ``add_to_spec(spec)`` before the spec compiles, ``bind(world)`` after, then per
+    episode ``apply(world, seed)`` (light, camera, textures, object sizes) before the task
+    places its objects, ``place_distractors(world, seed, keepout)`` after, and ``sensor(...)``
+    on every frame. At ``clean`` every method returns at once and changes nothing.
+    """
+
+    def __init__(self, level: str | None = "clean", distractors: Sequence[Distractor] = (),
+                 scaled: Sequence[str] = ()):
+        self.level = check_level(level)
+        self.spec = LEVEL_SPECS.get(self.level)
+        for d in distractors:
+            bad = set(d.levels) - {"mild", "hard"}
+            if bad:
+                raise ValueError(f"distractor {d.name}: levels {sorted(bad)} (only mild, hard)")
+        self.distractors = tuple(d for d in distractors if self.level in d.levels)
+        self.scaled = tuple(scaled)  # geoms whose size may vary (no prompt states it)
+        self._bound = False
+
+    @property
+    def active(self) -> bool:
+        return self.level != "clean"
+
+    # ----------------------------------------------------------------- build
+    def add_to_spec(self, spec: mujoco.MjSpec) -> None:
+        """Textured materials for the table and floor, and this level's distractor bodies."""
+        if not self.active:
+            return
+        for name in TEXTURED:
+            geom = spec.geom(name)
+            if geom is None:
+                continue
+            tex = spec.add_texture(name=f"var_{name}", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                                   width=TEX_SIZE, height=TEX_SIZE, nchannel=3)
+            tex.data = np.full(TEX_SIZE * TEX_SIZE * 3, 255, np.uint8).tobytes()
+            mat = spec.add_material(name=f"var_{name}")
+            mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"var_{name}"
+            mat.texrepeat = [4.0, 4.0] if name == "table_top" else [12.0, 12.0]
+            mat.texuniform = True
+            geom.material = f"var_{name}"
+        for d in self.distractors:
+            body = spec.worldbody.add_body(name=f"distractor_{d.name}", pos=[0, 0, PARK_Z],
+                                           mocap=True)
+            g = body.add_geom(name=f"distractor_{d.name}", type=_GEOM[d.shape],
+                              size=_pad(d.size), rgba=list(d.rgba))
+            g.group = 2
+            if not d.collide:
+                g.contype = g.conaffinity = 0
+
+    def bind(self, world: Any) -> None:
+        """Remember the compiled scene's nominal light, cameras, sizes and surface colours."""
+        if not self.active:
+            return
+        m = world.model
+        self._nominal = {
+            "cam_pos": m.cam_pos.copy(), "cam_quat": m.cam_quat.copy(),
+            "light_pos": m.light_pos.copy(), "light_dir": m.light_dir.copy(),
+            "light_diffuse": m.light_diffuse.copy(),
+            "ambient": m.vis.headlight.ambient.copy(), "head_diffuse": m.vis.headlight.diffuse.copy(),
+            "surface_rgba": {n: m.geom(n).rgba.copy() for n in TEXTURED if _has_geom(m, n)},
+            "sizes": {n: (m.geom(n).size.copy(), float(m.geom(n).rbound[0])) for n in self.scaled},
+        }
+        self._tex = {n: m.texture(f"var_{n}").id for n in TEXTURED if _has_geom(m, n)}
+        self._bound = True
+
+    # --------------------------------------------------------------- per episode
+    def rng(self, seed: int, stream: int) -> np.random.Generator:
+        return np.random.default_rng([int(seed), _SALT[self.level], stream])
+
+    def apply(self, world: Any, seed: int) -> dict[str, Any]:
+        """Draw this episode's light, camera poses, textures and object sizes; the record
+        says what varied. Call before the task places its objects (a camera-defined pose,
+        like the grasp tasks' pre-grasp pose, is then solved in the cameras the policy sees)."""
+        if not self.active:
+            return {"level": "clean"}
+        if not self._bound:
+            raise RuntimeError("SceneVariation.apply before bind(world)")
+        s, n, m = self.spec, self._nominal, world.model
+        rng = self.rng(seed, 1)
+        record: dict[str, Any] = {"level": self.level}
+        # light: turn the key light about the point it lights on the table, tint it, scale it
+        lights = []
+        for i in range(m.nlight):
+            d0, p0 = n["light_dir"][i], n["light_pos"][i]
+            aim = p0 + d0 * (-p0[2] / d0[2]) if d0[2] < -1e-6 else p0 + d0
+            d = _tilt(d0, np.deg2rad(s.light_tilt_deg), rng)
+            m.light_dir[i] = d
+            m.light_pos[i] = aim - d * np.linalg.norm(aim - p0)
+            gain = rng.uniform(*s.light_gain)
+            tint = 1.0 + rng.uniform(-s.light_tint, s.light_tint, 3)
+            m.light_diffuse[i] = np.clip(n["light_diffuse"][i] * gain * tint, 0.0, 1.0)
+            lights.append({"dir": np.round(d, 3).tolist(), "gain": round(float(gain), 3),
+                           "tint": np.round(tint, 3).tolist(),
+                           "tilt_deg": round(float(np.degrees(np.arccos(np.clip(d @ d0, -1, 1)))), 2)})
+        amb = rng.uniform(*s.ambient_gain)
+        m.vis.headlight.ambient[:] = n["ambient"] * amb
+        record["lights"] = lights
+        record["ambient_gain"] = round(float(amb), 3)
+        # cameras: a small move and turn each, so image directions keep their signs
+        cams = {}
+        centre = np.array([0.45, 0.0, 0.0])
+        for i in range(m.ncam):
+            p0, q0 = n["cam_pos"][i], n["cam_quat"][i]
+            shift = rng.uniform(-1.0, 1.0, 3) * s.camera_shift * np.linalg.norm(p0 - centre)
+            angles = rng.uniform(-1.0, 1.0, 3) * np.deg2rad(s.camera_tilt_deg)
+            dq = np.zeros(4)
+            mujoco.mju_axisAngle2Quat(dq, angles / max(np.linalg.norm(angles), 1e-12),
+                                      float(np.linalg.norm(angles)))
+            q = np.zeros(4)
+            mujoco.mju_mulQuat(q, q0, dq)  # about the camera's own axes
+            m.cam_pos[i] = p0 + shift
+            m.cam_quat[i] = q
+            cams[m.camera(i).name] = {"shift_m": np.round(shift, 4).tolist(),
+                                      "turn_deg": np.round(np.degrees(angles), 2).tolist()}
+        record["cameras"] = cams
+        # surfaces: a texture pattern and a tint, drawn now and uploaded once
+        surfaces = {}
+        for name, tid in self._tex.items():
+            kind = str(rng.choice(("grain", "blotches", "tiles")))
+            img = _texture(kind, rng, s.texture_contrast)
+            adr = m.tex_adr[tid]
+            m.tex_data[adr:adr + img.size] = img.reshape(-1)
+            tint = 1.0 + rng.uniform(-s.surface_tint, s.surface_tint, 3)
+            rgba = n["surface_rgba"][name].copy()
+            rgba[:3] = np.clip(rgba[:3] * tint, 0.0, 1.0)
+            m.geom(name).rgba[:] = rgba
+            surfaces[name] = {"texture": kind, "tint": np.round(tint, 3).tolist()}
+        world.upload_textures(list(self._tex.values()))
+        record["surfaces"] = surfaces
+        # object sizes, only of objects whose size no prompt states
+        sizes = {}
+        for name, (size0, rb0) in n["sizes"].items():
+            k = 1.0 + rng.uniform(-s.object_scale, s.object_scale)
+            m.geom(name).size[:] = size0 * k
+            m.geom(name).rbound[:] = rb0 * k
+            sizes[name] = round(float(k), 3)
+        if sizes:
+            record["object_scale"] = sizes
+        mujoco.mj_forward(m, world.data)
+        return record
+
+    def scale_of(self, geom: str, world: Any) -> float:
+        """The size factor :meth:`apply` gave a scaled geom this episode (1 when clean)."""
+        if not self.active or geom not in self._nominal["sizes"]:
+            return 1.0
+        return float(world.model.geom(geom).size[0] / self._nominal["sizes"][geom][0][0])
+
+    def place_distractors(self, world: Any, seed: int,
+                          keepout: Sequence[tuple[Sequence[float], float]] = ()) -> list[dict]:
+        """Put some of this level's distractors in their regions, clear of ``keepout``
+        circles ((x, y), radius) and of each other; the rest wait out of view."""
+        if not self.active or not self.distractors:
+            return []
+        rng = self.rng(seed, 2)
+        m, d = world.model, world.data
+        lo, hi = self.spec.distractor_scale
+        count = int(rng.integers(self.spec.distractors[0], self.spec.distractors[1] + 1))
+        chosen = set(rng.permutation(len(self.distractors))[:count].tolist())
+        placed, out = [], []
+        for i, dis in enumerate(self.distractors):
+            body = m.body(f"distractor_{dis.name}")
+            mocap = body.mocapid[0]
+            if i not in chosen:
+                d.mocap_pos[mocap] = [0.0, 0.0, PARK_Z]
+                continue
+            k = rng.uniform(lo, hi)
+            geom = m.geom(f"distractor_{dis.name}")
+            geom.size[:] = np.array(_pad(dis.size)) * k
+            radius = float(np.linalg.norm(np.array(dis.size[:2] if dis.shape == "box" else dis.size[:1])) * k)
+            for _ in range(200):
+                xy = np.array([rng.uniform(*dis.region[0]), rng.uniform(*dis.region[1])])
+                z = float(rng.choice(dis.z))
+                clear = all(np.linalg.norm(xy - np.asarray(c[:2], float)) > r + radius
+                            for c, r in keepout)
+                clear &= all(np.linalg.norm(xy - p) > rp + radius + 0.01 or abs(z - pz) > 0.05
+                             for p, rp, pz in placed)
+                if clear:
+                    break
+            else:
+                d.mocap_pos[mocap] = [0.0, 0.0, PARK_Z]
+                continue
+            yaw = rng.uniform(-np.pi, np.pi)
+            half = dis.half_height * k if not dis.flat else 0.0
+            d.mocap_pos[mocap] = [xy[0], xy[1], z + half + (0.0015 if dis.flat else 0.0)]
+            d.mocap_quat[mocap] = [np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)]
+            placed.append((xy, radius, z))
+            out.append({"name": dis.name, "shares": dis.shares, "xyz": [round(float(xy[0]), 4),
+                        round(float(xy[1]), 4), round(z, 4)], "scale": round(float(k), 3)})
+        mujoco.mj_forward(m, d)
+        return out
+
+    # ----------------------------------------------------------------- frames
+    def sensor(self, images: dict[str, np.ndarray], seed: int, step: int) -> dict[str, np.ndarray]:
+        """Blur, noise and JPEG each raw camera frame (seeded by episode, step and camera)."""
+        if not self.active:
+            return images
+        s = self.spec
+        ep = self.rng(seed, 3)  # per episode: one blur and one JPEG quality per camera
+        out = {}
+        for k, (cam, image) in enumerate(sorted(images.items())):
+            sigma = float(ep.uniform(*s.blur_sigma))
+            quality = int(ep.integers(s.jpeg_quality[0], s.jpeg_quality[1] + 1))
+            out[cam] = degrade(image, sigma, s.noise_sigma, quality,
+                               np.random.default_rng([int(seed), _SALT[self.level], 4, step, k]))
+        return {cam: out[cam] for cam in images}
+
+    def sensor_settings(self, cameras: Sequence[str], seed: int) -> dict[str, dict[str, float]]:
+        """The blur and JPEG quality :meth:`sensor` uses this episode, per camera (for the log)."""
+        if not self.active:
+            return {}
+        ep = self.rng(seed, 3)
+        out = {}
+        for cam in sorted(cameras):
+            out[cam] = {"blur_sigma": round(float(ep.uniform(*self.spec.blur_sigma)), 3),
+                        "jpeg_quality": int(ep.integers(self.spec.jpeg_quality[0],
+                                                        self.spec.jpeg_quality[1] + 1)),
+                        "noise_sigma": self.spec.noise_sigma}
+        return out
+
+
+def degrade(image: np.ndarray, blur_sigma: float, noise_sigma: float, quality: int,
+            rng: np.random.Generator) -> np.ndarray:
+    """One camera frame through a worse sensor: blur, additive noise, JPEG at ``quality``."""
+    img = np.ascontiguousarray(image)
+    if blur_sigma > 0.05:
+        img = cv2.GaussianBlur(img, (0, 0), blur_sigma)
+    if noise_sigma > 0:
+        noise = rng.normal(0.0, noise_sigma, img.shape).astype(np.float32)
+        img = np.clip(img.astype(np.float32) + noise, 0, 255).astype(np.uint8)
+    if quality < 100:
+        ok, buf = cv2.imencode(".jpg", img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+        if not ok:  # pragma: no cover - OpenCV always encodes a uint8 frame
+            raise RuntimeError("JPEG encoding failed")
+        img = cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1]
+    return np.ascontiguousarray(img)
+
+
+def _has_geom(m: mujoco.MjModel, name: str) -> bool:
+    return mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name) >= 0
+
+
+def _tilt(direction: np.ndarray, max_angle: float, rng: np.random.Generator) -> np.ndarray:
+    """``direction`` turned by an angle up to ``max_angle`` about a random perpendicular axis."""
+    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    axis = np.cross(d, rng.normal(size=3))
+    axis /= np.linalg.norm(axis)
+    a = rng.uniform(0.3, 1.0) * max_angle
+    # Rodrigues' rotation of d about the unit axis by a
+    out = d * np.cos(a) + np.cross(axis, d) * np.sin(a) + axis * (axis @ d) * (1 - np.cos(a))
+    return out / np.linalg.norm(out)
+
+
+def _texture(kind: str, rng: np.random.Generator, contrast: float) -> np.ndarray:
+    """A TEX_SIZE x TEX_SIZE x 3 uint8 pattern with values in [255 (1 - contrast), 255]."""
+    n = TEX_SIZE
+    yy, xx = np.mgrid[0:n, 0:n] / n
+    if kind == "grain":  # wood-like stripes bent by low-frequency noise
+        f = rng.uniform(6, 14)
+        warp = _smooth_noise(rng, 4) * rng.uniform(0.5, 1.5)
+        v = 0.5 + 0.5 * np.sin(2 * np.pi * (f * yy + warp))
+    elif kind == "blotches":
+        v = _smooth_noise(rng, int(rng.integers(4, 9)))
+        v = (v - v.min()) / max(np.ptp(v), 1e-9)
+    else:  # tiles with grout lines
+        t = int(rng.integers(2, 5))
+        u, w = (xx * t) % 1.0, (yy * t) % 1.0
+        v = np.where((u < 0.06) | (w < 0.06), 0.0, 1.0) * rng.uniform(0.8, 1.0)
+    lum = 1.0 - contrast * (1.0 - v)
+    chroma = 1.0 + rng.uniform(-0.03, 0.03, 3) * contrast / 0.12
+    img = np.clip(lum[..., None] * chroma * 255.0, 0, 255)
+    return img.astype(np.uint8)
+
+
+def _smooth_noise(rng: np.random.Generator, cells: int) -> np.ndarray:
+    """Value noise: a cells x cells random grid upsampled smoothly to TEX_SIZE, tileable."""
+    grid = rng.random((cells, cells)).astype(np.float32)
+    tiled = np.tile(grid, (3, 3))
+    big = cv2.resize(tiled, (3 * TEX_SIZE, 3 * TEX_SIZE), interpolation=cv2.INTER_CUBIC)
+    return big[TEX_SIZE:2 * TEX_SIZE, TEX_SIZE:2 * TEX_SIZE]
