@@ -107,8 +107,15 @@ def run_cmd(
     judge: Optional[str] = typer.Option(None, help="lego-pick/lego-place: who grades the free-text analysis (A): BACKEND:MODEL, or 'rule' (offline keyword judge); default the --vlm model, 'rule' for the reference"),
     repeats: Optional[int] = typer.Option(None, help="lego-pick/lego-place: samples of each trial's conversation (default 1); rates are over all samples, with the spread over repeats"),
     sampling: Optional[str] = typer.Option(None, help="lego-pick/lego-place with --policy vlm: release (default, as the paper's code: no temperature sent, so the provider's default, 1 for OpenAI; max_tokens 512) | greedy (temperature 0)"),
+    variation: str = typer.Option("clean", help="Scene variation level: clean (the paper's scenes, default) | mild | hard (light, camera, textures, distractors, sensor; seeded from each episode's seed)"),
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
+    from recovlm.sim.variation import check_level
+
+    try:
+        variation = check_level(variation)
+    except ValueError as err:
+        fail(f"--variation: {err}")
     if task not in ("lego-pick", "lego-place"):
         for name, value in (("--judge", judge), ("--repeats", repeats), ("--sampling", sampling)):
             if value is not None:
@@ -123,7 +130,8 @@ def run_cmd(
                       cache=cache, cache_mode=cache_mode, episodes=episodes, out=out,
                       resume=resume, console=console, fail=fail, seed=seed,
                       replan_rounds=replan_rounds, image_max_side=image_max_side,
-                      timeout=timeout, judge=judge, repeats=repeats, sampling=sampling)
+                      timeout=timeout, judge=judge, repeats=repeats, sampling=sampling,
+                      variation=variation)
         return
     episodes = 10 if episodes is None else episodes
     from recovlm.eval.runner import OutputDirError, run_episodes
@@ -139,15 +147,18 @@ def run_cmd(
                           cache=cache, cache_mode=cache_mode, openvla_url=openvla_url,
                           unnorm_key=unnorm_key, image_max_side=image_max_side,
                           timeout=timeout)
-        env = make_task(task, key_visual_elements=getattr(pol, "visual_elements", True))
+        env = make_task(task, key_visual_elements=getattr(pol, "visual_elements", True),
+                        variation=variation)
     except (UnknownTaskError, UnknownPolicyError, ValueError, VLMError) as err:
         fail(str(err))
     meta = {"task": task, "policy": policy, "strategy": getattr(pol, "strategy", strategy),
-            "model": vlm}
+            "model": vlm, "variation": variation}
     from recovlm.eval.runner import run_identity
 
     identity = run_identity(meta, seed, {"image_max_side": image_max_side,
-                                         "unnorm_key": unnorm_key if policy == "openvla" else None})
+                                         "unnorm_key": unnorm_key if policy == "openvla" else None,
+                                         # clean: no entry, so runs made before levels resume
+                                         "variation": None if variation == "clean" else variation})
     from recovlm.eval.progress import progress_for
 
     progress = progress_for(console, f"{task} [{policy}] episodes")  # plain lines off a terminal
@@ -304,7 +315,7 @@ def report_cmd(
 
 def print_summary(summary: dict) -> None:
     table = Table(title=f"{summary['task']} | policy={summary['policy']} strategy={summary.get('strategy')} "
-                        f"| {summary['episodes']} episodes")
+                        f"| variation={summary.get('variation', 'clean')} | {summary['episodes']} episodes")
     for col in ("metric", "mean", "95% CI", "best step mean", "ceiling"):
         table.add_column(col)
     for name, m in summary["metrics"].items():

@@ -110,6 +110,7 @@ def run_episode(task: MotionTask, policy: Policy, seed: int, frames_dir: Path | 
     return {
         "task": task.id, "policy": policy.id, "strategy": policy.strategy,
         "model": getattr(policy, "model_name", None), "seed": seed,
+        "variation": getattr(getattr(task, "variation", None), "level", "clean"),
         "scenario": task.scenario, "visual_elements": list(task.enabled_elements),
         "metrics": final, "start_metrics": start_metrics, "best": best_step(task, metric_rows),
         "ceiling": dict(getattr(task, "ceiling", {})), "n_steps": len(steps),
@@ -134,6 +135,10 @@ def summarize(episodes: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str,
     if detectors:
         meta = {**meta, "detector": ", ".join(detectors),
                 "detector_is_oracle": any(ep.get("scenario", {}).get("detector_is_oracle") for ep in episodes)}
+    # the scene variation level of every cell is in its summary (older runs: clean)
+    levels = sorted({ep.get("variation") or "clean" for ep in episodes})
+    meta = {"variation": meta.get("variation") or (levels[0] if len(levels) == 1 else
+                                                   ",".join(levels) or "clean"), **meta}
     return {**meta, "episodes": len(episodes), "metrics": metrics, "best_step_metrics": best,
             "ceiling": ceiling, "parse_failures": sum(ep.get("parse_failures", 0) for ep in episodes),
             "policy_errors": sum(1 for ep in episodes if ep.get("policy_error")),

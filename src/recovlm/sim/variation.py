@@ -277,6 +277,39 @@ class SceneVariation:
         mujoco.mj_forward(m, world.data)
         return record
 
+    def reshoot(self, world: Any, seed: int, share: float = 0.35) -> dict[str, Any]:
+        """The same scene photographed again a moment later: the lights and every camera
+        nudged by ``share`` of this level's ranges from where :meth:`apply` put them (the
+        surfaces stay). The task-level suites take their observation this way after the
+        reference photo, as a real robot's two photos are never pixel-identical."""
+        if not self.active:
+            return {}
+        s, m = self.spec, world.model
+        rng = self.rng(seed, 5)
+        out: dict[str, Any] = {"share": share, "lights": [], "cameras": {}}
+        for i in range(m.nlight):
+            d0 = m.light_dir[i].copy()
+            d = _tilt(d0, np.deg2rad(s.light_tilt_deg * share), rng)
+            m.light_dir[i] = d
+            gain = 1.0 + rng.uniform(-1.0, 1.0) * share * (s.light_gain[1] - s.light_gain[0]) / 2
+            m.light_diffuse[i] = np.clip(m.light_diffuse[i] * gain, 0.0, 1.0)
+            out["lights"].append({"dir": np.round(d, 3).tolist(), "gain": round(float(gain), 3)})
+        centre = np.array([0.45, 0.0, 0.0])
+        for i in range(m.ncam):
+            shift = (rng.uniform(-1.0, 1.0, 3) * s.camera_shift * share
+                     * np.linalg.norm(m.cam_pos[i] - centre))
+            angles = rng.uniform(-1.0, 1.0, 3) * np.deg2rad(s.camera_tilt_deg * share)
+            dq, q = np.zeros(4), np.zeros(4)
+            mujoco.mju_axisAngle2Quat(dq, angles / max(np.linalg.norm(angles), 1e-12),
+                                      float(np.linalg.norm(angles)))
+            mujoco.mju_mulQuat(q, m.cam_quat[i].copy(), dq)
+            m.cam_pos[i] = m.cam_pos[i] + shift
+            m.cam_quat[i] = q
+            out["cameras"][m.camera(i).name] = {"shift_m": np.round(shift, 4).tolist(),
+                                                "turn_deg": np.round(np.degrees(angles), 2).tolist()}
+        mujoco.mj_forward(m, world.data)
+        return out
+
     def scale_of(self, geom: str, world: Any) -> float:
         """The size factor :meth:`apply` gave a scaled geom this episode (1 when clean)."""
         if not self.active or geom not in self._nominal["sizes"]:

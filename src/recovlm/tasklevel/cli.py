@@ -110,7 +110,7 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
                   replan_rounds: int = DEFAULT_REPLAN_ROUNDS,
                   image_max_side: int | None = None, timeout: float | None = None,
                   judge: str | None = None, repeats: int | None = None,
-                  sampling: str | None = None) -> dict | None:
+                  sampling: str | None = None, variation: str = "clean") -> dict | None:
     from recovlm.vlm.base import VLMError
 
     from .suite import run_suite
@@ -141,7 +141,7 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
     console.print(f"{task}: {SUITE_TITLES[task]}; trial seeds {seed}..{seed + seeds - 1} "
                   f"x 3 structure sets per type"
                   + (f", each sampled {repeats} times" if repeats > 1 else "")
-                  + f"; A graded by the {grader.name} judge")
+                  + f"; A graded by the {grader.name} judge; variation {variation}")
     from recovlm.eval.outdir import OutputDirError
     from recovlm.eval.runner import run_identity
 
@@ -149,11 +149,13 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
                              "model": rec.model}, seed,
                             {"replan_rounds": replan_rounds if policy == "vlm" else None,
                              "image_max_side": image_max_side, "judge": grader.name,
-                             "sampling": sampling}, kind="task-level")  # repeats may grow
+                             "sampling": sampling,
+                             "variation": None if variation == "clean" else variation},
+                            kind="task-level")  # repeats may grow
     try:
         summary = run_suite(task, rec, seeds=seeds, seed=seed, out=out, resume=resume,
                             on_trial=lambda r: None, judge=grader, repeats=repeats,
-                            identity=identity)
+                            identity=identity, variation=variation)
     except (FileExistsError, OutputDirError) as err:
         fail(str(err))
         return None
@@ -171,6 +173,7 @@ def print_tasklevel(summary: dict, console: Console) -> None:
 
     mode = summary.get("mode") or {}
     t = Table(title=f"{summary['task']} | policy={summary['policy']} "
+                    f"variation={summary.get('variation', 'clean')} "
                     f"strategy={summary.get('strategy')} model={summary.get('model')} | "
                     f"judge={summary.get('judge')} sampling={mode.get('sampling')} "
                     f"repeats={summary.get('repeats', 1)} | {summary['episodes']} samples")

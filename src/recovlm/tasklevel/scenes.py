@@ -36,6 +36,7 @@ import mujoco
 import numpy as np
 
 from recovlm.sim.scene import CameraSpec, add_box, add_camera, add_free_body, base_scene
+from recovlm.sim.variation import SceneVariation
 from recovlm.sim.world import World, down_orientation
 from recovlm.skills.state import Slot, snap_to_slot
 
@@ -157,12 +158,21 @@ class Layout:
 
 
 class LegoWorld:
-    """The compiled Lego scene and the operations that lay out one trial."""
+    """The compiled Lego scene and the operations that lay out one trial.
+
+    With a non-clean ``variation`` (:class:`~recovlm.sim.variation.SceneVariation`) the scene
+    gets its textured table and floor; the trial generator applies it per trial."""
 
     SETTLE_STEPS = 400
 
-    def __init__(self) -> None:
-        self.world = World(build_spec())
+    def __init__(self, variation: "SceneVariation | None" = None) -> None:
+        spec = build_spec()
+        self.variation = variation
+        if variation is not None:
+            variation.add_to_spec(spec)
+        self.world = World(spec)
+        if variation is not None:
+            variation.bind(self.world)
         m = self.world.model
         self.brick_ids = [m.body(f"brick{i}").id for i in range(POOL_SIZE)]
         self.brick_geoms = [[g for g in range(m.ngeom) if m.geom_bodyid[g] == bid]

@@ -147,7 +147,7 @@ def _record(trial: Trial, rec: Recoverer, outcome: TrialOutcome, metrics: dict, 
     ref, obs = trial.image_paths()
     return {
         "task": trial.suite, "policy": rec.name, "strategy": rec.strategy, "model": rec.model,
-        "seed": trial.seed, "structure_set": trial.structure_set,
+        "variation": trial.variation, "seed": trial.seed, "structure_set": trial.structure_set,
         "failure_type": trial.failure.value, "trial": trial.id, "repeat": repeat,
         "metrics": metrics, "analysis_text": outcome.analysis_text,
         "predicted_failure_type": predicted_failure_type(outcome.summary),
@@ -259,7 +259,7 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
               failures: list[FailureType] | None = None, trials_root: Path | None = None,
               on_trial: Callable[[dict], None] | None = None, judge: Judge | None = None,
               repeats: int = 1, mode: dict[str, Any] | None = None,
-              identity: dict[str, Any] | None = None) -> dict[str, Any]:
+              identity: dict[str, Any] | None = None, variation: str = "clean") -> dict[str, Any]:
     """Run every (failure type incl. success, structure set, trial seed) trial of ``suite``,
     ``repeats`` times each, and grade it (A by ``judge``; default the offline rule judge).
 
@@ -275,6 +275,8 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
     """
     if suite not in SUITES:
         raise ValueError(f"unknown task-level suite {suite!r}; choose from {sorted(SUITES)}")
+    from recovlm.sim.variation import check_level
+    variation = check_level(variation)
     if not isinstance(repeats, int) or repeats < 1:
         raise ValueError(f"repeats must be a positive whole number, got {repeats!r}")
     judge = judge if judge is not None else RuleJudge()
@@ -287,17 +289,19 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
         raise FileExistsError(f"{log} exists; pass resume=True (--resume) or choose another --out")
     identity = identity or run_identity(
         {"task": suite, "policy": recoverer.name, "strategy": recoverer.strategy,
-         "model": recoverer.model}, seed, {"judge": judge.name}, kind="task-level")
+         "model": recoverer.model}, seed,
+        {"judge": judge.name, "variation": None if variation == "clean" else variation},
+        kind="task-level")
     with lock_output(out):
         return _run_suite(suite, recoverer, seeds, out, resume, seed, structure_sets, failures,
-                          trials_root, on_trial, identity, judge, repeats, mode)
+                          trials_root, on_trial, identity, judge, repeats, mode, variation)
 
 
 def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: bool, seed: int,
                structure_sets: list[str] | None, failures: list[FailureType] | None,
                trials_root: Path | None, on_trial: Callable[[dict], None] | None,
                identity: dict[str, Any], judge: Judge, repeats: int,
-               mode: dict[str, Any] | None) -> dict[str, Any]:
+               mode: dict[str, Any] | None, variation: str = "clean") -> dict[str, Any]:
     from recovlm.eval.outdir import OutputDirError
     from recovlm.eval.runner import open_run
     from recovlm.vlm.base import ParseError, VLMError
@@ -322,7 +326,7 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
         return isinstance(e, VLMError) and not isinstance(e, ParseError)
 
     for s, f, k in keys:
-        trial = generate_trial(suite, s, f, k, root=trials_root)
+        trial = generate_trial(suite, s, f, k, root=trials_root, variation=variation)
         for rep in range(repeats):
             if (trial.id, rep) in done:
                 records.append(done[trial.id, rep])
@@ -349,7 +353,7 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
             if on_trial:
                 on_trial(rec)
     meta = {"policy": recoverer.name, "strategy": recoverer.strategy, "model": recoverer.model,
-            "judge": judge.name, "repeats": repeats,
+            "variation": variation, "judge": judge.name, "repeats": repeats,
             "mode": {"strategy": recoverer.strategy, "judge": judge.name, "repeats": repeats,
                      "sampling": getattr(recoverer, "sampling", None),
                      "closed_set": getattr(recoverer, "closed_set_source", None), **(mode or {})},

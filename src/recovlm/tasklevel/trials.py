@@ -62,6 +62,8 @@ class Trial(BaseModel):
     reference: ReferenceStructure
     reference_state: SymbolicState  # the reference image's world
     camera: str
+    #: the scene variation level the trial was rendered at (:mod:`recovlm.sim.variation`)
+    variation: str = "clean"
     scene: dict[str, Any] = Field(default_factory=dict)
     physical: dict[str, Any] = Field(default_factory=dict)  # observation, measured
     physical_reference: dict[str, Any] = Field(default_factory=dict)
@@ -160,24 +162,40 @@ def _reference_state(sc: FailureScenario) -> SymbolicState:
     return ok.initial
 
 
-_WORLD: LegoWorld | None = None
+_WORLDS: dict[str, LegoWorld] = {}
 
 
-def _world() -> LegoWorld:
-    global _WORLD
-    if _WORLD is None:
-        _WORLD = LegoWorld()
-    return _WORLD
+def _world(variation: str = "clean") -> LegoWorld:
+    """One compiled Lego scene per variation level (a varied scene has textured surfaces)."""
+    if variation not in _WORLDS:
+        from recovlm.sim.variation import SceneVariation
+        _WORLDS[variation] = LegoWorld(None if variation == "clean" else SceneVariation(variation))
+    return _WORLDS[variation]
+
+
+def trial_folder(root: Path | None, suite: str, structure_set: str, failure: FailureType,
+                 seed: int, variation: str = "clean") -> Path:
+    """Where a trial is cached: clean trials where they always were, varied ones under
+    ``variation-<level>/`` beside them."""
+    base = Path(root or cache_dir())
+    if variation != "clean":
+        base = base / f"variation-{variation}"
+    return base / suite / structure_set / failure.value / f"seed{seed}"
 
 
 def generate_trial(suite: str, structure_set: str, failure: FailureType | str, seed: int,
-                   root: Path | None = None, force: bool = False) -> Trial:
-    """The trial for (suite, set, failure, seed), from the cache or freshly rendered.
+                   root: Path | None = None, force: bool = False,
+                   variation: str = "clean") -> Trial:
+    """The trial for (suite, set, failure, seed) at a variation level, from the cache or
+    freshly rendered.
 
     Safe for processes sharing one cache (parallel tests, two suites at once): a trial is
     rendered under an exclusive lock on its folder, and the others wait and read it."""
+    from recovlm.sim.variation import check_level
+
     failure = FailureType(failure)
-    folder = Path(root or cache_dir()) / suite / structure_set / failure.value / f"seed{seed}"
+    variation = check_level(variation)
+    folder = trial_folder(root, suite, structure_set, failure, seed, variation)
     meta = folder / "trial.json"
     if meta.exists() and not force:
         return _read_trial(meta)
@@ -188,7 +206,7 @@ def generate_trial(suite: str, structure_set: str, failure: FailureType | str, s
         fcntl.flock(lock.fileno(), fcntl.LOCK_EX)  # released when the file closes
         if meta.exists() and not force:  # rendered by another process while we waited
             return _read_trial(meta)
-        return _render_trial(suite, structure_set, failure, seed, folder)
+        return _render_trial(suite, structure_set, failure, seed, folder, variation)
 
 
 def _read_trial(meta: Path) -> Trial:
@@ -198,7 +216,7 @@ def _read_trial(meta: Path) -> Trial:
 
 
 def _render_trial(suite: str, structure_set: str, failure: FailureType, seed: int,
-                  folder: Path) -> Trial:
+                  folder: Path, variation: str = "clean") -> Trial:
     phase = SUITES[suite]
     meta = folder / "trial.json"
     t0 = time.perf_counter()
@@ -225,24 +243,36 @@ def _render_trial(suite: str, structure_set: str, failure: FailureType, seed: in
         tilt = {"angle_deg": float(rng.uniform(80, 90)), "axis": axis,
                 "dx": float(rng.uniform(-0.004, 0.004)), "dy": float(rng.uniform(-0.004, 0.004))}
 
-    lw = _world()
+    lw = _world(variation)
     jitter_state = np.random.default_rng([seed, 99, *(ord(ch) for ch in structure_set)])
-    scene_params = lw.apply_jitter(jitter_state)
+    sv = lw.variation
+    # the level's scene (light, cameras, surfaces) replaces the clean suite's small jitter;
+    # its seed is the trial key's, so the reference and the failure share their scene
+    var_seed = int(np.random.SeedSequence([seed, *key]).generate_state(1)[0])
+    scene_params = lw.apply_jitter(jitter_state) if sv is None else {
+        "variation": sv.apply(lw.world, var_seed)}
     scene_params |= {"distractors": distract, "collapse_drop": tilt}
     cam = scenes.CAMERAS[phase].name
     folder.mkdir(parents=True, exist_ok=True)
     lw.setup(_layout(ref_state, phase, items, None))
     ref_img = lw.render(phase)
     phys_ref = lw.measure()
+    if sv is not None:  # the observation is another photo, a moment later, by the same camera
+        scene_params["variation"]["observation_reshoot"] = sv.reshoot(lw.world, var_seed)
+        scene_params["variation"]["sensor"] = sv.sensor_settings([cam], var_seed)
+        ref_img = sv.sensor({cam: ref_img}, var_seed, 0)[cam]
     lw.setup(_layout(state, phase, items, tilt))
     obs_img = lw.render(phase)
+    if sv is not None:
+        obs_img = sv.sensor({cam: obs_img}, var_seed, 1)[cam]
     phys = lw.measure()
     Image.fromarray(ref_img).save(folder / "reference.png")
     Image.fromarray(obs_img).save(folder / "observation.png")
     trial = Trial(suite=suite, phase=phase, structure_set=structure_set, failure=failure,
                   seed=seed, task=task_text(phase, structure_set, sc.initial.target_color),
                   target_color=sc.initial.target_color, state=state, reference=sc.reference,
-                  reference_state=ref_state, camera=cam, scene=scene_params, physical=phys,
+                  reference_state=ref_state, camera=cam, variation=variation,
+                  scene=scene_params, physical=phys,
                   physical_reference=phys_ref, folder=str(folder),
                   generation_s=round(time.perf_counter() - t0, 3))
     tmp = meta.with_suffix(".json.tmp")
@@ -270,8 +300,9 @@ def trial_keys(suite: str, seeds: int = 5, structure_sets: list[str] | None = No
 
 def generate_suite(suite: str, seeds: int = 5, root: Path | None = None, force: bool = False,
                    structure_sets: list[str] | None = None,
-                   failures: list[FailureType] | None = None, *, seed: int = 0) -> list[Trial]:
-    return [generate_trial(suite, s, f, k, root=root, force=force)
+                   failures: list[FailureType] | None = None, *, seed: int = 0,
+                   variation: str = "clean") -> list[Trial]:
+    return [generate_trial(suite, s, f, k, root=root, force=force, variation=variation)
             for s, f, k in trial_keys(suite, seeds, structure_sets, failures, seed=seed)]
 
 
