@@ -59,6 +59,8 @@ TRANSPORT_OPTIONS = frozenset({"timeout", "cache", "cache_mode", "base_url", "op
 def cell_identity(cell: Cell) -> dict[str, Any]:
     """What a cell folder's results are results of (see :mod:`recovlm.eval.outdir`)."""
     options = {k: v for k, v in cell.options if k not in TRANSPORT_OPTIONS}
+    if cell.variation != "clean":  # clean: as before levels existed, so old sweeps resume
+        options["variation"] = cell.variation
     return run_identity(cell.meta, cell.seed, options,
                         kind="task-level" if cell.task_level else "motion")
 
@@ -155,17 +157,20 @@ class _EpisodeThread:
             self.policies[key] = pol
         return self.policies[key]
 
-    def task(self, task_id: str, elements: Any) -> Any:
-        key = (task_id, elements if isinstance(elements, (bool, str)) else tuple(elements))
+    def task(self, task_id: str, elements: Any, variation: str = "clean") -> Any:
+        key = (task_id, elements if isinstance(elements, (bool, str)) else tuple(elements),
+               variation)
         if key not in self.tasks:
             from recovlm.tasks.registry import make_task
             with self.lock:
-                self.tasks[key] = _LockedTask(make_task(task_id, key_visual_elements=elements), self.lock)
+                self.tasks[key] = _LockedTask(make_task(task_id, key_visual_elements=elements,
+                                                        variation=variation), self.lock)
         return self.tasks[key]
 
     def run(self, job: dict[str, Any]) -> dict[str, Any]:
         pol = self.policy(job)
-        task = self.task(job["task"], getattr(pol, "visual_elements", True))
+        task = self.task(job["task"], getattr(pol, "visual_elements", True),
+                         job.get("variation", "clean"))
         out = Path(job["out"])
         frames = episode_frames_dir(out, job["index"]) if job["save_frames"] else None
         return run_episode(task, pol, job["seed"], frames, root=out)
@@ -260,7 +265,8 @@ def _jobs_for(cell: Cell, out: Path, opts: BenchOptions, cfg: Any) -> tuple[list
     popts = policy_options(cell, opts, {"base_url": cfg.base_url, "cache": cfg.cache,
                                         "cache_mode": cfg.cache_mode})
     jobs = [{"cell": cell.key, "task": cell.task, "policy": cell.policy, "policy_options": popts,
-             "index": i, "seed": s, "out": str(cell_out), "save_frames": save}
+             "index": i, "seed": s, "out": str(cell_out), "save_frames": save,
+             "variation": cell.variation}
             for i, s in enumerate(episode_seeds(cell.seed, cell.episodes)) if i not in done]
     return jobs, done
 
@@ -526,7 +532,7 @@ def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: Any,
                      resume=opts.resume, structure_sets=o.get("structure_sets"),
                      failures=o.get("failures"), on_trial=on_trial, judge=judge,
                      repeats=int(o.get("repeats", DEFAULT_REPEATS)),
-                     identity=cell_identity(cell))
+                     identity=cell_identity(cell), variation=cell.variation)
 
 
 # ------------------------------------------------------------------------------ dry run

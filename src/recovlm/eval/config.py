@@ -36,6 +36,8 @@ from typing import Annotated, Any
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from recovlm.sim.variation import VariationLevel
+
 #: ids the design fixes (the CLI contract in the README); registered ones run, the others are skipped
 CONTRACT_TASKS = ("lego-assembly", "rotation", "target-reach", "grasp-1d", "grasp-2d", "grasp-3d")
 TASK_LEVEL_SUITES = ("lego-pick", "lego-place")
@@ -91,6 +93,14 @@ class Group(BaseModel):
     table: str | None = None
     #: extra options for make_policy (e.g. cache settings, OpenVLA url)
     options: dict[str, Any] = Field(default_factory=dict)
+    #: scene variation level(s) (clean | mild | hard, or a list: one cell per level);
+    #: default the config's ``variation``
+    variation: list[VariationLevel] | None = None
+
+    @field_validator("variation", mode="before")
+    @classmethod
+    def _levels(cls, v: Any) -> Any:
+        return [v] if isinstance(v, str) else v
 
 
 class BenchConfig(BaseModel):
@@ -104,6 +114,8 @@ class BenchConfig(BaseModel):
     base_url: str | None = None
     cache: str | None = None
     cache_mode: str | None = None
+    #: the scene variation level of groups that name none (clean: the paper's scenes)
+    variation: VariationLevel = "clean"
     groups: list[Group] = Field(min_length=1)
 
     @field_validator("cache_mode")
@@ -129,12 +141,15 @@ class Cell:
     options: tuple[tuple[str, Any], ...] = ()
     multi_seed: bool = False
     skip: str | None = None  # why this cell cannot run in this checkout
+    variation: str = "clean"  # scene variation level (recovlm.sim.variation)
 
     @property
     def key(self) -> str:
         parts = [self.task, self.policy, self.strategy or "-", _slug(self.model) if self.model else "-"]
         if self.multi_seed:
             parts.append(f"seed{self.seed}")
+        if self.variation != "clean":  # clean cells keep the folder names they always had
+            parts.append(self.variation)
         return "__".join(parts)
 
     @property
@@ -144,7 +159,8 @@ class Cell:
     @property
     def meta(self) -> dict[str, Any]:
         return {"task": self.task, "policy": self.policy, "strategy": self.strategy,
-                "model": self.model, "group": self.group, "table": self.table, "cell": self.key}
+                "model": self.model, "group": self.group, "table": self.table, "cell": self.key,
+                "variation": self.variation}
 
 
 def _slug(text: str) -> str:
@@ -301,7 +317,8 @@ def expand(cfg: BenchConfig, source: str = "", only_tasks: list[str] | None = No
                 takes_model = p in MODEL_POLICIES
                 for s in (g.strategies if takes_model else [None]):
                     for m in (g.models if takes_model else [None]):
-                        for seed in seeds:
+                        for seed, level in ((sd, lv) for sd in seeds
+                                            for lv in (g.variation or [cfg.variation])):
                             if only_tasks and t not in only_tasks:
                                 continue
                             if only_policies and p not in only_policies and m not in only_policies:
@@ -318,7 +335,8 @@ def expand(cfg: BenchConfig, source: str = "", only_tasks: list[str] | None = No
                             if skip is None and takes_model and m is None:
                                 skip = f"policy {p} needs a model (set models in {where})"
                             cell = Cell(t, p, s, m, seed, episodes, g.name or f"group{gi}", g.table,
-                                        tuple(sorted(g.options.items())), len(seeds) > 1, skip)
+                                        tuple(sorted(g.options.items())), len(seeds) > 1, skip,
+                                        level)
                             if cell.key in seen:
                                 _merge(plan, seen, cell, where, source)
                                 continue

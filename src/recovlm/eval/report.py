@@ -367,7 +367,7 @@ def browser_data(root: Path, cells: list[CellData], assets: Path | None = None) 
             from recovlm.eval.tables import cell_mode
             mode = cell_mode(c)
         out.append({"key": c.key, "label": c.label, "task": c.task, "summary": c.summary,
-                    "mode": mode,
+                    "mode": mode, "variation": c.variation,
                     "task_level": any(e["kind"] == "trial" for e in episodes),
                     "episodes": episodes})
     return out

@@ -58,6 +58,11 @@ class CellData:
         return self.summary.get("model")
 
     @property
+    def variation(self) -> str:
+        """The scene variation level the cell ran at (runs from before levels: clean)."""
+        return self.summary.get("variation") or "clean"
+
+    @property
     def label(self) -> str:
         parts = [self.policy]
         if self.strategy:
@@ -158,16 +163,20 @@ def _long(row: str, source: str, column: str, m: dict[str, Any] | None, text: st
 def table_one(cells: list[CellData]) -> Table:
     spec = paper_results()["table_I"]
     cols = spec["columns"]
-    header = ["model / policy", "source"] + [c["label"] for c in cols.values()]
+    header = ["model / policy", "source"] + [c["label"] for c in cols.values()] + ["variation"]
     motion = [c for c in cells if c.task in {v["task"] for v in cols.values()}]
     groups: dict[tuple, dict[str, CellData]] = {}
     for c in motion:
-        groups.setdefault((c.policy, c.strategy, c.model), {})[c.task] = c
+        groups.setdefault((c.policy, c.strategy, c.model, c.variation), {})[c.task] = c
     rows, long = [], []
-    for (policy, strategy, model), by_task in sorted(groups.items(), key=lambda kv: tuple(str(x) for x in kv[0])):
+    level_order = {"clean": 0, "mild": 1, "hard": 2}
+    for (policy, strategy, model, level), by_task in sorted(
+            groups.items(), key=lambda kv: (*(str(x) for x in kv[0][:3]), level_order.get(kv[0][3], 9))):
         label = " ".join(x for x in (policy, strategy, model) if x)
         if str(model).startswith("literal"):  # the ceiling of the words, not a model
             label = f"ceiling of the words ({strategy}, literal answerer)"
+        if level != "clean":
+            label = f"{label} [{level}]"
         row = [label, "ours"]
         for col, c in cols.items():
             cell = by_task.get(c["task"])
@@ -175,7 +184,7 @@ def table_one(cells: list[CellData]) -> Table:
             text = fmt_metric(c["metric"], m)
             row.append(text)
             long.append(_long(label, "ours", col, m, text))
-        rows.append(row)
+        rows.append(row + [level])
     for p in spec["rows"]:
         row = [p["label"], "paper"]
         for col, c in cols.items():
@@ -185,7 +194,7 @@ def table_one(cells: list[CellData]) -> Table:
             long.append({"row": p["label"], "source": "paper", "column": col, "mean": mean,
                          "count": v[0] if isinstance(v, list) else None,
                          "n": v[1] if isinstance(v, list) else None, "text": fmt_paper(c["metric"], v)})
-        rows.append(row)
+        rows.append(row + ["real robot"])
     ceiling_row = ["perfect controller (ceiling)", "geometry"]
     any_ceiling = False
     for col, c in cols.items():
@@ -197,7 +206,7 @@ def table_one(cells: list[CellData]) -> Table:
         if v is not None:
             long.append({"row": "ceiling", "source": "ceiling", "column": col, "mean": v, "text": text})
     if any_ceiling:
-        rows.append(ceiling_row)
+        rows.append(ceiling_row + ["-"])
     notes = ["Ours: mean over episodes with a 95% CI (bootstrap for distances, Wilson for rates).",
              "Paper: GPT-4o with all optimizations and OpenVLA, 10 random starts per task.",
              "Ceiling: what a perfect controller reaches under the shrinking-step protocol."]
@@ -217,9 +226,10 @@ def table_two(cells: list[CellData]) -> Table:
     order = {r["strategy"]: i for i, r in enumerate(spec["rows"])}
     paper = {r["strategy"]: r for r in spec["rows"]}
     header = ["strategy", "policy / model", "coverage (ours)", "pixel distance (ours)",
-              "coverage (paper)", "pixel distance (paper)", "best-step coverage (ours)"]
+              "coverage (paper)", "pixel distance (paper)", "best-step coverage (ours)", "variation"]
     tr = [c for c in cells if c.task == spec["task"]]
-    tr.sort(key=lambda c: (c.policy != "vlm", order.get(c.strategy, 99), str(c.model)))
+    tr.sort(key=lambda c: (c.policy != "vlm", order.get(c.strategy, 99), str(c.model),
+                           {"clean": 0, "mild": 1, "hard": 2}.get(c.variation, 9)))
     rows, long = [], []
     for c in tr:
         cov = c.summary["metrics"].get("coverage")
@@ -233,7 +243,7 @@ def table_two(cells: list[CellData]) -> Table:
         rows.append([label, who, fmt_metric("coverage", cov), fmt_metric("pixel_distance", px),
                      fmt_paper("coverage", p["coverage"]) if p else "-",
                      fmt_paper("pixel_distance", p["pixel_distance"]) if p else "-",
-                     fmt_metric("coverage", best)])
+                     fmt_metric("coverage", best), c.variation])
         long += [_long(f"{label} | {who}", "ours", "coverage", cov, rows[-1][2]),
                  _long(f"{label} | {who}", "ours", "pixel_distance", px, rows[-1][3])]
     for r in paper.values():
@@ -244,7 +254,8 @@ def table_two(cells: list[CellData]) -> Table:
     if not any(c.policy == "vlm" for c in tr):
         for r in paper.values():
             rows.append([r["label"], f"paper only ({spec['model']})", "-", "-",
-                         fmt_paper("coverage", r["coverage"]), str(r["pixel_distance"]), "-"])
+                         fmt_paper("coverage", r["coverage"]), str(r["pixel_distance"]), "-",
+                         "real robot"])
     ceiling = next((c.summary.get("ceiling") for c in tr if c.summary.get("ceiling")), None)
     notes = ["Paper: GPT-4o on Target Reach, 10 episodes per row."]
     if ceiling:
@@ -343,7 +354,7 @@ def _paper_dap(d: dict[str, Any], what: str) -> str:
 def table_three(cells: list[CellData]) -> Table:
     spec = paper_results()["table_III"]
     n15 = spec["n_per_type"]
-    header = ["failure type", "suite", "policy / strategy / model", "mode", "samples",
+    header = ["failure type", "suite", "policy / strategy / model", "variation", "mode", "samples",
               *(h for _, h in TABLE3_COLUMNS), "paper D / A / P"]
     tl = [c for c in cells if c.task in ("lego-pick", "lego-place")]
     rows, long = [], []
@@ -356,7 +367,8 @@ def table_three(cells: list[CellData]) -> Table:
         who = " ".join(x for x in (c.policy, c.strategy, c.model) if x)
         mode = cell_mode(c)
         original = c.strategy == "original"
-        groups.setdefault((who, mode, original), []).append(c)
+        level = c.variation
+        groups.setdefault((who, level, mode, original), []).append(c)
 
         def key(item: tuple[str, list]) -> tuple:
             t = match_failure_type(item[0])
@@ -371,29 +383,29 @@ def table_three(cells: list[CellData]) -> Table:
                 "no failure (success trials)" if raw == "none" else raw)
             if raw == "none":  # success trials: what matters is a false alarm, not D/A/P
                 fa = _rate(eps, "false_alarm")
-                rows.append([name, c.task, who, mode, str(len(eps)),
+                rows.append([name, c.task, who, level, mode, str(len(eps)),
                              "false alarms " + fmt_metric("false_alarm", fa), *blank,
                              "not measured"])
                 long.append(_long(f"{name} | {who}", "ours", "false_alarm", fa, fmt_metric("false_alarm", fa)))
                 continue
-            rows.append([name, c.task, who, mode, str(len(eps)),
-                         *_dap_cells(eps, f"{name} | {who}", long), paper])
+            rows.append([name, c.task, who, level, mode, str(len(eps)),
+                         *_dap_cells(eps, f"{name} | {who} | {level}", long), paper])
         alle = [ep for ep in c.episodes if failure_type_of(ep) != "none"]  # failure trials
         suite_types = [t for t in spec["failure_types"] if t["suite"] == c.task]
         paper_suite = {k: sum(t[k] for t in suite_types) for k in ("D", "A", "P")}
         paper_suite["n"] = n15 * len(suite_types)
-        rows.append([f"**total {c.task} (failure trials)**", c.task, who, mode, str(len(alle)),
-                     *_dap_cells(alle, f"total {c.task} | {who}", long),
+        rows.append([f"**total {c.task} (failure trials)**", c.task, who, level, mode, str(len(alle)),
+                     *_dap_cells(alle, f"total {c.task} | {who} | {level}", long),
                      "-" if original else _paper_dap(paper_suite, "optimized")])
     tot, orig = spec["total"], spec["original_prompt_total"]
-    for (who, mode, original), cs in groups.items():  # the paper's Summary row: both suites
+    for (who, level, mode, original), cs in groups.items():  # the paper's Summary row: both suites
         suites = sorted({c.task for c in cs})
         alle = [ep for c in cs for ep in c.episodes if failure_type_of(ep) != "none"]
         label = "**Summary (pick + place)**" if len(suites) == 2 else \
             f"**Summary ({suites[0]} only)**"
         paper = _paper_dap(orig, "original prompt") if original else _paper_dap(tot, "optimized")
-        rows.append([label, " + ".join(suites), who, mode, str(len(alle)),
-                     *_dap_cells(alle, f"summary | {who} | {mode}", long), paper])
+        rows.append([label, " + ".join(suites), who, level, mode, str(len(alle)),
+                     *_dap_cells(alle, f"summary | {who} | {level} | {mode}", long), paper])
     for t in spec["failure_types"]:
         for col in ("D", "A", "P"):
             long.append({"row": f"({t['id']}) {t['name']}", "source": "paper", "column": col,
@@ -406,10 +418,10 @@ def table_three(cells: list[CellData]) -> Table:
     if not tl:
         for t in spec["failure_types"]:
             rows.append([f"({t['id']}) {t['name']}", t["suite"], "paper only (gpt-4o, optimized)",
-                         "-", str(n15), "-", "-", "-", "-", "-",
+                         "real robot", "-", str(n15), "-", "-", "-", "-", "-",
                          f"{t['D']} / {t['A']} / {t['P']}"])
-        rows.append(["**Summary**", "lego-pick + lego-place", "paper only (gpt-4o)", "-",
-                     str(tot["n"]), "-", "-", "-", "-", "-",
+        rows.append(["**Summary**", "lego-pick + lego-place", "paper only (gpt-4o)", "real robot",
+                     "-", str(tot["n"]), "-", "-", "-", "-", "-",
                      f"{_paper_dap(tot, 'optimized')}; {_paper_dap(orig, 'original prompt')}"])
     notes = [f"Paper Summary (of {tot['n']}): optimized prompt D/A/P {tot['D']}/{tot['A']}/{tot['P']}; "
              f"original prompt {orig['D']}/{orig['A']}/{orig['P']} (the paper gives the original "

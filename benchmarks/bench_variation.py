@@ -1,0 +1,206 @@
+"""What each scene variation level does to each policy: every motion task at clean, mild and
+hard with the reference controller, the literal answerer (``literal:``, strategy ``full``) and
+OpenVLA through its protocol path (``--policy openvla`` against the REST stand-in of
+``tests/conftest_servers.py`` on 127.0.0.1, which answers a fixed action whatever it is sent),
+and the Lego suites with the reference recoverer.
+
+Usage:
+  python benchmarks/bench_variation.py motion [--episodes 20] [--seed 2027] [--tasks ...]
+        [--levels clean,mild,hard] [--policies reference,literal,openvla] --out DIR
+  python benchmarks/bench_variation.py tasklevel [--seeds 7] [--first-seed 40] --out DIR
+  python benchmarks/bench_variation.py table DIR          (Markdown for docs/benchmarks.md)
+
+Each (task, level, policy) cell is written to ``DIR/<task>__<policy>__<level>.json`` as soon as
+it finishes, and a cell already there is skipped, so the measurement can run in pieces. The
+default seeds are ones nobody tuned on (the reference recoverer's thresholds were chosen on
+trial seeds 0-4). The literal answerer reads only pixels and words: where it fails at a level
+but not at clean, the level changed what the pixels show, not what the words say.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # for tests.conftest_servers (the OpenVLA stand-in)
+
+import recovlm  # noqa: E402,F401  (GL backend before mujoco)
+from recovlm.eval.runner import episode_seeds, run_episode  # noqa: E402
+from recovlm.eval.stats import summarize_metric  # noqa: E402
+from recovlm.policies.factory import make_policy  # noqa: E402
+from recovlm.tasks.registry import make_task  # noqa: E402
+
+TASKS = ("target-reach", "lego-assembly", "rotation", "grasp-1d", "grasp-2d", "grasp-3d")
+LEVELS = ("clean", "mild", "hard")
+POLICIES = ("reference", "literal", "openvla")
+METRIC = {"target-reach": "coverage", "lego-assembly": "final_distance_m",
+          "rotation": "final_angle_error_deg", "grasp-1d": "success", "grasp-2d": "success",
+          "grasp-3d": "success"}
+
+
+def _policy(name: str, task_id: str, openvla_url: str | None):
+    if name == "reference":
+        return make_policy("reference")
+    if name == "literal":
+        return make_policy("vlm", strategy="full", vlm="literal:", task=task_id)
+    return make_policy("openvla", openvla_url=openvla_url, task=task_id)
+
+
+def motion_cell(task_id: str, level: str, policy: str, episodes: int, seed: int,
+                openvla_url: str | None) -> dict:
+    pol = _policy(policy, task_id, openvla_url)
+    task = make_task(task_id, key_visual_elements=getattr(pol, "visual_elements", True),
+                     variation=level)
+    t0 = time.perf_counter()
+    eps, errors = [], 0
+    try:
+        for s in episode_seeds(seed, episodes):
+            ep = run_episode(task, pol, s)
+            errors += bool(ep["policy_error"])
+            eps.append({"seed": s, "metrics": ep["metrics"], "policy_error": ep["policy_error"],
+                        "n_steps": ep["n_steps"], "variation": ep["scenario"].get("variation"),
+                        "wall_s": ep["wall_s"]})
+    finally:
+        task.close()
+    m = METRIC[task_id]
+    names = sorted(eps[0]["metrics"])
+    return {"task": task_id, "level": level, "policy": policy, "metric": m,
+            "episodes": len(eps), "seed": seed, "policy_errors": errors,
+            "summary": {n: summarize_metric(n, [e["metrics"][n] for e in eps]) for n in names},
+            "median_episode_s": sorted(e["wall_s"] for e in eps)[len(eps) // 2],
+            "ceiling": dict(task.ceiling), "seconds": round(time.perf_counter() - t0, 1),
+            "episode_records": eps}
+
+
+def run_motion(a: argparse.Namespace) -> None:
+    a.out.mkdir(parents=True, exist_ok=True)
+    server = None
+    url = None
+    if "openvla" in a.policies.split(","):
+        from tests.conftest_servers import make_openvla_server
+        server = make_openvla_server()
+        url = server.url
+    try:
+        for task_id in a.tasks.split(","):
+            for level in a.levels.split(","):
+                for policy in a.policies.split(","):
+                    path = a.out / f"{task_id}__{policy}__{level}.json"
+                    if path.exists():
+                        continue
+                    r = motion_cell(task_id, level, policy, a.episodes, a.seed, url)
+                    r["command"] = " ".join(["python", *sys.argv])
+                    r["machine"] = f"{platform.node()} ({os.cpu_count()} cores)"
+                    path.write_text(json.dumps(r, indent=1))
+                    s = r["summary"][r["metric"]]
+                    print(f"{task_id} {level} {policy}: {r['metric']} {s['mean']:.4g} "
+                          f"{s['ci95']} errors {r['policy_errors']} ({r['seconds']} s)", flush=True)
+    finally:
+        if server is not None:
+            server.close()
+
+
+def run_tasklevel(a: argparse.Namespace) -> None:
+    from recovlm.tasklevel.judge import RuleJudge
+    from recovlm.tasklevel.reference_recoverer import ReferencePolicy
+    from recovlm.tasklevel.suite import run_suite
+
+    a.out.mkdir(parents=True, exist_ok=True)
+    for suite in ("lego-pick", "lego-place"):
+        for level in a.levels.split(","):
+            path = a.out / f"{suite}__reference__{level}.json"
+            if path.exists():
+                continue
+            t0 = time.perf_counter()
+            with tempfile.TemporaryDirectory() as tmp:
+                s = run_suite(suite, ReferencePolicy(), seeds=a.seeds, seed=a.first_seed,
+                              out=Path(tmp), judge=RuleJudge(), variation=level)
+            r = {"task": suite, "level": level, "policy": "reference", "seeds": a.seeds,
+                 "first_seed": a.first_seed, "summary": s["metrics"],
+                 "per_failure_type": s["per_failure_type"], "episodes": s["episodes"],
+                 "seconds": round(time.perf_counter() - t0, 1),
+                 "command": " ".join(["python", *sys.argv]),
+                 "machine": f"{platform.node()} ({os.cpu_count()} cores)"}
+            path.write_text(json.dumps(r, indent=1))
+            m = s["metrics"]
+            print(f"{suite} {level}: D {m['detection']['mean']:.3f} P {m['planning']['mean']:.3f} "
+                  f"false alarm {m['false_alarm']['mean']:.3f} {m['false_alarm']['ci95']} "
+                  f"({r['seconds']} s)", flush=True)
+
+
+def _fmt(metric: str, s: dict) -> str:
+    lo, hi = s["ci95"]
+    if metric in ("coverage", "success"):
+        return f"{100 * s['mean']:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]"
+    if metric == "final_distance_m":
+        return f"{1000 * s['mean']:.2f} mm [{1000 * lo:.2f}, {1000 * hi:.2f}]"
+    return f"{s['mean']:.2f} [{lo:.2f}, {hi:.2f}]"
+
+
+def table(out: Path) -> str:
+    cells = [json.loads(p.read_text()) for p in sorted(out.glob("*.json"))]
+    order = {lv: i for i, lv in enumerate(LEVELS)}
+    lines = ["| task | metric | level | reference | literal answerer (full) | OpenVLA stand-in | "
+             "ceiling |", "|---|---|---|---|---|---|---|"]
+    motion = [c for c in cells if c["task"] in TASKS]
+    for task_id in TASKS:
+        for level in sorted({c["level"] for c in motion if c["task"] == task_id},
+                            key=order.get):
+            by = {c["policy"]: c for c in motion if c["task"] == task_id and c["level"] == level}
+            m = METRIC[task_id]
+            cols = []
+            for p in POLICIES:
+                c = by.get(p)
+                cols.append("-" if c is None else _fmt(m, c["summary"][m])
+                            + (f" ({c['policy_errors']} errors)" if c["policy_errors"] else ""))
+            ceiling = next((c["ceiling"].get(m) for c in by.values()), None)
+            lines.append(f"| {task_id} | {m} | {level} | {' | '.join(cols)} | "
+                         f"{'-' if ceiling is None else ceiling} |")
+    tl = [c for c in cells if c["task"] in ("lego-pick", "lego-place")]
+    if tl:
+        lines += ["", "| suite | level | trials | D | A | P | false alarms (success trials) |",
+                  "|---|---|---|---|---|---|---|"]
+        for c in sorted(tl, key=lambda c: (c["task"], order[c["level"]])):
+            s = c["summary"]
+            fa = next(r for r in c["per_failure_type"] if r["failure_type"] == "none")
+            lines.append(f"| {c['task']} | {c['level']} | {c['episodes']} | "
+                         f"{_fmt('success', s['detection'])} | {_fmt('success', s['analysis'])} | "
+                         f"{_fmt('success', s['planning'])} | {fa['false_alarm']}/{fa['n']} = "
+                         f"{_fmt('success', s['false_alarm'])} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    m = sub.add_parser("motion")
+    m.add_argument("--episodes", type=int, default=20)
+    m.add_argument("--seed", type=int, default=2027)
+    m.add_argument("--tasks", default=",".join(TASKS))
+    m.add_argument("--levels", default=",".join(LEVELS))
+    m.add_argument("--policies", default=",".join(POLICIES))
+    m.add_argument("--out", type=Path, required=True)
+    t = sub.add_parser("tasklevel")
+    t.add_argument("--seeds", type=int, default=7)
+    t.add_argument("--first-seed", type=int, default=40)
+    t.add_argument("--levels", default=",".join(LEVELS))
+    t.add_argument("--out", type=Path, required=True)
+    tb = sub.add_parser("table")
+    tb.add_argument("out", type=Path)
+    a = ap.parse_args()
+    if a.cmd == "motion":
+        run_motion(a)
+    elif a.cmd == "tasklevel":
+        run_tasklevel(a)
+    else:
+        print(table(a.out))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,169 @@
+"""Scene variation levels: clean is today's scenes bit for bit, mild and hard are seeded,
+logged, keep the words of the prompts true, and refuse bad input clearly."""
+
+from __future__ import annotations
+
+import hashlib
+
+import numpy as np
+import pytest
+
+import recovlm  # noqa: F401  (GL backend before mujoco)
+from recovlm.sim.variation import LEVEL_SPECS, SceneVariation, check_level, degrade
+from recovlm.tasks.registry import make_task
+
+MOTION = ("target-reach", "rotation", "grasp-1d", "grasp-2d", "grasp-3d", "lego-assembly")
+
+#: sha256 (first 16 hex digits) of each task's frames at seed 0, after reset and after its
+#: first action, rendered by the main branch before variation levels existed: clean must
+#: reproduce them bit for bit
+CLEAN_FRAMES = {
+    "target-reach": ({"top": "dc8b8b1076c589a0"}, {"top": "6a11b6e301a84e27"}),
+    "rotation": ({"top": "5c011cba71841f16"}, {"top": "066a20d65cdeef31"}),
+    "grasp-1d": ({"side": "d04cb1bf01caece1"}, {"side": "38ef9cd9b8977aaf"}),
+    "grasp-2d": ({"side": "1fa67b829ccfcc5f"}, {"side": "709d5b1d54bcb716"}),
+    "grasp-3d": ({"side": "8c23fec8974b750e", "top": "5ee30787d848b172"},
+                 {"side": "baed659b6df6dbbf", "top": "2e8209209e49d6bf"}),
+    "lego-assembly": ({"side": "179677c1310f1749", "top": "4053b817ffb8cc08"},
+                      {"side": "2a4a100d6224b35f", "top": "ef49fba5be9cfbbb"}),
+}
+
+
+def _digest(images: dict[str, np.ndarray]) -> dict[str, str]:
+    return {c: hashlib.sha256(im.tobytes()).hexdigest()[:16] for c, im in sorted(images.items())}
+
+
+@pytest.mark.parametrize("task_id", MOTION)
+def test_clean_is_todays_scene_bit_for_bit(task_id):
+    task = make_task(task_id)  # clean is the default
+    try:
+        first = _digest(task.reset(0).images)
+        task.step(task.protocol.actions[0])
+        after = _digest(task.observe().images)
+        assert (first, after) == CLEAN_FRAMES[task_id]
+        assert task.scenario["variation"] == {"level": "clean"}
+        assert task.world.model.ntex == 0 or "var_table_top" not in [
+            task.world.model.texture(i).name for i in range(task.world.model.ntex)]
+    finally:
+        task.close()
+
+
+@pytest.mark.parametrize("task_id", ["target-reach", "lego-assembly"])
+def test_same_seed_same_scene_and_the_log_says_what_varied(task_id):
+    a, b = make_task(task_id, variation="hard"), make_task(task_id, variation="hard")
+    try:
+        img_a = a.reset(5).images
+        img_b = b.reset(5).images
+        assert all(np.array_equal(img_a[c], img_b[c]) for c in img_a)
+        assert a.scenario == b.scenario
+        v = a.scenario["variation"]
+        assert v["level"] == "hard"
+        assert set(v) >= {"lights", "ambient_gain", "cameras", "surfaces", "distractors", "sensor"}
+        assert set(v["cameras"]) == set(a.cameras)
+        assert 3 <= len(v["distractors"]) <= 4 and all(d["shares"] for d in v["distractors"])
+        # another seed is another scene; the same task object gives back the first one again
+        other = a.reset(6).images
+        assert not all(np.array_equal(other[c], img_a[c]) for c in other)
+        again = a.reset(5).images
+        assert all(np.array_equal(again[c], img_a[c]) for c in again)
+    finally:
+        a.close()
+        b.close()
+
+
+@pytest.mark.parametrize("task_id", ["target-reach", "rotation"])
+def test_a_level_changes_the_look_not_the_start(task_id):
+    clean, mild = make_task(task_id), make_task(task_id, variation="mild")
+    try:
+        ci, mi = clean.reset(3).images, mild.reset(3).images
+        strip = lambda s: {k: v for k, v in s.items() if k != "variation"}  # noqa: E731
+        assert strip(clean.scenario) == strip(mild.scenario)
+        # the same start (the rotation block may be a little larger or smaller: the hand keeps
+        # its gap above it, so only the height follows the block)
+        assert np.allclose(clean.world.ee_pos()[:2], mild.world.ee_pos()[:2], atol=1e-6)
+        assert abs(clean.world.ee_yaw() - mild.world.ee_yaw()) < 1e-6
+        assert all(not np.array_equal(ci[c], mi[c]) for c in ci)
+    finally:
+        clean.close()
+        mild.close()
+
+
+@pytest.mark.parametrize("task_id", MOTION)
+def test_camera_jitter_keeps_every_action_s_image_direction(task_id):
+    """The words "up moves towards the top of the image" stay true at hard: the tool's
+    projected motion for each action points within 25 degrees of the stated direction."""
+    task = make_task(task_id, variation="hard")
+    try:
+        for seed in (1, 2, 3):
+            task.reset(seed)
+            w = task.world
+            here = w.ee_pos()
+            for action, eff in task.effects.items():
+                if task.protocol.step_unit == "deg":
+                    continue  # rotations: checked by the angle sign below
+                for cam, (du, dv) in eff.image_dirs.items():
+                    moved = here + 0.01 * np.asarray(eff.translation)
+                    d = w.project(cam, moved) - w.project(cam, here)
+                    cos = float(d @ np.array([du, dv]) / np.linalg.norm(d))
+                    assert cos > np.cos(np.deg2rad(25)), (seed, action, cam, cos)
+            if task.protocol.step_unit == "deg":  # rotate-left turns the tool CCW in the image
+                cam = task.cameras[0]
+                tips = [w.data.geom(f"kve_gripper_tape_{s}").xpos.copy() for s in ("left", "right")]
+                before = np.subtract(*[w.project(cam, p) for p in tips])
+                task.step("rotate-left")
+                tips = [w.data.geom(f"kve_gripper_tape_{s}").xpos.copy() for s in ("left", "right")]
+                after = np.subtract(*[w.project(cam, p) for p in tips])
+                turn = np.degrees(np.arctan2(-after[1], after[0]) - np.arctan2(-before[1], before[0]))
+                assert ((turn + 180) % 360 - 180) > 0
+    finally:
+        task.close()
+
+
+def _key_geoms(task) -> list[tuple[str, int, np.ndarray, np.ndarray]]:
+    """(name, type, rgba, size) of every key element and named object of a task's scene."""
+    m = task.world.model
+    names = [m.geom(i).name for i in range(m.ngeom)]
+    keys = [n for n in names if n.startswith("kve_") or n in ("cube", "bottle", "block", "brick")]
+    return [(n, int(m.geom(n).type[0]), m.geom(n).rgba.copy(), m.geom(n).size.copy()) for n in keys]
+
+
+@pytest.mark.parametrize("task_id", MOTION)
+def test_no_distractor_is_a_key_element_s_twin_unless_it_says_so(task_id):
+    task = make_task(task_id, variation="hard")
+    try:
+        m = task.world.model
+        keys = _key_geoms(task)
+        for d in task.distractors:
+            g = m.geom(f"distractor_{d.name}")
+            same_colour = [k for k in keys if np.allclose(k[2][:3], g.rgba[:3], atol=0.05)]
+            twins = [k for k in same_colour if k[1] == int(g.type[0])
+                     and np.allclose(np.sort(k[3]), np.sort(np.asarray(g.size)), rtol=0.35)]
+            if twins:
+                assert "shape and colour" in d.shares, (d.name, [k[0] for k in twins])
+            assert not any(k[0].startswith("kve_") for k in twins), d.name
+    finally:
+        task.close()
+
+
+def test_bad_levels_are_refused_by_name():
+    with pytest.raises(ValueError, match="unknown variation level 'foggy'; choose one of clean, mild, hard"):
+        make_task("target-reach", variation="foggy")
+    assert check_level(None) == "clean"
+
+
+def test_sensor_is_seeded_and_clean_passes_frames_through():
+    img = np.full((48, 64, 3), 128, np.uint8)
+    img[10:20, 10:30] = (200, 30, 30)
+    sv = SceneVariation("hard")
+    a = sv.sensor({"top": img}, seed=4, step=2)["top"]
+    b = sv.sensor({"top": img}, seed=4, step=2)["top"]
+    c = sv.sensor({"top": img}, seed=4, step=3)["top"]
+    assert np.array_equal(a, b) and not np.array_equal(a, c) and not np.array_equal(a, img)
+    clean = SceneVariation("clean")
+    frames = {"top": img}
+    assert clean.sensor(frames, 4, 2) is frames
+    # a stronger sensor leaves the frame further from the truth
+    rng = np.random.default_rng(0)
+    err_mild = np.abs(degrade(img, 0.3, LEVEL_SPECS["mild"].noise_sigma, 90, rng).astype(int) - img).mean()
+    err_hard = np.abs(degrade(img, 1.0, LEVEL_SPECS["hard"].noise_sigma, 45, rng).astype(int) - img).mean()
+    assert 0 < err_mild < err_hard
