@@ -1,0 +1,128 @@
+"""Variation levels through the harness: ``recovlm run --variation``, ``variation:`` in sweep
+configs, the level in every table row and summary, and the Lego suites' varied trials."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+from typer.testing import CliRunner
+
+from recovlm.cli import app
+from recovlm.eval.bench import BenchOptions, run_bench
+from recovlm.eval.config import ConfigError, load_plan
+from recovlm.eval.tables import load_cells, table_one, table_three
+
+runner = CliRunner()
+
+
+def test_run_with_a_level_logs_it_and_refuses_to_resume_at_another(tmp_path):
+    out = tmp_path / "run"
+    args = ["run", "target-reach", "--episodes", "2", "--seed", "3", "--no-frames", "--out", str(out)]
+    result = runner.invoke(app, [*args, "--variation", "mild"])
+    assert result.exit_code == 0, result.output
+    assert "variation=mild" in result.output
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["variation"] == "mild"
+    eps = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert all(ep["variation"] == "mild" and ep["scenario"]["variation"]["level"] == "mild"
+               for ep in eps)
+    assert eps[0]["scenario"]["variation"]["distractors"]
+    # the same folder at another level is another run
+    again = runner.invoke(app, [*args, "--variation", "clean", "--resume"])
+    assert again.exit_code != 0 and "variation" in again.output
+
+
+def test_run_refuses_an_unknown_level_in_one_line(tmp_path):
+    result = runner.invoke(app, ["run", "rotation", "--variation", "foggy", "--out", str(tmp_path)])
+    assert result.exit_code == 2
+    assert "--variation: unknown variation level 'foggy'; choose one of clean, mild, hard" \
+        in " ".join(result.output.split())
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "cfg.yaml"
+    p.write_text(text)
+    return p
+
+
+def test_config_variation_makes_one_cell_per_level_and_clean_keeps_its_folder_name(tmp_path):
+    plan = load_plan(_write(tmp_path, """
+episodes: 1
+groups:
+  - tasks: [target-reach]
+    policies: [reference]
+    variation: [clean, hard]
+  - tasks: [rotation]
+    variation: mild
+"""))
+    keys = sorted(c.key for c in plan.cells)
+    assert keys == ["rotation__reference__-__-__mild", "target-reach__reference__-__-",
+                    "target-reach__reference__-__-__hard"]
+    default = load_plan(_write(tmp_path, "variation: hard\ngroups:\n  - tasks: [grasp-1d]\n"))
+    assert [c.variation for c in default.cells] == ["hard"]
+    with pytest.raises(ConfigError, match=r"groups\[0\]\.variation"):
+        load_plan(_write(tmp_path, "groups:\n  - tasks: [grasp-1d]\n    variation: [foggy]\n"))
+
+
+def test_bench_runs_each_level_and_every_table_row_names_it(tmp_path):
+    plan = load_plan(_write(tmp_path, """
+episodes: 1
+seed: 4
+save_frames: false
+groups:
+  - tasks: [target-reach]
+    policies: [reference]
+    variation: [clean, hard]
+"""))
+    run_bench(plan, tmp_path / "out", BenchOptions())
+    hard = json.loads((tmp_path / "out" / "target-reach__reference__-__-__hard" / "summary.json")
+                      .read_text())
+    clean = json.loads((tmp_path / "out" / "target-reach__reference__-__-" / "summary.json")
+                       .read_text())
+    assert (hard["variation"], clean["variation"]) == ("hard", "clean")
+    t1 = table_one(load_cells(tmp_path / "out"))
+    col = t1.header.index("variation")
+    levels = {r[0]: r[col] for r in t1.rows}
+    assert levels["reference"] == "clean" and levels["reference [hard]"] == "hard"
+    assert all(r[col] for r in t1.rows)
+    assert "| variation |" in (tmp_path / "out" / "table_I.md").read_text()
+
+
+def test_lego_success_trials_under_mild_are_not_the_reference_photo(tmp_path):
+    from recovlm.tasklevel.trials import generate_trial
+
+    clean = generate_trial("lego-pick", "single", "none", 0, root=tmp_path)
+    mild = generate_trial("lego-pick", "single", "none", 0, root=tmp_path, variation="mild")
+    assert mild.variation == "mild" and "variation-mild" in mild.folder
+    assert mild.scene["variation"]["observation_reshoot"]["cameras"]
+
+    def pixels(t):
+        return [np.asarray(Image.open(p)) for p in t.image_paths()]
+
+    ref, obs = pixels(clean)
+    assert np.array_equal(ref, obs)  # clean: the paper's protocol, one world, one photo
+    ref, obs = pixels(mild)
+    assert (ref != obs).any(axis=-1).mean() > 0.05
+    # the ground truth is the same world: only the photos differ
+    assert mild.state == clean.state and mild.reference == clean.reference
+
+
+def test_suite_records_and_tables_carry_the_level(tmp_path):
+    from recovlm.tasklevel.reference_recoverer import ReferencePolicy
+    from recovlm.tasklevel.suite import run_suite
+
+    out = tmp_path / "lego-pick__reference__-__-__mild"
+    s = run_suite("lego-pick", ReferencePolicy(), seeds=1, out=out, structure_sets=["single"],
+                  failures=["fail_to_pick", "none"], variation="mild", trials_root=tmp_path / "t")
+    assert s["variation"] == "mild"
+    recs = [json.loads(line) for line in (out / "episodes.jsonl").read_text().splitlines()]
+    assert {r["variation"] for r in recs} == {"mild"}
+    t3 = table_three(load_cells(tmp_path))
+    col = t3.header.index("variation")
+    assert {r[col] for r in t3.rows if "reference" in r[2]} == {"mild"}
+    with pytest.raises(ValueError, match="unknown variation level"):
+        run_suite("lego-pick", ReferencePolicy(), seeds=1, out=tmp_path / "x", variation="dusk")
