@@ -163,7 +163,8 @@ def test_sensor_is_seeded_and_clean_passes_frames_through():
     frames = {"top": img}
     assert clean.sensor(frames, 4, 2) is frames
     # a stronger sensor leaves the frame further from the truth
-    rng = np.random.default_rng(0)
-    err_mild = np.abs(degrade(img, 0.3, LEVEL_SPECS["mild"].noise_sigma, 90, rng).astype(int) - img).mean()
-    err_hard = np.abs(degrade(img, 1.0, LEVEL_SPECS["hard"].noise_sigma, 45, rng).astype(int) - img).mean()
+    err_mild = np.abs(degrade(img, 0.3, LEVEL_SPECS["mild"].noise_sigma, 90, 1).astype(int) - img).mean()
+    err_hard = np.abs(degrade(img, 1.0, LEVEL_SPECS["hard"].noise_sigma, 45, 1).astype(int) - img).mean()
     assert 0 < err_mild < err_hard
+    noisy = degrade(np.full((200, 200, 3), 128, np.uint8), 0.0, 5.0, 100, 7).astype(float)
+    assert abs(noisy.std() - 5.0) < 0.3 and abs(noisy.mean() - 128) < 0.3  # every channel

@@ -371,8 +371,9 @@ class SceneVariation:
         for k, (cam, image) in enumerate(sorted(images.items())):
             sigma = float(ep.uniform(*s.blur_sigma))
             quality = int(ep.integers(s.jpeg_quality[0], s.jpeg_quality[1] + 1))
-            out[cam] = degrade(image, sigma, s.noise_sigma, quality,
-                               np.random.default_rng([int(seed), _SALT[self.level], 4, step, k]))
+            frame_seed = int(np.random.SeedSequence([int(seed), _SALT[self.level], 4, step, k])
+                             .generate_state(1)[0] % 2**31)
+            out[cam] = degrade(image, sigma, s.noise_sigma, quality, frame_seed)
         return {cam: out[cam] for cam in images}
 
     def sensor_settings(self, cameras: Sequence[str], seed: int) -> dict[str, dict[str, float]]:
@@ -390,14 +391,19 @@ class SceneVariation:
 
 
 def degrade(image: np.ndarray, blur_sigma: float, noise_sigma: float, quality: int,
-            rng: np.random.Generator) -> np.ndarray:
-    """One camera frame through a worse sensor: blur, additive noise, JPEG at ``quality``."""
+            seed: int) -> np.ndarray:
+    """One camera frame through a worse sensor: blur, additive Gaussian noise (OpenCV's
+    generator seeded with ``seed``: five times faster than NumPy's for a full frame, which
+    keeps the sensor within the per-step budget), JPEG at ``quality``."""
     img = np.ascontiguousarray(image)
     if blur_sigma > 0.05:
         img = cv2.GaussianBlur(img, (0, 0), blur_sigma)
     if noise_sigma > 0:
-        noise = rng.normal(0.0, noise_sigma, img.shape).astype(np.float32)
-        img = np.clip(img.astype(np.float32) + noise, 0, 255).astype(np.uint8)
+        noise = np.empty(img.shape, np.int16)
+        cv2.setRNGSeed(int(seed))
+        ch = img.shape[2] if img.ndim == 3 else 1
+        cv2.randn(noise, (0.0,) * ch, (float(noise_sigma),) * ch)
+        img = cv2.add(img, noise, dtype=cv2.CV_8U)  # saturating: clipped to 0..255
     if quality < 100:
         ok, buf = cv2.imencode(".jpg", img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
         if not ok:  # pragma: no cover - OpenCV always encodes a uint8 frame
