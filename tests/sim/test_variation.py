@@ -42,8 +42,9 @@ def test_clean_is_todays_scene_bit_for_bit(task_id):
         after = _digest(task.observe().images)
         assert (first, after) == CLEAN_FRAMES[task_id]
         assert task.scenario["variation"] == {"level": "clean"}
-        assert task.world.model.ntex == 0 or "var_table_top" not in [
-            task.world.model.texture(i).name for i in range(task.world.model.ntex)]
+        m = task.world.model
+        assert not [m.geom(i).name for i in range(m.ngeom)
+                    if m.geom(i).name.startswith(("var_", "distractor_"))]
     finally:
         task.close()
 
@@ -163,8 +164,14 @@ def test_sensor_is_seeded_and_clean_passes_frames_through():
     frames = {"top": img}
     assert clean.sensor(frames, 4, 2) is frames
     # a stronger sensor leaves the frame further from the truth
-    err_mild = np.abs(degrade(img, 0.3, LEVEL_SPECS["mild"].noise_sigma, 90, 1).astype(int) - img).mean()
-    err_hard = np.abs(degrade(img, 1.0, LEVEL_SPECS["hard"].noise_sigma, 45, 1).astype(int) - img).mean()
+    def noise(sigma):
+        return np.random.default_rng(1).normal(0, sigma, img.shape).round().astype(np.int16)
+    err_mild = np.abs(degrade(img, 0.3, 90, noise(LEVEL_SPECS["mild"].noise_sigma)).astype(int) - img).mean()
+    err_hard = np.abs(degrade(img, 1.0, 45, noise(LEVEL_SPECS["hard"].noise_sigma)).astype(int) - img).mean()
     assert 0 < err_mild < err_hard
-    noisy = degrade(np.full((200, 200, 3), 128, np.uint8), 0.0, 5.0, 100, 7).astype(float)
-    assert abs(noisy.std() - 5.0) < 0.3 and abs(noisy.mean() - 128) < 0.3  # every channel
+    grey = {"top": np.full((200, 200, 3), 128, np.uint8)}
+    hard = SceneVariation("hard")
+    noisy = hard.sensor(grey, 3, 0)["top"].astype(float)
+    assert (noisy.std(axis=(0, 1)) > 0.5).all()  # every channel (JPEG smooths some of it away)
+    bank = hard._noise_bank(3, 0, (200, 200, 3))
+    assert np.allclose(bank.std(axis=(0, 1, 2)), LEVEL_SPECS["hard"].noise_sigma, atol=0.1)

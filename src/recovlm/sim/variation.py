@@ -14,8 +14,10 @@ What varies (:class:`LevelSpec` holds each level's ranges; :data:`LEVEL_SPECS` t
   angle (small rotations about its own axes), bounded so that each action's image direction
   keeps its sign and a target stays in view: the words "up moves towards the top of the
   image" stay true;
-* **textures**: the table and the floor get a procedural texture (grain, blotches or tiles)
-  and a tint, drawn once per episode and uploaded to the GPU once (not per frame);
+* **surfaces**: the table and the floor get a pattern (planks, checkered tiles or a mottled
+  grid) and a tint, drawn once per episode. The patterns are made of painted boxes whose
+  sizes, places and colours are set per episode, not of textures: a texture lookup made every
+  frame 20-25% slower on the CPU renderer, a box costs what the plain table costs;
 * **distractors**: objects that share a key element's colour *or* its shape, never both (a
   red disc near a red square, an orange square, a second bottle outside the detector box), so
   every sentence a prompt says about the key elements stays true (:class:`Distractor`);
@@ -47,9 +49,15 @@ VariationLevel = Literal["clean", "mild", "hard"]
 LEVELS: tuple[str, ...] = ("clean", "mild", "hard")
 #: salt of each level's seed stream, so levels draw independent scenes from one episode seed
 _SALT = {"clean": 0, "mild": 0x6D696C64, "hard": 0x68617264}
-TEX_SIZE = 128
-#: geoms of the shared scene (:func:`recovlm.sim.scene.base_scene`) that get a texture
-TEXTURED = ("table_top", "floor")
+# Each painted box is one more draw call: on the CPU renderer about 0.1 ms a box, so the
+# patterns stay coarse (a 200-box table cost 18% of a frame; these cost a few per cent)
+TABLE_TILES = 20  # painted boxes a table pattern may use (a 5 x 4 grid at most)
+FLOOR_TILES = 4   # and the floor (2 x 2)
+NOISE_FIELDS, NOISE_PAD = 4, 32  # sensor noise: fields drawn per episode, offsets per frame
+#: geoms of the shared scene (:func:`recovlm.sim.scene.base_scene`) that get a pattern: the
+#: geom itself keeps colliding but is no longer drawn (group 3); boxes drawn in its place
+SURFACES = ("table_top", "floor")
+HIDDEN_GROUP = 3
 
 
 def check_level(level: str | None) -> str:
@@ -68,12 +76,12 @@ class LevelSpec(BaseModel):
 
     light_tilt_deg: float  # the key light's direction turns by up to this
     light_gain: tuple[float, float]  # intensity factor of the key light
-    light_tint: float  # per channel colour factor within 1 +- this
+    light_tint: float  # colour temperature: red up and blue down (or the reverse) by this
     ambient_gain: tuple[float, float]  # headlight ambient factor
     camera_shift: float  # camera moves up to this share of its distance to the table centre
     camera_tilt_deg: float  # and turns up to this about each of its axes
-    texture_contrast: float  # 0: flat colour; texture values span 1 - this .. 1
-    surface_tint: float  # table and floor colour factor within 1 +- this per channel
+    texture_contrast: float  # 0: flat colour; pattern tones span 1 - this .. 1
+    surface_tint: float  # table and floor: warmer/cooler and lighter/darker by up to this
     distractors: tuple[int, int]  # how many distractors are placed (inclusive range)
     distractor_scale: tuple[float, float]  # their size factor
     object_scale: float  # size factor 1 +- this for task objects whose size no prompt states
@@ -164,18 +172,23 @@ class SceneVariation:
         """Textured materials for the table and floor, and this level's distractor bodies."""
         if not self.active:
             return
-        for name in TEXTURED:
+        for name in SURFACES:
             geom = spec.geom(name)
             if geom is None:
                 continue
-            tex = spec.add_texture(name=f"var_{name}", type=mujoco.mjtTexture.mjTEXTURE_2D,
-                                   width=TEX_SIZE, height=TEX_SIZE, nchannel=3)
-            tex.data = np.full(TEX_SIZE * TEX_SIZE * 3, 255, np.uint8).tobytes()
-            mat = spec.add_material(name=f"var_{name}")
-            mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"var_{name}"
-            mat.texrepeat = [4.0, 4.0] if name == "table_top" else [12.0, 12.0]
-            mat.texuniform = True
-            geom.material = f"var_{name}"
+            parent = geom.parent
+            half = np.array(geom.size, float) if name != "floor" else np.array([3.0, 3.0, 0.0])
+            thick = 0.02 if name == "floor" else 2 * half[2]
+            top = np.array(geom.pos, float) + [0.0, 0.0, half[2] if name != "floor" else 0.0]
+            # the boxes fill the surface's whole box edge to edge (no grout box below them:
+            # each pixel is drawn once, as with the plain surface)
+            count = TABLE_TILES if name == "table_top" else FLOOR_TILES
+            for i in range(count):
+                tile = parent.add_geom(name=f"var_{name}_tile{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
+                                       size=[half[0], half[1], thick / 2],
+                                       pos=list(top - [0.0, 0.0, thick / 2]), rgba=list(geom.rgba))
+                tile.group, tile.contype, tile.conaffinity = 2, 0, 0
+            geom.group = HIDDEN_GROUP
         for d in self.distractors:
             body = spec.worldbody.add_body(name=f"distractor_{d.name}", pos=[0, 0, PARK_Z],
                                            mocap=True)
@@ -195,10 +208,18 @@ class SceneVariation:
             "light_pos": m.light_pos.copy(), "light_dir": m.light_dir.copy(),
             "light_diffuse": m.light_diffuse.copy(),
             "ambient": m.vis.headlight.ambient.copy(), "head_diffuse": m.vis.headlight.diffuse.copy(),
-            "surface_rgba": {n: m.geom(n).rgba.copy() for n in TEXTURED if _has_geom(m, n)},
+            "surface_rgba": {n: m.geom(n).rgba.copy() for n in SURFACES if _has_geom(m, n)},
+            "surface_box": {n: (m.geom(f"var_{n}_tile0").pos.copy(), m.geom(f"var_{n}_tile0").size.copy())
+                            for n in SURFACES if _has_geom(m, n)},
             "sizes": {n: (m.geom(n).size.copy(), float(m.geom(n).rbound[0])) for n in self.scaled},
         }
-        self._tex = {n: m.texture(f"var_{n}").id for n in TEXTURED if _has_geom(m, n)}
+        self._tiles = {n: [m.geom(f"var_{n}_tile{i}").id
+                           for i in range(TABLE_TILES if n == "table_top" else FLOOR_TILES)]
+                       for n in SURFACES if _has_geom(m, n)}
+        for ids in self._tiles.values():
+            # compiled at their body's origin, the boxes are flagged "same frame as the body",
+            # and kinematics would then ignore the places apply() gives them
+            m.geom_sameframe[ids] = 0
         self._bound = True
 
     # --------------------------------------------------------------- per episode
@@ -206,7 +227,7 @@ class SceneVariation:
         return np.random.default_rng([int(seed), _SALT[self.level], stream])
 
     def apply(self, world: Any, seed: int) -> dict[str, Any]:
-        """Draw this episode's light, camera poses, textures and object sizes; the record
+        """Draw this episode's light, camera poses, surfaces and object sizes; the record
         says what varied. Call before the task places its objects (a camera-defined pose,
         like the grasp tasks' pre-grasp pose, is then solved in the cameras the policy sees)."""
         if not self.active:
@@ -225,7 +246,7 @@ class SceneVariation:
             m.light_dir[i] = d
             m.light_pos[i] = aim - d * np.linalg.norm(aim - p0)
             gain = rng.uniform(*s.light_gain)
-            tint = 1.0 + rng.uniform(-s.light_tint, s.light_tint, 3)
+            tint = _warmth(rng, s.light_tint, brightness=0.0)
             m.light_diffuse[i] = np.clip(n["light_diffuse"][i] * gain * tint, 0.0, 1.0)
             lights.append({"dir": np.round(d, 3).tolist(), "gain": round(float(gain), 3),
                            "tint": np.round(tint, 3).tolist(),
@@ -251,19 +272,27 @@ class SceneVariation:
             cams[m.camera(i).name] = {"shift_m": np.round(shift, 4).tolist(),
                                       "turn_deg": np.round(np.degrees(angles), 2).tolist()}
         record["cameras"] = cams
-        # surfaces: a texture pattern and a tint, drawn now and uploaded once
+        # surfaces: a pattern of painted boxes and a tint, laid out once for the episode
         surfaces = {}
-        for name, tid in self._tex.items():
-            kind = str(rng.choice(("grain", "blotches", "tiles")))
-            img = _texture(kind, rng, s.texture_contrast)
-            adr = m.tex_adr[tid]
-            m.tex_data[adr:adr + img.size] = img.reshape(-1)
-            tint = 1.0 + rng.uniform(-s.surface_tint, s.surface_tint, 3)
+        for name, tiles in self._tiles.items():
+            tint = _warmth(rng, s.surface_tint)
             rgba = n["surface_rgba"][name].copy()
             rgba[:3] = np.clip(rgba[:3] * tint, 0.0, 1.0)
-            m.geom(name).rgba[:] = rgba
-            surfaces[name] = {"texture": kind, "tint": np.round(tint, 3).tolist()}
-        world.upload_textures(list(self._tex.values()))
+            kinds = ("planks", "tiles", "mottled") if name == "table_top" else ("tiles", "mottled")
+            kind = str(rng.choice(kinds))
+            pos0, size0 = n["surface_box"][name]
+            layout = _pattern(kind, rng, len(tiles), size0[:2])
+            for gid, tile in zip(tiles, layout):
+                if tile is None:  # unused this episode: collapsed to nothing
+                    m.geom_size[gid] = 1e-6
+                    m.geom_pos[gid] = pos0
+                    continue
+                (cx, cy, hx, hy), tone = tile
+                m.geom_size[gid] = [hx, hy, size0[2]]
+                m.geom_pos[gid] = [pos0[0] + cx, pos0[1] + cy, pos0[2]]
+                shade = 1.0 - s.texture_contrast * tone
+                m.geom_rgba[gid] = [*np.clip(rgba[:3] * shade, 0.0, 1.0), 1.0]
+            surfaces[name] = {"pattern": kind, "tint": np.round(tint, 3).tolist()}
         record["surfaces"] = surfaces
         # object sizes, only of objects whose size no prompt states
         sizes = {}
@@ -362,7 +391,12 @@ class SceneVariation:
 
     # ----------------------------------------------------------------- frames
     def sensor(self, images: dict[str, np.ndarray], seed: int, step: int) -> dict[str, np.ndarray]:
-        """Blur, noise and JPEG each raw camera frame (seeded by episode, step and camera)."""
+        """Blur, noise and JPEG each raw camera frame (seeded by episode, step and camera).
+
+        A full frame of Gaussian noise costs more than the rest of the sensor together, so a
+        few noise fields a little larger than the frame are drawn once per episode and camera,
+        and each frame adds one of them at a seeded offset: every frame gets other noise, at a
+        fixed cost of a view and an add."""
         if not self.active:
             return images
         s = self.spec
@@ -371,10 +405,29 @@ class SceneVariation:
         for k, (cam, image) in enumerate(sorted(images.items())):
             sigma = float(ep.uniform(*s.blur_sigma))
             quality = int(ep.integers(s.jpeg_quality[0], s.jpeg_quality[1] + 1))
-            frame_seed = int(np.random.SeedSequence([int(seed), _SALT[self.level], 4, step, k])
-                             .generate_state(1)[0] % 2**31)
-            out[cam] = degrade(image, sigma, s.noise_sigma, quality, frame_seed)
+            bank = self._noise_bank(seed, k, image.shape)
+            pick = np.random.default_rng([int(seed), _SALT[self.level], 4, step, k])
+            i, dy, dx = (int(pick.integers(len(bank))), int(pick.integers(NOISE_PAD)),
+                         int(pick.integers(NOISE_PAD)))
+            noise = bank[i, dy:dy + image.shape[0], dx:dx + image.shape[1]]
+            out[cam] = degrade(image, sigma, quality, noise)
         return {cam: out[cam] for cam in images}
+
+    def _noise_bank(self, seed: int, k: int, shape: tuple[int, ...]) -> np.ndarray:
+        key = (int(seed), k, tuple(shape))
+        cache = self.__dict__.setdefault("_banks", {})
+        if key not in cache:
+            if len(cache) > 8:  # one episode's cameras are what is needed; drop older ones
+                cache.clear()
+            h, w = shape[0] + NOISE_PAD, shape[1] + NOISE_PAD
+            ch = shape[2] if len(shape) == 3 else 1
+            bank = np.empty((NOISE_FIELDS, h, w, ch), np.int16)
+            cv2.setRNGSeed(int(np.random.SeedSequence([int(seed), _SALT[self.level], 6, k])
+                               .generate_state(1)[0] % 2**31))
+            for f in bank:
+                cv2.randn(f, (0.0,) * ch, (float(self.spec.noise_sigma),) * ch)
+            cache[key] = bank if len(shape) == 3 else bank[..., 0]
+        return cache[key]
 
     def sensor_settings(self, cameras: Sequence[str], seed: int) -> dict[str, dict[str, float]]:
         """The blur and JPEG quality :meth:`sensor` uses this episode, per camera (for the log)."""
@@ -390,26 +443,31 @@ class SceneVariation:
         return out
 
 
-def degrade(image: np.ndarray, blur_sigma: float, noise_sigma: float, quality: int,
-            seed: int) -> np.ndarray:
-    """One camera frame through a worse sensor: blur, additive Gaussian noise (OpenCV's
-    generator seeded with ``seed``: five times faster than NumPy's for a full frame, which
-    keeps the sensor within the per-step budget), JPEG at ``quality``."""
+def degrade(image: np.ndarray, blur_sigma: float, quality: int,
+            noise: np.ndarray | None = None) -> np.ndarray:
+    """One camera frame through a worse sensor: Gaussian blur (pixels), additive noise (an
+    int16 field of the frame's shape, saturating to 0..255), JPEG at ``quality`` (100: none)."""
     img = np.ascontiguousarray(image)
     if blur_sigma > 0.05:
         img = cv2.GaussianBlur(img, (0, 0), blur_sigma)
-    if noise_sigma > 0:
-        noise = np.empty(img.shape, np.int16)
-        cv2.setRNGSeed(int(seed))
-        ch = img.shape[2] if img.ndim == 3 else 1
-        cv2.randn(noise, (0.0,) * ch, (float(noise_sigma),) * ch)
-        img = cv2.add(img, noise, dtype=cv2.CV_8U)  # saturating: clipped to 0..255
+    if noise is not None:
+        img = cv2.add(img, noise, dtype=cv2.CV_8U)
     if quality < 100:
-        ok, buf = cv2.imencode(".jpg", img[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
+        bgr = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)
+        ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
         if not ok:  # pragma: no cover - OpenCV always encodes a uint8 frame
             raise RuntimeError("JPEG encoding failed")
-        img = cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1]
+        img = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     return np.ascontiguousarray(img)
+
+
+def _warmth(rng: np.random.Generator, amount: float, brightness: float | None = None) -> np.ndarray:
+    """A per-channel colour factor that a real light or surface could have: warmer or cooler
+    (red up and blue down, or the reverse) by up to ``amount``, and lighter or darker by up to
+    ``brightness`` (default ``amount``). No green or magenta casts, which no room has."""
+    w = rng.uniform(-amount, amount)
+    b = 1.0 + rng.uniform(-1.0, 1.0) * (amount if brightness is None else brightness)
+    return b * np.array([1.0 + w, 1.0, 1.0 - w])
 
 
 def _has_geom(m: mujoco.MjModel, name: str) -> bool:
@@ -427,30 +485,37 @@ def _tilt(direction: np.ndarray, max_angle: float, rng: np.random.Generator) -> 
     return out / np.linalg.norm(out)
 
 
-def _texture(kind: str, rng: np.random.Generator, contrast: float) -> np.ndarray:
-    """A TEX_SIZE x TEX_SIZE x 3 uint8 pattern with values in [255 (1 - contrast), 255]."""
-    n = TEX_SIZE
-    yy, xx = np.mgrid[0:n, 0:n] / n
-    if kind == "grain":  # wood-like stripes bent by low-frequency noise
-        f = rng.uniform(6, 14)
-        warp = _smooth_noise(rng, 4) * rng.uniform(0.5, 1.5)
-        v = 0.5 + 0.5 * np.sin(2 * np.pi * (f * yy + warp))
-    elif kind == "blotches":
-        v = _smooth_noise(rng, int(rng.integers(4, 9)))
-        v = (v - v.min()) / max(np.ptp(v), 1e-9)
-    else:  # tiles with grout lines
-        t = int(rng.integers(2, 5))
-        u, w = (xx * t) % 1.0, (yy * t) % 1.0
-        v = np.where((u < 0.06) | (w < 0.06), 0.0, 1.0) * rng.uniform(0.8, 1.0)
-    lum = 1.0 - contrast * (1.0 - v)
-    chroma = 1.0 + rng.uniform(-0.03, 0.03, 3) * contrast / 0.12
-    img = np.clip(lum[..., None] * chroma * 255.0, 0, 255)
-    return img.astype(np.uint8)
-
-
-def _smooth_noise(rng: np.random.Generator, cells: int) -> np.ndarray:
-    """Value noise: a cells x cells random grid upsampled smoothly to TEX_SIZE, tileable."""
-    grid = rng.random((cells, cells)).astype(np.float32)
-    tiled = np.tile(grid, (3, 3))
-    big = cv2.resize(tiled, (3 * TEX_SIZE, 3 * TEX_SIZE), interpolation=cv2.INTER_CUBIC)
-    return big[TEX_SIZE:2 * TEX_SIZE, TEX_SIZE:2 * TEX_SIZE]
+def _pattern(kind: str, rng: np.random.Generator, n: int, half: np.ndarray
+             ) -> list[tuple[tuple[float, float, float, float], float] | None]:
+    """Up to ``n`` boxes ((centre x, centre y, half x, half y) in the surface's frame, tone in
+    0..1: 0 is the surface's colour, 1 the darkest) covering a surface of half sizes ``half``;
+    ``None`` for the boxes a pattern does not use."""
+    hx, hy = float(half[0]), float(half[1])
+    out: list = []
+    if kind == "planks":  # boards along x or y, a thin gap between them, a tone each
+        along_x = bool(rng.random() < 0.5)
+        k = int(rng.integers(6, min(n, 14) + 1))
+        width = 2 * (hy if along_x else hx) / k
+        for i in range(k):
+            c = -(hy if along_x else hx) + (i + 0.5) * width
+            box = (0.0, c, hx, width / 2) if along_x else (c, 0.0, width / 2, hy)
+            out.append((box, float(rng.uniform(0.0, 1.0))))
+    else:
+        if kind == "tiles":  # large square tiles, alternating in tone like a checkerboard
+            side = float(rng.uniform(0.25, 0.4)) * (1 if hx < 1 else 8)
+            gap = 0.0
+            jitter = -1.0
+        else:  # mottled: a fine grid of tones, no gaps
+            side = 2 * max(hx, hy) / int(np.sqrt(n))
+            gap, jitter = 0.0, 1.0
+        nx, ny = max(1, int(np.ceil(2 * hx / side))), max(1, int(np.ceil(2 * hy / side)))
+        while nx * ny > n:
+            side *= 1.1
+            nx, ny = max(1, int(np.ceil(2 * hx / side))), max(1, int(np.ceil(2 * hy / side)))
+        sx, sy = 2 * hx / nx, 2 * hy / ny
+        for i in range(nx):
+            for j in range(ny):
+                box = (-hx + (i + 0.5) * sx, -hy + (j + 0.5) * sy, sx / 2 - gap / 2, sy / 2 - gap / 2)
+                tone = (0.6 + 0.4 * rng.random()) * ((i + j) % 2) if jitter < 0 else rng.uniform(0, jitter)
+                out.append((box, float(tone)))
+    return out[:n] + [None] * (n - len(out[:n]))

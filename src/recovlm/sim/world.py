@@ -286,16 +286,6 @@ class World:
         r.update_scene(self.data, camera=camera, scene_option=self._scene_option)
         return r.render().copy()
 
-    def upload_textures(self, texture_ids: list[int]) -> None:
-        """Send changed ``model.tex_data`` to the GPU (textures are copied there when the
-        renderer is made; a scene variation redraws them once per episode, not per frame)."""
-        if self._renderer is None:
-            return  # the renderer, when made, uploads the model's current textures
-        r = self._renderer
-        r._gl_context.make_current()  # noqa: SLF001 - the renderer's own GL context
-        for tid in texture_ids:
-            mujoco.mjr_uploadTexture(self.model, r._mjr_context, int(tid))  # noqa: SLF001
-
     def render_segmentation(self, camera: str) -> np.ndarray:
         """Per-pixel (object id, object type) from MuJoCo's segmentation rendering."""
         r = self.renderer

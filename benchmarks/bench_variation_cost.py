@@ -1,0 +1,74 @@
+"""What a scene variation level costs per step: a move plus the observation a policy gets
+(render, sensor, overlay), at clean, mild and hard, for every motion task.
+
+Usage: python benchmarks/bench_variation_cost.py [--episodes 3] [--steps 10] [--tasks ...]
+
+The levels run step by step side by side (the same seed and actions at clean, mild and hard,
+back to back), and the slowdown is the median of the paired per-step ratios, so a machine
+busy with other work slows the levels alike. Light, cameras and textures are drawn and uploaded once per episode
+(in ``reset``), so they show in the reset time, not the step time; the sensor (blur, noise,
+JPEG) runs on every frame and is what a step pays. Prints a Markdown table of medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+
+import recovlm  # noqa: F401  (GL backend before mujoco)
+from recovlm.tasks.registry import make_task
+
+TASKS = ("target-reach", "lego-assembly", "rotation", "grasp-1d", "grasp-2d", "grasp-3d")
+LEVELS = ("clean", "mild", "hard")
+
+
+def median(xs: list[float]) -> float:
+    xs = sorted(xs)
+    return xs[len(xs) // 2]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--tasks", default=",".join(TASKS))
+    a = ap.parse_args()
+    print(f"`{' '.join(['python', *sys.argv])}` on {platform.node()} ({os.cpu_count()} cores), "
+          f"{a.episodes} episodes x {a.steps} steps per level, medians:\n")
+    print("| task | clean step (ms) | mild step (ms) | hard step (ms) | mild / clean (paired) | "
+          "hard / clean (paired) | reset clean / mild / hard (ms) |")
+    print("|---|---|---|---|---|---|---|")
+    for task_id in a.tasks.split(","):
+        tasks = {lv: make_task(task_id, variation=lv) for lv in LEVELS}
+        steps = {lv: [] for lv in LEVELS}
+        resets = {lv: [] for lv in LEVELS}
+        try:
+            for ep in range(a.episodes):
+                for lv, task in tasks.items():
+                    t0 = time.perf_counter()
+                    task.reset(1000 + ep)
+                    resets[lv].append(time.perf_counter() - t0)
+                acts = tasks["clean"].protocol.actions
+                for k in range(min(a.steps, tasks["clean"].protocol.max_steps - 1)):
+                    for lv, task in tasks.items():  # the same step at each level, back to back
+                        t0 = time.perf_counter()
+                        task.step(acts[k % 2])  # back and forth: the scene stays in view
+                        task.observe()
+                        steps[lv].append(time.perf_counter() - t0)
+        finally:
+            for task in tasks.values():
+                task.close()
+        ms = {lv: 1000 * median(steps[lv]) for lv in LEVELS}
+        # the slowdown is the median of paired ratios: the same step at two levels, run back
+        # to back, so a machine busy with other work slows both
+        ratio = {lv: median([x / c for x, c in zip(steps[lv], steps["clean"])]) for lv in LEVELS}
+        rs = " / ".join(f"{1000 * median(resets[lv]):.0f}" for lv in LEVELS)
+        print(f"| {task_id} | {ms['clean']:.1f} | {ms['mild']:.1f} | {ms['hard']:.1f} | "
+              f"{ratio['mild']:.3f} | {ratio['hard']:.3f} | {rs} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
