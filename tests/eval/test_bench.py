@@ -68,7 +68,7 @@ def test_malformed_yaml_is_a_clear_cli_error(tmp_path):
 
 
 def test_shipped_configs_resolve_by_name_and_match_package_copies():
-    for name in ("smoke", "paper"):
+    for name in ("smoke", "paper", "variation"):
         path = resolve_config(name)
         assert path.name == f"{name}.yaml"
         load_config(path)
