@@ -8,7 +8,7 @@ Usage:
   python benchmarks/bench_variation.py motion [--episodes 20] [--seed 2027] [--tasks ...]
         [--levels clean,mild,hard] [--policies reference,literal,openvla] --out DIR
   python benchmarks/bench_variation.py tasklevel [--seeds 7] [--first-seed 40] --out DIR
-  python benchmarks/bench_variation.py table DIR          (Markdown for docs/benchmarks.md)
+  python benchmarks/bench_variation.py table DIR [DIR...]  (Markdown for docs/benchmarks.md)
 
 Each (task, level, policy) cell is written to ``DIR/<task>__<policy>__<level>.json`` as soon as
 it finishes, and a cell already there is skipped, so the measurement can run in pieces. The
@@ -143,8 +143,8 @@ def _fmt(metric: str, s: dict) -> str:
     return f"{s['mean']:.2f} [{lo:.2f}, {hi:.2f}]"
 
 
-def table(out: Path) -> str:
-    cells = [json.loads(p.read_text()) for p in sorted(out.glob("*.json"))]
+def table(dirs: list[Path]) -> str:
+    cells = [json.loads(p.read_text()) for d in dirs for p in sorted(d.glob("*.json"))]
     order = {lv: i for i, lv in enumerate(LEVELS)}
     lines = ["| task | metric | level | reference | literal answerer (full) | OpenVLA stand-in | "
              "ceiling |", "|---|---|---|---|---|---|---|"]
@@ -157,7 +157,7 @@ def table(out: Path) -> str:
             cols = []
             for p in POLICIES:
                 c = by.get(p)
-                cols.append("-" if c is None else _fmt(m, c["summary"][m])
+                cols.append("-" if c is None else _fmt(m, c["summary"][m]) + f" (n={c['episodes']})"
                             + (f" ({c['policy_errors']} errors)" if c["policy_errors"] else ""))
             ceiling = next((c["ceiling"].get(m) for c in by.values()), None)
             lines.append(f"| {task_id} | {m} | {level} | {' | '.join(cols)} | "
@@ -192,7 +192,7 @@ def main() -> None:
     t.add_argument("--levels", default=",".join(LEVELS))
     t.add_argument("--out", type=Path, required=True)
     tb = sub.add_parser("table")
-    tb.add_argument("out", type=Path)
+    tb.add_argument("out", type=Path, nargs="+", help="folders of cell files")
     a = ap.parse_args()
     if a.cmd == "motion":
         run_motion(a)
