@@ -175,3 +175,15 @@ def test_sensor_is_seeded_and_clean_passes_frames_through():
     assert (noisy.std(axis=(0, 1)) > 0.5).all()  # every channel (JPEG smooths some of it away)
     bank = hard._noise_bank(3, 0, (200, 200, 3))
     assert np.allclose(bank.std(axis=(0, 1, 2)), LEVEL_SPECS["hard"].noise_sigma, atol=0.1)
+
+
+def test_gymnasium_make_takes_a_level():
+    import gymnasium
+
+    env = gymnasium.make("recovlm/Rotation-v0", variation="hard")
+    try:
+        obs, info = env.reset(seed=3)
+        assert info["scenario"]["variation"]["level"] == "hard"
+        assert obs["top"].shape == (480, 640, 3)
+    finally:
+        env.close()

@@ -24,9 +24,11 @@ from recovlm.tasks.registry import get_task_class, task_ids
 class MotionEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": 4}
 
-    def __init__(self, task_id: str, key_visual_elements: bool = True, render_mode: str | None = None):
+    def __init__(self, task_id: str, key_visual_elements: bool = True, render_mode: str | None = None,
+                 variation: str = "clean"):
         cls = get_task_class(task_id)
-        self.task = cls(key_visual_elements=key_visual_elements)
+        # variation: the scene level (clean | mild | hard), see recovlm.sim.variation
+        self.task = cls(key_visual_elements=key_visual_elements, variation=variation)
         self.render_mode = render_mode
         self.action_names = list(cls.protocol.actions) + ["stop"]
         self.action_space = spaces.Discrete(len(self.action_names))
