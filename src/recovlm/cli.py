@@ -244,13 +244,14 @@ def prompts_cmd(
     strategy: str = typer.Option("full", help="Prompt strategy: original | relative | decomposed | full, or e.g. relative+axes"),
     seed: int = typer.Option(0, help="Run seed, as for `recovlm run` (its first episode's scene)"),
     out: Path = typer.Option(Path("runs/prompts"), help="Output directory"),
+    variation: str = typer.Option("clean", help="Scene variation level: clean | mild | hard"),
 ) -> None:
     """Dry run: write what the first step would send (texts, schemas, images); no model is called."""
     from recovlm.prompting.dryrun import write_dry_run
     from recovlm.tasks.registry import UnknownTaskError
 
     try:
-        files = write_dry_run(task, strategy, seed, out)
+        files = write_dry_run(task, strategy, seed, out, variation=variation)
     except (UnknownTaskError, ValueError) as err:
         fail(str(err))
     except OSError as err:

@@ -32,7 +32,7 @@ def _slug(name: str) -> str:
 
 
 def write_dry_run(task_id: str, strategy: "str | Strategy", seed: int, out: str | Path,
-                  prompt_dir: str | None = None) -> list[Path]:
+                  prompt_dir: str | None = None, variation: str = "clean") -> list[Path]:
     from recovlm.eval.runner import episode_seeds
     from recovlm.tasks.registry import make_task
 
@@ -40,7 +40,7 @@ def write_dry_run(task_id: str, strategy: "str | Strategy", seed: int, out: str 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     elements = visual_elements_for(spec, task_id)
-    task = make_task(task_id, key_visual_elements=elements)
+    task = make_task(task_id, key_visual_elements=elements, variation=variation)
     written: list[Path] = []
     try:
         ep_seed = episode_seeds(seed, 1)[0]
