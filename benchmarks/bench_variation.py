@@ -160,6 +160,9 @@ def table(dirs: list[Path]) -> str:
                 cols.append("-" if c is None else _fmt(m, c["summary"][m]) + f" (n={c['episodes']})"
                             + (f" ({c['policy_errors']} errors)" if c["policy_errors"] else ""))
             ceiling = next((c["ceiling"].get(m) for c in by.values()), None)
+            if ceiling is not None:
+                ceiling = (f"{100 * ceiling:.0f}%" if m in ("coverage", "success") else
+                           f"{1000 * ceiling:.2f} mm" if m == "final_distance_m" else f"{ceiling:.2f}")
             lines.append(f"| {task_id} | {m} | {level} | {' | '.join(cols)} | "
                          f"{'-' if ceiling is None else ceiling} |")
     tl = [c for c in cells if c["task"] in ("lego-pick", "lego-place")]
