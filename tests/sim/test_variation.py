@@ -187,3 +187,22 @@ def test_gymnasium_make_takes_a_level():
         assert obs["top"].shape == (480, 640, 3)
     finally:
         env.close()
+
+
+@pytest.mark.parametrize("task_id", ["grasp-1d", "grasp-3d"])
+def test_hard_scenes_stay_solvable(task_id):
+    """The grasp's pre-grasp pose is defined in the (jittered) images: a controller that
+    reaches it still grasps the bottle at hard, whatever the distractors."""
+    from recovlm.tasks.grasp import HORIZONTAL
+
+    task = make_task(task_id, variation="hard")
+    try:
+        for seed in (11, 12):
+            task.reset(seed)
+            task.world.teleport_ee(task._pregrasp, HORIZONTAL)
+            task.world.settle()
+            task.done = True
+            events = task.finish()
+            assert task.metrics()["success"] == 1.0, events
+    finally:
+        task.close()
