@@ -7,7 +7,7 @@ and :meth:`RateLimiter.settle` corrects the token bucket with the usage the serv
 
 How it is wired: the VLM policy calls its model through a :class:`~recovlm.vlm.base.VLMClient`;
 ``recovlm bench`` wraps that client in :class:`RateLimitedClient` (see
-:func:`recovlm.eval.bench.wrap_policy_client`), so the policy needs no hook. Each worker process
+:func:`recovlm.eval.wiring.wrap_policy_client`), so the policy needs no hook. Each worker process
 gets its own limiter with ``rpm / workers`` and ``tpm / workers``, so the sweep as a whole never
 exceeds the limits (a conservative split: an idle worker's share is not lent to the others).
 """
@@ -103,7 +103,7 @@ class RateLimiter:
                     self.tokens.give(estimated - actual)
 
 
-def _image_tokens(width: int, height: int) -> int:
+def image_tokens(width: int, height: int) -> int:
     """OpenAI's high-detail rule: fit 2048, shortest side 768, 170 per 512 tile + 85."""
     scale = min(1.0, 2048 / max(width, height))
     w, h = width * scale, height * scale
@@ -121,7 +121,7 @@ def estimate_request_tokens(messages: list[Message], max_side: int = 768) -> int
                 shape = getattr(part.image, "shape", None)
                 h, w = (shape[0], shape[1]) if shape is not None else (max_side, max_side)
                 s = min(1.0, max_side / max(h, w))
-                total += _image_tokens(int(w * s), int(h * s))
+                total += image_tokens(int(w * s), int(h * s))
             else:
                 total += len(str(part)) // 4 + 1
         total += 4
