@@ -109,14 +109,23 @@ def run_cmd(
     sampling: Optional[str] = typer.Option(None, help="lego-pick/lego-place with --policy vlm: release (default, as the paper's code: no temperature sent, so the provider's default, 1 for OpenAI; max_tokens 512) | greedy (temperature 0)"),
     robot: Optional[str] = typer.Option(None, help="Run on the robot served at this URL (`recovlm robot-server`); TASK may then be a task spec YAML file"),
     confirm_episodes: bool = typer.Option(False, help="With --robot: wait for Enter before each episode (the operator sets the scene)"),
+    variation: str = typer.Option("clean", help="Scene variation level: clean (the paper's scenes, default) | mild | hard (light, camera, textures, distractors, sensor; seeded from each episode's seed)"),
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
+    from recovlm.sim.variation import check_level
     from recovlm.spec import is_spec_path
 
+    try:
+        variation = check_level(variation)
+    except ValueError as err:
+        fail(f"--variation: {err}")
     if robot is not None or is_spec_path(task):
         if robot is None:
             fail(f"{task} is a task spec file: it runs on a robot; pass --robot URL (try the "
                  "simulator: recovlm robot-server --sim target-reach)")
+        if variation != "clean":
+            fail("--variation varies the simulated scene; with --robot the scene is the robot "
+                 "server's (a real camera varies by itself)")
         check_counts(episodes, seed)
         if episodes is not None and episodes <= 0:
             fail(f"--episodes must be a positive number, got {episodes}")
@@ -159,18 +168,20 @@ def run_cmd(
                       cache=cache, cache_mode=cache_mode, episodes=episodes, out=out,
                       resume=resume, console=console, fail=fail, seed=seed,
                       replan_rounds=replan_rounds, image_max_side=image_max_side,
-                      timeout=timeout, judge=judge, repeats=repeats, sampling=sampling)
+                      timeout=timeout, judge=judge, repeats=repeats, sampling=sampling,
+                      variation=variation)
         return
     run_motion(task, policy, strategy, vlm, 10 if episodes is None else episodes, seed, out,
                resume, frames, base_url, cache, cache_mode, openvla_url, unnorm_key,
-               image_max_side, timeout)
+               image_max_side, timeout, variation)
 
 
 def run_motion(task: str, policy: str, strategy: Optional[str], vlm: Optional[str],
                episodes: int, seed: int, out: Path, resume: bool, frames: bool,
                base_url: Optional[str], cache: Optional[Path], cache_mode: str,
                openvla_url: Optional[str], unnorm_key: Optional[str],
-               image_max_side: Optional[int], timeout: Optional[float]) -> None:
+               image_max_side: Optional[int], timeout: Optional[float],
+               variation: str = "clean") -> None:
     """``recovlm run`` for a motion task: build the policy and the task, run the episodes
     with progress, print the summary."""
     from recovlm.eval.runner import OutputDirError, run_episodes, run_identity
@@ -186,13 +197,15 @@ def run_motion(task: str, policy: str, strategy: Optional[str], vlm: Optional[st
                           cache=cache, cache_mode=cache_mode, openvla_url=openvla_url,
                           unnorm_key=unnorm_key, image_max_side=image_max_side,
                           timeout=timeout)
-        env = make_task(task, key_visual_elements=pol.visual_elements)
+        env = make_task(task, key_visual_elements=pol.visual_elements, variation=variation)
     except (UnknownTaskError, UnknownPolicyError, ValueError, VLMError) as err:
         fail(str(err))
     meta = {"task": task, "policy": policy, "strategy": getattr(pol, "strategy", strategy),
-            "model": vlm}
+            "model": vlm, "variation": variation}
     identity = run_identity(meta, seed, {"image_max_side": image_max_side,
-                                         "unnorm_key": unnorm_key if policy == "openvla" else None})
+                                         "unnorm_key": unnorm_key if policy == "openvla" else None,
+                                         # clean: no entry, so runs made before levels resume
+                                         "variation": None if variation == "clean" else variation})
     progress = progress_for(console, f"{task} [{policy}] episodes")  # plain lines off a terminal
     try:
         with progress:
@@ -331,13 +344,14 @@ def prompts_cmd(
     strategy: str = typer.Option("full", help="Prompt strategy: original | relative | decomposed | full, or e.g. relative+axes"),
     seed: int = typer.Option(0, help="Run seed, as for `recovlm run` (its first episode's scene)"),
     out: Path = typer.Option(Path("runs/prompts"), help="Output directory"),
+    variation: str = typer.Option("clean", help="Scene variation level: clean | mild | hard"),
 ) -> None:
     """Dry run: write what the first step would send (texts, schemas, images); no model is called."""
     from recovlm.prompting.dryrun import write_dry_run
     from recovlm.tasks.registry import UnknownTaskError
 
     try:
-        files = write_dry_run(task, strategy, seed, out)
+        files = write_dry_run(task, strategy, seed, out, variation=variation)
     except (UnknownTaskError, ValueError) as err:
         fail(str(err))
     except OSError as err:
@@ -476,7 +490,7 @@ def report_cmd(
 
 def print_summary(summary: dict) -> None:
     table = Table(title=f"{summary['task']} | policy={summary['policy']} strategy={summary.get('strategy')} "
-                        f"| {summary['episodes']} episodes")
+                        f"| variation={summary.get('variation', 'clean')} | {summary['episodes']} episodes")
     for col in ("metric", "mean", "95% CI", "best step mean", "ceiling"):
         table.add_column(col)
     for name, m in summary["metrics"].items():

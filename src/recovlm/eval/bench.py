@@ -156,7 +156,7 @@ class Sweep:
         options = policy_options(cell, self.opts, {"base_url": cfg.base_url, "cache": cfg.cache,
                                                    "cache_mode": cfg.cache_mode})
         return [EpisodeJob(cell.key, cell.task, cell.policy, options, i, s, str(cell_out),
-                           bool(save))
+                           bool(save), cell.variation)
                 for i, s in enumerate(episode_seeds(cell.seed, cell.episodes))
                 if i not in self.done[cell.key]]
 

@@ -72,4 +72,4 @@ def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: BenchConfig,
                      resume=opts.resume, structure_sets=o.get("structure_sets"),
                      failures=o.get("failures"), on_trial=on_trial, judge=judge,
                      repeats=_repeats(cell), identity=cell_identity(cell),
-                     workers=opts.workers)
+                     workers=opts.workers, variation=cell.variation)

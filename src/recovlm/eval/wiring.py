@@ -21,6 +21,8 @@ TRANSPORT_OPTIONS = frozenset({"timeout", "cache", "cache_mode", "base_url", "op
 def cell_identity(cell: Cell) -> dict[str, Any]:
     """What a cell folder's results are results of (see :mod:`recovlm.eval.outdir`)."""
     options = {k: v for k, v in cell.options if k not in TRANSPORT_OPTIONS}
+    if cell.variation != "clean":  # clean: as before levels existed, so old sweeps resume
+        options["variation"] = cell.variation
     return run_identity(cell.meta, cell.seed, options,
                         kind="task-level" if cell.task_level else "motion")
 

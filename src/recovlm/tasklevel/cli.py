@@ -145,7 +145,7 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
                   replan_rounds: int = DEFAULT_REPLAN_ROUNDS,
                   image_max_side: int | None = None, timeout: float | None = None,
                   judge: str | None = None, repeats: int | None = None,
-                  sampling: str | None = None) -> dict:
+                  sampling: str | None = None, variation: str = "clean") -> dict:
     """``recovlm run lego-pick|lego-place``: check the options, build the recoverer and the
     judge, run the suite with progress, print its D / A / P table. ``fail`` (which raises)
     reports a problem the user can fix as one line."""
@@ -166,15 +166,17 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
     console.print(f"{task}: {SUITE_TITLES[task]}; trial seeds {seed}..{seed + seeds - 1} "
                   f"x 3 structure sets per type"
                   + (f", each sampled {repeats} times" if repeats > 1 else "")
-                  + f"; A graded by the {grader.name} judge")
+                  + f"; A graded by the {grader.name} judge; variation {variation}")
     identity = run_identity({"task": task, "policy": rec.name, "strategy": rec.strategy,
                              "model": rec.model}, seed,
                             {"replan_rounds": replan_rounds if policy == "vlm" else None,
                              "image_max_side": image_max_side, "judge": grader.name,
-                             "sampling": sampling}, kind="task-level")  # repeats may grow
+                             "sampling": sampling,
+                             "variation": None if variation == "clean" else variation},
+                            kind="task-level")  # repeats may grow
     try:
         summary = _run_with_progress(task, policy, rec, grader, seeds, seed, repeats, out,
-                                     resume, identity, console)
+                                     resume, identity, console, variation)
     except (FileExistsError, OutputDirError) as err:
         fail(str(err))
     except VLMError as err:  # auth, replay miss: finished trials are kept
@@ -187,7 +189,7 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
 
 def _run_with_progress(task: str, policy: str, rec: Any, grader: Any, seeds: int, seed: int,
                        repeats: int, out: Path, resume: bool, identity: dict[str, Any],
-                       console: Console) -> dict:
+                       console: Console, variation: str = "clean") -> dict:
     """The suite, with a progress bar on a terminal and plain lines otherwise."""
     from recovlm.eval.progress import progress_for
 
@@ -200,7 +202,7 @@ def _run_with_progress(task: str, policy: str, rec: Any, grader: Any, seeds: int
         progress.start(total, already)
         return run_suite(task, rec, seeds=seeds, seed=seed, out=out, resume=resume,
                          on_trial=lambda r: progress.advance(), judge=grader,
-                         repeats=repeats, identity=identity)
+                         repeats=repeats, identity=identity, variation=variation)
 
 
 def print_tasklevel(summary: dict, console: Console) -> None:
@@ -208,6 +210,7 @@ def print_tasklevel(summary: dict, console: Console) -> None:
 
     mode = summary.get("mode") or {}
     t = Table(title=f"{summary['task']} | policy={summary['policy']} "
+                    f"variation={summary.get('variation', 'clean')} "
                     f"strategy={summary.get('strategy')} model={summary.get('model')} | "
                     f"judge={summary.get('judge')} sampling={mode.get('sampling')} "
                     f"repeats={summary.get('repeats', 1)} | {summary['episodes']} samples")

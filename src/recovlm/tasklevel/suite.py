@@ -156,7 +156,7 @@ def _record(trial: Trial, rec: Recoverer, outcome: TrialOutcome, metrics: dict, 
     ref, obs = trial.image_paths()
     return {
         "task": trial.suite, "policy": rec.name, "strategy": rec.strategy, "model": rec.model,
-        "seed": trial.seed, "structure_set": trial.structure_set,
+        "variation": trial.variation, "seed": trial.seed, "structure_set": trial.structure_set,
         "failure_type": trial.failure.value, "trial": trial.id, "repeat": repeat,
         "metrics": metrics, "analysis_text": outcome.analysis_text,
         "predicted_failure_type": predicted_failure_type(outcome.summary),
@@ -298,7 +298,7 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
               on_trial: Callable[[dict], None] | None = None, judge: Judge | None = None,
               repeats: int = 1, mode: dict[str, Any] | None = None,
               identity: dict[str, Any] | None = None, execute: bool = True,
-              workers: int = 1) -> dict[str, Any]:
+              workers: int = 1, variation: str = "clean") -> dict[str, Any]:
     """Run every (failure type incl. success, structure set, trial seed) trial of ``suite``,
     ``repeats`` times each, and grade it (A by ``judge``; default the offline rule judge).
 
@@ -321,6 +321,8 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
         raise ValueError(f"unknown task-level suite {suite!r}; choose from {sorted(SUITES)}")
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive whole number, got {workers!r}")
+    from recovlm.sim.variation import check_level
+    variation = check_level(variation)
     if not isinstance(repeats, int) or repeats < 1:
         raise ValueError(f"repeats must be a positive whole number, got {repeats!r}")
     judge = judge if judge is not None else RuleJudge()
@@ -333,11 +335,13 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
         raise FileExistsError(f"{log} exists; pass resume=True (--resume) or choose another --out")
     identity = identity or run_identity(
         {"task": suite, "policy": recoverer.name, "strategy": recoverer.strategy,
-         "model": recoverer.model}, seed, {"judge": judge.name}, kind="task-level")
+         "model": recoverer.model}, seed,
+        {"judge": judge.name, "variation": None if variation == "clean" else variation},
+        kind="task-level")
     with lock_output(out):
         return _run_suite(suite, recoverer, seeds, out, resume, seed, structure_sets, failures,
                           trials_root, on_trial, identity, judge, repeats, mode, execute,
-                          workers)
+                          workers, variation)
 
 
 def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: bool, seed: int,
@@ -345,7 +349,7 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
                trials_root: Path | None, on_trial: Callable[[dict], None] | None,
                identity: dict[str, Any], judge: Judge, repeats: int,
                mode: dict[str, Any] | None, execute: bool = True,
-               workers: int = 1) -> dict[str, Any]:
+               workers: int = 1, variation: str = "clean") -> dict[str, Any]:
     from recovlm.eval.outdir import OutputDirError
     from recovlm.eval.runner import open_run
     from recovlm.vlm.base import ParseError, VLMError
@@ -392,9 +396,10 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
 
     try:
         if pool is not None:  # render the missing trials in the workers, all at once
-            list(pool.map(_render, [(suite, s, f, k, trials_root) for s, f, k in keys]))
+            list(pool.map(_render, [(suite, s, f, k, trials_root, variation)
+                                    for s, f, k in keys]))
         for s, f, k in keys:
-            trial = generate_trial(suite, s, f, k, root=trials_root)
+            trial = generate_trial(suite, s, f, k, root=trials_root, variation=variation)
             for rep in range(repeats):
                 if (trial.id, rep) in done:
                     records.append(done[trial.id, rep])
@@ -436,7 +441,7 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
         if pool is not None:
             pool.shutdown(cancel_futures=True)
     meta = {"policy": recoverer.name, "strategy": recoverer.strategy, "model": recoverer.model,
-            "judge": judge.name, "repeats": repeats,
+            "variation": variation, "judge": judge.name, "repeats": repeats,
             "mode": {"strategy": recoverer.strategy, "judge": judge.name, "repeats": repeats,
                      "sampling": getattr(recoverer, "sampling", None),
                      "closed_set": getattr(recoverer, "closed_set_source", None), **(mode or {})},
@@ -454,9 +459,9 @@ def _physics_pool(workers: int) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
 
 
-def _render(key: tuple[str, str, FailureType, int, Path | None]) -> str:
-    suite, s, f, k, root = key
-    return generate_trial(suite, s, f, k, root=root).id
+def _render(key: tuple[str, str, FailureType, int, Path | None, str]) -> str:
+    suite, s, f, k, root, variation = key
+    return generate_trial(suite, s, f, k, root=root, variation=variation).id
 
 
 class _FailedJudge:

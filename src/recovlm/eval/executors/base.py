@@ -26,6 +26,7 @@ class EpisodeJob:
     seed: int  # the episode seed (derived from the cell's run seed)
     out: str  # the cell folder: frames go to out/frames/epNNN
     save_frames: bool
+    variation: str = "clean"  # the scene variation level (recovlm.sim.variation)
 
     @property
     def uses_model(self) -> bool:

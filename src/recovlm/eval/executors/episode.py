@@ -60,19 +60,20 @@ class EpisodeRunner:
             self.policies[job.cell] = policy
         return self.policies[job.cell]
 
-    def task(self, task_id: str, elements: Any) -> LockedTask:
-        key = (task_id, elements if isinstance(elements, (bool, str)) else tuple(elements))
+    def task(self, task_id: str, elements: Any, variation: str = "clean") -> LockedTask:
+        key = (task_id, elements if isinstance(elements, (bool, str)) else tuple(elements),
+               variation)
         if key not in self.tasks:
             from recovlm.tasks.registry import make_task
             with self.gl_lock:
-                self.tasks[key] = LockedTask(make_task(task_id, key_visual_elements=elements),
-                                             self.gl_lock)
+                self.tasks[key] = LockedTask(make_task(task_id, key_visual_elements=elements,
+                                                       variation=variation), self.gl_lock)
         return self.tasks[key]
 
     def run(self, job: EpisodeJob) -> dict[str, Any]:
         """The episode's record, as :func:`recovlm.eval.runner.run_episode` returns it."""
         policy = self.policy(job)
-        task = self.task(job.task, policy.visual_elements)
+        task = self.task(job.task, policy.visual_elements, job.variation)
         out = Path(job.out)
         frames = episode_frames_dir(out, job.index) if job.save_frames else None
         return run_episode(task, policy, job.seed, frames, root=out)
