@@ -378,11 +378,11 @@ def run_builds(seeds: list[int], out: Path, *, n_bricks: int = DEFAULT_BRICKS,
         raise FileExistsError(f"{log} exists; choose another --out")
     out.mkdir(parents=True, exist_ok=True)
     results = []
-    for s in seeds:
+    for i, s in enumerate(seeds):
         r = run_build(make_program(s, n_bricks), rounds=rounds)
         results.append(r)
         append_episode(log, {"task": "lego-build", "policy": policy, "strategy": None,
-                             "seed": s, "metrics": {"completed": float(r.completed),
+                             "episode": i, "seed": s, "metrics": {"completed": float(r.completed),
                                                     "detection": float(r.detected),
                                                     "recovered": float(r.recovered),
                                                     "false_alarms": r.false_alarms,
