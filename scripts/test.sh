@@ -1,8 +1,8 @@
 #!/usr/bin/env bash
-# Set up with the test and optional-backend extras, then run the whole test suite.
+# Set up with the test, optional-backend and Ray extras, then run the whole test suite.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-scripts/setup.sh "dev,anthropic,hf"
+scripts/setup.sh "dev,anthropic,hf,ray"
 # The report test opens report.html in headless Chromium (Debian's package).
 if ! command -v chromium >/dev/null && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
   echo "test: installing chromium for the report rendering test"

@@ -268,6 +268,8 @@ def bench_cmd(
     cache_mode: Optional[str] = typer.Option(None, help="use | refresh | replay"),
     openvla_url: Optional[str] = typer.Option(None, help="OpenVLA server URL for openvla cells"),
     timeout: Optional[float] = typer.Option(None, help="Seconds per model/OpenVLA request (model and openvla cells)"),
+    executor: Optional[str] = typer.Option(None, help="Where episodes run: local (worker processes here) | ray (a Ray cluster; pip install 'recovlm[ray]'); default: the config's executor, else local"),
+    address: Optional[str] = typer.Option(None, help="With --executor ray: the cluster (auto, ray://host:10001); default: the config's address, else a Ray started here"),
 ) -> None:
     """Run a sweep (tasks x policies x strategies x models x seeds) from a config; write tables."""
     if workers < 1 or max_concurrency < 1:
@@ -277,6 +279,7 @@ def bench_cmd(
     if timeout is not None and not timeout > 0:
         fail("--timeout must be a positive number of seconds")
     plan = load_bench_plan(config, tasks, policies, base_url, openvla_url)
+    executor = check_executor(executor or plan.config.executor, address or plan.config.address)
     for line in plan.merged:
         console.print(f"[yellow]merged[/] {line}")
     for c in plan.skipped:
@@ -292,7 +295,8 @@ def bench_cmd(
     opts = BenchOptions(workers=workers, max_concurrency=max_concurrency, rpm=rpm, tpm=tpm,
                         resume=resume, save_frames=frames, base_url=base_url,
                         cache=str(cache) if cache else None, cache_mode=cache_mode,
-                        openvla_url=openvla_url, timeout=timeout)
+                        openvla_url=openvla_url, timeout=timeout, executor=executor,
+                        address=address)
     result = run_sweep(plan, out, opts)
     console.print((Path(out) / "tables.md").read_text(encoding="utf-8"), markup=False)
     from rich.markup import escape
@@ -328,6 +332,25 @@ def load_bench_plan(config: str, tasks: Optional[str], policies: Optional[str],
     return plan
 
 
+def check_executor(name: Optional[str], address: Optional[str]) -> str:
+    """The executor's name, checked: ``ray`` needs Ray installed (one line saying how)."""
+    from recovlm.eval.executors import EXECUTORS
+
+    name = name or "local"
+    if name not in EXECUTORS:
+        fail(f"--executor must be one of {', '.join(EXECUTORS)}; got {name!r}")
+    if address and name != "ray":
+        fail("--address names a Ray cluster: it needs --executor ray")
+    if name == "ray":
+        from recovlm.eval.executors.ray import RayUnavailableError, import_ray
+
+        try:
+            import_ray()
+        except RayUnavailableError as err:
+            fail(str(err))
+    return name
+
+
 def check_cache(cache_file, cache_mode: Optional[str], plan) -> None:
     """Open the response cache once, here, when a model cell will use it: a cache that
     cannot be read is one line before anything runs."""
@@ -356,6 +379,12 @@ def run_sweep(plan, out: Path, opts):
                              on_start=lambda total, already: progress.start(total, already, left),
                              on_episode=lambda key, record: progress.advance(key))
     except OutputDirError as err:
+        fail(str(err))
+    except RuntimeError as err:  # an executor that cannot run (no cluster, no free CPU)
+        from recovlm.eval.executors.ray import RayUnavailableError
+
+        if not isinstance(err, RayUnavailableError):
+            raise
         fail(str(err))
 
 

@@ -9,7 +9,9 @@ Layout of ``--out DIR``::
 
 Execution: the sweep (:class:`Sweep`) owns every file that more than one episode touches. It
 turns the motion cells into typed :class:`~recovlm.eval.executors.EpisodeJob` s and hands them to
-an executor (:mod:`recovlm.eval.executors`: inline, or worker processes with episode threads);
+an executor (:mod:`recovlm.eval.executors`: inline, worker processes with episode threads, or
+actors on a Ray cluster; ``--executor`` or the config's ``executor:`` chooses, and the folder
+is the same whichever wrote it);
 each finished episode comes back as an ``EpisodeResult``, and the sweep appends its record to the
 cell's ``episodes.jsonl`` (fsynced per episode) and rewrites ``summary.json`` atomically when
 the cell is complete. Frames are written by the worker into the episode's own folder, which no
@@ -36,12 +38,12 @@ from __future__ import annotations
 import contextlib
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
 from recovlm.eval.config import Cell, Plan
-from recovlm.eval.executors import EpisodeJob, EpisodeResult, local_executor
+from recovlm.eval.executors import EpisodeJob, EpisodeResult, make_executor
 from recovlm.eval.options import BenchOptions, BenchResult
 from recovlm.eval.outdir import lock_output
 from recovlm.eval.records import append_episode, write_json_atomic
@@ -161,7 +163,10 @@ class Sweep:
                 if i not in self.done[cell.key]]
 
     def _run_jobs(self, jobs: list[EpisodeJob]) -> None:
-        with local_executor(self.opts, jobs) as executor:
+        cfg = self.plan.config
+        opts = replace(self.opts, executor=self.opts.executor or cfg.executor,
+                       address=self.opts.address or cfg.address)
+        with make_executor(opts, jobs) as executor:
             executor.submit(jobs)
             for res in executor.results():
                 if res.ok:

@@ -31,7 +31,7 @@ import re
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -104,6 +104,9 @@ class BenchConfig(BaseModel):
     base_url: str | None = None
     cache: str | None = None
     cache_mode: str | None = None
+    #: where the episodes run (``--executor`` and ``--address`` override): local | ray
+    executor: Literal["local", "ray"] | None = None
+    address: str | None = None  # the Ray cluster: auto, ray://host:10001 (None: a local Ray)
     groups: list[Group] = Field(min_length=1)
 
     @field_validator("cache_mode")

@@ -28,6 +28,8 @@ class BenchOptions:
     cache_mode: str | None = None
     openvla_url: str | None = None
     timeout: float | None = None  # seconds per request (VLM and OpenVLA cells)
+    executor: str | None = None  # local | ray; None: the config decides, else local
+    address: str | None = None  # the Ray cluster (None: start one here; auto; ray://...)
 
 
 @dataclass

@@ -10,6 +10,8 @@ How it is wired: the VLM policy calls its model through a :class:`~recovlm.vlm.b
 :func:`recovlm.eval.wiring.wrap_policy_client`), so the policy needs no hook. Each worker process
 gets its own limiter with ``rpm / workers`` and ``tpm / workers``, so the sweep as a whole never
 exceeds the limits (a conservative split: an idle worker's share is not lent to the others).
+On a Ray cluster one actor holds the buckets for every worker instead
+(:mod:`recovlm.eval.executors.ray_services`); the client wrapper is the same.
 """
 
 from __future__ import annotations
@@ -147,7 +149,13 @@ class RateLimitedClient:
         estimate = estimate_request_tokens(messages) + self.max_output_tokens
         self.limiter.acquire(estimate)
         self.calls += 1
-        response = self.inner.complete(messages, schema, **params)
+        try:
+            response = self.inner.complete(messages, schema, **params)
+        except BaseException:
+            # every acquire is settled once: a cluster limiter's concurrency slot is given
+            # back; the usage is unknown, so the estimate stays charged
+            self.limiter.settle(estimate, estimate)
+            raise
         if not response.cached:
             used = response.usage.input_tokens + response.usage.output_tokens
             self.limiter.settle(estimate, used)

@@ -4,12 +4,31 @@ on an outage; it alone writes the cell logs.
 
 ``base``: the job, the result and the :class:`Executor` protocol. ``episode``: what runs one
 job in any executor (tasks built once, policies per cell, the per-process GL lock). ``local``:
-in this process, or in worker processes with episode threads. Another executor (a cluster)
-is one more module beside ``local`` that speaks the same protocol.
+in this process, or in worker processes with episode threads. ``ray``: on a Ray cluster,
+one more module beside ``local`` that speaks the same protocol (its shared rate limit and
+response cache are in ``ray_services``). :func:`make_executor` picks one for a sweep.
 """
+
+from collections.abc import Sequence
 
 from recovlm.eval.executors.base import EpisodeJob, EpisodeResult, Executor
 from recovlm.eval.executors.local import InlineExecutor, ProcessExecutor, local_executor
+from recovlm.eval.options import BenchOptions
+
+#: the executors ``--executor`` (or ``executor:`` in a sweep config) names
+EXECUTORS = ("local", "ray")
 
 __all__ = ["EpisodeJob", "EpisodeResult", "Executor", "InlineExecutor", "ProcessExecutor",
-           "local_executor"]
+           "local_executor", "make_executor", "EXECUTORS"]
+
+
+def make_executor(opts: BenchOptions, jobs: Sequence[EpisodeJob]) -> Executor:
+    """The executor ``opts.executor`` names for ``jobs`` (``local`` when unset); Ray is
+    imported only for ``ray``, and its absence is one line saying how to install it."""
+    name = opts.executor or "local"
+    if name == "local":
+        return local_executor(opts, jobs)
+    if name == "ray":
+        from recovlm.eval.executors.ray import ray_executor
+        return ray_executor(opts, jobs)
+    raise ValueError(f"unknown executor {name!r}: choose one of {', '.join(EXECUTORS)}")
