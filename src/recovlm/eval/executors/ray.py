@@ -48,6 +48,8 @@ INSTALL_HINT = "pip install 'recovlm[ray]'"
 #: environment variables a worker needs to render as the driver does (never API keys: those
 #: come from each node's own environment, so they never sit in Ray's job metadata)
 FORWARDED_ENV = ("MUJOCO_GL", "PYOPENGL_PLATFORM")
+#: the object store of a Ray this executor starts (results and jobs are small)
+LOCAL_OBJECT_STORE = 200 * 1024 * 1024
 #: how long the sweep waits with no live simulator actor before it gives up
 NO_WORKER_TIMEOUT_S = 300.0
 
@@ -129,6 +131,7 @@ class _Slot:
     ready: Any  # the ref of its ready() call, None once it answered
     in_flight: int = 0
     node: str | None = None
+    pid: int | None = None
     alive: bool = True
 
 
@@ -191,7 +194,10 @@ class RayExecutor:
                                   **self.init_kwargs}
         if self.address:
             kwargs["address"] = self.address
-        else:
+        else:  # a Ray of its own, even where `ray start` left a cluster's address behind
+            kwargs.update(address="local", num_cpus=os.cpu_count() or 1,
+                          object_store_memory=kwargs.get("object_store_memory",
+                                                         LOCAL_OBJECT_STORE))
             kwargs.setdefault("include_dashboard", False)
         try:
             ray.init(**kwargs)
@@ -335,8 +341,8 @@ class RayExecutor:
         for slot in self.slots:
             if slot.ready is not None and slot.ready == ref:
                 try:
-                    slot.node = self.ray.get(ref)["node"]
-                    slot.ready = None
+                    info = self.ray.get(ref)
+                    slot.node, slot.pid, slot.ready = info["node"], info["pid"], None
                 except self.ray.exceptions.RayError:  # it died starting: start another
                     self._replace(slot)
                 return

@@ -1,0 +1,331 @@
+"""The Ray executor on a real single-node Ray (``ray.init(num_cpus=2)``): the same records as
+the local executor, a sweep folder that ``--resume`` continues whichever executor wrote it,
+a worker SIGKILLed mid-episode that loses nothing, the cluster-wide cap on model calls in
+flight and the cluster's response cache (replayed with no server), measured against a real
+HTTP server; and the one-line errors (no Ray installed, Ctrl-C, a killed driver)."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from recovlm.eval.bench import run_bench
+from recovlm.eval.config import load_plan
+from recovlm.eval.executors import EpisodeJob, Executor, InlineExecutor
+from recovlm.eval.options import BenchOptions
+from recovlm.eval.records import read_episodes
+from recovlm.eval.runner import episode_seeds
+from tests.conftest_servers import Reply, chat_reply, make_openai_server
+
+ray = pytest.importorskip("ray", reason="the Ray executor needs the [ray] extra")
+
+from recovlm.eval.executors.ray import RayExecutor  # noqa: E402
+
+pytestmark = pytest.mark.slow
+STOP = '{"action": "stop"}'  # ends a recovlm_relative target-reach episode after one call
+#: what differs between two runs of the same episode: how long things took
+TIMING = {"wall_s", "latency_s"}
+ENV = {"OPENAI_API_KEY": "sk-test-RAYKEY", "RECOVLM_RETRY_ATTEMPTS": "2",
+       "RECOVLM_RETRY_BASE_S": "0.01", "RECOVLM_RETRY_BUDGET_S": "5"}
+
+
+@pytest.fixture(scope="module")
+def local_ray():
+    """One small Ray for the module (its workers inherit this environment: the key, and
+    PYTHONPATH so they import this checkout)."""
+    old = {k: os.environ.get(k) for k in ENV}
+    os.environ.update(ENV)
+    ray.init(address="local", num_cpus=2, object_store_memory=200 * 1024 * 1024, include_dashboard=False,
+             log_to_driver=False, configure_logging=False)
+    try:
+        yield
+    finally:
+        ray.shutdown()
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def strip(obj):
+    if isinstance(obj, dict):
+        return {k: strip(v) for k, v in obj.items() if k not in TIMING}
+    if isinstance(obj, list):
+        return [strip(v) for v in obj]
+    return obj
+
+
+def answered(records: dict) -> dict:
+    """Records without what says where an answer came from (the server or the cache)."""
+    def clean(obj):
+        if isinstance(obj, dict):
+            return {k: clean(v) for k, v in obj.items() if k not in ("cached", "http_attempts")}
+        if isinstance(obj, list):
+            return [clean(v) for v in obj]
+        return obj
+    return clean(records)
+
+
+def reference_jobs(out: Path, n: int, task: str = "target-reach") -> list[EpisodeJob]:
+    return [EpisodeJob(f"{task}__reference__-__-", task, "reference", {"task": task}, i, s,
+                       str(out), False) for i, s in enumerate(episode_seeds(3, n))]
+
+
+def model_jobs(out: Path, n: int, server, **options) -> list[EpisodeJob]:
+    opts = {"task": "target-reach", "strategy": "recovlm_relative", "vlm": "openai:fake",
+            "base_url": server.url + "/v1", **options}
+    return [EpisodeJob("target-reach__vlm__recovlm_relative__openai:fake", "target-reach",
+                       "vlm", opts, i, s, str(out), False)
+            for i, s in enumerate(episode_seeds(5, n))]
+
+
+def run_all(executor, jobs):
+    with executor:
+        executor.submit(jobs)
+        results = list(executor.results())
+    assert all(r.ok for r in results), [r.error for r in results]
+    return {r.job.index: strip(r.record) for r in results}
+
+
+def test_ray_speaks_the_protocol_and_gives_the_local_records(local_ray, tmp_path):
+    jobs = reference_jobs(tmp_path, 3)
+    ex = RayExecutor(workers=2)
+    assert isinstance(ex, Executor)
+    got = run_all(ex, jobs)
+    assert sorted(got) == [0, 1, 2]
+    assert got == run_all(InlineExecutor(), jobs)
+    assert ray.is_initialized()  # it used the Ray it found and left it running
+
+
+TWO_TASKS = """
+name: t
+episodes: 2
+seed: 4
+save_frames: false
+groups:
+  - tasks: [target-reach, rotation]
+    policies: [reference]
+"""
+
+
+def _folder(out: Path) -> dict:
+    got = {}
+    for log in sorted(out.glob("*/episodes.jsonl")):
+        eps = read_episodes(log)
+        idx = [e["episode"] for e in eps]
+        assert len(idx) == len(set(idx)), f"an episode twice in {log}"
+        got[log.parent.name] = {e["episode"]: strip(e) for e in eps}
+    return got
+
+
+def test_bench_ray_equals_local_and_resume_crosses_executors(local_ray, tmp_path):
+    cfg = tmp_path / "two.yaml"
+    cfg.write_text(TWO_TASKS)
+    plan = load_plan(str(cfg))
+    run_bench(plan, tmp_path / "local", BenchOptions())
+    res = run_bench(plan, tmp_path / "ray", BenchOptions(executor="ray"))
+    assert res.ran == 4 and not res.errors
+    local = _folder(tmp_path / "local")
+    assert _folder(tmp_path / "ray") == local and len(local) == 2
+    for key in local:  # the same summaries, timing aside
+        a, b = (json.loads((tmp_path / d / key / "summary.json").read_text())
+                for d in ("local", "ray"))
+        assert a["metrics"] == b["metrics"] and a["seeds"] == b["seeds"]
+    # a folder the Ray executor wrote, cut short (as a killed driver leaves it), is finished
+    # by the local executor, and the other way round: each episode once, the same episodes
+    for first, then in (("ray", "local"), ("local", "ray")):
+        out = tmp_path / f"{first}-then-{then}"
+        run_bench(plan, out, BenchOptions(executor=first))
+        for log in out.glob("*/episodes.jsonl"):
+            log.write_text(log.read_text().splitlines(keepends=True)[0])
+            (log.parent / "summary.json").unlink()
+        again = run_bench(plan, out, BenchOptions(executor=then, resume=True))
+        assert again.ran == 2, (first, then)
+        assert _folder(out) == local
+
+
+def test_a_worker_killed_mid_episode_loses_nothing(local_ray, tmp_path):
+    jobs = reference_jobs(tmp_path, 6)
+    ex = RayExecutor(workers=2)
+    got, killed = {}, []
+    with ex:
+        ex.submit(jobs)
+        for r in ex.results():
+            assert r.ok, r.error
+            assert r.job.index not in got  # never twice
+            got[r.job.index] = strip(r.record)
+            if not killed:  # the other actor is in the middle of an episode: kill it
+                busy = [s for s in ex.slots if s.alive and s.in_flight and s.pid]
+                assert busy
+                os.kill(busy[0].pid, signal.SIGKILL)
+                killed.append(busy[0].pid)
+    assert ex.retried >= 1 and killed
+    assert sorted(got) == list(range(6))
+    assert got == run_all(InlineExecutor(), jobs)
+
+
+def test_cancel_starts_no_new_job(local_ray, tmp_path):
+    ex = RayExecutor(workers=1)
+    results = []
+    with ex:
+        ex.submit(reference_jobs(tmp_path, 4))
+        for r in ex.results():
+            results.append(r)
+            ex.cancel()
+    assert len(results) == 1 and results[0].ok
+
+
+def _timed_server(delay_s: float):
+    server = make_openai_server()
+    server.arrivals = []
+
+    def answer(req):
+        server.arrivals.append(time.monotonic())
+        return Reply(body=chat_reply(STOP).body, delay_s=delay_s)
+    server.default = answer
+    return server
+
+
+def _peak_overlap(starts: list[float], length: float) -> int:
+    events = sorted([(t, 1) for t in starts] + [(t + length, -1) for t in starts],
+                    key=lambda e: (e[0], e[1]))
+    now = peak = 0
+    for _, d in events:
+        now += d
+        peak = max(peak, now)
+    return peak
+
+
+def test_model_calls_in_flight_are_capped_for_the_whole_cluster(local_ray, tmp_path):
+    """Six episodes in flight (2 actors x 3 threads), a cap of 2 model calls: the server
+    never has more than 2 requests open at once, and it does get 2 at once."""
+    server = _timed_server(0.4)
+    try:
+        ex = RayExecutor(workers=2, threads=3, max_concurrency=2, limit_models=True)
+        got = run_all(ex, model_jobs(tmp_path, 6, server))
+    finally:
+        server.close()
+    assert sorted(got) == list(range(6)) and len(server.arrivals) == 6
+    assert _peak_overlap(server.arrivals, 0.35) == 2
+
+
+def test_the_cluster_cache_replays_with_no_server(local_ray, tmp_path):
+    cache = tmp_path / "cache.sqlite"
+    server = _timed_server(0.0)
+    try:
+        recorded = run_all(RayExecutor(workers=2),
+                           model_jobs(tmp_path, 4, server, cache=str(cache), cache_mode="use"))
+        assert len(server.requests) == 4
+        again = run_all(RayExecutor(workers=2),
+                        model_jobs(tmp_path, 4, server, cache=str(cache), cache_mode="use"))
+        assert len(server.requests) == 4  # every answer came from the cache
+    finally:
+        server.close()
+    replayed = run_all(RayExecutor(workers=2),
+                       model_jobs(tmp_path, 4, server, cache=str(cache), cache_mode="replay"))
+    queries = [q for r in (again, replayed) for e in r.values() for st in e["steps"]
+               for q in st["queries"]]
+    assert queries and all(q["cached"] and q["http_attempts"] == 0 for q in queries)
+    assert answered(recorded) == answered(again) == answered(replayed)
+    assert b"sk-test-RAYKEY" not in cache.read_bytes()
+
+
+def _cli(*args: str, env: dict | None = None, **kw) -> subprocess.Popen:
+    return subprocess.Popen([sys.executable, "-m", "recovlm.cli", *args],
+                            env={**os.environ, "COLUMNS": "200", **(env or {})},
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            start_new_session=True, **kw)
+
+
+def test_executor_ray_without_ray_is_one_line(tmp_path):
+    code = ("import sys; sys.modules['ray'] = None; from recovlm.cli import main; "
+            f"sys.argv = ['recovlm', 'bench', 'smoke', '--executor', 'ray', '--out', "
+            f"{str(tmp_path / 'o')!r}]; main()")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env={**os.environ, "COLUMNS": "200"}, timeout=120)
+    assert done.returncode != 0
+    assert "Traceback" not in done.stdout + done.stderr
+    errors = [line for line in (done.stdout + done.stderr).splitlines() if "error" in line]
+    assert len(errors) == 1 and "pip install 'recovlm[ray]'" in errors[0], errors
+    assert not (tmp_path / "o").exists()
+
+
+def test_address_without_ray_executor_is_refused(tmp_path):
+    done = subprocess.run([sys.executable, "-m", "recovlm.cli", "bench", "smoke", "--address",
+                           "auto", "--out", str(tmp_path / "o")], capture_output=True,
+                          text=True, env={**os.environ, "COLUMNS": "200"}, timeout=120)
+    assert done.returncode != 0 and "needs --executor ray" in done.stdout + done.stderr
+
+
+#: Ray's processes that must not outlive the driver (its dashboard and runtime-env agents,
+#: which ray[default] adds, ignore a dead driver for minutes: Ray's own limitation)
+CORE = ("gcs_server", "raylet", "SimulatorWorker", "RateLimitService", "CacheService")
+
+
+def _session_alive(sid: int) -> list[str]:
+    from tests.raycluster import _session
+
+    names = []
+    for pid in _session(sid):
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except OSError:
+            continue
+        if any(name in cmd for name in CORE):
+            names.append(cmd[:80])
+    return names
+
+
+SIX = """
+name: six
+episodes: 6
+seed: 2
+save_frames: false
+executor: ray
+groups:
+  - tasks: [target-reach]
+    policies: [reference]
+"""
+
+
+@pytest.mark.parametrize("how", ["ctrl-c", "sigkill"])
+def test_driver_interrupted_then_resume_finishes(tmp_path, how):
+    """Ctrl-C (SIGINT) or SIGKILL of the driver after its first episode: it leaves no Ray
+    process behind, keeps the episodes it wrote, and ``--resume`` finishes the sweep with
+    each episode once (the executor named by the config, ``executor: ray``)."""
+    cfg = tmp_path / "six.yaml"
+    cfg.write_text(SIX)
+    out = tmp_path / "out"
+    log = out / "target-reach__reference__-__-" / "episodes.jsonl"
+    proc = _cli("bench", str(cfg), "--out", str(out), "--workers", "2")
+    try:
+        deadline = time.time() + 180
+        while time.time() < deadline and proc.poll() is None and not (
+                log.exists() and read_episodes(log)):
+            time.sleep(0.1)
+        assert proc.poll() is None, proc.communicate()[0]
+        proc.send_signal(signal.SIGINT if how == "ctrl-c" else signal.SIGKILL)
+        output = proc.communicate(timeout=60)[0]
+        if how == "ctrl-c":
+            assert proc.returncode != 0 and "Traceback" not in output, output
+        deadline = time.time() + 30  # Ray's own processes share the driver's fate
+        while time.time() < deadline and _session_alive(proc.pid):
+            time.sleep(0.2)
+        assert not _session_alive(proc.pid)
+    finally:
+        from tests.raycluster import TwoNodeCluster
+        TwoNodeCluster._stop(proc)
+    kept = len(read_episodes(log))
+    assert 1 <= kept < 6
+    done = _cli("bench", str(cfg), "--out", str(out), "--resume")
+    output = done.communicate(timeout=300)[0]
+    assert done.returncode == 0, output
+    assert sorted(e["episode"] for e in read_episodes(log)) == list(range(6))
