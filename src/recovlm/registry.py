@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import difflib
 import importlib
+import threading
 from collections.abc import Callable, Iterator
 from typing import Generic, TypeVar
 
@@ -40,6 +41,8 @@ class Registry(Generic[T]):
         self.kind, self.modules, self.error = kind, modules, error
         self._items: dict[str, T] = {}
         self._loaded = not modules
+        self._loading = False
+        self._lock = threading.RLock()
 
     def register(self, name: str, value: T | None = None) -> Callable[[T], T] | T:
         """``@registry.register("name")`` over a class or function, or
@@ -53,10 +56,21 @@ class Registry(Generic[T]):
         return add if value is None else add(value)
 
     def _load(self) -> None:
-        if not self._loaded:
+        # threads of one worker look names up at once (a threaded Ray actor, a worker's
+        # episode threads): the others wait until the modules are in, the loading thread
+        # itself (a module that looks a name up while it loads) goes on
+        if self._loaded:
+            return
+        with self._lock:
+            if self._loaded or self._loading:
+                return
+            self._loading = True
+            try:
+                for module in self.modules:
+                    importlib.import_module(module)
+            finally:
+                self._loading = False
             self._loaded = True
-            for module in self.modules:
-                importlib.import_module(module)
 
     def names(self) -> list[str]:
         self._load()
