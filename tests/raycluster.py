@@ -86,7 +86,9 @@ class TwoNodeCluster:
                f"--dashboard-agent-listen-port={free_port()}",
                f"--dashboard-agent-grpc-port={free_port()}",
                f"--runtime-env-agent-port={free_port()}",
-               f"--metrics-export-port={free_port()}", *args]
+               f"--metrics-export-port={free_port()}",
+               f"--node-manager-port={free_port()}",  # fixed: kill_node_id finds it by port
+               *args]
         proc = subprocess.Popen(cmd, env=self.env, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL, start_new_session=True)
         self.procs.append(proc)
@@ -115,9 +117,25 @@ class TwoNodeCluster:
         ray.init(address=self.address, log_to_driver=False, configure_logging=False)
         _wait(lambda: alive_nodes() >= nodes, f"{nodes} alive nodes")
 
-    def kill_node(self, index: int) -> None:
-        """Stop one node's raylet and its workers (as a lost machine would go)."""
-        self._stop(self.procs[index])
+    def kill_node_id(self, node_id: str) -> None:
+        """Stop the node ``node_id`` (its raylet and workers: as a lost machine goes); never
+        the head, whose loss is the cluster's."""
+        import ray
+
+        port = next(n["NodeManagerPort"] for n in ray.nodes() if n["NodeID"] == node_id)
+        for i, proc in enumerate(self.procs):
+            for pid in _session(proc.pid):
+                try:
+                    cmd = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+                except OSError:
+                    continue
+                if cmd and cmd[0].endswith(b"raylet") and \
+                        f"--node_manager_port={port}".encode() in cmd:
+                    if i == 0:
+                        raise RuntimeError("that node is the head")
+                    self._stop(proc)
+                    return
+        raise RuntimeError(f"no raylet of this cluster has node id {node_id}")
 
     @staticmethod
     def _stop(proc: subprocess.Popen) -> None:
