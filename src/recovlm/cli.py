@@ -252,7 +252,7 @@ def prompts_cmd(
 def bench_cmd(
     config: str = typer.Argument(..., help="Sweep config: a YAML path or a shipped name (smoke, paper)"),
     out: Path = typer.Option(Path("runs/bench"), help="Output directory (one folder per run cell)"),
-    workers: int = typer.Option(1, help="Simulation worker processes"),
+    workers: int = typer.Option(1, help="Simulation worker processes (with --executor ray: simulator actors, default one per CPU of the cluster)"),
     max_concurrency: int = typer.Option(8, help="Model calls in flight at once (VLM cells)"),
     rpm: Optional[float] = typer.Option(None, help="Request limit per minute, all workers together"),
     tpm: Optional[float] = typer.Option(None, help="Token limit per minute, all workers together"),
