@@ -41,8 +41,7 @@ class Registry(Generic[T]):
         self.kind, self.modules, self.error = kind, modules, error
         self._items: dict[str, T] = {}
         self._loaded = not modules
-        self._loading = False
-        self._lock = threading.RLock()
+        self._lock = threading.RLock()  # re-entrant: a module may look names up as it loads
 
     def register(self, name: str, value: T | None = None) -> Callable[[T], T] | T:
         """``@registry.register("name")`` over a class or function, or
@@ -56,21 +55,15 @@ class Registry(Generic[T]):
         return add if value is None else add(value)
 
     def _load(self) -> None:
-        # threads of one worker look names up at once (a threaded Ray actor, a worker's
-        # episode threads): the others wait until the modules are in, the loading thread
-        # itself (a module that looks a name up while it loads) goes on
+        # under a lock, and marked loaded only once every module is in: another thread (an
+        # executor's episode threads) must never see a half-filled registry
         if self._loaded:
             return
         with self._lock:
-            if self._loaded or self._loading:
-                return
-            self._loading = True
-            try:
+            if not self._loaded:
                 for module in self.modules:
                     importlib.import_module(module)
-            finally:
-                self._loading = False
-            self._loaded = True
+                self._loaded = True
 
     def names(self) -> list[str]:
         self._load()
