@@ -5,6 +5,7 @@ processes only (never ``ray stop``, which would stop every Ray on the machine)."
 
 from __future__ import annotations
 
+import importlib.util
 import os
 import signal
 import socket
@@ -100,9 +101,10 @@ class TwoNodeCluster:
 
     def __enter__(self) -> "TwoNodeCluster":
         try:
+            client = ([f"--ray-client-server-port={free_port()}"]  # not Ray's fixed 10001
+                      if importlib.util.find_spec("grpc") else [])  # (ray[client] only)
             self._start("--head", f"--port={self.port}", "--node-ip-address=127.0.0.1",
-                        "--include-dashboard=false",
-                        f"--ray-client-server-port={free_port()}")
+                        "--include-dashboard=false", *client)
             _wait(lambda: _accepts(self.port), "the head node's GCS")
             self.start_node()
         except BaseException:

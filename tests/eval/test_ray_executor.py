@@ -329,3 +329,45 @@ def test_driver_interrupted_then_resume_finishes(tmp_path, how):
     output = done.communicate(timeout=300)[0]
     assert done.returncode == 0, output
     assert sorted(e["episode"] for e in read_episodes(log)) == list(range(6))
+
+
+def test_an_outage_stops_the_sweep_and_resume_redoes_only_what_was_not_written(local_ray,
+                                                                                tmp_path):
+    """The model server refuses the key after two answers: the sweep dispatches nothing new,
+    records no episode of the outage, and ``--resume`` with a healthy server runs the rest."""
+    from tests.conftest_servers import openai_error
+
+    server = make_openai_server()
+    try:
+        server.push(STOP, STOP)
+        server.default = openai_error(401, "invalid api key")
+        cfg = tmp_path / "m.yaml"
+        cfg.write_text(MODEL_CELL.format(url=server.url))
+        plan = load_plan(str(cfg))
+        out = tmp_path / "out"
+        first = run_bench(plan, out, BenchOptions(executor="ray", max_concurrency=1))
+        assert first.outage, first.errors
+        log = next(out.glob("*/episodes.jsonl"))
+        kept = sorted(e["episode"] for e in read_episodes(log))
+        assert len(kept) == 2 and first.ran == 2  # the two answers, whichever episodes got them
+        assert len(first.errors) >= 1  # the episode(s) that met the outage: not written
+        server.default = chat_reply(STOP)
+        again = run_bench(plan, out, BenchOptions(executor="ray", resume=True))
+        assert not again.errors and again.ran == 4
+        assert sorted(e["episode"] for e in read_episodes(log)) == list(range(6))
+    finally:
+        server.close()
+
+
+MODEL_CELL = """
+name: m
+episodes: 6
+seed: 1
+save_frames: false
+base_url: {url}/v1
+groups:
+  - tasks: [target-reach]
+    policies: [vlm]
+    strategies: [recovlm_relative]
+    models: ["openai:fake"]
+"""

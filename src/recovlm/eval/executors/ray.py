@@ -350,7 +350,7 @@ class RayExecutor:
     def _replace(self, slot: _Slot) -> None:
         if not slot.alive:
             return
-        slot.alive = False
+        slot.alive, slot.ready = False, None  # never waited on again
         try:
             self.ray.kill(slot.actor)
         except Exception:
