@@ -31,7 +31,7 @@ import re
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
@@ -116,6 +116,9 @@ class BenchConfig(BaseModel):
     cache_mode: str | None = None
     #: the scene variation level of groups that name none (clean: the paper's scenes)
     variation: VariationLevel = "clean"
+    #: where the episodes run (``--executor`` and ``--address`` override): local | ray
+    executor: Literal["local", "ray"] | None = None
+    address: str | None = None  # the Ray cluster: auto, ray://host:10001 (None: a local Ray)
     groups: list[Group] = Field(min_length=1)
 
     @field_validator("cache_mode")
