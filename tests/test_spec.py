@@ -104,3 +104,11 @@ def test_spec_is_typed_and_frozen():
     assert isinstance(spec, TaskSpec)
     with pytest.raises(Exception):
         spec.id = "other"
+
+
+def test_a_spec_file_with_yaml_aliases_is_refused(tmp_path):
+    """Task specs are read like sweep configs: no anchors or aliases (the nested-alias bomb)."""
+    bomb = tmp_path / "bomb.yaml"
+    bomb.write_text('a: &a ["x", "x"]\nb: &b [*a, *a]\nc: [*b, *b]\n')
+    with pytest.raises(SpecError, match="anchors"):
+        load_spec(bomb)

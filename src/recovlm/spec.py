@@ -35,6 +35,8 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
+from recovlm import plainyaml
+
 if TYPE_CHECKING:
     from recovlm.tasks.base import MotionTask
 
@@ -285,10 +287,10 @@ def load_spec(source: "str | Path | dict[str, Any]") -> TaskSpec:
         path = Path(source)
         where = str(path)
         try:
-            data = yaml.safe_load(path.read_text())
+            data = plainyaml.load(path.read_text())
         except OSError as err:
             raise SpecError(f"cannot read task spec {path}: {err.strerror or err}") from None
-        except yaml.YAMLError as err:
+        except yaml.YAMLError as err:  # YAMLAliasError included
             raise SpecError(f"{path}: not valid YAML: {err}") from None
     if not isinstance(data, dict):
         raise SpecError(f"{where}: a task spec is a mapping (id, cameras, protocol, effects...)")

@@ -34,6 +34,8 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
+
+from recovlm import plainyaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from recovlm.sim.variation import VariationLevel
@@ -61,22 +63,6 @@ MOTION_OPTIONS = frozenset({"image_max_side", "prompt_dir", "params", "scale", "
 #: group ``options`` for the task-level suites (recovlm.eval.suite_cell.run_task_level)
 TASK_LEVEL_OPTIONS = frozenset({"structure_sets", "failures", "replan_rounds", "image_max_side",
                                 "judge", "repeats", "sampling"})
-
-
-class _NoAliasLoader(yaml.SafeLoader):
-    """safe_load without anchors and aliases: a config never needs them, and nested aliases
-    are how a few hundred bytes of YAML become gigabytes."""
-
-    def compose_node(self, parent: Any, index: Any) -> Any:  # type: ignore[override]
-        if self.check_event(yaml.AliasEvent):
-            event = self.peek_event()
-            raise ConfigError(f"line {event.start_mark.line + 1}: YAML aliases (*name) are not "
-                              "allowed in a sweep config; write the values out")
-        event = self.peek_event()
-        if getattr(event, "anchor", None):
-            raise ConfigError(f"line {event.start_mark.line + 1}: YAML anchors (&name) are not "
-                              "allowed in a sweep config; write the values out")
-        return super().compose_node(parent, index)
 
 
 class Group(BaseModel):
@@ -264,9 +250,9 @@ def load_config(path: str | Path) -> BenchConfig:
     if "\x00" in text:
         raise ConfigError(f"{path}: not a text file (it holds NUL bytes); a sweep config is YAML")
     try:
-        raw = yaml.load(text, Loader=_NoAliasLoader)  # noqa: S506 - a SafeLoader subclass
-    except ConfigError as err:
-        raise ConfigError(f"{path}: {err}") from None
+        raw = plainyaml.load(text)
+    except plainyaml.YAMLAliasError as err:
+        raise ConfigError(f"{path}: {err} (in a sweep config)") from None
     except yaml.YAMLError as err:
         raise ConfigError(f"{path}: not valid YAML: {' '.join(str(err).split())}") from None
     if not isinstance(raw, dict):

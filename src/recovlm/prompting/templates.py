@@ -21,6 +21,8 @@ from typing import Any
 import jinja2
 import yaml
 
+from recovlm import plainyaml
+
 ANALYSIS_PLACEHOLDER = ("<<DETECTOR ANALYSIS: filled in at run time with the Failure "
                         "Detector's free-text answer to the previous query>>")
 
@@ -94,7 +96,7 @@ def _load_facts(name: str, prompt_dir: str | None, seen: tuple[str, ...]) -> dic
     for root in _search_path(prompt_dir):
         path = Path(root) / "motion" / name / "task.yaml"
         if path.is_file():
-            data = yaml.safe_load(path.read_text()) or {}
+            data = plainyaml.load(path.read_text()) or {}
             if not isinstance(data, dict):
                 raise ValueError(f"{path}: expected a mapping")
             base_name = data.pop("extends", None)

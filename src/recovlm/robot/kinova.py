@@ -38,6 +38,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, Field, ValidationError
 
+from recovlm import plainyaml
 from recovlm.robot.base import Applied, EpisodeInfo, Move, Pose, RobotError, RobotInfo
 from recovlm.robot.realsense import CameraConfig, RealSenseCamera
 
@@ -87,7 +88,7 @@ class KinovaConfig(BaseModel):
     @classmethod
     def from_yaml(cls, path: "str | Path") -> "KinovaConfig":
         try:
-            data = yaml.safe_load(Path(path).read_text()) or {}
+            data = plainyaml.load(Path(path).read_text()) or {}
         except OSError as err:
             raise ValueError(f"cannot read Kinova config {path}: {err.strerror or err}") from None
         except yaml.YAMLError as err:
