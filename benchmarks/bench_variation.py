@@ -11,7 +11,10 @@ Usage:
   python benchmarks/bench_variation.py table DIR [DIR...]  (Markdown for docs/benchmarks.md)
 
 Each (task, level, policy) cell is written to ``DIR/<task>__<policy>__<level>.json`` as soon as
-it finishes, and a cell already there is skipped, so the measurement can run in pieces. The
+it finishes, and a cell already there is skipped, so the measurement can run in pieces. A cell
+stored with fewer episodes than ``--episodes`` is topped up with the seeds it lacks, after its
+first episode has been run again and reproduced exactly (``runs`` in the file says which
+episodes came from which commit). The
 default seeds are ones nobody tuned on (the reference recoverer's thresholds were chosen on
 trial seeds 0-4). The literal answerer reads only pixels and words: where it fails at a level
 but not at clean, the level changed what the pixels show, not what the words say.
@@ -23,6 +26,7 @@ import argparse
 import json
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
@@ -53,30 +57,84 @@ def _policy(name: str, task_id: str, openvla_url: str | None):
     return make_policy("openvla", openvla_url=openvla_url, task=task_id)
 
 
-def motion_cell(task_id: str, level: str, policy: str, episodes: int, seed: int,
-                openvla_url: str | None) -> dict:
+def motion_cell(task_id: str, level: str, policy: str, seeds: list[int],
+                openvla_url: str | None) -> tuple[list[dict], dict]:
+    """The episodes of one (task, level, policy) cell at these episode seeds, and the task's
+    ceiling."""
     pol = _policy(policy, task_id, openvla_url)
     task = make_task(task_id, key_visual_elements=getattr(pol, "visual_elements", True),
                      variation=level)
-    t0 = time.perf_counter()
-    eps, errors = [], 0
+    eps = []
     try:
-        for s in episode_seeds(seed, episodes):
+        for s in seeds:
             ep = run_episode(task, pol, s)
-            errors += bool(ep["policy_error"])
             eps.append({"seed": s, "metrics": ep["metrics"], "policy_error": ep["policy_error"],
                         "n_steps": ep["n_steps"], "variation": ep["scenario"].get("variation"),
                         "wall_s": ep["wall_s"]})
     finally:
         task.close()
-    m = METRIC[task_id]
+    # as JSON stores them, so a stored episode and a re-run one compare exactly
+    return json.loads(json.dumps(eps)), dict(task.ceiling)
+
+
+def summarize_cell(task_id: str, level: str, policy: str, seed: int, eps: list[dict],
+                   ceiling: dict, runs: list[dict]) -> dict:
+    """A cell file's content: per-metric means with 95% CIs (Wilson for rates) over ``eps``."""
     names = sorted(eps[0]["metrics"])
-    return {"task": task_id, "level": level, "policy": policy, "metric": m,
-            "episodes": len(eps), "seed": seed, "policy_errors": errors,
+    return {"task": task_id, "level": level, "policy": policy, "metric": METRIC[task_id],
+            "episodes": len(eps), "seed": seed,
+            "policy_errors": sum(bool(e["policy_error"]) for e in eps),
             "summary": {n: summarize_metric(n, [e["metrics"][n] for e in eps]) for n in names},
             "median_episode_s": sorted(e["wall_s"] for e in eps)[len(eps) // 2],
-            "ceiling": dict(task.ceiling), "seconds": round(time.perf_counter() - t0, 1),
-            "episode_records": eps}
+            "ceiling": ceiling, "seconds": round(sum(r["seconds"] for r in runs), 1),
+            "runs": runs, "episode_records": eps}
+
+
+def _same_episode(a: dict, b: dict) -> bool:
+    return all(a[k] == b[k] for k in ("seed", "metrics", "policy_error", "n_steps", "variation"))
+
+
+def measure_cell(path: Path, task_id: str, level: str, policy: str, episodes: int, seed: int,
+                 url: str | None) -> dict | None:
+    """Measure a cell, or top up a stored one that has fewer episodes than asked.
+
+    The episode seeds of a run seed are a stable sequence (the first n of 20 are the n of a
+    10-episode run), so a stored cell can be extended by the seeds it lacks, but only if the
+    code still produces its episodes: its first episode is run again and must match exactly
+    (metrics, steps, the scene's variation record); otherwise nothing is merged (None)."""
+    seeds = episode_seeds(seed, episodes)
+    stored, runs, ceiling = [], [], None
+    if path.exists():
+        cell = json.loads(path.read_text())
+        stored = cell["episode_records"]
+        if len(stored) >= episodes or cell["seed"] != seed:
+            return cell
+        runs = cell.get("runs") or [{"episodes": [0, len(stored)], "seconds": cell["seconds"],
+                                     "command": cell.get("command"), "commit": None,
+                                     "machine": cell.get("machine")}]
+        again, _ = motion_cell(task_id, level, policy, seeds[:1], url)
+        if not _same_episode(again[0], stored[0]):
+            print(f"{path.name}: the stored first episode does not reproduce at this commit "
+                  f"({stored[0]['metrics']} then, {again[0]['metrics']} now); not topped up. "
+                  "Delete the file to measure the cell afresh.", flush=True)
+            return None
+    t0 = time.perf_counter()
+    eps, ceiling = motion_cell(task_id, level, policy, seeds[len(stored):], url)
+    runs.append({"episodes": [len(stored), episodes], "seconds": round(time.perf_counter() - t0, 1),
+                 "command": " ".join(["python", *sys.argv]), "commit": _commit(),
+                 "machine": f"{platform.node()} ({os.cpu_count()} cores)",
+                 "reproduced_first_episode": bool(stored)})
+    r = summarize_cell(task_id, level, policy, seed, stored + eps, ceiling, runs)
+    path.write_text(json.dumps(r, indent=1))
+    return r
+
+
+def _commit() -> str | None:
+    try:
+        return subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
+                              capture_output=True, text=True, timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
 
 
 def run_motion(a: argparse.Namespace) -> None:
@@ -92,15 +150,13 @@ def run_motion(a: argparse.Namespace) -> None:
             for level in a.levels.split(","):
                 for policy in a.policies.split(","):
                     path = a.out / f"{task_id}__{policy}__{level}.json"
-                    if path.exists():
+                    r = measure_cell(path, task_id, level, policy, a.episodes, a.seed, url)
+                    if r is None:
                         continue
-                    r = motion_cell(task_id, level, policy, a.episodes, a.seed, url)
-                    r["command"] = " ".join(["python", *sys.argv])
-                    r["machine"] = f"{platform.node()} ({os.cpu_count()} cores)"
-                    path.write_text(json.dumps(r, indent=1))
                     s = r["summary"][r["metric"]]
-                    print(f"{task_id} {level} {policy}: {r['metric']} {s['mean']:.4g} "
-                          f"{s['ci95']} errors {r['policy_errors']} ({r['seconds']} s)", flush=True)
+                    print(f"{task_id} {level} {policy}: n={r['episodes']} {r['metric']} "
+                          f"{s['mean']:.4g} {s['ci95']} errors {r['policy_errors']} "
+                          f"({r['seconds']} s)", flush=True)
     finally:
         if server is not None:
             server.close()

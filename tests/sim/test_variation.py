@@ -173,8 +173,25 @@ def test_sensor_is_seeded_and_clean_passes_frames_through():
     hard = SceneVariation("hard")
     noisy = hard.sensor(grey, 3, 0)["top"].astype(float)
     assert (noisy.std(axis=(0, 1)) > 0.5).all()  # every channel (JPEG smooths some of it away)
-    bank = hard._noise_bank(3, 0, (200, 200, 3))
+    pos, neg = hard._noise_bank(3, 0, (200, 200, 3))
+    bank = pos.astype(np.int16) - neg
     assert np.allclose(bank.std(axis=(0, 1, 2)), LEVEL_SPECS["hard"].noise_sigma, atol=0.1)
+    assert not (pos.astype(bool) & neg.astype(bool)).any()  # a pixel's noise is in one part
+
+
+def test_split_noise_gives_the_pixels_of_a_signed_add():
+    """The sensor adds its noise as two saturating uint8 fields (faster); at the clipping
+    edges and in between that must be the signed add, pixel for pixel."""
+    rng = np.random.default_rng(8)
+    img = rng.integers(0, 256, (60, 80, 3), dtype=np.uint8)
+    img[:10], img[10:20] = 255, 0  # saturation both ways
+    signed = rng.normal(0, 40, img.shape).round().astype(np.int16)
+    signed[0, 0, 0], signed[15, 0, 0] = 300, -300
+    pos, neg = np.clip(signed, 0, 255).astype(np.uint8), np.clip(-signed, 0, 255).astype(np.uint8)
+    for sigma, quality in ((0.0, 100), (0.8, 60)):
+        assert np.array_equal(degrade(img, sigma, quality, signed),
+                              degrade(img, sigma, quality, (pos, neg)))
+    assert not np.array_equal(degrade(img, 0.0, 100, (pos, neg)), img)
 
 
 def test_gymnasium_make_takes_a_level():

@@ -58,6 +58,7 @@ NOISE_FIELDS, NOISE_PAD = 4, 32  # sensor noise: fields drawn per episode, offse
 #: geom itself keeps colliding but is no longer drawn (group 3); boxes drawn in its place
 SURFACES = ("table_top", "floor")
 HIDDEN_GROUP = 3
+SURFACE_GROUP = DISTRACTOR_GROUP = 2  # drawn, like the scene's own visual geoms
 
 
 def check_level(level: str | None) -> str:
@@ -187,14 +188,14 @@ class SceneVariation:
                 tile = parent.add_geom(name=f"var_{name}_tile{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
                                        size=[half[0], half[1], thick / 2],
                                        pos=list(top - [0.0, 0.0, thick / 2]), rgba=list(geom.rgba))
-                tile.group, tile.contype, tile.conaffinity = 2, 0, 0
+                tile.group, tile.contype, tile.conaffinity = SURFACE_GROUP, 0, 0
             geom.group = HIDDEN_GROUP
         for d in self.distractors:
             body = spec.worldbody.add_body(name=f"distractor_{d.name}", pos=[0, 0, PARK_Z],
                                            mocap=True)
             g = body.add_geom(name=f"distractor_{d.name}", type=_GEOM[d.shape],
                               size=_pad(d.size), rgba=list(d.rgba))
-            g.group = 2
+            g.group = DISTRACTOR_GROUP
             if not d.collide:
                 g.contype = g.conaffinity = 0
 
@@ -220,6 +221,8 @@ class SceneVariation:
             # compiled at their body's origin, the boxes are flagged "same frame as the body",
             # and kinematics would then ignore the places apply() gives them
             m.geom_sameframe[ids] = 0
+        # the surfaces lie under everything a segmentation is searched for (objects, tapes)
+        world.segmentation_skip = np.array([g for ids in self._tiles.values() for g in ids], int)
         self._bound = True
 
     # --------------------------------------------------------------- per episode
@@ -283,11 +286,13 @@ class SceneVariation:
             pos0, size0 = n["surface_box"][name]
             layout = _pattern(kind, rng, len(tiles), size0[:2])
             for gid, tile in zip(tiles, layout):
-                if tile is None:  # unused this episode: collapsed to nothing
+                if tile is None:  # unused this episode: collapsed and not drawn at all
                     m.geom_size[gid] = 1e-6
                     m.geom_pos[gid] = pos0
+                    m.geom_group[gid] = HIDDEN_GROUP
                     continue
                 (cx, cy, hx, hy), tone = tile
+                m.geom_group[gid] = SURFACE_GROUP
                 m.geom_size[gid] = [hx, hy, size0[2]]
                 m.geom_pos[gid] = [pos0[0] + cx, pos0[1] + cy, pos0[2]]
                 shade = 1.0 - s.texture_contrast * tone
@@ -360,11 +365,12 @@ class SceneVariation:
         for i, dis in enumerate(self.distractors):
             body = m.body(f"distractor_{dis.name}")
             mocap = body.mocapid[0]
-            if i not in chosen:
+            geom = m.geom(f"distractor_{dis.name}")
+            if i not in chosen:  # parked out of view and not drawn (a draw call saved)
                 d.mocap_pos[mocap] = [0.0, 0.0, PARK_Z]
+                geom.group[0] = HIDDEN_GROUP
                 continue
             k = rng.uniform(lo, hi)
-            geom = m.geom(f"distractor_{dis.name}")
             geom.size[:] = np.array(_pad(dis.size)) * k
             radius = float(np.linalg.norm(np.array(dis.size[:2] if dis.shape == "box" else dis.size[:1])) * k)
             for _ in range(200):
@@ -378,7 +384,9 @@ class SceneVariation:
                     break
             else:
                 d.mocap_pos[mocap] = [0.0, 0.0, PARK_Z]
+                geom.group[0] = HIDDEN_GROUP
                 continue
+            geom.group[0] = DISTRACTOR_GROUP
             yaw = rng.uniform(-np.pi, np.pi)
             half = dis.half_height * k if not dis.flat else 0.0
             d.mocap_pos[mocap] = [xy[0], xy[1], z + half + (0.0015 if dis.flat else 0.0)]
@@ -396,7 +404,9 @@ class SceneVariation:
         A full frame of Gaussian noise costs more than the rest of the sensor together, so a
         few noise fields a little larger than the frame are drawn once per episode and camera,
         and each frame adds one of them at a seeded offset: every frame gets other noise, at a
-        fixed cost of a view and an add."""
+        fixed cost of a view and an add. The fields are kept as their positive and negative
+        parts (two ``uint8`` fields): a saturating add of one and subtract of the other gives
+        the pixels a signed ``int16`` add gives, five times faster."""
         if not self.active:
             return images
         s = self.spec
@@ -407,13 +417,17 @@ class SceneVariation:
             quality = int(ep.integers(s.jpeg_quality[0], s.jpeg_quality[1] + 1))
             bank = self._noise_bank(seed, k, image.shape)
             pick = np.random.default_rng([int(seed), _SALT[self.level], 4, step, k])
-            i, dy, dx = (int(pick.integers(len(bank))), int(pick.integers(NOISE_PAD)),
+            i, dy, dx = (int(pick.integers(len(bank[0]))), int(pick.integers(NOISE_PAD)),
                          int(pick.integers(NOISE_PAD)))
-            noise = bank[i, dy:dy + image.shape[0], dx:dx + image.shape[1]]
+            h, w = image.shape[:2]
+            noise = (bank[0][i, dy:dy + h, dx:dx + w], bank[1][i, dy:dy + h, dx:dx + w])
             out[cam] = degrade(image, sigma, quality, noise)
         return {cam: out[cam] for cam in images}
 
-    def _noise_bank(self, seed: int, k: int, shape: tuple[int, ...]) -> np.ndarray:
+    def _noise_bank(self, seed: int, k: int, shape: tuple[int, ...]
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """This episode's noise fields for camera ``k``: (positive part, negative part) as
+        ``uint8``, from ``int16`` Gaussian fields of the level's sigma (see :meth:`sensor`)."""
         key = (int(seed), k, tuple(shape))
         cache = self.__dict__.setdefault("_banks", {})
         if key not in cache:
@@ -426,7 +440,9 @@ class SceneVariation:
                                .generate_state(1)[0] % 2**31))
             for f in bank:
                 cv2.randn(f, (0.0,) * ch, (float(self.spec.noise_sigma),) * ch)
-            cache[key] = bank if len(shape) == 3 else bank[..., 0]
+            bank = bank if len(shape) == 3 else bank[..., 0]
+            cache[key] = (np.clip(bank, 0, 255).astype(np.uint8),
+                          np.clip(-bank, 0, 255).astype(np.uint8))
         return cache[key]
 
     def sensor_settings(self, cameras: Sequence[str], seed: int) -> dict[str, dict[str, float]]:
@@ -444,13 +460,19 @@ class SceneVariation:
 
 
 def degrade(image: np.ndarray, blur_sigma: float, quality: int,
-            noise: np.ndarray | None = None) -> np.ndarray:
-    """One camera frame through a worse sensor: Gaussian blur (pixels), additive noise (an
-    int16 field of the frame's shape, saturating to 0..255), JPEG at ``quality`` (100: none)."""
+            noise: np.ndarray | tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+    """One camera frame through a worse sensor: Gaussian blur (pixels), additive noise
+    saturating to 0..255, JPEG at ``quality`` (100: none).
+
+    ``noise`` is a signed field of the frame's shape, or (positive part, negative part) as
+    two ``uint8`` fields, which give the same pixels for a fraction of the cost (a pixel's
+    noise is in one part only, so add-then-subtract saturates as the signed add does)."""
     img = np.ascontiguousarray(image)
     if blur_sigma > 0.05:
         img = cv2.GaussianBlur(img, (0, 0), blur_sigma)
-    if noise is not None:
+    if isinstance(noise, tuple):
+        img = cv2.subtract(cv2.add(img, noise[0]), noise[1])
+    elif noise is not None:
         img = cv2.add(img, noise, dtype=cv2.CV_8U)
     if quality < 100:
         bgr = cv2.cvtColor(img, cv2.COLOR_RGB2BGR)

@@ -76,6 +76,8 @@ class World:
         self._scene_option = mujoco.MjvOption()
         self._scene_option.sitegroup[:] = 0
         self._hold_eq = self._find_hold_equality()
+        #: geom ids left out of segmentation renders (see :meth:`render_segmentation`)
+        self.segmentation_skip = np.zeros(0, int)
         self.reset()
 
     # ------------------------------------------------------------------ state
@@ -287,14 +289,22 @@ class World:
         return r.render().copy()
 
     def render_segmentation(self, camera: str) -> np.ndarray:
-        """Per-pixel (object id, object type) from MuJoCo's segmentation rendering."""
+        """Per-pixel (object id, object type) from MuJoCo's segmentation rendering.
+
+        The geoms in :attr:`segmentation_skip` (a scene variation's painted table and floor,
+        which lie under everything) are left out: nothing looked up in a segmentation is
+        behind them, and each is a draw call a varied frame would otherwise pay again."""
         r = self.renderer
+        skip = self.segmentation_skip
+        saved = self.model.geom_group[skip].copy()
+        self.model.geom_group[skip] = 3  # hidden by the default MjvOption
         r.enable_segmentation_rendering()
         try:
             r.update_scene(self.data, camera=camera, scene_option=self._scene_option)
             return r.render().copy()
         finally:
             r.disable_segmentation_rendering()
+            self.model.geom_group[skip] = saved
 
     @contextmanager
     def hidden_geom_groups(self, *groups: int) -> Iterator[None]:
