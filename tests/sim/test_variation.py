@@ -29,6 +29,25 @@ CLEAN_FRAMES = {
 }
 
 
+#: the same for seed 0's first frame at mild and hard, rendered before the per-step cost
+#: work (the noise split, culled surfaces, the decoder's RGB): the measurements of
+#: docs/benchmarks.md were taken on these pixels, so a change to them must be deliberate
+VARIED_FRAMES = {
+    ("target-reach", "mild"): {"top": "dd36ccb828862084"},
+    ("target-reach", "hard"): {"top": "814a28881f5a2c35"},
+    ("rotation", "mild"): {"top": "af36c3bdc727e0ab"},
+    ("rotation", "hard"): {"top": "08e428a057cdfa1e"},
+    ("grasp-1d", "mild"): {"side": "bf7e6543cadc4588"},
+    ("grasp-1d", "hard"): {"side": "8b00724a7cb212e2"},
+    ("grasp-2d", "mild"): {"side": "cc84c601ffdb34f5"},
+    ("grasp-2d", "hard"): {"side": "a499dea4d3816e1d"},
+    ("grasp-3d", "mild"): {"side": "a9ef907295eff3e2", "top": "1504fd8a1e8c83db"},
+    ("grasp-3d", "hard"): {"side": "2b409770791758f4", "top": "9260be015c3da6b6"},
+    ("lego-assembly", "mild"): {"side": "8bda73a18bdea1fa", "top": "4cc64b355897aa49"},
+    ("lego-assembly", "hard"): {"side": "a917585fdcba2b12", "top": "11e0456a8cecf5f7"},
+}
+
+
 def _digest(images: dict[str, np.ndarray]) -> dict[str, str]:
     return {c: hashlib.sha256(im.tobytes()).hexdigest()[:16] for c, im in sorted(images.items())}
 
@@ -45,6 +64,58 @@ def test_clean_is_todays_scene_bit_for_bit(task_id):
         m = task.world.model
         assert not [m.geom(i).name for i in range(m.ngeom)
                     if m.geom(i).name.startswith(("var_", "distractor_"))]
+    finally:
+        task.close()
+
+
+@pytest.mark.parametrize("task_id,level", sorted(VARIED_FRAMES))
+def test_varied_frames_are_the_ones_measured(task_id, level):
+    task = make_task(task_id, variation=level)
+    try:
+        assert _digest(task.reset(0).images) == VARIED_FRAMES[(task_id, level)]
+    finally:
+        task.close()
+
+
+@pytest.mark.parametrize("task_id,level,seed", [("lego-assembly", "mild", 1),
+                                                ("target-reach", "hard", 2)])
+def test_culled_surfaces_are_ones_no_camera_sees(task_id, level, seed):
+    """The surface boxes left out of an episode's renders change no pixel, after the reset
+    and after the arm has moved (it can only hide more of the table)."""
+    from recovlm.sim.variation import HIDDEN_GROUP, SURFACE_GROUP
+
+    task = make_task(task_id, variation=level)
+    try:
+        task.reset(seed)
+        m = task.world.model
+        culled = [i for i in range(m.ngeom) if m.geom(i).name.startswith("var_")
+                  and m.geom_group[i] == HIDDEN_GROUP and m.geom_size[i][0] > 1e-5]
+        assert culled, "this seed culls nothing: the test would prove nothing"
+        for step in range(2):
+            lean = {c: task.world.render(c) for c in task.cameras}
+            m.geom_group[culled] = SURFACE_GROUP
+            full = {c: task.world.render(c) for c in task.cameras}
+            m.geom_group[culled] = HIDDEN_GROUP
+            assert all(np.array_equal(lean[c], full[c]) for c in lean)
+            task.step(task.protocol.actions[step])
+    finally:
+        task.close()
+
+
+def test_segmentation_leaves_the_surfaces_out_and_the_boxes_as_they_were():
+    task = make_task("grasp-3d", variation="mild")
+    try:
+        task.reset(4)
+        w = task.world
+        assert len(w.segmentation_skip) > 0
+        lean = task.bottle_boxes()
+        skip, w.segmentation_skip = w.segmentation_skip, np.zeros(0, int)
+        full = task.bottle_boxes()
+        w.segmentation_skip = skip
+        assert lean == full
+        groups = w.model.geom_group.copy()
+        w.render_segmentation("top")
+        assert np.array_equal(groups, w.model.geom_group)  # the groups are put back
     finally:
         task.close()
 

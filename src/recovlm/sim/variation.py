@@ -137,6 +137,7 @@ class Distractor:
 _GEOM = {"box": mujoco.mjtGeom.mjGEOM_BOX, "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
          "sphere": mujoco.mjtGeom.mjGEOM_SPHERE}
 PARK_Z = -2.0  # unused distractors wait under the floor, out of every camera
+_IMREAD_RGB = getattr(cv2, "IMREAD_COLOR_RGB", None)  # OpenCV 4.10+
 
 
 def _pad(size: Sequence[float]) -> list[float]:
@@ -311,6 +312,39 @@ class SceneVariation:
         mujoco.mj_forward(m, world.data)
         return record
 
+    def cull_unseen_surfaces(self, world: Any) -> int:
+        """Leave out of this episode's renders the painted boxes that no camera sees (a floor
+        box behind the table, a plank outside the frame); returns how many.
+
+        Why: a box is a draw call on every frame, and a floor box behind the table is still
+        rasterised and depth-tested, which on the CPU renderer cost about 5% of a lego frame.
+        Only the surfaces are rendered for the test, so whatever moves in front of them can
+        only hide more, never reveal a box: the frames stay pixel for pixel what they were.
+        Call after :meth:`apply` (the cameras are placed); a camera that rides on a moving
+        body could look anywhere, so then nothing is culled."""
+        if not self.active or not self._tiles:
+            return 0
+        m = world.model
+        if m.ncam == 0 or (m.cam_bodyid != 0).any() or (m.cam_mode != 0).any():
+            return 0
+        tiles = [g for ids in self._tiles.values() for g in ids if m.geom_group[g] != HIDDEN_GROUP]
+        saved, skip = m.geom_group.copy(), world.segmentation_skip
+        seen: set[int] = set()
+        try:
+            m.geom_group[:] = HIDDEN_GROUP
+            m.geom_group[tiles] = SURFACE_GROUP
+            world.segmentation_skip = np.zeros(0, int)
+            for cam in range(m.ncam):
+                seg = world.render_segmentation(m.camera(cam).name)
+                geom_px = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
+                seen.update(int(g) for g in np.unique(seg[..., 0][geom_px]))
+        finally:
+            m.geom_group[:] = saved
+            world.segmentation_skip = skip
+        unseen = [g for g in tiles if g not in seen]
+        m.geom_group[unseen] = HIDDEN_GROUP
+        return len(unseen)
+
     def reshoot(self, world: Any, seed: int, share: float = 0.35) -> dict[str, Any]:
         """The same scene photographed again a moment later: the lights and every camera
         nudged by ``share`` of this level's ranges from where :meth:`apply` put them (the
@@ -479,7 +513,10 @@ def degrade(image: np.ndarray, blur_sigma: float, quality: int,
         ok, buf = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, int(quality)])
         if not ok:  # pragma: no cover - OpenCV always encodes a uint8 frame
             raise RuntimeError("JPEG encoding failed")
-        img = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+        if _IMREAD_RGB is not None:  # the decoder writes RGB: one conversion fewer, same pixels
+            img = cv2.imdecode(buf, _IMREAD_RGB)
+        else:  # pragma: no cover - OpenCV before 4.10
+            img = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     return np.ascontiguousarray(img)
 
 

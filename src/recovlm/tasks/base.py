@@ -188,6 +188,7 @@ class MotionTask(ABC):
             varied["distractors"] = self.variation.place_distractors(self.world, self.seed,
                                                                      self.keepout())
             varied["sensor"] = self.variation.sensor_settings(self.cameras, self.seed)
+            self.variation.cull_unseen_surfaces(self.world)  # fewer draw calls, same pixels
         self.scenario["variation"] = varied
         return self.observe()
 
