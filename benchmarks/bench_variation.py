@@ -7,6 +7,7 @@ and the Lego suites with the reference recoverer.
 Usage:
   python benchmarks/bench_variation.py motion [--episodes 20] [--seed 2027] [--tasks ...]
         [--levels clean,mild,hard] [--policies reference,literal,openvla] --out DIR
+  python benchmarks/bench_variation.py motion --verify --out DIR  (re-run each cell's first episode)
   python benchmarks/bench_variation.py tasklevel [--seeds 7] [--first-seed 40] --out DIR
   python benchmarks/bench_variation.py table DIR [DIR...]  (Markdown for docs/benchmarks.md)
 
@@ -94,6 +95,18 @@ def _same_episode(a: dict, b: dict) -> bool:
     return all(a[k] == b[k] for k in ("seed", "metrics", "policy_error", "n_steps", "variation"))
 
 
+def verify_cell(path: Path, cell: dict, url: str | None) -> bool:
+    """Run a stored cell's first episode again at this commit; True when it reproduces
+    exactly. The outcome is added to the file (``verified``), so a cell measured at an older
+    commit says whether the code of today still gives its episodes."""
+    again, _ = motion_cell(cell["task"], cell["level"], cell["policy"],
+                           [cell["episode_records"][0]["seed"]], url)
+    ok = _same_episode(again[0], cell["episode_records"][0])
+    cell.setdefault("verified", []).append({"commit": _commit(), "first_episode_reproduced": ok})
+    path.write_text(json.dumps(cell, indent=1))
+    return ok
+
+
 def measure_cell(path: Path, task_id: str, level: str, policy: str, episodes: int, seed: int,
                  url: str | None) -> dict | None:
     """Measure a cell, or top up a stored one that has fewer episodes than asked.
@@ -150,6 +163,12 @@ def run_motion(a: argparse.Namespace) -> None:
             for level in a.levels.split(","):
                 for policy in a.policies.split(","):
                     path = a.out / f"{task_id}__{policy}__{level}.json"
+                    if a.verify:
+                        if path.exists():
+                            ok = verify_cell(path, json.loads(path.read_text()), url)
+                            print(f"{path.name}: first episode "
+                                  f"{'reproduced' if ok else 'DIFFERS'}", flush=True)
+                        continue
                     r = measure_cell(path, task_id, level, policy, a.episodes, a.seed, url)
                     if r is None:
                         continue
@@ -245,6 +264,9 @@ def main() -> None:
     m.add_argument("--levels", default=",".join(LEVELS))
     m.add_argument("--policies", default=",".join(POLICIES))
     m.add_argument("--out", type=Path, required=True)
+    m.add_argument("--verify", action="store_true",
+                   help="measure nothing: run each stored cell's first episode again and say "
+                        "whether it reproduces")
     t = sub.add_parser("tasklevel")
     t.add_argument("--seeds", type=int, default=7)
     t.add_argument("--first-seed", type=int, default=40)
