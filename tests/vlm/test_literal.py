@@ -204,3 +204,21 @@ def test_the_lowest_pieces_the_words_name_are_taken_over_bigger_ones_above():
                (0.0, 0.0, 0.0), 1.0)
     resp = ask_with(system, img, text, axis_action_model(rot, False, False))
     assert resp.parsed.action == "rotate-right"  # the pads' line turns clockwise onto level
+
+
+def test_a_pad_that_touches_a_rim_through_a_short_neck_is_still_a_pad():
+    # the far pad's corner meets the cover's rim above it: opened together they are one
+    # blob that is not solid (a rim and a pad), and the pad must be told apart from the rim
+    from recovlm.vlm.literal import _blobs
+    img = np.full((480, 640, 3), (230, 200, 160), np.uint8)
+    grey = (150, 150, 150)
+    img[80:100, 120:300] = grey                # the rim: a long bar ...
+    img[100:180, 280:300] = grey               # ... with an arm: an L, not solid
+    img[185:235, 250:282] = grey               # the pad, just below the arm
+    img[176:189, 272:284] = grey               # the short neck where its corner meets the arm
+    img[265:300, 343:356] = grey               # the near pad, on its own
+    pads = sorted((b.bbox for b in _blobs(img, "grey")), key=lambda b: b[0])
+    assert len(pads) == 2, pads
+    (x0, y0, x1, y1), near = pads
+    assert (x0, y1) == (250, 235) and 174 <= y0 <= 186 and 282 <= x1 <= 286
+    assert near == (343, 265, 356, 300)

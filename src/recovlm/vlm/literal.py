@@ -133,22 +133,49 @@ def _mask(image: np.ndarray, colour: str) -> np.ndarray:
 def _blobs(image: np.ndarray, colour: str, min_area: int = 3) -> list[Blob]:
     """Connected blobs of a colour, largest first. A shade (grey, white...) is common in a
     scene, so only blobs that could be one object are kept: after thin strokes are opened
-    away (a shaded rim, the stripes of a cover, a seam that joins a pad to it), the solid
-    ones (at least half of their bounding box) that the image frame does not cut."""
+    away (a shaded rim, the stripes of a cover), the solid ones (at least half of their
+    bounding box) that the image frame does not cut. A blob that is not solid may be two
+    things touching through a short neck (a fingertip pad whose corner meets the cover above
+    it): its pieces apart from the neck are weighed on their own."""
     if colour in HSV_RANGES:
         return blobs(image, colour, min_area=min_area)
     m = cv2.morphologyEx(_mask(image, colour).astype(np.uint8), cv2.MORPH_OPEN, _OPEN)
-    n, _, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
-    h, w = m.shape
+    n, labels = cv2.connectedComponents(m, connectivity=8)
     found = []
     for i in range(1, n):
-        x, y, bw, bh, area = (int(v) for v in stats[i])
-        if area < max(min_area, 30) or (colour in _COMMON_SHADES and area < 0.5 * bw * bh):
-            continue
-        if x == 0 or y == 0 or x + bw >= w or y + bh >= h:
-            continue
-        found.append(Blob(float(cents[i][0]), float(cents[i][1]), area, (x, y, x + bw, y + bh)))
+        blob = _as_blob(labels == i, colour, min_area)
+        if blob is not None:
+            found.append(blob)
+        elif colour in _COMMON_SHADES:
+            found += [b for part in _apart_from_necks(labels == i)
+                      if (b := _as_blob(part, colour, min_area)) is not None]
     return sorted(found, key=lambda b: -b.area)
+
+
+def _as_blob(part: np.ndarray, colour: str, min_area: int) -> Blob | None:
+    """A piece of a mask as a blob, unless it is too small, not solid enough for a common
+    shade, or cut by the image frame."""
+    ys, xs = np.nonzero(part)
+    if len(xs) < max(min_area, 30):
+        return None
+    x0, y0, x1, y1 = int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
+    if colour in _COMMON_SHADES and len(xs) < 0.5 * (x1 - x0) * (y1 - y0):
+        return None
+    h, w = part.shape
+    if x0 == 0 or y0 == 0 or x1 >= w or y1 >= h:
+        return None
+    return Blob(float(xs.mean()), float(ys.mean()), len(xs), (x0, y0, x1, y1))
+
+
+def _apart_from_necks(part: np.ndarray) -> list[np.ndarray]:
+    """The pieces of an opened blob that only a short neck joins: each piece of the eroded
+    blob grown back within the blob (an opening alone joins them again across the neck)."""
+    m = part.astype(np.uint8)
+    n, labels = cv2.connectedComponents(cv2.erode(m, _OPEN), connectivity=8)
+    if n <= 2:
+        return []
+    return [(cv2.dilate((labels == i).astype(np.uint8), _OPEN) & m).astype(bool)
+            for i in range(1, n)]
 
 
 @dataclass
