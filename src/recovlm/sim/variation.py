@@ -233,15 +233,28 @@ class SceneVariation:
     def apply(self, world: Any, seed: int) -> dict[str, Any]:
         """Draw this episode's light, camera poses, surfaces and object sizes; the record
         says what varied. Call before the task places its objects (a camera-defined pose,
-        like the grasp tasks' pre-grasp pose, is then solved in the cameras the policy sees)."""
+        like the grasp tasks' pre-grasp pose, is then solved in the cameras the policy sees).
+        One seed stream feeds every dimension, in this order, so a seed is one scene."""
         if not self.active:
             return {"level": "clean"}
         if not self._bound:
             raise RuntimeError("SceneVariation.apply before bind(world)")
-        s, n, m = self.spec, self._nominal, world.model
+        m = world.model
         rng = self.rng(seed, 1)
         record: dict[str, Any] = {"level": self.level}
-        # light: turn the key light about the point it lights on the table, tint it, scale it
+        record["lights"], record["ambient_gain"] = self._vary_lights(m, rng)
+        record["cameras"] = self._vary_cameras(m, rng)
+        record["surfaces"] = self._vary_surfaces(m, rng)
+        sizes = self._vary_sizes(m, rng)
+        if sizes:
+            record["object_scale"] = sizes
+        mujoco.mj_forward(m, world.data)
+        return record
+
+    def _vary_lights(self, m: mujoco.MjModel, rng: np.random.Generator) -> tuple[list, float]:
+        """Turn each light about the point it lights on the table, tint it, scale it; and
+        scale the headlight's ambient."""
+        s, n = self.spec, self._nominal
         lights = []
         for i in range(m.nlight):
             d0, p0 = n["light_dir"][i], n["light_pos"][i]
@@ -257,9 +270,11 @@ class SceneVariation:
                            "tilt_deg": round(float(np.degrees(np.arccos(np.clip(d @ d0, -1, 1)))), 2)})
         amb = rng.uniform(*s.ambient_gain)
         m.vis.headlight.ambient[:] = n["ambient"] * amb
-        record["lights"] = lights
-        record["ambient_gain"] = round(float(amb), 3)
-        # cameras: a small move and turn each, so image directions keep their signs
+        return lights, round(float(amb), 3)
+
+    def _vary_cameras(self, m: mujoco.MjModel, rng: np.random.Generator) -> dict[str, dict]:
+        """A small move and turn of each camera, so image directions keep their signs."""
+        s, n = self.spec, self._nominal
         cams = {}
         centre = np.array([0.45, 0.0, 0.0])
         for i in range(m.ncam):
@@ -275,8 +290,12 @@ class SceneVariation:
             m.cam_quat[i] = q
             cams[m.camera(i).name] = {"shift_m": np.round(shift, 4).tolist(),
                                       "turn_deg": np.round(np.degrees(angles), 2).tolist()}
-        record["cameras"] = cams
-        # surfaces: a pattern of painted boxes and a tint, laid out once for the episode
+        return cams
+
+    def _vary_surfaces(self, m: mujoco.MjModel, rng: np.random.Generator) -> dict[str, dict]:
+        """A pattern of painted boxes and a tint for the table and the floor, laid out once
+        for the episode; the boxes a pattern leaves unused are collapsed and not drawn."""
+        s, n = self.spec, self._nominal
         surfaces = {}
         for name, tiles in self._tiles.items():
             tint = _warmth(rng, s.surface_tint)
@@ -287,7 +306,7 @@ class SceneVariation:
             pos0, size0 = n["surface_box"][name]
             layout = _pattern(kind, rng, len(tiles), size0[:2])
             for gid, tile in zip(tiles, layout):
-                if tile is None:  # unused this episode: collapsed and not drawn at all
+                if tile is None:
                     m.geom_size[gid] = 1e-6
                     m.geom_pos[gid] = pos0
                     m.geom_group[gid] = HIDDEN_GROUP
@@ -299,18 +318,17 @@ class SceneVariation:
                 shade = 1.0 - s.texture_contrast * tone
                 m.geom_rgba[gid] = [*np.clip(rgba[:3] * shade, 0.0, 1.0), 1.0]
             surfaces[name] = {"pattern": kind, "tint": np.round(tint, 3).tolist()}
-        record["surfaces"] = surfaces
-        # object sizes, only of objects whose size no prompt states
+        return surfaces
+
+    def _vary_sizes(self, m: mujoco.MjModel, rng: np.random.Generator) -> dict[str, float]:
+        """Size factors of the objects whose size no prompt states."""
         sizes = {}
-        for name, (size0, rb0) in n["sizes"].items():
-            k = 1.0 + rng.uniform(-s.object_scale, s.object_scale)
+        for name, (size0, rb0) in self._nominal["sizes"].items():
+            k = 1.0 + rng.uniform(-self.spec.object_scale, self.spec.object_scale)
             m.geom(name).size[:] = size0 * k
             m.geom(name).rbound[:] = rb0 * k
             sizes[name] = round(float(k), 3)
-        if sizes:
-            record["object_scale"] = sizes
-        mujoco.mj_forward(m, world.data)
-        return record
+        return sizes
 
     def cull_unseen_surfaces(self, world: Any) -> int:
         """Leave out of this episode's renders the painted boxes that no camera sees (a floor
