@@ -142,24 +142,19 @@ def run_cmd(
         return
     if task not in ("lego-pick", "lego-place"):
         for name, value in (("--judge", judge), ("--repeats", repeats), ("--sampling", sampling)):
-            if value is not None:
+            if value is not None and not (task == "lego-build" and name == "--sampling"):
                 fail(f"{name} applies to the task-level suites (lego-pick, lego-place), not {task}")
     check_counts(episodes, seed)
     check_base_url(base_url)
     check_base_url(openvla_url, "--openvla-url")
     if task == "lego-build":  # monitored builds: recovlm.tasklevel.build
-        from recovlm.tasklevel.build import print_builds, run_builds
+        from recovlm.tasklevel.cli import run_lego_build
 
-        n = 20 if episodes is None else episodes
-        if n <= 0:
-            fail(f"--episodes (builds) must be a positive number, got {n}")
-        try:
-            summary = run_builds(list(range(seed, seed + n)), out, policy=policy,
-                                 rounds=replan_rounds)
-        except (ValueError, FileExistsError) as err:
-            fail(str(err))
-        print_builds(summary, console)
-        console.print(f"results in {out}/ (episodes.jsonl, summary.json)")
+        run_lego_build(policy=policy, strategy=strategy, vlm=vlm, base_url=base_url,
+                       cache=cache, cache_mode=cache_mode, episodes=episodes, seed=seed,
+                       out=out, resume=resume, rounds=replan_rounds,
+                       image_max_side=image_max_side, timeout=timeout, sampling=sampling,
+                       variation=variation, console=console, fail=fail)
         return
     if task in ("lego-pick", "lego-place"):  # task-level suites: recovlm.tasklevel
         from recovlm.tasklevel.cli import run_tasklevel

@@ -36,11 +36,13 @@ within half a stud, right colour, upright, nothing else on the plate, the hand e
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import mujoco
 import numpy as np
+from PIL import Image
 from pydantic import BaseModel, Field
 
 from recovlm.skills.failures import FAILURE_IDS, FailureType
@@ -50,6 +52,7 @@ from recovlm.skills.state import PlacedBrick, ReferenceStructure, Slot
 from . import scenes
 from .execution import (SkillExecutor, SkillReport, damped_fingers, location_pose,
                         physical_differences)
+from .monitor import Look, Monitor
 from .scenes import BrickPose, Layout, LegoWorld
 
 BUILD_COLORS = ("red", "green", "blue", "yellow")
@@ -197,6 +200,8 @@ class BuildResult(BaseModel):
 
     seed: int
     program: BuildProgram
+    variation: str = "clean"
+    scene: dict[str, Any] = Field(default_factory=dict)  # what the camera's scene varied
     completed: bool = False
     differences: list[str] = Field(default_factory=list)
     detected: bool = False  # the injected failure was seen at its check
@@ -238,77 +243,180 @@ def _restore(ex: SkillExecutor, snap: dict[str, Any]) -> None:
         ex.fault = snap["fault"]
 
 
-def run_build(program: BuildProgram, recoverer=None, rounds: int = DEFAULT_ROUNDS,
-              lw: LegoWorld | None = None) -> BuildResult:
-    """Run ``program`` with the monitor (default: the reference recoverer)."""
-    from .reference_recoverer import ReferenceRecoverer
-    from .trials import _pickup_items, _world
+class Photos:
+    """The build's camera: the expected and the observed photo of every check, saved as PNG
+    (lossless) in ``folder``.
 
-    t0 = time.perf_counter()
-    recoverer = recoverer or ReferenceRecoverer()
-    lw = lw or _world()
-    rng = np.random.default_rng([program.seed, 77])
-    lw.apply_jitter(np.random.default_rng([program.seed, 99]))
-    items = _pickup_items(rng, [program.mat[i] for i in rng.permutation(len(program.mat))])
-    hover, _ = location_pose("pickup", program.bricks[0].slot)
-    lw.setup(Layout(phase="pick", gripper_pos=tuple(hover), held=[],
-                    bricks=[BrickPose(c, p, q) for c, p, q in items]))
-    res = BuildResult(seed=program.seed, program=program)
-    with damped_fingers(lw):
-        ex = FaultyExecutor(lw, location="pickup", target_color=program.bricks[0].color,
-                            place_slot=program.bricks[0].slot, program=program)
+    At ``clean`` the scene gets the suites' small seeded jitter once, and both photos of a
+    check come from the same camera: a clean step's two images are identical. At ``mild`` and
+    ``hard`` the level's scene (:meth:`SceneVariation.apply`, seeded from the build seed) is
+    laid once; the expected photo is taken in it, and every observed photo is another photo a
+    moment later (:meth:`SceneVariation.reshoot`: light and camera nudged) with its own
+    sensor noise, as the suites take theirs; the camera then goes back. So at those levels
+    no observation is pixel-identical to its expected image, and false alarms mean something.
+    """
+
+    POSE = ("cam_pos", "cam_quat", "light_dir", "light_pos", "light_diffuse")
+
+    def __init__(self, lw: LegoWorld, seed: int, folder: Path) -> None:
+        self.lw, self.sv, self.folder = lw, lw.variation, Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.shots = 0
+        if self.sv is None:
+            self.scene = lw.apply_jitter(np.random.default_rng([seed, 99]))
+            return
+        self.var_seed = int(np.random.SeedSequence([seed, 4243]).generate_state(1)[0])
+        self.scene = {"variation": self.sv.apply(lw.world, self.var_seed)}
+        m = lw.world.model
+        self._pose = {k: getattr(m, k).copy() for k in self.POSE}
+
+    def shoot(self, phase: str, name: str, *, reshoot: bool) -> Path:
+        """Render the ``phase`` camera (another photo a moment later with ``reshoot``)."""
+        k = self.shots
+        self.shots += 1
+        if self.sv is not None and reshoot:
+            self.sv.reshoot(self.lw.world, self.var_seed + k)
+        img = self.lw.render(phase)
+        if self.sv is not None:
+            cam = scenes.CAMERAS[phase].name
+            img = self.sv.sensor({cam: img}, self.var_seed, k)[cam]
+            if reshoot:
+                m = self.lw.world.model
+                for key, value in self._pose.items():
+                    getattr(m, key)[:] = value
+                mujoco.mj_forward(m, self.lw.world.data)
+        path = self.folder / f"{k:02d}_{name}.png"
+        Image.fromarray(img).save(path)
+        return path
+
+
+def _look_record(look: Look) -> dict[str, Any]:
+    return look.model_dump(exclude={"turns"})
+
+
+class Build:
+    """One monitored build in progress: the executor, the camera, the monitor, the result."""
+
+    def __init__(self, program: BuildProgram, monitor: Monitor, rounds: int, lw: LegoWorld,
+                 images: Path) -> None:
+        from .trials import _pickup_items
+
+        self.program, self.monitor, self.rounds, self.lw = program, monitor, rounds, lw
+        rng = np.random.default_rng([program.seed, 77])
+        self.photos = Photos(lw, program.seed, images)
+        items = _pickup_items(rng, [program.mat[i] for i in rng.permutation(len(program.mat))])
+        hover, _ = location_pose("pickup", program.bricks[0].slot)
+        lw.setup(Layout(phase="pick", gripper_pos=tuple(hover), held=[],
+                        bricks=[BrickPose(c, p, q) for c, p, q in items]))
+        self.res = BuildResult(seed=program.seed, program=program,
+                               variation=lw.variation.level if lw.variation else "clean",
+                               scene=self.photos.scene)
+        self.ex = FaultyExecutor(lw, location="pickup", target_color=program.bricks[0].color,
+                                 place_slot=program.bricks[0].slot, program=program)
+
+    def run(self) -> BuildResult:
+        program, ex = self.program, self.ex
         for bi, brick in enumerate(program.bricks):
             ex.target_color, ex.place_slot = brick.color, brick.slot
             for call in (SkillCall(skill=Skill.MOVE_TO_PICKUP),
                          SkillCall(skill=Skill.PICK, color=brick.color),
                          SkillCall(skill=Skill.MOVE_TO_PLACE), SkillCall(skill=Skill.PLACE)):
                 phase = {Skill.PICK: "pick", Skill.PLACE: "place"}.get(call.skill)
-                if phase is None:
-                    res.skills_executed += 1
+                if phase is None:  # moves are not checked: they land within a fraction of a mm
+                    self.res.skills_executed += 1
                     ex.run(call)
-                    continue
-                faulty = bi == program.failure_brick and phase == program.phase
-                before = _snapshot(ex)
-                rep = ex.run(call)  # the skill as it should go: the expected image
-                expected = lw.render(phase)
-                if faulty:
-                    _restore(ex, before)
-                    ex.fault = program.failure
-                    rep = ex.run(call)
-                    ex.fault = None
-                res.skills_executed += 1
-                observed = lw.render(phase)
-                det = recoverer.recover(expected, observed, phase, brick.color)
-                res.checks += 1
-                res.clean_checks += not faulty
-                res.false_alarms += (not faulty) and det.detected
-                if faulty:
-                    res.detected = det.detected
-                event: dict[str, Any] = {"brick": bi, "skill": str(call), "injected":
-                                         program.failure.value if faulty else None,
-                                         "skill_ok": rep.ok, "detected": det.failure_type,
-                                         "plans": []}
-                r = 0
-                while det.detected and r < rounds:
-                    r += 1
-                    steps = []
-                    for k, c in enumerate(det.plan):
-                        srep = ex.run(SkillCall(**_call(c)), k)
-                        res.skills_executed += 1
-                        steps.append({"call": srep.call, "ok": srep.ok, "message": srep.message})
-                        if not srep.ok:
-                            break
-                    observed = lw.render(phase)
-                    det = recoverer.recover(expected, observed, phase, brick.color)
-                    event["plans"].append({"plan": det_plan(steps), "steps": steps,
-                                           "after": det.failure_type})
-                if faulty:
-                    res.rounds, res.recovered = r, not det.detected
-                res.events.append(event)
-        held = [dict(lw.active)[i] for i in ex.held_indices()]
-    reference = ReferenceStructure(structure=program.bricks, held=[])
-    res.differences = physical_differences(lw, reference, held)
-    res.completed = not res.differences
+                else:
+                    self._check(bi, brick, call, phase)
+        held = [dict(self.lw.active)[i] for i in ex.held_indices()]
+        reference = ReferenceStructure(structure=program.bricks, held=[])
+        self.res.differences = physical_differences(self.lw, reference, held)
+        self.res.completed = not self.res.differences
+        return self.res
+
+    def _look(self, expected: Path, observed: Path, phase: str, color: str, task: str,
+              turns: list[dict[str, Any]]) -> Look:
+        look = self.monitor.look(expected, observed, phase, color, task)
+        self.res.model_calls += look.calls
+        self.res.cost_usd += look.cost_usd
+        turns.extend(look.turns)
+        return look
+
+    def _check(self, bi: int, brick: PlacedBrick, call: SkillCall, phase: str) -> None:
+        """Run a Pick or Place (with the fault where it is injected), look, recover."""
+        from .monitor import build_task
+
+        program, ex, res = self.program, self.ex, self.res
+        faulty = bi == program.failure_brick and phase == program.phase
+        before = _snapshot(ex)
+        rep = ex.run(call)  # the skill as it should go: the expected image
+        expected = self.photos.shoot(phase, f"brick{bi}_{phase}_expected", reshoot=False)
+        if faulty:
+            _restore(ex, before)
+            ex.fault = program.failure
+            rep = ex.run(call)
+            ex.fault = None
+        res.skills_executed += 1
+        observed = self.photos.shoot(phase, f"brick{bi}_{phase}_observed", reshoot=True)
+        task = build_task(program.bricks, phase, brick.color)
+        turns: list[dict[str, Any]] = []
+        look = self._look(expected, observed, phase, brick.color, task, turns)
+        res.checks += 1
+        res.clean_checks += not faulty
+        res.false_alarms += (not faulty) and look.detected
+        if faulty:
+            res.detected = look.detected
+        event: dict[str, Any] = {
+            "brick": bi, "skill": str(call), "injected": program.failure.value if faulty else None,
+            "skill_ok": rep.ok, "detected": look.failure_type if look.detected else "none",
+            "look": _look_record(look), "expected": str(expected), "observed": str(observed),
+            "plans": [], "turns": turns}
+        r = 0
+        while look.detected and r < self.rounds:
+            r += 1
+            plan = look.plan
+            steps = self._execute(plan)
+            observed = self.photos.shoot(phase, f"brick{bi}_{phase}_round{r}", reshoot=True)
+            look = self._look(expected, observed, phase, brick.color, task, turns)
+            event["plans"].append({"plan": [s["call"] for s in steps], "proposed": plan,
+                                   "steps": steps, "observed": str(observed),
+                                   "after": look.failure_type if look.detected else "none",
+                                   "look": _look_record(look)})
+        if faulty:
+            res.rounds, res.recovered = r, not look.detected
+        res.events.append(event)
+
+    def _execute(self, plan: list[str]) -> list[dict[str, Any]]:
+        """Run a plan's skills in physics until one fails (its report ends the list)."""
+        steps = []
+        for k, text in enumerate(plan):
+            srep = self.ex.run(SkillCall(**_call(text)), k)
+            self.res.skills_executed += 1
+            steps.append({"call": srep.call, "ok": srep.ok, "message": srep.message})
+            if not srep.ok:
+                break
+        return steps
+
+
+def run_build(program: BuildProgram, monitor: Monitor | None = None,
+              rounds: int = DEFAULT_ROUNDS, lw: LegoWorld | None = None,
+              images: Path | None = None, variation: str = "clean") -> BuildResult:
+    """Run ``program`` with ``monitor`` (default: the reference recoverer) watching every
+    Pick and Place, at scene ``variation`` (ignored when ``lw`` is given: its own level).
+    The checks' photos are saved in ``images`` (default: a fresh temporary folder)."""
+    import tempfile
+
+    from .monitor import ReferenceMonitor
+    from .trials import _world
+
+    if rounds < 0:
+        raise ValueError(f"recovery rounds must be 0 or more, got {rounds}")
+    t0 = time.perf_counter()
+    monitor = monitor or ReferenceMonitor()
+    lw = lw or _world(variation)
+    images = Path(images) if images else Path(tempfile.mkdtemp(prefix="recovlm-build-"))
+    with damped_fingers(lw):
+        res = Build(program, monitor, rounds, lw, images).run()
+    res.cost_usd = round(res.cost_usd, 6)
     res.wall_s = round(time.perf_counter() - t0, 3)
     return res
 
@@ -318,10 +426,6 @@ def _call(text: str) -> dict[str, Any]:
 
     calls = parse_plan(text)
     return calls[0].model_dump() if calls else {"skill": Skill.UNKNOWN, "text": text}
-
-
-def det_plan(steps: list[dict]) -> list[str]:
-    return [s["call"] for s in steps]
 
 
 def summarize_builds(results: list[BuildResult]) -> dict[str, Any]:
@@ -361,39 +465,73 @@ def summarize_builds(results: list[BuildResult]) -> dict[str, Any]:
     }
 
 
-def run_builds(seeds: list[int], out: Path, *, n_bricks: int = DEFAULT_BRICKS,
-               rounds: int = DEFAULT_ROUNDS, policy: str = "reference") -> dict[str, Any]:
-    """``recovlm run lego-build``: one build per seed, ``DIR/episodes.jsonl`` (one record per
-    build) and ``DIR/summary.json``."""
+def build_record(index: int, r: BuildResult, monitor: Monitor) -> dict[str, Any]:
+    """One build as ``episodes.jsonl`` holds it: the result, its checks as ``steps``."""
     import json
 
-    from recovlm.eval.records import append_episode, write_json_atomic
+    return {"task": "lego-build", "policy": monitor.name, "strategy": monitor.strategy,
+            "model": monitor.model, "episode": index,
+            "metrics": {"completed": float(r.completed), "detection": float(r.detected),
+                        "recovered": float(r.recovered), "false_alarms": r.false_alarms,
+                        "rounds": r.rounds, "skills_executed": r.skills_executed,
+                        "model_calls": r.model_calls, "cost_usd": r.cost_usd},
+            "steps": r.events, **json.loads(r.model_dump_json(exclude={"events"}))}
 
-    if policy != "reference":
-        raise ValueError(f"lego-build runs with --policy reference in this release, not "
-                         f"{policy!r}: the VLM monitor is not wired to builds yet")
+
+def result_of(record: dict[str, Any]) -> BuildResult:
+    """A logged build back as a result (a resumed run's summary counts it)."""
+    return BuildResult.model_validate({**record, "events": record.get("steps", [])})
+
+
+def run_builds(seeds: list[int], out: Path, *, n_bricks: int = DEFAULT_BRICKS,
+               rounds: int = DEFAULT_ROUNDS, monitor: Monitor | None = None,
+               variation: str = "clean", resume: bool = False,
+               on_build: Callable[[BuildResult], None] | None = None) -> dict[str, Any]:
+    """``recovlm run lego-build``: one build per seed, ``DIR/episodes.jsonl`` (one record per
+    build, appended as each finishes), the checks' photos in ``DIR/images/seed<k>/``, and
+    ``DIR/summary.json``. With ``resume`` the builds already logged are kept and only the
+    other seeds run; the folder must hold the same run (monitor, model, bricks, rounds,
+    level, first seed). A model outage stops the run with the build in flight unlogged."""
+    from recovlm.eval.outdir import lock_output
+    from recovlm.eval.records import append_episode, write_json_atomic
+    from recovlm.eval.runner import open_run, run_identity
+    from recovlm.sim.variation import check_level
+
+    from .monitor import ReferenceMonitor
+    from .trials import _world
+
+    variation = check_level(variation)
+    monitor = monitor or ReferenceMonitor()
+    if not seeds:
+        raise ValueError("a build run needs at least one seed")
+    programs = [make_program(s, n_bricks) for s in seeds]  # bad seeds fail before any run
     out = Path(out)
     log = out / "episodes.jsonl"
-    if log.exists() and log.stat().st_size:
-        raise FileExistsError(f"{log} exists; choose another --out")
-    out.mkdir(parents=True, exist_ok=True)
-    results = []
-    for i, s in enumerate(seeds):
-        r = run_build(make_program(s, n_bricks), rounds=rounds)
-        results.append(r)
-        append_episode(log, {"task": "lego-build", "policy": policy, "strategy": None,
-                             "episode": i, "seed": s, "metrics": {"completed": float(r.completed),
-                                                    "detection": float(r.detected),
-                                                    "recovered": float(r.recovered),
-                                                    "false_alarms": r.false_alarms,
-                                                    "rounds": r.rounds,
-                                                    "skills_executed": r.skills_executed},
-                             "steps": r.events, **json.loads(r.model_dump_json(
-                                 exclude={"events"}))})
-    summary = {"task": "lego-build", "policy": policy, "strategy": None, "seeds": seeds,
-               "bricks": n_bricks, "rounds": rounds, "version": BUILD_VERSION,
-               **summarize_builds(results)}
-    write_json_atomic(out / "summary.json", summary)
+    if log.exists() and log.stat().st_size and not resume:
+        raise FileExistsError(f"{log} exists; pass --resume or choose another --out")
+    identity = run_identity({"task": "lego-build", "policy": monitor.name,
+                             "strategy": monitor.strategy, "model": monitor.model}, seeds[0],
+                            {"bricks": n_bricks, "rounds": rounds,
+                             "variation": None if variation == "clean" else variation},
+                            kind="build")
+    with lock_output(out):
+        done = {int(r["seed"]): r for r in open_run(out, identity, resume)}
+        results = []
+        for i, p in enumerate(programs):
+            if p.seed in done:
+                results.append(result_of(done[p.seed]))
+                continue
+            r = run_build(p, monitor, rounds=rounds, lw=_world(variation),
+                          images=out / "images" / f"seed{p.seed}")
+            append_episode(log, build_record(i, r, monitor))
+            results.append(r)
+            if on_build:
+                on_build(r)
+        summary = {"task": "lego-build", "policy": monitor.name, "strategy": monitor.strategy,
+                   "model": monitor.model, "variation": variation, "seeds": seeds,
+                   "bricks": n_bricks, "rounds": rounds, "version": BUILD_VERSION,
+                   **summarize_builds(results)}
+        write_json_atomic(out / "summary.json", summary)
     return summary
 
 
@@ -401,7 +539,9 @@ def print_builds(summary: dict[str, Any], console) -> None:
     """The build summary as a table: per failure type, then the rates."""
     from rich.table import Table
 
-    t = Table(title=f"lego-build | policy={summary['policy']} | {summary['episodes']} builds of "
+    model = f" model={summary['model']} strategy={summary['strategy']}" if summary.get("model") else ""
+    t = Table(title=f"lego-build | policy={summary['policy']}{model} | variation="
+                    f"{summary.get('variation', 'clean')} | {summary['episodes']} builds of "
                     f"{summary['bricks']} bricks, up to {summary['rounds']} recovery rounds")
     for col in ("injected failure", "builds", "detected", "recovered", "completed"):
         t.add_column(col)
@@ -410,10 +550,12 @@ def print_builds(summary: dict[str, Any], console) -> None:
                   f"{row['recovered']}/{row['n']}", f"{row['completed']}/{row['n']}")
     console.print(t)
     m = summary["metrics"]
+    fa, rounds = m["false_alarm"], m["rounds_to_recover"]
     console.print(
         f"completed {m['completed']['count']}/{m['completed']['n']} "
         f"[{m['completed']['ci95'][0]:.2f}, {m['completed']['ci95'][1]:.2f}]; false alarms "
-        f"{summary['false_alarms']}/{summary['clean_checks']} clean checks; rounds to recover "
-        f"{m['rounds_to_recover']['mean']:.2f}; skills per build "
-        f"{m['skills_executed']['mean']:.1f}; model calls {m['model_calls']['mean']:.0f}, cost "
-        f"${m['cost_usd']['mean']:.4f} per build")
+        f"{summary['false_alarms']}/{summary['clean_checks']} clean checks "
+        f"[{fa['ci95'][0]:.2f}, {fa['ci95'][1]:.2f}]; rounds to recover "
+        + (f"{rounds['mean']:.2f}" if rounds["n"] else "-")
+        + f"; skills per build {m['skills_executed']['mean']:.1f}; model calls "
+        f"{m['model_calls']['mean']:.1f}, cost ${m['cost_usd']['mean']:.4f} per build")

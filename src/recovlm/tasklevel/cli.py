@@ -236,3 +236,63 @@ def print_tasklevel(summary: dict, console: Console) -> None:
         console.print("over repeats: " + " ".join(
             f"{k}={v['mean']:.3f}±{v['sd']:.3f} [{v['min']:.2f}-{v['max']:.2f}]"
             for k, v in pr.items() if v.get("mean") is not None))
+
+
+def make_monitor(policy: str, strategy: str | None = None, vlm: str | None = None,
+                 base_url: str | None = None, cache: Path | None = None,
+                 cache_mode: str = "use", image_max_side: int | None = None,
+                 timeout: float | None = None, sampling: str | None = None):
+    """The monitor of a build (:mod:`.monitor`) for ``policy``: the reference recoverer, or
+    the VLM recoverer built as for the suites (:func:`make_recoverer`) without verified
+    replanning (a build executes the plan and looks again instead)."""
+    from .monitor import ReferenceMonitor, VLMMonitor
+
+    if sampling is not None and policy != "vlm":
+        raise ValueError(f"--sampling applies to --policy vlm only (the {policy} recoverer "
+                         "samples nothing)")
+    rec = make_recoverer(policy, strategy, vlm, base_url, cache, cache_mode, replan_rounds=0,
+                         image_max_side=image_max_side, timeout=timeout, sampling=sampling)
+    return VLMMonitor(rec) if rec.name == "vlm" else ReferenceMonitor()
+
+
+def run_lego_build(*, policy: str, strategy: str | None, vlm: str | None,
+                   base_url: str | None, cache: Path | None, cache_mode: str,
+                   episodes: int | None, seed: int, out: Path, resume: bool, rounds: int,
+                   image_max_side: int | None, timeout: float | None, sampling: str | None,
+                   variation: str, console: Console, fail: Callable[[str], NoReturn]) -> dict:
+    """``recovlm run lego-build``: ``episodes`` builds (default 20) from seed ``seed`` on,
+    watched by ``policy``'s monitor, up to ``rounds`` recovery rounds per failure."""
+    from recovlm.eval.outdir import OutputDirError
+    from recovlm.eval.progress import progress_for
+    from recovlm.vlm.base import VLMError
+
+    from .build import print_builds, run_builds
+
+    n = 20 if episodes is None else episodes
+    if n <= 0:
+        fail(f"--episodes (builds) must be a positive number, got {n}")
+    if rounds < 0:
+        fail(f"--replan-rounds (recovery rounds of a build) must be 0 or more, got {rounds}")
+    try:
+        monitor = make_monitor(policy, strategy, vlm, base_url, cache, cache_mode,
+                               image_max_side, timeout, sampling)
+    except (ValueError, VLMError) as err:
+        fail(str(err))
+    console.print(f"lego-build: {n} builds from seed {seed}, monitor {monitor.name}"
+                  + (f" ({monitor.model}, {monitor.strategy})" if monitor.model else "")
+                  + f", up to {rounds} recovery rounds; variation {variation}")
+    progress = progress_for(console, f"lego-build [{policy}] builds")
+    try:
+        with progress:
+            progress.start(n, 0)
+            summary = run_builds(list(range(seed, seed + n)), out, rounds=rounds,
+                                 monitor=monitor, variation=variation, resume=resume,
+                                 on_build=lambda r: progress.advance())
+    except (ValueError, FileExistsError, OutputDirError) as err:
+        fail(str(err))
+    except VLMError as err:  # auth, outage, replay miss: finished builds are kept
+        fail(f"{err}\nfinished builds are kept in {out}/episodes.jsonl; fix the cause and "
+             "rerun with --resume")
+    print_builds(summary, console)
+    console.print(f"results in {out}/ (episodes.jsonl, summary.json, images/)")
+    return summary

@@ -43,11 +43,13 @@ reports P before (``planning``) and after (``planning_verified``).
 from __future__ import annotations
 
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
 from recovlm.skills.failures import failure_list_text
 from recovlm.skills.grading import CaseSummary, ClosedSetAnswer, OpenSummary
 from recovlm.skills.library import SKILL_NAMES
+from recovlm.skills.state import ReferenceStructure, SymbolicState
 from recovlm.skills.verifier import verify_plan
 from recovlm.vlm.base import ImagePart, Message, VLMClient, VLMResponse
 from recovlm.vlm.parsing import complete_structured
@@ -153,38 +155,51 @@ class VLMRecoverer:
         return free_text_queries(self.strategy, trial.phase, _fields(trial))
 
     def run_trial(self, trial: Trial, repeat: int = 0) -> TrialOutcome:
+        ref, obs = trial.image_paths()
+        return self.look(ref, obs, _fields(trial), state=trial.state, goal=trial.reference,
+                         repeat=repeat)
+
+    def look(self, reference: Path, observation: Path, fields: dict[str, str], *,
+             state: SymbolicState | None = None, goal: ReferenceStructure | None = None,
+             repeat: int = 0) -> TrialOutcome:
+        """One conversation about a reference and an observation image: a suite trial's, or
+        a monitored build's check (:mod:`.build`: expected and observed image of a skill).
+
+        ``fields`` are :func:`prompt_fields`'. Verified replanning needs the ground truth
+        (``state`` and ``goal``); without it (a build, where the plan is executed and
+        looked at again instead) the first plan stands."""
         params = dict(self.params)
         if repeat:
             params["repeat"] = int(repeat)  # key-only: a cache entry per sample
-        ref, obs = trial.image_paths()
         messages: list[Message] = [Message.system(prompt("system"))]
         turns: list[dict[str, Any]] = []
         analysis = ""
-        for i, (kind, text) in enumerate(self.queries(trial)):
+        for i, (kind, text) in enumerate(free_text_queries(self.strategy, fields["phase"],
+                                                           fields)):
             parts: list = [text]
             images: list[str] = []
             if i == 0:
-                parts += [ImagePart(image=ref, label="reference image"),
-                          ImagePart(image=obs, label="observation image")]
-                images = [str(ref), str(obs)]
+                parts += [ImagePart(image=reference, label="reference image"),
+                          ImagePart(image=observation, label="observation image")]
+                images = [str(reference), str(observation)]
             messages.append(Message.user(*parts))
             resp = self.client.complete(messages, **params)
             messages.append(Message.assistant(resp.text or ""))
             turns.append(_turn(i, text, images, resp, kind))
             if kind in ("analysis", "detection"):
                 analysis = resp.text or ""
-        text = summary_text(_fields(trial))
+        text = summary_text(fields)
         summary, resp = self._summary(messages, text, params)
         turns.append(_turn(len(turns), text, [], resp, "summary"))  # logged exactly as sent
         if summary is None:
             return TrialOutcome(summary=None, turns=turns, analysis_text=analysis or None,
                                 error="no valid summary: " + resp.extra.get("parse_failure", ""))
         if self.closed_set:
-            summary = self._closed_set(trial, messages, summary, turns, params)
+            summary = self._closed_set(fields, messages, summary, turns, params)
         initial_plan = list(summary.plan)
         replans: list[dict[str, Any]] = []
-        for r in range(self.replan_rounds):
-            verdict = verify_plan(trial.state, summary.plan, trial.reference)
+        for r in range(self.replan_rounds if state is not None and goal is not None else 0):
+            verdict = verify_plan(state, summary.plan, goal)
             if verdict.viable:
                 break
             text = replan_text(verdict.reason)
@@ -198,11 +213,12 @@ class VLMRecoverer:
         return TrialOutcome(summary=summary, turns=turns, initial_plan=initial_plan,
                             replans=replans, analysis_text=analysis or summary.reason)
 
-    def _closed_set(self, trial: Trial, messages: list[Message], summary: CaseSummary,
-                    turns: list[dict[str, Any]], params: dict[str, Any]) -> CaseSummary:
+    def _closed_set(self, fields: dict[str, str], messages: list[Message],
+                    summary: CaseSummary, turns: list[dict[str, Any]], params: dict[str, Any]
+                    ) -> CaseSummary:
         """The closed-set question on a copy of the conversation (``messages`` is left as it
         was, so nothing later sees the list)."""
-        text = closed_set_text(_fields(trial))
+        text = closed_set_text(fields)
         branch = [*messages, Message.user(text)]
         resp = complete_structured(self.client, branch, ClosedSetAnswer, **params)
         turn = _turn(len(turns), text, [], resp, "closed_set")
