@@ -21,13 +21,19 @@ place_wrong_position       the place lands on the slot in front of the build pos
 collapse                   the brick is let go tilted over its slot and falls on its side
 ========================== ==================================================================
 
-The monitor works as in the paper: after every Pick and Place the recoverer compares the
-expected image (the same skill run without the fault from the same state: the world is
-snapshotted, run clean, rendered, and restored) with the observed one. On a failure it plans,
-the plan is executed, and it looks again, up to ``rounds`` times. Moves are not checked
-(they cannot fail here: a move lands within a fraction of a millimetre). At the ``clean``
-scene level the expected and observed images of a clean step are identical, so false alarms
-are 0 by construction until the scene-variation levels arrive; they are counted anyway.
+The monitor works as in the paper: after every Pick and Place it compares the expected image
+(the same skill run without the fault from the same state: the world is snapshotted, run
+clean, rendered, and restored) with the observed one. On a failure it plans, the plan is
+executed, and it looks again, up to ``rounds`` times. Moves are not checked (they cannot fail
+here: a move lands within a fraction of a millimetre). The monitor is either recoverer
+(:mod:`.monitor`): the reference (``--policy reference``) or a VLM (``--policy vlm --vlm
+SPEC``), whose every request is counted with its cost.
+
+Scene variation (:class:`Photos`): at ``clean`` the two images of a clean step are identical,
+so false alarms are 0 by construction; at ``mild`` and ``hard`` every observed image is
+another photo of the same scene (light and camera nudged, fresh sensor noise), never
+pixel-identical to the expected one, so the false-alarm rate (Wilson interval over the clean
+checks) measures something.
 
 A build is *completed* when the final structure matches the program (R's test: each brick
 within half a stud, right colour, upright, nothing else on the plate, the hand empty).
