@@ -261,3 +261,46 @@ def test_counts_include_task_level_trials(tmp_path, trials_root):
                         env={"COLUMNS": "200"})
     assert out.exit_code == 0, out.output
     assert "1 episodes and 5 trials run" in out.output
+
+
+SHARED_CFG = """
+name: shared
+episodes: 1
+seed: 3
+save_frames: false
+groups:
+  - tasks: [lego-pick]
+    policies: [reference]
+    options: {structure_sets: [single], failures: [pick_multiple]}
+  - tasks: [lego-place]
+    policies: [reference]
+    options: {structure_sets: [stack], failures: [collapse]}
+"""
+
+
+def test_suite_cells_of_a_sweep_share_one_pool_of_physics_workers(tmp_path, monkeypatch):
+    """With --workers 2 the sweep starts one pool for all its suite cells (not one per cell),
+    the workers render every cell's trials and execute the plans, and the records equal those
+    of a sweep that did everything in the parent (--workers 1)."""
+    import recovlm.tasklevel.suite as suite_mod
+
+    started = []
+    real = suite_mod.physics_pool
+    monkeypatch.setattr(suite_mod, "physics_pool", lambda n: started.append(n) or real(n))
+    cfg = tmp_path / "shared.yaml"
+    cfg.write_text(SHARED_CFG)
+    monkeypatch.setenv("RECOVLM_TRIALS_DIR", str(tmp_path / "trials2"))
+    res = runner.invoke(app, ["bench", str(cfg), "--workers", "2", "--out", str(tmp_path / "w2")])
+    assert res.exit_code == 0, res.output
+    assert started == [2]  # one pool, shared by both suite cells
+    monkeypatch.setenv("RECOVLM_TRIALS_DIR", str(tmp_path / "trials1"))
+    res = runner.invoke(app, ["bench", str(cfg), "--out", str(tmp_path / "w1")])
+    assert res.exit_code == 0, res.output
+    assert started == [2]  # --workers 1: no pool at all
+    for cell in ("lego-pick__reference__-__-", "lego-place__reference__-__-"):
+        a, b = (read_episodes(tmp_path / w / cell / "episodes.jsonl") for w in ("w2", "w1"))
+        assert [r["trial"] for r in a] == [r["trial"] for r in b] and len(a) == 1
+        assert [r["metrics"] for r in a] == [r["metrics"] for r in b]
+        assert a[0]["metrics"]["recovered"] == 1.0
+    assert (tmp_path / "trials2" / "lego-place" / "stack" / "collapse" / "seed3" /
+            "executions").is_dir()

@@ -121,14 +121,15 @@ class Sweep:
                      + sum(n for n, _ in self.suite_counts.values()))
             to_run = len(jobs) + sum(n - d for n, d in self.suite_counts.values())
             on_start(total, total - to_run)
-        if jobs:
-            self._run_jobs(jobs)
-        for key, c in self.motion.items():  # cells finished earlier (resume) or partly failed
-            if key not in self.result.cells and self.done[key]:
-                self.result.cells[key] = write_summary(self.out / key, self.done[key],
-                                                       c.episodes, c.seed, c.meta)
-        for c in self.suites:
-            self._run_suite(c)
+        with self._physics() as pool:
+            if jobs:
+                self._run_jobs(jobs)
+            for key, c in self.motion.items():  # finished earlier (resume) or partly failed
+                if key not in self.result.cells and self.done[key]:
+                    self.result.cells[key] = write_summary(self.out / key, self.done[key],
+                                                           c.episodes, c.seed, c.meta)
+            for c in self.suites:
+                self._run_suite(c, pool)
         self.result.wall_s = time.perf_counter() - t0
         from recovlm.eval.tables import write_tables
         write_tables(self.out)
@@ -200,7 +201,29 @@ class Sweep:
         if self.on_episode:
             self.on_episode(key, record)
 
-    def _run_suite(self, c: Cell) -> None:
+    @contextlib.contextmanager
+    def _physics(self):
+        """The physics workers of the task-level cells, one pool for all of them (``--workers``
+        above 1, local executor): started before the motion episodes and handed every
+        cell's trials to render at once, so they render while the motion episodes run (no
+        core idles at a cell's tail), and kept for the plans' execution. None otherwise."""
+        executor = self.opts.executor or self.plan.config.executor or "local"
+        if not self.suites or self.opts.workers <= 1 or executor != "local":
+            yield None
+            return
+        from recovlm.eval.suite_cell import suite_render_keys
+        from recovlm.tasklevel.suite import physics_pool, render_trial_job
+
+        pool = physics_pool(self.opts.workers)
+        try:
+            for c in self.suites:  # errors surface when the cell runs; nothing waits here
+                for key in suite_render_keys(c):
+                    pool.submit(render_trial_job, key)
+            yield pool
+        finally:
+            pool.shutdown(cancel_futures=True)
+
+    def _run_suite(self, c: Cell, pool: Any = None) -> None:
         if self.result.outage:
             self.result.errors[c.key] = ("not run: the sweep stopped on an outage "
                                          f"({self.result.outage})")
@@ -208,7 +231,7 @@ class Sweep:
         try:
             self.result.cells[c.key] = run_task_level(
                 c, self.out, self.opts, self.plan.config,
-                on_trial=lambda r, k=c.key: self._trial_landed(k, r))
+                on_trial=lambda r, k=c.key: self._trial_landed(k, r), pool=pool)
         except OutputDirError:
             raise
         except Exception as err:

@@ -40,8 +40,22 @@ def suite_trial_counts(cell: Cell, out: Path, resume: bool) -> tuple[int, int]:
         return 0, 0
 
 
+def suite_render_keys(cell: Cell) -> list[Any]:
+    """The trials a task-level cell needs (render jobs for the sweep's physics workers);
+    none when its options do not name a suite (running it says why)."""
+    from recovlm.tasklevel.suite import render_keys
+
+    o = dict(cell.options)
+    try:
+        return render_keys(cell.task, cell.episodes, cell.seed, o.get("structure_sets"),
+                           o.get("failures"), variation=cell.variation)
+    except (ValueError, TypeError):
+        return []
+
+
 def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: BenchConfig,
-                   on_trial: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+                   on_trial: Callable[[dict[str, Any]], None] | None = None,
+                   pool: Any = None) -> dict[str, Any]:
     """Run a task-level cell into ``out/<cell key>`` and return its summary.
 
     The transport (``base_url``, ``cache``, ``cache_mode``) comes from the command line, else
@@ -49,7 +63,8 @@ def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: BenchConfig,
     hold ``structure_sets`` and ``failures`` (lists, to run part of a suite),
     ``replan_rounds``, ``image_max_side``, ``judge`` (``rule`` or ``BACKEND:MODEL``; default
     the cell's model, the rule judge for the reference), ``repeats`` (samples per trial
-    conversation) and ``sampling`` (``release`` | ``greedy``).
+    conversation) and ``sampling`` (``release`` | ``greedy``). ``pool``: the sweep's physics
+    workers (:func:`recovlm.tasklevel.suite.physics_pool`), shared by its suite cells.
     """
     from recovlm.tasklevel.cli import DEFAULT_REPLAN_ROUNDS, make_judge, make_recoverer
     from recovlm.tasklevel.suite import run_suite
@@ -72,4 +87,4 @@ def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: BenchConfig,
                      resume=opts.resume, structure_sets=o.get("structure_sets"),
                      failures=o.get("failures"), on_trial=on_trial, judge=judge,
                      repeats=_repeats(cell), identity=cell_identity(cell),
-                     workers=opts.workers, variation=cell.variation)
+                     workers=opts.workers, variation=cell.variation, pool=pool)

@@ -33,7 +33,7 @@ import math
 import multiprocessing as mp
 import time
 from collections import deque
-from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor
 from pathlib import Path
 from typing import Any, Callable, Protocol
 
@@ -298,7 +298,8 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
               on_trial: Callable[[dict], None] | None = None, judge: Judge | None = None,
               repeats: int = 1, mode: dict[str, Any] | None = None,
               identity: dict[str, Any] | None = None, execute: bool = True,
-              workers: int = 1, variation: str = "clean") -> dict[str, Any]:
+              workers: int = 1, variation: str = "clean",
+              pool: Executor | None = None) -> dict[str, Any]:
     """Run every (failure type incl. success, structure set, trial seed) trial of ``suite``,
     ``repeats`` times each, and grade it (A by ``judge``; default the offline rule judge).
 
@@ -310,7 +311,9 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
     predicted the physical outcome). With ``workers`` > 1 the physics runs in that many worker
     processes: the missing trials are rendered there first, and each plan's execution is
     handed to them while the recoverer goes on with the next trial (records still land in
-    trial order). ``out`` is locked for the run, and a resume must have the same ``identity`` (default:
+    trial order). ``pool`` (from :func:`physics_pool`) is a pool of such workers to use
+    instead of starting one: a sweep shares one between its suite cells and starts it early,
+    so the workers render the trials while the motion episodes run. ``out`` is locked for the run, and a resume must have the same ``identity`` (default:
     suite, recoverer, strategy, model, first seed, judge; see :mod:`recovlm.eval.outdir`);
     the number of repeats is not part of it, so a resume may add repeats.
     A model outage (:class:`~recovlm.vlm.base.VLMError` other than a parse failure), in the
@@ -341,7 +344,7 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
     with lock_output(out):
         return _run_suite(suite, recoverer, seeds, out, resume, seed, structure_sets, failures,
                           trials_root, on_trial, identity, judge, repeats, mode, execute,
-                          workers, variation)
+                          workers, variation, pool)
 
 
 def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: bool, seed: int,
@@ -349,7 +352,8 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
                trials_root: Path | None, on_trial: Callable[[dict], None] | None,
                identity: dict[str, Any], judge: Judge, repeats: int,
                mode: dict[str, Any] | None, execute: bool = True,
-               workers: int = 1, variation: str = "clean") -> dict[str, Any]:
+               workers: int = 1, variation: str = "clean",
+               shared: Executor | None = None) -> dict[str, Any]:
     from recovlm.eval.outdir import OutputDirError
     from recovlm.eval.runner import open_run
     from recovlm.vlm.base import ParseError, VLMError
@@ -375,7 +379,7 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
 
     from .execution import grade_execution
 
-    pool = _physics_pool(workers) if workers > 1 else None
+    pool = shared or (physics_pool(workers) if workers > 1 else None)
     pending: deque[tuple[int, Future, Trial, TrialOutcome, dict, dict, float, int]] = deque()
 
     def land(i: int, trial: Trial, outcome: TrialOutcome, metrics: dict, info: dict,
@@ -396,8 +400,8 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
 
     try:
         if pool is not None:  # render the missing trials in the workers, all at once
-            list(pool.map(_render, [(suite, s, f, k, trials_root, variation)
-                                    for s, f, k in keys]))
+            list(pool.map(render_trial_job, [(suite, s, f, k, trials_root, variation)
+                                             for s, f, k in keys]))
         for s, f, k in keys:
             trial = generate_trial(suite, s, f, k, root=trials_root, variation=variation)
             for rep in range(repeats):
@@ -438,7 +442,7 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
             pass
         raise
     finally:
-        if pool is not None:
+        if pool is not None and pool is not shared:
             pool.shutdown(cancel_futures=True)
     meta = {"policy": recoverer.name, "strategy": recoverer.strategy, "model": recoverer.model,
             "variation": variation, "judge": judge.name, "repeats": repeats,
@@ -453,13 +457,27 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
     return summary
 
 
-def _physics_pool(workers: int) -> ProcessPoolExecutor:
+def physics_pool(workers: int) -> ProcessPoolExecutor:
     """Worker processes for rendering and executing (spawned: the parent may hold a GL
     context, which a forked child must not share)."""
+    if not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a positive whole number, got {workers!r}")
     return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
 
 
-def _render(key: tuple[str, str, FailureType, int, Path | None, str]) -> str:
+RenderKey = tuple[str, str, FailureType, int, "Path | None", str]
+
+
+def render_keys(suite: str, seeds: int, seed: int = 0, structure_sets: list[str] | None = None,
+                failures: list[FailureType] | None = None, trials_root: Path | None = None,
+                variation: str = "clean") -> list[RenderKey]:
+    """The trials a suite run needs, as jobs for :func:`render_trial_job`."""
+    return [(suite, s, f, k, trials_root, variation)
+            for s, f, k in trial_keys(suite, seeds, structure_sets, failures, seed=seed)]
+
+
+def render_trial_job(key: RenderKey) -> str:
+    """Render (or find in the cache) one trial, in a worker; returns its id."""
     suite, s, f, k, root, variation = key
     return generate_trial(suite, s, f, k, root=root, variation=variation).id
 
