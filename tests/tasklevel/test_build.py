@@ -127,8 +127,10 @@ def test_a_vlm_monitor_over_http_watches_a_build_and_its_plan_is_executed(tmp_pa
     assert a != b
     assert "place the" in json.dumps(firsts[2]["messages"][1]) and "Lego model of 1 brick (yellow on the baseplate)" \
         in json.dumps(firsts[2]["messages"][1])
-    assert rec["model_calls"] == len(openai_server.requests) == 4 * 3  # question, summary, list
-    assert rec["cost_usd"] > 0 and s["metrics"]["model_calls"]["mean"] == 12
+    assert rec["model_calls"] == len(openai_server.requests) == 4 * 2  # question, summary
+    assert rec["cost_usd"] > 0 and s["metrics"]["model_calls"]["mean"] == 8
+    assert not any("Which of these failure types" in json.dumps(b) for b in openai_server.bodies)
+    assert place["detected"] == "unnamed" and place["look"]["reason"] == "place_wrong_position"
     assert s["metrics"]["false_alarm"]["count"] == 1 and len(s["metrics"]["false_alarm"]["ci95"]) == 2
     n = len(openai_server.requests)  # a resume runs nothing that is logged
     again = run_builds([6], out, n_bricks=1, monitor=monitor, resume=True)

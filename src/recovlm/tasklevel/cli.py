@@ -83,7 +83,7 @@ def _reference_recoverer(**_options: Any) -> Any:
 def _vlm_recoverer(strategy: str | None, vlm: str | None, base_url: str | None,
                    cache: Path | None, cache_mode: str, replan_rounds: int,
                    image_max_side: int | None, timeout: float | None,
-                   sampling: str | None) -> Any:
+                   sampling: str | None, closed_set: bool = True) -> Any:
     if not vlm:
         raise ValueError("--policy vlm needs --vlm BACKEND:MODEL, e.g. openai:gpt-4o")
     if replan_rounds < 0:
@@ -106,24 +106,25 @@ def _vlm_recoverer(strategy: str | None, vlm: str | None, base_url: str | None,
         options["timeout"] = float(timeout)
     client = make_client(vlm, base_url=base_url, cache=store, **options)
     return VLMRecoverer(client, strategy=strategy or DEFAULT_STRATEGY,
-                        replan_rounds=replan_rounds, sampling=sampling)
+                        replan_rounds=replan_rounds, sampling=sampling, closed_set=closed_set)
 
 
 def make_recoverer(policy: str, strategy: str | None = None, vlm: str | None = None,
                    base_url: str | None = None, cache: Path | None = None,
                    cache_mode: str = "use", replan_rounds: int = DEFAULT_REPLAN_ROUNDS,
                    image_max_side: int | None = None, timeout: float | None = None,
-                   sampling: str | None = None):
+                   sampling: str | None = None, closed_set: bool = True):
     """A recoverer for ``policy`` (:data:`RECOVERERS`: reference | vlm).
 
     ``replan_rounds``: verified replanning rounds of the VLM recoverer (0 disables it);
     ``image_max_side``: longest image side sent to the model in pixels (0 keeps the size;
     None: the backend's default); ``timeout``: seconds per model request; ``sampling``:
-    ``release`` (default: as the release, no temperature, max_tokens 512) or ``greedy``."""
+    ``release`` (default: as the release, no temperature, max_tokens 512) or ``greedy``;
+    ``closed_set``: the VLM also picks a failure id from the list (``analysis_closed``)."""
     return RECOVERERS.get(policy)(
         strategy=strategy, vlm=vlm, base_url=base_url, cache=cache, cache_mode=cache_mode,
         replan_rounds=replan_rounds, image_max_side=image_max_side, timeout=timeout,
-        sampling=sampling)
+        sampling=sampling, closed_set=closed_set)
 
 
 def _check_counts(policy: str, seeds: int, seed: int, repeats: int, sampling: str | None,
@@ -244,14 +245,16 @@ def make_monitor(policy: str, strategy: str | None = None, vlm: str | None = Non
                  timeout: float | None = None, sampling: str | None = None):
     """The monitor of a build (:mod:`.monitor`) for ``policy``: the reference recoverer, or
     the VLM recoverer built as for the suites (:func:`make_recoverer`) without verified
-    replanning (a build executes the plan and looks again instead)."""
+    replanning (a build executes the plan and looks again instead) and without the
+    closed-set question (nothing in a build grades the named type: a request saved per look)."""
     from .monitor import ReferenceMonitor, VLMMonitor
 
     if sampling is not None and policy != "vlm":
         raise ValueError(f"--sampling applies to --policy vlm only (the {policy} recoverer "
                          "samples nothing)")
     rec = make_recoverer(policy, strategy, vlm, base_url, cache, cache_mode, replan_rounds=0,
-                         image_max_side=image_max_side, timeout=timeout, sampling=sampling)
+                         image_max_side=image_max_side, timeout=timeout, sampling=sampling,
+                         closed_set=False)
     return VLMMonitor(rec) if rec.name == "vlm" else ReferenceMonitor()
 
 

@@ -28,7 +28,7 @@ class Look(BaseModel):
     """One look at an (expected, observed) image pair."""
 
     detected: bool
-    failure_type: str  # a failure id, ``none``, ``other``, or ``no_answer``
+    failure_type: str  # a failure id, ``none``, ``other``, ``unnamed`` or ``no_answer``
     reason: str = ""
     plan: list[str] = Field(default_factory=list)
     calls: int = 0  # model requests made (cached answers included)
@@ -115,6 +115,8 @@ class VLMMonitor:
         if s is None:  # no usable answer: the build goes on as if nothing was seen
             return Look(detected=False, failure_type="no_answer", calls=calls,
                         cached_calls=cached, cost_usd=cost, turns=out.turns, error=out.error)
-        return Look(detected=bool(s.detected), failure_type=predicted_failure_type(s),
+        named = predicted_failure_type(s) if s.failure_type is not None else (
+            "unnamed" if s.detected else "none")  # no closed-set question was asked
+        return Look(detected=bool(s.detected), failure_type=named,
                     reason=s.reason, plan=list(s.plan), calls=calls, cached_calls=cached,
                     cost_usd=cost, turns=out.turns)
