@@ -184,3 +184,22 @@ def test_varied_build_photos_are_never_identical_and_the_same_seed_gives_the_sam
     assert scene4 != scene and not np.array_equal(e4, e)
     _, (ce, co) = shots("clean", 3)
     assert np.array_equal(ce, co)
+
+
+def test_the_build_task_in_words_names_the_structure_and_the_step():
+    from recovlm.skills.state import PlacedBrick, Slot
+    from recovlm.tasklevel.monitor import build_task, describe_bricks
+
+    bricks = [PlacedBrick(color="red", slot=Slot(x=1, y=0, level=0)),
+              PlacedBrick(color="green", slot=Slot(x=1, y=0, level=1)),
+              PlacedBrick(color="blue", slot=Slot(x=3, y=0, level=0))]
+    assert describe_bricks(bricks) == ("red on the baseplate, green on the red brick, "
+                                       "blue on the baseplate")
+    text = build_task(bricks, "pick", "green")
+    assert text.startswith("The robot is building a Lego model of 3 bricks (red on")
+    assert "pick up exactly one green brick" in text and "{" not in text
+    assert "place the blue brick it holds" in build_task(bricks, "place", "blue")
+    with pytest.raises(ValueError, match="checks pick and place steps, not 'move'"):
+        build_task(bricks, "move", "red")
+    with pytest.raises(ValueError, match="recovery rounds must be 0 or more"):
+        run_build(make_program(0), rounds=-1)
