@@ -371,3 +371,52 @@ groups:
     strategies: [recovlm_relative]
     models: ["openai:fake"]
 """
+
+
+SUITES = """
+name: suites
+episodes: 1
+seed: 3
+save_frames: false
+groups:
+  - tasks: [lego-pick]
+    policies: [reference]
+    options: {structure_sets: [single], failures: [pick_multiple]}
+  - tasks: [lego-place]
+    policies: [reference]
+    options: {structure_sets: [stack], failures: [collapse]}
+"""
+
+
+def test_task_level_physics_runs_as_ray_tasks_and_gives_the_local_records(local_ray, tmp_path,
+                                                                           monkeypatch):
+    """Under --executor ray the suites' trials are rendered and their plans executed by Ray
+    tasks (not in the driver), and the records equal those of a sweep that did everything in
+    one process."""
+    import recovlm.eval.executors.ray as ray_mod
+
+    pools = []
+    real = ray_mod.RayPhysicsPool
+    monkeypatch.setattr(ray_mod, "RayPhysicsPool", lambda *a, **k: pools.append(real(*a, **k))
+                        or pools[-1])
+    cfg = tmp_path / "suites.yaml"
+    cfg.write_text(SUITES)
+    plan = load_plan(str(cfg))
+    monkeypatch.setenv("RECOVLM_TRIALS_DIR", str(tmp_path / "trials-ray"))
+    res = run_bench(plan, tmp_path / "ray", BenchOptions(executor="ray"))
+    assert not res.errors and res.trials == 2
+    (pool,) = pools
+    # each cell's trial rendered and its plan executed on the cluster (the cell renders the
+    # trials it needs once more, answered by the tasks' cache)
+    assert pool.submitted["render_trial_job"] >= 2 and pool.submitted["grade_execution"] == 2
+    assert (tmp_path / "trials-ray" / "lego-place" / "stack" / "collapse" / "seed3" /
+            "executions").is_dir()
+    monkeypatch.setenv("RECOVLM_TRIALS_DIR", str(tmp_path / "trials-local"))
+    run_bench(plan, tmp_path / "local", BenchOptions())
+    for cell in ("lego-pick__reference__-__-", "lego-place__reference__-__-"):
+        a, b = (read_episodes(tmp_path / d / cell / "episodes.jsonl") for d in ("ray", "local"))
+        # the same records, timing aside (each sweep has its own trial folder)
+        same = [{k: v for k, v in strip(json.loads(json.dumps(r).replace(f"trials-{d}", "t")))
+                 .items() if k != "trial_generation_s"} for r, d in ((a[0], "ray"), (b[0], "local"))]
+        assert same[0] == same[1] and len(a) == len(b) == 1
+        assert a[0]["metrics"]["recovered"] == 1.0

@@ -203,18 +203,24 @@ class Sweep:
 
     @contextlib.contextmanager
     def _physics(self):
-        """The physics workers of the task-level cells, one pool for all of them (``--workers``
-        above 1, local executor): started before the motion episodes and handed every
-        cell's trials to render at once, so they render while the motion episodes run (no
-        core idles at a cell's tail), and kept for the plans' execution. None otherwise."""
+        """The physics workers of the task-level cells, one pool for all of them: local
+        worker processes (``--workers`` above 1), or Ray tasks on the cluster (``--executor
+        ray``). Started before the motion episodes and handed every cell's trials to render at
+        once, so they render while the motion episodes run (no core idles at a cell's tail),
+        and kept for the plans' execution. None otherwise (everything in this process)."""
         executor = self.opts.executor or self.plan.config.executor or "local"
-        if not self.suites or self.opts.workers <= 1 or executor != "local":
+        if not self.suites or (executor == "local" and self.opts.workers <= 1):
             yield None
             return
         from recovlm.eval.suite_cell import suite_render_keys
         from recovlm.tasklevel.suite import physics_pool, render_trial_job
 
-        pool = physics_pool(self.opts.workers)
+        if executor == "ray":
+            from recovlm.eval.executors.ray import RayPhysicsPool
+
+            pool = RayPhysicsPool(self.opts.address or self.plan.config.address)
+        else:
+            pool = physics_pool(self.opts.workers)
         try:
             for c in self.suites:  # errors surface when the cell runs; nothing waits here
                 for key in suite_render_keys(c):

@@ -30,6 +30,7 @@ shuts Ray down when this executor started it; what was in flight is not recorded
 from __future__ import annotations
 
 import collections
+import concurrent.futures
 import dataclasses
 import math
 import os
@@ -72,6 +73,28 @@ def runtime_env() -> dict[str, Any]:
     """What the actors' processes get: the GL backend the driver was told to use."""
     env = {k: os.environ[k] for k in FORWARDED_ENV if os.environ.get(k)}
     return {"env_vars": env} if env else {}
+
+
+def connect(ray: Any, address: str | None, init_kwargs: dict[str, Any] | None = None) -> bool:
+    """Join the cluster at ``address`` (``None``: start a Ray of its own on this machine,
+    even where `ray start` left a cluster's address behind), unless this process already has
+    one; True when this call started Ray (so its caller shuts it down)."""
+    if ray.is_initialized():
+        return False
+    kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False,
+                              **(init_kwargs or {})}
+    if address:
+        kwargs["address"] = address
+    else:
+        kwargs.update(address="local", num_cpus=os.cpu_count() or 1,
+                      object_store_memory=kwargs.get("object_store_memory", LOCAL_OBJECT_STORE))
+        kwargs.setdefault("include_dashboard", False)
+    try:
+        ray.init(**kwargs)
+    except (ConnectionError, RuntimeError, ValueError) as err:
+        raise RayUnavailableError(f"cannot reach the Ray cluster at {address}: "
+                                  f"{str(err).splitlines()[0] if str(err) else err}") from None
+    return True
 
 
 class _ClusterRunner(EpisodeRunner):
@@ -187,25 +210,7 @@ class RayExecutor:
 
     # -- the cluster -----------------------------------------------------------------------
     def _connect(self) -> None:
-        ray = self.ray
-        if ray.is_initialized():
-            return
-        kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False,
-                                  **self.init_kwargs}
-        if self.address:
-            kwargs["address"] = self.address
-        else:  # a Ray of its own, even where `ray start` left a cluster's address behind
-            kwargs.update(address="local", num_cpus=os.cpu_count() or 1,
-                          object_store_memory=kwargs.get("object_store_memory",
-                                                         LOCAL_OBJECT_STORE))
-            kwargs.setdefault("include_dashboard", False)
-        try:
-            ray.init(**kwargs)
-        except (ConnectionError, RuntimeError, ValueError) as err:
-            raise RayUnavailableError(f"cannot reach the Ray cluster at {self.address}: "
-                                      f"{str(err).splitlines()[0] if str(err) else err}"
-                                      ) from None
-        self.started_ray = True
+        self.started_ray = connect(self.ray, self.address, self.init_kwargs) or self.started_ray
 
     def _driver_node(self) -> Any:
         from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
@@ -386,6 +391,62 @@ class RayExecutor:
     def service_stats(self) -> dict[str, Any]:
         """Counters of the rate-limit and cache actors (while the executor is open)."""
         return {k: self.ray.get(a.stats.remote()) for k, a in self.services.items()}
+
+
+#: what a physics task needs to find the trial cache the driver uses (the directory itself
+#: must be shared storage on a cluster of several machines; see docs/cluster.md)
+PHYSICS_ENV = ("RECOVLM_TRIALS_DIR", "XDG_CACHE_HOME")
+
+
+class RayPhysicsPool(concurrent.futures.Executor):
+    """The task-level cells' physics (rendering trials, executing plans) as Ray tasks: the
+    :class:`concurrent.futures.Executor` that :func:`recovlm.tasklevel.suite.run_suite`
+    takes as its ``pool``, so a suite runs on the cluster as it runs on local worker
+    processes. Each call is one task (``num_cpus=1``; retried by Ray when its worker dies
+    or its node is lost, up to ``max_retries``), its result a future the suite waits on; the
+    driver still writes every record. Tasks and not actors: a trial's scene is built for that
+    trial, so nothing is gained by keeping an engine warm, and Ray places each on any free
+    CPU (after the motion cells' simulator actors have gone, on the CPUs they held)."""
+
+    def __init__(self, address: str | None = None, max_retries: int = 3,
+                 init: dict[str, Any] | None = None):
+        self.ray = import_ray()
+        self.started_ray = connect(self.ray, address, init)
+        env = dict(runtime_env().get("env_vars", {}))
+        env.update({k: os.environ[k] for k in PHYSICS_ENV if os.environ.get(k)})
+        self.options: dict[str, Any] = {"num_cpus": 1, "max_retries": max_retries}
+        if env:
+            self.options["runtime_env"] = {"env_vars": env}
+        self.remotes: dict[Any, Any] = {}
+        self.refs: list[Any] = []
+        #: tasks sent, by function name (what ran on the cluster)
+        self.submitted: collections.Counter[str] = collections.Counter()
+
+    def submit(self, fn: Any, /, *args: Any, **kwargs: Any) -> concurrent.futures.Future:
+        remote = self.remotes.get(fn)
+        if remote is None:
+            remote = self.remotes[fn] = self.ray.remote(**self.options)(fn)
+        ref = remote.remote(*args, **kwargs)
+        self.refs.append(ref)
+        self.submitted[getattr(fn, "__name__", str(fn))] += 1
+        return ref.future()
+
+    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
+        """Cancel what has not finished (``cancel_futures``), and shut Ray down when this
+        pool started it."""
+        if not self.ray.is_initialized():
+            return
+        if cancel_futures:
+            _, pending = self.ray.wait(self.refs, num_returns=len(self.refs), timeout=0)
+            for ref in pending:
+                try:
+                    self.ray.cancel(ref, force=True)
+                except Exception:  # finished meanwhile
+                    pass
+        self.refs = []
+        if self.started_ray:
+            self.ray.shutdown()
+            self.started_ray = False
 
 
 def ray_executor(opts: BenchOptions, jobs: Sequence[EpisodeJob]) -> Executor:
