@@ -9,8 +9,9 @@ non-zero exit code, never as a traceback.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
-from typing import NoReturn, Optional
+from typing import Any, NoReturn, Optional
 
 import typer
 from rich.console import Console
@@ -85,6 +86,10 @@ def fetch_assets_cmd(wheel: Optional[Path] = typer.Option(None, help="A local ro
     console.print(f"robot assets ready in {path}")
 
 
+RETRY_BUDGET_HELP = ("Seconds one model/OpenVLA request may spend retrying transient errors "
+                     "(429, 5xx, timeouts) before the run stops as an outage (default 300)")
+
+
 @app.command("run")
 def run_cmd(
     task: str = typer.Argument(..., help="Task id (see `recovlm tasks`)"),
@@ -102,7 +107,8 @@ def run_cmd(
     openvla_url: Optional[str] = typer.Option(None, help="OpenVLA server URL for --policy openvla (deploy.py)"),
     unnorm_key: Optional[str] = typer.Option(None, help="OpenVLA action un-normalization key (default bridge_orig)"),
     image_max_side: Optional[int] = typer.Option(None, help="Longest image side sent to the model, pixels (0 keeps the size; default 768)"),
-    timeout: Optional[float] = typer.Option(None, help="Seconds per model/OpenVLA request (default 120 for API models, 60 for OpenVLA); retries stop within a 300 s budget"),
+    timeout: Optional[float] = typer.Option(None, help="Seconds per model/OpenVLA request (default 120 for API models, 60 for OpenVLA); retries stop within the --retry-budget"),
+    retry_budget: Optional[float] = typer.Option(None, help=RETRY_BUDGET_HELP),
     replan_rounds: int = typer.Option(2, help="lego-pick/lego-place with --policy vlm: verified replanning rounds (0 disables); lego-build: recovery rounds per failure"),
     judge: Optional[str] = typer.Option(None, help="lego-pick/lego-place: who grades the free-text analysis (A): BACKEND:MODEL, or 'rule' (offline keyword judge); default the --vlm model, 'rule' for the reference"),
     repeats: Optional[int] = typer.Option(None, help="lego-pick/lego-place: samples of each trial's conversation (default 1); rates are over all samples, with the spread over repeats"),
@@ -112,114 +118,164 @@ def run_cmd(
     variation: str = typer.Option("clean", help="Scene variation level: clean (the paper's scenes, default) | mild | hard (light, camera, textures, distractors, sensor; seeded from each episode's seed)"),
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
-    from recovlm.sim.variation import check_level
     from recovlm.spec import is_spec_path
+    from recovlm.tasklevel.trials import SUITES
 
-    try:
-        variation = check_level(variation)
-    except ValueError as err:
-        fail(f"--variation: {err}")
-    if robot is not None or is_spec_path(task):
-        if robot is None:
-            fail(f"{task} is a task spec file: it runs on a robot; pass --robot URL (try the "
-                 "simulator: recovlm robot-server --sim target-reach)")
-        if variation != "clean":
-            fail("--variation varies the simulated scene; with --robot the scene is the robot "
-                 "server's (a real camera varies by itself)")
-        check_counts(episodes, seed)
-        if episodes is not None and episodes <= 0:
-            fail(f"--episodes must be a positive number, got {episodes}")
-        check_base_url(base_url)
-        check_base_url(robot, "--robot")
-        from recovlm.robot.cli import run_on_robot
-
-        run_on_robot(task, robot, policy=policy, strategy=strategy, vlm=vlm, base_url=base_url,
-                     cache=cache, cache_mode=cache_mode, openvla_url=openvla_url,
-                     unnorm_key=unnorm_key, image_max_side=image_max_side, timeout=timeout,
-                     episodes=10 if episodes is None else episodes, seed=seed, out=out,
-                     resume=resume, frames=frames, confirm=confirm_episodes, console=console,
-                     fail=fail, print_summary=print_summary)
-        return
-    if task not in ("lego-pick", "lego-place"):
+    variation = check_variation(variation)
+    model = model_options(spec=vlm, base_url=base_url, cache=cache, cache_mode=cache_mode,
+                          timeout=timeout, image_max_side=image_max_side,
+                          retry_budget=retry_budget)
+    check_base_url(openvla_url, "--openvla-url")
+    on_robot = robot is not None or is_spec_path(task)
+    if on_robot:
+        check_robot_run(task, robot, variation)
+    if task not in SUITES:
         for name, value in (("--judge", judge), ("--repeats", repeats), ("--sampling", sampling)):
             if value is not None:
                 fail(f"{name} applies to the task-level suites (lego-pick, lego-place), not {task}")
     check_counts(episodes, seed)
-    check_base_url(base_url)
-    check_base_url(openvla_url, "--openvla-url")
-    if task == "lego-build":  # monitored builds: recovlm.tasklevel.build
-        from recovlm.tasklevel.build import print_builds, run_builds
-
-        n = 20 if episodes is None else episodes
-        if n <= 0:
-            fail(f"--episodes (builds) must be a positive number, got {n}")
-        try:
-            summary = run_builds(list(range(seed, seed + n)), out, policy=policy,
-                                 rounds=replan_rounds)
-        except (ValueError, FileExistsError) as err:
-            fail(str(err))
-        print_builds(summary, console)
-        console.print(f"results in {out}/ (episodes.jsonl, summary.json)")
-        return
-    if task in ("lego-pick", "lego-place"):  # task-level suites: recovlm.tasklevel
+    if task == "lego-build" and not on_robot:  # monitored builds: recovlm.tasklevel.build
+        run_lego_builds(policy, 20 if episodes is None else episodes, seed, out, replan_rounds)
+    elif task in SUITES and not on_robot:  # task-level suites: recovlm.tasklevel
         from recovlm.tasklevel.cli import run_tasklevel
 
-        run_tasklevel(task, policy=policy, strategy=strategy, vlm=vlm, base_url=base_url,
-                      cache=cache, cache_mode=cache_mode, episodes=episodes, out=out,
-                      resume=resume, console=console, fail=fail, seed=seed,
-                      replan_rounds=replan_rounds, image_max_side=image_max_side,
-                      timeout=timeout, judge=judge, repeats=repeats, sampling=sampling,
-                      variation=variation)
-        return
-    run_motion(task, policy, strategy, vlm, 10 if episodes is None else episodes, seed, out,
-               resume, frames, base_url, cache, cache_mode, openvla_url, unnorm_key,
-               image_max_side, timeout, variation)
+        run_tasklevel(task, policy=policy, strategy=strategy, model=model, episodes=episodes,
+                      out=out, resume=resume, console=console, fail=fail, seed=seed,
+                      replan_rounds=replan_rounds, judge=judge, repeats=repeats,
+                      sampling=sampling, variation=variation)
+    else:
+        run_motion(task, policy, strategy, model, episodes=10 if episodes is None else episodes,
+                   seed=seed, out=out, resume=resume, frames=frames, openvla_url=openvla_url,
+                   unnorm_key=unnorm_key, variation=variation, robot=robot,
+                   confirm=confirm_episodes)
 
 
-def run_motion(task: str, policy: str, strategy: Optional[str], vlm: Optional[str],
-               episodes: int, seed: int, out: Path, resume: bool, frames: bool,
-               base_url: Optional[str], cache: Optional[Path], cache_mode: str,
-               openvla_url: Optional[str], unnorm_key: Optional[str],
-               image_max_side: Optional[int], timeout: Optional[float],
-               variation: str = "clean") -> None:
-    """``recovlm run`` for a motion task: build the policy and the task, run the episodes
-    with progress, print the summary."""
-    from recovlm.eval.runner import OutputDirError, run_episodes, run_identity
-    from recovlm.eval.progress import progress_for
+def check_variation(level: str) -> str:
+    from recovlm.sim.variation import check_level
+
+    try:
+        return check_level(level)
+    except ValueError as err:
+        fail(f"--variation: {err}")
+
+
+def model_options(**fields):
+    """The model flags as one checked :class:`~recovlm.vlm.options.ModelOptions`: a bad value
+    is one line here, before any task, client or robot is built."""
+    from recovlm.vlm.options import ModelOptions
+
+    try:
+        return ModelOptions.build(**fields)
+    except ValueError as err:
+        fail(str(err))
+
+
+def check_robot_run(task: str, robot: Optional[str], variation: str) -> None:
+    """``recovlm run`` on a robot: a spec file needs ``--robot``; the scene is the robot's."""
+    if robot is None:
+        fail(f"{task} is a task spec file: it runs on a robot; pass --robot URL (try the "
+             "simulator: recovlm robot-server --sim target-reach)")
+    if variation != "clean":
+        fail("--variation varies the simulated scene; with --robot the scene is the robot "
+             "server's (a real camera varies by itself)")
+    check_base_url(robot, "--robot")
+
+
+def run_lego_builds(policy: str, builds: int, seed: int, out: Path, rounds: int) -> None:
+    """``recovlm run lego-build``: monitored builds (:mod:`recovlm.tasklevel.build`)."""
+    from recovlm.tasklevel.build import print_builds, run_builds
+
+    if builds <= 0:
+        fail(f"--episodes (builds) must be a positive number, got {builds}")
+    try:
+        summary = run_builds(list(range(seed, seed + builds)), out, policy=policy, rounds=rounds)
+    except (ValueError, FileExistsError) as err:
+        fail(str(err))
+    print_builds(summary, console)
+    console.print(f"results in {out}/ (episodes.jsonl, summary.json)")
+
+
+@dataclass
+class MotionRun:
+    """What one path runs, in the simulator or on a robot: the episode source, the policy,
+    the run's meta and identity (what its folder's results are results of), the progress
+    label, and the exit code of an outage."""
+
+    env: Any
+    policy: Any
+    meta: dict
+    identity: dict
+    label: str
+    outage_code: int = 2
+
+
+def run_motion(task: str, policy: str, strategy: Optional[str], model, *, episodes: int,
+               seed: int, out: Path, resume: bool, frames: bool, openvla_url: Optional[str],
+               unnorm_key: Optional[str], variation: str = "clean",
+               robot: Optional[str] = None, confirm: bool = False) -> None:
+    """``recovlm run`` for a motion task: build the policy and the episode source (the
+    simulated task, or the robot at ``robot``), run the episodes with progress, print the
+    summary."""
+    if episodes <= 0:
+        fail(f"--episodes must be a positive number, got {episodes}")
+    options = {"strategy": strategy, "openvla_url": openvla_url, "unnorm_key": unnorm_key}
+    if robot is None:
+        run = open_sim_run(task, policy, model, options, seed, variation)
+    else:
+        from recovlm.robot.cli import open_robot_run
+
+        run = open_robot_run(task, robot, policy, model, options, seed, confirm, console, fail)
+    run_motion_episodes(run, episodes, seed, out, resume, frames)
+
+
+def open_sim_run(task: str, policy: str, model, options: dict, seed: int,
+                 variation: str) -> MotionRun:
+    """The policy and the simulated task of ``recovlm run TASK``; a bad option is one line."""
+    from recovlm.eval.runner import run_identity
     from recovlm.policies.factory import UnknownPolicyError, make_policy
     from recovlm.tasks.registry import UnknownTaskError, make_task
     from recovlm.vlm.base import VLMError
 
-    if episodes <= 0:
-        fail(f"--episodes must be a positive number, got {episodes}")
     try:
-        pol = make_policy(policy, strategy=strategy, vlm=vlm, task=task, base_url=base_url,
-                          cache=cache, cache_mode=cache_mode, openvla_url=openvla_url,
-                          unnorm_key=unnorm_key, image_max_side=image_max_side,
-                          timeout=timeout)
+        pol = make_policy(policy, model=model, task=task, **options)
         env = make_task(task, key_visual_elements=pol.visual_elements, variation=variation)
     except (UnknownTaskError, UnknownPolicyError, ValueError, VLMError) as err:
         fail(str(err))
-    meta = {"task": task, "policy": policy, "strategy": getattr(pol, "strategy", strategy),
-            "model": vlm, "variation": variation}
-    identity = run_identity(meta, seed, {"image_max_side": image_max_side,
-                                         "unnorm_key": unnorm_key if policy == "openvla" else None,
+    meta = {"task": task, "policy": policy,
+            "strategy": getattr(pol, "strategy", options["strategy"]), "model": model.spec,
+            "variation": variation}
+    unnorm_key = options["unnorm_key"] if policy == "openvla" else None
+    identity = run_identity(meta, seed, {"image_max_side": model.image_max_side,
+                                         "unnorm_key": unnorm_key,
                                          # clean: no entry, so runs made before levels resume
                                          "variation": None if variation == "clean" else variation})
-    progress = progress_for(console, f"{task} [{policy}] episodes")  # plain lines off a terminal
+    return MotionRun(env, pol, meta, identity, f"{task} [{policy}] episodes")
+
+
+def run_motion_episodes(run: MotionRun, episodes: int, seed: int, out: Path, resume: bool,
+                        frames: bool) -> None:
+    """The episodes of ``run`` with progress (plain lines off a terminal), then the summary;
+    an outage keeps the finished episodes and says how to resume."""
+    from recovlm.eval.progress import progress_for
+    from recovlm.eval.runner import OutputDirError, run_episodes
+    from recovlm.robot.base import RobotError
+    from recovlm.vlm.base import VLMError
+
+    progress = progress_for(console, run.label)
     try:
         with progress:
             progress.start(episodes)
-            summary = run_episodes(env, pol, episodes, seed, out, meta, resume=resume,
-                                   save_frames=frames, on_episode=lambda _: progress.advance(),
-                                   identity=identity)
+            summary = run_episodes(run.env, run.policy, episodes, seed, out, run.meta,
+                                   resume=resume, save_frames=frames,
+                                   on_episode=lambda _: progress.advance(),
+                                   identity=run.identity)
     except OutputDirError as err:
         fail(str(err))
-    except VLMError as err:  # fatal for the run (auth, replay miss): finished episodes are kept
+    except (VLMError, RobotError) as err:  # fatal for the run (auth, replay miss, robot gone)
         fail(f"{err}\nfinished episodes are kept in {out}/episodes.jsonl; fix the cause and "
-             "rerun with --resume")
+             "rerun with --resume", code=run.outage_code)
     finally:
-        env.close()
+        run.env.close()
     print_summary(summary)
     console.print(f"results in {out}/ (episodes.jsonl, summary.json, frames/)")
 
@@ -303,20 +359,19 @@ def cases_cmd(
     from recovlm.tasklevel.judge import VLMJudge, make_judge
     from recovlm.tasklevel.vlm_recoverer import sampling_params
     from recovlm.vlm.base import AuthenticationError, VLMError
-    from recovlm.vlm.cache import ResponseCache
-    from recovlm.vlm.factory import make_client
+    from recovlm.vlm.options import ModelOptions
 
     if repeats < 1:
         fail(f"--repeats (samples of each case's conversation) must be positive, got {repeats}")
-    check_base_url(base_url)
     if max_turns < 1:
         fail(f"--max-turns must be at least 1, got {max_turns}")
     try:
         params = sampling_params(sampling)
-        store = ResponseCache(cache, cache_mode) if cache else None
-        client = make_client(vlm, base_url=base_url, cache=store)
-        grader = VLMJudge(client) if judge is None else make_judge(judge, base_url=base_url,
-                                                                   cache=store)
+        model = ModelOptions.build(spec=vlm, base_url=base_url, cache=cache,
+                                   cache_mode=cache_mode)
+        model = model.model_copy(update={"cache": model.store()})  # one store, two clients
+        client = model.client()
+        grader = VLMJudge(client) if judge is None else make_judge(judge, model=model)
     except (ValueError, VLMError) as err:
         fail(str(err))
     try:
@@ -380,6 +435,7 @@ def bench_cmd(
     cache_mode: Optional[str] = typer.Option(None, help="use | refresh | replay"),
     openvla_url: Optional[str] = typer.Option(None, help="OpenVLA server URL for openvla cells"),
     timeout: Optional[float] = typer.Option(None, help="Seconds per model/OpenVLA request (model and openvla cells)"),
+    retry_budget: Optional[float] = typer.Option(None, help=RETRY_BUDGET_HELP),
     executor: Optional[str] = typer.Option(None, help="Where episodes run: local (worker processes here) | ray (a Ray cluster; pip install 'recovlm[ray]'); default: the config's executor, else local"),
     address: Optional[str] = typer.Option(None, help="With --executor ray: the cluster (auto, ray://host:10001); default: the config's address, else a Ray started here"),
 ) -> None:
@@ -388,9 +444,11 @@ def bench_cmd(
         fail("--workers and --max-concurrency must be at least 1")
     if (rpm is not None and rpm <= 0) or (tpm is not None and tpm <= 0):
         fail("--rpm and --tpm must be positive")
-    if timeout is not None and not timeout > 0:
-        fail("--timeout must be a positive number of seconds")
     plan = load_bench_plan(config, tasks, policies, base_url, openvla_url)
+    # the command line's transport, the config's cache filling in where it says none
+    transport = model_options(base_url=base_url, cache=cache or plan.config.cache,
+                              cache_mode=cache_mode or plan.config.cache_mode, timeout=timeout,
+                              retry_budget=retry_budget)
     executor = check_executor(executor or plan.config.executor, address or plan.config.address)
     for line in plan.merged:
         console.print(f"[yellow]merged[/] {line}")
@@ -405,10 +463,8 @@ def bench_cmd(
     from recovlm.eval.options import BenchOptions
 
     opts = BenchOptions(workers=workers, max_concurrency=max_concurrency, rpm=rpm, tpm=tpm,
-                        resume=resume, save_frames=frames, base_url=base_url,
-                        cache=str(cache) if cache else None, cache_mode=cache_mode,
-                        openvla_url=openvla_url, timeout=timeout, executor=executor,
-                        address=address)
+                        resume=resume, save_frames=frames, model=transport,
+                        openvla_url=openvla_url, executor=executor, address=address)
     result = run_sweep(plan, out, opts)
     console.print((Path(out) / "tables.md").read_text(encoding="utf-8"), markup=False)
     from rich.markup import escape

@@ -62,8 +62,11 @@ def _task_level_cells(root: Path) -> None:
     server = make_openai_server()
     server.default = _vlm_answer
     try:
-        rec = make_recoverer("vlm", "original", "openai:test-model", server.url + "/v1")
-        judge = make_judge("vlm", vlm="openai:test-model", base_url=server.url + "/v1")
+        from recovlm.vlm.options import ModelOptions
+
+        model = ModelOptions(spec="openai:test-model", base_url=server.url + "/v1")
+        rec = make_recoverer("vlm", "original", model)
+        judge = make_judge("vlm", model=model)
         run_suite("lego-pick", rec, seeds=1, out=root / VLM_CELL, structure_sets=["single"],
                   failures=["fail_to_pick", "pick_multiple", "none"], judge=judge)
     finally:

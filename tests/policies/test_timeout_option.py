@@ -15,6 +15,7 @@ from recovlm.eval.wiring import policy_options
 from recovlm.eval.config import Cell
 from recovlm.policies.factory import make_policy
 from recovlm.vlm.base import Message
+from recovlm.vlm.options import ModelOptions
 from recovlm.vlm.retry import RetryPolicy
 from tests.conftest_servers import Reply
 
@@ -59,7 +60,7 @@ def test_run_and_bench_have_a_timeout_option(monkeypatch, tmp_path):
     res = runner.invoke(app, ["run", "target-reach", "--policy", "vlm", "--vlm", "openai:m",
                               "--timeout", "7.5", "--out", str(tmp_path / "r")])
     assert res.exit_code == 2 and "stop here" in res.output
-    assert seen["timeout"] == 7.5
+    assert seen["model"].timeout == 7.5
     # the task-level suites take it too, and reject a non-positive one
     res = runner.invoke(app, ["run", "lego-pick", "--policy", "vlm", "--vlm", "openai:m",
                               "--base-url", "http://127.0.0.1:9/v1", "--timeout", "0",
@@ -70,7 +71,7 @@ def test_run_and_bench_have_a_timeout_option(monkeypatch, tmp_path):
     def cell(policy, model):
         return Cell("target-reach", policy, "full" if model else None, model, 0, 1, "g")
 
-    opts = BenchOptions(timeout=9.0)
+    opts = BenchOptions(model=ModelOptions(timeout=9.0))
     assert policy_options(cell("vlm", "openai:gpt-4o"), opts, {})["timeout"] == 9.0
     assert policy_options(cell("openvla", None), opts, {})["timeout"] == 9.0
     assert "timeout" not in policy_options(cell("reference", None), opts, {})

@@ -7,6 +7,7 @@ import pytest
 
 from recovlm.skills.failures import FailureType
 from recovlm.tasklevel import cli as tcli
+from recovlm.vlm.options import ModelOptions
 from recovlm.tasklevel.judge import (JudgeCase, RuleJudge, VLMJudge, judge_messages,
                                      make_judge, read_failure)
 from recovlm.vlm import factory
@@ -83,11 +84,9 @@ def test_model_judge_without_a_valid_verdict_scores_no_credit(openai_server):
 
 def test_default_judges(openai_server):
     assert tcli.make_judge("reference").name == "rule"
-    assert tcli.make_judge("vlm", vlm="openai:m", base_url=openai_server.url + "/v1").name == \
-        "openai:m"
-    other = tcli.make_judge("vlm", judge="openai:j", vlm="openai:m",
-                            base_url=openai_server.url + "/v1")
-    assert other.name == "openai:j"
-    assert tcli.make_judge("vlm", judge="rule", vlm="openai:m").name == "rule"
+    model = ModelOptions(spec="openai:m", base_url=openai_server.url + "/v1")
+    assert tcli.make_judge("vlm", model=model).name == "openai:m"
+    assert tcli.make_judge("vlm", judge="openai:j", model=model).name == "openai:j"
+    assert tcli.make_judge("vlm", judge="rule", model=model).name == "rule"
     with pytest.raises(ValueError, match="--judge"):
         make_judge("nonsense")

@@ -12,6 +12,7 @@ from PIL import Image
 from typer.testing import CliRunner
 
 from recovlm.cli import app
+from recovlm.vlm.options import ModelOptions
 from recovlm.skills.failures import FailureType
 from recovlm.skills.grading import CaseSummary
 from recovlm.tasklevel import cli as tcli
@@ -128,9 +129,9 @@ def test_replan_rounds_zero_sends_no_replan_and_images_are_downscaled(subset, op
     openai_server.default = lambda req: bad if req.json.get("response_format") else "It failed."
     for rounds, calls in ((0, 3), (2, 5)):  # question, summary, closed-set branch, replans
         start = len(openai_server.requests)
-        rec = tcli.make_recoverer("vlm", "original", "openai:test-model",
-                                  openai_server.url + "/v1", replan_rounds=rounds,
-                                  image_max_side=128)
+        model = ModelOptions(spec="openai:test-model", base_url=openai_server.url + "/v1",
+                             image_max_side=128)
+        rec = tcli.make_recoverer("vlm", "original", model, replan_rounds=rounds)
         out = rec.run_trial(t)
         assert len(openai_server.requests) - start == calls
         assert len(out.replans) == rounds
@@ -153,16 +154,17 @@ def test_cli_image_max_side_reaches_motion_policies(monkeypatch, tmp_path):
     res = runner.invoke(app, ["run", "target-reach", "--policy", "vlm", "--vlm", "openai:m",
                               "--image-max-side", "320", "--out", str(tmp_path)])
     assert res.exit_code == 2 and "captured" in res.output
-    assert seen["image_max_side"] == 320
+    assert seen["model"].image_max_side == 320
 
 
 def test_timeout_reaches_the_task_level_client():
     from recovlm.tasklevel.cli import make_recoverer
 
-    rec = make_recoverer("vlm", "decomposed", "openai:test-model", "http://127.0.0.1:9/v1", timeout=7.5)
+    model = ModelOptions(spec="openai:test-model", base_url="http://127.0.0.1:9/v1", timeout=7.5)
+    rec = make_recoverer("vlm", "decomposed", model)
     assert rec.client.timeout == 7.5
     with pytest.raises(ValueError, match="--timeout must be a positive"):
-        make_recoverer("vlm", "decomposed", "openai:test-model", "http://127.0.0.1:9/v1", timeout=0)
+        ModelOptions.build(spec="openai:test-model", timeout=0)
 
 
 def test_cli_judge_repeats_sampling_reach_the_suite(monkeypatch, tmp_path, openai_server):

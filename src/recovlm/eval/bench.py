@@ -145,7 +145,7 @@ class Sweep:
             "config": self.plan.config.model_dump(), "source": self.plan.source,
             "cells": [{**asdict(c), "key": c.key, "options": dict(c.options)}
                       for c in self.plan.cells],
-            "options": asdict(self.opts)})
+            "options": self.opts.as_json()})
 
     def _open_cell(self, cell: Cell) -> list[EpisodeJob]:
         """Open the cell's folder (checked against its identity), read what it holds, and

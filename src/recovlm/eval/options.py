@@ -8,9 +8,11 @@ these types without importing the orchestration.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+from recovlm.vlm.options import ModelOptions
 
 
 @dataclass
@@ -23,13 +25,17 @@ class BenchOptions:
     tpm: float | None = None
     resume: bool = False
     save_frames: bool | None = None  # None: the config decides
-    base_url: str | None = None
-    cache: str | None = None
-    cache_mode: str | None = None
+    #: the command line's transport for the model cells (no spec: each cell names its
+    #: model): base URL, cache and mode, timeout (VLM and OpenVLA cells), retry budget
+    model: ModelOptions = field(default_factory=ModelOptions)
     openvla_url: str | None = None
-    timeout: float | None = None  # seconds per request (VLM and OpenVLA cells)
     executor: str | None = None  # local | ray; None: the config decides, else local
     address: str | None = None  # the Ray cluster (None: start one here; auto; ray://...)
+
+    def as_json(self) -> dict[str, Any]:
+        """For ``bench.json``: every option, the model's transport flat beside the others."""
+        plain = {k: v for k, v in asdict(self).items() if k != "model"}
+        return {**plain, **self.model.model_dump(mode="json", exclude={"spec"})}
 
 
 @dataclass

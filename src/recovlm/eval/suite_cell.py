@@ -18,6 +18,7 @@ from typing import Any
 from recovlm.eval.config import BenchConfig, Cell
 from recovlm.eval.options import BenchOptions
 from recovlm.eval.wiring import cell_identity
+from recovlm.vlm.options import ModelOptions
 
 
 def _repeats(cell: Cell) -> int:
@@ -40,12 +41,26 @@ def suite_trial_counts(cell: Cell, out: Path, resume: bool) -> tuple[int, int]:
         return 0, 0
 
 
+def suite_model_options(cell: Cell, opts: BenchOptions, cfg: BenchConfig) -> ModelOptions:
+    """The cell's model with the sweep's transport: ``base_url``, ``cache`` and ``cache_mode``
+    from the command line, else the config; ``timeout`` and ``retry_budget`` from the command
+    line, for model cells; ``image_max_side`` from the group's options."""
+    transport = opts.model
+    uses_model = cell.model is not None
+    return ModelOptions.build(
+        spec=cell.model, base_url=transport.base_url or cfg.base_url,
+        cache=transport.cache or cfg.cache,
+        cache_mode=transport.cache_mode or cfg.cache_mode or "use",
+        timeout=transport.timeout if uses_model else None,
+        retry_budget=transport.retry_budget if uses_model else None,
+        image_max_side=dict(cell.options).get("image_max_side"))
+
+
 def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: BenchConfig,
                    on_trial: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
     """Run a task-level cell into ``out/<cell key>`` and return its summary.
 
-    The transport (``base_url``, ``cache``, ``cache_mode``) comes from the command line, else
-    the config; ``timeout`` from the command line, for model cells. A group's ``options`` may
+    The model and its transport are :func:`suite_model_options`. A group's ``options`` may
     hold ``structure_sets`` and ``failures`` (lists, to run part of a suite),
     ``replan_rounds``, ``image_max_side``, ``judge`` (``rule`` or ``BACKEND:MODEL``; default
     the cell's model, the rule judge for the reference), ``repeats`` (samples per trial
@@ -55,17 +70,11 @@ def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: BenchConfig,
     from recovlm.tasklevel.suite import run_suite
 
     o = dict(cell.options)
-    cache_file = opts.cache or cfg.cache
-    cache = Path(cache_file) if cache_file else None
-    base_url = opts.base_url or cfg.base_url
-    mode = opts.cache_mode or cfg.cache_mode or "use"
-    timeout = opts.timeout if cell.model is not None else None
-    rec = make_recoverer(cell.policy, cell.strategy, cell.model, base_url, cache, mode,
+    model = suite_model_options(cell, opts, cfg)
+    rec = make_recoverer(cell.policy, cell.strategy, model,
                          replan_rounds=int(o.get("replan_rounds", DEFAULT_REPLAN_ROUNDS)),
-                         image_max_side=o.get("image_max_side"), timeout=timeout,
                          sampling=o.get("sampling"))
-    judge = make_judge(cell.policy, o.get("judge"), cell.model, base_url, cache, mode,
-                       timeout=timeout)
+    judge = make_judge(cell.policy, o.get("judge"), model)
     cell_out = out / cell.key
     cell_out.mkdir(parents=True, exist_ok=True)
     return run_suite(cell.task, rec, seeds=cell.episodes, seed=cell.seed, out=cell_out,

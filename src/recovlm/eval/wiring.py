@@ -15,7 +15,8 @@ from recovlm.eval.options import BenchOptions
 from recovlm.eval.runner import run_identity
 
 #: group options that change how a cell is run but not its answers: not part of its identity
-TRANSPORT_OPTIONS = frozenset({"timeout", "cache", "cache_mode", "base_url", "openvla_url"})
+TRANSPORT_OPTIONS = frozenset({"timeout", "cache", "cache_mode", "base_url", "openvla_url",
+                               "retry_budget"})
 
 
 def cell_identity(cell: Cell) -> dict[str, Any]:
@@ -28,21 +29,31 @@ def cell_identity(cell: Cell) -> dict[str, Any]:
 
 
 def policy_options(cell: Cell, opts: BenchOptions, cfg_defaults: dict[str, Any]) -> dict[str, Any]:
-    """Keyword options for :func:`recovlm.policies.factory.make_policy`: the cell's own, its
-    strategy and model, and the transport settings (command line first, then the config's)."""
-    out: dict[str, Any] = {"task": cell.task, **dict(cell.options)}
+    """Keyword options for :func:`recovlm.policies.factory.make_policy`: the cell's own (those
+    its policy takes: a group's options serve all its policies), its strategy and model, and
+    the transport settings (command line first, then the config's). Plain data, so a job
+    that carries them can be sent to a worker process or a Ray actor."""
+    from recovlm.policies.factory import policy_parameters
+    from recovlm.vlm.options import MODEL_OPTION_KEYS
+
+    takes = policy_parameters(cell.policy) | set(MODEL_OPTION_KEYS)
+    out: dict[str, Any] = {"task": cell.task,
+                           **{k: v for k, v in cell.options if k in takes}}
     if cell.strategy is not None:
         out["strategy"] = cell.strategy
+    transport = opts.model
     if cell.model is not None:
         out["vlm"] = cell.model
         for name in ("base_url", "cache", "cache_mode"):
-            value = getattr(opts, name) or cfg_defaults.get(name)
+            value = getattr(transport, name) or cfg_defaults.get(name)
             if value is not None:
                 out[name] = str(value)
     if cell.policy == "openvla" and opts.openvla_url:
         out["openvla_url"] = opts.openvla_url
-    if opts.timeout is not None and (cell.model is not None or cell.policy == "openvla"):
-        out["timeout"] = opts.timeout
+    if cell.model is not None or cell.policy == "openvla":
+        for name in ("timeout", "retry_budget"):
+            if getattr(transport, name) is not None:
+                out[name] = getattr(transport, name)
     return out
 
 

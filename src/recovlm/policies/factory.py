@@ -2,17 +2,23 @@
 policy is a module with a class and a constructor registered here with
 ``@POLICIES.register("name")``.
 
-Every constructor takes keyword options and ignores those it does not use, so the CLI and the
-benchmark harness can pass one option set (``strategy``, ``vlm``, ``task``...) to any policy.
+Every constructor takes the model options as one checked
+:class:`~recovlm.vlm.options.ModelOptions` (``model``) and names the rest of its options
+explicitly. :func:`make_policy` still accepts one loose option set (``strategy``, ``vlm``,
+``task``...) from the CLI and the sweep: an option of another policy left at None is dropped
+(the CLI passes every flag), one that is given is refused, and a name no policy takes (a
+misspelling) is a ``TypeError`` with the closest known names, never silently ignored.
 """
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import Any
 
 from recovlm.policies.base import Policy
-from recovlm.registry import Registry, UnknownNameError
+from recovlm.registry import Registry, UnknownNameError, unknown_message
+from recovlm.vlm.options import MODEL_OPTION_KEYS, ModelOptions
 
 
 class UnknownPolicyError(UnknownNameError):
@@ -22,16 +28,11 @@ class UnknownPolicyError(UnknownNameError):
 POLICIES: Registry[Callable[..., Policy]] = Registry("policy", error=UnknownPolicyError)
 
 
-def _positive_timeout(value: Any) -> float:
-    """``--timeout``: seconds per request, checked before any client is built."""
-    t = float(value)
-    if not t > 0:
-        raise ValueError(f"--timeout must be a positive number of seconds, not {value!r}")
-    return t
-
-
 @POLICIES.register("reference")
-def _reference(strategy: Any = None, **_: Any) -> Policy:
+def _reference(strategy: Any = None, task: Any = None, model: ModelOptions | None = None
+               ) -> Policy:
+    """The scripted controller: it reads the task's state, so it needs no model (``task``
+    and ``model`` are accepted, as every policy is given them, and not read)."""
     from recovlm.policies.reference import ReferencePolicy
 
     if strategy:
@@ -42,63 +43,77 @@ def _reference(strategy: Any = None, **_: Any) -> Policy:
 
 
 @POLICIES.register("vlm")
-def _vlm(strategy: Any = None, vlm: str | None = None, base_url: str | None = None,
-         cache: Any = None, cache_mode: str | None = None, image_max_side: int | None = None,
-         task: Any = None, client: Any = None, prompt_dir: str | None = None,
-         params: dict[str, Any] | None = None, timeout: float | None = None,
-         **_: Any) -> Policy:
-    """``vlm``: a BACKEND:MODEL spec (or a ready ``client``); ``cache``: a path or a
-    ResponseCache; ``cache_mode``: use | refresh | replay | off; ``image_max_side``: pixels
-    (0 keeps the size); ``task``: the task id, so the policy can say which key visual elements
-    the task must show; ``timeout``: seconds per HTTP request (API backends; the retry budget
-    caps it further; a local ``hf`` model has none)."""
+def _vlm(strategy: Any = None, task: Any = None, model: ModelOptions | None = None,
+         client: Any = None, prompt_dir: str | None = None,
+         params: dict[str, Any] | None = None) -> Policy:
+    """``model``: the spec and transport (a ready ``client`` replaces them); ``task``: the
+    task id, so the policy can say which key visual elements the task must show."""
     from recovlm.policies.vlm_policy import VLMPolicy
     from recovlm.prompting.strategy import DEFAULT_STRATEGY, get_strategy
 
     spec = get_strategy(strategy or DEFAULT_STRATEGY)  # unknown strategy -> ValueError, before any client
     if client is None:
-        if not vlm:
+        model = model or ModelOptions()
+        if not model.spec:
             raise ValueError("--policy vlm needs a model: pass --vlm BACKEND:MODEL, e.g. "
                              "openai:gpt-4o, anthropic:claude-sonnet-4-5, or openai:MODEL "
                              "--base-url URL for a local OpenAI-compatible server")
-        from recovlm.vlm.cache import CACHE_MODES, ResponseCache
-        from recovlm.vlm.factory import make_client, parse_spec
-        from recovlm.vlm.images import ImageEncoding
-
-        if cache_mode is not None and cache_mode not in CACHE_MODES:
-            raise ValueError(f"cache mode must be one of {', '.join(CACHE_MODES)}; got "
-                             f"{cache_mode!r}")
-        store = None
-        if isinstance(cache, ResponseCache):
-            store = cache
-        elif cache:
-            store = ResponseCache(cache, cache_mode or "use")
-        elif cache_mode in ("refresh", "replay"):
-            raise ValueError(f"--cache-mode {cache_mode} needs --cache PATH")
-
-        options: dict[str, Any] = {}
-        if image_max_side is not None:
-            options["image"] = ImageEncoding(max_side=int(image_max_side) or None)
-        if timeout is not None and parse_spec(vlm)[0] in ("openai", "anthropic"):
-            options["timeout"] = _positive_timeout(timeout)
-        client = make_client(vlm, base_url=base_url, cache=store, **options)
+        client = model.client()
     return VLMPolicy(client, spec, task, prompt_dir=prompt_dir, params=params)
 
 
 @POLICIES.register("openvla")
-def _openvla(openvla_url: str | None = None, unnorm_key: str | None = None, task: Any = None,
-             scale: float = 1.0, client: Any = None, timeout: float | None = None,
-             **_: Any) -> Policy:
+def _openvla(task: Any = None, model: ModelOptions | None = None,
+             openvla_url: str | None = None, unnorm_key: str | None = None,
+             scale: float = 1.0, client: Any = None) -> Policy:
+    """``model``: only its timeout and retry budget apply (the server is ``openvla_url``)."""
     from recovlm.policies.openvla_policy import OpenVLAPolicy
 
     if client is None:
         from recovlm.policies.openvla_client import DEFAULT_UNNORM_KEY, OpenVLAClient
 
-        extra = {} if timeout is None else {"timeout": _positive_timeout(timeout)}
+        model = model or ModelOptions()
+        extra: dict[str, Any] = {}
+        if model.timeout is not None:
+            extra["timeout"] = float(model.timeout)
+        if model.retry_budget is not None:
+            extra["retry"] = model.retry_policy()
         client = OpenVLAClient(openvla_url or "http://127.0.0.1:8000",
                                unnorm_key=unnorm_key or DEFAULT_UNNORM_KEY, **extra)
     return OpenVLAPolicy(client, task, scale=scale)
 
 
-def make_policy(policy_id: str, **options: Any) -> Policy:
-    return POLICIES.get(policy_id)(**options)
+def policy_parameters(policy_id: str) -> frozenset[str]:
+    """The option names the constructor of ``policy_id`` takes (``model`` included)."""
+    return frozenset(inspect.signature(POLICIES.get(policy_id)).parameters)
+
+
+def _known_options() -> list[str]:
+    names = {p for pid in POLICIES.names() for p in policy_parameters(pid)}
+    return sorted(names | set(MODEL_OPTION_KEYS))
+
+
+def make_policy(policy_id: str, *, model: ModelOptions | None = None, **options: Any) -> Policy:
+    """The policy ``policy_id`` built with ``options`` (see the module docstring).
+
+    The model options come either as ``model`` or loose (``vlm``, ``base_url``, ``cache``,
+    ``cache_mode``, ``timeout``, ``image_max_side``, ``retry_budget``), not both."""
+    build = POLICIES.get(policy_id)
+    loose, rest = ModelOptions.split(options)
+    if model is None:
+        model = loose
+    elif loose != ModelOptions():
+        raise TypeError("make_policy: pass the model options as model=ModelOptions(...) or as "
+                        "keywords, not both")
+    accepted = policy_parameters(policy_id)
+    known = _known_options()
+    for name in list(rest):
+        if name in accepted:
+            continue
+        if name not in known:
+            raise TypeError(unknown_message("policy option", name, known))
+        if rest[name] is not None:
+            raise ValueError(f"option {name!r} does not apply to --policy {policy_id} "
+                             f"(it takes {', '.join(sorted(accepted - {'model'}))})")
+        del rest[name]
+    return build(model=model, **rest)

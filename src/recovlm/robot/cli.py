@@ -1,11 +1,12 @@
 """The command-line side of :mod:`recovlm.robot`: ``recovlm robot-server`` and
-``recovlm run TASK --robot URL``. Thin over the library, like every command: parse, build,
-call the runner, one clear line for errors a user can fix."""
+``recovlm run TASK --robot URL`` (whose episodes run through the one motion path,
+:func:`recovlm.cli.run_motion_episodes`). Thin over the library, like every command: parse,
+build, one clear line for errors a user can fix."""
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Callable, Optional
+from typing import Any, Callable, NoReturn, Optional
 
 from recovlm.robot.base import RobotError
 
@@ -51,7 +52,7 @@ def build_robot(sim: Optional[str], kinova: Optional[Path], elements: Optional[s
 def serve(sim: Optional[str], kinova: Optional[Path], host: str, port: int,
           workspace: Optional[str], max_translation_m: float, max_yaw_deg: float,
           image_format: Optional[str], elements: Optional[str], echo: Callable[[str], None],
-          fail: Callable[[str], None]) -> None:
+          fail: Callable[[str], NoReturn]) -> None:
     from recovlm.robot.server import Limits, RobotServer
     from recovlm.tasks.registry import UnknownTaskError
 
@@ -64,7 +65,6 @@ def serve(sim: Optional[str], kinova: Optional[Path], host: str, port: int,
         robot = build_robot(sim, kinova, elements, max_translation_m, max_yaw_deg)
     except (ValueError, UnknownTaskError, RobotError) as err:
         fail(str(err))
-        return
     info = robot.info()
     # lossless by default for the simulator, so a run through the server sees the pixels an
     # in-process run sees; JPEG for cameras, where bandwidth matters and pixels are noisy anyway
@@ -76,7 +76,6 @@ def serve(sim: Optional[str], kinova: Optional[Path], host: str, port: int,
     except (RobotError, OSError) as err:
         robot.close()
         fail(f"cannot serve on {host}:{port}: {err}")
-        return
     echo(f"robot-server: {info.name} on {server.url} (cameras {', '.join(info.cameras)}; "
          f"workspace {limits.workspace}; largest move {max_translation_m} m, turn "
          f"{max_yaw_deg} deg; images {fmt}); POST {server.url}/stop halts it")
@@ -98,15 +97,13 @@ def resolve_spec(task: str):
     return spec_of(get_task_class(task))
 
 
-def run_on_robot(task: str, robot_url: str, *, policy: str, strategy: Optional[str],
-                 vlm: Optional[str], base_url: Optional[str], cache: Any, cache_mode: str,
-                 openvla_url: Optional[str], unnorm_key: Optional[str],
-                 image_max_side: Optional[int], timeout: Optional[float], episodes: int,
-                 seed: int, out: Path, resume: bool, frames: bool, confirm: bool,
-                 console: Any, fail: Callable[..., None],
-                 print_summary: Callable[[dict], None]) -> None:
-    from recovlm.eval.progress import progress_for
-    from recovlm.eval.runner import OutputDirError, run_episodes, run_identity
+def open_robot_run(task: str, robot_url: str, policy: str, model: Any, options: dict,
+                   seed: int, confirm: bool, console: Any, fail: Callable[..., NoReturn]) -> Any:
+    """The policy and the robot episode source of ``recovlm run TASK --robot URL``, as a
+    :class:`recovlm.cli.MotionRun` for the one path that runs motion episodes; ``confirm``
+    waits for Enter before each episode. A bad spec, option or robot is one line."""
+    from recovlm.cli import MotionRun
+    from recovlm.eval.runner import run_identity
     from recovlm.policies.factory import UnknownPolicyError, make_policy
     from recovlm.robot.client import RobotClient, RobotEpisode
     from recovlm.spec import SpecError
@@ -116,41 +113,22 @@ def run_on_robot(task: str, robot_url: str, *, policy: str, strategy: Optional[s
     env = None
     try:
         spec = resolve_spec(task)
-        pol = make_policy(policy, strategy=strategy, vlm=vlm, task=spec, base_url=base_url,
-                          cache=cache, cache_mode=cache_mode, openvla_url=openvla_url,
-                          unnorm_key=unnorm_key, image_max_side=image_max_side,
-                          timeout=timeout)
+        pol = make_policy(policy, model=model, task=spec, **options)
         env = RobotEpisode(spec, RobotClient(robot_url),
                            key_visual_elements=getattr(pol, "visual_elements", True))
-        if confirm:
-            env.before_episode = lambda seed_: console.input(
-                f"set the scene for the episode with seed {seed_}, then press Enter ")
     except (SpecError, UnknownTaskError, UnknownPolicyError, ValueError, VLMError,
             RobotError) as err:
         if env is not None:
             env.close()
         fail(str(err))
-        return
-    meta = {"task": spec.id, "policy": policy, "strategy": getattr(pol, "strategy", strategy),
-            "model": vlm}
+    if confirm:
+        env.before_episode = lambda seed_: console.input(
+            f"set the scene for the episode with seed {seed_}, then press Enter ")
+    meta = {"task": spec.id, "policy": policy,
+            "strategy": getattr(pol, "strategy", options.get("strategy")), "model": model.spec}
+    unnorm_key = options.get("unnorm_key") if policy == "openvla" else None
     # a run on a robot is its own run: not resumed into an in-process folder, nor the reverse
-    identity = run_identity(meta, seed, {"robot": True, "image_max_side": image_max_side,
-                                         "unnorm_key": unnorm_key if policy == "openvla" else None})
-    progress = progress_for(console, f"{spec.id} [{policy}] on {env.robot.name}")
-    try:
-        with progress:
-            progress.start(episodes)
-            summary = run_episodes(env, pol, episodes, seed, out, meta, resume=resume,
-                                   save_frames=frames, on_episode=lambda _: progress.advance(),
-                                   identity=identity)
-    except OutputDirError as err:
-        fail(str(err))
-        return
-    except (RobotError, VLMError) as err:
-        fail(f"{err}\nfinished episodes are kept in {out}/episodes.jsonl; fix the cause and "
-             "rerun with --resume", code=1)
-        return
-    finally:
-        env.close()
-    print_summary(summary)
-    console.print(f"results in {out}/ (episodes.jsonl, summary.json, frames/)")
+    identity = run_identity(meta, seed, {"robot": True, "image_max_side": model.image_max_side,
+                                         "unnorm_key": unnorm_key})
+    return MotionRun(env, pol, meta, identity, f"{spec.id} [{policy}] on {env.robot.name}",
+                     outage_code=1)

@@ -15,6 +15,7 @@ from rich.console import Console
 from rich.table import Table
 
 from recovlm.registry import Registry, UnknownNameError
+from recovlm.vlm.options import ModelOptions
 
 from .trials import SUITE_TITLES, SUITES
 
@@ -34,33 +35,14 @@ def suite_rows() -> list[list[str]]:
     return [[t, skills, "plan", "task level", "detection, analysis, planning"] for t in SUITES]
 
 
-def _store(cache: Path | None, cache_mode: str):
-    if cache is not None:
-        from recovlm.vlm.cache import ResponseCache
-        return ResponseCache(cache, cache_mode)
-    if cache_mode in ("refresh", "replay"):
-        raise ValueError(f"--cache-mode {cache_mode} needs --cache PATH")
-    return None
-
-
-def make_judge(policy: str, judge: str | None = None, vlm: str | None = None,
-               base_url: str | None = None, cache: Path | None = None,
-               cache_mode: str = "use", timeout: float | None = None):
+def make_judge(policy: str, judge: str | None = None, model: ModelOptions | None = None):
     """The grader of A: ``judge`` (``rule`` or ``BACKEND:MODEL``), by default the model under
-    test (``--vlm``) for a model policy and the offline rule judge for the reference."""
-    from .judge import is_rule_spec
+    test (``model.spec``) for a model policy and the offline rule judge for the reference; a
+    model judge is reached with ``model``'s transport."""
     from .judge import make_judge as _make
 
-    default = vlm if policy == "vlm" else None
-    spec = judge if judge is not None else default
-    if spec is None or is_rule_spec(spec):
-        return _make("rule")
-    options = {}
-    if timeout is not None:
-        if not timeout > 0:
-            raise ValueError(f"--timeout must be a positive number of seconds, got {timeout}")
-        options["timeout"] = float(timeout)
-    return _make(spec, base_url=base_url, cache=_store(cache, cache_mode), **options)
+    model = model or ModelOptions()
+    return _make(judge, default=model.spec if policy == "vlm" else None, model=model)
 
 
 class UnknownRecovererError(UnknownNameError, ValueError):
@@ -73,57 +55,40 @@ RECOVERERS: Registry[Callable[..., Any]] = Registry("task-level recoverer",
 
 
 @RECOVERERS.register("reference")
-def _reference_recoverer(**_options: Any) -> Any:
+def _reference_recoverer(strategy: str | None, model: ModelOptions, replan_rounds: int,
+                         sampling: str | None) -> Any:
     """The offline recoverer reads no model options: there is nothing for them to change."""
     from .reference_recoverer import ReferencePolicy
     return ReferencePolicy()
 
 
 @RECOVERERS.register("vlm")
-def _vlm_recoverer(strategy: str | None, vlm: str | None, base_url: str | None,
-                   cache: Path | None, cache_mode: str, replan_rounds: int,
-                   image_max_side: int | None, timeout: float | None,
+def _vlm_recoverer(strategy: str | None, model: ModelOptions, replan_rounds: int,
                    sampling: str | None) -> Any:
-    if not vlm:
+    if not model.spec:
         raise ValueError("--policy vlm needs --vlm BACKEND:MODEL, e.g. openai:gpt-4o")
     if replan_rounds < 0:
         raise ValueError(f"--replan-rounds must be 0 or more, got {replan_rounds}")
-    from recovlm.vlm.factory import make_client
-
     from .vlm_recoverer import DEFAULT_STRATEGY, STRATEGIES, VLMRecoverer, sampling_params
     if strategy is not None and strategy not in STRATEGIES:
         raise ValueError(f"task-level strategy {strategy!r} is not one of {STRATEGIES}")
     sampling = sampling or DEFAULT_SAMPLING
     sampling_params(sampling)  # a bad name fails before any client is made
-    store = _store(cache, cache_mode)
-    options: dict[str, Any] = {}
-    if image_max_side is not None:
-        from recovlm.vlm.images import ImageEncoding
-        options["image"] = ImageEncoding(max_side=int(image_max_side) or None)
-    if timeout is not None:
-        if not timeout > 0:
-            raise ValueError(f"--timeout must be a positive number of seconds, got {timeout}")
-        options["timeout"] = float(timeout)
-    client = make_client(vlm, base_url=base_url, cache=store, **options)
-    return VLMRecoverer(client, strategy=strategy or DEFAULT_STRATEGY,
+    return VLMRecoverer(model.client(), strategy=strategy or DEFAULT_STRATEGY,
                         replan_rounds=replan_rounds, sampling=sampling)
 
 
-def make_recoverer(policy: str, strategy: str | None = None, vlm: str | None = None,
-                   base_url: str | None = None, cache: Path | None = None,
-                   cache_mode: str = "use", replan_rounds: int = DEFAULT_REPLAN_ROUNDS,
-                   image_max_side: int | None = None, timeout: float | None = None,
-                   sampling: str | None = None):
+def make_recoverer(policy: str, strategy: str | None = None,
+                   model: ModelOptions | None = None,
+                   replan_rounds: int = DEFAULT_REPLAN_ROUNDS, sampling: str | None = None):
     """A recoverer for ``policy`` (:data:`RECOVERERS`: reference | vlm).
 
-    ``replan_rounds``: verified replanning rounds of the VLM recoverer (0 disables it);
-    ``image_max_side``: longest image side sent to the model in pixels (0 keeps the size;
-    None: the backend's default); ``timeout``: seconds per model request; ``sampling``:
-    ``release`` (default: as the release, no temperature, max_tokens 512) or ``greedy``."""
-    return RECOVERERS.get(policy)(
-        strategy=strategy, vlm=vlm, base_url=base_url, cache=cache, cache_mode=cache_mode,
-        replan_rounds=replan_rounds, image_max_side=image_max_side, timeout=timeout,
-        sampling=sampling)
+    ``model``: the model and its transport (spec, base URL, cache, timeout, image size,
+    retry budget); ``replan_rounds``: verified replanning rounds of the VLM recoverer (0
+    disables it); ``sampling``: ``release`` (default: as the release, no temperature,
+    max_tokens 512) or ``greedy``."""
+    return RECOVERERS.get(policy)(strategy=strategy, model=model or ModelOptions(),
+                                  replan_rounds=replan_rounds, sampling=sampling)
 
 
 def _check_counts(policy: str, seeds: int, seed: int, repeats: int, sampling: str | None,
@@ -138,12 +103,10 @@ def _check_counts(policy: str, seeds: int, seed: int, repeats: int, sampling: st
         fail(f"--sampling applies to --policy vlm only (the {policy} recoverer samples nothing)")
 
 
-def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | None,
-                  base_url: str | None, cache: Path | None, cache_mode: str,
+def run_tasklevel(task: str, *, policy: str, strategy: str | None, model: ModelOptions,
                   episodes: int | None, out: Path, resume: bool, console: Console,
                   fail: Callable[[str], NoReturn], seed: int = 0,
                   replan_rounds: int = DEFAULT_REPLAN_ROUNDS,
-                  image_max_side: int | None = None, timeout: float | None = None,
                   judge: str | None = None, repeats: int | None = None,
                   sampling: str | None = None, variation: str = "clean") -> dict:
     """``recovlm run lego-pick|lego-place``: check the options, build the recoverer and the
@@ -157,10 +120,9 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
     repeats = DEFAULT_REPEATS if repeats is None else repeats
     _check_counts(policy, seeds, seed, repeats, sampling, fail)
     try:
-        rec = make_recoverer(policy, strategy, vlm, base_url, cache, cache_mode,
-                             replan_rounds=replan_rounds, image_max_side=image_max_side,
-                             timeout=timeout, sampling=sampling)
-        grader = make_judge(policy, judge, vlm, base_url, cache, cache_mode, timeout=timeout)
+        rec = make_recoverer(policy, strategy, model, replan_rounds=replan_rounds,
+                             sampling=sampling)
+        grader = make_judge(policy, judge, model)
     except (ValueError, VLMError) as err:
         fail(str(err))
     console.print(f"{task}: {SUITE_TITLES[task]}; trial seeds {seed}..{seed + seeds - 1} "
@@ -170,7 +132,7 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, vlm: str | No
     identity = run_identity({"task": task, "policy": rec.name, "strategy": rec.strategy,
                              "model": rec.model}, seed,
                             {"replan_rounds": replan_rounds if policy == "vlm" else None,
-                             "image_max_side": image_max_side, "judge": grader.name,
+                             "image_max_side": model.image_max_side, "judge": grader.name,
                              "sampling": sampling,
                              "variation": None if variation == "clean" else variation},
                             kind="task-level")  # repeats may grow

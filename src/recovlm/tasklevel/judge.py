@@ -26,7 +26,7 @@ import re
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import resources
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import yaml
 from pydantic import BaseModel, Field
@@ -34,6 +34,9 @@ from pydantic import BaseModel, Field
 from recovlm.skills.failures import FAILURES, FailureType
 from recovlm.vlm.base import Message, VLMClient
 from recovlm.vlm.parsing import complete_structured
+
+if TYPE_CHECKING:
+    from recovlm.vlm.options import ModelOptions
 
 RULE_JUDGE = "rule"
 #: the judge's sampling: grading should be as repeatable as the API allows
@@ -246,17 +249,18 @@ def is_rule_spec(spec: str | None) -> bool:
     return spec is not None and spec.strip().lower().rstrip(":") == RULE_JUDGE
 
 
-def make_judge(spec: str | None, *, default: str | None = None, base_url: str | None = None,
-               cache: Any = None, **options: Any) -> Judge:
+def make_judge(spec: str | None, *, default: str | None = None,
+               model: "ModelOptions | None" = None) -> Judge:
     """A judge for ``spec``: ``rule`` (or ``rule:``), a ``BACKEND:MODEL`` spec, or ``None``
-    for ``default`` (the recoverer's own model; the rule judge when there is none)."""
+    for ``default`` (the recoverer's own model; the rule judge when there is none). A model
+    judge is reached with ``model``'s transport (base URL, cache, timeout, retry budget)."""
     spec = spec if spec is not None else default
     if spec is None or is_rule_spec(spec):
         return RuleJudge()
-    from recovlm.vlm.factory import make_client
+    from recovlm.vlm.options import ModelOptions
 
     try:
-        client = make_client(spec, base_url=base_url, cache=cache, **options)
+        client = (model or ModelOptions()).with_spec(spec).client()
     except ValueError as e:
         raise ValueError(f"--judge: {e} (or 'rule' for the offline keyword judge)") from None
     return VLMJudge(client)
