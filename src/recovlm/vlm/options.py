@@ -56,12 +56,18 @@ class ModelOptions(BaseModel):
     @classmethod
     def build(cls, **fields: Any) -> "ModelOptions":
         """Like the constructor, but a bad value is a one-line ``ValueError`` naming its flag
-        (pydantic's report is several lines meant for programmers)."""
+        and an unknown field a ``TypeError`` naming the closest (pydantic's report is several
+        lines meant for programmers)."""
         try:
             return cls(**fields)
         except ValidationError as err:
             first = err.errors()[0]
             name = str(first["loc"][0]) if first["loc"] else ""
+            if first["type"] == "extra_forbidden":  # a misspelt field: name the close ones
+                from recovlm.registry import unknown_message
+
+                raise TypeError(unknown_message("model option", name,
+                                                list(cls.model_fields))) from None
             message = str(first["msg"]).removeprefix("Value error, ")
             if message.startswith("--"):
                 raise ValueError(message) from None
