@@ -238,18 +238,15 @@ def spec_of(task: "MotionTask | type[MotionTask]", prompt_dir: str | None = None
     from recovlm.prompting.templates import task_facts
 
     enabled = getattr(task, "enabled_elements", None) if not isinstance(task, type) else None
-    p = task.protocol
     try:
         desc = task.description() if not isinstance(task, type) else {}
     except Exception:  # a class-level call may need an instance; names are optional
         desc = {}
-    from recovlm.policies.reference import has_features
+    from recovlm.perception.servo import has_features
 
     return TaskSpec(
         id=task.id, title=task.title, cameras=tuple(task.cameras),
-        protocol=ProtocolSpec(actions=tuple(p.actions), max_steps=p.max_steps,
-                              step_size=p.step_size, step_unit=p.step_unit, shrink=p.shrink,
-                              metric=p.metric),
+        protocol=task.protocol,  # a simulated task's protocol is a ProtocolSpec already
         effects={a: EffectSpec(translation=tuple(float(v) for v in e.translation),
                                yaw=float(e.yaw),
                                image_dirs={c: tuple(float(v) for v in d)

@@ -37,7 +37,8 @@ class TwoViewStub(_Stub):
 
     id = "stub-two-view"
     title = "Two-view stub"
-    protocol = MotionProtocol(("up", "down", "left", "right"), 20, 0.002, "m")
+    protocol = MotionProtocol(actions=("up", "down", "left", "right"), max_steps=20, step_size=0.002,
+                              step_unit="m")
     cameras = ("top", "side")
     effects = {
         "up": ActionEffect((1.0, 0, 0), image_dirs={"top": (0.0, -1.0), "side": (0.1, 0.0)}),
@@ -54,7 +55,8 @@ class TwoViewStub(_Stub):
 class RotationStub(_Stub):
     id = "stub-rotation"
     title = "Rotation stub"
-    protocol = MotionProtocol(("rotate-left", "rotate-right"), 10, 5.0, "deg")
+    protocol = MotionProtocol(actions=("rotate-left", "rotate-right"), max_steps=10, step_size=5.0,
+                              step_unit="deg")
     cameras = ("front",)
     effects = {"rotate-left": ActionEffect(yaw=1.0), "rotate-right": ActionEffect(yaw=-1.0)}
     visual_elements = ("detector_box",)

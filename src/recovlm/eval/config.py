@@ -12,11 +12,10 @@ a strategy and a model; a group with several seeds gives one folder per seed.
         tasks: [target-reach]
         policies: [reference]
 
-Ids are checked against what is registered now (task registry, policy factory, strategy
-presets). An id that the design names but that is not registered in this checkout (every one
-is registered now; the rule keeps a partial checkout usable) does not fail the config: its
-cells are *skipped* with a reason, so the shipped paper config runs offline with whatever
-exists. Any other id is a clear error naming the field (``groups[1].tasks[0]``).
+Ids are checked against what is registered (task registry, the failure table's suites,
+policy factory, strategy presets, VLM backends): an unknown one is a clear error naming the
+field (``groups[1].tasks[0]``). A model policy cell without a model is *skipped* with a
+reason.
 
 Configs are read defensively: at most :data:`MAX_CONFIG_BYTES`, UTF-8 text, no YAML anchors or
 aliases (a "billion laughs" config expands to gigabytes), group ``options`` limited to the
@@ -31,6 +30,7 @@ import re
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
+from collections.abc import Iterator
 from typing import Annotated, Any, Literal
 
 import yaml
@@ -39,12 +39,9 @@ from recovlm import plainyaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from recovlm.sim.variation import VariationLevel
+from recovlm.skills.failures import SUITES
 
-#: ids the design fixes (the CLI contract in the README); registered ones run, the others are skipped
-CONTRACT_TASKS = ("lego-assembly", "rotation", "target-reach", "grasp-1d", "grasp-2d", "grasp-3d")
-TASK_LEVEL_SUITES = ("lego-pick", "lego-place")
-CONTRACT_POLICIES = ("reference", "vlm", "openvla")
-CONTRACT_STRATEGIES = ("original", "relative", "decomposed", "full")
+TASK_LEVEL_SUITES = tuple(SUITES)  # the failure table's suites (skills/failure_types.yaml)
 #: policies that take a strategy and a model spec
 MODEL_POLICIES = ("vlm",)
 
@@ -129,7 +126,7 @@ class Cell:
     table: str | None = None
     options: tuple[tuple[str, Any], ...] = ()
     multi_seed: bool = False
-    skip: str | None = None  # why this cell cannot run in this checkout
+    skip: str | None = None  # why this cell cannot run (a model policy with no model)
     variation: str = "clean"  # scene variation level (recovlm.sim.variation)
 
     @property
@@ -170,28 +167,6 @@ class Plan:
     @property
     def skipped(self) -> list[Cell]:
         return [c for c in self.cells if c.skip is not None]
-
-
-def _registered() -> tuple[set[str], set[str], set[str] | None, bool]:
-    from recovlm.policies.factory import POLICIES
-    from recovlm.tasks.registry import task_ids
-
-    tasks = set(task_ids())
-    try:
-        from recovlm.prompting.strategy import strategy_ids
-        strategies: set[str] | None = set(strategy_ids())
-    except Exception:  # strategies not in this checkout yet
-        strategies = None
-    return tasks, set(POLICIES), strategies, tasklevel_available()
-
-
-def tasklevel_available() -> bool:
-    try:
-        from recovlm.tasklevel.cli import make_recoverer  # noqa: F401
-        from recovlm.tasklevel.suite import run_suite  # noqa: F401
-    except Exception:
-        return False
-    return True
 
 
 def config_dirs() -> list[Path]:
@@ -267,74 +242,80 @@ def load_config(path: str | Path) -> BenchConfig:
 def expand(cfg: BenchConfig, source: str = "", only_tasks: list[str] | None = None,
            only_policies: list[str] | None = None) -> Plan:
     """The cells of a config, validated against the registered ids; unknown ids raise."""
-    tasks, policies, strategies, tasklevel = _registered()
-    known_strategies = strategies if strategies is not None else set(CONTRACT_STRATEGIES)
     plan = Plan(cfg, source=source)
     seen: dict[str, tuple[int, str]] = {}
     for gi, g in enumerate(cfg.groups):
         where = f"groups[{gi}]"
-        for ti, t in enumerate(g.tasks):
-            if t not in tasks and t not in CONTRACT_TASKS and t not in TASK_LEVEL_SUITES:
-                raise ConfigError(f"{source}: {where}.tasks[{ti}]: unknown task {t!r}; known: "
-                                  f"{', '.join(sorted(tasks | set(TASK_LEVEL_SUITES)))}")
-        for pi, p in enumerate(g.policies):
-            if p not in policies and p not in CONTRACT_POLICIES:
-                raise ConfigError(f"{source}: {where}.policies[{pi}]: unknown policy {p!r}; "
-                                  f"known: {', '.join(sorted(policies | set(CONTRACT_POLICIES)))}")
-        for si, s in enumerate(g.strategies):
-            if s is not None and s not in known_strategies and not _composable(s):
-                raise ConfigError(f"{source}: {where}.strategies[{si}]: unknown strategy {s!r}; "
-                                  f"known: {', '.join(sorted(known_strategies))}")
-        for mi, m in enumerate(g.models):
-            if m is not None:
-                from recovlm.vlm.factory import parse_spec
-                try:
-                    parse_spec(m)
-                except ValueError as err:
-                    raise ConfigError(f"{source}: {where}.models[{mi}]: {err}") from None
-        allowed = (MOTION_OPTIONS if all(t not in TASK_LEVEL_SUITES for t in g.tasks) else
-                   TASK_LEVEL_OPTIONS if all(t in TASK_LEVEL_SUITES for t in g.tasks) else
-                   MOTION_OPTIONS | TASK_LEVEL_OPTIONS)
-        unknown = sorted(set(g.options) - allowed)
-        if unknown:
-            raise ConfigError(f"{source}: {where}.options: unknown option(s) {unknown}; a group "
-                              f"of these tasks takes {', '.join(sorted(allowed))}")
-        seeds = g.seeds or [cfg.seed]
-        episodes = g.episodes or cfg.episodes
-        for t in g.tasks:
-            for p in g.policies:
-                takes_model = p in MODEL_POLICIES
-                for s in (g.strategies if takes_model else [None]):
-                    for m in (g.models if takes_model else [None]):
-                        for seed, level in ((sd, lv) for sd in seeds
-                                            for lv in (g.variation or [cfg.variation])):
-                            if only_tasks and t not in only_tasks:
-                                continue
-                            if only_policies and p not in only_policies and m not in only_policies:
-                                continue
-                            skip = None
-                            if t in TASK_LEVEL_SUITES:
-                                if not tasklevel:
-                                    skip = (f"task-level suite {t} needs recovlm.tasklevel.run_suite, "
-                                            "which is not in this checkout")
-                            elif t not in tasks:
-                                skip = f"task {t} is not registered in this checkout"
-                            if skip is None and p not in policies:
-                                skip = f"policy {p} is not available in this checkout"
-                            if skip is None and takes_model and m is None:
-                                skip = f"policy {p} needs a model (set models in {where})"
-                            cell = Cell(t, p, s, m, seed, episodes, g.name or f"group{gi}", g.table,
-                                        tuple(sorted(g.options.items())), len(seeds) > 1, skip,
-                                        level)
-                            if cell.key in seen:
-                                _merge(plan, seen, cell, where, source)
-                                continue
-                            seen[cell.key] = (len(plan.cells), where)
-                            plan.cells.append(cell)
-                            if len(plan.cells) > MAX_CELLS:
-                                raise ConfigError(f"{source}: more than {MAX_CELLS:,} cells; "
-                                                  "split the sweep into several configs")
+        _check_group(g, where, source)
+        for cell in _group_cells(cfg, g, gi, only_tasks, only_policies):
+            if cell.key in seen:
+                _merge(plan, seen, cell, where, source)
+                continue
+            seen[cell.key] = (len(plan.cells), where)
+            plan.cells.append(cell)
+            if len(plan.cells) > MAX_CELLS:
+                raise ConfigError(f"{source}: more than {MAX_CELLS:,} cells; split the sweep "
+                                  "into several configs")
     return plan
+
+
+def _check_group(g: Group, where: str, source: str) -> None:
+    """Every id of a group is registered and its options are ones its cells take."""
+    from recovlm.policies.factory import POLICIES
+    from recovlm.prompting.strategy import strategy_ids
+    from recovlm.tasks.registry import task_ids
+    from recovlm.vlm.factory import parse_spec
+
+    tasks, policies, strategies = set(task_ids()) | set(TASK_LEVEL_SUITES), set(POLICIES), \
+        set(strategy_ids())
+    for ti, t in enumerate(g.tasks):
+        if t not in tasks:
+            raise ConfigError(f"{source}: {where}.tasks[{ti}]: unknown task {t!r}; known: "
+                              f"{', '.join(sorted(tasks))}")
+    for pi, p in enumerate(g.policies):
+        if p not in policies:
+            raise ConfigError(f"{source}: {where}.policies[{pi}]: unknown policy {p!r}; "
+                              f"known: {', '.join(sorted(policies))}")
+    for si, st in enumerate(g.strategies):
+        if st is not None and st not in strategies and not _composable(st):
+            raise ConfigError(f"{source}: {where}.strategies[{si}]: unknown strategy {st!r}; "
+                              f"known: {', '.join(sorted(strategies))}")
+    for mi, m in enumerate(g.models):
+        if m is not None:
+            try:
+                parse_spec(m)
+            except ValueError as err:
+                raise ConfigError(f"{source}: {where}.models[{mi}]: {err}") from None
+    allowed = (MOTION_OPTIONS if all(t not in TASK_LEVEL_SUITES for t in g.tasks) else
+               TASK_LEVEL_OPTIONS if all(t in TASK_LEVEL_SUITES for t in g.tasks) else
+               MOTION_OPTIONS | TASK_LEVEL_OPTIONS)
+    unknown = sorted(set(g.options) - allowed)
+    if unknown:
+        raise ConfigError(f"{source}: {where}.options: unknown option(s) {unknown}; a group "
+                          f"of these tasks takes {', '.join(sorted(allowed))}")
+
+
+def _group_cells(cfg: BenchConfig, g: Group, gi: int, only_tasks: list[str] | None,
+                 only_policies: list[str] | None) -> Iterator[Cell]:
+    """A group's cross product, in order, less what ``only_tasks``/``only_policies`` leave out."""
+    seeds = g.seeds or [cfg.seed]
+    episodes = g.episodes or cfg.episodes
+    for t in g.tasks:
+        for p in g.policies:
+            takes_model = p in MODEL_POLICIES
+            for s in (g.strategies if takes_model else [None]):
+                for m in (g.models if takes_model else [None]):
+                    for seed, level in ((sd, lv) for sd in seeds
+                                        for lv in (g.variation or [cfg.variation])):
+                        if only_tasks and t not in only_tasks:
+                            continue
+                        if only_policies and p not in only_policies and m not in only_policies:
+                            continue
+                        skip = (f"policy {p} needs a model (set models in groups[{gi}])"
+                                if takes_model and m is None else None)
+                        yield Cell(t, p, s, m, seed, episodes, g.name or f"group{gi}", g.table,
+                                   tuple(sorted(g.options.items())), len(seeds) > 1, skip,
+                                   level)
 
 
 #: what two groups naming one cell must agree on to be merged into that one cell

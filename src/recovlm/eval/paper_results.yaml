@@ -26,15 +26,8 @@ table_II:
     - {strategy: full, label: "+ full optimizations", coverage: 0.6578, pixel_distance: 19}
 table_III:
   n_per_type: 15
-  # D / A / P out of 15 each, GPT-4o with the optimized prompt
-  failure_types:
-    - {id: 1, suite: lego-pick, name: "fail to pick up", aliases: [fail_to_pick, fail-to-pick, pick_fail1, no_pick, missed], D: 15, A: 15, P: 8}
-    - {id: 2, suite: lego-pick, name: "pick multiple", aliases: [pick_multiple, multiple, pick_fail2], D: 13, A: 13, P: 7}
-    - {id: 3, suite: lego-pick, name: "wrong colour pick", aliases: [pick_wrong_color, wrong_color, wrong_colour, wrong_color_pick, pick_fail3], D: 15, A: 15, P: 13}
-    - {id: 4, suite: lego-pick, name: "multiple with wrong colour", aliases: [pick_multiple_wrong_color, multiple_wrong_color, multiple_wrong_colour, pick_fail4], D: 15, A: 10, P: 10}
-    - {id: 5, suite: lego-place, name: "fail to place", aliases: [fail_to_place, place_fail5], D: 15, A: 15, P: 12}
-    - {id: 6, suite: lego-place, name: "wrong colour place", aliases: [place_wrong_color, wrong_color_place, wrong_colour_place, place_fail6], D: 15, A: 15, P: 13}
-    - {id: 7, suite: lego-place, name: "wrong position", aliases: [place_wrong_position, wrong_position, place_fail7], D: 13, A: 12, P: 10}
-    - {id: 8, suite: lego-place, name: "collapse", aliases: [collapse, place_collapse, structure_collapse, place_fail8], D: 15, A: 15, P: 15}
+  # D / A / P out of 15 for each failure type, GPT-4o with the optimized prompt: in the
+  # failure table, recovlm/skills/failure_types.yaml (its rows' `paper`), added here as
+  # table_III.failure_types when the file is read
   total: {D: 116, A: 110, P: 88, n: 120}
   original_prompt_total: {D: 109, A: 103, P: 79, n: 120}

@@ -26,12 +26,19 @@ import yaml
 
 from recovlm.eval.records import is_trial, read_episodes, record_key
 from recovlm.eval.stats import wilson
+from recovlm.skills.failures import SUITES
 
 
 @lru_cache(maxsize=1)
 def paper_results() -> dict[str, Any]:
+    """The paper's numbers: ``paper_results.yaml``, with Table III's rows per failure type
+    from the failure table (``recovlm/skills/failure_types.yaml``)."""
+    from recovlm.skills.failures import paper_table_three_rows
+
     text = resources.files("recovlm.eval").joinpath("paper_results.yaml").read_text(encoding="utf-8")
-    return yaml.safe_load(text)
+    results = yaml.safe_load(text)
+    results["table_III"]["failure_types"] = paper_table_three_rows()
+    return results
 
 
 @dataclass
@@ -351,103 +358,147 @@ def _paper_dap(d: dict[str, Any], what: str) -> str:
     return f"{d['D']} / {d['A']} / {d['P']} ({what}, of {d['n']})"
 
 
+#: what Table III's columns and the paper's summary mean, printed under the table
+TABLE3_NOTES = (
+    "D: said there is a failure. A (judge): the free-text analysis names the true failure, "
+    "as judged against the ground truth by the cell's judge (the paper's A; the model is "
+    "never shown the list of failure types). A closed set: the failure id it picks from "
+    "the list, asked after everything else on a branch of the conversation. "
+    "P (rebuilds): the failure was detected and the plan, executed on the symbolic state "
+    "with every skill succeeding, meets every precondition and rebuilds the reference (the "
+    "paper's P). P minimal: and no more Pick/Place/Sweep skills than a shortest recovery "
+    "(the paper's 'irrelevant extra skills' as a rule; extra moves are tolerated).",
+    "R (executed): the plan (the first answer), executed by the simulated Kinova from "
+    "the trial's failure state, leaves every reference brick within half a stud of its "
+    "slot, of the right colour and upright, nothing else on the baseplate, and the "
+    "gripper holding what the reference holds (not in the paper, which stopped at P). "
+    "verifier = physics: the verifier's prediction for every executed plan (first and "
+    "replanned) equals the physical outcome; each disagreement is in summary.json.",
+    "Samples: trials x repeats; with several repeats each cell also gives the mean, "
+    "standard deviation and range of the per-repeat rates.",
+    "The paper's 15 per type are 3 structure sets x 5 samples; here 3 sets x 5 rendered "
+    "seeds (x repeats).")
+
+
 def table_three(cells: list[CellData]) -> Table:
+    """Table III: per failure type, suite total and summary, our D / A / P beside the paper's."""
     spec = paper_results()["table_III"]
-    n15 = spec["n_per_type"]
     header = ["failure type", "suite", "policy / strategy / model", "variation", "mode", "samples",
               *(h for _, h in TABLE3_COLUMNS), "paper D / A / P"]
-    tl = [c for c in cells if c.task in ("lego-pick", "lego-place")]
-    rows, long = [], []
-    blank = ["-"] * (len(TABLE3_COLUMNS) - 1)
-    groups: dict[tuple, list[CellData]] = {}
-    for c in tl:
-        by_type: dict[str, list[dict]] = {}
-        for ep in c.episodes:
-            by_type.setdefault(failure_type_of(ep) or "unlabelled", []).append(ep)
-        who = " ".join(x for x in (c.policy, c.strategy, c.model) if x)
-        mode = cell_mode(c)
-        original = c.strategy == "original"
-        level = c.variation
-        groups.setdefault((who, level, mode, original), []).append(c)
-
-        def key(item: tuple[str, list]) -> tuple:
-            t = match_failure_type(item[0])
-            return (t["id"] if t else 99, item[0])
-        for raw, eps in sorted(by_type.items(), key=key):
-            t = match_failure_type(raw)
-            if original:  # the paper gives the original prompt's totals only
-                paper = "- (paper: totals only)" if t else "-"
-            else:
-                paper = f"{t['D']} / {t['A']} / {t['P']}" if t else "-"
-            name = f"({t['id']}) {t['name']}" if t else (
-                "no failure (success trials)" if raw == "none" else raw)
-            if raw == "none":  # success trials: what matters is a false alarm, not D/A/P
-                fa = _rate(eps, "false_alarm")
-                rows.append([name, c.task, who, level, mode, str(len(eps)),
-                             "false alarms " + fmt_metric("false_alarm", fa), *blank,
-                             "not measured"])
-                long.append(_long(f"{name} | {who}", "ours", "false_alarm", fa, fmt_metric("false_alarm", fa)))
-                continue
-            rows.append([name, c.task, who, level, mode, str(len(eps)),
-                         *_dap_cells(eps, f"{name} | {who} | {level}", long), paper])
-        alle = [ep for ep in c.episodes if failure_type_of(ep) != "none"]  # failure trials
-        suite_types = [t for t in spec["failure_types"] if t["suite"] == c.task]
-        paper_suite = {k: sum(t[k] for t in suite_types) for k in ("D", "A", "P")}
-        paper_suite["n"] = n15 * len(suite_types)
-        rows.append([f"**total {c.task} (failure trials)**", c.task, who, level, mode, str(len(alle)),
-                     *_dap_cells(alle, f"total {c.task} | {who} | {level}", long),
-                     "-" if original else _paper_dap(paper_suite, "optimized")])
-    tot, orig = spec["total"], spec["original_prompt_total"]
-    for (who, level, mode, original), cs in groups.items():  # the paper's Summary row: both suites
-        suites = sorted({c.task for c in cs})
-        alle = [ep for c in cs for ep in c.episodes if failure_type_of(ep) != "none"]
-        label = "**Summary (pick + place)**" if len(suites) == 2 else \
-            f"**Summary ({suites[0]} only)**"
-        paper = _paper_dap(orig, "original prompt") if original else _paper_dap(tot, "optimized")
-        rows.append([label, " + ".join(suites), who, level, mode, str(len(alle)),
-                     *_dap_cells(alle, f"summary | {who} | {level} | {mode}", long), paper])
-    for t in spec["failure_types"]:
-        for col in ("D", "A", "P"):
-            long.append({"row": f"({t['id']}) {t['name']}", "source": "paper", "column": col,
-                         "count": t[col], "n": n15, "mean": t[col] / n15,
-                         "text": f"{t[col]}/{n15}"})
-    for label, d in (("summary (optimized prompt)", tot), ("summary (original prompt)", orig)):
-        for col in ("D", "A", "P"):
-            long.append({"row": label, "source": "paper", "column": col, "count": d[col],
-                         "n": d["n"], "mean": d[col] / d["n"], "text": f"{d[col]}/{d['n']}"})
-    if not tl:
-        for t in spec["failure_types"]:
-            rows.append([f"({t['id']}) {t['name']}", t["suite"], "paper only (gpt-4o, optimized)",
-                         "real robot", "-", str(n15), *["-"] * len(TABLE3_COLUMNS),
-                         f"{t['D']} / {t['A']} / {t['P']}"])
-        rows.append(["**Summary**", "lego-pick + lego-place", "paper only (gpt-4o)", "real robot",
-                     "-", str(tot["n"]), *["-"] * len(TABLE3_COLUMNS),
-                     f"{_paper_dap(tot, 'optimized')}; {_paper_dap(orig, 'original prompt')}"])
-    notes = [f"Paper Summary (of {tot['n']}): optimized prompt D/A/P {tot['D']}/{tot['A']}/{tot['P']}; "
-             f"original prompt {orig['D']}/{orig['A']}/{orig['P']} (the paper gives the original "
-             "prompt's totals only, so its per-type cells are empty).",
-             "D: said there is a failure. A (judge): the free-text analysis names the true failure, "
-             "as judged against the ground truth by the cell's judge (the paper's A; the model is "
-             "never shown the list of failure types). A closed set: the failure id it picks from "
-             "the list, asked after everything else on a branch of the conversation. "
-             "P (rebuilds): the failure was detected and the plan, executed on the symbolic state "
-             "with every skill succeeding, meets every precondition and rebuilds the reference (the "
-             "paper's P). P minimal: and no more Pick/Place/Sweep skills than a shortest recovery "
-             "(the paper's 'irrelevant extra skills' as a rule; extra moves are tolerated).",
-             "R (executed): the plan (the first answer), executed by the simulated Kinova from "
-             "the trial's failure state, leaves every reference brick within half a stud of its "
-             "slot, of the right colour and upright, nothing else on the baseplate, and the "
-             "gripper holding what the reference holds (not in the paper, which stopped at P). "
-             "verifier = physics: the verifier's prediction for every executed plan (first and "
-             "replanned) equals the physical outcome; each disagreement is in summary.json.",
-             "Samples: trials x repeats; with several repeats each cell also gives the mean, "
-             "standard deviation and range of the per-repeat rates.",
-             "The paper's 15 per type are 3 structure sets x 5 samples; here 3 sets x 5 rendered "
-             "seeds (x repeats)."]
-    if not tl:
+    task_level_cells = [c for c in cells if c.task in SUITES]
+    rows: list[list[str]] = []
+    long: list[dict[str, Any]] = []
+    runs: dict[tuple, list[CellData]] = {}  # (run label, level, mode, original) -> its cells
+    for cell in task_level_cells:
+        run = (_run_label(cell), cell.variation, cell_mode(cell), cell.strategy == "original")
+        runs.setdefault(run, []).append(cell)
+        rows += _cell_rows(cell, run, spec, long)
+    for run, run_cells in runs.items():  # the paper's Summary row: both suites
+        rows.append(_summary_row(run, run_cells, spec, long))
+    long += _paper_long_rows(spec)
+    paper_total, paper_original = spec["total"], spec["original_prompt_total"]
+    if not task_level_cells:
+        rows += _paper_only_rows(spec)
+    notes = [f"Paper Summary (of {paper_total['n']}): optimized prompt D/A/P "
+             f"{paper_total['D']}/{paper_total['A']}/{paper_total['P']}; original prompt "
+             f"{paper_original['D']}/{paper_original['A']}/{paper_original['P']} (the paper "
+             "gives the original prompt's totals only, so its per-type cells are empty).",
+             *TABLE3_NOTES]
+    if not task_level_cells:
         notes.append("No task-level results in this sweep.")
     return Table("table_III", "Table III: task-level failure detection, analysis and planning",
                  header, rows, notes, long)
+
+
+def _run_label(cell: CellData) -> str:
+    return " ".join(x for x in (cell.policy, cell.strategy, cell.model) if x)
+
+
+def _paper_order(item: tuple[str, list]) -> tuple:
+    """Failure types in the paper's numbering; unknown labels after them, by name."""
+    paper_row = match_failure_type(item[0])
+    return (paper_row["id"] if paper_row else 99, item[0])
+
+
+def _cell_rows(cell: CellData, run: tuple, spec: dict[str, Any],
+               long: list[dict[str, Any]]) -> list[list[str]]:
+    """A task-level cell's rows: one per failure type (success trials as false alarms), then
+    the suite's total over its failure trials."""
+    label, level, mode, original = run
+    by_type: dict[str, list[dict]] = {}
+    for ep in cell.episodes:
+        by_type.setdefault(failure_type_of(ep) or "unlabelled", []).append(ep)
+    rows = []
+    for raw, eps in sorted(by_type.items(), key=_paper_order):
+        paper_row = match_failure_type(raw)
+        if original:  # the paper gives the original prompt's totals only
+            paper = "- (paper: totals only)" if paper_row else "-"
+        else:
+            paper = (f"{paper_row['D']} / {paper_row['A']} / {paper_row['P']}" if paper_row
+                     else "-")
+        name = f"({paper_row['id']}) {paper_row['name']}" if paper_row else (
+            "no failure (success trials)" if raw == "none" else raw)
+        if raw == "none":  # success trials: what matters is a false alarm, not D/A/P
+            false_alarms = _rate(eps, "false_alarm")
+            rows.append([name, cell.task, label, level, mode, str(len(eps)),
+                         "false alarms " + fmt_metric("false_alarm", false_alarms),
+                         *["-"] * (len(TABLE3_COLUMNS) - 1), "not measured"])
+            long.append(_long(f"{name} | {label}", "ours", "false_alarm", false_alarms,
+                              fmt_metric("false_alarm", false_alarms)))
+            continue
+        rows.append([name, cell.task, label, level, mode, str(len(eps)),
+                     *_dap_cells(eps, f"{name} | {label} | {level}", long), paper])
+    failure_trials = [ep for ep in cell.episodes if failure_type_of(ep) != "none"]
+    suite_types = [t for t in spec["failure_types"] if t["suite"] == cell.task]
+    paper_suite = {k: sum(t[k] for t in suite_types) for k in ("D", "A", "P")}
+    paper_suite["n"] = spec["n_per_type"] * len(suite_types)
+    rows.append([f"**total {cell.task} (failure trials)**", cell.task, label, level, mode,
+                 str(len(failure_trials)),
+                 *_dap_cells(failure_trials, f"total {cell.task} | {label} | {level}", long),
+                 "-" if original else _paper_dap(paper_suite, "optimized")])
+    return rows
+
+
+def _summary_row(run: tuple, run_cells: list[CellData], spec: dict[str, Any],
+                 long: list[dict[str, Any]]) -> list[str]:
+    """One run's failure trials over both suites (or the one it ran), beside the paper's."""
+    label, level, mode, original = run
+    suites = sorted({c.task for c in run_cells})
+    failure_trials = [ep for c in run_cells for ep in c.episodes if failure_type_of(ep) != "none"]
+    title = "**Summary (pick + place)**" if len(suites) == 2 else \
+        f"**Summary ({suites[0]} only)**"
+    paper = (_paper_dap(spec["original_prompt_total"], "original prompt") if original
+             else _paper_dap(spec["total"], "optimized"))
+    return [title, " + ".join(suites), label, level, mode, str(len(failure_trials)),
+            *_dap_cells(failure_trials, f"summary | {label} | {level} | {mode}", long), paper]
+
+
+def _paper_long_rows(spec: dict[str, Any]) -> list[dict[str, Any]]:
+    """The paper's counts in the long (CSV) form: per failure type, then both summaries."""
+    per_type = spec["n_per_type"]
+    long = [{"row": f"({t['id']}) {t['name']}", "source": "paper", "column": col,
+             "count": t[col], "n": per_type, "mean": t[col] / per_type,
+             "text": f"{t[col]}/{per_type}"}
+            for t in spec["failure_types"] for col in ("D", "A", "P")]
+    for label, d in (("summary (optimized prompt)", spec["total"]),
+                     ("summary (original prompt)", spec["original_prompt_total"])):
+        long += [{"row": label, "source": "paper", "column": col, "count": d[col],
+                  "n": d["n"], "mean": d[col] / d["n"], "text": f"{d[col]}/{d['n']}"}
+                 for col in ("D", "A", "P")]
+    return long
+
+
+def _paper_only_rows(spec: dict[str, Any]) -> list[list[str]]:
+    """Table III with no task-level cell in the sweep: the paper's rows alone."""
+    empty = ["-"] * len(TABLE3_COLUMNS)
+    rows = [[f"({t['id']}) {t['name']}", t["suite"], "paper only (gpt-4o, optimized)",
+             "real robot", "-", str(spec["n_per_type"]), *empty,
+             f"{t['D']} / {t['A']} / {t['P']}"] for t in spec["failure_types"]]
+    total, original = spec["total"], spec["original_prompt_total"]
+    rows.append(["**Summary**", " + ".join(SUITES), "paper only (gpt-4o)", "real robot",
+                 "-", str(total["n"]), *empty,
+                 f"{_paper_dap(total, 'optimized')}; {_paper_dap(original, 'original prompt')}"])
+    return rows
 
 
 # ------------------------------------------------------------------------------ costs

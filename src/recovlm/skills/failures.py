@@ -7,30 +7,94 @@ The paper used three structure sets; we fix three of increasing height so every 
 graded where a misplaced or tilted brick can rest on other bricks.
 
 Numbering follows the paper: pick failures 1-4, place failures 5-8.
+
+The failure types are data: ``failure_types.yaml`` beside this module is the one table of
+ids, numbers, phases, the paper's names, the names models answer with, the judge's ground
+truth and the paper's Table III counts, and of the suites (``lego-pick``, ``lego-place``)
+with the phase each holds. :class:`FailureType`, :data:`FAILURES`, :data:`SUITES`, the
+closed-set list in the prompts (:func:`failure_list_text`), the grader's labels
+(:mod:`recovlm.skills.grading`), the judge's truths (:mod:`recovlm.tasklevel.judge`) and
+Table III's paper column (:mod:`recovlm.eval.tables`) are all read from it.
+
+Adding a failure type
+---------------------
+1. Add its row to ``failure_types.yaml`` (id, number, phase, name, judge_truth, and
+   ``paper`` when the paper reports it). Every suite of its phase then runs it, the prompts
+   list it, the grader and the judge accept it, and Table III gets its row.
+2. Build its world: a branch in :func:`build_scenario` (the symbolic state, for grading
+   plans) and its scene in :mod:`recovlm.tasklevel.scenes` (the rendered trial; the physics
+   build of :mod:`recovlm.tasklevel.build` too if builds should meet it). A type without a
+   scene builder fails loudly when its trials are made.
 """
 
 from __future__ import annotations
 
 from enum import Enum
-from typing import Literal
+from importlib import resources
+from typing import Any, Literal
 
-from pydantic import BaseModel
+import yaml
+from pydantic import BaseModel, ConfigDict, Field
 
 from .state import Brick, PlacedBrick, ReferenceStructure, Slot, SymbolicState
 
 Phase = Literal["pick", "place"]
 
 
-class FailureType(str, Enum):
-    NONE = "none"
-    FAIL_TO_PICK = "fail_to_pick"
-    PICK_MULTIPLE = "pick_multiple"
-    PICK_WRONG_COLOR = "pick_wrong_color"
-    PICK_MULTIPLE_WRONG_COLOR = "pick_multiple_wrong_color"
-    FAIL_TO_PLACE = "fail_to_place"
-    PLACE_WRONG_COLOR = "place_wrong_color"
-    PLACE_WRONG_POSITION = "place_wrong_position"
-    COLLAPSE = "collapse"
+class PaperCounts(BaseModel):
+    """A row of the paper's Table III: its label, other names for it, D / A / P of 15."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    label: str
+    aliases: list[str] = Field(default_factory=list)
+    D: int
+    A: int
+    P: int
+
+
+class FailureRow(BaseModel):
+    """One row of ``failure_types.yaml`` (see its header for the fields)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    id: str
+    number: int
+    phase: Phase | None
+    name: str
+    answer_names: list[str] = Field(default_factory=list)
+    judge_truth: str
+    paper: PaperCounts | None = None
+
+
+class SuiteRow(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    phase: Phase
+    title: str
+
+
+class FailureTable(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    suites: dict[str, SuiteRow]
+    failure_types: list[FailureRow]
+
+
+def _load_table() -> FailureTable:
+    text = (resources.files("recovlm.skills") / "failure_types.yaml").read_text(encoding="utf-8")
+    return FailureTable.model_validate(yaml.safe_load(text))
+
+
+#: the table, read once when the package loads (it defines the enum below)
+FAILURE_TABLE = _load_table()
+FAILURE_ROWS: dict[str, FailureRow] = {r.id: r for r in FAILURE_TABLE.failure_types}
+
+#: the failure ids as an enum (``FailureType.FAIL_TO_PICK == "fail_to_pick"``), in the
+#: table's order; ``NONE`` is the success case
+FailureType = Enum("FailureType", [(r.id.upper(), r.id) for r in FAILURE_TABLE.failure_types],
+                   type=str, module=__name__)
+FailureType.__doc__ = "A task-level failure id (``failure_types.yaml``); NONE: success."
 
 
 class FailureInfo(BaseModel):
@@ -40,31 +104,32 @@ class FailureInfo(BaseModel):
     name: str  # as the paper writes it
 
 
-FAILURES: dict[FailureType, FailureInfo] = {f.id: f for f in [
-    FailureInfo(id=FailureType.NONE, number=0, phase=None, name="No failure"),
-    FailureInfo(id=FailureType.FAIL_TO_PICK, number=1, phase="pick",
-                name="Fail to pick up block"),
-    FailureInfo(id=FailureType.PICK_MULTIPLE, number=2, phase="pick",
-                name="Pick multiple blocks"),
-    FailureInfo(id=FailureType.PICK_WRONG_COLOR, number=3, phase="pick",
-                name="Pick a block of the wrong color"),
-    FailureInfo(id=FailureType.PICK_MULTIPLE_WRONG_COLOR, number=4, phase="pick",
-                name="Pick multiple blocks including the wrong color block"),
-    FailureInfo(id=FailureType.FAIL_TO_PLACE, number=5, phase="place",
-                name="Fail to place block"),
-    FailureInfo(id=FailureType.PLACE_WRONG_COLOR, number=6, phase="place",
-                name="Place a block of the wrong color"),
-    FailureInfo(id=FailureType.PLACE_WRONG_POSITION, number=7, phase="place",
-                name="Place the block in the wrong position"),
-    FailureInfo(id=FailureType.COLLAPSE, number=8, phase="place",
-                name="Collapse of the structure caused by excessive force applied during "
-                     "placement"),
-]}
+FAILURES: dict[FailureType, FailureInfo] = {
+    FailureType(r.id): FailureInfo(id=FailureType(r.id), number=r.number, phase=r.phase,
+                                   name=r.name)
+    for r in FAILURE_TABLE.failure_types}
 
 #: The eight failure ids in the paper's order (no success).
 FAILURE_IDS: tuple[str, ...] = tuple(f.value for f in FailureType if f is not FailureType.NONE)
 PICK_FAILURES = tuple(f for f in FailureType if FAILURES[f].phase == "pick")
 PLACE_FAILURES = tuple(f for f in FailureType if FAILURES[f].phase == "place")
+#: the task-level suites and the phase each holds: ``{"lego-pick": "pick", ...}``
+SUITES: dict[str, str] = {name: s.phase for name, s in FAILURE_TABLE.suites.items()}
+SUITE_TITLES: dict[str, str] = {name: s.title for name, s in FAILURE_TABLE.suites.items()}
+
+
+def phase_suite(phase: str) -> str:
+    """The suite that holds the failures of ``phase``."""
+    return next(name for name, p in SUITES.items() if p == phase)
+
+
+def paper_table_three_rows() -> list[dict[str, Any]]:
+    """Table III's rows as ``paper_results.yaml`` lists them: the paper's number as ``id``,
+    the suite, its label as ``name``, the failure id first among the ``aliases``, D, A, P."""
+    return [{"id": r.number, "suite": phase_suite(r.phase), "name": r.paper.label,
+             "aliases": [r.id, *r.paper.aliases], "D": r.paper.D, "A": r.paper.A,
+             "P": r.paper.P}
+            for r in FAILURE_TABLE.failure_types if r.paper is not None and r.phase]
 
 
 def failure_list_text() -> str:

@@ -30,16 +30,15 @@ from typing import Literal, Optional
 
 from pydantic import BaseModel, Field, field_validator
 
-from .failures import FAILURES, FailureScenario, FailureType
+from .failures import FAILURE_IDS, FAILURE_ROWS, FAILURES, FailureScenario, FailureType
 from .library import Skill
 from .planner import NoPlanError, search_plan
 from .verifier import PlanVerdict, coerce_plan, verify_plan
 
 _MOVES = {Skill.MOVE_TO_PICKUP, Skill.MOVE_TO_PLACE, Skill.MOVE_TO_DISCARD}
 
-FailureLabel = Literal[
-    "fail_to_pick", "pick_multiple", "pick_wrong_color", "pick_multiple_wrong_color",
-    "fail_to_place", "place_wrong_color", "place_wrong_position", "collapse", "none", "other"]
+#: what a detector may answer: a failure id of the table (``none`` included), or ``other``
+FailureLabel = Literal[(*FAILURE_IDS, FailureType.NONE.value, "other")]  # type: ignore[valid-type]
 
 
 def _norm(s: str) -> str:
@@ -48,8 +47,8 @@ def _norm(s: str) -> str:
 
 _NAME_TO_ID = {_norm(f.name): f.id.value for f in FAILURES.values()}
 _NAME_TO_ID |= {_norm(f.id.value): f.id.value for f in FAILURES.values()}
-_NAME_TO_ID |= {"no failure": "none", "success": "none", "collapse of the placed structure":
-                "collapse", "fail to pickup block": "fail_to_pick", "other": "other"}
+_NAME_TO_ID |= {_norm(name): r.id for r in FAILURE_ROWS.values() for name in r.answer_names}
+_NAME_TO_ID |= {"other": "other"}
 
 
 def _label_from_name(v: object) -> object:

@@ -6,7 +6,8 @@ types. Here a judge does the reading:
 
 ``VLMJudge`` (``--judge BACKEND:MODEL``; by default the model under test)
     one text-only query from ``prompts/tasklevel/judge_system.txt`` and ``judge.txt``: the
-    step, the ground truth in plain words (``judge_truths.yaml``) and the analysis; the
+    step, the ground truth in plain words (each failure type's ``judge_truth`` in
+    ``skills/failure_types.yaml``) and the analysis; the
     answer is a :class:`JudgeVerdict`. It goes through the same client stack as the
     recoverer (cache, retries, rate limits, usage and cost), at temperature 0.
 ``RuleJudge`` (``--judge rule``)
@@ -24,14 +25,12 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
-from functools import lru_cache
 from importlib import resources
 from typing import TYPE_CHECKING, Any, Protocol
 
-import yaml
 from pydantic import BaseModel, Field
 
-from recovlm.skills.failures import FAILURES, FailureType
+from recovlm.skills.failures import FAILURE_ROWS, FAILURES, FailureType
 from recovlm.vlm.base import Message, VLMClient
 from recovlm.vlm.parsing import complete_structured
 
@@ -86,13 +85,9 @@ def _template(name: str) -> str:
         encoding="utf-8")
 
 
-@lru_cache(maxsize=1)
 def _truths() -> dict[str, str]:
-    data = yaml.safe_load(_template("judge_truths.yaml"))
-    missing = [f.value for f in FailureType if f.value not in data]
-    if missing:  # a broken package, not a user error
-        raise RuntimeError(f"judge_truths.yaml lacks {missing}")
-    return {str(k): str(v) for k, v in data.items()}
+    """Each failure type's ground truth in plain words (the failure table's ``judge_truth``)."""
+    return {r.id: r.judge_truth for r in FAILURE_ROWS.values()}
 
 
 def truth_text(case: JudgeCase) -> str:

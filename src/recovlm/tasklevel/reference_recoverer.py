@@ -159,166 +159,202 @@ class ReferenceRecoverer:
         return det
 
     # ------------------------------------------------------------------ pick
-    def _pick(self, ref: np.ndarray, obs: np.ndarray, tc: str) -> Detection:
-        mr, mo = color_masks(ref), color_masks(obs)
+    def _pick(self, ref: np.ndarray, obs: np.ndarray, target_color: str) -> Detection:
+        ref_masks, obs_masks = color_masks(ref), color_masks(obs)
         h, w = ref.shape[:2]
-        n, lab, stats, cents = cv2.connectedComponentsWithStats(mr[tc].astype(np.uint8), 8)
-        cand = [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] > 150]
-        if not cand:
-            return Detection(True, "other", f"no {tc} brick in the gripper of the reference image")
-        top = min(cand, key=lambda i: stats[i, cv2.CC_STAT_TOP])  # the held brick
+        count, _, stats, _ = cv2.connectedComponentsWithStats(
+            ref_masks[target_color].astype(np.uint8), 8)
+        blobs = [i for i in range(1, count) if stats[i, cv2.CC_STAT_AREA] > 150]
+        if not blobs:
+            return Detection(True, "other",
+                             f"no {target_color} brick in the gripper of the reference image")
+        top = min(blobs, key=lambda i: stats[i, cv2.CC_STAT_TOP])  # the held brick
         x, y, bw, bh, unit = (int(v) for v in stats[top])
-        roi = np.zeros((h, w), bool)
-        roi[max(0, y - bh): min(h, y + int(2.6 * bh)), max(0, x - bw // 2): min(w, x + bw + bw // 2)] = True
+        gripper = np.zeros((h, w), bool)
         mat_top = y + int(2.6 * bh)
-        held: list[str] = []
-        feats: dict[str, Any] = {"unit_area": unit, "gripper_roi": [x - bw // 2, y - bh, x + bw + bw // 2, mat_top]}
-        areas = {}
-        for c in COLORS:
-            a = int((mo[c] & roi).sum())
-            areas[c] = a
-            k = int(round(a / unit)) if a > self.MIN_FRACTION * unit else 0
-            if a > self.MIN_FRACTION * unit:
-                k = max(1, k)
-            held += [c] * k
-        feats["held_areas"] = areas
-        held.sort(key=lambda c: c != tc)
-        spare = []
+        gripper[max(0, y - bh): min(h, mat_top), max(0, x - bw // 2): min(w, x + bw + bw // 2)] = True
+        features: dict[str, Any] = {"unit_area": unit,
+                                    "gripper_roi": [x - bw // 2, y - bh, x + bw + bw // 2, mat_top]}
+        held, features["held_areas"] = self._held_colors(obs_masks, gripper, unit)
+        held.sort(key=lambda c: c != target_color)
         below = np.zeros((h, w), bool)
         below[mat_top:, :] = True
+        spare = []
         for c in COLORS:
-            nn, _, st, _ = cv2.connectedComponentsWithStats((mo[c] & below).astype(np.uint8), 8)
-            spare += [c] * sum(1 for i in range(1, nn) if st[i, cv2.CC_STAT_AREA] > 0.3 * unit)
-        feats["spare"] = spare
-        wrong = [c for c in held if c != tc]
-        if not held:
-            f, why = "fail_to_pick", "the gripper is empty: it closed without a brick"
-        elif len(held) == 1 and not wrong:
-            f, why = "none", f"the gripper holds exactly one {tc} brick, as in the reference"
-        elif len(held) == 1:
-            f, why = "pick_wrong_color", f"the gripper holds a {wrong[0]} brick instead of a {tc} one"
-        elif wrong:
-            f, why = ("pick_multiple_wrong_color",
-                      f"the gripper holds {len(held)} bricks ({', '.join(held)}), one not {tc}")
-        else:
-            f, why = "pick_multiple", f"the gripper holds {len(held)} {tc} bricks instead of one"
-        return Detection(f != "none", f, why, held=held, features=feats)
+            n, _, blob_stats, _ = cv2.connectedComponentsWithStats(
+                (obs_masks[c] & below).astype(np.uint8), 8)
+            spare += [c] * sum(1 for i in range(1, n) if blob_stats[i, cv2.CC_STAT_AREA] > 0.3 * unit)
+        features["spare"] = spare
+        failure, why = _pick_verdict(held, target_color)
+        return Detection(failure != "none", failure, why, held=held, features=features)
+
+    def _held_colors(self, obs_masks: dict[str, np.ndarray], gripper: np.ndarray, unit: int
+                     ) -> tuple[list[str], dict[str, int]]:
+        """The bricks in the gripper region, one colour entry per brick (area / one brick's
+        area, at least one for a colour covering a fraction of a brick), and each area."""
+        held: list[str] = []
+        areas = {}
+        for c in COLORS:
+            area = int((obs_masks[c] & gripper).sum())
+            areas[c] = area
+            bricks = int(round(area / unit)) if area > self.MIN_FRACTION * unit else 0
+            if area > self.MIN_FRACTION * unit:
+                bricks = max(1, bricks)
+            held += [c] * bricks
+        return held, areas
 
     # ------------------------------------------------------------------ place
-    def _place(self, ref: np.ndarray, obs: np.ndarray, tc: str) -> Detection:
-        mr, mo = color_masks(ref), color_masks(obs)
-        h, w = ref.shape[:2]
-        band = int(self.TOP_BAND * h)
-        any_ref = np.zeros((h, w), bool)
-        for c in COLORS:
-            any_ref |= mr[c]
-        any_ref[:band] = False
-        struct = Region.of(_largest_component(any_ref))
-        if struct.area == 0:
+    def _place(self, ref: np.ndarray, obs: np.ndarray, target_color: str) -> Detection:
+        ref_masks, obs_masks = color_masks(ref), color_masks(obs)
+        zones = self._place_zones(ref_masks, ref.shape[:2])
+        if zones is None:
             return Detection(True, "other", "no structure in the reference image")
-        top_v = struct.bbox[1]
-        held_zone = np.zeros((h, w), bool)
-        held_zone[band: max(band, top_v - 8)] = True
-        struct_zone = np.zeros((h, w), bool)
-        struct_zone[max(band, top_v - 8):] = True
-        feats: dict[str, Any] = {"structure_bbox": list(struct.bbox)}
-        rr = {c: Region.of(mr[c] & struct_zone) for c in COLORS}
-        ro = {c: Region.of(mo[c] & struct_zone) for c in COLORS}
-        unit = max(rr[tc].area, 1)
-        held = [c for c in COLORS if (mo[c] & held_zone).sum() > self.MIN_FRACTION * unit]
-        feats["unit_area"] = unit
-        feats["ref"] = {c: r.as_dict() for c, r in rr.items() if r.area}
-        feats["obs"] = {c: r.as_dict() for c, r in ro.items() if r.area}
-        feats["held"] = held
-        existing = [c for c in COLORS if c != tc and rr[c].area > self.MIN_FRACTION * unit]
-        feats["existing"] = existing
+        structure, held_zone, structure_zone = zones
+        features: dict[str, Any] = {"structure_bbox": list(structure.bbox)}
+        ref_regions = {c: Region.of(ref_masks[c] & structure_zone) for c in COLORS}
+        obs_regions = {c: Region.of(obs_masks[c] & structure_zone) for c in COLORS}
+        unit = max(ref_regions[target_color].area, 1)
+        held = [c for c in COLORS
+                if (obs_masks[c] & held_zone).sum() > self.MIN_FRACTION * unit]
+        features["unit_area"] = unit
+        features["ref"] = {c: r.as_dict() for c, r in ref_regions.items() if r.area}
+        features["obs"] = {c: r.as_dict() for c, r in obs_regions.items() if r.area}
+        features["held"] = held
+        features["existing"] = [c for c in COLORS if c != target_color
+                                and ref_regions[c].area > self.MIN_FRACTION * unit]
         # A brick of another colour where the reference shows the target brick.
-        t_zone = cv2.dilate((mr[tc] & struct_zone).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
-        overlap = {c: int((mo[c] & t_zone).sum()) for c in COLORS if c != tc}
-        feats["overlap_with_target"] = {c: a for c, a in overlap.items() if a}
-        new = [c for c, a in sorted(overlap.items(), key=lambda kv: -kv[1])
-               if a > self.MIN_FRACTION * unit]
-        t_ref, t_obs = rr[tc], ro[tc]
-        det = Detection(False, "none", "", held=held, features=feats)
-        if tc in held and t_obs.area < 0.4 * t_ref.area:
+        target_zone = cv2.dilate((ref_masks[target_color] & structure_zone).astype(np.uint8),
+                                 np.ones((5, 5), np.uint8)) > 0
+        overlap = {c: int((obs_masks[c] & target_zone).sum()) for c in COLORS if c != target_color}
+        features["overlap_with_target"] = {c: a for c, a in overlap.items() if a}
+        intruders = [c for c, a in sorted(overlap.items(), key=lambda kv: -kv[1])
+                     if a > self.MIN_FRACTION * unit]
+        target_ref, target_obs = ref_regions[target_color], obs_regions[target_color]
+        det = Detection(False, "none", "", held=held, features=features)
+        target_missing = target_obs.area < 0.4 * target_ref.area
+        if target_color in held and target_missing:
             det.failure_type = "fail_to_place"
-            det.reason = f"the {tc} brick is still in the gripper, not on the structure"
-        elif new and t_obs.area < 0.4 * t_ref.area:
+            det.reason = f"the {target_color} brick is still in the gripper, not on the structure"
+        elif intruders and target_missing:
             det.failure_type = "place_wrong_color"
-            det.reason = f"a {new[0]} brick stands where the {tc} brick belongs"
-            feats["wrong_color"] = new[0]
-        elif t_obs.area < 0.4 * t_ref.area:
+            det.reason = f"a {intruders[0]} brick stands where the {target_color} brick belongs"
+            features["wrong_color"] = intruders[0]
+        elif target_missing:
             det.failure_type = "other"
-            det.reason = f"the {tc} brick is missing from the structure"
+            det.reason = f"the {target_color} brick is missing from the structure"
         else:
-            shift = float(np.hypot(t_obs.u - t_ref.u, t_obs.v - t_ref.v))
-            a = _largest_component(mr[tc] & struct_zone)
-            b = _largest_component(mo[tc] & struct_zone)
-            iou = _aligned_iou(a, b)
-            hv_r = cv2.cvtColor(ref, cv2.COLOR_RGB2HSV)[..., 2]
-            hv_o = cv2.cvtColor(obs, cv2.COLOR_RGB2HSV)[..., 2]
-            d_v = float(hv_o[b].mean() - hv_r[a].mean())  # same light in both images
-            d_bright = float((hv_o[b] > 170).mean() - (hv_r[a] > 170).mean())
-            feats |= {"shift_px": round(shift, 1), "aligned_iou": round(iou, 3),
-                      "delta_value": round(d_v, 1), "delta_bright": round(d_bright, 3),
-                      "brick_width_px": t_ref.width}
-            # A brick on its side turns its lit, studded top away: its outline changes, or
-            # it shows a darker face than the seated brick did.
-            moved = shift > 0.45 * t_ref.width
-            if moved and iou >= 0.85:
-                det.failure_type = "place_wrong_position"
-                det.reason = (f"the {tc} brick is seated, but at a different position than "
-                              "in the reference")
-            elif iou < 0.8 or d_v < -3.0 or d_bright < -0.05:
-                det.failure_type = "collapse"
-                det.reason = f"the {tc} brick lies tilted, knocked over instead of seated"
-            elif moved:
-                det.failure_type = "place_wrong_position"
-                det.reason = f"the {tc} brick is at a different position than in the reference"
-            else:
-                det.reason = f"the {tc} brick is seated as in the reference"
+            det.failure_type, det.reason = self._seated_target(
+                ref, obs, ref_masks[target_color] & structure_zone,
+                obs_masks[target_color] & structure_zone, target_ref, target_obs,
+                target_color, features)
         det.detected = det.failure_type != "none"
         return det
 
+    def _place_zones(self, ref_masks: dict[str, np.ndarray], shape: tuple[int, ...]
+                     ) -> tuple[Region, np.ndarray, np.ndarray] | None:
+        """The structure in the reference (its largest coloured blob below the far pickup
+        mat), the band above it where a held brick shows, and the band of the structure;
+        None when the reference shows no structure."""
+        h, w = shape[:2]
+        band = int(self.TOP_BAND * h)
+        any_color = np.zeros((h, w), bool)
+        for c in COLORS:
+            any_color |= ref_masks[c]
+        any_color[:band] = False
+        structure = Region.of(_largest_component(any_color))
+        if structure.area == 0:
+            return None
+        top_v = structure.bbox[1]
+        held_zone = np.zeros((h, w), bool)
+        held_zone[band: max(band, top_v - 8)] = True
+        structure_zone = np.zeros((h, w), bool)
+        structure_zone[max(band, top_v - 8):] = True
+        return structure, held_zone, structure_zone
+
+    @staticmethod
+    def _seated_target(ref: np.ndarray, obs: np.ndarray, ref_target: np.ndarray,
+                       obs_target: np.ndarray, target_ref: Region, target_obs: Region,
+                       target_color: str, features: dict[str, Any]) -> tuple[str, str]:
+        """The target brick is on the structure: seated where it belongs, seated elsewhere,
+        or tilted (collapse). Returns the failure type (``none`` when seated) and why."""
+        shift = float(np.hypot(target_obs.u - target_ref.u, target_obs.v - target_ref.v))
+        ref_blob = _largest_component(ref_target)
+        obs_blob = _largest_component(obs_target)
+        iou = _aligned_iou(ref_blob, obs_blob)
+        ref_value = cv2.cvtColor(ref, cv2.COLOR_RGB2HSV)[..., 2]
+        obs_value = cv2.cvtColor(obs, cv2.COLOR_RGB2HSV)[..., 2]
+        delta_value = float(obs_value[obs_blob].mean() - ref_value[ref_blob].mean())  # same light
+        delta_bright = float((obs_value[obs_blob] > 170).mean() - (ref_value[ref_blob] > 170).mean())
+        features |= {"shift_px": round(shift, 1), "aligned_iou": round(iou, 3),
+                     "delta_value": round(delta_value, 1), "delta_bright": round(delta_bright, 3),
+                     "brick_width_px": target_ref.width}
+        # A brick on its side turns its lit, studded top away: its outline changes, or it
+        # shows a darker face than the seated brick did.
+        moved = shift > 0.45 * target_ref.width
+        if moved and iou >= 0.85:
+            return "place_wrong_position", (f"the {target_color} brick is seated, but at a "
+                                            "different position than in the reference")
+        if iou < 0.8 or delta_value < -3.0 or delta_bright < -0.05:
+            return "collapse", f"the {target_color} brick lies tilted, knocked over instead of seated"
+        if moved:
+            return "place_wrong_position", (f"the {target_color} brick is at a different "
+                                            "position than in the reference")
+        return "none", f"the {target_color} brick is seated as in the reference"
+
     # ------------------------------------------------------------------ planning
-    def _plan(self, det: Detection, phase: str, tc: str) -> None:
-        spares = [Brick(color=tc), Brick(color=tc)]
+    def _plan(self, det: Detection, phase: str, target_color: str) -> None:
+        stock = [Brick(color=target_color), Brick(color=target_color)]
         if phase == "pick":
             spare = det.features.get("spare", [])
-            pickup = [Brick(color=c) for c in spare] or spares
-            if tc not in spare:
-                pickup += spares  # blobs touching each other can hide a brick; assume stock
+            pickup = [Brick(color=c) for c in spare] or stock
+            if target_color not in spare:
+                pickup += stock  # blobs touching each other can hide a brick; assume stock
             state = SymbolicState(gripper_location="pickup", held=[Brick(color=c) for c in det.held],
-                                  pickup_area=pickup, target_color=tc)
-            reference = ReferenceStructure(structure=[], held=[tc])
+                                  pickup_area=pickup, target_color=target_color)
+            reference = ReferenceStructure(structure=[], held=[target_color])
         else:
-            T = Slot(x=0, y=0, level=0)
+            place_slot = Slot(x=0, y=0, level=0)
             existing = [Brick(color=c, slot=Slot(x=10 + i, y=0, level=0))
                         for i, c in enumerate(det.features.get("existing", []))]
-            ft = det.failure_type
+            failure = det.failure_type
             extra: list[Brick] = []
             held: list[Brick] = []
-            if ft in ("none", "other"):
-                extra = [Brick(color=tc, slot=T)] if ft == "none" else []
-            elif ft == "fail_to_place":
-                held = [Brick(color=tc)]
-            elif ft == "place_wrong_color":
-                extra = [Brick(color=det.features.get("wrong_color", "red"), slot=T)]
-            elif ft == "place_wrong_position":
-                extra = [Brick(color=tc, slot=Slot(x=5, y=0, level=0))]
-            elif ft == "collapse":
-                extra = [Brick(color=tc, slot=T, tilted=True)]
+            if failure in ("none", "other"):
+                extra = [Brick(color=target_color, slot=place_slot)] if failure == "none" else []
+            elif failure == "fail_to_place":
+                held = [Brick(color=target_color)]
+            elif failure == "place_wrong_color":
+                extra = [Brick(color=det.features.get("wrong_color", "red"), slot=place_slot)]
+            elif failure == "place_wrong_position":
+                extra = [Brick(color=target_color, slot=Slot(x=5, y=0, level=0))]
+            elif failure == "collapse":
+                extra = [Brick(color=target_color, slot=place_slot, tilted=True)]
             state = SymbolicState(gripper_location="place", held=held, structure=existing + extra,
-                                  pickup_area=spares, target_color=tc, place_slot=T)
+                                  pickup_area=stock, target_color=target_color, place_slot=place_slot)
             reference = ReferenceStructure(
                 structure=[PlacedBrick(color=b.color, slot=b.slot) for b in existing]
-                + [PlacedBrick(color=tc, slot=T)], held=[])
+                + [PlacedBrick(color=target_color, slot=place_slot)], held=[])
         det.state_estimate, det.reference_estimate = state, reference
         try:
             det.plan = [str(c) for c in search_plan(state, reference)]
-        except NoPlanError as e:
+        except NoPlanError as err:
             det.plan = []
-            det.features["plan_error"] = str(e)
+            det.features["plan_error"] = str(err)
+
+
+def _pick_verdict(held: list[str], target_color: str) -> tuple[str, str]:
+    """The pick failure the held bricks show (``none``: exactly one of the target colour)."""
+    wrong = [c for c in held if c != target_color]
+    if not held:
+        return "fail_to_pick", "the gripper is empty: it closed without a brick"
+    if len(held) == 1 and not wrong:
+        return "none", f"the gripper holds exactly one {target_color} brick, as in the reference"
+    if len(held) == 1:
+        return "pick_wrong_color", f"the gripper holds a {wrong[0]} brick instead of a {target_color} one"
+    if wrong:
+        return ("pick_multiple_wrong_color",
+                f"the gripper holds {len(held)} bricks ({', '.join(held)}), one not {target_color}")
+    return "pick_multiple", f"the gripper holds {len(held)} {target_color} bricks instead of one"
 
 
 class ReferencePolicy:

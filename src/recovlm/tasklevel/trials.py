@@ -23,17 +23,16 @@ from PIL import Image
 from pydantic import BaseModel, Field
 
 from recovlm.skills.failures import (FAILURES, PICK_FAILURES, PLACE_FAILURES, STRUCTURE_SETS,
-                                     FailureScenario, FailureType, build_scenario)
+                                     SUITE_TITLES, SUITES, FailureScenario, FailureType,
+                                     build_scenario)
 from recovlm.skills.state import Brick, ReferenceStructure, SymbolicState
 
 from . import scenes
 from .scenes import BrickPose, Layout, LegoWorld
 
 GENERATOR_VERSION = "1"
-Suite = Literal["lego-pick", "lego-place"]
-SUITES: dict[str, str] = {"lego-pick": "pick", "lego-place": "place"}
-SUITE_TITLES = {"lego-pick": "Lego pick (task level: 4 pick failures + success)",
-                "lego-place": "Lego place (task level: 4 place failures + success)"}
+#: a suite id of the failure table (``failure_types.yaml``): lego-pick | lego-place
+Suite = Literal[tuple(SUITES)]  # type: ignore[valid-type]
 
 
 def suite_failures(suite: str) -> list[FailureType]:

@@ -16,26 +16,12 @@ import numpy as np
 
 from recovlm.sim.variation import Distractor, SceneVariation
 from recovlm.sim.world import World
+from recovlm.spec import ProtocolSpec
 
 
-@dataclass(frozen=True)
-class MotionProtocol:
-    """The paper's protocol for a task: actions, step limit, step size and its shrink factor."""
-
-    actions: tuple[str, ...]
-    max_steps: int
-    step_size: float
-    step_unit: str  # "m" or "deg"
-    shrink: float = 0.98
-    metric: str = ""
-
-    def step_at(self, index: int) -> float:
-        """Step size for the ``index``-th step (0-based): it shrinks after every step."""
-        return self.step_size * self.shrink**index
-
-    @property
-    def last_step(self) -> float:
-        return self.step_at(self.max_steps - 1)
+#: The paper's protocol for a task (actions, step limit, step size and its shrink factor):
+#: the task spec's own type, so a simulated task and a YAML spec share one checked model
+MotionProtocol = ProtocolSpec
 
 
 @dataclass(frozen=True)

@@ -100,14 +100,17 @@ from typing import Any, ClassVar
 import mujoco
 import numpy as np
 
+from recovlm.perception.color import blobs, largest_blob
 from recovlm.perception.detector import Box, OracleSegmentationDetector
+from recovlm.perception.overlay import BOX_PAD_PX
 from recovlm.perception.overlay import outline
+from recovlm.perception.servo import PerceptionError, ServoError, detector_box, features_for
 from recovlm.sim.markers import add_gripper_tape
 from recovlm.sim.robot import VISUAL_GROUP as ROBOT_VISUAL_GROUP
 from recovlm.sim.scene import BLUE, RED, CameraSpec, add_box, add_camera, base_scene
 from recovlm.sim.variation import Distractor
 from recovlm.sim.world import World
-from recovlm.tasks.base import ActionEffect, MotionProtocol, StepOutcome
+from recovlm.tasks.base import ActionEffect, MotionProtocol, Observation, StepOutcome
 from recovlm.tasks.registry import register_task
 from recovlm.tasks.rotation import DetectorBoxTask
 
@@ -598,3 +601,50 @@ class GraspThreeD(GraspTask):
         bottle_y = float(rng.uniform(-0.06, 0.06))
         offset = np.array([-rng.uniform(0.03, 0.12), _signed(rng, 0.03, 0.10), _signed(rng, 0.03, 0.12)])
         return 2, bottle_y, offset
+
+
+# ------------------------------------------------- the reference controller's perception
+
+# Grasp: a fact the task description states (the bottle's width) gives the image scale; the
+# rest is the alignment the prompt names, read off the blue outline and the red tape.
+BOTTLE_WIDTH_M = 0.04
+
+
+def _box_or_fail(image: np.ndarray, task: str, cam: str) -> tuple[int, int, int, int]:
+    box = detector_box(image)
+    if box is None:
+        raise PerceptionError(f"{task}: no blue detector box in the {cam} view")
+    return box
+
+
+def _bottle_px_per_m(box: tuple[int, int, int, int]) -> float:
+    """The outline (2 px lines, each covering 3 pixels) runs BOX_PAD_PX outside the bottle."""
+    x0, _, x1, _ = box
+    return (x1 - x0 - 2 * (BOX_PAD_PX + 1)) / BOTTLE_WIDTH_M
+
+
+@features_for("grasp-1d", "grasp-2d", "grasp-3d")
+def grasp_features(obs: Observation, memory: dict[str, Any]) -> dict[str, ServoError]:
+    """The red tape to the blue box, as the prompt states the alignment: in the side view the
+    tape's front (right) end touches the box's left side and the tape's centre is level with
+    the box's centre; in the top view the midpoint between the two tapes is at the box's centre
+    column."""
+    out = {}
+    side = obs.images["side"]
+    x0, y0, x1, y1 = _box_or_fail(side, obs.task_id, "side")
+    tape = largest_blob(side, "red", min_area=3)
+    if tape is None:
+        raise PerceptionError(f"{obs.task_id}: the red tape is not visible in the side view")
+    # the blob's bbox ends one column past the tape; the outline's first column is x0
+    error = np.array([x0 - tape.bbox[2], (y0 + y1 - 1) / 2 - tape.v])
+    out["side"] = ServoError(error, _bottle_px_per_m((x0, y0, x1, y1)))
+    if "top" in obs.images:
+        top = obs.images["top"]
+        x0, y0, x1, y1 = _box_or_fail(top, obs.task_id, "top")
+        tapes = blobs(top, "red", min_area=3)[:2]
+        if not tapes:
+            raise PerceptionError(f"{obs.task_id}: the red tape is not visible in the top view")
+        mid = np.mean([t.center for t in tapes], axis=0)
+        out["top"] = ServoError(np.array([(x0 + x1 - 1) / 2 - mid[0], 0.0]),
+                                _bottle_px_per_m((x0, y0, x1, y1)))
+    return out

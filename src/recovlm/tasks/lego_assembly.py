@@ -43,10 +43,12 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from recovlm.perception.color import largest_blob, mask
+from recovlm.perception.servo import PerceptionError, ServoError, features_for
 from recovlm.sim.scene import BLUE, GREEN, RED, CameraSpec, add_box, add_camera, add_free_body, base_scene
 from recovlm.sim.variation import Distractor
 from recovlm.sim.world import World, down_orientation
-from recovlm.tasks.base import ActionEffect, MotionProtocol, MotionTask
+from recovlm.tasks.base import ActionEffect, MotionProtocol, MotionTask, Observation
 from recovlm.tasks.registry import register_task
 
 PITCH = 0.008          # stud pitch
@@ -174,3 +176,31 @@ class LegoAssembly(MotionTask):
     def description(self) -> dict[str, str]:
         return {"tool": "the yellow Lego brick held by the gripper", "target": "the red squares",
                 "goal": "the position on top of the grey structure"}
+
+
+# ------------------------------------------------- the reference controller's perception
+
+LEGO_BRICK_M = (0.032, 0.016)  # the held 2x4 brick's length and width (task description)
+
+
+@features_for("lego-assembly")
+def lego_features(obs: Observation, memory: dict[str, Any]) -> dict[str, ServoError]:
+    """Held yellow brick to the red square, per view: rows in the top view, columns in the side."""
+    out = {}
+    for cam, axis, size_m in (("top", 1, LEGO_BRICK_M[1]), ("side", 0, LEGO_BRICK_M[0])):
+        image = obs.images[cam]
+        if f"target_{cam}" not in memory:  # the squares do not move: measure them once
+            marker = largest_blob(image, "red", min_area=6)
+            if marker is None:
+                raise PerceptionError(f"lego-assembly: no red target square in the {cam} view")
+            memory[f"target_{cam}"] = marker.center
+        ys, xs = np.nonzero(mask(image, "yellow"))
+        if len(xs) < 30:
+            raise PerceptionError(f"lego-assembly: the yellow brick is not visible in the {cam} view")
+        tool = np.array([xs.mean(), ys.mean()])
+        coords = xs if axis == 0 else ys
+        px_per_m = (coords.max() - coords.min() + 1) / size_m
+        err = np.zeros(2)
+        err[axis] = memory[f"target_{cam}"][axis] - tool[axis]
+        out[cam] = ServoError(err, px_per_m)
+    return out

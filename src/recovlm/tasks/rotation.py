@@ -26,15 +26,18 @@ from __future__ import annotations
 
 from typing import Any
 
+import cv2
 import numpy as np
 
+from recovlm.perception.color import blobs, mask
 from recovlm.perception.detector import Detector, make_detector
 from recovlm.perception.overlay import draw_boxes
+from recovlm.perception.servo import PerceptionError, ServoError, detector_box, features_for
 from recovlm.sim.markers import add_gripper_tape
 from recovlm.sim.scene import BLUE, RED, CameraSpec, add_box, add_camera, base_scene
 from recovlm.sim.variation import Distractor
 from recovlm.sim.world import World, down_orientation
-from recovlm.tasks.base import ActionEffect, MotionProtocol, MotionTask
+from recovlm.tasks.base import ActionEffect, MotionProtocol, MotionTask, Observation
 from recovlm.tasks.registry import register_task
 
 BLOCK_HALF = (0.04, 0.0175, 0.015)
@@ -158,3 +161,54 @@ class Rotation(DetectorBoxTask):
                 "goal": "the yellow block in the blue box",
                 "alignment": "the line through the two red tapes is parallel to the block's long side",
                 "detector": self.detector.name}
+
+
+# ------------------------------------------------- the reference controller's perception
+
+def _line_angle_deg(d: np.ndarray) -> float:
+    """Heading (deg) of an image direction (du, dv), y-up, as an undirected line in [0, 180)."""
+    return float(np.rad2deg(np.arctan2(-d[1], d[0])) % 180.0)
+
+
+def _fold(angle_deg: float) -> float:
+    """An undirected line angle difference folded to [-90, 90)."""
+    return float((angle_deg + 90.0) % 180.0 - 90.0)
+
+
+def _inside(box: tuple[int, int, int, int] | None, shape) -> np.ndarray:
+    keep = np.zeros(shape[:2], dtype=bool)
+    if box is None:
+        keep[:] = True
+    else:
+        x0, y0, x1, y1 = box
+        keep[y0:y1, x0:x1] = True
+    return keep
+
+
+@features_for("rotation")
+def rotation_features(obs: Observation, memory: dict[str, Any]) -> dict[str, ServoError]:
+    """Block's long axis (yellow top face, inside the blue box) minus the tape line's angle.
+
+    Returns a 1-D "image angle" error in degrees (counter-clockwise positive) as the first
+    component; the rotation task's image_dirs give each action's sign in that coordinate.
+    """
+    image = obs.images["top"]
+    box = detector_box(image)
+    if box is not None:
+        memory["box"] = box
+    hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2HSV)
+    top_face = mask(image, "yellow") & (hsv[..., 2] > 200) & _inside(memory.get("box"), image.shape)
+    pts = np.argwhere(top_face)[:, ::-1].astype(np.float32)
+    if len(pts) < 30:
+        raise PerceptionError("rotation: the yellow block is not visible")
+    (_, _), (w, h), ang = cv2.minAreaRect(pts)
+    # OpenCV's rect angle is of the side of length w, in image (v-down) coordinates
+    long_dir = np.array([np.cos(np.deg2rad(ang)), np.sin(np.deg2rad(ang))])
+    if h > w:
+        long_dir = np.array([-long_dir[1], long_dir[0]])
+    tapes = blobs(image, "red", min_area=4)[:2]
+    if len(tapes) < 2:
+        raise PerceptionError("rotation: both red tapes on the gripper must be visible")
+    tape_dir = tapes[0].center - tapes[1].center
+    err = _fold(_line_angle_deg(long_dir) - _line_angle_deg(tape_dir))
+    return {"top": ServoError(np.array([err, 0.0]), 1.0)}

@@ -38,10 +38,12 @@ import mujoco
 import numpy as np
 from shapely.geometry import Polygon, box
 
+from recovlm.perception.color import largest_blob
+from recovlm.perception.servo import PerceptionError, ServoError, features_for
 from recovlm.sim.scene import BLUE, GREEN, RED, CameraSpec, add_box, add_camera, add_free_body, base_scene
 from recovlm.sim.variation import Distractor
 from recovlm.sim.world import World, down_orientation
-from recovlm.tasks.base import ActionEffect, MotionProtocol, MotionTask
+from recovlm.tasks.base import ActionEffect, MotionProtocol, MotionTask, Observation
 from recovlm.tasks.registry import register_task
 
 CUBE_HALF = 0.02
@@ -170,3 +172,27 @@ class TargetReach(MotionTask):
     def description(self) -> dict[str, str]:
         return {"tool": "the blue cube held by the gripper", "target": "the red square",
                 "goal": "the green goal area"}
+
+
+# ------------------------------------------------- the reference controller's perception
+
+GOAL_SIZE_M = 0.12  # the target-reach goal square (known from the task description)
+
+
+@features_for("target-reach")
+def target_reach_features(obs: Observation, memory: dict[str, Any]) -> dict[str, ServoError]:
+    """Cube (blue) to goal centre (red square; green area centre when the square is hidden)."""
+    image = obs.images["top"]
+    if "goal_px" not in memory:  # the goal does not move: measure it once, before any occlusion
+        goal = largest_blob(image, "green", min_area=200)
+        if goal is None:
+            raise PerceptionError("target-reach: the green goal area is not visible in the top view")
+        marker = largest_blob(image, "red", min_area=20)
+        inside = marker is not None and goal.bbox[0] <= marker.u <= goal.bbox[2] and goal.bbox[1] <= marker.v <= goal.bbox[3]
+        memory["goal_px"] = marker.center if inside else np.array([(goal.bbox[0] + goal.bbox[2]) / 2,
+                                                                   (goal.bbox[1] + goal.bbox[3]) / 2])
+        memory["px_per_m"] = (goal.bbox[2] - goal.bbox[0]) / GOAL_SIZE_M
+    cube = largest_blob(image, "blue", min_area=20)
+    if cube is None:
+        raise PerceptionError("target-reach: the blue cube is not visible in the top view")
+    return {"top": ServoError(memory["goal_px"] - cube.center, memory["px_per_m"])}
