@@ -459,16 +459,21 @@ def bench_cmd(
         return
     if not plan.runnable:
         fail(f"{plan.source}: no runnable cell (all {len(plan.cells)} skipped)")
-    check_cache(cache or plan.config.cache, cache_mode or plan.config.cache_mode, plan)
+    check_cache(transport.cache, transport.cache_mode, plan)
     from recovlm.eval.options import BenchOptions
 
     opts = BenchOptions(workers=workers, max_concurrency=max_concurrency, rpm=rpm, tpm=tpm,
                         resume=resume, save_frames=frames, model=transport,
                         openvla_url=openvla_url, executor=executor, address=address)
-    result = run_sweep(plan, out, opts)
-    console.print((Path(out) / "tables.md").read_text(encoding="utf-8"), markup=False)
+    print_sweep_result(run_sweep(plan, out, opts), out)
+
+
+def print_sweep_result(result, out: Path) -> None:
+    """The sweep's tables, its failed episodes or cells, and where everything is; a sweep
+    with failures exits 1 (resume runs only what failed)."""
     from rich.markup import escape
 
+    console.print((Path(out) / "tables.md").read_text(encoding="utf-8"), markup=False)
     for key, msg in result.errors.items():
         console.print(f"[red]error[/] {escape(key)}: {escape(msg)}")
     console.print(f"{result.ran} episodes and {result.trials} trials run in {result.wall_s:.1f} s; "

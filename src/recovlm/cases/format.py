@@ -127,21 +127,7 @@ def load_case(case_dir: Path, *, missing_images: str = "error", max_turns: int =
     """
     case_dir = Path(case_dir)
     name = case_dir.name
-    qf = case_dir / QUERY_FILE
-    if not case_dir.is_dir():
-        raise CaseFormatError(f"{case_dir} is not a folder")
-    if not qf.is_file():
-        raise CaseFormatError(f"{name}: no {QUERY_FILE} in the case folder")
-    if qf.stat().st_size > MAX_QUERY_BYTES:
-        raise CaseFormatError(f"{name}: {QUERY_FILE} is {qf.stat().st_size:,} bytes, more than "
-                              f"the {MAX_QUERY_BYTES:,} a case may have")
-    try:
-        data = json.loads(qf.read_text(encoding="utf-8-sig"))
-    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
-        raise CaseFormatError(f"{name}: {QUERY_FILE} is not valid JSON ({e})") from None
-    if not isinstance(data, dict):
-        raise CaseFormatError(f"{name}: {QUERY_FILE} must hold an object with 'system_msg' "
-                              f"and 'query', not a {type(data).__name__}")
+    data = _read_query_file(case_dir)
     system_msg = data.get("system_msg", "")
     if not isinstance(system_msg, str):
         raise CaseFormatError(f"{name}: 'system_msg' must be a string")
@@ -152,41 +138,8 @@ def load_case(case_dir: Path, *, missing_images: str = "error", max_turns: int =
     if len(query) > max_turns:
         raise CaseFormatError(f"{name}: {len(query)} turns, more than the {max_turns} a case may "
                               "have (--max-turns)")
-    turns: list[Turn] = []
     warnings: list[str] = []
-    for i, item in enumerate(query):
-        where = f"{name}: query[{i}]"
-        if isinstance(item, str):  # a bare text turn is unambiguous; accept it
-            item = [item, None]
-        if not isinstance(item, list) or len(item) not in (1, 2) or not isinstance(item[0], str):
-            raise CaseFormatError(f"{where}: expected [text, [image names] or null], "
-                                  f"got {json.dumps(item)[:80]}")
-        imgs = item[1] if len(item) == 2 else None
-        if imgs is None:
-            imgs = []
-        elif isinstance(imgs, str):
-            imgs = [imgs]
-        elif not isinstance(imgs, list):
-            raise CaseFormatError(f"{where}: the images must be a list of file names or null, "
-                                  f"got {json.dumps(imgs)[:80]}")
-        kept: list[str] = []
-        for img in imgs:
-            img = _safe_image(case_dir, img, where)
-            if not (case_dir / img).is_file():
-                if missing_images == "skip":
-                    warnings.append(f"query[{i}]: image {img!r} is missing; sent without it")
-                    continue
-                raise CaseFormatError(f"{where}: image {img!r} does not exist in {case_dir}")
-            problem = image_problem(case_dir / img)
-            if problem is not None:
-                if missing_images == "skip":
-                    warnings.append(f"query[{i}]: image {img!r} cannot be decoded ({problem}); "
-                                    "sent without it")
-                    continue
-                raise CaseFormatError(f"{where}: image {img!r} cannot be decoded as an image "
-                                      f"({problem}); replace the file")
-            kept.append(img)
-        turns.append(Turn(text=item[0], images=kept))
+    turns = [_turn(item, i, case_dir, missing_images, warnings) for i, item in enumerate(query)]
     phase, label = label_from_name(name)
     if label is None:
         warnings.append(f"no failure label in the folder name {name!r} "
@@ -194,6 +147,64 @@ def load_case(case_dir: Path, *, missing_images: str = "error", max_turns: int =
     return Case(name=name, path=case_dir, system_msg=system_msg, turns=turns,
                 record_points=data.get("record_points"), label=label, phase=phase,
                 warnings=warnings)
+
+
+def _read_query_file(case_dir: Path) -> dict[str, Any]:
+    """The case's ``query.json`` as an object, bounded in size; a clear error otherwise."""
+    name = case_dir.name
+    query_file = case_dir / QUERY_FILE
+    if not case_dir.is_dir():
+        raise CaseFormatError(f"{case_dir} is not a folder")
+    if not query_file.is_file():
+        raise CaseFormatError(f"{name}: no {QUERY_FILE} in the case folder")
+    if query_file.stat().st_size > MAX_QUERY_BYTES:
+        raise CaseFormatError(f"{name}: {QUERY_FILE} is {query_file.stat().st_size:,} bytes, "
+                              f"more than the {MAX_QUERY_BYTES:,} a case may have")
+    try:
+        data = json.loads(query_file.read_text(encoding="utf-8-sig"))
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as e:
+        raise CaseFormatError(f"{name}: {QUERY_FILE} is not valid JSON ({e})") from None
+    if not isinstance(data, dict):
+        raise CaseFormatError(f"{name}: {QUERY_FILE} must hold an object with 'system_msg' "
+                              f"and 'query', not a {type(data).__name__}")
+    return data
+
+
+def _turn(item: Any, i: int, case_dir: Path, missing_images: str, warnings: list[str]) -> Turn:
+    """``query[i]``, a ``[text, [image names] or null]`` pair, as a turn whose images exist
+    and decode (one that does not is an error, or with ``skip`` a warning and left out)."""
+    where = f"{case_dir.name}: query[{i}]"
+    if isinstance(item, str):  # a bare text turn is unambiguous; accept it
+        item = [item, None]
+    if not isinstance(item, list) or len(item) not in (1, 2) or not isinstance(item[0], str):
+        raise CaseFormatError(f"{where}: expected [text, [image names] or null], "
+                              f"got {json.dumps(item)[:80]}")
+    imgs = item[1] if len(item) == 2 else None
+    if imgs is None:
+        imgs = []
+    elif isinstance(imgs, str):
+        imgs = [imgs]
+    elif not isinstance(imgs, list):
+        raise CaseFormatError(f"{where}: the images must be a list of file names or null, "
+                              f"got {json.dumps(imgs)[:80]}")
+    kept: list[str] = []
+    for img in imgs:
+        img = _safe_image(case_dir, img, where)
+        if not (case_dir / img).is_file():
+            if missing_images == "skip":
+                warnings.append(f"query[{i}]: image {img!r} is missing; sent without it")
+                continue
+            raise CaseFormatError(f"{where}: image {img!r} does not exist in {case_dir}")
+        problem = image_problem(case_dir / img)
+        if problem is not None:
+            if missing_images == "skip":
+                warnings.append(f"query[{i}]: image {img!r} cannot be decoded ({problem}); "
+                                "sent without it")
+                continue
+            raise CaseFormatError(f"{where}: image {img!r} cannot be decoded as an image "
+                                  f"({problem}); replace the file")
+        kept.append(img)
+    return Turn(text=item[0], images=kept)
 
 
 def _natural_key(p: Path) -> list[Any]:

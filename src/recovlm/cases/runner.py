@@ -30,7 +30,7 @@ import json
 import time
 from importlib import resources
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 from pydantic import BaseModel, Field
 
@@ -272,16 +272,8 @@ def run_case(case_dir: Path, client: VLMClient, out: Path, *, grade: bool = True
     record.system_msg, record.record_points = case.system_msg, case.record_points
     record.warnings = list(case.warnings)
 
-    messages: list[Message] = [Message.system(case.system_msg)] if case.system_msg else []
     try:
-        for i, turn in enumerate(case.turns):
-            parts = [turn.text, *(ImagePart(image=case.image_path(n).resolve(), label=n)
-                                  for n in turn.images)]
-            messages.append(Message.user(*parts))
-            resp = client.complete(messages, **params)
-            messages.append(Message.assistant(resp.text or ""))
-            record.turns.append(_turn_record(i, turn.text, turn.images, resp))
-            _save(record, case_out, name)
+        messages = _converse(case, client, params, record, lambda: _save(record, case_out, name))
         record.recorded = _record_points(case.record_points, record.turns)
         if grade and case.label is not None:
             _grade(record, case, messages, client, params, structure_set, ignore_colors,
@@ -303,6 +295,23 @@ def run_case(case_dir: Path, client: VLMClient, out: Path, *, grade: bool = True
     record.wall_s = time.perf_counter() - t0
     _save(record, case_out, name)
     return record
+
+
+def _converse(case: Case, client: VLMClient, params: dict[str, Any], record: CaseRecord,
+              save: Callable[[], None]) -> list[Message]:
+    """The case's conversation, one turn at a time as the release sent it (each turn resends
+    the history); every answer is recorded and saved as it arrives, so an outage keeps the
+    turns already paid for. Returns the whole conversation, for grading."""
+    messages: list[Message] = [Message.system(case.system_msg)] if case.system_msg else []
+    for i, turn in enumerate(case.turns):
+        parts = [turn.text, *(ImagePart(image=case.image_path(n).resolve(), label=n)
+                              for n in turn.images)]
+        messages.append(Message.user(*parts))
+        resp = client.complete(messages, **params)
+        messages.append(Message.assistant(resp.text or ""))
+        record.turns.append(_turn_record(i, turn.text, turn.images, resp))
+        save()
+    return messages
 
 
 def _grade(record: CaseRecord, case: Case, messages: list[Message], client: VLMClient,

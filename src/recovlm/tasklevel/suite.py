@@ -350,93 +350,22 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
                identity: dict[str, Any], judge: Judge, repeats: int,
                mode: dict[str, Any] | None, execute: bool = True,
                workers: int = 1, variation: str = "clean") -> dict[str, Any]:
-    from recovlm.eval.outdir import OutputDirError
     from recovlm.eval.runner import open_run
-    from recovlm.vlm.base import ParseError, VLMError
 
-    log = out / "episodes.jsonl"
-    existing = open_run(out, identity, resume)
-    done: dict[tuple[str, int], dict] = {}
-    for r in (existing if resume else []):
-        if not is_trial(r):
-            raise OutputDirError(f"{log} holds motion episodes, not task-level trials; "
-                                 "choose another --out")
-        done.setdefault(record_key(r), r)
-    records = []
+    done = _resumed_samples(out, open_run(out, identity, resume), resume)
     if failures:
         foreign = [FailureType(f).value for f in failures if FailureType(f) not in suite_failures(suite)]
         if foreign:
             raise ValueError(f"failure type(s) {foreign} are not in {suite}; choose from "
                              f"{[f.value for f in suite_failures(suite)]}")
     keys = trial_keys(suite, seeds, structure_sets, failures, seed=seed)
-
-    def outage(e: Exception) -> bool:
-        return isinstance(e, VLMError) and not isinstance(e, ParseError)
-
-    from .execution import grade_execution
-
     pool = _physics_pool(workers) if workers > 1 else None
-    pending: deque[tuple[int, Future, Trial, TrialOutcome, dict, dict, float, int]] = deque()
-
-    def land(i: int, trial: Trial, outcome: TrialOutcome, metrics: dict, info: dict,
-             t0: float, rep: int) -> None:
-        rec = _record(trial, recoverer, outcome, metrics, info, time.perf_counter() - t0,
-                      repeat=rep)
-        append_episode(log, rec)
-        records[i] = rec
-        if on_trial:
-            on_trial(rec)
-
-    def flush(block: bool) -> None:
-        while pending and (block or pending[0][1].done()):
-            i, fut, trial, outcome, metrics, info, t0, rep = pending.popleft()
-            exec_metrics, info["execution"] = fut.result()
-            metrics.update(exec_metrics)
-            land(i, trial, outcome, metrics, info, t0, rep)
-
+    run = _SuiteRun(out / "episodes.jsonl", recoverer, judge, on_trial, execute, pool)
     try:
         if pool is not None:  # render the missing trials in the workers, all at once
             list(pool.map(_render, [(suite, s, f, k, trials_root, variation)
                                     for s, f, k in keys]))
-        for s, f, k in keys:
-            trial = generate_trial(suite, s, f, k, root=trials_root, variation=variation)
-            for rep in range(repeats):
-                if (trial.id, rep) in done:
-                    records.append(done[trial.id, rep])
-                    continue
-                t0 = time.perf_counter()
-                try:
-                    outcome = (recoverer.run_trial(trial, repeat=rep) if rep
-                               else recoverer.run_trial(trial))
-                except Exception as e:  # one broken trial is recorded, the run goes on
-                    if outage(e):
-                        raise  # an outage (or auth, replay miss): fatal, the trial unrecorded
-                    outcome = TrialOutcome(summary=None, error=f"{type(e).__name__}: {e}")
-                try:
-                    metrics, info = grade_outcome(trial, outcome, judge)
-                except Exception as e:
-                    if outage(e):
-                        raise
-                    # the judge failed otherwise: A unknown, scored 0, the error recorded
-                    metrics, info = grade_outcome(trial, outcome, _FailedJudge(judge.name, e))
-                records.append({})
-                if execute and pool is not None:
-                    pending.append((len(records) - 1, pool.submit(grade_execution, trial,
-                                                                  outcome),
-                                    trial, outcome, metrics, info, t0, rep))
-                    flush(block=False)
-                    continue
-                if execute:
-                    exec_metrics, info["execution"] = grade_execution(trial, outcome)
-                    metrics.update(exec_metrics)
-                land(len(records) - 1, trial, outcome, metrics, info, t0, rep)
-        flush(block=True)
-    except BaseException:
-        try:  # what finished before the error is kept (a resume then skips it)
-            flush(block=True)
-        except Exception:
-            pass
-        raise
+        run.trials(suite, keys, repeats, done, trials_root, variation)
     finally:
         if pool is not None:
             pool.shutdown(cancel_futures=True)
@@ -447,10 +376,114 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
                      "closed_set": getattr(recoverer, "closed_set_source", None), **(mode or {})},
             "executed": execute, "seed": seed, "seeds": seeds, "trial_seeds": list(range(seed, seed + seeds)),
             "structure_sets": sorted({s for s, _, _ in keys}),
-            "generation_s_per_trial": _mean([r.get("trial_generation_s") for r in records])}
-    summary = summarize_suite(suite, records, meta)
+            "generation_s_per_trial": _mean([r.get("trial_generation_s") for r in run.records])}
+    summary = summarize_suite(suite, run.records, meta)
     write_json_atomic(out / "summary.json", summary)
     return summary
+
+
+def _resumed_samples(out: Path, existing: list[dict], resume: bool
+                     ) -> dict[tuple[str, int], dict]:
+    """The samples a resumed suite already holds, by (trial id, repeat); a log of motion
+    episodes is refused."""
+    from recovlm.eval.outdir import OutputDirError
+
+    done: dict[tuple[str, int], dict] = {}
+    for r in (existing if resume else []):
+        if not is_trial(r):
+            raise OutputDirError(f"{out / 'episodes.jsonl'} holds motion episodes, not "
+                                 "task-level trials; choose another --out")
+        done.setdefault(record_key(r), r)
+    return done
+
+
+def _is_outage(err: Exception) -> bool:
+    """A model outage (or auth, a replay miss): fatal for the suite, the sample unrecorded;
+    a parse failure is the model's answer and is recorded."""
+    from recovlm.vlm.base import ParseError, VLMError
+
+    return isinstance(err, VLMError) and not isinstance(err, ParseError)
+
+
+class _SuiteRun:
+    """One suite's samples in order: each is answered, graded and (with ``execute``) its plan
+    executed, inline or, with a ``pool``, in the physics workers while the next is answered;
+    every sample lands in the log in order as soon as it is complete, so an error keeps what
+    finished before it (a resume then skips it)."""
+
+    def __init__(self, log: Path, recoverer: Recoverer, judge: Judge,
+                 on_trial: Callable[[dict], None] | None, execute: bool,
+                 pool: ProcessPoolExecutor | None) -> None:
+        self.log, self.recoverer, self.judge, self.on_trial = log, recoverer, judge, on_trial
+        self.execute, self.pool = execute, pool
+        self.records: list[dict] = []
+        self.pending: deque[tuple[int, Future, Trial, TrialOutcome, dict, dict, float, int]] = deque()
+
+    def trials(self, suite: str, keys: list, repeats: int, done: dict[tuple[str, int], dict],
+               trials_root: Path | None, variation: str) -> None:
+        try:
+            for s, f, k in keys:
+                trial = generate_trial(suite, s, f, k, root=trials_root, variation=variation)
+                for rep in range(repeats):
+                    if (trial.id, rep) in done:
+                        self.records.append(done[trial.id, rep])
+                    else:
+                        self.sample(trial, rep)
+            self.flush(block=True)
+        except BaseException:
+            try:  # what finished before the error is kept (a resume then skips it)
+                self.flush(block=True)
+            except Exception:
+                pass
+            raise
+
+    def sample(self, trial: Trial, rep: int) -> None:
+        """Answer and grade one sample; execute its plan here or in the pool."""
+        from .execution import grade_execution
+
+        t0 = time.perf_counter()
+        try:
+            outcome = (self.recoverer.run_trial(trial, repeat=rep) if rep
+                       else self.recoverer.run_trial(trial))
+        except Exception as e:  # one broken trial is recorded, the run goes on
+            if _is_outage(e):
+                raise
+            outcome = TrialOutcome(summary=None, error=f"{type(e).__name__}: {e}")
+        try:
+            metrics, info = grade_outcome(trial, outcome, self.judge)
+        except Exception as e:
+            if _is_outage(e):
+                raise
+            # the judge failed otherwise: A unknown, scored 0, the error recorded
+            metrics, info = grade_outcome(trial, outcome, _FailedJudge(self.judge.name, e))
+        self.records.append({})
+        index = len(self.records) - 1
+        if self.execute and self.pool is not None:
+            self.pending.append((index, self.pool.submit(grade_execution, trial, outcome),
+                                 trial, outcome, metrics, info, t0, rep))
+            self.flush(block=False)
+            return
+        if self.execute:
+            exec_metrics, info["execution"] = grade_execution(trial, outcome)
+            metrics.update(exec_metrics)
+        self.land(index, trial, outcome, metrics, info, t0, rep)
+
+    def flush(self, block: bool) -> None:
+        """Land the executed samples at the head of the queue (all of them with ``block``)."""
+        while self.pending and (block or self.pending[0][1].done()):
+            i, fut, trial, outcome, metrics, info, t0, rep = self.pending.popleft()
+            exec_metrics, info["execution"] = fut.result()
+            metrics.update(exec_metrics)
+            self.land(i, trial, outcome, metrics, info, t0, rep)
+
+    def land(self, i: int, trial: Trial, outcome: TrialOutcome, metrics: dict, info: dict,
+             t0: float, rep: int) -> None:
+        rec = _record(trial, self.recoverer, outcome, metrics, info, time.perf_counter() - t0,
+                      repeat=rep)
+        append_episode(self.log, rec)
+        self.records[i] = rec
+        if self.on_trial:
+            self.on_trial(rec)
 
 
 def _physics_pool(workers: int) -> ProcessPoolExecutor:

@@ -237,28 +237,36 @@ def call_with_retry(fn: Callable[..., T], policy: RetryPolicy, classify: Classif
             msg = scrub(failure.message, secrets)
             last_msg = msg
             stats["errors"].append(msg[:200])
-            if failure.kind == "auth":
-                hint = f" {auth_hint}" if auth_hint else ""
-                raise AuthenticationError(
-                    f"{what}: the server rejected the credentials (HTTP {failure.status})."
-                    f"{hint} Server said: {msg}") from None
-            if failure.kind == "fatal":
-                status = f"HTTP {failure.status}: " if failure.status else ""
-                raise VLMError(f"{what} failed: {status}{msg}") from exc
-            elapsed = max(policy.clock() - start, waited)
-            if attempt >= policy.max_attempts:
-                raise VLMError(f"{what} failed after {attempt} attempts "
-                               f"({elapsed:.1f} s): {msg}") from exc
-            delay = (failure.retry_after_s if failure.retry_after_s is not None
-                     else policy.backoff(attempt))
-            if elapsed + delay >= policy.max_total_s:
-                raise VLMError(f"{what} failed after {attempt} attempts ({elapsed:.1f} s): "
-                               f"the next wait ({delay:.1f} s) would exceed the "
-                               f"{policy.max_total_s:g} s retry budget; last error: "
-                               f"{msg}") from exc
+            delay = _next_wait(failure, msg, exc, attempt, max(policy.clock() - start, waited),
+                               policy, what, auth_hint)
             policy.sleep(delay)
             waited += delay
             stats["waited_s"] = round(waited, 3)
+
+
+def _next_wait(failure: Failure, msg: str, exc: Exception, attempt: int, elapsed: float,
+               policy: RetryPolicy, what: str, auth_hint: str) -> float:
+    """Seconds to wait before the next attempt after ``failure``; or the error that ends the
+    call: credentials rejected, a non-transient error, the attempts or the budget spent."""
+    if failure.kind == "auth":
+        hint = f" {auth_hint}" if auth_hint else ""
+        raise AuthenticationError(
+            f"{what}: the server rejected the credentials (HTTP {failure.status})."
+            f"{hint} Server said: {msg}") from None
+    if failure.kind == "fatal":
+        status = f"HTTP {failure.status}: " if failure.status else ""
+        raise VLMError(f"{what} failed: {status}{msg}") from exc
+    if attempt >= policy.max_attempts:
+        raise VLMError(f"{what} failed after {attempt} attempts "
+                       f"({elapsed:.1f} s): {msg}") from exc
+    delay = (failure.retry_after_s if failure.retry_after_s is not None
+             else policy.backoff(attempt))
+    if elapsed + delay >= policy.max_total_s:
+        raise VLMError(f"{what} failed after {attempt} attempts ({elapsed:.1f} s): "
+                       f"the next wait ({delay:.1f} s) would exceed the "
+                       f"{policy.max_total_s:g} s retry budget; last error: "
+                       f"{msg}") from exc
+    return delay
 
 
 def sdk_error_classifier(sdk: Any) -> Callable[[BaseException], "Failure | None"]:
