@@ -100,39 +100,64 @@ def test_reference_controller_meets_the_threshold(tid, needed, reference_runner)
 
 
 # ----------------------------------------------------------------- blind policies and cheats
-def _blind_wins(tid: str, policy: str, n: int = 20) -> tuple[int, list[str]]:
+@pytest.fixture(scope="module")
+def blind_tasks():
+    """One task per id for every blind-policy test (each episode resets the world), with its
+    observation left unrendered: a policy that never looks needs no images, and the grasp
+    is decided by the physics alone (a test below checks that skipping them changes
+    nothing)."""
+    tasks: dict = {}
+    yield tasks
+    for task in tasks.values():
+        task.close()
+
+
+def _blind_task(tasks: dict, tid: str):
+    if tid not in tasks:
+        task = make_task(tid)
+        task.observe = lambda: None  # the blind policies below never read an observation
+        tasks[tid] = task
+    return tasks[tid]
+
+
+def _blind_wins(task, policy: str, n: int = 20) -> tuple[int, list[str]]:
     """Successes of a policy that never looks: one action every step, or a seeded random one."""
     from recovlm.eval.runner import episode_seeds
 
-    task = make_task(tid)
     wins, events = 0, []
-    try:
-        for seed in episode_seeds(0, n):
-            task.reset(seed)
-            rng = np.random.default_rng(seed)
-            while not task.done:
-                action = str(rng.choice(task.protocol.actions)) if policy == "random" else policy
-                events += task.step(action).events
-            wins += int(task.metrics()["success"])
-    finally:
-        task.close()
+    for seed in episode_seeds(0, n):
+        task.reset(seed)
+        rng = np.random.default_rng(seed)
+        while not task.done:
+            action = str(rng.choice(task.protocol.actions)) if policy == "random" else policy
+            events += task.step(action).events
+        wins += int(task.metrics()["success"])
     return wins, events
+
+
+def test_blind_episodes_do_not_depend_on_the_unrendered_observation(blind_tasks):
+    seen = make_task("grasp-2d")
+    try:
+        assert _blind_wins(seen, "random", n=2) == \
+            _blind_wins(_blind_task(blind_tasks, "grasp-2d"), "random", n=2)
+    finally:
+        seen.close()
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("tid,action", [(cls.id, a) for cls in (G.GraspOneD, G.GraspTwoD, G.GraspThreeD)
                                         for a in cls.protocol.actions])
-def test_a_constant_action_does_not_grasp(tid, action):
+def test_a_constant_action_does_not_grasp(tid, action, blind_tasks):
     """Pressing one action until the budget ends must not find the grasp pose (no hidden floor,
     wall or shelf that stops the hand there)."""
-    wins, _ = _blind_wins(tid, action)
+    wins, _ = _blind_wins(_blind_task(blind_tasks, tid), action)
     assert wins <= 2, f"{tid}: always-{action} grasped {wins}/20"
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("tid", ["grasp-1d", "grasp-2d", "grasp-3d"])
-def test_a_random_policy_stays_near_chance(tid):
-    wins, _ = _blind_wins(tid, "random")
+def test_a_random_policy_stays_near_chance(tid, blind_tasks):
+    wins, _ = _blind_wins(_blind_task(blind_tasks, tid), "random")
     assert wins <= 8, f"{tid}: a random policy grasped {wins}/20 (the reference needs 18/20)"
 
 

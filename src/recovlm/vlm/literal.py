@@ -435,7 +435,7 @@ def _options(block: str) -> list[_Option]:
 class LiteralClient:
     """``literal:`` -- answers from the pixels and the words only (see the module docstring)."""
 
-    def __init__(self, model: str = "", **_ignored_transport: Any) -> None:
+    def __init__(self, model: str = "") -> None:
         self.model = model or "literal"
         self.name = f"literal:{model}" if model else "literal:"
 
