@@ -131,11 +131,15 @@ def run_cmd(
         check_robot_run(task, robot, variation)
     if task not in SUITES:
         for name, value in (("--judge", judge), ("--repeats", repeats), ("--sampling", sampling)):
-            if value is not None:
+            if value is not None and not (task == "lego-build" and name == "--sampling"):
                 fail(f"{name} applies to the task-level suites (lego-pick, lego-place), not {task}")
     check_counts(episodes, seed)
     if task == "lego-build" and not on_robot:  # monitored builds: recovlm.tasklevel.build
-        run_lego_builds(policy, 20 if episodes is None else episodes, seed, out, replan_rounds)
+        from recovlm.tasklevel.cli import run_lego_build
+
+        run_lego_build(policy=policy, strategy=strategy, model=model, episodes=episodes,
+                       seed=seed, out=out, resume=resume, rounds=replan_rounds,
+                       sampling=sampling, variation=variation, console=console, fail=fail)
     elif task in SUITES and not on_robot:  # task-level suites: recovlm.tasklevel
         from recovlm.tasklevel.cli import run_tasklevel
 
@@ -179,20 +183,6 @@ def check_robot_run(task: str, robot: Optional[str], variation: str) -> None:
         fail("--variation varies the simulated scene; with --robot the scene is the robot "
              "server's (a real camera varies by itself)")
     check_base_url(robot, "--robot")
-
-
-def run_lego_builds(policy: str, builds: int, seed: int, out: Path, rounds: int) -> None:
-    """``recovlm run lego-build``: monitored builds (:mod:`recovlm.tasklevel.build`)."""
-    from recovlm.tasklevel.build import print_builds, run_builds
-
-    if builds <= 0:
-        fail(f"--episodes (builds) must be a positive number, got {builds}")
-    try:
-        summary = run_builds(list(range(seed, seed + builds)), out, policy=policy, rounds=rounds)
-    except (ValueError, FileExistsError) as err:
-        fail(str(err))
-    print_builds(summary, console)
-    console.print(f"results in {out}/ (episodes.jsonl, summary.json)")
 
 
 @dataclass

@@ -56,7 +56,7 @@ RECOVERERS: Registry[Callable[..., Any]] = Registry("task-level recoverer",
 
 @RECOVERERS.register("reference")
 def _reference_recoverer(strategy: str | None, model: ModelOptions, replan_rounds: int,
-                         sampling: str | None) -> Any:
+                         sampling: str | None, closed_set: bool = True) -> Any:
     """The offline recoverer reads no model options: there is nothing for them to change."""
     from .reference_recoverer import ReferencePolicy
     return ReferencePolicy()
@@ -64,7 +64,7 @@ def _reference_recoverer(strategy: str | None, model: ModelOptions, replan_round
 
 @RECOVERERS.register("vlm")
 def _vlm_recoverer(strategy: str | None, model: ModelOptions, replan_rounds: int,
-                   sampling: str | None) -> Any:
+                   sampling: str | None, closed_set: bool = True) -> Any:
     if not model.spec:
         raise ValueError("--policy vlm needs --vlm BACKEND:MODEL, e.g. openai:gpt-4o")
     if replan_rounds < 0:
@@ -75,20 +75,23 @@ def _vlm_recoverer(strategy: str | None, model: ModelOptions, replan_rounds: int
     sampling = sampling or DEFAULT_SAMPLING
     sampling_params(sampling)  # a bad name fails before any client is made
     return VLMRecoverer(model.client(), strategy=strategy or DEFAULT_STRATEGY,
-                        replan_rounds=replan_rounds, sampling=sampling)
+                        replan_rounds=replan_rounds, sampling=sampling, closed_set=closed_set)
 
 
 def make_recoverer(policy: str, strategy: str | None = None,
                    model: ModelOptions | None = None,
-                   replan_rounds: int = DEFAULT_REPLAN_ROUNDS, sampling: str | None = None):
+                   replan_rounds: int = DEFAULT_REPLAN_ROUNDS, sampling: str | None = None,
+                   closed_set: bool = True):
     """A recoverer for ``policy`` (:data:`RECOVERERS`: reference | vlm).
 
     ``model``: the model and its transport (spec, base URL, cache, timeout, image size,
     retry budget); ``replan_rounds``: verified replanning rounds of the VLM recoverer (0
     disables it); ``sampling``: ``release`` (default: as the release, no temperature,
-    max_tokens 512) or ``greedy``."""
+    max_tokens 512) or ``greedy``; ``closed_set``: the VLM also picks a failure id from the
+    list (``analysis_closed``)."""
     return RECOVERERS.get(policy)(strategy=strategy, model=model or ModelOptions(),
-                                  replan_rounds=replan_rounds, sampling=sampling)
+                                  replan_rounds=replan_rounds, sampling=sampling,
+                                  closed_set=closed_set)
 
 
 def _check_counts(policy: str, seeds: int, seed: int, repeats: int, sampling: str | None,
@@ -198,3 +201,60 @@ def print_tasklevel(summary: dict, console: Console) -> None:
         console.print("over repeats: " + " ".join(
             f"{k}={v['mean']:.3f}±{v['sd']:.3f} [{v['min']:.2f}-{v['max']:.2f}]"
             for k, v in pr.items() if v.get("mean") is not None))
+
+
+def make_monitor(policy: str, strategy: str | None = None, model: ModelOptions | None = None,
+                 sampling: str | None = None):
+    """The monitor of a build (:mod:`.monitor`) for ``policy``: the reference recoverer, or
+    the VLM recoverer built as for the suites (:func:`make_recoverer`) without verified
+    replanning (a build executes the plan and looks again instead) and without the
+    closed-set question (nothing in a build grades the named type: a request saved per look)."""
+    from .monitor import ReferenceMonitor, VLMMonitor
+
+    if sampling is not None and policy != "vlm":
+        raise ValueError(f"--sampling applies to --policy vlm only (the {policy} recoverer "
+                         "samples nothing)")
+    rec = make_recoverer(policy, strategy, model, replan_rounds=0, sampling=sampling,
+                         closed_set=False)
+    return VLMMonitor(rec) if rec.name == "vlm" else ReferenceMonitor()
+
+
+def run_lego_build(*, policy: str, strategy: str | None, model: ModelOptions,
+                   episodes: int | None, seed: int, out: Path, resume: bool, rounds: int,
+                   sampling: str | None, variation: str, console: Console,
+                   fail: Callable[[str], NoReturn]) -> dict:
+    """``recovlm run lego-build``: ``episodes`` builds (default 20) from seed ``seed`` on,
+    watched by ``policy``'s monitor, up to ``rounds`` recovery rounds per failure."""
+    from recovlm.eval.outdir import OutputDirError
+    from recovlm.eval.progress import progress_for
+    from recovlm.vlm.base import VLMError
+
+    from .build import print_builds, run_builds
+
+    n = 20 if episodes is None else episodes
+    if n <= 0:
+        fail(f"--episodes (builds) must be a positive number, got {n}")
+    if rounds < 0:
+        fail(f"--replan-rounds (recovery rounds of a build) must be 0 or more, got {rounds}")
+    try:
+        monitor = make_monitor(policy, strategy, model, sampling)
+    except (ValueError, VLMError) as err:
+        fail(str(err))
+    console.print(f"lego-build: {n} builds from seed {seed}, monitor {monitor.name}"
+                  + (f" ({monitor.model}, {monitor.strategy})" if monitor.model else "")
+                  + f", up to {rounds} recovery rounds; variation {variation}")
+    progress = progress_for(console, f"lego-build [{policy}] builds")
+    try:
+        with progress:
+            progress.start(n, 0)
+            summary = run_builds(list(range(seed, seed + n)), out, rounds=rounds,
+                                 monitor=monitor, variation=variation, resume=resume,
+                                 on_build=lambda r: progress.advance())
+    except (ValueError, FileExistsError, OutputDirError) as err:
+        fail(str(err))
+    except VLMError as err:  # auth, outage, replay miss: finished builds are kept
+        fail(f"{err}\nfinished builds are kept in {out}/episodes.jsonl; fix the cause and "
+             "rerun with --resume")
+    print_builds(summary, console)
+    console.print(f"results in {out}/ (episodes.jsonl, summary.json, images/)")
+    return summary
