@@ -129,10 +129,7 @@ def run_cmd(
     on_robot = robot is not None or is_spec_path(task)
     if on_robot:
         check_robot_run(task, robot, variation)
-    if task not in SUITES:
-        for name, value in (("--judge", judge), ("--repeats", repeats), ("--sampling", sampling)):
-            if value is not None and not (task == "lego-build" and name == "--sampling"):
-                fail(f"{name} applies to the task-level suites (lego-pick, lego-place), not {task}")
+    check_suite_flags(task, judge=judge, repeats=repeats, sampling=sampling)
     check_counts(episodes, seed)
     if task == "lego-build" and not on_robot:  # monitored builds: recovlm.tasklevel.build
         from recovlm.tasklevel.cli import run_lego_build
@@ -152,6 +149,18 @@ def run_cmd(
                    seed=seed, out=out, resume=resume, frames=frames, openvla_url=openvla_url,
                    unnorm_key=unnorm_key, variation=variation, robot=robot,
                    confirm=confirm_episodes)
+
+
+def check_suite_flags(task: str, **flags) -> None:
+    """``--judge``, ``--repeats`` and ``--sampling`` belong to the task-level suites
+    (``--sampling`` to lego-build's VLM monitor too): given to another task, one line."""
+    from recovlm.tasklevel.trials import SUITES
+
+    if task in SUITES:
+        return
+    for name, value in flags.items():
+        if value is not None and not (task == "lego-build" and name == "sampling"):
+            fail(f"--{name} applies to the task-level suites (lego-pick, lego-place), not {task}")
 
 
 def check_variation(level: str) -> str:
