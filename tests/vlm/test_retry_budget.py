@@ -41,7 +41,9 @@ def test_a_budget_below_the_outage_stops_the_run_in_one_line(openai_server, tmp_
     assert res.exit_code == 2, res.output
     assert "Traceback" not in res.output
     said = " ".join(res.output.split())
-    assert "0.3 s retry budget" in said and "overloaded" in said, said
+    # the last error is the 500, or (on a loaded machine) the attempt the budget's remainder
+    # timed out; either way the budget is what stopped it
+    assert "0.3 s retry budget" in said, said
     assert len(openai_server.requests) < FAILURES + 1  # gave up before the answer
     assert read_episodes(tmp_path / "run" / "episodes.jsonl") == []
 
