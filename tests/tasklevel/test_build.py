@@ -107,7 +107,10 @@ def test_a_vlm_monitor_over_http_watches_a_build_and_its_plan_is_executed(tmp_pa
     openai_server.default = _stand_in([
         (True, "fail_to_pick", []), (False, "none", []),
         (True, "place_wrong_position", ["Pick", "Place"]), (False, "none", [])])
-    monitor = make_monitor("vlm", "original", "openai:gpt-4o", openai_server.url + "/v1")
+    from recovlm.vlm.options import ModelOptions
+
+    monitor = make_monitor("vlm", "original",
+                           ModelOptions(spec="openai:gpt-4o", base_url=openai_server.url + "/v1"))
     out = tmp_path / "b"
     s = run_builds([6], out, n_bricks=1, monitor=monitor)  # seed 6: place_wrong_position
     rec = json.loads((out / "episodes.jsonl").read_text().splitlines()[0])
