@@ -198,6 +198,7 @@ def run_motion(task: str, policy: str, strategy: Optional[str], vlm: Optional[st
                           unnorm_key=unnorm_key, image_max_side=image_max_side,
                           timeout=timeout)
         env = make_task(task, key_visual_elements=pol.visual_elements, variation=variation)
+        env.set_element_style(getattr(pol, "element_style", None))
     except (UnknownTaskError, UnknownPolicyError, ValueError, VLMError) as err:
         fail(str(err))
     meta = {"task": task, "policy": policy, "strategy": getattr(pol, "strategy", strategy),

@@ -60,6 +60,7 @@ def first_step_queries(task: str, strategy: str | None, max_side: int = 768
 
     spec = get_strategy(strategy or DEFAULT_STRATEGY)
     env = make_task(task, key_visual_elements=visual_elements_for(spec, task))
+    env.set_element_style(spec.element_style)
     try:
         obs = env.reset(episode_seeds(0, 1)[0])
         return tuple(QueryShape(q.name, sum(1 for m in q.messages for p in m.parts

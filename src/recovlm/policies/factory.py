@@ -81,6 +81,8 @@ def _vlm(strategy: Any = None, vlm: str | None = None, base_url: str | None = No
             options["image"] = ImageEncoding(max_side=int(image_max_side) or None)
         if timeout is not None and parse_spec(vlm)[0] in ("openai", "anthropic"):
             options["timeout"] = _positive_timeout(timeout)
+        if spec.image_detail != "default" and parse_spec(vlm)[0] in ("openai", "literal-limited"):
+            options["image_detail"] = spec.image_detail  # a strategy's model knob
         client = make_client(vlm, base_url=base_url, cache=store, **options)
     return VLMPolicy(client, spec, task, prompt_dir=prompt_dir, params=params)
 

@@ -99,12 +99,16 @@ class VLMPolicy:
         self.strategy = self.spec.name
         self.model_name = getattr(client, "name", type(client).__name__)
         self.prompt_dir = prompt_dir
-        self.params = dict(params or {})
+        self.params = {**self.spec.model_params(), **dict(params or {})}
         self.visual_elements = visual_elements_for(self.spec, task)
+        #: what the task's marker geoms and boxes must look like (whoever builds the task
+        #: calls ``task.set_element_style(policy.element_style)``)
+        self.element_style = self.spec.element_style
         self.builder: PromptBuilder | None = None
         self._last_axis = -1
         if isinstance(task, MotionTask):
             task.set_visual_elements(self.visual_elements)
+            task.set_element_style(self.element_style)
 
     # ---------------------------------------------------------------- protocol
     def reset(self, task: "MotionTask | TaskSpec", seed: int) -> None:
@@ -117,6 +121,12 @@ class VLMPolicy:
                 f"strategy {self.strategy!r} needs the task built with key_visual_elements="
                 f"{list(expected)}, but {spec.id} shows {list(spec.shown_elements)}; build it "
                 f"with key_visual_elements=policy.visual_elements")
+        style = getattr(task, "element_style", None)
+        if isinstance(task, MotionTask) and style != self.element_style:
+            raise ValueError(
+                f"strategy {self.strategy!r} needs the task's markers styled as "
+                f"{self.element_style}, but {spec.id} shows {style}; call "
+                f"task.set_element_style(policy.element_style) before the episode")
         self.builder = PromptBuilder(spec, self.spec, self.prompt_dir)
         self._last_axis = -1
 

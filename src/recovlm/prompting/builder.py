@@ -30,6 +30,7 @@ file, works without code here.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -160,6 +161,46 @@ class PromptBuilder:
         # what the unmarked things look like: the key visual elements stand in for these
         # words when they are shown (optimization 1), so they are said only without them
         self.looks = [] if shown else list(self.facts.get("looks") or [])
+        if shown:
+            self._restyle_marker_words()
+
+    def _restyle_marker_words(self) -> None:
+        """Say what the style shows: a marker drawn in another colour is called by that
+        colour, and one drawn bigger or smaller is stated at its new size (the task.yaml's
+        ``markers:`` entry gives the words, e.g. ``phrase: red square``, ``colour: red``)."""
+        s = self.strategy
+        marker = self.facts.get("markers") or {}
+        phrase, colour = marker.get("phrase"), marker.get("colour")
+        if not phrase or (s.marker_color in ("default", colour) and s.marker_scale == 1.0):
+            return
+        new = phrase if s.marker_color in ("default", colour) else phrase.replace(
+            colour, s.marker_color, 1)
+
+        def fix(text: str) -> str:
+            text = text.replace(phrase, new)
+            return re.sub(rf"(The {re.escape(new)} is )([\d.]+)( cm)",
+                          lambda m: f"{m[1]}{float(m[2]) * s.marker_scale:.3g}{m[3]}", text)
+
+        self.tool, self.target = fix(self.tool), fix(self.target)
+        self.elements = [fix(e) for e in self.elements]
+        self.sizes = [fix(x) for x in self.sizes]
+        self.alignment = {k: fix(v) if isinstance(v, str) else v
+                          for k, v in self.alignment.items()}
+        self.facts = {**self.facts, "judge": fix(self.facts.get("judge") or "")}
+
+    def _wording_context(self) -> dict[str, Any]:
+        """The text knobs' variables: how the relation is asked, the summary's wording and
+        the free-text instructions."""
+        s = self.strategy
+        relation = self.wording["relation"]
+        if s.position_wording == "relative":
+            question = f"What is the relative {relation} of {self.tool} to {self.target}"
+            phrase = f"the relative {relation} of {self.tool} to {self.target}"
+        else:
+            question = f"Where are {self.tool} and {self.target} in the image"
+            phrase = f"where {self.tool} and {self.target} are in the image"
+        return {"relation_question": question, "relation_phrase": phrase,
+                "summary_wording": s.summary_wording, "instructions": s.instructions.strip()}
 
     # ------------------------------------------------------------------ context
     def context(self, obs: Observation) -> dict[str, Any]:
@@ -191,6 +232,7 @@ class PromptBuilder:
             "analysis_field": s.analysis_field, "offset_field": self._offset_field,
             "directions": self._directions, "stop_ends_episode": s.stop_ends_episode,
             "analysis": None, "axis": None, "in_conversation": False,
+            **self._wording_context(),
         }
 
     @property
@@ -220,13 +262,14 @@ class PromptBuilder:
             if self.strategy.action_arrows:
                 arrows = {a: self.task.effects[a].image_dirs[cam] for a in self.task.protocol.actions
                           if cam in self.task.effects[a].image_dirs}
-            image = annotate(obs.images[cam], label=label, arrows=arrows)
+            image = annotate(obs.images[cam], label=label, arrows=arrows,
+                             grid=self.strategy.grid, max_side=self.strategy.image_size)
             if many:
                 parts.append(f'Image {i + 1}: the "{cam}" camera, {self.camera_labels[cam]}.')
             parts.append(ImagePart(image, label=cam))
             refs.append({"camera": cam, "label": self.camera_labels[cam],
                          "frame": f"step{obs.step:02d}_{cam}.jpg",
-                         "annotated": bool(label or arrows)})
+                         "annotated": bool(label or arrows or self.strategy.grid)})
         return parts, refs
 
     def _render(self, obs: Observation, part: str, axis: Axis | None = None,

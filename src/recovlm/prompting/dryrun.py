@@ -41,6 +41,7 @@ def write_dry_run(task_id: str, strategy: "str | Strategy", seed: int, out: str 
     out.mkdir(parents=True, exist_ok=True)
     elements = visual_elements_for(spec, task_id)
     task = make_task(task_id, key_visual_elements=elements, variation=variation)
+    task.set_element_style(spec.element_style)
     written: list[Path] = []
     try:
         ep_seed = episode_seeds(seed, 1)[0]

@@ -15,9 +15,14 @@ or ``"full+axis_combination=one"`` (a preset, then ``+part`` / ``-part`` / ``+pa
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
 from typing import Any, Literal
 
 ActionSpace = Literal["continuous", "discrete"]
+MarkerColor = Literal["default", "red", "yellow"]
+PositionWording = Literal["relative", "absolute"]
+SummaryWording = Literal["default", "brief"]
+ImageDetail = Literal["default", "low", "high", "auto"]
 DetectorScope = Literal["per_axis", "shared"]
 AxisCombination = Literal["all", "one"]
 #: the parts that take one of a few words, with their allowed values
@@ -25,7 +30,27 @@ CHOICE_PARTS: dict[str, tuple[str, ...]] = {
     "action_space": ("continuous", "discrete"),
     "detector_scope": ("per_axis", "shared"),
     "axis_combination": ("all", "one"),
+    "marker_color": ("default", "red", "yellow"),
+    "position_wording": ("relative", "absolute"),
+    "summary_wording": ("default", "brief"),
+    "image_detail": ("default", "low", "high", "auto"),
 }
+#: numeric knobs: (type, lowest, highest); ``None`` bounds are open
+NUMERIC_PARTS: dict[str, tuple[type, float | None, float | None]] = {
+    "marker_scale": (float, 0.2, 4.0),
+    "marker_opacity": (float, 0.05, 1.0),
+    "box_thickness": (int, 1, 8),
+    "grid": (int, 0, 16),
+    "image_size": (int, 0, 4096),
+    "temperature": (float, -1.0, 2.0),
+}
+#: the knobs an optimizer searches beyond the paper's parts (:mod:`recovlm.optimize`): each
+#: one's default is today's behaviour, and a knob at its default is left out of
+#: :meth:`Strategy.parts`, so every preset, and every run folder made before the knobs,
+#: keeps its identity
+STYLE_PARTS = ("marker_scale", "marker_color", "marker_opacity", "box_thickness",
+               "box_labels", "grid", "image_size", "position_wording", "summary_wording",
+               "instructions", "temperature", "image_detail")
 
 
 @dataclass(frozen=True)
@@ -62,6 +87,22 @@ class Strategy:
       paper): it is a step with no move and the episode runs to its step limit.
     - ``analysis_field``: structured answers carry a short ``analysis`` string before the
       action (the paper's answers are the action alone).
+
+    Style knobs (what ``recovlm optimize`` searches; every default is the paper's look and
+    wording, so no preset changes):
+
+    - scene elements: ``marker_scale`` (the task's small markers, e.g. target-reach's red
+      square, grown or shrunk in the scene, and their stated size with them),
+      ``marker_color`` (``default`` or another colour word, said in the text too),
+      ``marker_opacity``; detector boxes: ``box_thickness``, ``box_labels``;
+    - 2D overlays: ``grid`` (a coordinate grid of N cells a side, 0: none) and
+      ``image_size`` (the longest side of every image sent, 0: as rendered);
+    - text: ``position_wording`` (``relative``: "the relative position of X to Y";
+      ``absolute``: "where X and Y are in the image"), ``summary_wording``, and
+      ``instructions``, a free-text paragraph added to the system message (what gepa
+      evolves);
+    - model: ``temperature`` (-1: the client's default) and ``image_detail`` (OpenAI's
+      ``detail``; ``default``: the client's).
     """
 
     name: str = "custom"
@@ -76,6 +117,18 @@ class Strategy:
     axis_combination: AxisCombination = "all"
     stop_ends_episode: bool = False
     analysis_field: bool = False
+    marker_scale: float = 1.0
+    marker_color: MarkerColor = "default"
+    marker_opacity: float = 1.0
+    box_thickness: int = 2
+    box_labels: bool = True
+    grid: int = 0
+    image_size: int = 0
+    position_wording: PositionWording = "relative"
+    summary_wording: SummaryWording = "default"
+    instructions: str = ""
+    temperature: float = -1.0
+    image_detail: ImageDetail = "default"
 
     def __post_init__(self) -> None:
         for part, allowed in CHOICE_PARTS.items():
@@ -83,17 +136,59 @@ class Strategy:
             if value not in allowed:
                 raise ValueError(f"{part} must be one of {', '.join(map(repr, allowed))}, "
                                  f"not {value!r}")
+        for part, (kind, lo, hi) in NUMERIC_PARTS.items():
+            value = getattr(self, part)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or (
+                    kind is int and value != int(value)):
+                raise ValueError(f"{part} must be {'an integer' if kind is int else 'a number'}"
+                                 f", not {value!r}")
+            if (lo is not None and value < lo) or (hi is not None and value > hi):
+                raise ValueError(f"{part} must be within [{lo}, {hi}], not {value!r}")
+            object.__setattr__(self, part, kind(value))
+        if not isinstance(self.instructions, str):
+            raise ValueError(f"instructions must be text, not {type(self.instructions).__name__}")
 
     @property
     def continuous(self) -> bool:
         return self.action_space == "continuous"
 
     def parts(self) -> dict[str, Any]:
-        return {k: v for k, v in asdict(self).items() if k != "name"}
+        """The parts that say how a step is asked; style knobs only where they differ from
+        their default (so a preset's parts are what they were before the knobs existed)."""
+        return {k: v for k, v in asdict(self).items()
+                if k != "name" and (k not in STYLE_PARTS or v != _DEFAULTS[k])}
+
+    @property
+    def element_style(self) -> "ElementStyle":
+        """What the scene's key visual elements look like under this strategy."""
+        return ElementStyle(self.marker_scale, self.marker_color, self.marker_opacity,
+                            self.box_thickness, self.box_labels)
+
+    def model_params(self) -> dict[str, Any]:
+        """Per-call sampling parameters this strategy sets (none by default)."""
+        return {} if self.temperature < 0 else {"temperature": self.temperature}
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        return {"name": self.name, **self.parts()}
 
+
+@dataclass(frozen=True)
+class ElementStyle:
+    """The look of a task's key visual elements: what a simulated task applies to its marker
+    geoms and detector boxes (:meth:`recovlm.tasks.base.MotionTask.set_element_style`)."""
+
+    marker_scale: float = 1.0
+    marker_color: str = "default"
+    marker_opacity: float = 1.0
+    box_thickness: int = 2
+    box_labels: bool = True
+
+    @property
+    def is_default(self) -> bool:
+        return self == ElementStyle()
+
+
+_DEFAULTS = {f.name: f.default for f in fields(Strategy)}
 
 #: recovlm's loop before it followed the paper's (kept for ablations; see the class docstring)
 RECOVLM_LOOP = dict(detector_scope="shared", summary_in_conversation=False,
@@ -131,30 +226,44 @@ def strategy_ids() -> list[str]:
 
 
 def get_strategy(spec: "str | Strategy | dict[str, Any]") -> Strategy:
-    """A strategy from a registered name, a dict of parts, or a spec string.
+    """A strategy from a registered name, a dict of parts, a spec string, or a strategy file.
 
     Spec strings: ``PRESET[+PART|-PART|+PART=VALUE]...``, e.g. ``relative+decompose_axes``,
-    ``full-visual_elements``, ``original+detector``. Part aliases: ``kve``, ``detector``,
-    ``axes``, ``discrete``, ``continuous``.
+    ``full-visual_elements``, ``original+detector``, ``full+marker_scale=2``. Part aliases:
+    ``kve``, ``detector``, ``axes``, ``discrete``, ``continuous``. A path ending in ``.yaml``
+    or ``.yml`` is a strategy file (:func:`load_strategy_file`), e.g. what ``recovlm
+    optimize`` writes.
     """
     if isinstance(spec, Strategy):
         return spec
     if isinstance(spec, dict):
         parts = dict(spec)
-        base = STRATEGIES.get(parts.pop("base", ""), Strategy())
+        base_name = parts.pop("base", "")
+        if base_name and base_name not in STRATEGIES:
+            from recovlm.registry import unknown_message
+            raise ValueError(unknown_message("prompt strategy", base_name, list(STRATEGIES)))
+        base = STRATEGIES.get(base_name, Strategy())
         name = parts.pop("name", "custom")
+        check_part_names(parts, "strategy parts")
         return replace(base, name=name, **parts)
     if not isinstance(spec, str) or not spec.strip():
         raise ValueError(f"a prompt strategy is required: one of {', '.join(STRATEGIES)}")
     spec = spec.strip()
     if spec in STRATEGIES:
         return STRATEGIES[spec]
+    if spec.lower().endswith((".yaml", ".yml")):
+        return load_strategy_file(spec)
     tokens = spec.replace("-", " -").replace("+", " +").split()
     head, mods = tokens[0], tokens[1:]
     if head not in STRATEGIES:
         from recovlm.registry import unknown_message
         raise ValueError(unknown_message("prompt strategy", head, list(STRATEGIES))
                          + " (compose as e.g. 'relative+decompose_axes')")
+    return replace(STRATEGIES[head], name=spec, **_spec_changes(spec, mods))
+
+
+def _spec_changes(spec: str, mods: list[str]) -> dict[str, Any]:
+    """The ``+part`` / ``-part`` / ``+part=value`` tokens of a spec string as part values."""
     changes: dict[str, Any] = {}
     for tok in mods:
         sign, body = tok[0], tok[1:]
@@ -163,12 +272,79 @@ def get_strategy(spec: "str | Strategy | dict[str, Any]") -> Strategy:
             key, value = body.split("=", 1)
             if key in CHOICE_PARTS:
                 changes[key] = value
-                continue
-            changes[key] = value.lower() in ("1", "true", "yes", "on")
+            elif key in NUMERIC_PARTS:
+                try:
+                    changes[key] = NUMERIC_PARTS[key][0](float(value))
+                except ValueError:
+                    raise ValueError(f"{key} in {spec!r} must be a number, not {value!r}") from None
+            else:
+                changes[key] = value.lower() in ("1", "true", "yes", "on")
         else:
             key = body
             changes[key] = sign == "+"
-        if key not in _BOOL_PARTS and key not in CHOICE_PARTS:
+        if key not in _BOOL_PARTS and key not in CHOICE_PARTS and key not in NUMERIC_PARTS:
             raise ValueError(f"unknown strategy part {key!r} in {spec!r}; parts: "
-                             f"{', '.join(_BOOL_PARTS + tuple(CHOICE_PARTS))}")
-    return replace(STRATEGIES[head], name=spec, **changes)
+                             f"{', '.join(_BOOL_PARTS + tuple(CHOICE_PARTS) + tuple(NUMERIC_PARTS))}")
+    return changes
+
+
+def check_part_names(parts: dict[str, Any], where: str) -> None:
+    """Unknown part names are one clear error (with the closest known name)."""
+    known = [f.name for f in fields(Strategy) if f.name != "name"]
+    for key in parts:
+        if key not in known:
+            from recovlm.registry import unknown_message
+            raise ValueError(f"{where}: " + unknown_message("strategy part", str(key), known))
+
+
+#: the first key of a strategy file, with the format's version
+FILE_MARKER = "recovlm_strategy"
+#: the parts a strategy file keeps under ``templates:`` (free text) rather than ``parts:``
+TEMPLATE_PARTS = ("instructions",)
+
+
+def strategy_file_data(strategy: Strategy, **extra: Any) -> dict[str, Any]:
+    """The YAML form of a strategy: every part (so the file means the same thing when a
+    default changes) and its free-text templates; ``extra`` keys (provenance) go last."""
+    parts = {k: v for k, v in asdict(strategy).items()
+             if k != "name" and k not in TEMPLATE_PARTS}
+    templates = {k: getattr(strategy, k) for k in TEMPLATE_PARTS}
+    return {FILE_MARKER: 1, "name": strategy.name, "parts": parts, "templates": templates,
+            **extra}
+
+
+def save_strategy_file(strategy: Strategy, path: "str | Path", **extra: Any) -> Path:
+    import yaml
+    path = Path(path)
+    path.write_text(yaml.safe_dump(strategy_file_data(strategy, **extra), sort_keys=False,
+                                   allow_unicode=True, width=100), encoding="utf-8")
+    return path
+
+
+def load_strategy_file(path: "str | Path") -> Strategy:
+    """A strategy file: ``recovlm_strategy: 1``, ``name``, ``parts`` (a mapping of part ->
+    value, optionally ``base: PRESET``), ``templates`` (free text, e.g. ``instructions``).
+    Anything malformed is a :class:`ValueError` that names the file and the key."""
+    from recovlm import plainyaml
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"strategy file {path} does not exist")
+    try:
+        data = plainyaml.load(path.read_text(encoding="utf-8"))
+    except Exception as err:  # the YAML reader's own error, with its line
+        raise ValueError(f"strategy file {path}: not valid YAML: {err}") from None
+    if not isinstance(data, dict) or data.get(FILE_MARKER) != 1:
+        raise ValueError(f"strategy file {path}: expected a mapping starting with "
+                         f"'{FILE_MARKER}: 1' (as `recovlm optimize` writes)")
+    parts, templates = data.get("parts") or {}, data.get("templates") or {}
+    for key, value in (("parts", parts), ("templates", templates)):
+        if not isinstance(value, dict):
+            raise ValueError(f"strategy file {path}: '{key}' must be a mapping")
+    bad = sorted(set(templates) - set(TEMPLATE_PARTS))
+    if bad:
+        raise ValueError(f"strategy file {path}: unknown template {bad[0]!r}; templates: "
+                         f"{', '.join(TEMPLATE_PARTS)}")
+    try:
+        return get_strategy({**parts, **templates, "name": str(data.get("name") or path.stem)})
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"strategy file {path}: {err}") from None

@@ -46,10 +46,43 @@ def draw_action_arrows(image: np.ndarray, dirs: dict[str, tuple[float, float]]) 
     return out
 
 
+def draw_grid(image: np.ndarray, cells: int) -> np.ndarray:
+    """A coordinate grid of ``cells`` x ``cells`` thin white lines, numbered along the top
+    and left edges, so a model can name where things are."""
+    out = np.ascontiguousarray(image[:, :, :3]).copy()
+    h, w = out.shape[:2]
+    scale = max(0.35, w / 1600)
+    for i in range(1, cells):
+        x, y = round(i * w / cells), round(i * h / cells)
+        cv2.line(out, (x, 0), (x, h - 1), (235, 235, 235), 1, cv2.LINE_AA)
+        cv2.line(out, (0, y), (w - 1, y), (235, 235, 235), 1, cv2.LINE_AA)
+        cv2.putText(out, str(i), (x + 2, 12), _FONT, scale, (255, 255, 255), 1, cv2.LINE_AA)
+        cv2.putText(out, str(i), (2, y - 2), _FONT, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    return out
+
+
+def resize_longest(image: np.ndarray, max_side: int) -> np.ndarray:
+    """The image with its longest side ``max_side`` pixels (area-averaged, as a camera of
+    lower resolution would see it); unchanged when it is already that small."""
+    h, w = image.shape[:2]
+    if max(h, w) <= max_side:
+        return image
+    f = max_side / max(h, w)
+    return cv2.resize(np.ascontiguousarray(image), (max(1, round(w * f)), max(1, round(h * f))),
+                      interpolation=cv2.INTER_AREA)
+
+
 def annotate(image: np.ndarray, *, label: str | None = None,
-             arrows: dict[str, tuple[float, float]] | None = None) -> np.ndarray:
-    """The image a query sends: the render, plus the overlays asked for (or the render as is)."""
+             arrows: dict[str, tuple[float, float]] | None = None, grid: int = 0,
+             max_side: int = 0) -> np.ndarray:
+    """The image a query sends: the render, plus the overlays asked for (or the render as
+    is), at ``max_side`` pixels when that is set (the overlays are drawn after the resize,
+    so they stay legible)."""
     out = image
+    if max_side:
+        out = resize_longest(out, max_side)
+    if grid:
+        out = draw_grid(out, grid)
     if arrows:
         out = draw_action_arrows(out, arrows)
     if label:

@@ -101,12 +101,18 @@ class MotionTask(ABC):
     distractors: ClassVar[tuple[Distractor, ...]] = ()
     #: geoms whose size a variation may change: only those whose size no prompt states
     variable_sizes: ClassVar[tuple[str, ...]] = ()
+    #: the small flat key visual elements (red squares) whose size, colour and opacity a
+    #: strategy's style may change (:meth:`set_element_style`); their words in the prompt
+    #: follow (``markers:`` in the task's task.yaml)
+    marker_elements: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, key_visual_elements: bool | tuple[str, ...] = True,
                  variation: str | None = "clean"):
         self.variation = SceneVariation(variation, self.distractors, self.variable_sizes)
         self.world = self.build_world()
         self.variation.bind(self.world)
+        from recovlm.prompting.strategy import ElementStyle
+        self.element_style = ElementStyle()
         self.set_visual_elements(key_visual_elements)
         self.step_index = 0
         self.done = False
@@ -174,6 +180,28 @@ class MotionTask(ABC):
                         self._marker_rgba[gid] = (element, m.geom_rgba[gid].copy())
         for gid, (element, rgba) in self._marker_rgba.items():
             m.geom_rgba[gid] = rgba if element in self.enabled_elements else (*rgba[:3], 0.0)
+
+    def set_element_style(self, style: "ElementStyle | None") -> None:
+        """Give the marker geoms of :attr:`marker_elements` the style's size (the flat
+        geom's two long sides scaled, its thickness kept), colour and opacity, in place (no
+        recompile); ``None`` or the default style restores the task's own look. Detector
+        boxes read :attr:`element_style` when they are drawn."""
+        from recovlm.prompting.strategy import ElementStyle
+        from recovlm.sim.scene import RED
+
+        style = style or ElementStyle()
+        m = self.world.model
+        if not hasattr(self, "_marker_size"):
+            self._marker_size = {gid: m.geom_size[gid].copy() for gid, (element, _) in
+                                 self._marker_rgba.items() if element in self.marker_elements}
+        colours = {"red": RED, "yellow": (0.95, 0.85, 0.05, 1.0)}
+        for gid, size in self._marker_size.items():
+            m.geom_size[gid] = [v * style.marker_scale if v > 0.001 else v for v in size]
+            element, rgba = self._marker_rgba[gid]
+            rgb = rgba[:3] if style.marker_color == "default" else colours[style.marker_color][:3]
+            self._marker_rgba[gid] = (element, np.array([*rgb, style.marker_opacity]))
+        self.element_style = style
+        self.apply_visual_elements()
 
     def reset(self, seed: int) -> Observation:
         self.seed = int(seed)

@@ -118,6 +118,7 @@ class LegoAssembly(MotionTask):
         "right": ActionEffect((-1.0, 0.0, 0.0), image_dirs={"side": (1.0, 0.0)}),
     }
     visual_elements = ("target_marker",)
+    marker_elements = ("target_marker",)
     lower_is_better = {"final_distance_m": True}
     ceiling = {"final_distance_m": round(0.5 * 0.002 * 0.98**19 * 2**0.5, 5)}
     distractors = DISTRACTORS

@@ -91,7 +91,8 @@ class DetectorBoxTask(MotionTask):
         for cam, image in images.items():
             boxes = self.detector.detect(image, list(self.detect_objects), camera=cam)
             self.last_boxes[cam] = [b.to_dict() for b in boxes]
-            out[cam] = draw_boxes(image, boxes)
+            out[cam] = draw_boxes(image, boxes, thickness=self.element_style.box_thickness,
+                                  labels=self.element_style.box_labels)
         return out
 
     def detector_info(self) -> dict[str, Any]:

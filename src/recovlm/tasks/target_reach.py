@@ -104,6 +104,7 @@ class TargetReach(MotionTask):
     #: centre, and the blue cube itself as the gripper's element (no tape on the fingers)
     visual_elements = ("goal_area", "target_marker")
     scene_elements = ("goal_area",)
+    marker_elements = ("target_marker",)
     lower_is_better = {"pixel_distance": True, "coverage": False, "distance_m": True}
     workspace = ((0.30, -0.32, 0.0), (0.78, 0.32, 0.30))
     ceiling = {"coverage": 1.0, "distance_m": 0.0135 * 2**0.5, "pixel_distance": 12.0}

@@ -49,10 +49,16 @@ def _literal(model: str, base_url: str | None, options: dict[str, Any]) -> VLMCl
     from .literal import LiteralClient
     return LiteralClient(model)
 
+@BACKENDS.register("literal-limited")
+def _literal_limited(model: str, base_url: str | None, options: dict[str, Any]) -> VLMClient:
+    from .limited import LimitedLiteralClient
+    return LimitedLiteralClient(model, image_detail=options.get("image_detail"))
+
+
 #: backends whose model part may be empty (``literal:`` needs no model)
-MODEL_OPTIONAL = ("literal",)
+MODEL_OPTIONAL = ("literal", "literal-limited")
 _EXAMPLES = ("e.g. openai:gpt-4o, openai:qwen2.5vl:7b, anthropic:claude-sonnet-4-5, "
-             "hf:/path/to/model, literal:")
+             "hf:/path/to/model, literal:, literal-limited: (a fixture)")
 
 
 def parse_spec(spec: str) -> tuple[str, str]:

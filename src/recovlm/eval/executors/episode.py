@@ -60,20 +60,23 @@ class EpisodeRunner:
             self.policies[job.cell] = policy
         return self.policies[job.cell]
 
-    def task(self, task_id: str, elements: Any, variation: str = "clean") -> LockedTask:
+    def task(self, task_id: str, elements: Any, variation: str = "clean",
+             style: Any = None) -> LockedTask:
         key = (task_id, elements if isinstance(elements, (bool, str)) else tuple(elements),
-               variation)
+               variation, style)
         if key not in self.tasks:
             from recovlm.tasks.registry import make_task
             with self.gl_lock:
-                self.tasks[key] = LockedTask(make_task(task_id, key_visual_elements=elements,
-                                                       variation=variation), self.gl_lock)
+                env = make_task(task_id, key_visual_elements=elements, variation=variation)
+                env.set_element_style(style)
+                self.tasks[key] = LockedTask(env, self.gl_lock)
         return self.tasks[key]
 
     def run(self, job: EpisodeJob) -> dict[str, Any]:
         """The episode's record, as :func:`recovlm.eval.runner.run_episode` returns it."""
         policy = self.policy(job)
-        task = self.task(job.task, policy.visual_elements, job.variation)
+        task = self.task(job.task, policy.visual_elements, job.variation,
+                         getattr(policy, "element_style", None))
         out = Path(job.out)
         frames = episode_frames_dir(out, job.index) if job.save_frames else None
         return run_episode(task, policy, job.seed, frames, root=out)

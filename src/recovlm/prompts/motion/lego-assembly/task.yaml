@@ -31,3 +31,7 @@ cameras:
   side: the view from the left side
 sizes:
   - The held yellow Lego brick is 3.2 cm long and 1.6 cm wide; in the top view its 1.6 cm side runs up and down the image, in the side view its 3.2 cm side runs left to right.
+# the small marker a strategy's style may recolour or resize (recovlm.prompting.builder)
+markers:
+  phrase: red square
+  colour: red

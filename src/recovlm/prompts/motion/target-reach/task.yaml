@@ -25,3 +25,7 @@ sizes_with_elements:
   - The blue cube is 4 cm wide.
   - The green goal area is 12 cm wide.
   - The red square is 2.5 cm wide.
+# the small marker a strategy's style may recolour or resize (recovlm.prompting.builder)
+markers:
+  phrase: red square
+  colour: red

@@ -1,0 +1,186 @@
+"""The perception-limited literal answerer (spec ``literal-limited:``): a FIXTURE whose best
+prompt is known, so that an optimizer (``recovlm optimize``) can be tested offline.
+
+It is the literal answerer (:mod:`recovlm.vlm.literal`: answers from the pixels and the words
+only, never from simulator state) with four planted limits, each a rule of the pixels or the
+words it was sent:
+
+1. **Small markers are invisible.** A blob of a marker colour (red or yellow) smaller
+   than ``min_blob_px`` pixels *in the image as sent* is not seen, and it never falls back to
+   "X marks the centre of Y" (the literal answerer's stand-in rule). A marker too small for
+   it, or an image too small for the marker, leaves it unable to tell: no move.
+2. **Unmarked regions are misjudged.** The centre of a thing named an *area* (target-reach's
+   green goal area, the target when the key visual elements are off) is read
+   ``area_bias_px`` pixels off, to the lower right: the marker on its centre is what fixes it.
+3. **Directions are confused unless the wording is relative.** When no text of the
+   conversation asks for the *relative* position (or orientation), a move is answered with
+   its opposite for ``flip_percent`` percent of the queries (a hash of the question and the
+   image decides which, so a cached answer is the answer it would give again).
+4. **One axis per query.** A query that asks about several axes at once gets a reading of
+   the first one only; the others are answered ``aligned`` (so decomposing the axes helps).
+
+Its answers report token usage as OpenAI's image-tile rule and the text length would give
+(4 characters a token, 85 tokens an image at ``detail=low``, else 85 + 170 per 512-px tile)
+and a cost at ``FIXTURE_PRICES`` (USD per million tokens): notional numbers that give a cost
+objective a shape, labelled ``fixture`` everywhere. Nothing of this is a result about a model.
+
+The planted optimum for target-reach: key visual elements on with a marker of at least
+``min_blob_px`` pixels as sent (``marker_scale`` of about 1.5 or more at the rendered 640 px;
+more at a smaller ``image_size``), relative wording, axes decomposed. Parameters may be given
+in the model part: ``literal-limited:min_blob_px=400,flip_percent=50,area_bias_px=22``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import time
+from typing import Any
+
+import cv2
+import numpy as np
+from pydantic import BaseModel
+
+from recovlm.perception.color import mask
+from recovlm.vlm._backend import finish_response
+from recovlm.vlm.base import ImagePart, Message, Usage, VLMResponse
+from recovlm.vlm.literal import LiteralClient, _Option, _Reading, _Thing
+
+__all__ = ["LimitedLiteralClient", "FIXTURE_PRICES", "DEFAULTS"]
+
+#: notional prices of the fixture's answers (USD per million input, output tokens)
+FIXTURE_PRICES = (2.5, 10.0)
+MARKER_COLOURS = ("red", "yellow")
+DEFAULTS: dict[str, int] = {"min_blob_px": 400, "flip_percent": 50, "area_bias_px": 22}
+
+
+def parse_params(model: str) -> dict[str, int]:
+    """``min_blob_px=400,flip_percent=50`` -> a dict; unknown names are an error."""
+    params = dict(DEFAULTS)
+    for item in filter(None, (t.strip() for t in model.split(","))):
+        key, _, value = item.partition("=")
+        if key not in DEFAULTS:
+            raise ValueError(f"literal-limited: unknown parameter {key!r}; parameters: "
+                             f"{', '.join(DEFAULTS)}")
+        try:
+            params[key] = int(value)
+        except ValueError:
+            raise ValueError(f"literal-limited: {key} must be an integer, not {value!r}") from None
+    return params
+
+
+def hide_small_blobs(image: np.ndarray, min_px: int) -> np.ndarray:
+    """The image as the limited perceiver sees it: blobs of the marker colours (red, yellow)
+    smaller than ``min_px`` pixels are painted over with the median colour around them."""
+    out = np.ascontiguousarray(image[:, :, :3]).copy()
+    for colour in MARKER_COLOURS:
+        m = mask(out, colour).astype(np.uint8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        for i in range(1, n):
+            if stats[i, cv2.CC_STAT_AREA] >= min_px:
+                continue
+            blob = labels == i
+            ring = cv2.dilate(blob.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool) & ~blob
+            if ring.any():
+                out[blob] = np.median(out[ring], axis=0).astype(out.dtype)
+    return out
+
+
+class _LimitedReading(_Reading):
+    """A reading with limits 1 and 2: filtered pixels, no stand-ins, biased areas."""
+
+    def __init__(self, messages: list[Message], params: dict[str, int]) -> None:
+        super().__init__(messages)
+        self.params = params
+        self.images = {cam: hide_small_blobs(img, params["min_blob_px"])
+                       for cam, img in self.images.items()}
+        self.stand_ins = {}
+        texts = [p for m in messages if m.role in ("user", "system") for p in m.parts
+                 if isinstance(p, str)]
+        self.relative = any("relative position" in t or "relative orientation" in t
+                            for t in texts)
+
+    def find(self, image: np.ndarray, name: str) -> _Thing:
+        thing = super().find(image, name)
+        if "area" in name.split():
+            b = float(self.params["area_bias_px"])
+            thing = _Thing(thing.box, thing.center + np.array([b, b]), thing.pieces)
+        return thing
+
+
+class LimitedLiteralClient(LiteralClient):
+    """``literal-limited:`` -- the literal answerer with planted limits (module docstring)."""
+
+    def __init__(self, model: str = "", image_detail: str | None = None,
+                 **_ignored_transport: Any) -> None:
+        super().__init__(model)
+        self.params = parse_params(model)
+        self.image_detail = image_detail
+        self.model = "literal-limited" + (f":{model}" if model else "")
+        self.name = f"literal-limited:{model}"
+
+    def complete(self, messages: list[Message], schema: type[BaseModel] | None = None,
+                 **params: Any) -> VLMResponse:
+        t0 = time.perf_counter()
+        reading = _LimitedReading(messages, self.params)
+        self._flip = self._flips(reading, messages)
+        if schema is None:
+            text = self._free_text(reading)
+        else:
+            text = json.dumps(self._structured(reading, schema))
+        usage = fixture_usage(messages, text, self.image_detail)
+        cost = (usage.input_tokens * FIXTURE_PRICES[0]
+                + usage.output_tokens * FIXTURE_PRICES[1]) / 1e6
+        resp = VLMResponse(text=text, usage=usage, model=self.model, cost_usd=cost,
+                           latency_s=time.perf_counter() - t0)
+        resp.extra["fixture"] = True
+        return finish_response(resp, schema)
+
+    def _flips(self, reading: _LimitedReading, messages: list[Message]) -> bool:
+        """Limit 3: whether this query's moves are answered backwards."""
+        if reading.relative:
+            return False
+        h = hashlib.sha256(reading.question.encode())
+        for img in reading.images.values():
+            h.update(np.ascontiguousarray(img[::8, ::8]).tobytes())
+        return int(h.hexdigest()[:8], 16) % 100 < self.params["flip_percent"]
+
+    def _decide(self, reading: _Reading, options: list[_Option]) -> tuple[str, str]:
+        choice, why = super()._decide(reading, options)
+        if not self._flip or choice in ("aligned", "stop"):
+            return choice, why
+        moves = [o for o in options if o.name not in ("aligned", "stop") and o.name != choice]
+        if moves:
+            return moves[0].name, why + " (read backwards)"
+        return choice, why
+
+    def _structured(self, reading: _Reading, schema: type[BaseModel]) -> dict[str, Any]:
+        """Limit 4: of several axes in one query, only the first is read."""
+        out = super()._structured(reading, schema)
+        keys = [k for k in schema.model_fields if k not in ("analysis", "action", "offset")]
+        for key in keys[1:]:
+            out[key] = "aligned"
+        return out
+
+
+def fixture_usage(messages: list[Message], answer: str, detail: str | None) -> Usage:
+    """Tokens as OpenAI would count them, roughly: text at 4 characters a token, images by
+    the 512-px tile rule (``low``: 85 each)."""
+    chars = sum(len(p) for m in messages for p in m.parts if isinstance(p, str))
+    tokens = chars // 4
+    for m in messages:
+        for p in m.parts:
+            if isinstance(p, ImagePart):
+                tokens += image_tokens(np.shape(p.image)[:2], detail)
+    return Usage(tokens, max(1, len(answer) // 4))
+
+
+def image_tokens(shape: tuple[int, ...], detail: str | None) -> int:
+    if detail == "low":
+        return 85
+    h, w = (float(v) for v in shape[:2])
+    f = min(1.0, 2048 / max(h, w))
+    h, w = h * f, w * f
+    f = min(1.0, 768 / min(h, w))
+    return 85 + 170 * math.ceil(w * f / 512) * math.ceil(h * f / 512)
