@@ -2,7 +2,7 @@
 # Set up with the test, optional-backend and Ray extras, then run the whole test suite.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-scripts/setup.sh "dev,anthropic,hf,ray"
+scripts/setup.sh "dev,anthropic,hf,ray,optimize"
 # The report test opens report.html in headless Chromium (Debian's package).
 if ! command -v chromium >/dev/null && [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
   echo "test: installing chromium for the report rendering test"

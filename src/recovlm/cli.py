@@ -501,6 +501,95 @@ def run_sweep(plan, out: Path, opts):
         fail(str(err))
 
 
+@app.command("optimize")
+def optimize_cmd(
+    tasks: str = typer.Argument(..., help="Task id(s), comma-separated; TASK=WEIGHT weighs a task's score (default 1)"),
+    vlm: str = typer.Option(..., help="VLM spec BACKEND:MODEL (literal-limited: is the offline fixture)"),
+    out: Path = typer.Option(Path("runs/optimize"), help="Output directory: study, cache, history, strategy.yaml, report"),
+    train_seeds: str = typer.Option("0-7", help="Scenario seeds the search scores trials on (e.g. 0-7 or 0,2,5)"),
+    val_seeds: str = typer.Option("100-103", help="Seeds that choose among the best trials"),
+    test_seeds: str = typer.Option("1000-1009", help="Held-out seeds, run only after the search"),
+    trials: int = typer.Option(30, help="Optuna trials (typed knobs)"),
+    budget_usd: Optional[float] = typer.Option(None, help="Stop the search once this many dollars are spent (cached answers are free)"),
+    budget_calls: Optional[int] = typer.Option(None, help="Stop the search once this many model calls are sent"),
+    prune_after: int = typer.Option(2, help="Episodes a trial runs before the pruner may stop it"),
+    gepa_episodes: int = typer.Option(12, help="Episodes gepa may run to evolve the free-text parts (0: skip)"),
+    reflection: Optional[str] = typer.Option(None, help="gepa's reflection model, a VLM spec (default --vlm)"),
+    top_k: int = typer.Option(3, help="Best trials re-scored on the val seeds"),
+    space: Optional[Path] = typer.Option(None, help="Search space YAML (default: the shipped recovlm/optimize/space.yaml)"),
+    variation: str = typer.Option("mild", help="Scene variation level of the second held-out test (clean: only the clean test)"),
+    base_url: Optional[str] = typer.Option(None, help="OpenAI-compatible server URL for --vlm openai:MODEL"),
+    resume: bool = typer.Option(False, help="Continue the search in OUT (finished trials are not run again)"),
+    dry_run: bool = typer.Option(False, help="Print the cost preview and stop; send nothing"),
+    seed: int = typer.Option(0, help="Seed of the samplers (Optuna, gepa)"),
+) -> None:
+    """Search the visual and text prompt against the simulator; test the result on held-out seeds."""
+    try:
+        import optuna  # noqa: F401
+        import gepa  # noqa: F401
+    except ImportError as err:
+        fail(f"recovlm optimize needs the optimize extra ({err.name} is missing): "
+             "pip install 'recovlm[optimize]'")
+    from recovlm.optimize.evaluate import parse_seeds
+    from recovlm.optimize.run import OptimizeOptions, check_options, preview, run_optimize
+    from recovlm.sim.variation import check_level
+    from recovlm.vlm.factory import parse_spec
+
+    check_base_url(base_url)
+    try:
+        parse_spec(vlm)
+        if reflection:
+            parse_spec(reflection)
+        opts = OptimizeOptions(
+            tasks=_task_weights(tasks), vlm=vlm, out=out, train=parse_seeds(train_seeds, "--train-seeds"),
+            val=parse_seeds(val_seeds, "--val-seeds"), test=parse_seeds(test_seeds, "--test-seeds"),
+            trials=trials, prune_after=prune_after, budget_usd=budget_usd, budget_calls=budget_calls,
+            space=space, resume=resume, base_url=base_url, variation=check_level(variation),
+            reflection=reflection, gepa_episodes=gepa_episodes, top_k=top_k, seed=seed)
+        search_space = check_options(opts)
+    except ValueError as err:
+        fail(str(err))
+    print_optimize_preview(preview(opts, search_space))
+    if dry_run:
+        console.print("nothing was sent (dry run)")
+        return
+    from recovlm.vlm.base import VLMError
+
+    try:
+        result = run_optimize(opts, search_space, log=lambda m: console.print(m, markup=False))
+    except (ValueError, RuntimeError, VLMError) as err:
+        fail(str(err))
+    console.print(f"strategy: {result['strategy_file']} (use it as --strategy); report: "
+                  f"{result['report']}" + ("  [FIXTURE run: not a result]" if opts.fixture else ""))
+
+
+def _task_weights(text: str) -> dict[str, float]:
+    """``target-reach,rotation=2`` -> ``{"target-reach": 1.0, "rotation": 2.0}``."""
+    out: dict[str, float] = {}
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        name, _, weight = item.partition("=")
+        try:
+            out[name.strip()] = float(weight) if weight else 1.0
+        except ValueError:
+            raise ValueError(f"task weight {item!r}: expected TASK=NUMBER") from None
+    if not out:
+        raise ValueError("no task given")
+    return out
+
+
+def print_optimize_preview(p: dict) -> None:
+    """The cost preview, before anything is sent."""
+    console.print("[bold]cost preview[/] (upper bound: every step of every episode; the bench "
+                  "dry run's estimate)" + (" [FIXTURE prices]" if p["fixture"] else ""))
+    for task, e in p["per_task_episode"].items():
+        console.print(f"  {task}: per episode {e['calls']} calls, {e['input_tokens']:,} input "
+                      f"and {e['output_tokens']:,} output tokens, {_usd(e['usd'])} USD")
+    console.print(f"  at most {p['episodes']} episodes ({p['search_episodes']} in the search, "
+                  f"{p['test_episodes']} on the test seeds): {p['calls']:,} calls, "
+                  f"{_usd(p['usd'])} USD; budget: {_usd(p['budget_usd']) if p['budget_usd'] else 'none'} USD, "
+                  f"{p['budget_calls'] or 'no'} call limit")
+
+
 @app.command("report")
 def report_cmd(
     out: Path = typer.Argument(..., help="A sweep folder written by `recovlm bench` (or a `run` folder)"),

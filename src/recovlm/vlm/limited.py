@@ -24,6 +24,10 @@ Its answers report token usage as OpenAI's image-tile rule and the text length w
 and a cost at ``FIXTURE_PRICES`` (USD per million tokens): notional numbers that give a cost
 objective a shape, labelled ``fixture`` everywhere. Nothing of this is a result about a model.
 
+As a reflection model (gepa's, for ``recovlm optimize``) it is a rule, not a writer: where
+the feedback says a move made the metric worse it adds one sentence that asks for the
+relative position (:data:`RELATIVE_RULE`), which is what lifts limit 3.
+
 The planted optimum for target-reach: key visual elements on with a marker of at least
 ``min_blob_px`` pixels as sent (``marker_scale`` of about 1.5 or more at the rendered 640 px;
 more at a smaller ``image_size``), relative wording, axes decomposed. Parameters may be given
@@ -52,6 +56,11 @@ __all__ = ["LimitedLiteralClient", "FIXTURE_PRICES", "DEFAULTS"]
 #: notional prices of the fixture's answers (USD per million input, output tokens)
 FIXTURE_PRICES = (2.5, 10.0)
 MARKER_COLOURS = ("red", "yellow")
+#: what tells the fixture a text-only request is gepa's reflection prompt
+#: (``prompts/optimize/reflection.txt``), and the rule it proposes
+REFLECTION_CUE = "You improve the instructions that a vision-language model reads"
+RELATIVE_RULE = ("Before you choose a direction, judge the relative position of the tool to "
+                 "the target in the image.")
 DEFAULTS: dict[str, int] = {"min_blob_px": 400, "flip_percent": 50, "area_bias_px": 22}
 
 
@@ -123,6 +132,8 @@ class LimitedLiteralClient(LiteralClient):
     def complete(self, messages: list[Message], schema: type[BaseModel] | None = None,
                  **params: Any) -> VLMResponse:
         t0 = time.perf_counter()
+        if REFLECTION_CUE in _texts(messages) and not _has_image(messages):
+            return self._reflect(messages, t0)
         reading = _LimitedReading(messages, self.params)
         self._flip = self._flips(reading, messages)
         if schema is None:
@@ -136,6 +147,24 @@ class LimitedLiteralClient(LiteralClient):
                            latency_s=time.perf_counter() - t0)
         resp.extra["fixture"] = True
         return finish_response(resp, schema)
+
+    def _reflect(self, messages: list[Message], t0: float) -> VLMResponse:
+        """The fixture's reflection rule (it stands in for a reflection model in offline
+        tests of gepa): where the feedback says a move made the metric worse, it adds the
+        sentence that asks for the relative position, once; otherwise it keeps the text."""
+        text = _texts(messages)
+        current = text.split("Current instructions:\n```\n", 1)[-1].split("\n```", 1)[0].strip()
+        worse = text.count("the move made it worse")
+        new = current
+        if worse and RELATIVE_RULE not in current:
+            new = (current + " " + RELATIVE_RULE).strip()
+        answer = f"```\n{new}\n```"
+        usage = Usage(len(text) // 4, len(answer) // 4)
+        cost = (usage.input_tokens * FIXTURE_PRICES[0] + usage.output_tokens * FIXTURE_PRICES[1]) / 1e6
+        resp = VLMResponse(text=answer, usage=usage, model=self.model, cost_usd=cost,
+                           latency_s=time.perf_counter() - t0)
+        resp.extra["fixture"] = True
+        return resp
 
     def _flips(self, reading: _LimitedReading, messages: list[Message]) -> bool:
         """Limit 3: whether this query's moves are answered backwards."""
@@ -164,6 +193,14 @@ class LimitedLiteralClient(LiteralClient):
         return out
 
 
+def _texts(messages: list[Message]) -> str:
+    return "\n".join(p for m in messages for p in m.parts if isinstance(p, str))
+
+
+def _has_image(messages: list[Message]) -> bool:
+    return any(isinstance(p, ImagePart) for m in messages for p in m.parts)
+
+
 def fixture_usage(messages: list[Message], answer: str, detail: str | None) -> Usage:
     """Tokens as OpenAI would count them, roughly: text at 4 characters a token, images by
     the 512-px tile rule (``low``: 85 each)."""
@@ -184,3 +221,15 @@ def image_tokens(shape: tuple[int, ...], detail: str | None) -> int:
     h, w = h * f, w * f
     f = min(1.0, 768 / min(h, w))
     return 85 + 170 * math.ceil(w * f / 512) * math.ceil(h * f / 512)
+
+
+def planted_optimum(strategy: Any, render_side: int = 640) -> bool:
+    """Whether a strategy has the settings the fixture's limits reward on target-reach (its
+    defaults): the marker shown and at least 1.5 times its size at the rendered 640 px (so
+    it is over ``min_blob_px`` as sent; a smaller image needs it bigger), relative wording
+    (the template's, or the instructions' :data:`RELATIVE_RULE`), and the axes decomposed."""
+    side = strategy.image_size or render_side
+    marker_ok = strategy.visual_elements and strategy.marker_scale * side / render_side >= 1.5
+    relative = (strategy.position_wording == "relative" or "relative position" in
+                strategy.instructions)
+    return bool(marker_ok and relative and strategy.decompose_axes)
