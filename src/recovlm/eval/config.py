@@ -134,7 +134,10 @@ class Cell:
 
     @property
     def key(self) -> str:
-        parts = [self.task, self.policy, self.strategy or "-", _slug(self.model) if self.model else "-"]
+        strategy = self.strategy or "-"
+        if strategy.lower().endswith((".yaml", ".yml")):  # a strategy file: its path, slugged
+            strategy = _slug(strategy)
+        parts = [self.task, self.policy, strategy, _slug(self.model) if self.model else "-"]
         if self.multi_seed:
             parts.append(f"seed{self.seed}")
         if self.variation != "clean":  # clean cells keep the folder names they always had

@@ -22,7 +22,7 @@ from typing import Any, Callable
 from pydantic import BaseModel
 
 from recovlm.prompting.strategy import Strategy
-from recovlm.vlm.base import Message, VLMError, VLMResponse
+from recovlm.vlm.base import Message, ParseError, VLMError, VLMResponse
 
 PHASES = ("train", "val", "test")
 
@@ -80,7 +80,9 @@ class BudgetMeter:
             if resp.cached:
                 self.cached += 1
                 return
-            self.calls += 1
+            # the HTTP requests it took (a structured answer may be asked again), where the
+            # backend says; one otherwise
+            self.calls += int(resp.extra.get("http_attempts") or 1)
             if resp.cost_usd is None:
                 self.unpriced += 1
             else:
@@ -102,7 +104,12 @@ class MeteredClient:
                  **params: Any) -> VLMResponse:
         if self.meter.exhausted():
             raise BudgetExhausted(f"the optimizer's budget is spent ({self.meter.state()})")
-        resp = self.inner.complete(messages, schema, **params)
+        try:
+            resp = self.inner.complete(messages, schema, **params)
+        except ParseError as err:  # an answer that did not parse was still a call, and paid
+            if err.response is not None:
+                self.meter.record(err.response)
+            raise
         self.meter.record(resp)
         return resp
 
@@ -169,7 +176,7 @@ class Evaluator:
         from recovlm.policies.vlm_policy import VLMPolicy
 
         env = self._env(task_id)
-        policy = VLMPolicy(self._client(strategy), strategy, env)
+        policy = VLMPolicy(self.client_for(strategy), strategy, env)
         self._log(task_id, seed, strategy)
         record = run_episode(env, policy, seed)
         queries = [q for s in record["steps"] for q in s["queries"]]
@@ -184,7 +191,7 @@ class Evaluator:
             self._envs[task_id] = make_task(task_id, variation=self.variation)
         return self._envs[task_id]
 
-    def _client(self, strategy: Strategy) -> Any:
+    def client_for(self, strategy: Strategy) -> Any:
         """One client per image-detail setting (a client option), behind cache and meter."""
         key = strategy.image_detail
         if key not in self._clients:

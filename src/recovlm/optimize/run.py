@@ -62,8 +62,13 @@ def check_options(o: OptimizeOptions) -> SearchSpace:
     """Everything that can be wrong before a call: tasks, seeds, counts, the space."""
     from recovlm.tasks.registry import get_task_class
 
+    from recovlm.tasks.registry import UnknownTaskError
+
     for task in o.tasks:
-        get_task_class(task)  # UnknownTaskError (a ValueError) with "did you mean"
+        try:
+            get_task_class(task)
+        except UnknownTaskError as err:  # with "did you mean"
+            raise ValueError(str(err)) from None
     check_disjoint({"train": o.train, "val": o.val, "test": o.test})
     for name, value in (("--trials", o.trials), ("--prune-after", o.prune_after),
                         ("--top-k", o.top_k)):
@@ -138,6 +143,7 @@ def run_optimize(o: OptimizeOptions, space: SearchSpace, log: Callable[[str], No
     ev = {p: Evaluator(p, o.tasks, seeds, o.vlm, o.out, meter, base_url=o.base_url, cache=cache)
           for p, seeds in (("train", o.train), ("val", o.val))}
     try:
+        ev["train"].client_for(space.start_strategy())  # a missing key fails before the search
         study = run_search(space, ev["train"], meter, o.out, trials=o.trials, resume=o.resume,
                            seed=o.seed, prune_after=o.prune_after, log=log)
         save_meter(o, meter)

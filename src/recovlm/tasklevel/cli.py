@@ -91,6 +91,12 @@ def _vlm_recoverer(strategy: str | None, vlm: str | None, base_url: str | None,
     from recovlm.vlm.factory import make_client
 
     from .vlm_recoverer import DEFAULT_STRATEGY, STRATEGIES, VLMRecoverer, sampling_params
+    if strategy is not None and strategy.lower().endswith((".yaml", ".yml")):
+        from recovlm.prompting.strategy import load_strategy_file
+        load_strategy_file(strategy)  # a malformed file is its own error
+        raise ValueError(f"{strategy} is a motion-level strategy file (recovlm optimize "
+                         "searches the motion-level prompt); the task-level suites take "
+                         f"--strategy {' or '.join(STRATEGIES)}")
     if strategy is not None and strategy not in STRATEGIES:
         raise ValueError(f"task-level strategy {strategy!r} is not one of {STRATEGIES}")
     sampling = sampling or DEFAULT_SAMPLING

@@ -86,14 +86,32 @@ def hide_small_blobs(image: np.ndarray, min_px: int) -> np.ndarray:
     for colour in MARKER_COLOURS:
         m = mask(out, colour).astype(np.uint8)
         n, labels, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        h, w = m.shape
         for i in range(1, n):
-            if stats[i, cv2.CC_STAT_AREA] >= min_px:
+            x, y, bw, bh, area = (int(v) for v in stats[i])
+            if area >= min_px:
                 continue
-            blob = labels == i
+            x0, y0, x1, y1 = max(0, x - 4), max(0, y - 4), min(w, x + bw + 4), min(h, y + bh + 4)
+            blob = labels[y0:y1, x0:x1] == i
             ring = cv2.dilate(blob.astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool) & ~blob
+            patch = out[y0:y1, x0:x1]
             if ring.any():
-                out[blob] = np.median(out[ring], axis=0).astype(out.dtype)
+                patch[blob] = np.median(patch[ring], axis=0).astype(out.dtype)
     return out
+
+
+_SEEN: dict[tuple[str, int], np.ndarray] = {}
+
+
+def _seen(image: np.ndarray, min_px: int) -> np.ndarray:
+    """:func:`hide_small_blobs`, remembered for the last few images (a step sends the same
+    frame to several queries)."""
+    key = (hashlib.sha1(np.ascontiguousarray(image).tobytes()).hexdigest(), min_px)
+    if key not in _SEEN:
+        if len(_SEEN) >= 16:
+            _SEEN.pop(next(iter(_SEEN)))
+        _SEEN[key] = hide_small_blobs(image, min_px)
+    return _SEEN[key]
 
 
 class _LimitedReading(_Reading):
@@ -102,8 +120,7 @@ class _LimitedReading(_Reading):
     def __init__(self, messages: list[Message], params: dict[str, int]) -> None:
         super().__init__(messages)
         self.params = params
-        self.images = {cam: hide_small_blobs(img, params["min_blob_px"])
-                       for cam, img in self.images.items()}
+        self.images = {cam: _seen(img, params["min_blob_px"]) for cam, img in self.images.items()}
         self.stand_ins = {}
         texts = [p for m in messages if m.role in ("user", "system") for p in m.parts
                  if isinstance(p, str)]

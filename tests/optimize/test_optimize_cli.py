@@ -1,0 +1,143 @@
+"""`recovlm optimize` end to end against the fixture answerer (a FIXTURE, not a result), and
+its front door: clear errors, the cost preview, a real model spec up to the HTTP request."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from recovlm.cli import app
+from recovlm.prompting.strategy import get_strategy
+
+pytestmark = pytest.mark.slow
+
+#: a small space: two knobs that matter to the fixture, one that does not
+SPACE = """start: relative+visual_elements+decompose_axes
+knobs:
+  marker_scale: {choices: [1.0, 2.0]}
+  position_wording: {choices: [relative, absolute]}
+  grid: {choices: [0, 4]}
+text:
+  evolve: [instructions]
+"""
+ARGS = ["--vlm", "literal-limited:", "--train-seeds", "101", "--val-seeds", "102",
+        "--test-seeds", "1000", "--trials", "2", "--top-k", "1", "--variation", "clean"]
+
+
+def invoke(*args: str):
+    return CliRunner().invoke(app, list(args))
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    root = tmp_path_factory.mktemp("opt")
+    (root / "space.yaml").write_text(SPACE)
+    out = root / "out"
+    res = invoke("optimize", "target-reach", *ARGS, "--gepa-episodes", "2", "--space",
+                 str(root / "space.yaml"), "--out", str(out))
+    assert res.exit_code == 0, res.output[-3000:]
+    return root, out, res.output
+
+
+def test_writes_strategy_history_report(run):
+    _, out, output = run
+    assert "cost preview" in output and "FIXTURE" in output
+    strategy = get_strategy(str(out / "strategy.yaml"))
+    assert strategy.name == "optimized-target-reach-fixture"
+    history = [json.loads(line) for line in (out / "history.jsonl").read_text().splitlines()]
+    assert [h["number"] for h in history] == [0, 1] and history[0]["start"] is True
+    result = json.loads((out / "result.json").read_text())
+    assert result["fixture"] is True and set(result["test"]["levels"]) == {"clean"}
+    row = result["test"]["levels"]["clean"]["optimized"]
+    assert row["episodes"] == 1 and len(row["score"]["ci95"]) == 2
+    for name in ("report.html", "curve.png", "pareto.png", "prompt.png", "study.db", "cache.sqlite"):
+        assert (out / name).stat().st_size > 0, name
+    assert "Held-out test seeds" in (out / "report.html").read_text()
+
+
+def test_test_seeds_only_in_the_final_step(run):
+    _, out, _ = run
+    rows = [json.loads(line) for line in (out / "seeds.jsonl").read_text().splitlines()]
+    by_phase = {p: {r["seed"] for r in rows if r["phase"] == p} for p in ("train", "val", "test")}
+    assert by_phase == {"train": {101}, "val": {102}, "test": {1000}}
+    first_test = next(i for i, r in enumerate(rows) if r["phase"] == "test")
+    assert all(r["phase"] == "test" for r in rows[first_test:])  # nothing searched after
+
+
+def test_run_and_prompts_use_the_strategy_file(run, tmp_path):
+    _, out, _ = run
+    path = str(out / "strategy.yaml")
+    res = invoke("run", "target-reach", "--policy", "vlm", "--vlm", "literal-limited:",
+                 "--strategy", path, "--episodes", "1", "--no-frames", "--out", str(tmp_path / "r"))
+    assert res.exit_code == 0, res.output[-2000:]
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["strategy"] == "optimized-target-reach-fixture"
+    res = invoke("prompts", "target-reach", "--strategy", path, "--out", str(tmp_path / "p"))
+    assert res.exit_code == 0, res.output
+    res = invoke("run", "lego-pick", "--policy", "vlm", "--vlm", "literal:", "--strategy", path,
+                 "--episodes", "1", "--out", str(tmp_path / "t"))
+    assert res.exit_code != 0 and "motion-level strategy file" in res.output
+
+
+def test_resume_runs_no_finished_trial_again(run):
+    root, out, _ = run
+    before = (out / "history.jsonl").read_text()
+    res = invoke("optimize", "target-reach", *ARGS, "--gepa-episodes", "0", "--space",
+                 str(root / "space.yaml"), "--out", str(out), "--resume")
+    assert res.exit_code == 0, res.output[-2000:]
+    assert "2 trials already finished; nothing to run" in res.output
+    assert (out / "history.jsonl").read_text() == before
+    res = invoke("optimize", "target-reach", *ARGS, "--space", str(root / "space.yaml"),
+                 "--out", str(out))
+    assert res.exit_code != 0 and "pass --resume" in res.output
+
+
+@pytest.mark.parametrize("args, message", [
+    (["target-reach", "--vlm", "literal-limited:", "--train-seeds", "0-4", "--test-seeds", "4-6"],
+     "train and test seeds overlap (4)"),
+    (["target-rech", "--vlm", "literal-limited:"], "did you mean 'target-reach'"),
+    (["target-reach", "--vlm", "literal-limited:", "--train-seeds", "5-1"], "runs backwards"),
+    (["target-reach", "--vlm", "nosuch:model"], "unknown VLM backend"),
+])
+def test_bad_input_is_one_clear_line(tmp_path, args, message):
+    res = invoke("optimize", *args, "--out", str(tmp_path / "o"), "--dry-run")
+    assert res.exit_code == 2 and message in res.output, res.output
+    assert "Traceback" not in res.output
+
+
+def test_unknown_knob_in_space(tmp_path):
+    (tmp_path / "s.yaml").write_text("knobs: {marker_size: {low: 1, high: 2}}\n")
+    res = invoke("optimize", "target-reach", "--vlm", "literal-limited:", "--space",
+                 str(tmp_path / "s.yaml"), "--dry-run")
+    assert res.exit_code == 2 and "did you mean 'marker_scale'" in res.output
+
+
+def test_real_spec_previews_then_reaches_the_server(openai_server, tmp_path, monkeypatch):
+    monkeypatch.setenv("OPENAI_API_KEY", "sk-fake-optimize-key")
+    out = tmp_path / "o"
+    res = invoke("optimize", "target-reach", "--vlm", "openai:gpt-4o", "--base-url",
+                 openai_server.url + "/v1", "--train-seeds", "0", "--val-seeds", "1",
+                 "--test-seeds", "2", "--trials", "1", "--gepa-episodes", "0",
+                 "--budget-calls", "3", "--variation", "clean", "--out", str(out))
+    assert "cost preview" in res.output and "USD" in res.output
+    assert res.exit_code == 2 and "no trial finished" in res.output, res.output[-2000:]
+    bodies = openai_server.bodies
+    # the budget counts every request sent (an answer that did not parse too) and stops at 3
+    assert len(bodies) == 3 and all(b["model"] == "gpt-4o" for b in bodies)
+    assert any(p.get("type") == "image_url" for m in bodies[0]["messages"]
+               for p in (m["content"] if isinstance(m["content"], list) else []))
+    for f in out.iterdir():  # the key is in no file the run wrote
+        assert b"sk-fake-optimize-key" not in f.read_bytes(), f
+
+
+def test_real_spec_without_a_key_is_a_clear_error(tmp_path, monkeypatch):
+    monkeypatch.delenv("OPENAI_API_KEY", raising=False)
+    res = invoke("optimize", "target-reach", "--vlm", "openai:gpt-4o", "--train-seeds", "0",
+                 "--val-seeds", "1", "--test-seeds", "2", "--trials", "1", "--out",
+                 str(tmp_path / "o"))
+    assert res.exit_code == 2 and "OPENAI_API_KEY" in res.output and "Traceback" not in res.output
+    assert os.environ.get("OPENAI_API_KEY") is None and Path(tmp_path).exists()
