@@ -52,12 +52,13 @@ def test_the_planted_limits_bite_and_the_planted_optimum_solves_it():
     # same prompt with a marker twice the size solves it
     assert _coverage("full", 101) == 0.0
     assert _coverage("full+marker_scale=2", 101) == pytest.approx(1.0)
-    assert planted_optimum(get_strategy("full+marker_scale=2"))
+    assert planted_optimum(get_strategy("full+marker_scale=3"))
     assert not planted_optimum(get_strategy("full"))
-    assert not planted_optimum(get_strategy("full+marker_scale=2+position_wording=absolute"))
-    assert planted_optimum(replace(get_strategy("full+marker_scale=2+position_wording=absolute"),
+    assert not planted_optimum(get_strategy("full+marker_scale=3+position_wording=absolute"))
+    assert planted_optimum(replace(get_strategy("full+marker_scale=3+position_wording=absolute"),
                                    instructions=RELATIVE_RULE))
-    assert not planted_optimum(get_strategy("full+marker_scale=2+image_size=320"))
+    assert not planted_optimum(get_strategy("full+marker_scale=3+image_size=320"))
+    assert not planted_optimum(get_strategy("full-decompose_axes+marker_scale=3"))
 
 
 def test_reflection_rule_adds_the_relative_sentence_only_on_bad_feedback():
@@ -95,3 +96,30 @@ def test_bad_space_files_are_clear_errors(tmp_path, text, match):
     path.write_text(text)
     with pytest.raises(ValueError, match=match):
         load_space(path)
+
+
+def test_search_finds_the_planted_optimum_within_six_trials(tmp_path):
+    """Optuna over two knobs the fixture's limits depend on (four points), from the paper's
+    marker size and absolute wording: within six trials of three episodes each the best
+    trial has the planted settings and beats the start. A FIXTURE, not a result."""
+    from recovlm.optimize.evaluate import BudgetMeter, Evaluator
+    from recovlm.optimize.search import run_search
+    from recovlm.vlm.cache import ResponseCache
+
+    path = tmp_path / "space.yaml"
+    path.write_text("start: relative+visual_elements+decompose_axes+position_wording=absolute\n"
+                    "knobs:\n  marker_scale: {choices: [1.0, 3.0]}\n"
+                    "  position_wording: {choices: [absolute, relative]}\n")
+    space = load_space(path)
+    meter = BudgetMeter(max_calls=2000)
+    train = Evaluator("train", {"target-reach": 1.0}, [101, 102, 103], "literal-limited:", tmp_path,
+                      meter, cache=ResponseCache(tmp_path / "cache.sqlite"))
+    try:
+        study = run_search(space, train, meter, tmp_path, trials=6, resume=False, log=lambda m: None)
+    finally:
+        train.close()
+    best = study.best_trial
+    assert best.params == {"marker_scale": 3.0, "position_wording": "relative"}
+    assert best.value > study.trials[0].value
+    assert planted_optimum(replace(space.start_strategy(), **best.params))
+    assert meter.calls <= 2000

@@ -18,7 +18,7 @@ pytestmark = pytest.mark.slow
 #: a small space: two knobs that matter to the fixture, one that does not
 SPACE = """start: relative+visual_elements+decompose_axes
 knobs:
-  marker_scale: {choices: [1.0, 2.0]}
+  marker_scale: {choices: [1.0, 3.0]}
   position_wording: {choices: [relative, absolute]}
   grid: {choices: [0, 4]}
 text:

@@ -6,9 +6,10 @@ only, never from simulator state) with four planted limits, each a rule of the p
 words it was sent:
 
 1. **Small markers are invisible.** A blob of a marker colour (red or yellow) smaller
-   than ``min_blob_px`` pixels *in the image as sent* is not seen, and it never falls back to
-   "X marks the centre of Y" (the literal answerer's stand-in rule). A marker too small for
-   it, or an image too small for the marker, leaves it unable to tell: no move.
+   than ``min_blob_px`` pixels *in the image as sent* is not seen (a marker too small, an
+   image too small for the marker, or one mostly hidden by the arm or the tool), and it
+   never falls back to "X marks the centre of Y" (the literal answerer's stand-in rule): it
+   cannot tell, and does not move.
 2. **Unmarked regions are misjudged.** The centre of a thing named an *area* (target-reach's
    green goal area, the target when the key visual elements are off) is read
    ``area_bias_px`` pixels off, to the lower right: the marker on its centre is what fixes it.
@@ -28,9 +29,12 @@ As a reflection model (gepa's, for ``recovlm optimize``) it is a rule, not a wri
 the feedback says a move made the metric worse it adds one sentence that asks for the
 relative position (:data:`RELATIVE_RULE`), which is what lifts limit 3.
 
-The planted optimum for target-reach: key visual elements on with a marker of at least
-``min_blob_px`` pixels as sent (``marker_scale`` of about 1.5 or more at the rendered 640 px;
-more at a smaller ``image_size``), relative wording, axes decomposed. Parameters may be given
+The planted optimum for target-reach (:func:`planted_optimum`): key visual elements on with
+a marker well over ``min_blob_px`` pixels as sent (``marker_scale`` 2.5 or more at the
+rendered 640 px, so that enough of it stays in view when the arm passes over it; more at a
+smaller ``image_size``), relative wording, axes decomposed. Whether the detector and the
+corrector are separate does not matter to it, so the cheaper single query per axis is the
+better point of the Pareto front. Parameters may be given
 in the model part: ``literal-limited:min_blob_px=400,flip_percent=50,area_bias_px=22``.
 """
 
@@ -242,11 +246,12 @@ def image_tokens(shape: tuple[int, ...], detail: str | None) -> int:
 
 def planted_optimum(strategy: Any, render_side: int = 640) -> bool:
     """Whether a strategy has the settings the fixture's limits reward on target-reach (its
-    defaults): the marker shown and at least 1.5 times its size at the rendered 640 px (so
-    it is over ``min_blob_px`` as sent; a smaller image needs it bigger), relative wording
-    (the template's, or the instructions' :data:`RELATIVE_RULE`), and the axes decomposed."""
+    defaults): the marker shown at 2.5 times its size or more at the rendered 640 px (1.5
+    puts it over ``min_blob_px`` as sent, 2.5 keeps enough of it in view when the arm passes
+    over it; a smaller image needs it bigger), relative wording (the template's, or the
+    instructions' :data:`RELATIVE_RULE`), and the axes decomposed."""
     side = strategy.image_size or render_side
-    marker_ok = strategy.visual_elements and strategy.marker_scale * side / render_side >= 1.5
+    marker_ok = strategy.visual_elements and strategy.marker_scale * side / render_side >= 2.5
     relative = (strategy.position_wording == "relative" or "relative position" in
                 strategy.instructions)
     return bool(marker_ok and relative and strategy.decompose_axes)
