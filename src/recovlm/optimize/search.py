@@ -41,7 +41,8 @@ def open_study(out: Path, resume: bool, seed: int, prune_after: int):
         raise ValueError(f"{db} holds a search; pass --resume to continue it or choose "
                          "another --out")
     storage = optuna.storages.RDBStorage(f"sqlite:///{db}")
-    sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=6)
+    # multivariate: the knobs act together (a marker helps only when it is shown and big)
+    sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=6, multivariate=True)
     pruner = optuna.pruners.MedianPruner(n_startup_trials=4, n_warmup_steps=max(0, prune_after - 1))
     return optuna.create_study(study_name=STUDY_NAME, storage=storage, sampler=sampler,
                                pruner=pruner, direction="maximize", load_if_exists=resume)

@@ -35,7 +35,7 @@ rendered 640 px, so that enough of it stays in view when the arm passes over it;
 smaller ``image_size``), relative wording, axes decomposed. Whether the detector and the
 corrector are separate does not matter to it, so the cheaper single query per axis is the
 better point of the Pareto front. Parameters may be given
-in the model part: ``literal-limited:min_blob_px=400,flip_percent=50,area_bias_px=22``.
+in the model part: ``literal-limited:min_blob_px=400,flip_percent=50,area_bias_px=40``.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ MARKER_COLOURS = ("red", "yellow")
 REFLECTION_CUE = "You improve the instructions that a vision-language model reads"
 RELATIVE_RULE = ("Before you choose a direction, judge the relative position of the tool to "
                  "the target in the image.")
-DEFAULTS: dict[str, int] = {"min_blob_px": 400, "flip_percent": 50, "area_bias_px": 22}
+DEFAULTS: dict[str, int] = {"min_blob_px": 400, "flip_percent": 50, "area_bias_px": 40}
 
 
 def parse_params(model: str) -> dict[str, int]:
