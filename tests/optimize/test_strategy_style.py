@@ -96,3 +96,16 @@ def test_strategy_file_round_trip_and_errors(tmp_path):
             load_strategy_file(bad)
     with pytest.raises(ValueError, match="does not exist"):
         get_strategy(str(tmp_path / "missing.yaml"))
+
+
+def test_one_task_restyled_again_and_again_comes_back_to_its_own_look():
+    # the optimizer reuses one task for every trial: a style must not leak into the next
+    env = make_task("target-reach")
+    env.reset(3)
+    before = env.observe().images["top"].copy()
+    for style in (replace(get_strategy("full"), marker_color="yellow", marker_scale=3.0,
+                          marker_opacity=0.5), get_strategy("full")):
+        env.set_element_style(style.element_style)
+    after = env.observe().images["top"]
+    env.close()
+    assert np.array_equal(before, after)

@@ -191,15 +191,16 @@ class MotionTask(ABC):
 
         style = style or ElementStyle()
         m = self.world.model
-        if not hasattr(self, "_marker_size"):
-            self._marker_size = {gid: m.geom_size[gid].copy() for gid, (element, _) in
-                                 self._marker_rgba.items() if element in self.marker_elements}
+        if not hasattr(self, "_marker_look"):  # the task's own look, kept to restore it
+            self._marker_look = {gid: (m.geom_size[gid].copy(), rgba.copy())
+                                 for gid, (element, rgba) in self._marker_rgba.items()
+                                 if element in self.marker_elements}
         colours = {"red": RED, "yellow": (0.95, 0.85, 0.05, 1.0)}
-        for gid, size in self._marker_size.items():
+        for gid, (size, rgba) in self._marker_look.items():
             m.geom_size[gid] = [v * style.marker_scale if v > 0.001 else v for v in size]
-            element, rgba = self._marker_rgba[gid]
             rgb = rgba[:3] if style.marker_color == "default" else colours[style.marker_color][:3]
-            self._marker_rgba[gid] = (element, np.array([*rgb, style.marker_opacity]))
+            element = self._marker_rgba[gid][0]
+            self._marker_rgba[gid] = (element, np.array([*rgb, rgba[3] * style.marker_opacity]))
         self.element_style = style
         self.apply_visual_elements()
 
