@@ -59,6 +59,7 @@ def test_the_planted_limits_bite_and_the_planted_optimum_solves_it():
                                    instructions=RELATIVE_RULE))
     assert not planted_optimum(get_strategy("full+marker_scale=3+image_size=320"))
     assert not planted_optimum(get_strategy("full-decompose_axes+marker_scale=3"))
+    assert not planted_optimum(get_strategy("full+marker_scale=3+marker_opacity=0.4"))
 
 
 def test_reflection_rule_adds_the_relative_sentence_only_on_bad_feedback():

@@ -141,3 +141,19 @@ def test_real_spec_without_a_key_is_a_clear_error(tmp_path, monkeypatch):
                  str(tmp_path / "o"))
     assert res.exit_code == 2 and "OPENAI_API_KEY" in res.output and "Traceback" not in res.output
     assert os.environ.get("OPENAI_API_KEY") is None and Path(tmp_path).exists()
+
+
+def test_bench_config_takes_a_strategy_file(run, tmp_path):
+    _, out, _ = run
+    cfg = tmp_path / "sweep.yaml"
+    cfg.write_text("name: opt\nepisodes: 1\nseed: 0\nsave_frames: false\ngroups:\n"
+                   "  - name: optimized\n    tasks: [target-reach]\n    policies: [vlm]\n"
+                   f"    strategies: [{out / 'strategy.yaml'}, full]\n"
+                   "    models: ['literal-limited:']\n")
+    res = invoke("bench", str(cfg), "--out", str(tmp_path / "b"))
+    assert res.exit_code == 0, res.output[-3000:]
+    summaries = [json.loads(p.read_text()) for p in (tmp_path / "b").glob("*/summary.json")]
+    assert sorted(s["strategy"] for s in summaries) == sorted([str(out / "strategy.yaml"), "full"])
+    episodes = [json.loads(p.read_text().splitlines()[0])
+                for p in (tmp_path / "b").glob("*/episodes.jsonl")]
+    assert sorted(e["strategy"] for e in episodes) == ["full", "optimized-target-reach-fixture"]

@@ -249,9 +249,12 @@ def planted_optimum(strategy: Any, render_side: int = 640) -> bool:
     defaults): the marker shown at 2.5 times its size or more at the rendered 640 px (1.5
     puts it over ``min_blob_px`` as sent, 2.5 keeps enough of it in view when the arm passes
     over it; a smaller image needs it bigger), relative wording (the template's, or the
-    instructions' :data:`RELATIVE_RULE`), and the axes decomposed."""
+    instructions' :data:`RELATIVE_RULE`), and the axes decomposed. The marker must also be
+    opaque enough to stay red (0.8 or more: at 0.4 it blends into the green area under it and
+    is not seen at all)."""
     side = strategy.image_size or render_side
-    marker_ok = strategy.visual_elements and strategy.marker_scale * side / render_side >= 2.5
+    marker_ok = (strategy.visual_elements and strategy.marker_opacity >= 0.8
+                 and strategy.marker_scale * side / render_side >= 2.5)
     relative = (strategy.position_wording == "relative" or "relative position" in
                 strategy.instructions)
     return bool(marker_ok and relative and strategy.decompose_axes)
