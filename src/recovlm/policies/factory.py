@@ -58,7 +58,7 @@ def _vlm(strategy: Any = None, task: Any = None, model: ModelOptions | None = No
             raise ValueError("--policy vlm needs a model: pass --vlm BACKEND:MODEL, e.g. "
                              "openai:gpt-4o, anthropic:claude-sonnet-4-5, or openai:MODEL "
                              "--base-url URL for a local OpenAI-compatible server")
-        client = model.client()
+        client = model.client(image_detail=spec.image_detail)
     return VLMPolicy(client, spec, task, prompt_dir=prompt_dir, params=params)
 
 

@@ -163,14 +163,17 @@ class ModelOptions(BaseModel):
                 options["retry"] = self.retry_policy()
         return options
 
-    def client(self, store: Any = None) -> Any:
+    def client(self, store: Any = None, image_detail: str = "default") -> Any:
         """A ready client for :attr:`spec` (``store``: a cache already opened, else
-        :meth:`store`)."""
+        :meth:`store`; ``image_detail``: a strategy's model knob, for the backends that
+        take one)."""
         from .factory import make_client, parse_spec
 
         if not self.spec:
             raise ValueError("no model: pass --vlm BACKEND:MODEL, e.g. openai:gpt-4o")
         backend, _ = parse_spec(self.spec)
+        options = self.backend_options(backend)
+        if image_detail != "default" and backend in ("openai", "literal-limited"):
+            options["image_detail"] = image_detail
         return make_client(self.spec, base_url=self.base_url,
-                           cache=self.store() if store is None else store,
-                           **self.backend_options(backend))
+                           cache=self.store() if store is None else store, **options)
