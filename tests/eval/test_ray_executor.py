@@ -373,19 +373,7 @@ groups:
 """
 
 
-SUITES = """
-name: suites
-episodes: 1
-seed: 3
-save_frames: false
-groups:
-  - tasks: [lego-pick]
-    policies: [reference]
-    options: {structure_sets: [single], failures: [pick_multiple]}
-  - tasks: [lego-place]
-    policies: [reference]
-    options: {structure_sets: [stack], failures: [collapse]}
-"""
+from tests.eval.test_tasklevel_bench import SHARED_CFG as SUITES  # noqa: E402  (two suite cells)
 
 
 def test_task_level_physics_runs_as_ray_tasks_and_gives_the_local_records(local_ray, tmp_path,
