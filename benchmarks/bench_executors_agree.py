@@ -26,7 +26,8 @@ from pathlib import Path
 #: fields that measure time or say where an answer came from: the only ones allowed to differ
 VOLATILE = {"wall_s", "latency_s", "seconds", "elapsed_s", "started", "finished", "started_at",
             "finished_at", "created", "cached", "http_attempts", "executor", "address",
-            "duration_s", "time_s", "timestamp", "out", "out_dir", "host", "pid"}
+            "duration_s", "time_s", "timestamp", "out", "out_dir", "host", "pid",
+            "trial_generation_s", "generation_s_per_trial"}
 
 
 def strip(obj):
