@@ -140,42 +140,45 @@ def _blobs(image: np.ndarray, colour: str, min_area: int = 3) -> list[Blob]:
     if colour in HSV_RANGES:
         return blobs(image, colour, min_area=min_area)
     m = cv2.morphologyEx(_mask(image, colour).astype(np.uint8), cv2.MORPH_OPEN, _OPEN)
-    n, labels = cv2.connectedComponents(m, connectivity=8)
+    n, labels, stats, cents = cv2.connectedComponentsWithStats(m, connectivity=8)
     found = []
     for i in range(1, n):
-        blob = _as_blob(labels == i, colour, min_area)
-        if blob is not None:
-            found.append(blob)
-        elif colour in _COMMON_SHADES:
-            found += [b for part in _apart_from_necks(labels == i)
-                      if (b := _as_blob(part, colour, min_area)) is not None]
+        x, y, bw, bh, area = (int(v) for v in stats[i])
+        box = (x, y, x + bw, y + bh)
+        if _could_be_one_thing(box, area, m.shape, colour, min_area):
+            found.append(Blob(float(cents[i][0]), float(cents[i][1]), area, box))
+        elif colour in _COMMON_SHADES and area >= max(min_area, 30):
+            found += _apart_from_necks(labels[y:y + bh, x:x + bw] == i, (x, y), m.shape,
+                                       colour, min_area)
     return sorted(found, key=lambda b: -b.area)
 
 
-def _as_blob(part: np.ndarray, colour: str, min_area: int) -> Blob | None:
-    """A piece of a mask as a blob, unless it is too small, not solid enough for a common
-    shade, or cut by the image frame."""
-    ys, xs = np.nonzero(part)
-    if len(xs) < max(min_area, 30):
-        return None
-    x0, y0, x1, y1 = int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1
-    if colour in _COMMON_SHADES and len(xs) < 0.5 * (x1 - x0) * (y1 - y0):
-        return None
-    h, w = part.shape
-    if x0 == 0 or y0 == 0 or x1 >= w or y1 >= h:
-        return None
-    return Blob(float(xs.mean()), float(ys.mean()), len(xs), (x0, y0, x1, y1))
+def _could_be_one_thing(box: tuple[int, int, int, int], area: int, shape: tuple[int, ...],
+                        colour: str, min_area: int) -> bool:
+    """Big enough, solid enough for a common shade, and not cut by the image frame."""
+    x0, y0, x1, y1 = box
+    if area < max(min_area, 30) or (colour in _COMMON_SHADES
+                                    and area < 0.5 * (x1 - x0) * (y1 - y0)):
+        return False
+    return not (x0 == 0 or y0 == 0 or x1 >= shape[1] or y1 >= shape[0])
 
 
-def _apart_from_necks(part: np.ndarray) -> list[np.ndarray]:
-    """The pieces of an opened blob that only a short neck joins: each piece of the eroded
-    blob grown back within the blob (an opening alone joins them again across the neck)."""
-    m = part.astype(np.uint8)
+def _apart_from_necks(part: np.ndarray, origin: tuple[int, int], shape: tuple[int, ...],
+                      colour: str, min_area: int) -> list[Blob]:
+    """The blobs of an opened blob (``part``: its box, at ``origin`` in the image) that only
+    a short neck joins: each piece of the eroded blob grown back within the blob (an opening
+    alone joins them again across the neck), kept if it could be one thing."""
+    r = _OPEN.shape[0]
+    m = cv2.copyMakeBorder(part.astype(np.uint8), r, r, r, r, cv2.BORDER_CONSTANT, value=0)
     n, labels = cv2.connectedComponents(cv2.erode(m, _OPEN), connectivity=8)
-    if n <= 2:
-        return []
-    return [(cv2.dilate((labels == i).astype(np.uint8), _OPEN) & m).astype(bool)
-            for i in range(1, n)]
+    found = []
+    for i in range(1, n if n > 2 else 1):
+        ys, xs = np.nonzero(cv2.dilate((labels == i).astype(np.uint8), _OPEN) & m)
+        xs, ys = xs + origin[0] - r, ys + origin[1] - r
+        box = (int(xs.min()), int(ys.min()), int(xs.max()) + 1, int(ys.max()) + 1)
+        if _could_be_one_thing(box, len(xs), shape, colour, min_area):
+            found.append(Blob(float(xs.mean()), float(ys.mean()), len(xs), box))
+    return found
 
 
 @dataclass
