@@ -432,10 +432,12 @@ class RayPhysicsPool(concurrent.futures.Executor):
         return ref.future()
 
     def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
-        """Cancel what has not finished (``cancel_futures``), and shut Ray down when this
-        pool started it."""
+        """Cancel what has not finished (``cancel_futures``; else, with ``wait``, wait for
+        it), and shut Ray down when this pool started it."""
         if not self.ray.is_initialized():
             return
+        if wait and not cancel_futures and self.refs:
+            self.ray.wait(self.refs, num_returns=len(self.refs))
         if cancel_futures:
             _, pending = self.ray.wait(self.refs, num_returns=len(self.refs), timeout=0)
             for ref in pending:
