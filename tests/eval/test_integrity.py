@@ -9,6 +9,7 @@ import os
 import sqlite3
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -185,26 +186,56 @@ def test_stale_lock_of_a_killed_process_is_taken_over(tmp_path):
     assert result.exit_code == 0, result.output
 
 
-def test_two_concurrent_writers_one_is_refused(tmp_path):
+GATED_CELL = """
+episodes: 8
+save_frames: false
+base_url: {url}/v1
+groups:
+  - tasks: [target-reach]
+    policies: [vlm]
+    strategies: [original]
+    models: ["openai:fake"]
+"""
+
+
+def test_two_concurrent_writers_one_is_refused(tmp_path, openai_server):
     """A second ``bench --resume``, and a ``run --resume`` into one of its cell folders, while a
-    sweep is writing: both refused, and every episode is in the log exactly once."""
+    sweep is writing: both refused, and every episode is in the log exactly once.
+
+    The sweep's model is a server that holds its first answer until the other two writers have
+    been refused, so the overlap does not depend on how fast a machine imports Python (CI once
+    finished an 8-episode reference sweep before they had started)."""
+    release = threading.Event()
+
+    def gated(req):
+        release.wait(timeout=240)
+        return chat_reply('{"action": "stop"}')
+
+    openai_server.default = gated
     cfg = tmp_path / "cfg.yaml"
-    cfg.write_text(BENCH.format(scale=1.0).replace("episodes: 2", "episodes: 8"))
+    cfg.write_text(GATED_CELL.format(url=openai_server.url))
     out = tmp_path / "b"
-    log = out / "target-reach__reference__-__-" / "episodes.jsonl"
-    cmd = [sys.executable, "-m", "recovlm.cli", "bench", str(cfg), "--out", str(out)]
-    first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and first.poll() is None and len(read_episodes(log)) < 1:
-        time.sleep(0.02)
-    assert first.poll() is None, "the first sweep ended before the second writer could start"
-    second = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=120)
-    third = subprocess.run([sys.executable, "-m", "recovlm.cli", "run", "target-reach",
-                            "--episodes", "8", "--no-frames", "--resume", "--out", str(log.parent)],
-                           capture_output=True, text=True, timeout=120)
-    overlapped = first.poll() is None
+    log = out / "target-reach__vlm__original__openai-fake" / "episodes.jsonl"
+    env = {**os.environ, "OPENAI_API_KEY": "sk-x"}
+    cmd = [sys.executable, "-m", "recovlm.cli", "bench", str(cfg), "--out", str(out),
+           "--workers", "1"]
+    first = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                             env=env)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and first.poll() is None and not openai_server.requests:
+            time.sleep(0.02)  # the first query is sent: the sweep holds its folders' locks
+        assert first.poll() is None, first.stderr.read()
+        assert openai_server.requests, "the sweep sent no query in 120 s"
+        second = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, timeout=120,
+                                env=env)
+        third = subprocess.run([sys.executable, "-m", "recovlm.cli", "run", "target-reach",
+                                "--episodes", "8", "--no-frames", "--resume", "--out",
+                                str(log.parent)], capture_output=True, text=True, timeout=120)
+        assert first.poll() is None  # held by the server: the writers really overlapped
+    finally:
+        release.set()
     assert first.wait(timeout=300) == 0, first.stderr.read()
-    assert overlapped, "the first sweep ended while the others ran; nothing was concurrent"
     for other in (second, third):
         assert other.returncode == 2 and "in use by another recovlm run" in other.stderr
         assert "Traceback" not in other.stderr
