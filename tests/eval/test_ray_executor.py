@@ -217,6 +217,49 @@ def test_model_calls_in_flight_are_capped_for_the_whole_cluster(local_ray, tmp_p
     assert _peak_overlap(server.arrivals, 0.35) == 2
 
 
+def test_a_settlement_goes_with_the_next_acquire_or_on_its_own(local_ray):
+    """One slot for the cluster: a settled call's slot is free for the next acquire (which
+    carries the settlement: one call to the service, not two), and a settlement that no
+    acquire follows reaches the service on its own; the slot is never granted twice."""
+    import threading
+
+    from recovlm.eval.executors.ray_services import ClusterRateLimiter, RateLimitService
+
+    actor = ray.remote(RateLimitService).options(num_cpus=0, max_concurrency=100).remote(
+        None, None, 1)
+    limiter = ClusterRateLimiter(actor, flush_s=1.0)
+    limiter.acquire(10)
+    granted, go = threading.Event(), threading.Event()
+
+    def other():
+        limiter.acquire(10)
+        granted.set()
+        go.wait(timeout=10)
+        limiter.settle(10, 10)  # and acquire at once: that call carries the settlement
+        limiter.acquire(10)
+        limiter.settle(10, 10)  # no acquire after it: it goes on its own
+
+    thread = threading.Thread(target=other)
+    thread.start()
+    time.sleep(0.5)
+    assert not granted.is_set()  # the one slot is held
+    limiter.settle(10, 10)  # queued; its flush gives the waiting thread the slot
+    assert granted.wait(timeout=10)
+    stats = ray.get(actor.stats.remote())
+    assert stats["granted"] == 2 and stats["in_flight"] == 1 and stats["peak"] == 1
+    go.set()
+    thread.join(timeout=10)
+    for _ in range(100):
+        stats = ray.get(actor.stats.remote())
+        if stats["in_flight"] == 0:
+            break
+        time.sleep(0.05)
+    assert stats["in_flight"] == 0 and stats["granted"] == stats["settled"] == 3
+    assert stats["peak"] == 1
+    assert stats["calls"] == 5  # 3 acquires, 2 settlements on their own, 1 carried
+    ray.kill(actor)
+
+
 def test_the_cluster_cache_replays_with_no_server(local_ray, tmp_path):
     cache = tmp_path / "cache.sqlite"
     server = _timed_server(0.0)

@@ -39,7 +39,12 @@ class RateLimitService:
     """One set of token buckets (requests and tokens per minute) and one cap on model calls in
     flight, for every worker of the cluster; the logic of
     :class:`~recovlm.eval.ratelimit.RateLimiter`, awaited instead of slept, so thousands of
-    waiting callers cost the actor nothing. Run as an async actor."""
+    waiting callers cost the actor nothing. Run as an async actor.
+
+    A caller's settlements (the slot given back, the real usage) travel one way
+    (:meth:`settle_many`, or with the caller's next :meth:`acquire`): they only free capacity,
+    so a late one can hold a slot a little longer, never grant one too many. Waiters wake
+    when a slot is given back rather than polling for it."""
 
     def __init__(self, rpm: float | None, tpm: float | None, max_concurrency: int | None,
                  lease_s: float = LEASE_S):
@@ -50,8 +55,11 @@ class RateLimitService:
         self.leases: dict[int, float] = {}  # lease id -> deadline (monotonic)
         self.ids = itertools.count(1)
         self.granted = 0
+        self.settled = 0
+        self.calls = 0
         self.peak = 0
         self.waited_s = 0.0
+        self._freed: asyncio.Event | None = None
 
     def _reclaim(self) -> None:
         now = time.monotonic()
@@ -59,22 +67,46 @@ class RateLimitService:
             if deadline < now:
                 del self.leases[lease]
 
-    async def acquire(self, tokens: int = 0) -> int:
-        """Wait for a concurrency slot, one request and ``tokens`` estimated tokens; returns
-        the lease that :meth:`settle` gives back."""
+    def _settle(self, lease: int, estimated: int, actual: int) -> None:
+        if self.leases.pop(lease, None) is not None:
+            self.settled += 1
+            if self._freed is not None:
+                self._freed.set()
+        if self.tokens and actual != estimated:
+            if actual > estimated:
+                self.tokens.take(actual - estimated)
+            else:
+                self.tokens.give(estimated - actual)
+
+    async def acquire(self, tokens: int = 0,
+                      settles: tuple[tuple[int, int, int], ...] = ()) -> int:
+        """Settle ``settles`` (the caller's earlier leases), then wait for a concurrency
+        slot, one request and ``tokens`` estimated tokens; returns the lease that a
+        settlement gives back."""
+        self.calls += 1
+        for item in settles:
+            self._settle(*item)
         t0 = time.monotonic()
         while True:  # the actor's event loop runs one coroutine at a time: no lock needed
             self._reclaim()
             wait = 0.0
-            if self.max_concurrency and len(self.leases) >= self.max_concurrency:
-                wait = 0.01
+            full = bool(self.max_concurrency and len(self.leases) >= self.max_concurrency)
             if self.requests:
                 wait = max(wait, self.requests.wait_for(1))
             if self.tokens and tokens:
                 wait = max(wait, self.tokens.wait_for(tokens))
-            if wait <= 0:
+            if wait <= 0 and not full:
                 break
-            await asyncio.sleep(min(wait, 0.25))
+            if full:  # until a slot is given back (or the buckets' wait, or a lease expires)
+                if self._freed is None:
+                    self._freed = asyncio.Event()
+                self._freed.clear()
+                try:
+                    await asyncio.wait_for(self._freed.wait(), timeout=max(wait, 0.25))
+                except asyncio.TimeoutError:
+                    pass
+            else:
+                await asyncio.sleep(min(wait, 0.25))
         if self.requests:
             self.requests.take(1)
         if self.tokens and tokens:
@@ -88,45 +120,88 @@ class RateLimitService:
 
     async def settle(self, lease: int, estimated: int, actual: int) -> None:
         """Give the slot back and correct the token bucket with the usage the server reported."""
-        self.leases.pop(lease, None)
-        if self.tokens and actual != estimated:
-            if actual > estimated:
-                self.tokens.take(actual - estimated)
-            else:
-                self.tokens.give(estimated - actual)
+        self.calls += 1
+        self._settle(lease, estimated, actual)
+
+    async def settle_many(self, settles: tuple[tuple[int, int, int], ...]) -> None:
+        """:meth:`settle` for each ``(lease, estimated, actual)``, in one call."""
+        self.calls += 1
+        for item in settles:
+            self._settle(*item)
 
     async def stats(self) -> dict[str, Any]:
-        return {"granted": self.granted, "in_flight": len(self.leases), "peak": self.peak,
+        return {"granted": self.granted, "settled": self.settled, "calls": self.calls,
+                "in_flight": len(self.leases), "peak": self.peak,
                 "waited_s": round(self.waited_s, 3)}
 
 
 class ClusterRateLimiter:
     """What a worker's :class:`~recovlm.eval.ratelimit.RateLimitedClient` calls: ``acquire``
     and ``settle`` of the one :class:`RateLimitService` (each acquire is followed by exactly
-    one settle, on success or error). Picklable: it holds only the actor's handle."""
+    one settle, on success or error). Picklable: it holds only the actor's handle.
 
-    def __init__(self, actor: Any):
-        self.actor = actor
+    One round trip per model call: ``acquire`` waits for its lease; ``settle`` does not wait.
+    It queues the settlement, which goes with this process's next ``acquire`` (any thread's:
+    a busy actor asks every few tens of milliseconds) or, when none comes within
+    ``flush_s``, on its own (one call, without waiting for the answer)."""
+
+    def __init__(self, actor: Any, flush_s: float = 0.05):
+        self.actor, self.flush_s = actor, flush_s
+        self._init()
+
+    def _init(self) -> None:
         self._local = threading.local()
+        self._lock = threading.Lock()
+        self._pending: list[tuple[int, int, int]] = []
+        self._wake = threading.Event()
+        self._flusher: threading.Thread | None = None
 
     def __getstate__(self) -> dict[str, Any]:
-        return {"actor": self.actor}
+        return {"actor": self.actor, "flush_s": self.flush_s}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        self.actor = state["actor"]
-        self._local = threading.local()
+        self.actor, self.flush_s = state["actor"], state.get("flush_s", 0.05)
+        self._init()
+
+    def _take_pending(self) -> tuple[tuple[int, int, int], ...]:
+        with self._lock:
+            pending, self._pending = tuple(self._pending), []
+        return pending
 
     def acquire(self, tokens: int = 0) -> None:
         import ray
 
-        lease = ray.get(self.actor.acquire.remote(int(tokens)))
+        # the settlements go with it (not sent again if it fails: the service is gone, or
+        # the call reached it, and a token correction must not count twice)
+        lease = ray.get(self.actor.acquire.remote(int(tokens), self._take_pending()))
         self._local.__dict__.setdefault("leases", []).append(lease)
 
     def settle(self, estimated: int, actual: int) -> None:
-        import ray
-
         leases = self._local.__dict__.get("leases") or [0]
-        ray.get(self.actor.settle.remote(leases.pop(), int(estimated), int(actual)))
+        with self._lock:
+            self._pending.append((leases.pop(), int(estimated), int(actual)))
+            if self._flusher is None:
+                self._flusher = threading.Thread(target=self._flush_loop, daemon=True,
+                                                 name="recovlm-limit-settle")
+                self._flusher.start()
+        self._wake.set()
+
+    def _flush_loop(self) -> None:
+        """Send what no ``acquire`` carried within ``flush_s`` (one way)."""
+        while True:
+            self._wake.wait()
+            self._wake.clear()
+            time.sleep(self.flush_s)
+            self.flush()
+
+    def flush(self) -> None:
+        """Send the queued settlements now, without waiting for the answer."""
+        pending = self._take_pending()
+        if pending:
+            try:
+                self.actor.settle_many.remote(pending)
+            except Exception:  # the service is gone (the sweep is ending): nothing to free
+                pass
 
 
 class CacheService:
