@@ -244,8 +244,13 @@ class RayExecutor:
                 num_cpus=0, max_concurrency=16, scheduling_strategy=here).remote(resolved, mode)
             self.services[key] = actor
             self.caches[key] = ClusterCache(actor, resolved, mode)
-        if self.services:  # a cache that cannot be opened fails here, in one line
-            ray.get([a.__ray_ready__.remote() for a in self.services.values()])
+
+    def _await_services(self) -> None:
+        """Wait for the services, started with the simulator actors rather than before
+        them (each is a process to start): a cache that cannot be opened fails here, in one
+        line, and leaving the executor kills the actors."""
+        if self.services:
+            self.ray.get([a.__ray_ready__.remote() for a in self.services.values()])
 
     def _new_slot(self) -> _Slot:
         ray = self.ray
@@ -299,6 +304,7 @@ class RayExecutor:
         self._connect()
         self._start_services()
         self._start_workers()
+        self._await_services()
         queue: collections.deque[EpisodeJob] = collections.deque(self.jobs)
         running: dict[Any, tuple[EpisodeJob, _Slot]] = {}  # ref -> (job, slot)
         idle_since = time.monotonic()
