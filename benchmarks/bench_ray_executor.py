@@ -14,6 +14,15 @@ two are run alternately, ``repeats`` times each; the figure is model calls per s
 sweep's wall time (``BenchResult.wall_s``: actors or worker processes started, episodes, the
 tables), its median, and the ratio Ray / local. The cluster's own start (about 20 s here) is
 not counted: a cluster is started once for many sweeps.
+
+Printed besides: the load average before and after each run, the paired ratios (each Ray run
+over the local run just before it), and the CPU seconds per model call of every process the
+benchmark started (this one, the server, the local workers, the cluster's raylets, actors and
+agents: sampled from /proc every 0.2 s), which depends much less on what else the machine
+runs than the wall does. On Linux with autogroup scheduling (``/proc/sys/kernel/
+sched_autogroup_enabled``), a loaded machine shares its CPUs by session: the cluster's two
+nodes are two sessions and the local executor's workers share this one, so under load the
+wall favours Ray; compare walls on a quiet machine.
 """
 
 from __future__ import annotations
@@ -26,6 +35,7 @@ import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -56,6 +66,94 @@ groups:
     strategies: [recovlm_relative]
     models: ["openai:fake"]
 """
+
+
+class CPUSampler:
+    """CPU seconds of the processes under ``roots`` (and their descendants) while open, by
+    kind (a Ray worker by its title, ``ray::SimulatorWorker``; others by command)."""
+
+    TICK = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+
+    def __init__(self, roots: list[int], period: float = 0.2):
+        self.roots, self.period = set(roots), period
+        self.seen: dict[tuple[int, int], list] = {}  # (pid, start) -> [kind, first, last]
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._loop, daemon=True)
+
+    @staticmethod
+    def _procs() -> dict[int, tuple[int, str, float, int]]:
+        out = {}
+        for entry in os.listdir("/proc"):
+            if not entry.isdigit():
+                continue
+            try:
+                head, tail = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)
+            except (OSError, ValueError):
+                continue
+            f = tail.split()
+            out[int(entry)] = (int(f[1]), head.split("(", 1)[1],
+                               (int(f[11]) + int(f[12])) / CPUSampler.TICK, int(f[19]))
+        return out
+
+    @staticmethod
+    def _kind(pid: int, comm: str) -> str:
+        if comm.startswith("ray::"):
+            return comm
+        try:
+            cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+        except (OSError, UnicodeDecodeError):
+            return comm
+        for kind in ("raylet", "gcs_server", "dashboard_agent", "runtime_env_agent",
+                     "log_monitor", "monitor.py", "dashboard.py", "ray start", "spawn_main",
+                     "make_openai_server", "default_worker"):
+            if kind in cmd:
+                return {"spawn_main": "local worker", "make_openai_server": "server"}.get(
+                    kind, kind)
+        return "driver" if pid == os.getpid() else comm
+
+    def _sample(self, first: bool = False) -> None:
+        procs = self._procs()
+        keep: set[int] = set()
+        for pid in procs:
+            chain, p = [], pid
+            while p and p not in keep and p not in self.roots and p in procs:
+                chain.append(p)
+                p = procs[p][0]
+            if p in keep or p in self.roots:
+                keep.update(chain)
+        for pid in keep | (self.roots & set(procs)):
+            _, comm, cpu, start = procs[pid]
+            entry = self.seen.get((pid, start))
+            if entry is None:
+                self.seen[(pid, start)] = [self._kind(pid, comm), cpu if first else 0.0, cpu]
+            else:
+                entry[2] = cpu
+                if comm.startswith("ray::") and comm != "ray::IDLE":
+                    entry[0] = comm
+
+    def _loop(self) -> None:
+        while not self.stop.wait(self.period):
+            self._sample()
+
+    def __enter__(self) -> "CPUSampler":
+        self._sample(first=True)
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.thread.join()
+        self._sample()
+
+    def by_kind(self) -> dict[str, float]:
+        out: dict[str, float] = {}
+        for kind, first, last in self.seen.values():
+            out[kind] = out.get(kind, 0.0) + last - first
+        return dict(sorted(out.items(), key=lambda kv: -kv[1]))
+
+
+def load() -> str:
+    return "/".join(f"{x:.1f}" for x in os.getloadavg())
 
 
 def sweep(cfg: Path, out: Path, executor: str) -> tuple[float, int]:
@@ -97,16 +195,25 @@ def main() -> None:
     from tests.raycluster import TwoNodeCluster
 
     rates: dict[str, list[float]] = {"local": [], "ray": []}
+    cpu: dict[str, list[float]] = {"local": [], "ray": []}
+    print(f"load average (1/5/15 min) at the start: {load()}", flush=True)
     try:
         with TwoNodeCluster(cpus_per_node=1) as cluster:
             cluster.connect(nodes=2)
+            roots = [os.getpid()] + [p.pid for p in cluster.procs]
             try:
                 for r in range(args.repeats):
                     for name in ("local", "ray"):
-                        wall, calls = sweep(cfg, tmp / f"{name}{r}", name)
+                        before = load()
+                        with CPUSampler(roots) as sampler:
+                            wall, calls = sweep(cfg, tmp / f"{name}{r}", name)
                         rates[name].append(calls / wall)
+                        kinds = sampler.by_kind()
+                        cpu[name].append(sum(kinds.values()) / calls * 1000)
+                        top = ", ".join(f"{k} {v:.1f}" for k, v in list(kinds.items())[:6])
                         print(f"{name} #{r}: {calls} calls in {wall:.1f} s = "
-                              f"{calls / wall:.1f} calls/s", flush=True)
+                              f"{calls / wall:.1f} calls/s; load {before} -> {load()}; "
+                              f"CPU {cpu[name][-1]:.0f} ms a call ({top} s)", flush=True)
             finally:
                 ray.shutdown()
     finally:
@@ -119,7 +226,14 @@ def main() -> None:
     print("| executor | runs | calls/s (median) | range |\n|---|---|---|---|")
     for k, v in rates.items():
         print(f"| {k} | {len(v)} | {med[k]:.1f} | {min(v):.1f}-{max(v):.1f} |")
-    print(f"\nratio ray / local: {med['ray'] / med['local']:.2f}")
+    paired = [b / a for a, b in zip(rates["local"], rates["ray"])]
+    print(f"\nratio of the medians ray / local: {med['ray'] / med['local']:.2f}; paired "
+          f"(each ray run over the local run before it): "
+          f"{' / '.join(f'{x:.2f}' for x in paired)}, median {statistics.median(paired):.2f}")
+    print("CPU ms a model call (median; every process started for the run, the idle "
+          "cluster's included): "
+          + ", ".join(f"{k} {statistics.median(v):.0f}" for k, v in cpu.items()))
+    print(f"load average at the end: {load()}")
 
 
 if __name__ == "__main__":
