@@ -260,6 +260,32 @@ def test_a_settlement_goes_with_the_next_acquire_or_on_its_own(local_ray):
     ray.kill(actor)
 
 
+def test_a_process_keeps_its_slot_between_calls_and_gives_it_back_when_idle(local_ray):
+    """A cap of one slot and no rpm/tpm: the process that holds the slot takes it again for
+    its next call without asking the service; another process waits until the slot has been
+    unused for keep_s, then gets it; the service never grants more than the one."""
+    import threading
+
+    from recovlm.eval.executors.ray_services import ClusterRateLimiter, RateLimitService
+
+    actor = ray.remote(RateLimitService).options(num_cpus=0, max_concurrency=100).remote(
+        None, None, 1)
+    one, two = (ClusterRateLimiter(actor, keep_s=0.3) for _ in range(2))
+    for _ in range(3):
+        one.acquire(10)
+        one.settle(10, 10)
+    assert (one.asked, one.reused) == (1, 2)
+    t0 = time.monotonic()
+    got = threading.Event()
+    waiter = threading.Thread(target=lambda: (two.acquire(10), got.set()))
+    waiter.start()
+    assert got.wait(timeout=10)
+    assert time.monotonic() - t0 >= 0.25  # not before the kept slot went back
+    stats = ray.get(actor.stats.remote())
+    assert stats["granted"] == 2 and stats["peak"] == 1 and stats["in_flight"] == 1
+    ray.kill(actor)
+
+
 def test_the_cluster_cache_replays_with_no_server(local_ray, tmp_path):
     cache = tmp_path / "cache.sqlite"
     server = _timed_server(0.0)

@@ -221,7 +221,7 @@ class RayExecutor:
     def _start_services(self) -> None:
         """The rate-limit actor (model jobs only) and one cache actor per cache file."""
         ray = self.ray
-        from recovlm.eval.executors.ray_services import (CacheService, ClusterCache,
+        from recovlm.eval.executors.ray_services import (KEEP_S, CacheService, ClusterCache,
                                                          ClusterRateLimiter, RateLimitService)
 
         here = self._driver_node()
@@ -230,7 +230,9 @@ class RayExecutor:
                 num_cpus=0, max_concurrency=10_000, scheduling_strategy=here).remote(
                     self.rpm, self.tpm, self.max_concurrency)
             self.services["limiter"] = actor
-            self.limiter = ClusterRateLimiter(actor)
+            # only a cap on calls in flight: a process keeps its slots between calls
+            self.limiter = ClusterRateLimiter(
+                actor, keep_s=0.0 if (self.rpm or self.tpm) else KEEP_S)
         for job in self.jobs:
             path = job.policy_options.get("cache")
             if not path or not isinstance(path, str):

@@ -135,32 +135,52 @@ class RateLimitService:
                 "waited_s": round(self.waited_s, 3)}
 
 
+#: how long a process keeps a concurrency slot no call of its own is using before giving it
+#: back (slot-only limits: no rpm or tpm), so a busy actor reuses its slots without a round
+#: trip while an idle one frees them for the others
+KEEP_S = 0.5
+
+
 class ClusterRateLimiter:
     """What a worker's :class:`~recovlm.eval.ratelimit.RateLimitedClient` calls: ``acquire``
     and ``settle`` of the one :class:`RateLimitService` (each acquire is followed by exactly
-    one settle, on success or error). Picklable: it holds only the actor's handle.
+    one settle, on success or error). Picklable: it holds only the actor's handle and its
+    settings; one per actor process, shared by its episode threads.
 
-    One round trip per model call: ``acquire`` waits for its lease; ``settle`` does not wait.
-    It queues the settlement, which goes with this process's next ``acquire`` (any thread's:
-    a busy actor asks every few tens of milliseconds) or, when none comes within
-    ``flush_s``, on its own (one call, without waiting for the answer)."""
+    At most one round trip per model call: ``acquire`` waits for its lease; ``settle`` does
+    not wait. It queues the settlement, which goes with this process's next ``acquire`` (any
+    thread's: a busy actor asks every few tens of milliseconds) or, when none comes within
+    ``flush_s``, on its own (one call, without waiting for the answer).
 
-    def __init__(self, actor: Any, flush_s: float = 0.05):
-        self.actor, self.flush_s = actor, flush_s
+    With ``keep_s`` (the limit is only a cap on calls in flight: no rpm or tpm to charge per
+    call) a settled slot stays with this process and the next call of any of its threads
+    takes it without asking; a slot unused for ``keep_s`` is given back. The service still
+    counts every slot a process holds, in use or kept, so the cluster never has more than
+    the cap in flight; a slot is kept for at most half its lease (``lease_s``), so the
+    service never takes back one still in use."""
+
+    def __init__(self, actor: Any, flush_s: float = 0.05, keep_s: float = 0.0,
+                 lease_s: float = LEASE_S):
+        self.actor, self.flush_s, self.keep_s, self.lease_s = actor, flush_s, keep_s, lease_s
         self._init()
 
     def _init(self) -> None:
         self._local = threading.local()
         self._lock = threading.Lock()
         self._pending: list[tuple[int, int, int]] = []
+        self._kept: list[tuple[int, float, float]] = []  # (lease, granted, last used)
         self._wake = threading.Event()
         self._flusher: threading.Thread | None = None
+        self.asked = self.reused = 0
 
     def __getstate__(self) -> dict[str, Any]:
-        return {"actor": self.actor, "flush_s": self.flush_s}
+        return {"actor": self.actor, "flush_s": self.flush_s, "keep_s": self.keep_s,
+                "lease_s": self.lease_s}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        self.actor, self.flush_s = state["actor"], state.get("flush_s", 0.05)
+        self.actor = state["actor"]
+        self.flush_s, self.keep_s = state.get("flush_s", 0.05), state.get("keep_s", 0.0)
+        self.lease_s = state.get("lease_s", LEASE_S)
         self._init()
 
     def _take_pending(self) -> tuple[tuple[int, int, int], ...]:
@@ -168,18 +188,42 @@ class ClusterRateLimiter:
             pending, self._pending = tuple(self._pending), []
         return pending
 
+    def _leases(self) -> list[tuple[int, float]]:
+        return self._local.__dict__.setdefault("leases", [])
+
+    def _reuse(self) -> tuple[int, float] | None:
+        """A slot this process keeps, young enough to use (an old one is given back)."""
+        now = time.monotonic()
+        with self._lock:
+            while self._kept:
+                lease, granted, _ = self._kept.pop()  # the most recently used
+                if now - granted < self.lease_s / 2:
+                    self.reused += 1
+                    return lease, granted
+                self._pending.append((lease, 0, 0))
+        return None
+
     def acquire(self, tokens: int = 0) -> None:
         import ray
 
+        kept = self._reuse() if self.keep_s else None
+        if kept is not None:
+            self._leases().append(kept)
+            return
         # the settlements go with it (not sent again if it fails: the service is gone, or
         # the call reached it, and a token correction must not count twice)
         lease = ray.get(self.actor.acquire.remote(int(tokens), self._take_pending()))
-        self._local.__dict__.setdefault("leases", []).append(lease)
+        self.asked += 1
+        self._leases().append((lease, time.monotonic()))
 
     def settle(self, estimated: int, actual: int) -> None:
-        leases = self._local.__dict__.get("leases") or [0]
+        leases = self._leases()
+        lease, granted = leases.pop() if leases else (0, 0.0)
         with self._lock:
-            self._pending.append((leases.pop(), int(estimated), int(actual)))
+            if self.keep_s and lease:
+                self._kept.append((lease, granted, time.monotonic()))
+            else:
+                self._pending.append((lease, int(estimated), int(actual)))
             if self._flusher is None:
                 self._flusher = threading.Thread(target=self._flush_loop, daemon=True,
                                                  name="recovlm-limit-settle")
@@ -187,11 +231,18 @@ class ClusterRateLimiter:
         self._wake.set()
 
     def _flush_loop(self) -> None:
-        """Send what no ``acquire`` carried within ``flush_s`` (one way)."""
+        """Send what no ``acquire`` carried within ``flush_s`` (one way), and give back the
+        slots kept unused for ``keep_s``."""
         while True:
-            self._wake.wait()
+            self._wake.wait(timeout=self.keep_s if self._kept else None)
             self._wake.clear()
             time.sleep(self.flush_s)
+            now = time.monotonic()
+            with self._lock:
+                idle = [k for k in self._kept if now - k[2] >= self.keep_s]
+                if idle:
+                    self._kept = [k for k in self._kept if now - k[2] < self.keep_s]
+                    self._pending.extend((lease, 0, 0) for lease, _, _ in idle)
             self.flush()
 
     def flush(self) -> None:
