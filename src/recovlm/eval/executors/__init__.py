@@ -10,10 +10,22 @@ response cache are in ``ray_services``). :func:`make_executor` picks one for a s
 """
 
 from collections.abc import Sequence
+from typing import Any
 
 from recovlm.eval.executors.base import EpisodeJob, EpisodeResult, Executor
-from recovlm.eval.executors.local import InlineExecutor, ProcessExecutor, local_executor
 from recovlm.eval.options import BenchOptions
+
+#: names of ``local``, imported when first used: the cluster's rate-limit and cache actors
+#: import :mod:`.ray_services`, and so this package, and need no simulator (``local``
+#: brings MuJoCo and the tasks)
+_LOCAL = ("InlineExecutor", "ProcessExecutor", "local_executor")
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LOCAL:
+        from recovlm.eval.executors import local
+        return getattr(local, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 #: the executors ``--executor`` (or ``executor:`` in a sweep config) names
 EXECUTORS = ("local", "ray")
@@ -27,6 +39,7 @@ def make_executor(opts: BenchOptions, jobs: Sequence[EpisodeJob]) -> Executor:
     imported only for ``ray``, and its absence is one line saying how to install it."""
     name = opts.executor or "local"
     if name == "local":
+        from recovlm.eval.executors.local import local_executor
         return local_executor(opts, jobs)
     if name == "ray":
         from recovlm.eval.executors.ray import ray_executor
