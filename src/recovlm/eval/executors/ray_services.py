@@ -14,7 +14,9 @@ question on whichever node they land), (b) ``--cache-mode replay`` then needs no
 and no network on any worker node, only the actor, (c) SQLite must not be shared over a network
 filesystem, and one writer is simplest. Its cost is one round trip to the driver's node per
 model call (about a millisecond against a model's hundreds), and an entry (text, usage, prompts
-and image hashes, never images or keys) is small.
+and image hashes, never images or keys) is small. The limit costs at most one round trip per
+model call (:class:`ClusterRateLimiter`: settlements go one way; with only a cap on calls in
+flight, none while a process reuses the slots it holds).
 """
 
 from __future__ import annotations
