@@ -8,7 +8,8 @@ The workload is model-bound by design: ``target-reach`` with the ``vlm`` policy
 (``recovlm_relative``, one query a step, 20 steps) against the tests' OpenAI-compatible
 server in its own process, answering every request after 500 ms ("up": the episode runs to its
 step limit), at ``--max-concurrency 32``. Local: ``--workers 2`` (2 processes x 16 episode
-threads). Ray: a two-node cluster (``ray start --head`` + ``ray start --address``, 1 CPU each;
+threads). Ray: a two-node cluster (``ray start --head`` + ``ray start --address``, 1 CPU each,
+``--include-log-monitor=false`` unless ``--log-monitor``;
 2 simulator actors x 16 threads, model calls capped at 32 by the cluster's limit actor). The
 two are run alternately, ``repeats`` times each; the figure is model calls per second of the
 sweep's wall time (``BenchResult.wall_s``: actors or worker processes started, episodes, the
@@ -180,6 +181,9 @@ def main() -> None:
     ap.add_argument("--episodes", type=int, default=32)
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--latency", type=float, default=0.5)
+    ap.add_argument("--log-monitor", action="store_true",
+                    help="run Ray's log monitor on both nodes (by default none: recovlm "
+                         "connects with log_to_driver=False, so it streams nothing)")
     args = ap.parse_args()
     os.environ.setdefault("OPENAI_API_KEY", "sk-bench-not-a-key")
     os.environ.setdefault("PYTHONPATH", str(ROOT / "src"))
@@ -198,7 +202,9 @@ def main() -> None:
     cpu: dict[str, list[float]] = {"local": [], "ray": []}
     print(f"load average (1/5/15 min) at the start: {load()}", flush=True)
     try:
-        with TwoNodeCluster(cpus_per_node=1) as cluster:
+        print(f"cluster: 2 nodes x 1 CPU, log monitor {'on' if args.log_monitor else 'off'}",
+              flush=True)
+        with TwoNodeCluster(cpus_per_node=1, log_monitor=args.log_monitor) as cluster:
             cluster.connect(nodes=2)
             roots = [os.getpid()] + [p.pid for p in cluster.procs]
             try:

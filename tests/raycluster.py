@@ -70,8 +70,11 @@ class TwoNodeCluster:
     ``env`` is the environment of both raylets (and so of their workers)."""
 
     def __init__(self, cpus_per_node: int = 1, object_store_mb: int = 100,
-                 env: dict[str, str] | None = None):
+                 env: dict[str, str] | None = None, log_monitor: bool = True):
         self.cpus, self.store = cpus_per_node, object_store_mb * 1024 * 1024
+        #: False: no log monitor on either node (nothing streams workers' output to a driver;
+        #: recovlm connects with log_to_driver=False, so a sweep needs none)
+        self.log_monitor = log_monitor
         self.env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", **(env or {})}
         self.port = free_port()
         self.address = f"127.0.0.1:{self.port}"
@@ -89,6 +92,7 @@ class TwoNodeCluster:
                f"--runtime-env-agent-port={free_port()}",
                f"--metrics-export-port={free_port()}",
                f"--node-manager-port={free_port()}",  # fixed: kill_node_id finds it by port
+               *([] if self.log_monitor else ["--include-log-monitor=false"]),
                *args]
         proc = subprocess.Popen(cmd, env=self.env, stdout=subprocess.DEVNULL,
                                 stderr=subprocess.DEVNULL, start_new_session=True)
