@@ -119,9 +119,17 @@ def test_tables_have_ours_paper_and_counts(sweep):
     assert csv_text.startswith("table,row,source,column,mean,ci_lo,ci_hi")
 
 
-def test_report_files_stay_inside_the_folder(sweep):
+@pytest.fixture(scope="module")
+def reported(sweep) -> Path:
+    """The sweep with its report, built once through the CLI (``recovlm report DIR``) for the
+    tests that read it."""
     result = runner.invoke(app, ["report", str(sweep)])
     assert result.exit_code == 0, result.output
+    return sweep
+
+
+def test_report_files_stay_inside_the_folder(reported):
+    sweep = reported
     html = (sweep / "report.html").read_text()
     md = (sweep / "report.md").read_text()
     assert "Table I" in html and "Table III" in md and "Episode browser" in html
@@ -141,10 +149,10 @@ def test_report_files_stay_inside_the_folder(sweep):
     assert "No block is attached to the gripper." in html  # the judged text
 
 
-def test_markdown_is_not_html_escaped_and_html_is(sweep):
+def test_markdown_is_not_html_escaped_and_html_is(reported):
     """report.md is Markdown: quotes, ampersands and angle brackets stay as written (each
     table's Markdown verbatim); report.html escapes them."""
-    write_report(sweep)
+    sweep = reported
     md = (sweep / "report.md").read_text()
     page = (sweep / "report.html").read_text()
     assert "MuJoCo's scenes & <b>tags</b>" in md  # the config's description
@@ -188,11 +196,11 @@ def test_single_file_report_opens_alone(sweep, tmp_path):
     assert "one self-contained file" in page and "This report is a folder" not in page
 
 
-def test_report_shows_task_level_trials(sweep):
+def test_report_shows_task_level_trials(reported):
     """Suite records (trial, turns, summary; no episode or n_steps) get their own browser
     entries: images, each turn's question and answer, summary, grade, replanning, types."""
     import html as _html
-    write_report(sweep)
+    sweep = reported
     page = (sweep / "report.html").read_text()
     assert "episode None" not in page and "None steps" not in page and "step None" not in page
     vlm = [json.loads(line) for line in (sweep / VLM_CELL / "episodes.jsonl").read_text().splitlines()]
@@ -238,8 +246,8 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shuti
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium not installed (apt-get install -y chromium)")
-def test_report_renders_in_headless_chromium(sweep, tmp_path):
-    write_report(sweep)
+def test_report_renders_in_headless_chromium(reported, tmp_path):
+    sweep = reported
     flags = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
              "--disable-component-update", "--disable-sync", "--no-first-run",
              f"--user-data-dir={tmp_path / 'profile'}"]

@@ -149,9 +149,10 @@ def test_blind_episodes_do_not_depend_on_the_unrendered_observation(blind_tasks)
                                         for a in cls.protocol.actions])
 def test_a_constant_action_does_not_grasp(tid, action, blind_tasks):
     """Pressing one action until the budget ends must not find the grasp pose (no hidden floor,
-    wall or shelf that stops the hand there)."""
-    wins, _ = _blind_wins(_blind_task(blind_tasks, tid), action)
-    assert wins <= 2, f"{tid}: always-{action} grasped {wins}/20"
+    wall or shelf that stops the hand there): at most one of ten scenes (the random policy
+    below, whose episodes differ more, gets twenty)."""
+    wins, _ = _blind_wins(_blind_task(blind_tasks, tid), action, n=10)
+    assert wins <= 1, f"{tid}: always-{action} grasped {wins}/10"
 
 
 @pytest.mark.slow
