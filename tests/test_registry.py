@@ -49,8 +49,8 @@ def test_the_kinds_list_what_the_project_ships():
 
     assert set(TASKS.names()) == {"target-reach", "rotation", "lego-assembly", "grasp-1d",
                                   "grasp-2d", "grasp-3d"}
-    assert POLICIES.names() == ["reference", "vlm", "openvla"]
-    assert BACKENDS.names() == ["openai", "anthropic", "hf", "literal", "literal-limited"]
+    assert POLICIES.names() == ["openvla", "reference", "vlm"]
+    assert BACKENDS.names() == ["anthropic", "hf", "literal", "literal-limited", "openai"]
 
 
 def test_strategies_and_recoverers_answer_unknown_names_the_same_way():

@@ -28,6 +28,8 @@ from typing import Any
 import numpy as np
 
 from recovlm.policies.base import Decision
+from recovlm.policies.factory import POLICIES
+from recovlm.vlm.options import ModelOptions
 from recovlm.prompting.builder import PromptBuilder, visual_elements_for
 from recovlm.prompting.strategy import PRESETS
 from recovlm.tasks.base import MotionTask, Observation
@@ -89,3 +91,22 @@ class OpenVLAPolicy:
                  "request_bytes": int(getattr(self.client, "last_request_bytes", 0)),
                  "parse_failure": False}
         return Decision(**mapped, queries=[query], info={"gripper": float(raw[6])})
+
+
+@POLICIES.register("openvla")
+def build(task: Any = None, model: ModelOptions | None = None,
+          openvla_url: str | None = None, unnorm_key: str | None = None,
+          scale: float = 1.0, client: Any = None) -> OpenVLAPolicy:
+    """``model``: only its timeout and retry budget apply (the server is ``openvla_url``)."""
+    if client is None:
+        from recovlm.policies.openvla_client import DEFAULT_UNNORM_KEY, OpenVLAClient
+
+        model = model or ModelOptions()
+        extra: dict[str, Any] = {}
+        if model.timeout is not None:
+            extra["timeout"] = float(model.timeout)
+        if model.retry_budget is not None:
+            extra["retry"] = model.retry_policy()
+        client = OpenVLAClient(openvla_url or "http://127.0.0.1:8000",
+                               unnorm_key=unnorm_key or DEFAULT_UNNORM_KEY, **extra)
+    return OpenVLAPolicy(client, task, scale=scale)

@@ -22,6 +22,8 @@ import numpy as np
 
 from recovlm.perception.servo import FEATURES, PerceptionError, ServoError, has_features
 from recovlm.policies.base import Decision
+from recovlm.policies.factory import POLICIES
+from recovlm.vlm.options import ModelOptions
 from recovlm.tasks.base import MotionTask, Observation
 
 __all__ = ["ReferencePolicy", "PerceptionError", "ServoError", "has_features"]
@@ -76,3 +78,14 @@ class ReferencePolicy:
 
 
 # --------------------------------------------------------------------------- task features
+
+
+@POLICIES.register("reference")
+def build(strategy: Any = None, task: Any = None, model: ModelOptions | None = None
+          ) -> ReferencePolicy:
+    """The scripted controller: it reads the task's state, so it needs no model (``task``
+    and ``model`` are accepted, as every policy is given them, and not read)."""
+    if strategy:
+        raise ValueError("--strategy chooses how a VLM is prompted; the reference controller "
+                         "uses no prompts (use --policy vlm)")
+    return ReferencePolicy()

@@ -34,9 +34,11 @@ import time
 from typing import Any
 
 from recovlm.policies.base import Decision
+from recovlm.policies.factory import POLICIES
+from recovlm.vlm.options import ModelOptions
 from recovlm.prompting.answers import ALIGNED
 from recovlm.prompting.builder import PromptBuilder, Query, visual_elements_for
-from recovlm.prompting.strategy import Strategy, get_strategy
+from recovlm.prompting.strategy import DEFAULT_STRATEGY, Strategy, get_strategy
 from recovlm.spec import TaskSpec, as_spec
 from recovlm.tasks.base import MotionTask, Observation
 from recovlm.vlm.base import Message, ParseError, VLMClient, VLMResponse
@@ -256,3 +258,20 @@ class _AxisAnswer:
 
     def model_dump(self, mode: str = "json") -> dict[str, Any]:
         return {"action": self.action}
+
+
+@POLICIES.register("vlm")
+def build(strategy: Any = None, task: Any = None, model: ModelOptions | None = None,
+          client: Any = None, prompt_dir: str | None = None,
+          params: dict[str, Any] | None = None) -> VLMPolicy:
+    """``model``: the spec and transport (a ready ``client`` replaces them); ``task``: the
+    task id, so the policy can say which key visual elements the task must show."""
+    spec = get_strategy(strategy or DEFAULT_STRATEGY)  # unknown: ValueError, before any client
+    if client is None:
+        model = model or ModelOptions()
+        if not model.spec:
+            raise ValueError("--policy vlm needs a model: pass --vlm BACKEND:MODEL, e.g. "
+                             "openai:gpt-4o, anthropic:claude-sonnet-4-5, or openai:MODEL "
+                             "--base-url URL for a local OpenAI-compatible server")
+        client = model.client(image_detail=spec.image_detail)
+    return VLMPolicy(client, spec, task, prompt_dir=prompt_dir, params=params)

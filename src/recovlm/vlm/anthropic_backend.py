@@ -23,6 +23,7 @@ from .retry import (BadReplyError, RetryPolicy, call_with_retry, parse_reply,
                     sdk_error_classifier, with_deadline)
 from .urls import check_url
 from .usage import estimate_cost
+from .factory import BACKENDS, drop_options
 
 __all__ = ["AnthropicClient"]
 
@@ -172,3 +173,9 @@ class AnthropicClient(BaseBackend):
                            request_bytes=len(raw.http_request.content or b""),
                            cost_usd=estimate_cost(self.model, usage),
                            model=msg.model or self.model, extra=extra)
+
+
+@BACKENDS.register("anthropic", api_key_env="ANTHROPIC_API_KEY")
+def build(model: str, base_url: str | None, options: dict[str, Any]) -> AnthropicClient:
+    """``anthropic:MODEL``; the image detail is an OpenAI knob and does not apply."""
+    return AnthropicClient(model, base_url=base_url, **drop_options(options, "image_detail"))

@@ -2,9 +2,18 @@
 benchmark configs (see the README).
 
 :data:`BACKENDS` is a :class:`recovlm.registry.Registry` of constructors ``(model, base_url,
-options) -> VLMClient``; a new backend is a module with a client class and one constructor
-registered here with ``@BACKENDS.register("name")`` (its SDK imported inside it, so that an
-optional dependency costs nothing until it is used)."""
+options) -> VLMClient``. **A new backend is one module** in this package, nothing else edited:
+its client class and, next to it, its constructor decorated with
+``@BACKENDS.register("name")``. The registry finds the name by reading the package's modules
+and imports that module only when the name is used, so listing backends, checking a spec and
+``import recovlm`` import no SDK, and an SDK imported at the top of the module costs nothing
+until the backend is used. ``options`` hold the caller's keywords and the model options
+(:meth:`recovlm.vlm.options.ModelOptions.backend_options`: ``image``, ``timeout``,
+``retry``, ``image_detail``); a constructor drops, by name, those that do not apply to it and
+passes the rest to its client, so a misspelt keyword is still an error. Facts the factory
+reads are keywords of the registration: ``model_optional=True`` (``literal:`` needs no
+model), ``api_key_env="OPENAI_API_KEY"`` (a replaying cache gives a dummy key when it is
+unset)."""
 
 from __future__ import annotations
 
@@ -20,43 +29,20 @@ from .cache import CachedClient, ResponseCache
 
 __all__ = ["BACKENDS", "parse_spec", "make_client"]
 
-BACKENDS: Registry[Callable[[str, str | None, dict[str, Any]], VLMClient]] = Registry("VLM backend")
+#: backend name -> constructor; each backend module of this package registers its own (found
+#: by reading the modules, imported when its name is used: see :mod:`recovlm.registry`)
+BACKENDS: Registry[Callable[[str, str | None, dict[str, Any]], VLMClient]] = Registry(
+    "VLM backend", package="recovlm.vlm", decorator="BACKENDS.register")
+#: what a replaying cache gives an API backend that has no key (a replay never reaches the
+#: network, so it must not need one)
+REPLAY_API_KEY = "replay-needs-no-key"
 
 
-@BACKENDS.register("openai")
-def _openai(model: str, base_url: str | None, options: dict[str, Any]) -> VLMClient:
-    from .openai_backend import OpenAIClient
-    return OpenAIClient(model, base_url=base_url, **options)
+def drop_options(options: dict[str, Any], *names: str) -> dict[str, Any]:
+    """``options`` without ``names``: a constructor's model options that do not apply to it."""
+    return {k: v for k, v in options.items() if k not in names}
 
 
-@BACKENDS.register("anthropic")
-def _anthropic(model: str, base_url: str | None, options: dict[str, Any]) -> VLMClient:
-    from .anthropic_backend import AnthropicClient
-    return AnthropicClient(model, base_url=base_url, **options)
-
-
-@BACKENDS.register("hf")
-def _hf(model: str, base_url: str | None, options: dict[str, Any]) -> VLMClient:
-    if base_url is not None:
-        raise ValueError("--base-url does not apply to the hf backend (a local folder); "
-                         "for a served model use openai:MODEL with --base-url")
-    from .hf_backend import HFClient
-    return HFClient(model, **options)
-
-
-@BACKENDS.register("literal")
-def _literal(model: str, base_url: str | None, options: dict[str, Any]) -> VLMClient:
-    from .literal import LiteralClient
-    return LiteralClient(model)
-
-@BACKENDS.register("literal-limited")
-def _literal_limited(model: str, base_url: str | None, options: dict[str, Any]) -> VLMClient:
-    from .limited import LimitedLiteralClient
-    return LimitedLiteralClient(model, image_detail=options.get("image_detail"))
-
-
-#: backends whose model part may be empty (``literal:`` needs no model)
-MODEL_OPTIONAL = ("literal", "literal-limited")
 _EXAMPLES = ("e.g. openai:gpt-4o, openai:qwen2.5vl:7b, anthropic:claude-sonnet-4-5, "
              "hf:/path/to/model, literal:, literal-limited: (a fixture)")
 
@@ -71,7 +57,7 @@ def parse_spec(spec: str) -> tuple[str, str]:
     model = model.strip()
     if backend not in BACKENDS:
         raise ValueError(f"{BACKENDS.unknown_message(backend)} (in {spec!r}; {_EXAMPLES})")
-    if not model and backend not in MODEL_OPTIONAL:
+    if not model and not BACKENDS.info(backend).get("model_optional"):
         raise ValueError(f"invalid VLM spec {spec!r}: the model after '{backend}:' is empty "
                          f"({_EXAMPLES})")
     return backend, model
@@ -87,11 +73,10 @@ def make_client(spec: str, base_url: str | None = None, cache: ResponseCache | N
     """
     backend, model = parse_spec(spec)
     client: VLMClient
-    env_key = {"openai": "OPENAI_API_KEY", "anthropic": "ANTHROPIC_API_KEY"}.get(backend)
+    env_key = BACKENDS.info(backend).get("api_key_env")
     if (cache is not None and cache.mode == "replay" and env_key and "api_key" not in options
             and not os.environ.get(env_key)):
-        # A replay never reaches the network, so it must not need a key: give the SDK a dummy.
-        options["api_key"] = "replay-needs-no-key"
+        options["api_key"] = REPLAY_API_KEY
     client = BACKENDS.get(backend)(model, base_url, options)
     if cache is not None and cache.mode != "off":
         client = CachedClient(client, cache)

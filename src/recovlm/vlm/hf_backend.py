@@ -22,6 +22,7 @@ from ._backend import BaseBackend, EncodedMessage
 from .base import Usage, VLMResponse
 from .images import EncodedImage, ImageEncoding
 from .retry import RetryPolicy
+from .factory import BACKENDS, drop_options
 
 __all__ = ["HFClient"]
 
@@ -117,3 +118,12 @@ class HFClient(BaseBackend):
         return VLMResponse(text=text, usage=Usage(n_in, int(new.shape[0])), latency_s=latency,
                            request_bytes=request_bytes, cost_usd=None, model=self.model,
                            extra={"device": self.device})
+
+
+@BACKENDS.register("hf")
+def build(model: str, base_url: str | None, options: dict[str, Any]) -> HFClient:
+    """``hf:/path/to/folder``: a local model, so no server, timeout or retry budget."""
+    if base_url is not None:
+        raise ValueError("--base-url does not apply to the hf backend (a local folder); "
+                         "for a served model use openai:MODEL with --base-url")
+    return HFClient(model, **drop_options(options, "timeout", "retry", "image_detail"))

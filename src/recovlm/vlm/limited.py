@@ -54,6 +54,7 @@ from recovlm.perception.color import mask
 from recovlm.vlm._backend import finish_response
 from recovlm.vlm.base import ImagePart, Message, Usage, VLMResponse
 from recovlm.vlm.literal import LiteralClient, _Option, _Reading, _Thing
+from recovlm.vlm.factory import BACKENDS, drop_options
 
 __all__ = ["LimitedLiteralClient", "FIXTURE_PRICES", "DEFAULTS"]
 
@@ -142,8 +143,7 @@ class _LimitedReading(_Reading):
 class LimitedLiteralClient(LiteralClient):
     """``literal-limited:`` -- the literal answerer with planted limits (module docstring)."""
 
-    def __init__(self, model: str = "", image_detail: str | None = None,
-                 **_ignored_transport: Any) -> None:
+    def __init__(self, model: str = "", image_detail: str | None = None) -> None:
         super().__init__(model)
         self.params = parse_params(model)
         self.image_detail = image_detail
@@ -258,3 +258,10 @@ def planted_optimum(strategy: Any, render_side: int = 640) -> bool:
     relative = (strategy.position_wording == "relative" or "relative position" in
                 strategy.instructions)
     return bool(marker_ok and relative and strategy.decompose_axes)
+
+
+@BACKENDS.register("literal-limited", model_optional=True)
+def build(model: str, base_url: str | None, options: dict[str, Any]) -> LimitedLiteralClient:
+    """``literal-limited:[PARAMS]``: a fixture; of the model options only the image detail
+    (its token count) applies."""
+    return LimitedLiteralClient(model, **drop_options(options, "image", "timeout", "retry"))

@@ -47,6 +47,7 @@ from recovlm.perception.color import HSV_RANGES, Blob, blobs, mask
 from recovlm.vlm._backend import finish_response
 from recovlm.vlm.base import ImagePart, Message, Usage, VLMResponse
 from recovlm.vlm.images import load_image
+from recovlm.vlm.factory import BACKENDS, drop_options
 
 __all__ = ["LiteralClient", "LiteralReadError"]
 
@@ -606,3 +607,10 @@ class LiteralClient:
         """The ``offset`` field of the one-axis-per-step answers: any misaligned axis is
         called "large", so the round-robin of that rule decides between them."""
         return "small" if choice == "aligned" else "large"
+
+
+@BACKENDS.register("literal", model_optional=True)
+def build(model: str, base_url: str | None, options: dict[str, Any]) -> LiteralClient:
+    """``literal:``: reads the images it is sent at their size; no transport applies."""
+    return LiteralClient(model, **drop_options(options, "image", "timeout", "retry",
+                                               "image_detail"))

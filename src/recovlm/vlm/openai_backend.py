@@ -23,6 +23,7 @@ from .retry import (BadReplyError, RetryPolicy, call_with_retry, parse_reply,
                     sdk_error_classifier, with_deadline)
 from .urls import check_url
 from .usage import estimate_cost
+from .factory import BACKENDS
 
 __all__ = ["OpenAIClient", "StructuredMode"]
 
@@ -169,3 +170,10 @@ class OpenAIClient(BaseBackend):
                            request_bytes=len(raw.http_request.content or b""),
                            cost_usd=estimate_cost(self.model, usage),
                            model=completion.model or self.model, extra=extra)
+
+
+@BACKENDS.register("openai", api_key_env="OPENAI_API_KEY")
+def build(model: str, base_url: str | None, options: dict[str, Any]) -> OpenAIClient:
+    """``openai:MODEL``: OpenAI, or any OpenAI-compatible server at ``base_url``; every model
+    option applies."""
+    return OpenAIClient(model, base_url=base_url, **options)

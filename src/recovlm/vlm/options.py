@@ -24,15 +24,12 @@ from .cache import CACHE_MODES, ResponseCache
 from .retry import RetryPolicy
 from .urls import check_url
 
-__all__ = ["ModelOptions", "MODEL_OPTION_KEYS", "API_BACKENDS"]
+__all__ = ["ModelOptions", "MODEL_OPTION_KEYS"]
 
 #: the keyword names of the model options where callers pass them loose (``make_policy``,
 #: a sweep group's ``options``): ``vlm`` is the spec, the others are the fields' names
 MODEL_OPTION_KEYS = ("vlm", "base_url", "cache", "cache_mode", "timeout", "image_max_side",
                      "retry_budget")
-#: backends that send requests over the network: the only ones a timeout or a retry budget
-#: applies to (a local ``hf`` model has neither; ``literal:`` takes no options)
-API_BACKENDS = ("openai", "anthropic")
 _FLAGS = {"spec": "--vlm", "base_url": "--base-url", "cache": "--cache",
           "cache_mode": "--cache-mode", "timeout": "--timeout",
           "image_max_side": "--image-max-side", "retry_budget": "--retry-budget"}
@@ -148,32 +145,31 @@ class ModelOptions(BaseModel):
         """The retry policy with this budget; None keeps the backend's default."""
         return None if self.retry_budget is None else RetryPolicy(max_total_s=self.retry_budget)
 
-    def backend_options(self, backend: str) -> dict[str, Any]:
-        """Constructor keywords of ``backend``'s client: the image size for every backend
-        but ``literal``, the timeout and the retry policy for the network ones."""
+    def backend_options(self, image_detail: str = "default") -> dict[str, Any]:
+        """The model options as a backend constructor's keywords (``image``, ``timeout``,
+        ``retry``, ``image_detail``; only those given): each backend's constructor drops the
+        ones that do not apply to it (a timeout to a local model, :mod:`recovlm.vlm.factory`)."""
         options: dict[str, Any] = {}
-        if self.image_max_side is not None and backend != "literal":
+        if self.image_max_side is not None:
             from .images import ImageEncoding
 
             options["image"] = ImageEncoding(max_side=int(self.image_max_side) or None)
-        if backend in API_BACKENDS:
-            if self.timeout is not None:
-                options["timeout"] = float(self.timeout)
-            if self.retry_budget is not None:
-                options["retry"] = self.retry_policy()
+        if self.timeout is not None:
+            options["timeout"] = float(self.timeout)
+        if self.retry_budget is not None:
+            options["retry"] = self.retry_policy()
+        if image_detail != "default":
+            options["image_detail"] = image_detail
         return options
 
     def client(self, store: Any = None, image_detail: str = "default") -> Any:
         """A ready client for :attr:`spec` (``store``: a cache already opened, else
         :meth:`store`; ``image_detail``: a strategy's model knob, for the backends that
         take one)."""
-        from .factory import make_client, parse_spec
+        from .factory import make_client
 
         if not self.spec:
             raise ValueError("no model: pass --vlm BACKEND:MODEL, e.g. openai:gpt-4o")
-        backend, _ = parse_spec(self.spec)
-        options = self.backend_options(backend)
-        if image_detail != "default" and backend in ("openai", "literal-limited"):
-            options["image_detail"] = image_detail
+        options = self.backend_options(image_detail)
         return make_client(self.spec, base_url=self.base_url,
                            cache=self.store() if store is None else store, **options)
