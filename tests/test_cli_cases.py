@@ -91,3 +91,33 @@ def test_cases_command_requires_a_key_for_openai(tmp_path):
     result = runner.invoke(app, ["cases", str(tmp_path), "--vlm", "openai:gpt-4o", "--out", str(tmp_path / "o")],
                            env={"OPENAI_API_KEY": "", "OPENAI_BASE_URL": ""})
     assert result.exit_code == 2 and "OPENAI_API_KEY" in result.output
+
+
+def test_cases_command_takes_the_model_transport_flags(tmp_path, openai_server):
+    """--timeout and --retry-budget reach the client through the same ModelOptions as `run`:
+    a reply that comes too late is timed out and retried until the budget ends (an outage,
+    exit 1, finished cases kept) instead of waiting 10 s; a misspelt or bad flag is one
+    line."""
+    import time
+
+    from tests.conftest_servers import Reply, chat_reply
+
+    _case(tmp_path / "cases", "pick_fail1_case1")
+    openai_server.default = lambda req: Reply(body=chat_reply("late").body, delay_s=10.0)
+    args = ["cases", str(tmp_path / "cases"), "--vlm", "openai:test-model",
+            "--base-url", openai_server.url + "/v1", "--out", str(tmp_path / "out"),
+            "--repeats", "1", "--no-grade"]
+    env = {"OPENAI_API_KEY": "sk-test"}
+    t0 = time.monotonic()
+    result = runner.invoke(app, [*args, "--timeout", "0.3", "--retry-budget", "1"], env=env)
+    elapsed = time.monotonic() - t0
+    assert result.exit_code == 1, result.output
+    assert "finished cases are kept" in result.output and elapsed < 8, (elapsed, result.output)
+    assert "no complete reply within 0.3 s" in result.output  # the --timeout
+    assert "1 s retry budget" in result.output  # the --retry-budget
+    result = runner.invoke(app, [*args, "--timout", "3"], env=env)
+    assert result.exit_code == 2 and "No such option: --timout" in result.output
+    assert "--timeout" in result.output  # click's "did you mean"
+    result = runner.invoke(app, [*args, "--retry-budget", "0"], env=env)
+    assert result.exit_code == 2 and "--retry-budget must be a positive" in result.output
+    assert "--image-max-side" in runner.invoke(app, ["cases", "--help"]).output

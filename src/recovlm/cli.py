@@ -343,6 +343,9 @@ def cases_cmd(
     out: Path = typer.Option(Path("runs/cases"), help="Output directory"),
     cache: Optional[Path] = typer.Option(None, help="Response cache (SQLite file)"),
     cache_mode: str = typer.Option("use", "--cache-mode", help="use | refresh | replay"),
+    image_max_side: Optional[int] = typer.Option(None, help="Longest image side sent to the model, pixels (0 keeps the size; default 768)"),
+    timeout: Optional[float] = typer.Option(None, help="Seconds per model request (default 120 for API models); retries stop within the --retry-budget"),
+    retry_budget: Optional[float] = typer.Option(None, help=RETRY_BUDGET_HELP),
     structure_set: str = typer.Option("single", help="Stand-in structure for grading plans"),
     keep_colors: bool = typer.Option(False, help="Grade plans with the colours they name"),
     skip_missing_images: bool = typer.Option(False, help="Send a turn without an image that is missing"),
@@ -359,16 +362,16 @@ def cases_cmd(
     from recovlm.tasklevel.judge import VLMJudge, make_judge
     from recovlm.tasklevel.vlm_recoverer import sampling_params
     from recovlm.vlm.base import AuthenticationError, VLMError
-    from recovlm.vlm.options import ModelOptions
 
     if repeats < 1:
         fail(f"--repeats (samples of each case's conversation) must be positive, got {repeats}")
     if max_turns < 1:
         fail(f"--max-turns must be at least 1, got {max_turns}")
+    model = model_options(spec=vlm, base_url=base_url, cache=cache, cache_mode=cache_mode,
+                          timeout=timeout, image_max_side=image_max_side,
+                          retry_budget=retry_budget)
     try:
         params = sampling_params(sampling)
-        model = ModelOptions.build(spec=vlm, base_url=base_url, cache=cache,
-                                   cache_mode=cache_mode)
         model = model.model_copy(update={"cache": model.store()})  # one store, two clients
         client = model.client()
         grader = VLMJudge(client) if judge is None else make_judge(judge, model=model)
