@@ -18,7 +18,6 @@ import numpy as np
 
 from recovlm.perception.color import largest_blob
 from recovlm.registry import Registry
-from recovlm.tasks.registry import TASK_MODULES
 
 if TYPE_CHECKING:
     from recovlm.tasks.base import Observation
@@ -34,9 +33,11 @@ class ServoError:
 
 FeatureFn = Callable[["Observation", dict[str, Any]], dict[str, ServoError]]
 
-#: task id (or a spec's ``perception``) -> its feature function; the task modules register
-#: theirs when they load, and loading them is the registry's first lookup
-FEATURES: Registry[FeatureFn] = Registry("reference perception", TASK_MODULES)
+#: task id (or a spec's ``perception``) -> its feature function: ``@features_for("id")`` in a
+#: module of :mod:`recovlm.tasks` declares it (read from the source; that module is imported
+#: when the id is looked up)
+FEATURES: Registry[FeatureFn] = Registry("reference perception", package="recovlm.tasks",
+                                         decorator="features_for")
 
 
 class PerceptionError(RuntimeError):

@@ -49,39 +49,12 @@ class UnknownRecovererError(UnknownNameError, ValueError):
     """A policy that has no task-level recoverer."""
 
 
-#: task-level recoverers by policy name: constructors taking make_recoverer's options
-RECOVERERS: Registry[Callable[..., Any]] = Registry("task-level recoverer",
-                                                    error=UnknownRecovererError)
-
-
-@RECOVERERS.register("reference")
-def _reference_recoverer(strategy: str | None, model: ModelOptions, replan_rounds: int,
-                         sampling: str | None, closed_set: bool = True) -> Any:
-    """The offline recoverer reads no model options: there is nothing for them to change."""
-    from .reference_recoverer import ReferencePolicy
-    return ReferencePolicy()
-
-
-@RECOVERERS.register("vlm")
-def _vlm_recoverer(strategy: str | None, model: ModelOptions, replan_rounds: int,
-                   sampling: str | None, closed_set: bool = True) -> Any:
-    if not model.spec:
-        raise ValueError("--policy vlm needs --vlm BACKEND:MODEL, e.g. openai:gpt-4o")
-    if replan_rounds < 0:
-        raise ValueError(f"--replan-rounds must be 0 or more, got {replan_rounds}")
-    from .vlm_recoverer import DEFAULT_STRATEGY, STRATEGIES, VLMRecoverer, sampling_params
-    if strategy is not None and strategy.lower().endswith((".yaml", ".yml")):
-        from recovlm.prompting.strategy import load_strategy_file
-        load_strategy_file(strategy)  # a malformed file is its own error
-        raise ValueError(f"{strategy} is a motion-level strategy file (recovlm optimize "
-                         "searches the motion-level prompt); the task-level suites take "
-                         f"--strategy {' or '.join(STRATEGIES)}")
-    if strategy is not None and strategy not in STRATEGIES:
-        raise ValueError(f"task-level strategy {strategy!r} is not one of {STRATEGIES}")
-    sampling = sampling or DEFAULT_SAMPLING
-    sampling_params(sampling)  # a bad name fails before any client is made
-    return VLMRecoverer(model.client(), strategy=strategy or DEFAULT_STRATEGY,
-                        replan_rounds=replan_rounds, sampling=sampling, closed_set=closed_set)
+#: task-level recoverers by policy name: constructors taking make_recoverer's options. Each
+#: recoverer module of :mod:`recovlm.tasklevel` registers its own with
+#: ``@RECOVERERS.register("name")`` (read from its source, imported when the name is used)
+RECOVERERS: Registry[Callable[..., Any]] = Registry(
+    "task-level recoverer", error=UnknownRecovererError, package="recovlm.tasklevel",
+    decorator="RECOVERERS.register")
 
 
 def make_recoverer(policy: str, strategy: str | None = None,

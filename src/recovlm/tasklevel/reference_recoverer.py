@@ -47,6 +47,9 @@ from PIL import Image
 from recovlm.skills.grading import CaseSummary
 from recovlm.skills.planner import NoPlanError, search_plan
 from recovlm.skills.state import Brick, PlacedBrick, ReferenceStructure, Slot, SymbolicState
+from recovlm.vlm.options import ModelOptions
+
+from .cli import RECOVERERS
 
 HSV: dict[str, list[tuple[tuple[int, int, int], tuple[int, int, int]]]] = {
     "red": [((0, 130, 50), (6, 255, 255)), ((172, 130, 50), (180, 255, 255))],
@@ -380,3 +383,10 @@ class ReferencePolicy:
         extra = {"features": det.features, "held_estimate": det.held,
                  "state_estimate": det.state_estimate.model_dump() if det.state_estimate else None}
         return TrialOutcome(summary=det.summary(), extra=extra, analysis_text=det.reason)
+
+
+@RECOVERERS.register("reference")
+def build(strategy: str | None, model: ModelOptions, replan_rounds: int,
+          sampling: str | None, closed_set: bool = True) -> ReferencePolicy:
+    """The offline recoverer reads no model options: there is nothing for them to change."""
+    return ReferencePolicy()

@@ -52,8 +52,10 @@ from recovlm.skills.library import SKILL_NAMES
 from recovlm.skills.state import ReferenceStructure, SymbolicState
 from recovlm.skills.verifier import verify_plan
 from recovlm.vlm.base import ImagePart, Message, VLMClient, VLMResponse
+from recovlm.vlm.options import ModelOptions
 from recovlm.vlm.parsing import complete_structured
 
+from .cli import DEFAULT_SAMPLING, RECOVERERS
 from .suite import TrialOutcome
 from .trials import Trial
 
@@ -236,3 +238,24 @@ class VLMRecoverer:
         if resp.parsed is None:
             return None, resp
         return CaseSummary.model_validate(resp.parsed.model_dump()), resp
+
+
+@RECOVERERS.register("vlm")
+def build(strategy: str | None, model: ModelOptions, replan_rounds: int,
+          sampling: str | None, closed_set: bool = True) -> VLMRecoverer:
+    if not model.spec:
+        raise ValueError("--policy vlm needs --vlm BACKEND:MODEL, e.g. openai:gpt-4o")
+    if replan_rounds < 0:
+        raise ValueError(f"--replan-rounds must be 0 or more, got {replan_rounds}")
+    if strategy is not None and strategy.lower().endswith((".yaml", ".yml")):
+        from recovlm.prompting.strategy import load_strategy_file
+        load_strategy_file(strategy)  # a malformed file is its own error
+        raise ValueError(f"{strategy} is a motion-level strategy file (recovlm optimize "
+                         "searches the motion-level prompt); the task-level suites take "
+                         f"--strategy {' or '.join(STRATEGIES)}")
+    if strategy is not None and strategy not in STRATEGIES:
+        raise ValueError(f"task-level strategy {strategy!r} is not one of {STRATEGIES}")
+    sampling = sampling or DEFAULT_SAMPLING
+    sampling_params(sampling)  # a bad name fails before any client is made
+    return VLMRecoverer(model.client(), strategy=strategy or DEFAULT_STRATEGY,
+                        replan_rounds=replan_rounds, sampling=sampling, closed_set=closed_set)

@@ -1,6 +1,7 @@
-"""Task ids -> task classes. A new task is a module under ``recovlm.tasks`` decorated with
-:func:`register_task` and named in :data:`TASK_MODULES`; the CLI, the Gymnasium ids and the
-harness all read this registry (:class:`recovlm.registry.Registry`)."""
+"""Task ids -> task classes. A new task is one module under ``recovlm.tasks`` whose class is
+decorated with ``@register_task`` (the registry finds the modules that use the decorator by
+reading the package and imports them on the first lookup, see :mod:`recovlm.registry`); the
+CLI, the Gymnasium ids and the harness all read this registry."""
 
 from __future__ import annotations
 
@@ -11,16 +12,14 @@ from recovlm.registry import Registry, UnknownNameError
 if TYPE_CHECKING:
     from recovlm.tasks.base import MotionTask
 
-# Modules that define tasks; imported on first lookup so `recovlm tasks` stays cheap to start.
-TASK_MODULES = ("recovlm.tasks.target_reach", "recovlm.tasks.rotation", "recovlm.tasks.grasp",
-                "recovlm.tasks.lego_assembly")
-
 
 class UnknownTaskError(UnknownNameError):
     """A task id that is not registered."""
 
 
-TASKS: Registry[type] = Registry("task", TASK_MODULES, UnknownTaskError)
+#: the modules of this package that use ``@register_task`` are imported on the first lookup
+TASKS: Registry[type] = Registry("task", error=UnknownTaskError, package="recovlm.tasks",
+                                 decorator="register_task")
 
 
 def register_task(cls):
