@@ -16,20 +16,22 @@ answer then import nothing; ``get(name)`` imports only the module that declares 
 client class and its ``@BACKENDS.register("mine")`` constructor into ``recovlm/vlm/``, and an
 optional SDK imported at the top of that module costs nothing until ``mine`` is used.
 
-A module whose decorator names no literal (``@register_task`` over a class that carries its
-id) is imported on the first lookup, as are the modules of ``modules`` (an explicit list).
-A registry over a package lists its names sorted (the same whatever was imported first);
-one without, in registration order.
+Keywords of a registration are facts its users read with ``info(name)``
+(``@BACKENDS.register("literal", model_optional=True)``); literal ones are read from the
+source too, so ``info`` imports nothing either. A declaration is a line that starts with the
+decorator (a mention mid-line, in a comment or a docstring, is not); a module whose decorator
+names no literal (``@register_task`` over a class that carries its id), a module without a
+source file, and the modules of ``modules`` (an explicit list) are imported on the first
+lookup. Subpackages are not read. A declared name whose module does not register it is an
+``ImportError`` naming the module. A registry over a package lists its names sorted (the
+same whatever was imported first); one without, in registration order.
 """
 
 from __future__ import annotations
 
-import ast
 import difflib
 import importlib
-import importlib.util
 import os
-import pkgutil
 import re
 import sys
 import threading
@@ -80,6 +82,8 @@ def declarations(source: str, decorator: str) -> list[tuple[str, dict[str, Any] 
     """``(name, keywords)`` for each literal name the ``@decorator("a", "b", key=...)`` lines
     of ``source`` declare, in order (keywords None unless all are literals); None when one of
     them names no literal (the module must be imported to know its names)."""
+    import ast  # here, not at the top: `import recovlm` stays as cheap as it was
+
     found: list[tuple[str, dict[str, Any] | None]] = []
     for match in re.finditer(rf"^[ \t]*@{re.escape(decorator)}\b[ \t]*(\(?)", source, re.M):
         args = _call_args(source, match.end() - 1) if match.group(1) else None
@@ -105,6 +109,8 @@ def declarations(source: str, decorator: str) -> list[tuple[str, dict[str, Any] 
 def package_modules(package: str) -> list[tuple[str, str | None]]:
     """``(module name, its source file or None)`` for each module of ``package``, sorted;
     the package is imported (its ``__init__``), its modules are not."""
+    import pkgutil
+
     pkg = sys.modules.get(package) or importlib.import_module(package)
     found: dict[str, str | None] = {}
     for path in list(getattr(pkg, "__path__", [])):
