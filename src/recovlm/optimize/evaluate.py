@@ -195,10 +195,9 @@ class Evaluator:
         """One client per image-detail setting (a client option), behind cache and meter."""
         key = strategy.image_detail
         if key not in self._clients:
-            from recovlm.vlm.factory import make_client, parse_spec
-            options: dict[str, Any] = {}
-            if key != "default" and parse_spec(self.vlm)[0] in ("openai", "literal-limited"):
-                options["image_detail"] = key
+            from recovlm.vlm.factory import make_client
+            # a backend it does not apply to drops it (its constructor, recovlm.vlm.factory)
+            options: dict[str, Any] = {} if key == "default" else {"image_detail": key}
             inner = make_client(self.vlm, base_url=self.base_url, cache=self.cache, **options)
             self._clients[key] = MeteredClient(inner, self.meter)
         return self._clients[key]
