@@ -47,6 +47,9 @@ from PIL import Image
 from recovlm.skills.grading import CaseSummary
 from recovlm.skills.planner import NoPlanError, search_plan
 from recovlm.skills.state import Brick, PlacedBrick, ReferenceStructure, Slot, SymbolicState
+from recovlm.vlm.options import ModelOptions
+
+from .cli import RECOVERERS
 
 HSV: dict[str, list[tuple[tuple[int, int, int], tuple[int, int, int]]]] = {
     "red": [((0, 130, 50), (6, 255, 255)), ((172, 130, 50), (180, 255, 255))],
@@ -283,11 +286,15 @@ class ReferenceRecoverer:
         iou = _aligned_iou(ref_blob, obs_blob)
         ref_value = cv2.cvtColor(ref, cv2.COLOR_RGB2HSV)[..., 2]
         obs_value = cv2.cvtColor(obs, cv2.COLOR_RGB2HSV)[..., 2]
+        features |= {"shift_px": round(shift, 1), "aligned_iou": round(iou, 3),
+                     "brick_width_px": target_ref.width}
+        if not (ref_blob.any() and obs_blob.any()):
+            # the brick shows nowhere on the structure (it is in the frame, elsewhere): nothing
+            # is seated where the reference's brick was, so nothing to compare its faces with
+            return "collapse", f"the {target_color} brick is not seated on the structure"
         delta_value = float(obs_value[obs_blob].mean() - ref_value[ref_blob].mean())  # same light
         delta_bright = float((obs_value[obs_blob] > 170).mean() - (ref_value[ref_blob] > 170).mean())
-        features |= {"shift_px": round(shift, 1), "aligned_iou": round(iou, 3),
-                     "delta_value": round(delta_value, 1), "delta_bright": round(delta_bright, 3),
-                     "brick_width_px": target_ref.width}
+        features |= {"delta_value": round(delta_value, 1), "delta_bright": round(delta_bright, 3)}
         # A brick on its side turns its lit, studded top away: its outline changes, or it
         # shows a darker face than the seated brick did.
         moved = shift > 0.45 * target_ref.width
@@ -380,3 +387,10 @@ class ReferencePolicy:
         extra = {"features": det.features, "held_estimate": det.held,
                  "state_estimate": det.state_estimate.model_dump() if det.state_estimate else None}
         return TrialOutcome(summary=det.summary(), extra=extra, analysis_text=det.reason)
+
+
+@RECOVERERS.register("reference")
+def build(strategy: str | None, model: ModelOptions, replan_rounds: int,
+          sampling: str | None, closed_set: bool = True) -> ReferencePolicy:
+    """The offline recoverer reads no model options: there is nothing for them to change."""
+    return ReferencePolicy()
