@@ -6,7 +6,7 @@
 # integers, `log: true` for a log scale, `step:` for a grid).
 start: full            # the starting prompt: enqueued as trial 0, and the baseline of the report
 knobs:
-  # visual: which key visual elements, their look, overlays, image size
+  # visual: which key visual elements, their look, overlays, a crop, image size
   visual_elements: {choices: [true, false]}
   marker_scale: {low: 0.5, high: 4.0, step: 0.25}
   marker_color: {choices: [default, yellow]}
@@ -17,6 +17,8 @@ knobs:
   action_arrows: {choices: [false, true]}
   grid: {choices: [0, 4, 8]}
   image_size: {choices: [0, 480, 320]}
+  crop: {choices: [none, elements]}           # a crop around the named things, or the frame
+  crop_margin: {low: 0.05, high: 0.3, step: 0.05}
   # text: wording, decompositions, the summary turn, a reasoning field
   position_wording: {choices: [relative, absolute]}
   decompose_detector_corrector: {choices: [true, false]}

@@ -135,6 +135,7 @@ class PromptBuilder:
         self.task = task
         self.strategy = strategy
         self.prompt_dir = prompt_dir
+        self._crops: dict[str, tuple[np.ndarray, Any]] = {}
         self.facts = task.prompt_facts()
         self.axes = task_axes(task)
         shown = strategy.visual_elements and bool(task.shown_elements)
@@ -262,15 +263,49 @@ class PromptBuilder:
             if self.strategy.action_arrows:
                 arrows = {a: self.task.effects[a].image_dirs[cam] for a in self.task.protocol.actions
                           if cam in self.task.effects[a].image_dirs}
+            box = self._crop_box(cam, obs.images[cam])
             image = annotate(obs.images[cam], label=label, arrows=arrows,
-                             grid=self.strategy.grid, max_side=self.strategy.image_size)
+                             grid=self.strategy.grid, max_side=self.strategy.image_size,
+                             crop_to=box)
             if many:
                 parts.append(f'Image {i + 1}: the "{cam}" camera, {self.camera_labels[cam]}.')
             parts.append(ImagePart(image, label=cam))
-            refs.append({"camera": cam, "label": self.camera_labels[cam],
-                         "frame": f"step{obs.step:02d}_{cam}.jpg",
-                         "annotated": bool(label or arrows or self.strategy.grid)})
+            ref = {"camera": cam, "label": self.camera_labels[cam],
+                   "frame": f"step{obs.step:02d}_{cam}.jpg",
+                   "annotated": bool(label or arrows or self.strategy.grid or box)}
+            if self.strategy.crop != "none":
+                ref["crop"] = list(box) if box else None  # None: the frame was sent whole
+            refs.append(ref)
         return parts, refs
+
+    def crop_colours(self) -> list[str]:
+        """The colours ``crop=elements`` crops around: every colour word (red, green, blue,
+        yellow) of the tool's and the target's names and of the shown elements' sentences;
+        none (no crop) unless the tool and the target are both named by a colour, since a
+        crop must not cut out a thing the words name but no colour finds."""
+        from recovlm.perception.color import HSV_RANGES
+
+        def words(text: str) -> list[str]:
+            return [c for c in HSV_RANGES if re.search(rf"\b{c}\b", text.lower())]
+
+        if not (words(self.tool) and words(self.target)):
+            return []
+        return list(dict.fromkeys(c for t in (self.tool, self.target, *self.elements)
+                                  for c in words(t)))
+
+    def _crop_box(self, cam: str, image: np.ndarray) -> tuple[int, int, int, int] | None:
+        """The crop of this camera's frame (:func:`recovlm.prompting.visual.crop_box`), found
+        once per frame (every query of a step sends the same frames)."""
+        if self.strategy.crop == "none":
+            return None
+        from recovlm.prompting.visual import crop_box
+
+        cached = self._crops.get(cam)
+        if cached is not None and cached[0] is image:
+            return cached[1]
+        box = crop_box(image, self.crop_colours(), self.strategy.crop_margin)
+        self._crops[cam] = (image, box)
+        return box
 
     def _render(self, obs: Observation, part: str, axis: Axis | None = None,
                 analysis: str | None = None, in_conversation: bool = False

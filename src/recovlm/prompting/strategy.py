@@ -23,6 +23,7 @@ MarkerColor = Literal["default", "red", "yellow"]
 PositionWording = Literal["relative", "absolute"]
 SummaryWording = Literal["default", "brief"]
 ImageDetail = Literal["default", "low", "high", "auto"]
+Crop = Literal["none", "elements"]
 DetectorScope = Literal["per_axis", "shared"]
 AxisCombination = Literal["all", "one"]
 #: the parts that take one of a few words, with their allowed values
@@ -34,6 +35,7 @@ CHOICE_PARTS: dict[str, tuple[str, ...]] = {
     "position_wording": ("relative", "absolute"),
     "summary_wording": ("default", "brief"),
     "image_detail": ("default", "low", "high", "auto"),
+    "crop": ("none", "elements"),
 }
 #: numeric knobs: (type, lowest, highest); ``None`` bounds are open
 NUMERIC_PARTS: dict[str, tuple[type, float | None, float | None]] = {
@@ -42,6 +44,7 @@ NUMERIC_PARTS: dict[str, tuple[type, float | None, float | None]] = {
     "box_thickness": (int, 1, 8),
     "grid": (int, 0, 16),
     "image_size": (int, 0, 4096),
+    "crop_margin": (float, 0.0, 0.5),
     "temperature": (float, -1.0, 2.0),
 }
 #: the knobs an optimizer searches beyond the paper's parts (:mod:`recovlm.optimize`): each
@@ -49,7 +52,8 @@ NUMERIC_PARTS: dict[str, tuple[type, float | None, float | None]] = {
 #: :meth:`Strategy.parts`, so every preset, and every run folder made before the knobs,
 #: keeps its identity
 STYLE_PARTS = ("marker_scale", "marker_color", "marker_opacity", "box_thickness",
-               "box_labels", "grid", "image_size", "position_wording", "summary_wording",
+               "box_labels", "grid", "image_size", "crop", "crop_margin", "position_wording",
+               "summary_wording",
                "instructions", "temperature", "image_detail")
 
 
@@ -97,6 +101,11 @@ class Strategy:
       ``marker_opacity``; detector boxes: ``box_thickness``, ``box_labels``;
     - 2D overlays: ``grid`` (a coordinate grid of N cells a side, 0: none) and
       ``image_size`` (the longest side of every image sent, 0: as rendered);
+    - ``crop`` (``none``, or ``elements``: each image sent is cut to a box around the things
+      the prompt names by a colour, found in the image's own pixels, with ``crop_margin``
+      times the frame's shorter side around them; the frame's aspect ratio, never
+      upsampled, never rotated or flipped, so every direction the words state still holds:
+      :func:`recovlm.prompting.visual.crop_box`);
     - text: ``position_wording`` (``relative``: "the relative position of X to Y";
       ``absolute``: "where X and Y are in the image"), ``summary_wording``, and
       ``instructions``, a free-text paragraph added to the system message (what gepa
@@ -124,6 +133,8 @@ class Strategy:
     box_labels: bool = True
     grid: int = 0
     image_size: int = 0
+    crop: Crop = "none"
+    crop_margin: float = 0.1
     position_wording: PositionWording = "relative"
     summary_wording: SummaryWording = "default"
     instructions: str = ""

@@ -3,7 +3,8 @@
 The key visual elements themselves (red tape, red squares, detector boxes) are scene geometry
 switched by the task (``key_visual_elements=``); this module only adds 2D annotations that a
 strategy asks for: the camera's name on the image when a query sends several images, and
-optionally labelled arrows for the action directions. Drawing never changes the input array.
+optionally labelled arrows for the action directions, a coordinate grid, a smaller image, and
+a crop around the named things (:func:`crop_box`). Drawing never changes the input array.
 """
 
 from __future__ import annotations
@@ -72,13 +73,78 @@ def resize_longest(image: np.ndarray, max_side: int) -> np.ndarray:
                       interpolation=cv2.INTER_AREA)
 
 
+#: blobs smaller than this (pixels of the rendered frame) are noise to :func:`crop_box`
+CROP_MIN_BLOB_PX = 12
+#: the smallest crop, as a share of the frame's width and height
+CROP_MIN_SHARE = 0.25
+
+
+def crop_box(image: np.ndarray, colours: "list[str] | tuple[str, ...]", margin: float = 0.1
+             ) -> tuple[int, int, int, int] | None:
+    """The box ``(x0, y0, x1, y1)`` (pixels, ``x1``/``y1`` exclusive) a crop around the
+    things named by ``colours`` keeps, from the image's own pixels only (no simulator state,
+    so it works on a real camera's frames as on renders).
+
+    The policy, fixed:
+
+    1. every blob of each colour (the reference perception's HSV ranges,
+       :mod:`recovlm.perception.color`) of at least :data:`CROP_MIN_BLOB_PX` pixels is
+       included, so a thing's every visible part is in the crop (and a distractor of the
+       same colour too: the crop may be larger, it never cuts a named thing);
+    2. the union of those boxes is grown by ``margin`` times the frame's shorter side on
+       every side;
+    3. it is grown about its centre to the frame's aspect ratio, and to at least
+       :data:`CROP_MIN_SHARE` of the frame's width and height;
+    4. it is shifted to lie inside the frame (never past it), and where it is larger than
+       the frame, it is the frame.
+
+    ``None`` (send the frame as it is) when a colour has no blob: a crop that could cut a
+    named thing out is not made. The crop is a crop, not a zoom: the pixels are kept as
+    rendered (an element covers as many pixels as in the frame), with no rotation or flip,
+    so "towards the top of the image", "left of", "the same height as" mean what they mean
+    in the full frame."""
+    from recovlm.perception.color import blobs
+
+    h, w = image.shape[:2]
+    if not colours:
+        return None
+    boxes = []
+    for colour in dict.fromkeys(colours):
+        found = blobs(image[:, :, :3], colour, CROP_MIN_BLOB_PX)
+        if not found:
+            return None
+        boxes += [b.bbox for b in found]
+    x0, y0 = min(b[0] for b in boxes), min(b[1] for b in boxes)
+    x1, y1 = max(b[2] for b in boxes), max(b[3] for b in boxes)
+    pad = margin * min(h, w)
+    bw, bh = (x1 - x0) + 2 * pad, (y1 - y0) + 2 * pad
+    bw, bh = max(bw, bh * w / h, CROP_MIN_SHARE * w), max(bh, bw * h / w, CROP_MIN_SHARE * h)
+    if bw >= w or bh >= h:
+        return (0, 0, w, h)
+    cw, ch = int(round(bw)), int(round(bh))
+    cx, cy = (x0 + x1) / 2, (y0 + y1) / 2
+    left = int(round(min(max(cx - cw / 2, 0), w - cw)))
+    top = int(round(min(max(cy - ch / 2, 0), h - ch)))
+    return (left, top, left + cw, top + ch)
+
+
+def crop(image: np.ndarray, box: tuple[int, int, int, int] | None) -> np.ndarray:
+    """The pixels inside ``box`` (a copy), or the image when ``box`` is ``None``."""
+    if box is None:
+        return image
+    x0, y0, x1, y1 = box
+    return np.ascontiguousarray(image[y0:y1, x0:x1])
+
+
 def annotate(image: np.ndarray, *, label: str | None = None,
              arrows: dict[str, tuple[float, float]] | None = None, grid: int = 0,
-             max_side: int = 0) -> np.ndarray:
-    """The image a query sends: the render, plus the overlays asked for (or the render as
-    is), at ``max_side`` pixels when that is set (the overlays are drawn after the resize,
-    so they stay legible)."""
-    out = image
+             max_side: int = 0, crop_to: tuple[int, int, int, int] | None = None
+             ) -> np.ndarray:
+    """The image a query sends: the render, cut to ``crop_to`` when that is set, plus the
+    overlays asked for (or the render as is), at ``max_side`` pixels when that is set (the
+    overlays are drawn after the crop and the resize, so they stay legible and a grid
+    covers what is sent)."""
+    out = crop(image, crop_to)
     if max_side:
         out = resize_longest(out, max_side)
     if grid:
