@@ -83,6 +83,25 @@ def test_run_and_prompts_use_the_strategy_file(run, tmp_path):
     assert res.exit_code != 0 and "motion-level strategy file" in res.output
 
 
+def test_adaptive_choice_runs_after_the_search(run, tmp_path):
+    # one top trial: the rule can only pick it, so it cannot beat it (an honest "no")
+    import shutil
+
+    from recovlm.optimize.adaptive import adaptive_choice
+
+    root, out, _ = run
+    out = Path(shutil.copytree(out, tmp_path / "out"))  # the other tests read the run as made
+    before = len((out / "seeds.jsonl").read_text().splitlines())
+    rep = adaptive_choice(out, root / "space.yaml", log=lambda _: None)
+    assert rep["fixture"] and rep["beats_single_best"] == "no"
+    assert rep["test_seeds"] == [1000] and list(rep["strategies"]) == ["winner"]
+    assert rep["test"]["difference"]["mean"] == 0.0
+    assert json.loads((out / "adaptive.json").read_text())["test"]["per_scene"][0]["seed"] == 1000
+    added = [json.loads(line) for line in (out / "seeds.jsonl").read_text().splitlines()[before:]]
+    assert [(r["phase"], r["seed"]) for r in added] == [("train", 101), ("val", 102),
+                                                        ("test", 1000)]
+
+
 def test_resume_runs_no_finished_trial_again(run):
     root, out, _ = run
     before = (out / "history.jsonl").read_text()
