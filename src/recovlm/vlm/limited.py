@@ -34,7 +34,11 @@ a marker well over ``min_blob_px`` pixels as sent (``marker_scale`` 2.5 or more 
 rendered 640 px, so that enough of it stays in view when the arm passes over it; more at a
 smaller ``image_size``), relative wording, axes decomposed. Whether the detector and the
 corrector are separate does not matter to it, so the cheaper single query per axis is the
-better point of the Pareto front. Parameters may be given
+better point of the Pareto front. It has no rule for the other knobs: a crop
+(``crop: elements``) keeps every pixel of the named things, so it changes only the tokens;
+the grid and the arrows act only through the pixels (a grid line may cut a marker's blob
+under ``min_blob_px``; the arrows' legend is yellow, like a yellow marker); temperature,
+image detail (tokens only) and the summary wording change nothing. Parameters may be given
 in the model part: ``literal-limited:min_blob_px=400,flip_percent=50,area_bias_px=40``.
 """
 
