@@ -31,15 +31,22 @@ def weighted_score(results: list[EpisodeResult], weights: dict[str, float]) -> f
     return out / total
 
 
+def check_new_folder(out: Path) -> None:
+    """A run without ``--resume`` may not start in a folder that holds a search."""
+    db = Path(out) / "study.db"
+    if db.exists():
+        raise ValueError(f"{db} holds a search; pass --resume to continue it or choose "
+                         "another --out")
+
+
 def open_study(out: Path, resume: bool, seed: int, prune_after: int):
     """The study in ``out/study.db``: new, or (``resume``) the one there."""
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     db = Path(out) / "study.db"
-    if db.exists() and not resume:
-        raise ValueError(f"{db} holds a search; pass --resume to continue it or choose "
-                         "another --out")
+    if not resume:
+        check_new_folder(out)
     storage = optuna.storages.RDBStorage(f"sqlite:///{db}")
     # multivariate: the knobs act together (a marker helps only when it is shown and big)
     sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=6, multivariate=True)

@@ -132,3 +132,57 @@ def load_space(path: "str | Path | None" = None) -> SearchSpace:
             raise
         raise ValueError(f"search space {path}: {err}") from None
     return space.check(f"search space {path}")
+
+
+#: the copy of its search space a run keeps in its folder (``--resume`` and the adaptive
+#: step read it, so the space is given once)
+RECORDED = "space.yaml"
+
+
+def _knob_text(knob: dict[str, Any] | None) -> str:
+    if knob is None:
+        return "absent"
+    return ", ".join(f"{k}: {v}" for k, v in knob.items() if v is not None and v is not False)
+
+
+def space_difference(recorded: SearchSpace, given: SearchSpace) -> str | None:
+    """The first difference between two spaces, in words (None: the same space)."""
+    a, b = recorded.model_dump(by_alias=True), given.model_dump(by_alias=True)
+    if a["start"] != b["start"]:
+        return f"start: {a['start']!r} recorded, {b['start']!r} given"
+    for name in sorted(set(a["knobs"]) | set(b["knobs"])):
+        ka, kb = a["knobs"].get(name), b["knobs"].get(name)
+        if ka != kb:
+            return f"knob {name}: {_knob_text(ka)} recorded, {_knob_text(kb)} given"
+    if a["text"] != b["text"]:
+        return f"text.evolve: {a['text']['evolve']} recorded, {b['text']['evolve']} given"
+    return None
+
+
+def run_space(out: "str | Path", given: "str | Path | None", *, reuse: bool) -> SearchSpace:
+    """The search space of the run in ``out``. A new run (``reuse`` false): ``given`` (default:
+    the shipped space). A resumed run or a later step on its folder (``reuse``): the copy the
+    run recorded, ``out/space.yaml``; a ``given`` space must be the same (else one line naming
+    the first difference); a folder with no copy (made before runs recorded one) takes
+    ``given`` (default: the shipped space)."""
+    recorded = Path(out) / RECORDED
+    if not reuse or not recorded.is_file():
+        return load_space(given)
+    space = load_space(recorded)
+    if given is not None:
+        diff = space_difference(space, load_space(given))
+        if diff:
+            raise ValueError(f"--space {given} is not the search space of {out} ({diff}); "
+                             f"leave --space out to use the recorded {recorded}")
+    return space
+
+
+def record_space(out: "str | Path", given: "str | Path | None", *, overwrite: bool = False
+                 ) -> Path:
+    """Copy the space file a run was given (default: the shipped one) into its folder: where
+    there is none, or (``overwrite``: a new run) over one left by a start that ran no search."""
+    path = Path(out) / RECORDED
+    if overwrite or not path.is_file():
+        src = Path(given) if given else default_space_path()
+        path.write_text(src.read_text(encoding="utf-8"), encoding="utf-8")
+    return path
