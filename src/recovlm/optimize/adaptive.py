@@ -20,24 +20,31 @@ ask on a scene:
    (the run's winner) seed by seed: the mean paired difference with a bootstrap 95% CI, and
    the oracle (the best of the k on each scene, which no rule can beat).
 
-``python -m recovlm.optimize.adaptive OUT`` writes ``OUT/adaptive.json``. Test seeds are run
-only here, after the search, and are logged in ``seeds.jsonl`` with phase ``test``. With the
-fixture (``literal-limited:``) it is a FIXTURE, as every file of that folder.
+Two ways in, one code path (:class:`AdaptiveChoice`): ``recovlm optimize ... --adaptive K``
+runs it in the same command (the rule learnt on the train and val scenes before any test seed
+is run, tested after the held-out test), and ``recovlm optimize-adaptive OUT`` runs it on a
+finished folder (:func:`adaptive_choice`). Either counts its calls in the run's budget meter
+(``budget.json``; learning the rule stops at the budget, its test does not, as the held-out
+test), logs its episodes in ``seeds.jsonl`` with their phase, writes ``OUT/adaptive.json`` and
+puts the result in ``result.json`` and the report. The search space is the copy the run
+recorded (``OUT/space.yaml``). With the fixture (``literal-limited:``) it is a FIXTURE, as
+every file of that folder.
 """
 
 from __future__ import annotations
 
 import json
-import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
 
+from recovlm.optimize.evaluate import BudgetExhausted, BudgetMeter
 from recovlm.perception.color import HSV_RANGES, mask
 
-__all__ = ["scene_features", "NearestCentroid", "adaptive_choice"]
+__all__ = ["scene_features", "NearestCentroid", "AdaptiveChoice", "adaptive_choice",
+           "BudgetExhausted"]
 
 
 def scene_features(images: dict[str, np.ndarray]) -> np.ndarray:
@@ -87,105 +94,180 @@ def label_scenes(scores: np.ndarray) -> list[int]:
     return out
 
 
-def adaptive_choice(out: "str | Path", space: "str | Path | None" = None,
-                    log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Module docstring, 2-4, on the folder of a finished ``recovlm optimize`` run;
-    ``space``: the ``--space`` file that run was given (default: the shipped one)."""
+def pick_candidates(space: Any, out: Path, result: dict[str, Any], k: int | None
+                    ) -> list[tuple[str, Any]]:
+    """The winner (``strategy.yaml``: the single best, with any evolved text) first, then the
+    ``k`` best of the trials scored on the val seeds (all of them: ``k`` None), by val score,
+    less any that is the winner."""
     import optuna
 
-    from recovlm.eval.stats import bootstrap_ci
-    from recovlm.optimize.evaluate import BudgetMeter, Evaluator
-    from recovlm.optimize.search import open_study
-    from recovlm.optimize.space import load_space
     from recovlm.optimize.run import trial_strategy
-    from recovlm.plainyaml import load as load_yaml
-    from recovlm.policies.vlm_policy import VLMPolicy
+    from recovlm.optimize.search import open_study
     from recovlm.prompting.strategy import get_strategy
-    from recovlm.vlm.cache import ResponseCache
 
-    out = Path(out)
-    result = json.loads((out / "result.json").read_text(encoding="utf-8"))
-    prov = load_yaml((out / "strategy.yaml").read_text(encoding="utf-8"))["provenance"]
-    tasks, vlm = dict(prov["tasks"]), prov["vlm"]
-    fit_seeds = {"train": list(prov["train_seeds"]), "val": list(prov["val_seeds"])}
-    test_seeds = list(result["test"]["seeds"])
-    space = load_space(space)
     study = open_study(out, resume=True, seed=0, prune_after=1)
     by_number = {t.number: t for t in study.trials
                  if t.state == optuna.trial.TrialState.COMPLETE}
     winner = get_strategy(str(out / "strategy.yaml"))
-    # the single best first (the run's winner, with any evolved text), then the other top-k
+    rows = sorted(result["chosen"]["candidates"], key=lambda c: -c["val"])
     cands = [("winner", winner)]
-    for c in result["chosen"]["candidates"]:
+    for c in rows[:k]:
         s = trial_strategy(space, by_number[c["trial"]])
         if replace(s, name="x") != replace(winner, name="x"):
             cands.append((f"trial-{c['trial']}", s))
-    names = [n for n, _ in cands]
-    cache = ResponseCache(out / "cache.sqlite", "use")
-    meter = BudgetMeter()
+    return cands
 
-    def scenes(phase: str, seeds: list[int]) -> tuple[list[tuple[str, int]], np.ndarray, np.ndarray]:
-        ev = Evaluator(phase, tasks, seeds, vlm, out, meter, cache=cache)
+
+class AdaptiveChoice:
+    """The module docstring's steps 2-4 for a run folder: :meth:`fit` on the train and val
+    scenes, then :meth:`test` on the test seeds."""
+
+    def __init__(self, out: Path, tasks: dict[str, float], vlm: str,
+                 fit_seeds: dict[str, list[int]], test_seeds: list[int],
+                 cands: list[tuple[str, Any]], cache: Any, meter: BudgetMeter, *,
+                 base_url: str | None = None, log: Callable[[str], None] = print) -> None:
+        self.out, self.tasks, self.vlm, self.base_url = Path(out), dict(tasks), vlm, base_url
+        self.fit_seeds, self.test_seeds = fit_seeds, list(test_seeds)
+        self.cands, self.names = cands, [n for n, _ in cands]
+        self.cache, self.meter, self.log = cache, meter, log
+
+    @classmethod
+    def for_run(cls, out: "str | Path", space: Any, result: dict[str, Any], k: int | None,
+                test_seeds: list[int], cache: Any, meter: BudgetMeter, *,
+                base_url: str | None = None, log: Callable[[str], None] = print
+                ) -> "AdaptiveChoice":
+        """The run in ``out`` (its ``strategy.yaml`` provenance: tasks, model, seeds)."""
+        from recovlm.plainyaml import load as load_yaml
+
+        out = Path(out)
+        prov = load_yaml((out / "strategy.yaml").read_text(encoding="utf-8"))["provenance"]
+        return cls(out, dict(prov["tasks"]), prov["vlm"],
+                   {"train": list(prov["train_seeds"]), "val": list(prov["val_seeds"])},
+                   test_seeds, pick_candidates(space, out, result, k), cache, meter,
+                   base_url=base_url, log=log)
+
+    def _scenes(self, phase: str, seeds: list[int], meter: BudgetMeter
+                ) -> tuple[list[tuple[str, int]], np.ndarray, np.ndarray]:
+        from recovlm.optimize.evaluate import Evaluator
+        from recovlm.policies.vlm_policy import VLMPolicy
+
+        winner = self.cands[0][1]
+        ev = Evaluator(phase, self.tasks, seeds, self.vlm, self.out, meter, cache=self.cache,
+                       base_url=self.base_url)
         try:
-            keys = [(t, s) for s in seeds for t in tasks]
+            keys = [(t, s) for s in seeds for t in self.tasks]
             feats = []
             for task_id, seed in keys:
                 env = ev._env(task_id)
                 VLMPolicy(ev.client_for(winner), winner, env)  # the winner's look of the scene
                 feats.append(scene_features(env.reset(seed).images))
-            scores = np.zeros((len(keys), len(cands)))
-            for j, (name, s) in enumerate(cands):
-                res = ev.run(s)
-                got = {(r.task, r.seed): r.score for r in res}
+            scores = np.zeros((len(keys), len(self.cands)))
+            for j, (name, s) in enumerate(self.cands):
+                got = {(r.task, r.seed): r.score for r in ev.run(s)}
                 scores[:, j] = [got[k] for k in keys]
-                log(f"adaptive: {phase}: {name}: mean {scores[:, j].mean():.3f}")
+                self.log(f"adaptive: {phase}: {name}: mean {scores[:, j].mean():.3f}")
             return keys, np.array(feats), scores
         finally:
             ev.close()
 
-    fit = [scenes(p, seeds) for p, seeds in fit_seeds.items()]
-    x = np.vstack([f[1] for f in fit])
-    y = np.vstack([f[2] for f in fit])
-    labels = label_scenes(y)
-    rule = NearestCentroid().fit(x, labels)
-    keys, xt, yt = scenes("test", test_seeds)
-    picks = rule.predict(xt)
-    adaptive = yt[np.arange(len(keys)), picks]
-    single, oracle = yt[:, 0], yt.max(axis=1)
-    diff = adaptive - single
-    lo, hi = bootstrap_ci(list(diff))
-    verdict = ("yes" if lo > 0 else "no" if diff.mean() <= 0 else
-               "not shown (the CI of the difference includes 0)")
+    def fit(self) -> "AdaptiveChoice":
+        """Labels on the train and val scenes and the rule; stops at the run's budget
+        (:class:`BudgetExhausted`)."""
+        calls0, cached0 = self.meter.calls, self.meter.cached
+        self.fit_data = [self._scenes(p, seeds, self.meter) for p, seeds in self.fit_seeds.items()]
+        self.fit_calls = (self.meter.calls - calls0, self.meter.cached - cached0)
+        x = np.vstack([f[1] for f in self.fit_data])
+        self.labels = label_scenes(np.vstack([f[2] for f in self.fit_data]))
+        self.rule = NearestCentroid().fit(x, self.labels)
+        return self
 
-    def summary(v: np.ndarray) -> dict[str, Any]:
-        a, b = bootstrap_ci(list(v))
-        return {"mean": float(v.mean()), "ci95": [float(a), float(b)]}
+    def test(self) -> dict[str, Any]:
+        """Every candidate on the test seeds (clean scenes; not cut short by the budget, but
+        counted in it); writes ``adaptive.json`` and returns what it holds."""
+        from recovlm.eval.stats import bootstrap_ci
 
-    report = {
-        "fixture": vlm.startswith("literal"), "vlm": vlm, "tasks": tasks,
-        "strategies": {n: s.to_dict() for n, s in cands},
-        "fit_scenes": [list(k) for f in fit for k in f[0]],
-        "fit_labels": [names[i] for i in labels],
-        "fit_label_counts": {n: labels.count(i) for i, n in enumerate(names)},
-        "test_seeds": test_seeds,
-        "test": {"single_best": summary(single), "adaptive": summary(adaptive),
-                 "oracle": summary(oracle), "difference": {"mean": float(diff.mean()),
-                                                           "ci95": [float(lo), float(hi)]},
-                 "per_scene": [{"task": k[0], "seed": k[1], "pick": names[p],
-                                "scores": dict(zip(names, map(float, row)))}
-                               for k, p, row in zip(keys, picks, yt)]},
-        "beats_single_best": verdict,
-        "calls_sent": meter.calls, "cached": meter.cached,
-    }
-    (out / "adaptive.json").write_text(json.dumps(report, indent=1), encoding="utf-8")
-    log(f"adaptive: test: single best {single.mean():.3f}, adaptive {adaptive.mean():.3f}, "
-        f"oracle {oracle.mean():.3f}; difference {diff.mean():+.3f} [{lo:+.3f}, {hi:+.3f}]: "
-        f"beats the single best: {verdict}")
+        test_meter = BudgetMeter()
+        keys, xt, yt = self._scenes("test", self.test_seeds, test_meter)
+        self.meter.calls += test_meter.calls
+        self.meter.usd += test_meter.usd
+        self.meter.cached += test_meter.cached
+        names, labels = self.names, self.labels
+        picks = self.rule.predict(xt)
+        adaptive = yt[np.arange(len(keys)), picks]
+        single, oracle = yt[:, 0], yt.max(axis=1)
+        diff = adaptive - single
+        lo, hi = bootstrap_ci(list(diff))
+        verdict = ("yes" if lo > 0 else "no" if diff.mean() <= 0 else
+                   "not shown (the CI of the difference includes 0)")
+
+        def summary(v: np.ndarray) -> dict[str, Any]:
+            a, b = bootstrap_ci(list(v))
+            return {"mean": float(v.mean()), "ci95": [float(a), float(b)]}
+
+        report = {
+            "fixture": self.vlm.startswith("literal"), "vlm": self.vlm, "tasks": self.tasks,
+            "strategies": {n: s.to_dict() for n, s in self.cands},
+            "fit_scenes": [list(k) for f in self.fit_data for k in f[0]],
+            "fit_labels": [names[i] for i in labels],
+            "fit_label_counts": {n: labels.count(i) for i, n in enumerate(names)},
+            "test_seeds": self.test_seeds,
+            "test": {"single_best": summary(single), "adaptive": summary(adaptive),
+                     "oracle": summary(oracle), "difference": {"mean": float(diff.mean()),
+                                                               "ci95": [float(lo), float(hi)]},
+                     "per_scene": [{"task": k[0], "seed": k[1], "pick": names[p],
+                                    "scores": dict(zip(names, map(float, row)))}
+                                   for k, p, row in zip(keys, picks, yt)]},
+            "beats_single_best": verdict,
+            "calls_sent": self.fit_calls[0] + test_meter.calls,
+            "cached": self.fit_calls[1] + test_meter.cached,
+        }
+        (self.out / "adaptive.json").write_text(json.dumps(report, indent=1), encoding="utf-8")
+        self.log(f"adaptive: test: single best {single.mean():.3f}, adaptive "
+                 f"{adaptive.mean():.3f}, oracle {oracle.mean():.3f}; difference "
+                 f"{diff.mean():+.3f} [{lo:+.3f}, {hi:+.3f}]: beats the single best: {verdict}")
+        return report
+
+
+def adaptive_choice(out: "str | Path", k: int | None = None, space: "str | Path | None" = None,
+                    *, base_url: str | None = None, budget_calls: int | None = None,
+                    budget_usd: float | None = None, log: Callable[[str], None] = print
+                    ) -> dict[str, Any]:
+    """``recovlm optimize-adaptive OUT``: the adaptive choice on a finished run's folder, with
+    the space it recorded (``space``: only for a folder made before runs recorded it, or to
+    check it is the same). The budgets count what the run spent (``budget.json``); the result
+    goes into ``adaptive.json``, ``result.json`` and the report."""
+    from recovlm.optimize.space import RECORDED, record_space, run_space
+    from recovlm.optimize.report import write_report
+    from recovlm.vlm.cache import ResponseCache
+
+    out = Path(out)
+    if not (out / "result.json").is_file():
+        raise ValueError(f"{out} has no result.json: run `recovlm optimize` to the end first")
+    if space is None and not (out / RECORDED).is_file():
+        raise ValueError(f"{out / RECORDED} is missing (a run made before the search space was "
+                         "recorded): pass --space FILE, the space that run was given")
+    result = json.loads((out / "result.json").read_text(encoding="utf-8"))
+    n = len(result["chosen"]["candidates"])
+    if k is not None and not 1 <= k <= n:
+        raise ValueError(f"--candidates must be between 1 and the {n} trials the run scored "
+                         f"on the val seeds, got {k}")
+    space_ = run_space(out, space, reuse=True)
+    record_space(out, space)
+    meter = BudgetMeter(budget_calls, budget_usd)
+    if (out / "budget.json").is_file():
+        spent = json.loads((out / "budget.json").read_text(encoding="utf-8"))
+        meter.calls, meter.usd = int(spent["calls"]), float(spent["usd"])
+        meter.cached = int(spent.get("cached", 0))
+    cache = ResponseCache(out / "cache.sqlite", "use")
+    choice = AdaptiveChoice.for_run(out, space_, result, k, list(result["test"]["seeds"]),
+                                    cache, meter, base_url=base_url, log=log)
+    try:
+        choice.fit()
+    finally:
+        (out / "budget.json").write_text(json.dumps(meter.state()), encoding="utf-8")
+    report = choice.test()
+    (out / "budget.json").write_text(json.dumps(meter.state()), encoding="utf-8")
+    result["adaptive"] = report
+    (out / "result.json").write_text(json.dumps(result, indent=1, default=str), encoding="utf-8")
+    report["report"] = str(write_report(out, result, log))
     return report
-
-
-if __name__ == "__main__":  # pragma: no cover - python -m recovlm.optimize.adaptive OUT
-    if len(sys.argv) not in (2, 3):
-        sys.exit("usage: python -m recovlm.optimize.adaptive OUT [SPACE] (a recovlm optimize "
-                 "folder, and the --space file it was given)")
-    adaptive_choice(sys.argv[1], sys.argv[2] if len(sys.argv) == 3 else None)

@@ -9,7 +9,11 @@
   first train seed's scene), next to the paper's ``full``, with their texts.
 
 The held-out table gives each strategy's score and task metric on the test seeds with 95%
-CIs, clean and under scene variation. A fixture run says so in its title and on every figure.
+CIs, clean and under scene variation. Where the run has the instance-adaptive choice
+(``result.json``'s ``adaptive``: ``--adaptive K`` or ``recovlm optimize-adaptive``), a section
+gives its candidates, the rule's labels and picks, adaptive against the single best and the
+oracle with 95% CIs, and whether it beats the single best. A fixture run says so in its title
+and on every figure.
 """
 
 from __future__ import annotations
@@ -182,6 +186,46 @@ def _test_table(test: dict[str, Any]) -> str:
     return "<table>" + "".join(rows) + "</table>"
 
 
+def _ci(v: dict[str, Any], sign: str = "") -> str:
+    return f"{v['mean']:{sign}.3f} [{v['ci95'][0]:{sign}.3f}, {v['ci95'][1]:{sign}.3f}]"
+
+
+def _adaptive_section(adaptive: dict[str, Any] | None) -> str:
+    """The instance-adaptive choice (empty where the run has none)."""
+    if not adaptive:
+        return ""
+    if "skipped" in adaptive:
+        return ("<h2>Instance-adaptive choice</h2><p>skipped: "
+                f"{html.escape(adaptive['skipped'])}</p>")
+    t = adaptive["test"]
+    names = list(adaptive["strategies"])
+    counts = adaptive["fit_label_counts"]
+    cand = "".join(f"<li>{html.escape(n)}: best on {counts.get(n, 0)} of "
+                   f"{len(adaptive['fit_labels'])} train and val scenes</li>" for n in names)
+    head = "".join(f"<th>{html.escape(n)}</th>" for n in names)
+    rows = "".join(f"<tr><td>{html.escape(r['task'])}</td><td>{r['seed']}</td>"
+                   f"<td>{html.escape(r['pick'])}</td>"
+                   + "".join(f"<td>{r['scores'][n]:.3f}</td>" for n in names) + "</tr>"
+                   for r in t["per_scene"])
+    verdict = adaptive["beats_single_best"]
+    return (
+        "<h2>Instance-adaptive choice</h2><p>A prompt per scene among the candidates, picked "
+        "by a nearest-centroid rule on the pixels of the first frame, learnt on the train and "
+        "val scenes; tested on the test seeds (clean scenes) against the single best (the "
+        "winner) and the oracle (the best candidate on each scene: no rule can beat it).</p>"
+        f"<p>candidates:</p><ul>{cand}</ul>"
+        "<table><tr><th></th><th>score on the test seeds (95% CI)</th></tr>"
+        f"<tr><td>single best</td><td>{_ci(t['single_best'])}</td></tr>"
+        f"<tr><td>adaptive</td><td>{_ci(t['adaptive'])}</td></tr>"
+        f"<tr><td>oracle</td><td>{_ci(t['oracle'])}</td></tr>"
+        f"<tr><td>adaptive - single best (paired)</td><td>{_ci(t['difference'], '+')}</td></tr>"
+        f"</table><p><b>Beats the single best: {html.escape(verdict)}</b> (yes only where the "
+        "CI of the paired difference is above 0); "
+        f"{adaptive['calls_sent']} calls sent, {adaptive['cached']} answered by the cache.</p>"
+        "<p>the rule's picks:</p><table><tr><th>task</th><th>seed</th><th>pick</th>"
+        f"{head}</tr>{rows}</table>")
+
+
 def write_report(out: Path, result: dict[str, Any], log: Any = print) -> Path:
     """The four figures and ``report.html`` (see the module docstring)."""
     from recovlm.prompting.strategy import get_strategy
@@ -206,7 +250,8 @@ def write_report(out: Path, result: dict[str, Any], log: Any = print) -> Path:
         planted=html.escape(json.dumps(result.get("planted"))),
         winner=html.escape(json.dumps(result["winner"], indent=1)),
         importance="" if not imp else '<img src="importance.png">',
-        test=_test_table(result["test"]), seeds=result["test"]["seeds"])
+        test=_test_table(result["test"]), seeds=result["test"]["seeds"],
+        adaptive=_adaptive_section(result.get("adaptive")))
     path = out / "report.html"
     path.write_text(page, encoding="utf-8")
     log(f"report: {path}")
@@ -218,6 +263,7 @@ REPORT_HTML = """<!doctype html><html><head><meta charset="utf-8"><title>{title}
 td,th{{border:1px solid #ccc;padding:3px 6px;font-size:13px}} img{{max-width:100%}}</style></head>
 <body><h1>{title}</h1><p>tasks: {tasks}; spent: {budget}</p>
 <h2>Held-out test seeds {seeds}</h2>{test}
+{adaptive}
 <h2>Search curve</h2><img src="curve.png">
 <h2>Pareto front (score against cost)</h2><p>front trials: {front}</p><img src="pareto.png">
 <h2>Knob importance</h2>{importance}
