@@ -576,8 +576,9 @@ def optimize_cmd(
     gepa_episodes: int = typer.Option(12, help="Episodes gepa may run to evolve the free-text parts (0: skip)"),
     reflection: Optional[str] = typer.Option(None, help="gepa's reflection model, a VLM spec (default --vlm)"),
     top_k: int = typer.Option(3, help="Best trials re-scored on the val seeds"),
-    space: Optional[Path] = typer.Option(None, help="Search space YAML (default: the shipped recovlm/optimize/space.yaml)"),
+    space: Optional[Path] = typer.Option(None, help="Search space YAML (default: the shipped recovlm/optimize/space.yaml; with --resume: the copy OUT/space.yaml the run recorded, which a given file must match)"),
     variation: str = typer.Option("mild", help="Scene variation level of the second held-out test (clean: only the clean test)"),
+    adaptive: int = typer.Option(0, help="After the held-out test, a prompt per scene among the winner and the K best val trials (K <= --top-k; 0: off); see optimize-adaptive"),
     base_url: Optional[str] = typer.Option(None, help="OpenAI-compatible server URL for --vlm openai:MODEL"),
     resume: bool = typer.Option(False, help="Continue the search in OUT (finished trials are not run again)"),
     dry_run: bool = typer.Option(False, help="Print the cost preview and stop; send nothing"),
@@ -605,7 +606,8 @@ def optimize_cmd(
             val=parse_seeds(val_seeds, "--val-seeds"), test=parse_seeds(test_seeds, "--test-seeds"),
             trials=trials, prune_after=prune_after, budget_usd=budget_usd, budget_calls=budget_calls,
             space=space, resume=resume, base_url=base_url, variation=check_level(variation),
-            reflection=reflection, gepa_episodes=gepa_episodes, top_k=top_k, seed=seed)
+            reflection=reflection, gepa_episodes=gepa_episodes, top_k=top_k, seed=seed,
+            adaptive=adaptive)
         search_space = check_options(opts)
     except ValueError as err:
         fail(str(err))
@@ -621,6 +623,35 @@ def optimize_cmd(
         fail(str(err))
     console.print(f"strategy: {result['strategy_file']} (use it as --strategy); report: "
                   f"{result['report']}" + ("  [FIXTURE run: not a result]" if opts.fixture else ""))
+
+
+@app.command("optimize-adaptive")
+def optimize_adaptive_cmd(
+    out: Path = typer.Argument(..., help="The folder of a finished `recovlm optimize` run"),
+    candidates: Optional[int] = typer.Option(None, help="Val trials the rule picks among, besides the winner (default: all the run scored on the val seeds)"),
+    space: Optional[Path] = typer.Option(None, help="Only for a folder made before runs recorded OUT/space.yaml: the space that run was given (else it must match the recorded one)"),
+    base_url: Optional[str] = typer.Option(None, help="OpenAI-compatible server URL for the run's openai:MODEL"),
+    budget_usd: Optional[float] = typer.Option(None, help="Stop learning the rule once the folder's run has spent this many dollars in all (its test is not cut short)"),
+    budget_calls: Optional[int] = typer.Option(None, help="Stop learning the rule once the folder's run has sent this many calls in all"),
+) -> None:
+    """A prompt per scene on a finished optimize run: learnt on its train and val scenes, tested on its test seeds against the single best."""
+    try:
+        import optuna  # noqa: F401
+    except ImportError as err:
+        fail(f"recovlm optimize-adaptive needs the optimize extra ({err.name} is missing): "
+             "pip install 'recovlm[optimize]'")
+    from recovlm.optimize.adaptive import BudgetExhausted, adaptive_choice
+    from recovlm.vlm.base import VLMError
+
+    check_base_url(base_url)
+    try:
+        rep = adaptive_choice(out, candidates, space, base_url=base_url, budget_calls=budget_calls,
+                              budget_usd=budget_usd, log=lambda m: console.print(m, markup=False))
+    except (ValueError, RuntimeError, VLMError, BudgetExhausted) as err:
+        fail(str(err))
+    console.print(f"adaptive: {out / 'adaptive.json'}; beats the single best: "
+                  f"{rep['beats_single_best']}; report: {rep['report']}"
+                  + ("  [FIXTURE run: not a result]" if rep["fixture"] else ""))
 
 
 def _task_weights(text: str) -> dict[str, float]:
@@ -645,7 +676,9 @@ def print_optimize_preview(p: dict) -> None:
         console.print(f"  {task}: per episode {e['calls']} calls, {e['input_tokens']:,} input "
                       f"and {e['output_tokens']:,} output tokens, {_usd(e['usd'])} USD")
     console.print(f"  at most {p['episodes']} episodes ({p['search_episodes']} in the search, "
-                  f"{p['test_episodes']} on the test seeds): {p['calls']:,} calls, "
+                  f"{p['test_episodes']} on the test seeds"
+                  + (f", {p['adaptive_episodes']} for --adaptive" if p.get("adaptive_episodes") else "")
+                  + f"): {p['calls']:,} calls, "
                   f"{_usd(p['usd'])} USD; budget: {_usd(p['budget_usd']) if p['budget_usd'] else 'none'} USD, "
                   f"{p['budget_calls'] or 'no'} call limit")
 

@@ -38,7 +38,7 @@ def run(tmp_path_factory):
     (root / "space.yaml").write_text(SPACE)
     out = root / "out"
     res = invoke("optimize", "target-reach", *ARGS, "--gepa-episodes", "2", "--space",
-                 str(root / "space.yaml"), "--out", str(out))
+                 str(root / "space.yaml"), "--out", str(out), "--adaptive", "1")
     assert res.exit_code == 0, res.output[-3000:]
     return root, out, res.output
 
@@ -83,23 +83,77 @@ def test_run_and_prompts_use_the_strategy_file(run, tmp_path):
     assert res.exit_code != 0 and "motion-level strategy file" in res.output
 
 
-def test_adaptive_choice_runs_after_the_search(run, tmp_path):
-    # one top trial: the rule can only pick it, so it cannot beat it (an honest "no")
+def test_adaptive_in_the_same_command(run):
+    # learnt on train and val before the held-out test (the ledger test above: no train or val
+    # episode after the first test one), tested after it, in the run's meter and report
+    _, out, output = run
+    result = json.loads((out / "result.json").read_text())
+    rep = result["adaptive"]
+    assert rep == json.loads((out / "adaptive.json").read_text())
+    assert rep["fixture"] and rep["test_seeds"] == [1000] and list(rep["strategies"])[0] == "winner"
+    assert rep["fit_scenes"] == [["target-reach", 101], ["target-reach", 102]]
+    assert rep["beats_single_best"] in ("yes", "no",
+                                        "not shown (the CI of the difference includes 0)")
+    spent = json.loads((out / "budget.json").read_text())
+    assert spent["calls"] >= result["budget"]["calls"] + rep["calls_sent"]
+    page = (out / "report.html").read_text()
+    assert "Instance-adaptive choice" in page and "Beats the single best: " in page
+    assert "oracle" in page and "adaptive: test: single best" in output
+
+
+def test_space_recorded_and_reused(run, tmp_path):
     import shutil
 
-    from recovlm.optimize.adaptive import adaptive_choice
+    root, out, _ = run
+    assert (out / "space.yaml").read_text() == SPACE
+    out = Path(shutil.copytree(out, tmp_path / "out"))
+    before = (out / "history.jsonl").read_text()
+    # resumed with no --space: the recorded one (the shipped space would be a different study)
+    res = invoke("optimize", "target-reach", *ARGS, "--gepa-episodes", "0", "--out", str(out),
+                 "--resume")
+    assert res.exit_code == 0, res.output[-2000:]
+    assert "2 trials already finished; nothing to run" in res.output
+    assert (out / "history.jsonl").read_text() == before
+    assert (out / "space.yaml").read_text() == SPACE
+    other = tmp_path / "other.yaml"
+    other.write_text(SPACE.replace("[1.0, 3.0]", "[1.0, 2.0]"))
+    res = invoke("optimize", "target-reach", *ARGS, "--out", str(out), "--resume", "--space",
+                 str(other))
+    assert res.exit_code == 2 and "Traceback" not in res.output
+    assert "knob marker_scale: choices: [1.0, 3.0] recorded, choices: [1.0, 2.0] given" in \
+        " ".join(res.output.split()), res.output
+    res = invoke("optimize-adaptive", str(out), "--space", str(other))
+    assert res.exit_code == 2 and "is not the search space of" in res.output
+    res = invoke("optimize", "target-reach", *ARGS, "--out", str(out), "--space", str(other))
+    assert res.exit_code == 2 and "pass --resume" in res.output  # and the copy is kept
+    assert (out / "space.yaml").read_text() == SPACE
+
+
+def test_optimize_adaptive_on_a_finished_folder(run, tmp_path):
+    import shutil
 
     root, out, _ = run
     out = Path(shutil.copytree(out, tmp_path / "out"))  # the other tests read the run as made
+    (out / "space.yaml").unlink()  # a folder made before runs recorded their space
+    res = invoke("optimize-adaptive", str(out))
+    assert res.exit_code == 2 and "space.yaml is missing" in res.output and "--space" in res.output
     before = len((out / "seeds.jsonl").read_text().splitlines())
-    rep = adaptive_choice(out, root / "space.yaml", log=lambda _: None)
-    assert rep["fixture"] and rep["beats_single_best"] == "no"
-    assert rep["test_seeds"] == [1000] and list(rep["strategies"]) == ["winner"]
-    assert rep["test"]["difference"]["mean"] == 0.0
-    assert json.loads((out / "adaptive.json").read_text())["test"]["per_scene"][0]["seed"] == 1000
+    res = invoke("optimize-adaptive", str(out), "--space", str(root / "space.yaml"),
+                 "--candidates", "1")
+    assert res.exit_code == 0, res.output[-3000:]
+    assert "beats the single best" in res.output and "FIXTURE" in res.output
+    assert (out / "space.yaml").read_text() == SPACE  # recorded now
+    rep = json.loads((out / "adaptive.json").read_text())
+    assert rep["test_seeds"] == [1000] and rep["test"]["per_scene"][0]["seed"] == 1000
+    assert json.loads((out / "result.json").read_text())["adaptive"] == rep
+    assert "Instance-adaptive choice" in (out / "report.html").read_text()
     added = [json.loads(line) for line in (out / "seeds.jsonl").read_text().splitlines()[before:]]
-    assert [(r["phase"], r["seed"]) for r in added] == [("train", 101), ("val", 102),
-                                                        ("test", 1000)]
+    phases = [r["phase"] for r in added]
+    assert phases == sorted(phases, key=["train", "val", "test"].index) and phases[-1] == "test"
+    assert {(r["phase"], r["seed"]) for r in added} == {("train", 101), ("val", 102),
+                                                         ("test", 1000)}
+    res = invoke("optimize-adaptive", str(out), "--candidates", "5")
+    assert res.exit_code == 2 and "--candidates must be between 1 and the 1" in res.output
 
 
 def test_resume_runs_no_finished_trial_again(run):
@@ -121,6 +175,8 @@ def test_resume_runs_no_finished_trial_again(run):
     (["target-rech", "--vlm", "literal-limited:"], "did you mean 'target-reach'"),
     (["target-reach", "--vlm", "literal-limited:", "--train-seeds", "5-1"], "runs backwards"),
     (["target-reach", "--vlm", "nosuch:model"], "unknown VLM backend"),
+    (["target-reach", "--vlm", "literal-limited:", "--top-k", "2", "--adaptive", "3"],
+     "--adaptive must be between 0 (off) and --top-k (2)"),
 ])
 def test_bad_input_is_one_clear_line(tmp_path, args, message):
     res = invoke("optimize", *args, "--out", str(tmp_path / "o"), "--dry-run")

@@ -12,6 +12,11 @@ the result on held-out seeds.
 6. **Test**: the winner, the cheapest strategy of the Pareto front, the start strategy and
    the paper's ``full`` on the test seeds (never touched before this step), clean and under
    scene variation, with 95% CIs (``test_results.json``); then the report.
+7. **Adapt** (``adaptive`` > 0): a prompt per scene among the winner and the best val trials
+   (:mod:`recovlm.optimize.adaptive`), its rule learnt before step 6, tested after it.
+
+The run keeps a copy of its search space (``space.yaml``), which ``--resume`` and
+``recovlm optimize-adaptive`` read, so the space is given once.
 
 A run with a fixture model (``literal-limited:``) is labelled a fixture in every file.
 """
@@ -25,7 +30,7 @@ from typing import Any, Callable
 from pydantic import BaseModel, ConfigDict
 
 from recovlm.optimize.evaluate import BudgetMeter, Evaluator, check_disjoint
-from recovlm.optimize.space import SearchSpace, load_space
+from recovlm.optimize.space import SearchSpace, record_space, run_space
 from recovlm.prompting.strategy import Strategy, get_strategy, save_strategy_file
 
 
@@ -52,6 +57,7 @@ class OptimizeOptions(BaseModel):
     gepa_episodes: int = 12
     top_k: int = 3
     seed: int = 0
+    adaptive: int = 0  # >0: the instance-adaptive choice among the winner and this many val trials
 
     @property
     def fixture(self) -> bool:
@@ -74,12 +80,21 @@ def check_options(o: OptimizeOptions) -> SearchSpace:
                         ("--top-k", o.top_k)):
         if value < 1:
             raise ValueError(f"{name} must be at least 1, got {value}")
+    if not 0 <= o.adaptive <= o.top_k:
+        raise ValueError(f"--adaptive must be between 0 (off) and --top-k ({o.top_k}): it "
+                         "picks among the winner and the trials scored on the val seeds; "
+                         f"got {o.adaptive}")
     if o.gepa_episodes < 0:
         raise ValueError(f"--gepa-episodes must be 0 or more, got {o.gepa_episodes}")
     for name, value in (("--budget-usd", o.budget_usd), ("--budget-calls", o.budget_calls)):
         if value is not None and value <= 0:
             raise ValueError(f"{name} must be positive, got {value}")
-    return load_space(o.space)
+    # a resumed run reads the space it recorded; a --space given again must be the same
+    space = run_space(o.out, o.space, reuse=o.resume)
+    if not o.resume:  # before the space is recorded over the one of that search
+        from recovlm.optimize.search import check_new_folder
+        check_new_folder(o.out)
+    return space
 
 
 def preview(o: OptimizeOptions, space: SearchSpace) -> dict[str, Any]:
@@ -100,7 +115,9 @@ def preview(o: OptimizeOptions, space: SearchSpace) -> dict[str, Any]:
                           "output_tokens": outp, "usd": cost}
     search = o.trials * len(o.train) + o.top_k * len(o.val) + o.gepa_episodes
     final = 4 * len(o.test) * (2 if o.variation != "clean" else 1)
-    episodes = (search + final) * len(o.tasks)
+    # the adaptive step: the winner and k trials on the train, val and test seeds
+    adaptive = (o.adaptive + 1) * (len(o.train) + len(o.val) + len(o.test)) if o.adaptive else 0
+    episodes = (search + final + adaptive) * len(o.tasks)
     per_ep = {k: sum(v[k] or 0 for v in per_task.values()) / len(per_task)
               for k in ("calls", "input_tokens", "output_tokens", "usd")}
     unknown = any(v["usd"] is None for v in per_task.values())
@@ -108,6 +125,7 @@ def preview(o: OptimizeOptions, space: SearchSpace) -> dict[str, Any]:
             "calls": int(per_ep["calls"] * episodes),
             "usd": None if unknown else per_ep["usd"] * episodes,
             "search_episodes": search * len(o.tasks), "test_episodes": final * len(o.tasks),
+            "adaptive_episodes": adaptive * len(o.tasks),
             "budget_usd": o.budget_usd, "budget_calls": o.budget_calls, "fixture": o.fixture}
 
 
@@ -138,6 +156,7 @@ def run_optimize(o: OptimizeOptions, space: SearchSpace, log: Callable[[str], No
     from recovlm.vlm.cache import ResponseCache
 
     o.out.mkdir(parents=True, exist_ok=True)
+    record_space(o.out, o.space, overwrite=not o.resume)
     cache = ResponseCache(o.out / "cache.sqlite", "use")
     meter = load_meter(o)
     ev = {p: Evaluator(p, o.tasks, seeds, o.vlm, o.out, meter, base_url=o.base_url, cache=cache)
@@ -155,7 +174,21 @@ def run_optimize(o: OptimizeOptions, space: SearchSpace, log: Callable[[str], No
             e.close()
     winner = text["strategy"] if text and text["val"] > chosen["val"] else chosen["strategy"]
     result = write_results(o, space, study, chosen, text, winner, meter)
+    adaptive = None
+    if o.adaptive:  # the rule is learnt on train and val before any test seed is run
+        from recovlm.optimize.adaptive import AdaptiveChoice, BudgetExhausted
+        adaptive = AdaptiveChoice.for_run(o.out, space, result, o.adaptive, o.test, cache,
+                                          meter, base_url=o.base_url, log=log)
+        try:
+            adaptive.fit()
+        except BudgetExhausted as err:
+            log(f"adaptive: skipped: {err}")
+            result["adaptive"], adaptive = {"skipped": str(err)}, None
+        save_meter(o, meter)
     result["test"] = final_test(o, space, study, winner, cache, meter, log)
+    if adaptive is not None:
+        result["adaptive"] = adaptive.test()
+        save_meter(o, meter)
     (o.out / "result.json").write_text(json.dumps(result, indent=1, default=str),
                                        encoding="utf-8")
     from recovlm.optimize.report import write_report
