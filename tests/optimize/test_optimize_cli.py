@@ -135,6 +135,9 @@ def test_optimize_adaptive_on_a_finished_folder(run, tmp_path):
     root, out, _ = run
     out = Path(shutil.copytree(out, tmp_path / "out"))  # the other tests read the run as made
     (out / "space.yaml").unlink()  # a folder made before runs recorded their space
+    result = json.loads((out / "result.json").read_text())  # as if run from another folder
+    result["strategy_file"] = "elsewhere/strategy.yaml"
+    (out / "result.json").write_text(json.dumps(result))
     res = invoke("optimize-adaptive", str(out))
     assert res.exit_code == 2 and "space.yaml is missing" in res.output and "--space" in res.output
     before = len((out / "seeds.jsonl").read_text().splitlines())

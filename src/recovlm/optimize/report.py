@@ -239,7 +239,9 @@ def write_report(out: Path, result: dict[str, Any], log: Any = print) -> Path:
         plot_importance(imp, out / "importance.png", label)
     task = next(iter(result["tasks"]))
     seed = json.loads((out / "seeds.jsonl").read_text().splitlines()[0])["seed"]
-    winner = get_strategy(result["strategy_file"])
+    # the run's strategy.yaml in this folder (result.json's path is as the run was given
+    # --out, relative to where it ran; the folder may be read from elsewhere later)
+    winner = get_strategy(str(out / Path(result["strategy_file"]).name))
     panels = [(f"optimized ({Path(result['strategy_file']).name})", *first_query(winner, task, seed)),
               ("the paper's full", *first_query("full", task, seed))]
     plot_prompts(panels, out / "prompt.png", label)
