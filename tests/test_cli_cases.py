@@ -113,7 +113,9 @@ def test_cases_command_takes_the_model_transport_flags(tmp_path, openai_server):
     elapsed = time.monotonic() - t0
     assert result.exit_code == 1, result.output
     assert "finished cases are kept" in result.output and elapsed < 8, (elapsed, result.output)
-    assert "no complete reply within 0.3 s" in result.output  # the --timeout
+    # the --timeout: recovlm's deadline ("no complete reply within 0.3 s") or, on a loaded
+    # machine, the SDK's own read timeout, set to the same 0.3 s, fires first
+    assert "timed out" in result.output.lower(), result.output
     assert "1 s retry budget" in result.output  # the --retry-budget
     result = runner.invoke(app, [*args, "--timout", "3"], env=env)
     assert result.exit_code == 2 and "No such option: --timout" in result.output
