@@ -284,14 +284,14 @@ class ReferenceRecoverer:
         ref_blob = _largest_component(ref_target)
         obs_blob = _largest_component(obs_target)
         iou = _aligned_iou(ref_blob, obs_blob)
-        ref_value = cv2.cvtColor(ref, cv2.COLOR_RGB2HSV)[..., 2]
-        obs_value = cv2.cvtColor(obs, cv2.COLOR_RGB2HSV)[..., 2]
         features |= {"shift_px": round(shift, 1), "aligned_iou": round(iou, 3),
                      "brick_width_px": target_ref.width}
         if not (ref_blob.any() and obs_blob.any()):
             # the brick shows nowhere on the structure (it is in the frame, elsewhere): nothing
             # is seated where the reference's brick was, so nothing to compare its faces with
             return "collapse", f"the {target_color} brick is not seated on the structure"
+        ref_value = cv2.cvtColor(ref, cv2.COLOR_RGB2HSV)[..., 2]
+        obs_value = cv2.cvtColor(obs, cv2.COLOR_RGB2HSV)[..., 2]
         delta_value = float(obs_value[obs_blob].mean() - ref_value[ref_blob].mean())  # same light
         delta_bright = float((obs_value[obs_blob] > 170).mean() - (ref_value[ref_blob] > 170).mean())
         features |= {"delta_value": round(delta_value, 1), "delta_bright": round(delta_bright, 3)}
