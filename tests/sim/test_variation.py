@@ -29,21 +29,21 @@ CLEAN_FRAMES = {
 }
 
 
-#: the same for seed 0's first frame at mild and hard, rendered before the per-step cost
-#: work (the noise split, culled surfaces, the decoder's RGB): the measurements of
-#: docs/benchmarks.md were taken on these pixels, so a change to them must be deliberate
+#: the same for seed 0's first frame at mild and hard: the measurements of docs/benchmarks.md
+#: were taken on these pixels, so a change to them must be deliberate (the last ones: one
+#: colour-sharing distractor in every mild scene, and 8 table boxes on target-reach)
 VARIED_FRAMES = {
-    ("target-reach", "mild"): {"top": "dd36ccb828862084"},
-    ("target-reach", "hard"): {"top": "814a28881f5a2c35"},
-    ("rotation", "mild"): {"top": "af36c3bdc727e0ab"},
+    ("target-reach", "mild"): {"top": "e8c50289576aad14"},
+    ("target-reach", "hard"): {"top": "f3327c2fb473d741"},
+    ("rotation", "mild"): {"top": "6459d3f122be4334"},
     ("rotation", "hard"): {"top": "08e428a057cdfa1e"},
-    ("grasp-1d", "mild"): {"side": "bf7e6543cadc4588"},
+    ("grasp-1d", "mild"): {"side": "bdc1991a4b2106ff"},
     ("grasp-1d", "hard"): {"side": "8b00724a7cb212e2"},
-    ("grasp-2d", "mild"): {"side": "cc84c601ffdb34f5"},
+    ("grasp-2d", "mild"): {"side": "4b055f830846e469"},
     ("grasp-2d", "hard"): {"side": "a499dea4d3816e1d"},
-    ("grasp-3d", "mild"): {"side": "a9ef907295eff3e2", "top": "1504fd8a1e8c83db"},
+    ("grasp-3d", "mild"): {"side": "a1502d26cc945e1f", "top": "0b464ed5648a9829"},
     ("grasp-3d", "hard"): {"side": "2b409770791758f4", "top": "9260be015c3da6b6"},
-    ("lego-assembly", "mild"): {"side": "8bda73a18bdea1fa", "top": "4cc64b355897aa49"},
+    ("lego-assembly", "mild"): {"side": "95b27404c565f0d2", "top": "3da813cbf1076cb3"},
     ("lego-assembly", "hard"): {"side": "a917585fdcba2b12", "top": "11e0456a8cecf5f7"},
 }
 
@@ -213,6 +213,26 @@ def test_no_distractor_is_a_key_element_s_twin_unless_it_says_so(task_id):
             if twins:
                 assert "shape and colour" in d.shares, (d.name, [k[0] for k in twins])
             assert not any(k[0].startswith("kve_") for k in twins), d.name
+    finally:
+        task.close()
+
+
+@pytest.mark.parametrize("task_id", ["target-reach", "rotation", "grasp-2d", "lego-assembly"])
+def test_every_mild_scene_has_one_object_of_a_key_element_s_colour(task_id):
+    """What makes ``hard`` bite a colour-only reader is an object of a key element's colour;
+    ``mild`` places exactly one in every scene, beside one or two that share a shape (or
+    nothing). The words still tell it apart: it never has the element's shape too."""
+    task = make_task(task_id, variation="mild")
+    try:
+        declared = {d.name: d for d in task.distractors}
+        for seed in range(5):
+            task.reset(seed)
+            placed = task.scenario["variation"]["distractors"]
+            colour = [d for d in placed if declared[d["name"]].shares_colour]
+            assert len(colour) == 1, (seed, placed)
+            assert colour[0]["shares"].startswith("colour of")
+            assert "shape" not in colour[0]["shares"]
+            assert 2 <= len(placed) <= 3
     finally:
         task.close()
 

@@ -84,6 +84,9 @@ class LevelSpec(BaseModel):
     texture_contrast: float  # 0: flat colour; pattern tones span 1 - this .. 1
     surface_tint: float  # table and floor: warmer/cooler and lighter/darker by up to this
     distractors: tuple[int, int]  # how many distractors are placed (inclusive range)
+    #: how many of them are always drawn from the distractors that share a key element's
+    #: colour (0: every distractor of the level is one pool, as ``hard`` draws)
+    colour_sharers: int = 0
     distractor_scale: tuple[float, float]  # their size factor
     object_scale: float  # size factor 1 +- this for task objects whose size no prompt states
     blur_sigma: tuple[float, float]  # Gaussian blur (pixels); 0 is none
@@ -95,7 +98,7 @@ LEVEL_SPECS: dict[str, LevelSpec] = {
     "mild": LevelSpec(light_tilt_deg=15.0, light_gain=(0.8, 1.15), light_tint=0.06,
                       ambient_gain=(0.85, 1.1), camera_shift=0.01, camera_tilt_deg=1.0,
                       texture_contrast=0.12, surface_tint=0.06, distractors=(1, 2),
-                      distractor_scale=(0.8, 1.0), object_scale=0.05, blur_sigma=(0.0, 0.6),
+                      colour_sharers=1, distractor_scale=(0.8, 1.0), object_scale=0.05, blur_sigma=(0.0, 0.6),
                       noise_sigma=2.0, jpeg_quality=(75, 92)),
     "hard": LevelSpec(light_tilt_deg=30.0, light_gain=(0.6, 1.3), light_tint=0.15,
                       ambient_gain=(0.65, 1.2), camera_shift=0.025, camera_tilt_deg=2.5,
@@ -129,6 +132,12 @@ class Distractor:
     flat: bool = False  # a patch lying on the surface (drawn just above it)
 
     @property
+    def shares_colour(self) -> bool:
+        """Whether it shares a key element's colour (and so a colour-only reader would take
+        it for that element): ``shares`` says "colour of ..."."""
+        return self.shares.startswith("colour of")
+
+    @property
     def half_height(self) -> float:
         return {"box": self.size[2] if len(self.size) > 2 else 0.0005,
                 "cylinder": self.size[1], "sphere": self.size[0]}[self.shape]
@@ -154,7 +163,7 @@ class SceneVariation:
     """
 
     def __init__(self, level: str | None = "clean", distractors: Sequence[Distractor] = (),
-                 scaled: Sequence[str] = ()):
+                 scaled: Sequence[str] = (), table_tiles: int = TABLE_TILES):
         self.level = check_level(level)
         self.spec = LEVEL_SPECS.get(self.level)
         for d in distractors:
@@ -163,6 +172,7 @@ class SceneVariation:
                 raise ValueError(f"distractor {d.name}: levels {sorted(bad)} (only mild, hard)")
         self.distractors = tuple(d for d in distractors if self.level in d.levels)
         self.scaled = tuple(scaled)  # geoms whose size may vary (no prompt states it)
+        self.tile_counts = {"table_top": int(table_tiles), "floor": FLOOR_TILES}
         self._bound = False
 
     @property
@@ -184,7 +194,7 @@ class SceneVariation:
             top = np.array(geom.pos, float) + [0.0, 0.0, half[2] if name != "floor" else 0.0]
             # the boxes fill the surface's whole box edge to edge (no grout box below them:
             # each pixel is drawn once, as with the plain surface)
-            count = TABLE_TILES if name == "table_top" else FLOOR_TILES
+            count = self.tile_counts[name]
             for i in range(count):
                 tile = parent.add_geom(name=f"var_{name}_tile{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
                                        size=[half[0], half[1], thick / 2],
@@ -215,8 +225,7 @@ class SceneVariation:
                             for n in SURFACES if _has_geom(m, n)},
             "sizes": {n: (m.geom(n).size.copy(), float(m.geom(n).rbound[0])) for n in self.scaled},
         }
-        self._tiles = {n: [m.geom(f"var_{n}_tile{i}").id
-                           for i in range(TABLE_TILES if n == "table_top" else FLOOR_TILES)]
+        self._tiles = {n: [m.geom(f"var_{n}_tile{i}").id for i in range(self.tile_counts[n])]
                        for n in SURFACES if _has_geom(m, n)}
         for ids in self._tiles.values():
             # compiled at their body's origin, the boxes are flagged "same frame as the body",
@@ -412,7 +421,15 @@ class SceneVariation:
         m, d = world.model, world.data
         lo, hi = self.spec.distractor_scale
         count = int(rng.integers(self.spec.distractors[0], self.spec.distractors[1] + 1))
-        chosen = set(rng.permutation(len(self.distractors))[:count].tolist())
+        if self.spec.colour_sharers:
+            # ``count`` of the others and always this many colour-sharers: a colour-only
+            # reader meets an object of a key element's colour in every episode
+            colour = [i for i, x in enumerate(self.distractors) if x.shares_colour]
+            others = [i for i, x in enumerate(self.distractors) if not x.shares_colour]
+            chosen = ({others[j] for j in rng.permutation(len(others))[:count]}
+                      | {colour[j] for j in rng.permutation(len(colour))[:self.spec.colour_sharers]})
+        else:
+            chosen = set(rng.permutation(len(self.distractors))[:count].tolist())
         placed, out = [], []
         for i, dis in enumerate(self.distractors):
             body = m.body(f"distractor_{dis.name}")

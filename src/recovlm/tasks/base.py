@@ -14,7 +14,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from recovlm.sim.variation import Distractor, SceneVariation
+from recovlm.sim.variation import TABLE_TILES, Distractor, SceneVariation
 from recovlm.sim.world import World
 from recovlm.spec import ProtocolSpec
 
@@ -85,6 +85,8 @@ class MotionTask(ABC):
     #: objects a scene variation (``mild``/``hard``) may place, each sharing one trait (colour
     #: or shape, never both) with a key element; see :mod:`recovlm.sim.variation`
     distractors: ClassVar[tuple[Distractor, ...]] = ()
+    #: painted boxes a varied table pattern may use; each is a draw call on every frame
+    table_tiles: ClassVar[int] = TABLE_TILES
     #: geoms whose size a variation may change: only those whose size no prompt states
     variable_sizes: ClassVar[tuple[str, ...]] = ()
     #: the small flat key visual elements (red squares) whose size, colour and opacity a
@@ -94,7 +96,8 @@ class MotionTask(ABC):
 
     def __init__(self, key_visual_elements: bool | tuple[str, ...] = True,
                  variation: str | None = "clean"):
-        self.variation = SceneVariation(variation, self.distractors, self.variable_sizes)
+        self.variation = SceneVariation(variation, self.distractors, self.variable_sizes,
+                                        self.table_tiles)
         self.world = self.build_world()
         self.variation.bind(self.world)
         from recovlm.prompting.strategy import ElementStyle

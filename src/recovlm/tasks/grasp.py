@@ -170,9 +170,9 @@ DISTRACTORS = (
                "shape and colour of the water bottle (only the target has the blue box)",
                levels=("hard",), region=_BOARDS, z=BOARD_TOPS),
     Distractor("red_block", "box", (0.012, 0.012, 0.012), RED, "colour of the red tape",
-               levels=("hard",), region=_BOARDS, z=BOARD_TOPS),
+               region=_BOARDS, z=BOARD_TOPS),
     Distractor("blue_can", "cylinder", (0.015, 0.03), BLUE, "colour of the blue box",
-               levels=("hard",), region=_BOARDS, z=BOARD_TOPS),
+               region=_BOARDS, z=BOARD_TOPS),
 )
 
 EFFECTS = {

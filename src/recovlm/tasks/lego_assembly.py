@@ -70,9 +70,9 @@ DISTRACTORS = (
     Distractor("blue_brick", "box", (0.008, 0.004, 0.0048), BLUE, "shape of a Lego brick",
                region=_PLATE, z=(0.0032,)),
     Distractor("red_stud", "cylinder", (0.0028, 0.0006), RED, "colour of the red squares",
-               levels=("hard",), region=_PLATE, z=(0.0032,), flat=True),
+               region=_PLATE, z=(0.0032,), flat=True),
     Distractor("yellow_round", "cylinder", (0.004, 0.003), YELLOW,
-               "colour of the held yellow brick", levels=("hard",), region=_PLATE, z=(0.0032,)),
+               "colour of the held yellow brick", region=_PLATE, z=(0.0032,)),
 )
 
 

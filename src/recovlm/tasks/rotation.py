@@ -56,11 +56,11 @@ DISTRACTORS = (
     Distractor("grey_can", "cylinder", (0.012, 0.02), (0.6, 0.6, 0.62, 1.0),
                "neither (clutter)", region=_TABLE),
     Distractor("red_can", "cylinder", (0.008, 0.012), RED, "colour of the red tape",
-               levels=("hard",), region=_TABLE),
+               region=_TABLE),
     Distractor("yellow_disc", "cylinder", (0.016, 0.003), YELLOW, "colour of the yellow block",
-               levels=("hard",), region=_TABLE),
+               region=_TABLE),
     Distractor("blue_bar", "box", (0.025, 0.004, 0.002), BLUE, "colour of the blue box",
-               levels=("hard",), region=_TABLE),
+               region=_TABLE),
 )
 
 

@@ -65,11 +65,11 @@ DISTRACTORS = (
     Distractor("grey_cube", "box", (CUBE_HALF,) * 3, WHITE, "shape of the blue cube",
                region=_TABLE),
     Distractor("red_disc", "cylinder", (0.012, 0.0005), RED, "colour of the red square",
-               levels=("hard",), region=_TABLE, flat=True),
+               region=_TABLE, flat=True),
     Distractor("blue_can", "cylinder", (0.014, 0.02), BLUE, "colour of the blue cube",
-               levels=("hard",), region=_TABLE),
+               region=_TABLE),
     Distractor("green_disc", "cylinder", (0.035, 0.0005), GREEN,
-               "colour of the green goal area", levels=("hard",), region=_TABLE, flat=True),
+               "colour of the green goal area", region=_TABLE, flat=True),
 )
 
 
@@ -111,6 +111,10 @@ class TargetReach(MotionTask):
     workspace = ((0.30, -0.32, 0.0), (0.78, 0.32, 0.30))
     ceiling = {"coverage": 1.0, "distance_m": 0.0135 * 2**0.5, "pixel_distance": 12.0}
     distractors = DISTRACTORS
+    #: its step is the cheapest (one camera, no overlay), so each painted box of a varied
+    #: table weighs most here: 8 boxes (6-8 planks, tiles, a 2 x 4 mottle) keep a varied
+    #: step within 10% of a clean one (docs/benchmarks.md, "Cost per step")
+    table_tiles = 8
 
     def build_world(self) -> World:
         spec = base_scene()
