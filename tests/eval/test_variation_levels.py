@@ -111,6 +111,44 @@ def test_lego_success_trials_under_mild_are_not_the_reference_photo(tmp_path):
     assert mild.state == clean.state and mild.reference == clean.reference
 
 
+@pytest.mark.parametrize("suite,structure_set,failure", [("lego-pick", "staircase", "none"),
+                                                         ("lego-place", "stack", "collapse")])
+def test_varied_lego_trials_hold_an_object_of_the_target_colour(tmp_path, suite, structure_set,
+                                                                 failure):
+    """A varied trial adds one non-brick object (``mild``; two at ``hard``) painted the target
+    brick's colour, in both photos at one place, in view and clear of every brick; clean
+    trials get none."""
+    from recovlm.sim.variation import DISTRACTOR_GROUP
+    from recovlm.tasklevel.scenes import PALETTE
+    from recovlm.tasklevel.trials import _world, generate_trial
+
+    clean = generate_trial(suite, structure_set, failure, 3, root=tmp_path)
+    assert "distractors" not in clean.scene.get("variation", {})
+    for level, count in (("mild", 1), ("hard", 2)):
+        t = generate_trial(suite, structure_set, failure, 3, root=tmp_path, variation=level)
+        placed = t.scene["variation"]["distractors"]
+        assert len(placed) == count, placed
+        assert all(d["shares"] == "colour of the target brick" for d in placed)
+        assert all(d["name"].startswith(t.phase) for d in placed)  # this view's own
+        lw = _world(level)  # as generation left it: the observation's scene
+        m = lw.world.model
+        cam = t.camera
+        ids = [m.geom(f"distractor_{d['name']}").id for d in placed]
+        for d, gid in zip(placed, ids):  # painted the trial's target colour, drawn
+            assert np.allclose(m.geom_rgba[gid], PALETTE[t.target_color])
+            assert m.geom_group[gid] == DISTRACTOR_GROUP
+        seg = lw.world.render_segmentation(cam)[..., 0]
+        assert all((seg == gid).sum() > 20 for gid in ids)  # in the picture
+        bricks = [g for gs in lw.brick_geoms for g in gs]
+        seen = np.isin(seg, bricks).sum()
+        saved = m.geom_group[ids].copy()
+        m.geom_group[ids] = 3
+        try:  # and hiding nothing: every brick pixel is there without them too
+            assert np.isin(lw.world.render_segmentation(cam)[..., 0], bricks).sum() == seen
+        finally:
+            m.geom_group[ids] = saved
+
+
 def test_suite_records_and_tables_carry_the_level(tmp_path):
     from recovlm.tasklevel.reference_recoverer import ReferencePolicy
     from recovlm.tasklevel.suite import run_suite

@@ -139,8 +139,9 @@ class Distractor:
 
     @property
     def half_height(self) -> float:
-        return {"box": self.size[2] if len(self.size) > 2 else 0.0005,
-                "cylinder": self.size[1], "sphere": self.size[0]}[self.shape]
+        if self.shape == "box":
+            return self.size[2] if len(self.size) > 2 else 0.0005
+        return self.size[1] if self.shape == "cylinder" else self.size[0]
 
 
 _GEOM = {"box": mujoco.mjtGeom.mjGEOM_BOX, "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
@@ -412,49 +413,39 @@ class SceneVariation:
         return float(world.model.geom(geom).size[0] / self._nominal["sizes"][geom][0][0])
 
     def place_distractors(self, world: Any, seed: int,
-                          keepout: Sequence[tuple[Sequence[float], float]] = ()) -> list[dict]:
+                          keepout: Sequence[tuple[Sequence[float], float]] = (),
+                          names: Sequence[str] | None = None,
+                          rgba: dict[str, Sequence[float]] | None = None) -> list[dict]:
         """Put some of this level's distractors in their regions, clear of ``keepout``
-        circles ((x, y), radius) and of each other; the rest wait out of view."""
+        circles ((x, y), radius) and of each other; the rest wait out of view.
+
+        ``names`` limits the draw to those distractors (a scene that two cameras share places
+        each view's own); ``rgba`` paints some of them for this episode (the Lego suites'
+        object of the target brick's colour, which changes from trial to trial)."""
         if not self.active or not self.distractors:
             return []
         rng = self.rng(seed, 2)
         m, d = world.model, world.data
+        pool = [i for i, x in enumerate(self.distractors) if names is None or x.name in names]
+        chosen = self._choose(rng, pool)
         lo, hi = self.spec.distractor_scale
-        count = int(rng.integers(self.spec.distractors[0], self.spec.distractors[1] + 1))
-        if self.spec.colour_sharers:
-            # ``count`` of the others and always this many colour-sharers: a colour-only
-            # reader meets an object of a key element's colour in every episode
-            colour = [i for i, x in enumerate(self.distractors) if x.shares_colour]
-            others = [i for i, x in enumerate(self.distractors) if not x.shares_colour]
-            chosen = ({others[j] for j in rng.permutation(len(others))[:count]}
-                      | {colour[j] for j in rng.permutation(len(colour))[:self.spec.colour_sharers]})
-        else:
-            chosen = set(rng.permutation(len(self.distractors))[:count].tolist())
         placed, out = [], []
         for i, dis in enumerate(self.distractors):
-            body = m.body(f"distractor_{dis.name}")
-            mocap = body.mocapid[0]
+            mocap = m.body(f"distractor_{dis.name}").mocapid[0]
             geom = m.geom(f"distractor_{dis.name}")
-            if i not in chosen:  # parked out of view and not drawn (a draw call saved)
-                d.mocap_pos[mocap] = [0.0, 0.0, PARK_Z]
-                geom.group[0] = HIDDEN_GROUP
+            d.mocap_pos[mocap] = [0.0, 0.0, PARK_Z]  # parked out of view and not drawn
+            geom.group[0] = HIDDEN_GROUP
+            if i not in chosen:
                 continue
             k = rng.uniform(lo, hi)
             geom.size[:] = np.array(_pad(dis.size)) * k
             radius = float(np.linalg.norm(np.array(dis.size[:2] if dis.shape == "box" else dis.size[:1])) * k)
-            for _ in range(200):
-                xy = np.array([rng.uniform(*dis.region[0]), rng.uniform(*dis.region[1])])
-                z = float(rng.choice(dis.z))
-                clear = all(np.linalg.norm(xy - np.asarray(c[:2], float)) > r + radius
-                            for c, r in keepout)
-                clear &= all(np.linalg.norm(xy - p) > rp + radius + 0.01 or abs(z - pz) > 0.05
-                             for p, rp, pz in placed)
-                if clear:
-                    break
-            else:
-                d.mocap_pos[mocap] = [0.0, 0.0, PARK_Z]
-                geom.group[0] = HIDDEN_GROUP
+            spot = _free_spot(rng, dis, radius, keepout, placed)
+            if spot is None:
                 continue
+            xy, z = spot
+            if rgba and dis.name in rgba:
+                geom.rgba[:] = rgba[dis.name]
             geom.group[0] = DISTRACTOR_GROUP
             yaw = rng.uniform(-np.pi, np.pi)
             half = dis.half_height * k if not dis.flat else 0.0
@@ -465,6 +456,19 @@ class SceneVariation:
                         round(float(xy[1]), 4), round(z, 4)], "scale": round(float(k), 3)})
         mujoco.mj_forward(m, d)
         return out
+
+    def _choose(self, rng: np.random.Generator, pool: list[int]) -> set[int]:
+        """Which of the ``pool`` distractors (indices) this episode places: the level's count
+        of them, and, where the level asks for colour-sharers, always that many of those
+        beside the count of the others (a colour-only reader meets an object of a key
+        element's colour in every episode)."""
+        count = int(rng.integers(self.spec.distractors[0], self.spec.distractors[1] + 1))
+        if not self.spec.colour_sharers:
+            return {pool[j] for j in rng.permutation(len(pool))[:count].tolist()}
+        colour = [i for i in pool if self.distractors[i].shares_colour]
+        others = [i for i in pool if not self.distractors[i].shares_colour]
+        return ({others[j] for j in rng.permutation(len(others))[:count]}
+                | {colour[j] for j in rng.permutation(len(colour))[:self.spec.colour_sharers]})
 
     # ----------------------------------------------------------------- frames
     def sensor(self, images: dict[str, np.ndarray], seed: int, step: int) -> dict[str, np.ndarray]:
@@ -553,6 +557,22 @@ def degrade(image: np.ndarray, blur_sigma: float, quality: int,
         else:  # pragma: no cover - OpenCV before 4.10
             img = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     return np.ascontiguousarray(img)
+
+
+def _free_spot(rng: np.random.Generator, dis: Distractor, radius: float,
+               keepout: Sequence[tuple[Sequence[float], float]], placed: list
+               ) -> tuple[np.ndarray, float] | None:
+    """A place ((x, y), surface height) in the distractor's region clear of the keep-out
+    circles and of the distractors already ``placed``; None after 200 tries."""
+    for _ in range(200):
+        xy = np.array([rng.uniform(*dis.region[0]), rng.uniform(*dis.region[1])])
+        z = float(rng.choice(dis.z))
+        clear = all(np.linalg.norm(xy - np.asarray(c[:2], float)) > r + radius for c, r in keepout)
+        clear &= all(np.linalg.norm(xy - p) > rp + radius + 0.01 or abs(z - pz) > 0.05
+                     for p, rp, pz in placed)
+        if clear:
+            return xy, z
+    return None
 
 
 def _warmth(rng: np.random.Generator, amount: float, brightness: float | None = None) -> np.ndarray:

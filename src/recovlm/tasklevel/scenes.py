@@ -36,7 +36,7 @@ import mujoco
 import numpy as np
 
 from recovlm.sim.scene import CameraSpec, add_box, add_camera, add_free_body, base_scene
-from recovlm.sim.variation import SceneVariation
+from recovlm.sim.variation import Distractor, SceneVariation
 from recovlm.sim.world import World, down_orientation
 from recovlm.skills.state import Slot, snap_to_slot
 
@@ -78,6 +78,23 @@ PICK_YAW = np.pi / 2  # fingers close along y at the pickup, so the +x camera se
 PLACE_CAMERA = CameraSpec("place_view", pos=(0.52, -0.21, 0.31),
                           lookat=(0.505, 0.0, 0.07), fovy=42.0)
 CAMERAS = {"pick": PICK_CAMERA, "place": PLACE_CAMERA}
+
+#: what a varied trial (``mild``/``hard``) adds to each view: objects painted the target
+#: brick's colour that are not bricks (a ball, a can), on the table where the camera sees
+#: them and clear of every brick (pick: behind the mat, between it and the hand; place:
+#: either side of the baseplate). The spare bricks on the mat already share a brick's shape.
+#: A colour-only reader takes them for target bricks; "the target brick" stays one thing.
+_TARGET = (0.85, 0.07, 0.07, 1.0)  # repainted per trial with the trial's target colour
+SUITE_DISTRACTORS: dict[str, tuple[Distractor, ...]] = {
+    "pick": (Distractor("pick_ball", "sphere", (0.011,), _TARGET, "colour of the target brick",
+                        region=((0.22, 0.29), (0.22, 0.46))),
+             Distractor("pick_can", "cylinder", (0.009, 0.012), _TARGET,
+                        "colour of the target brick", region=((0.22, 0.29), (0.22, 0.46)))),
+    "place": (Distractor("place_ball", "sphere", (0.011,), _TARGET, "colour of the target brick",
+                         region=((0.35, 0.40), (-0.04, 0.06))),
+              Distractor("place_can", "cylinder", (0.009, 0.012), _TARGET,
+                         "colour of the target brick", region=((0.60, 0.65), (-0.04, 0.06)))),
+}
 
 
 def slot_center(slot: Slot) -> np.ndarray:
@@ -199,6 +216,16 @@ class LegoWorld:
         return {"camera_offset_m": (m.cam_pos - n["cam_pos"]).round(4).tolist(),
                 "light_pos": m.light_pos.round(3).tolist(), "light_gain": round(float(k), 3),
                 "ambient_gain": round(float(a), 3)}
+
+    def place_distractors(self, layout: "Layout", seed: int, color: str) -> list[dict]:
+        """This view's distractors of the target colour ``color`` for the laid-out scene
+        (after :meth:`setup`, which parks them), clear of its bricks; none at clean."""
+        if self.variation is None:
+            return []
+        names = [d.name for d in SUITE_DISTRACTORS[layout.phase]]
+        keepout = [((b.pos[0], b.pos[1]), 0.03) for b in layout.bricks]
+        return self.variation.place_distractors(self.world, seed, keepout, names=names,
+                                                rgba={n: PALETTE[color] for n in names})
 
     def _paint(self, idx: int, color: str) -> None:
         for g in self.brick_geoms[idx]:

@@ -31,6 +31,9 @@ from . import scenes
 from .scenes import BrickPose, Layout, LegoWorld
 
 GENERATOR_VERSION = "1"
+#: and of the varied trials' scenes, which sit inside the generator's folder: 2 added the
+#: objects of the target brick's colour (clean trials are unchanged)
+VARIED_VERSION = "2"
 #: a suite id of the failure table (``failure_types.yaml``): lego-pick | lego-place
 Suite = Literal[tuple(SUITES)]  # type: ignore[valid-type]
 
@@ -168,17 +171,19 @@ def _world(variation: str = "clean") -> LegoWorld:
     """One compiled Lego scene per variation level (a varied scene has textured surfaces)."""
     if variation not in _WORLDS:
         from recovlm.sim.variation import SceneVariation
-        _WORLDS[variation] = LegoWorld(None if variation == "clean" else SceneVariation(variation))
+        distractors = [d for ds in scenes.SUITE_DISTRACTORS.values() for d in ds]
+        _WORLDS[variation] = LegoWorld(None if variation == "clean"
+                                       else SceneVariation(variation, distractors))
     return _WORLDS[variation]
 
 
 def trial_folder(root: Path | None, suite: str, structure_set: str, failure: FailureType,
                  seed: int, variation: str = "clean") -> Path:
     """Where a trial is cached: clean trials where they always were, varied ones under
-    ``variation-<level>/`` beside them."""
+    ``variation-<level>-v<VARIED_VERSION>/`` beside them."""
     base = Path(root or cache_dir())
     if variation != "clean":
-        base = base / f"variation-{variation}"
+        base = base / f"variation-{variation}-v{VARIED_VERSION}"
     return base / suite / structure_set / failure.value / f"seed{seed}"
 
 
@@ -288,14 +293,18 @@ def _render_trial(suite: str, structure_set: str, failure: FailureType, seed: in
     scene_params |= {"distractors": distract, "collapse_drop": tilt}
     cam = scenes.CAMERAS[phase].name
     folder.mkdir(parents=True, exist_ok=True)
+    color = sc.initial.target_color
     lw.setup(ts.reference_layout())
+    placed = lw.place_distractors(ts.reference_layout(), var_seed, color)
     ref_img = lw.render(phase)
     phys_ref = lw.measure()
     if sv is not None:  # the observation is another photo, a moment later, by the same camera
         scene_params["variation"]["observation_reshoot"] = sv.reshoot(lw.world, var_seed)
         scene_params["variation"]["sensor"] = sv.sensor_settings([cam], var_seed)
+        scene_params["variation"]["distractors"] = placed
         ref_img = sv.sensor({cam: ref_img}, var_seed, 0)[cam]
     lw.setup(ts.observation_layout())
+    lw.place_distractors(ts.observation_layout(), var_seed, color)
     obs_img = lw.render(phase)
     if sv is not None:
         obs_img = sv.sensor({cam: obs_img}, var_seed, 1)[cam]
