@@ -207,7 +207,7 @@ class SceneVariation:
                                            mocap=True)
             g = body.add_geom(name=f"distractor_{d.name}", type=_GEOM[d.shape],
                               size=_pad(d.size), rgba=list(d.rgba))
-            g.group = DISTRACTOR_GROUP
+            g.group = HIDDEN_GROUP  # until place_distractors puts it somewhere
             if not d.collide:
                 g.contype = g.conaffinity = 0
 
