@@ -33,7 +33,8 @@ look of an episode, not its start. Each episode's scenario records what varied.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -482,6 +483,11 @@ class SceneVariation:
         the pixels a signed ``int16`` add gives, five times faster."""
         if not self.active:
             return images
+        with _opencv_threads(1):
+            return self._sensor(images, seed, step)
+
+    def _sensor(self, images: dict[str, np.ndarray], seed: int, step: int
+                ) -> dict[str, np.ndarray]:
         s = self.spec
         ep = self.rng(seed, 3)  # per episode: one blur and one JPEG quality per camera
         out = {}
@@ -530,6 +536,23 @@ class SceneVariation:
                                                         self.spec.jpeg_quality[1] + 1)),
                         "noise_sigma": self.spec.noise_sigma}
         return out
+
+
+@contextmanager
+def _opencv_threads(n: int) -> Iterator[None]:
+    """OpenCV's thread pool at ``n`` threads for the block, then as it was.
+
+    Why: on a frame this small OpenCV's pool costs more CPU than it saves (its workers spin
+    while they wait): the sensor pass took 3.0 ms of CPU a frame with two threads and 2.6 ms
+    with one, for the same pixels (docs/benchmarks.md, "Cost per step"). The pool size is
+    process-wide, so another thread's OpenCV call in the meantime also runs on one thread:
+    slower, never different."""
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(n)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)
 
 
 def degrade(image: np.ndarray, blur_sigma: float, quality: int,
