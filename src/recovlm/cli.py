@@ -564,6 +564,15 @@ def run_sweep(plan, out: Path, opts):
         fail(str(err))
 
 
+def _require_optimize_extra() -> None:
+    try:
+        import optuna  # noqa: F401
+        import gepa  # noqa: F401
+    except ImportError as err:
+        fail(f"recovlm optimize needs the optimize extra ({err.name} is missing): "
+             "pip install 'recovlm[optimize]'")
+
+
 @app.command("optimize")
 def optimize_cmd(
     tasks: str = typer.Argument(..., help="Task id(s), comma-separated; TASK=WEIGHT weighs a task's score (default 1)"),
@@ -588,12 +597,7 @@ def optimize_cmd(
     seed: int = typer.Option(0, help="Seed of the samplers (Optuna, gepa)"),
 ) -> None:
     """Search the visual and text prompt against the simulator; test the result on held-out seeds."""
-    try:
-        import optuna  # noqa: F401
-        import gepa  # noqa: F401
-    except ImportError as err:
-        fail(f"recovlm optimize needs the optimize extra ({err.name} is missing): "
-             "pip install 'recovlm[optimize]'")
+    _require_optimize_extra()
     from recovlm.optimize.evaluate import parse_seeds
     from recovlm.optimize.run import OptimizeOptions, check_options, preview, run_optimize
     from recovlm.sim.variation import check_level
