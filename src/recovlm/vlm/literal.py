@@ -36,6 +36,7 @@ from __future__ import annotations
 import json
 import re
 import time
+import weakref
 from dataclasses import dataclass
 from typing import Any
 
@@ -119,11 +120,51 @@ def _looks_for(name: str, looks: dict[str, str] | None) -> str | None:
     return next((w for w in sorted(looks or {}, key=len, reverse=True) if w in low), None)
 
 
+#: per image of a conversation (read-only, see _Reading): its masks and blobs, computed once
+#: however many things and questions look for the same colour in it
+_MEMOS: dict[int, tuple[weakref.ref, dict]] = {}
+
+
+def _remember(image: np.ndarray) -> np.ndarray:
+    """Make ``image`` read-only and memoize what is read off it while it lives."""
+    image.setflags(write=False)
+    key = id(image)
+    _MEMOS[key] = (weakref.ref(image, lambda _, k=key: _MEMOS.pop(k, None)), {})
+    return image
+
+
+def _memo(image: np.ndarray) -> dict | None:
+    entry = _MEMOS.get(id(image))
+    return entry[1] if entry is not None and entry[0]() is image else None
+
+
 def _mask(image: np.ndarray, colour: str) -> np.ndarray:
+    memo = _memo(image)
+    if memo is None:
+        return _compute_mask(image, colour)
+    key = ("mask", colour)
+    if key not in memo:
+        memo[key] = _compute_mask(image, colour)
+        memo[key].setflags(write=False)  # shared by every caller: never changed in place
+    return memo[key]
+
+
+def _hsv16(image: np.ndarray) -> np.ndarray:
+    memo = _memo(image)
+    if memo is not None and "hsv16" in memo:
+        return memo["hsv16"]
+    hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2HSV).astype(np.int16)
+    if memo is not None:
+        hsv.setflags(write=False)
+        memo["hsv16"] = hsv
+    return hsv
+
+
+def _compute_mask(image: np.ndarray, colour: str) -> np.ndarray:
     if colour in HSV_RANGES:
         return mask(image, colour)
     hue, sat, val = SHADES[colour]
-    hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2HSV).astype(np.int16)
+    hsv = _hsv16(image)
     m = ((hsv[..., 1] >= sat[0]) & (hsv[..., 1] <= sat[1])
          & (hsv[..., 2] >= val[0]) & (hsv[..., 2] <= val[1]))
     if hue is not None:
@@ -138,6 +179,16 @@ def _blobs(image: np.ndarray, colour: str, min_area: int = 3) -> list[Blob]:
     bounding box) that the image frame does not cut. A blob that is not solid may be two
     things touching through a short neck (a fingertip pad whose corner meets the cover above
     it): its pieces apart from the neck are weighed on their own."""
+    memo = _memo(image)
+    if memo is None:
+        return _compute_blobs(image, colour, min_area)
+    key = ("blobs", colour, min_area)
+    if key not in memo:
+        memo[key] = _compute_blobs(image, colour, min_area)
+    return list(memo[key])
+
+
+def _compute_blobs(image: np.ndarray, colour: str, min_area: int) -> list[Blob]:
     if colour in HSV_RANGES:
         return blobs(image, colour, min_area=min_area)
     m = cv2.morphologyEx(_mask(image, colour).astype(np.uint8), cv2.MORPH_OPEN, _OPEN)
@@ -354,7 +405,9 @@ class _Reading:
                         self.labels[hit.group("label").strip()] = pending
                 elif isinstance(p, ImagePart):
                     cam = pending or f"image{len(self.images) + 1}"
-                    self.images.setdefault(cam, np.asarray(load_image(p.image).convert("RGB")))
+                    if cam not in self.images:
+                        self.images[cam] = _remember(
+                            np.array(load_image(p.image).convert("RGB")))
                     pending = None
         if not self.images:
             raise LiteralReadError("the conversation holds no image")
