@@ -94,6 +94,7 @@ model's open pose, do not collide with the bottle.
 
 from __future__ import annotations
 
+import hashlib
 from abc import abstractmethod
 from typing import Any, ClassVar
 
@@ -149,6 +150,9 @@ LINKAGE_TIMECONST = 0.005  # s: stiff enough that the pads stay parallel under t
 #: "down" (or "up", "forward") policy at the grasp pose; the floor keeps the hand off the table
 WORKSPACE = ((0.40, -0.25, 0.09), (0.76, 0.25, 0.72))
 # approach axis +x, closing axis +y, so the fingers close across the bottle from the sides
+#: solved pre-grasp poses, shared by every grasp task of this process (see GraspTask.randomize)
+_PREGRASP_CACHE: dict[tuple, np.ndarray] = {}
+_PREGRASP_CACHE_SIZE = 4096
 HORIZONTAL = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 SIDE_CAMERA = CameraSpec("side", pos=(0.59, -1.0, 0.40), lookat=(0.66, 0.0, 0.40), fovy=45.0)
 TOP_CAMERA = CameraSpec("top", pos=(0.64, 0.0, 1.25), lookat=(0.64, 0.0, 0.0), up=(1.0, 0.0, 0.0),
@@ -367,6 +371,24 @@ class GraspTask(DetectorBoxTask):
             p -= np.linalg.solve(jac, r)
         return p
 
+    def _solve_inputs(self) -> str:
+        """A digest of everything :meth:`aligned_pose` reads besides the board and the bottle's
+        place: the variant, the frame size, the model's geometry, looks and cameras (a variation
+        or an element style changes them) and the state the solve starts from, so two tasks
+        share a solved pose only where they would solve it alike."""
+        w, m = self.world, self.world.model
+        h = hashlib.blake2b(digest_size=16)
+        h.update(f"{type(self).__module__}.{type(self).__qualname__}|{w.width}x{w.height}".encode())
+        for a in (m.geom_type, m.geom_group, m.geom_size, m.geom_pos, m.geom_quat, m.geom_rgba,
+                  m.geom_bodyid, m.body_pos, m.body_quat, m.cam_pos, m.cam_quat, m.cam_fovy,
+                  m.cam_resolution, m.cam_sensorsize, m.cam_intrinsic, w.data.qpos, w.data.qvel,
+                  w.data.ctrl, w.target_mat, self._tape_front_offset,
+                  *(self._tape_offset[t] for t in TAPES)):
+            arr = np.ascontiguousarray(a)
+            h.update(str((arr.dtype, arr.shape)).encode())
+            h.update(arr.tobytes())
+        return h.hexdigest()
+
     # ------------------------------------------------------------- scenario
     @abstractmethod
     def sample_start(self, rng: np.random.Generator) -> tuple[int, float, np.ndarray]:
@@ -383,12 +405,13 @@ class GraspTask(DetectorBoxTask):
         self._grasp_point = np.array([BOTTLE_X - PAD_SWEEP, bottle_y + GRASP_Y_SHIFT,
                                       base + BOTTLE_HEIGHT / 2])
         # the same scene has the same pre-grasp pose: solve each board and bottle place once
-        cache = self.__dict__.setdefault("_pregrasp_cache", {})
-        cams = self.world.model
-        key = (level, float(bottle_y), cams.cam_pos.tobytes(), cams.cam_quat.tobytes())
-        if key not in cache:
-            cache[key] = self.aligned_pose(self._grasp_point - [0.03, 0.0, 0.0])
-        self._pregrasp = cache[key].copy()
+        # per process (for every task built alike: see _solve_inputs)
+        key = (level, float(bottle_y), self._solve_inputs())
+        if key not in _PREGRASP_CACHE:
+            if len(_PREGRASP_CACHE) >= _PREGRASP_CACHE_SIZE:
+                _PREGRASP_CACHE.pop(next(iter(_PREGRASP_CACHE)))
+            _PREGRASP_CACHE[key] = self.aligned_pose(self._grasp_point - [0.03, 0.0, 0.0])
+        self._pregrasp = _PREGRASP_CACHE[key].copy()
         # after the episode the hand advances this far along its approach axis
         self._advance = float(self._grasp_point[0] - self._pregrasp[0])
         start = self._pregrasp + offset
