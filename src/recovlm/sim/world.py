@@ -204,19 +204,21 @@ class World:
         return touching
 
     def _fingers_touching(self, body_id: int) -> bool:
+        """Both a body whose name says left and one whose name says right touch ``body_id``
+        (vectorised over the contacts: it runs at every physics step of a close)."""
         m, d = self.model, self.data
-        sides = set()
-        for c in d.contact[: d.ncon]:
-            b1, b2 = m.geom_bodyid[c.geom1], m.geom_bodyid[c.geom2]
-            other = b2 if b1 == body_id else (b1 if b2 == body_id else -1)
-            if other < 0:
-                continue
-            name = m.body(other).name
-            if "left" in name:
-                sides.add("left")
-            elif "right" in name:
-                sides.add("right")
-        return sides == {"left", "right"}
+        if not d.ncon:
+            return False
+        if getattr(self, "_body_side", None) is None or len(self._body_side) != m.nbody:
+            # per body: 1 left, 2 right, 0 neither (left wins where a name says both)
+            self._body_side = np.array([1 if "left" in m.body(i).name else
+                                        2 if "right" in m.body(i).name else 0
+                                        for i in range(m.nbody)], dtype=np.int8)
+        bodies = m.geom_bodyid[d.contact.geom[: d.ncon]]
+        other = np.where(bodies[:, 0] == body_id, bodies[:, 1],
+                         np.where(bodies[:, 1] == body_id, bodies[:, 0], -1))
+        sides = self._body_side[other[other >= 0]]
+        return bool((sides == 1).any() and (sides == 2).any())
 
     def gripper_opening(self) -> float:
         """Finger joint angle, 0 (open) to 0.8 (closed), averaged over both fingers."""
