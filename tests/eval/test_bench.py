@@ -197,15 +197,22 @@ def test_random_sigkills_then_resume_equal_uninterrupted(tmp_path, workers, unin
 
 
 # ------------------------------------------------------------------------------ dry run
-def test_dry_run_prints_queries_and_cost_and_sends_nothing(tmp_path):
+@pytest.fixture(scope="module")
+def paper_rows():
+    """The paper config's dry-run estimate, made once for the dry-run tests (which only read
+    it): each builds every motion cell's first-step queries, grasp's alignment solve included.
+    A module fixture, so those tests share a worker (tests/conftest.py)."""
+    return estimate_plan(load_plan("paper"))
+
+
+def test_dry_run_prints_queries_and_cost_and_sends_nothing(tmp_path, paper_rows):
     result = runner.invoke(app, ["bench", "paper", "--out", str(tmp_path / "o"), "--dry-run"],
                            env={"COLUMNS": "250"})
     assert result.exit_code == 0, result.output
     assert "queries" in result.output and "cost" in result.output
     assert "nothing was sent" in result.output
     assert not (tmp_path / "o").exists()
-    rows = estimate_plan(load_plan("paper"))
-    tr = {r.cell: r for r in rows}
+    tr = {r.cell: r for r in paper_rows}
     full = tr["target-reach__vlm__full__openai-gpt-4o"]
     orig = tr["target-reach__vlm__original__openai-gpt-4o"]
     assert full.queries > orig.queries == 20 * 10  # one query a step; full decomposes
@@ -233,7 +240,7 @@ def test_dry_run_prints_queries_and_cost_and_sends_nothing(tmp_path):
     assert "model openai:gpt-4o" in result.output and "judge" in result.output
 
 
-def test_dry_run_tables_are_readable_at_80_columns(tmp_path):
+def test_dry_run_tables_are_readable_at_80_columns(tmp_path, paper_rows):
     """As a user sees it in an 80-column terminal: no line wider, nothing cut (no ellipsis),
     and every row's task, strategy and model whole."""
     src = str(Path(__file__).resolve().parents[2] / "src")
@@ -246,7 +253,7 @@ def test_dry_run_tables_are_readable_at_80_columns(tmp_path):
     lines = out.splitlines()
     assert all(len(line) <= 80 for line in lines), max(lines, key=len)
     assert "\u2026" not in out and "..." not in out
-    rows = estimate_plan(load_plan("paper"))
+    rows = paper_rows
     assert len(rows) > 20
     for r in rows:
         assert f"model {r.model}" in out
