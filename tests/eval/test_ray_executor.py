@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -141,9 +142,10 @@ def test_bench_ray_equals_local_and_resume_crosses_executors(local_ray, tmp_path
         assert a["metrics"] == b["metrics"] and a["seeds"] == b["seeds"]
     # a folder the Ray executor wrote, cut short (as a killed driver leaves it), is finished
     # by the local executor, and the other way round: each episode once, the same episodes
+    # (a copy of each sweep's folder above: what a second sweep would write again)
     for first, then in (("ray", "local"), ("local", "ray")):
         out = tmp_path / f"{first}-then-{then}"
-        run_bench(plan, out, BenchOptions(executor=first))
+        shutil.copytree(tmp_path / first, out)
         for log in out.glob("*/episodes.jsonl"):
             log.write_text(log.read_text().splitlines(keepends=True)[0])
             (log.parent / "summary.json").unlink()
@@ -307,11 +309,17 @@ def test_the_cluster_cache_replays_with_no_server(local_ray, tmp_path):
     assert b"sk-test-RAYKEY" not in cache.read_bytes()
 
 
+def _default_sigint() -> None:
+    # as in a terminal: a pytest started in the background (SIGINT ignored, which its
+    # children inherit) still sees the driver take Ctrl-C
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _cli(*args: str, env: dict | None = None, **kw) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "recovlm.cli", *args],
                             env={**os.environ, "COLUMNS": "200", **(env or {})},
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                            start_new_session=True, **kw)
+                            start_new_session=True, preexec_fn=_default_sigint, **kw)
 
 
 def test_executor_ray_without_ray_is_one_line(tmp_path):
@@ -366,10 +374,11 @@ groups:
 
 
 @pytest.mark.parametrize("how", ["ctrl-c", "sigkill"])
-def test_driver_interrupted_then_resume_finishes(tmp_path, how):
-    """Ctrl-C (SIGINT) or SIGKILL of the driver after its first episode: it leaves no Ray
-    process behind, keeps the episodes it wrote, and ``--resume`` finishes the sweep with
-    each episode once (the executor named by the config, ``executor: ray``)."""
+def test_driver_interrupted_then_resume_finishes(local_ray, tmp_path, monkeypatch, how):
+    """Ctrl-C (SIGINT) or SIGKILL of the driver (a ``recovlm bench`` that started a Ray of
+    its own) after its first episode: it leaves no Ray process behind, keeps the episodes it
+    wrote, and a resumed sweep finishes it with each episode once (the executor named by the
+    config, ``executor: ray``; run here on the module's Ray, so that it starts no other)."""
     cfg = tmp_path / "six.yaml"
     cfg.write_text(SIX)
     out = tmp_path / "out"
@@ -394,9 +403,15 @@ def test_driver_interrupted_then_resume_finishes(tmp_path, how):
         TwoNodeCluster._stop(proc)
     kept = len(read_episodes(log))
     assert 1 <= kept < 6
-    done = _cli("bench", str(cfg), "--out", str(out), "--resume")
-    output = done.communicate(timeout=300)[0]
-    assert done.returncode == 0, output
+    import recovlm.eval.executors.ray as ray_mod
+
+    made = []
+    real = ray_mod.RayExecutor
+    monkeypatch.setattr(ray_mod, "RayExecutor", lambda *a, **k: made.append(real(*a, **k))
+                        or made[-1])
+    again = run_bench(load_plan(str(cfg)), out, BenchOptions(resume=True))
+    assert not again.errors and again.ran == 6 - kept
+    assert len(made) == 1  # the config's executor
     assert sorted(e["episode"] for e in read_episodes(log)) == list(range(6))
 
 
