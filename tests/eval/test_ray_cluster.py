@@ -25,7 +25,7 @@ assert STOP
 
 
 @pytest.fixture(scope="module")
-def cluster():
+def two_nodes():
     """Two nodes of one CPU each; their workers get the test key and this checkout's path."""
     with TwoNodeCluster(cpus_per_node=1, env=ENV) as c:
         old = {k: os.environ.get(k) for k in ENV}
@@ -40,6 +40,19 @@ def cluster():
                     os.environ.pop(k, None)
                 else:
                     os.environ[k] = v
+
+
+@pytest.fixture
+def cluster(two_nodes):
+    """The module's cluster with both nodes alive: a node a test took away (as a lost
+    machine goes) joins again first, only for a test that comes after it."""
+    if alive_nodes() < 2:
+        two_nodes.start_node()
+        deadline = time.time() + 90
+        while time.time() < deadline and alive_nodes() < 2:
+            time.sleep(0.5)
+    assert alive_nodes() >= 2
+    return two_nodes
 
 
 def test_both_nodes_run_episodes_with_the_local_records(cluster, tmp_path):
@@ -114,7 +127,4 @@ def test_a_node_lost_mid_sweep_loses_nothing(cluster, tmp_path):
     assert sorted(got) == list(range(6))
     assert got == run_all(InlineExecutor(), jobs)
     assert lost not in list(ex.placement.values())[1:] or ex.placement  # ran elsewhere
-    cluster.start_node()  # as it was, for any test after this one
-    deadline = time.time() + 90
-    while time.time() < deadline and alive_nodes() < 2:
-        time.sleep(0.5)
+    # (a test after this one gets the node back from the cluster fixture)
