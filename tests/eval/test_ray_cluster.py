@@ -11,9 +11,8 @@ import time
 
 import pytest
 
-from recovlm.eval.executors import InlineExecutor
-from tests.eval.test_ray_executor import (ENV, STOP, _timed_server, answered, model_jobs,
-                                          reference_jobs, run_all, strip)
+from tests.eval.test_ray_executor import (ENV, STOP, _timed_server, answered, local_records,
+                                          model_jobs, reference_jobs, run_all, strip)
 from tests.raycluster import TwoNodeCluster, alive_nodes
 
 ray = pytest.importorskip("ray", reason="the Ray executor needs the [ray] extra")
@@ -60,7 +59,7 @@ def test_both_nodes_run_episodes_with_the_local_records(cluster, tmp_path):
     ex = RayExecutor()  # one simulator actor per CPU: one on each node
     got = run_all(ex, jobs)
     assert len(set(ex.placement.values())) == 2, ex.placement
-    assert got == run_all(InlineExecutor(), jobs)
+    assert got == local_records(jobs)
 
 
 def test_one_rate_limit_holds_across_both_nodes(cluster, tmp_path):
@@ -125,6 +124,6 @@ def test_a_node_lost_mid_sweep_loses_nothing(cluster, tmp_path):
                     cluster.kill_node_id(lost)
     assert lost is not None and ex.retried >= 1
     assert sorted(got) == list(range(6))
-    assert got == run_all(InlineExecutor(), jobs)
+    assert got == local_records(jobs)
     assert lost not in list(ex.placement.values())[1:] or ex.placement  # ran elsewhere
     # (a test after this one gets the node back from the cluster fixture)

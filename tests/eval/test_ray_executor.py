@@ -6,6 +6,7 @@ HTTP server; and the one-line errors (no Ray installed, Ctrl-C, a killed driver)
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import shutil
@@ -96,13 +97,34 @@ def run_all(executor, jobs):
     return {r.job.index: strip(r.record) for r in results}
 
 
+#: the inline executor's records of the reference episodes the Ray tests compare with, by
+#: everything a record depends on but the cell folder (no frames are saved)
+_LOCAL_RECORDS: dict[tuple, dict] = {}
+
+
+def _job_key(job: EpisodeJob) -> tuple:
+    return (job.cell, job.task, job.policy, json.dumps(job.policy_options, sort_keys=True),
+            job.index, job.seed, job.save_frames, job.variation)
+
+
+def local_records(jobs: list[EpisodeJob]) -> dict[int, dict]:
+    """``run_all(InlineExecutor(), jobs)`` for reference jobs, each episode run inline once
+    for the session (the Ray tests of both modules compare with the same seeds' episodes)."""
+    assert not any(j.save_frames or j.uses_model for j in jobs)
+    missing = [j for j in jobs if _job_key(j) not in _LOCAL_RECORDS]
+    if missing:
+        got = run_all(InlineExecutor(), missing)
+        _LOCAL_RECORDS.update({_job_key(j): got[j.index] for j in missing})
+    return {j.index: copy.deepcopy(_LOCAL_RECORDS[_job_key(j)]) for j in jobs}
+
+
 def test_ray_speaks_the_protocol_and_gives_the_local_records(local_ray, tmp_path):
     jobs = reference_jobs(tmp_path, 3)
     ex = RayExecutor(workers=2)
     assert isinstance(ex, Executor)
     got = run_all(ex, jobs)
     assert sorted(got) == [0, 1, 2]
-    assert got == run_all(InlineExecutor(), jobs)
+    assert got == local_records(jobs)
     assert ray.is_initialized()  # it used the Ray it found and left it running
 
 
@@ -171,7 +193,7 @@ def test_a_worker_killed_mid_episode_loses_nothing(local_ray, tmp_path):
                 killed.append(busy[0].pid)
     assert ex.retried >= 1 and killed
     assert sorted(got) == list(range(6))
-    assert got == run_all(InlineExecutor(), jobs)
+    assert got == local_records(jobs)
 
 
 def test_cancel_starts_no_new_job(local_ray, tmp_path):
