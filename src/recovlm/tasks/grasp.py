@@ -409,7 +409,7 @@ class GraspTask(DetectorBoxTask):
         key = (level, float(bottle_y), self._solve_inputs())
         if key not in _PREGRASP_CACHE:
             if len(_PREGRASP_CACHE) >= _PREGRASP_CACHE_SIZE:
-                _PREGRASP_CACHE.pop(next(iter(_PREGRASP_CACHE)))
+                _PREGRASP_CACHE.pop(next(iter(_PREGRASP_CACHE)), None)
             _PREGRASP_CACHE[key] = self.aligned_pose(self._grasp_point - [0.03, 0.0, 0.0])
         self._pregrasp = _PREGRASP_CACHE[key].copy()
         # after the episode the hand advances this far along its approach axis
