@@ -84,6 +84,9 @@ class LevelSpec(BaseModel):
     texture_contrast: float  # 0: flat colour; pattern tones span 1 - this .. 1
     surface_tint: float  # table and floor: warmer/cooler and lighter/darker by up to this
     distractors: tuple[int, int]  # how many distractors are placed (inclusive range)
+    #: how many of them are always drawn from the distractors that share a key element's
+    #: colour (0: every distractor of the level is one pool, as ``hard`` draws)
+    colour_sharers: int = 0
     distractor_scale: tuple[float, float]  # their size factor
     object_scale: float  # size factor 1 +- this for task objects whose size no prompt states
     blur_sigma: tuple[float, float]  # Gaussian blur (pixels); 0 is none
@@ -95,7 +98,7 @@ LEVEL_SPECS: dict[str, LevelSpec] = {
     "mild": LevelSpec(light_tilt_deg=15.0, light_gain=(0.8, 1.15), light_tint=0.06,
                       ambient_gain=(0.85, 1.1), camera_shift=0.01, camera_tilt_deg=1.0,
                       texture_contrast=0.12, surface_tint=0.06, distractors=(1, 2),
-                      distractor_scale=(0.8, 1.0), object_scale=0.05, blur_sigma=(0.0, 0.6),
+                      colour_sharers=1, distractor_scale=(0.8, 1.0), object_scale=0.05, blur_sigma=(0.0, 0.6),
                       noise_sigma=2.0, jpeg_quality=(75, 92)),
     "hard": LevelSpec(light_tilt_deg=30.0, light_gain=(0.6, 1.3), light_tint=0.15,
                       ambient_gain=(0.65, 1.2), camera_shift=0.025, camera_tilt_deg=2.5,
@@ -129,9 +132,16 @@ class Distractor:
     flat: bool = False  # a patch lying on the surface (drawn just above it)
 
     @property
+    def shares_colour(self) -> bool:
+        """Whether it shares a key element's colour (and so a colour-only reader would take
+        it for that element): ``shares`` says "colour of ..."."""
+        return self.shares.startswith("colour of")
+
+    @property
     def half_height(self) -> float:
-        return {"box": self.size[2] if len(self.size) > 2 else 0.0005,
-                "cylinder": self.size[1], "sphere": self.size[0]}[self.shape]
+        if self.shape == "box":
+            return self.size[2] if len(self.size) > 2 else 0.0005
+        return self.size[1] if self.shape == "cylinder" else self.size[0]
 
 
 _GEOM = {"box": mujoco.mjtGeom.mjGEOM_BOX, "cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
@@ -154,7 +164,7 @@ class SceneVariation:
     """
 
     def __init__(self, level: str | None = "clean", distractors: Sequence[Distractor] = (),
-                 scaled: Sequence[str] = ()):
+                 scaled: Sequence[str] = (), table_tiles: int = TABLE_TILES):
         self.level = check_level(level)
         self.spec = LEVEL_SPECS.get(self.level)
         for d in distractors:
@@ -163,6 +173,7 @@ class SceneVariation:
                 raise ValueError(f"distractor {d.name}: levels {sorted(bad)} (only mild, hard)")
         self.distractors = tuple(d for d in distractors if self.level in d.levels)
         self.scaled = tuple(scaled)  # geoms whose size may vary (no prompt states it)
+        self.tile_counts = {"table_top": int(table_tiles), "floor": FLOOR_TILES}
         self._bound = False
 
     @property
@@ -184,7 +195,7 @@ class SceneVariation:
             top = np.array(geom.pos, float) + [0.0, 0.0, half[2] if name != "floor" else 0.0]
             # the boxes fill the surface's whole box edge to edge (no grout box below them:
             # each pixel is drawn once, as with the plain surface)
-            count = TABLE_TILES if name == "table_top" else FLOOR_TILES
+            count = self.tile_counts[name]
             for i in range(count):
                 tile = parent.add_geom(name=f"var_{name}_tile{i}", type=mujoco.mjtGeom.mjGEOM_BOX,
                                        size=[half[0], half[1], thick / 2],
@@ -196,7 +207,7 @@ class SceneVariation:
                                            mocap=True)
             g = body.add_geom(name=f"distractor_{d.name}", type=_GEOM[d.shape],
                               size=_pad(d.size), rgba=list(d.rgba))
-            g.group = DISTRACTOR_GROUP
+            g.group = HIDDEN_GROUP  # until place_distractors puts it somewhere
             if not d.collide:
                 g.contype = g.conaffinity = 0
 
@@ -215,8 +226,7 @@ class SceneVariation:
                             for n in SURFACES if _has_geom(m, n)},
             "sizes": {n: (m.geom(n).size.copy(), float(m.geom(n).rbound[0])) for n in self.scaled},
         }
-        self._tiles = {n: [m.geom(f"var_{n}_tile{i}").id
-                           for i in range(TABLE_TILES if n == "table_top" else FLOOR_TILES)]
+        self._tiles = {n: [m.geom(f"var_{n}_tile{i}").id for i in range(self.tile_counts[n])]
                        for n in SURFACES if _has_geom(m, n)}
         for ids in self._tiles.values():
             # compiled at their body's origin, the boxes are flagged "same frame as the body",
@@ -403,41 +413,39 @@ class SceneVariation:
         return float(world.model.geom(geom).size[0] / self._nominal["sizes"][geom][0][0])
 
     def place_distractors(self, world: Any, seed: int,
-                          keepout: Sequence[tuple[Sequence[float], float]] = ()) -> list[dict]:
+                          keepout: Sequence[tuple[Sequence[float], float]] = (),
+                          names: Sequence[str] | None = None,
+                          rgba: dict[str, Sequence[float]] | None = None) -> list[dict]:
         """Put some of this level's distractors in their regions, clear of ``keepout``
-        circles ((x, y), radius) and of each other; the rest wait out of view."""
+        circles ((x, y), radius) and of each other; the rest wait out of view.
+
+        ``names`` limits the draw to those distractors (a scene that two cameras share places
+        each view's own); ``rgba`` paints some of them for this episode (the Lego suites'
+        object of the target brick's colour, which changes from trial to trial)."""
         if not self.active or not self.distractors:
             return []
         rng = self.rng(seed, 2)
         m, d = world.model, world.data
+        pool = [i for i, x in enumerate(self.distractors) if names is None or x.name in names]
+        chosen = self._choose(rng, pool)
         lo, hi = self.spec.distractor_scale
-        count = int(rng.integers(self.spec.distractors[0], self.spec.distractors[1] + 1))
-        chosen = set(rng.permutation(len(self.distractors))[:count].tolist())
         placed, out = [], []
         for i, dis in enumerate(self.distractors):
-            body = m.body(f"distractor_{dis.name}")
-            mocap = body.mocapid[0]
+            mocap = m.body(f"distractor_{dis.name}").mocapid[0]
             geom = m.geom(f"distractor_{dis.name}")
-            if i not in chosen:  # parked out of view and not drawn (a draw call saved)
-                d.mocap_pos[mocap] = [0.0, 0.0, PARK_Z]
-                geom.group[0] = HIDDEN_GROUP
+            d.mocap_pos[mocap] = [0.0, 0.0, PARK_Z]  # parked out of view and not drawn
+            geom.group[0] = HIDDEN_GROUP
+            if i not in chosen:
                 continue
             k = rng.uniform(lo, hi)
             geom.size[:] = np.array(_pad(dis.size)) * k
             radius = float(np.linalg.norm(np.array(dis.size[:2] if dis.shape == "box" else dis.size[:1])) * k)
-            for _ in range(200):
-                xy = np.array([rng.uniform(*dis.region[0]), rng.uniform(*dis.region[1])])
-                z = float(rng.choice(dis.z))
-                clear = all(np.linalg.norm(xy - np.asarray(c[:2], float)) > r + radius
-                            for c, r in keepout)
-                clear &= all(np.linalg.norm(xy - p) > rp + radius + 0.01 or abs(z - pz) > 0.05
-                             for p, rp, pz in placed)
-                if clear:
-                    break
-            else:
-                d.mocap_pos[mocap] = [0.0, 0.0, PARK_Z]
-                geom.group[0] = HIDDEN_GROUP
+            spot = _free_spot(rng, dis, radius, keepout, placed)
+            if spot is None:
                 continue
+            xy, z = spot
+            if rgba and dis.name in rgba:
+                geom.rgba[:] = rgba[dis.name]
             geom.group[0] = DISTRACTOR_GROUP
             yaw = rng.uniform(-np.pi, np.pi)
             half = dis.half_height * k if not dis.flat else 0.0
@@ -448,6 +456,19 @@ class SceneVariation:
                         round(float(xy[1]), 4), round(z, 4)], "scale": round(float(k), 3)})
         mujoco.mj_forward(m, d)
         return out
+
+    def _choose(self, rng: np.random.Generator, pool: list[int]) -> set[int]:
+        """Which of the ``pool`` distractors (indices) this episode places: the level's count
+        of them, and, where the level asks for colour-sharers, always that many of those
+        beside the count of the others (a colour-only reader meets an object of a key
+        element's colour in every episode)."""
+        count = int(rng.integers(self.spec.distractors[0], self.spec.distractors[1] + 1))
+        if not self.spec.colour_sharers:
+            return {pool[j] for j in rng.permutation(len(pool))[:count].tolist()}
+        colour = [i for i in pool if self.distractors[i].shares_colour]
+        others = [i for i in pool if not self.distractors[i].shares_colour]
+        return ({others[j] for j in rng.permutation(len(others))[:count]}
+                | {colour[j] for j in rng.permutation(len(colour))[:self.spec.colour_sharers]})
 
     # ----------------------------------------------------------------- frames
     def sensor(self, images: dict[str, np.ndarray], seed: int, step: int) -> dict[str, np.ndarray]:
@@ -536,6 +557,22 @@ def degrade(image: np.ndarray, blur_sigma: float, quality: int,
         else:  # pragma: no cover - OpenCV before 4.10
             img = cv2.cvtColor(cv2.imdecode(buf, cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
     return np.ascontiguousarray(img)
+
+
+def _free_spot(rng: np.random.Generator, dis: Distractor, radius: float,
+               keepout: Sequence[tuple[Sequence[float], float]], placed: list
+               ) -> tuple[np.ndarray, float] | None:
+    """A place ((x, y), surface height) in the distractor's region clear of the keep-out
+    circles and of the distractors already ``placed``; None after 200 tries."""
+    for _ in range(200):
+        xy = np.array([rng.uniform(*dis.region[0]), rng.uniform(*dis.region[1])])
+        z = float(rng.choice(dis.z))
+        clear = all(np.linalg.norm(xy - np.asarray(c[:2], float)) > r + radius for c, r in keepout)
+        clear &= all(np.linalg.norm(xy - p) > rp + radius + 0.01 or abs(z - pz) > 0.05
+                     for p, rp, pz in placed)
+        if clear:
+            return xy, z
+    return None
 
 
 def _warmth(rng: np.random.Generator, amount: float, brightness: float | None = None) -> np.ndarray:
