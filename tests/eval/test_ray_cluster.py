@@ -11,9 +11,8 @@ import time
 
 import pytest
 
-from recovlm.eval.executors import InlineExecutor
-from tests.eval.test_ray_executor import (ENV, STOP, _timed_server, answered, model_jobs,
-                                          reference_jobs, run_all, strip)
+from tests.eval.test_ray_executor import (ENV, STOP, _timed_server, answered, local_records,
+                                          model_jobs, reference_jobs, run_all, strip)
 from tests.raycluster import TwoNodeCluster, alive_nodes
 
 ray = pytest.importorskip("ray", reason="the Ray executor needs the [ray] extra")
@@ -25,7 +24,7 @@ assert STOP
 
 
 @pytest.fixture(scope="module")
-def cluster():
+def two_nodes():
     """Two nodes of one CPU each; their workers get the test key and this checkout's path."""
     with TwoNodeCluster(cpus_per_node=1, env=ENV) as c:
         old = {k: os.environ.get(k) for k in ENV}
@@ -42,12 +41,25 @@ def cluster():
                     os.environ[k] = v
 
 
+@pytest.fixture
+def cluster(two_nodes):
+    """The module's cluster with both nodes alive: a node a test took away (as a lost
+    machine goes) joins again first, only for a test that comes after it."""
+    if alive_nodes() < 2:
+        two_nodes.start_node()
+        deadline = time.time() + 90
+        while time.time() < deadline and alive_nodes() < 2:
+            time.sleep(0.5)
+    assert alive_nodes() >= 2
+    return two_nodes
+
+
 def test_both_nodes_run_episodes_with_the_local_records(cluster, tmp_path):
     jobs = reference_jobs(tmp_path, 4)
     ex = RayExecutor()  # one simulator actor per CPU: one on each node
     got = run_all(ex, jobs)
     assert len(set(ex.placement.values())) == 2, ex.placement
-    assert got == run_all(InlineExecutor(), jobs)
+    assert got == local_records(jobs)
 
 
 def test_one_rate_limit_holds_across_both_nodes(cluster, tmp_path):
@@ -112,9 +124,6 @@ def test_a_node_lost_mid_sweep_loses_nothing(cluster, tmp_path):
                     cluster.kill_node_id(lost)
     assert lost is not None and ex.retried >= 1
     assert sorted(got) == list(range(6))
-    assert got == run_all(InlineExecutor(), jobs)
+    assert got == local_records(jobs)
     assert lost not in list(ex.placement.values())[1:] or ex.placement  # ran elsewhere
-    cluster.start_node()  # as it was, for any test after this one
-    deadline = time.time() + 90
-    while time.time() < deadline and alive_nodes() < 2:
-        time.sleep(0.5)
+    # (a test after this one gets the node back from the cluster fixture)
