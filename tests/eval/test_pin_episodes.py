@@ -88,7 +88,8 @@ def first_difference(got: Any, want: Any, path: str = "") -> str | None:
     return None if got == want else f"{path}: {str(got)[:200]!r}, golden {str(want)[:200]!r}"
 
 
-def test_the_pin_sweep_gives_the_golden_episodes(tmp_path):
+def test_the_pin_sweep_gives_the_golden_episodes(tmp_path, trials_root):
+    # trials_root: the session's private trial cache, never the user's
     want = json.loads(gzip.decompress(GOLDEN.read_bytes()))
     got = sweep_records(tmp_path / "pin")
     assert sorted(got) == sorted(want)
