@@ -26,7 +26,9 @@ assert STOP
 @pytest.fixture(scope="module")
 def two_nodes():
     """Two nodes of one CPU each; their workers get the test key and this checkout's path."""
-    with TwoNodeCluster(cpus_per_node=1, env=ENV) as c:
+    # no log monitors: the driver connects with log_to_driver=False, so they would stream
+    # nothing (two processes fewer to start on a small machine)
+    with TwoNodeCluster(cpus_per_node=1, env=ENV, log_monitor=False) as c:
         old = {k: os.environ.get(k) for k in ENV}
         os.environ.update(ENV)
         c.connect(nodes=2)
@@ -64,8 +66,9 @@ def test_both_nodes_run_episodes_with_the_local_records(cluster, tmp_path):
 
 def test_one_rate_limit_holds_across_both_nodes(cluster, tmp_path):
     """30 requests a minute for the cluster: the bucket's 30, then one every 2 s, whichever
-    node asks; 36 requests from both nodes, counted at the server."""
-    rpm, n = 30, 36
+    node asks; 33 requests from both nodes, counted at the server (the 3 past the bucket
+    take at least 6 s: far longer than the whole burst takes unlimited)."""
+    rpm, n = 30, 33
     server = _timed_server(0.0)
     try:
         ex = RayExecutor(threads=4, rpm=rpm, max_concurrency=8, limit_models=True)
