@@ -383,6 +383,27 @@ def _session_alive(sid: int) -> list[str]:
     return names
 
 
+def _kill_session(proc: subprocess.Popen) -> None:
+    """SIGKILL what is left of the driver's session (what outlives it past the core
+    processes checked above: Ray's agents, which would sit out a SIGTERM's grace period)."""
+    from tests.raycluster import _session
+
+    for _ in range(50):
+        left = _session(proc.pid)
+        if not left:
+            break
+        for pid in left:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+        time.sleep(0.1)
+    try:
+        proc.wait(timeout=5)
+    except subprocess.TimeoutExpired:
+        pass
+
+
 SIX = """
 name: six
 episodes: 6
@@ -421,8 +442,7 @@ def test_driver_interrupted_then_resume_finishes(local_ray, tmp_path, monkeypatc
             time.sleep(0.2)
         assert not _session_alive(proc.pid)
     finally:
-        from tests.raycluster import TwoNodeCluster
-        TwoNodeCluster._stop(proc)
+        _kill_session(proc)
     kept = len(read_episodes(log))
     assert 1 <= kept < 6
     import recovlm.eval.executors.ray as ray_mod
