@@ -11,8 +11,9 @@ import time
 
 import pytest
 
-from tests.eval.test_ray_executor import (ENV, STOP, _timed_server, answered, local_records,
-                                          model_jobs, reference_jobs, run_all, strip)
+from tests.eval.test_ray_executor import (ENV, STOP, _kill_session, _timed_server, answered,
+                                          local_records, model_jobs, reference_jobs, run_all,
+                                          strip)
 from tests.raycluster import TwoNodeCluster, alive_nodes
 
 ray = pytest.importorskip("ray", reason="the Ray executor needs the [ray] extra")
@@ -36,6 +37,8 @@ def two_nodes():
             yield c
         finally:
             ray.shutdown()
+            for proc in reversed(c.procs):  # at once: no SIGTERM grace for Ray's agents
+                _kill_session(proc)
             for k, v in old.items():
                 if v is None:
                     os.environ.pop(k, None)
