@@ -176,7 +176,10 @@ def test_bench_ray_equals_local_and_resume_crosses_executors(local_ray, tmp_path
         assert _folder(out) == local
 
 
-def test_a_worker_killed_mid_episode_loses_nothing(local_ray, tmp_path):
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGTERM], ids=["sigkill", "sigterm"])
+def test_a_worker_killed_mid_episode_loses_nothing(local_ray, tmp_path, sig):
+    """A worker that dies (SIGKILL) or is told to stop (SIGTERM, as a node shutting down tells
+    its workers: Ray raises SystemExit in the episode it was running) loses no episode."""
     jobs = reference_jobs(tmp_path, 6)
     ex = RayExecutor(workers=2)
     got, killed = {}, []
@@ -189,7 +192,7 @@ def test_a_worker_killed_mid_episode_loses_nothing(local_ray, tmp_path):
             if not killed:  # the other actor is in the middle of an episode: kill it
                 busy = [s for s in ex.slots if s.alive and s.in_flight and s.pid]
                 assert busy
-                os.kill(busy[0].pid, signal.SIGKILL)
+                os.kill(busy[0].pid, sig)
                 killed.append(busy[0].pid)
     assert ex.retried >= 1 and killed
     assert sorted(got) == list(range(6))

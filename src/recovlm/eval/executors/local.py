@@ -84,9 +84,14 @@ def _die_with_parent() -> None:
             pass
 
 
-def _run_job(runner: EpisodeRunner, job: EpisodeJob) -> EpisodeResult:
+def _run_job(runner: EpisodeRunner, job: EpisodeJob,
+             reraise: tuple[type[BaseException], ...] = ()) -> EpisodeResult:
+    """The episode's result; whatever it raises is its error (and the worker lives on),
+    except the exceptions in ``reraise``, which end the worker's task instead."""
     try:
         return EpisodeResult(job, record=runner.run(job))
+    except reraise:
+        raise
     except BaseException as err:  # report it, keep the worker alive
         fatal = is_outage(err) or isinstance(err, OutputDirError)
         return EpisodeResult(job, error=f"{type(err).__name__}: {err}".splitlines()[0],

@@ -143,7 +143,11 @@ class SimulatorWorker:
         runner = getattr(self.local, "runner", None)
         if runner is None:
             runner = self.local.runner = _ClusterRunner(self.limiter, self.gl_lock, self.caches)
-        return _run_job(runner, job), ray.get_runtime_context().get_node_id()
+        # a worker told to stop (its node shutting down sends SIGTERM) gets SystemExit in
+        # the episode it runs: that ends the task, not the episode, so the driver runs the
+        # episode again elsewhere (see RayExecutor._collect)
+        return (_run_job(runner, job, reraise=(SystemExit,)),
+                ray.get_runtime_context().get_node_id())
 
 
 @dataclasses.dataclass
@@ -380,10 +384,15 @@ class RayExecutor:
         key = (job.cell, job.index)
         try:
             result, node = ray.get(ref)
-        except ray.exceptions.RayTaskError as err:  # raised outside the episode (pickling)
-            return EpisodeResult(job, error=f"{type(err.cause).__name__}: {err.cause}"
-                                 .splitlines()[0], detail=str(err))
-        except ray.exceptions.RayError as err:  # the actor's process or node died
+        except ray.exceptions.RayError as err:
+            stopped = isinstance(getattr(err, "cause", None), SystemExit)
+            if isinstance(err, ray.exceptions.RayTaskError) and not stopped:
+                # raised outside the episode (pickling)
+                return EpisodeResult(job, error=f"{type(err.cause).__name__}: {err.cause}"
+                                     .splitlines()[0], detail=str(err))
+            # the actor's process or node died, or the worker was told to stop (a node that
+            # shuts down sends its workers SIGTERM, and Ray raises SystemExit in the episode
+            # the worker was running): the episode runs again elsewhere
             self._replace(slot)
             if self.attempts.get(key, 0) >= self.max_attempts:
                 return EpisodeResult(job, error=f"{type(err).__name__}: the episode's worker "
