@@ -125,6 +125,17 @@ def json_numpy_decode(obj: Any) -> Any:
     return obj
 
 
+class _QuietServer(ThreadingHTTPServer):
+    """A client that hangs up (a timeout test's, on purpose) is not an error of the server:
+    no traceback on stderr for it; anything else is printed as before."""
+
+    def handle_error(self, request, client_address) -> None:
+        import sys
+
+        if not isinstance(sys.exc_info()[1], (ConnectionResetError, BrokenPipeError)):
+            super().handle_error(request, client_address)
+
+
 class FakeServer:
     """A scripted HTTP server in a background thread; see the module docstring."""
 
@@ -150,7 +161,7 @@ class FakeServer:
             def do_POST(self) -> None:
                 server._handle(self, "POST")
 
-        self._httpd = ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+        self._httpd = _QuietServer(("127.0.0.1", 0), Handler)
         self._httpd.daemon_threads = True
         self.port = self._httpd.server_address[1]
         self._thread = threading.Thread(target=self._httpd.serve_forever,
