@@ -30,6 +30,7 @@ the key light, and a small camera offset.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
@@ -217,13 +218,15 @@ class LegoWorld:
                 "light_pos": m.light_pos.round(3).tolist(), "light_gain": round(float(k), 3),
                 "ambient_gain": round(float(a), 3)}
 
-    def place_distractors(self, layout: "Layout", seed: int, color: str) -> list[dict]:
+    def place_distractors(self, layouts: Sequence[Layout], seed: int, color: str) -> list[dict]:
         """This view's distractors of the target colour ``color`` for the laid-out scene
-        (after :meth:`setup`, which parks them), clear of its bricks; none at clean."""
+        (after :meth:`setup`, which parks them); none at clean. They stay clear of the bricks
+        of every layout given (a trial's reference and observation), so the same seed puts
+        them at one place in both photos."""
         if self.variation is None:
             return []
-        names = [d.name for d in SUITE_DISTRACTORS[layout.phase]]
-        keepout = [((b.pos[0], b.pos[1]), 0.03) for b in layout.bricks]
+        names = [d.name for d in SUITE_DISTRACTORS[layouts[0].phase]]
+        keepout = [((b.pos[0], b.pos[1]), 0.03) for layout in layouts for b in layout.bricks]
         return self.variation.place_distractors(self.world, seed, keepout, names=names,
                                                 rgba={n: PALETTE[color] for n in names})
 

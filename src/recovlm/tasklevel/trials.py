@@ -293,9 +293,9 @@ def _render_trial(suite: str, structure_set: str, failure: FailureType, seed: in
     scene_params |= {"distractors": distract, "collapse_drop": tilt}
     cam = scenes.CAMERAS[phase].name
     folder.mkdir(parents=True, exist_ok=True)
-    color = sc.initial.target_color
-    lw.setup(ts.reference_layout())
-    placed = lw.place_distractors(ts.reference_layout(), var_seed, color)
+    color, layouts = sc.initial.target_color, (ts.reference_layout(), ts.observation_layout())
+    lw.setup(layouts[0])
+    placed = lw.place_distractors(layouts, var_seed, color)
     ref_img = lw.render(phase)
     phys_ref = lw.measure()
     if sv is not None:  # the observation is another photo, a moment later, by the same camera
@@ -303,8 +303,8 @@ def _render_trial(suite: str, structure_set: str, failure: FailureType, seed: in
         scene_params["variation"]["sensor"] = sv.sensor_settings([cam], var_seed)
         scene_params["variation"]["distractors"] = placed
         ref_img = sv.sensor({cam: ref_img}, var_seed, 0)[cam]
-    lw.setup(ts.observation_layout())
-    lw.place_distractors(ts.observation_layout(), var_seed, color)
+    lw.setup(layouts[1])
+    lw.place_distractors(layouts, var_seed, color)
     obs_img = lw.render(phase)
     if sv is not None:
         obs_img = sv.sensor({cam: obs_img}, var_seed, 1)[cam]
