@@ -37,6 +37,7 @@ import json
 import re
 import time
 import weakref
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -133,31 +134,29 @@ def _remember(image: np.ndarray) -> np.ndarray:
     return image
 
 
-def _memo(image: np.ndarray) -> dict | None:
+def _memoized(image: np.ndarray, key: tuple, compute: Callable[[], Any]) -> Any:
+    """``compute()`` of something read off ``image``, once while a remembered image lives
+    (an array result is made read-only: every caller shares it); computed afresh for an
+    image that was not remembered."""
     entry = _MEMOS.get(id(image))
-    return entry[1] if entry is not None and entry[0]() is image else None
-
-
-def _mask(image: np.ndarray, colour: str) -> np.ndarray:
-    memo = _memo(image)
-    if memo is None:
-        return _compute_mask(image, colour)
-    key = ("mask", colour)
+    if entry is None or entry[0]() is not image:
+        return compute()
+    memo = entry[1]
     if key not in memo:
-        memo[key] = _compute_mask(image, colour)
-        memo[key].setflags(write=False)  # shared by every caller: never changed in place
+        value = compute()
+        if isinstance(value, np.ndarray):
+            value.setflags(write=False)
+        memo[key] = value
     return memo[key]
 
 
+def _mask(image: np.ndarray, colour: str) -> np.ndarray:
+    return _memoized(image, ("mask", colour), lambda: _compute_mask(image, colour))
+
+
 def _hsv16(image: np.ndarray) -> np.ndarray:
-    memo = _memo(image)
-    if memo is not None and "hsv16" in memo:
-        return memo["hsv16"]
-    hsv = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_RGB2HSV).astype(np.int16)
-    if memo is not None:
-        hsv.setflags(write=False)
-        memo["hsv16"] = hsv
-    return hsv
+    return _memoized(image, ("hsv16",), lambda: cv2.cvtColor(
+        np.ascontiguousarray(image), cv2.COLOR_RGB2HSV).astype(np.int16))
 
 
 def _compute_mask(image: np.ndarray, colour: str) -> np.ndarray:
@@ -179,13 +178,8 @@ def _blobs(image: np.ndarray, colour: str, min_area: int = 3) -> list[Blob]:
     bounding box) that the image frame does not cut. A blob that is not solid may be two
     things touching through a short neck (a fingertip pad whose corner meets the cover above
     it): its pieces apart from the neck are weighed on their own."""
-    memo = _memo(image)
-    if memo is None:
-        return _compute_blobs(image, colour, min_area)
-    key = ("blobs", colour, min_area)
-    if key not in memo:
-        memo[key] = _compute_blobs(image, colour, min_area)
-    return list(memo[key])
+    return list(_memoized(image, ("blobs", colour, min_area),
+                          lambda: _compute_blobs(image, colour, min_area)))
 
 
 def _compute_blobs(image: np.ndarray, colour: str, min_area: int) -> list[Blob]:
