@@ -53,3 +53,34 @@ def test_policy_bug_ends_only_its_episode_and_is_counted(task, tmp_path):
     first = json.loads((tmp_path / "episodes.jsonl").read_text().splitlines()[0])
     assert first["policy_error"] == "RuntimeError: bug"
     assert any("policy error" in e for e in first["events"])
+
+
+class TwoStepsPolicy:
+    """Moves once, then stops: an episode of two decisions."""
+    id = "two-steps"
+    strategy = None
+
+    def reset(self, task, seed):
+        self.n = 0
+
+    def act(self, obs):
+        self.n += 1
+        return Decision(action=obs.actions[0] if self.n == 1 else "stop")
+
+
+@pytest.mark.parametrize("frames", [False, True], ids=["no-frames", "frames"])
+def test_the_last_observation_is_rendered_only_for_its_frame(task, tmp_path, monkeypatch, frames):
+    """After the last step nothing reads the observation but the frame writer: without
+    frames it is not rendered (a render per camera saved), with frames it is written."""
+    from recovlm.eval.runner import run_episode
+
+    real, calls = task.observe, []
+    monkeypatch.setattr(task, "observe", lambda: calls.append(task.step_index) or real())
+    rec = run_episode(task, TwoStepsPolicy(), 3, tmp_path / "f" if frames else None,
+                      root=tmp_path)
+    assert [s["action"] for s in rec["steps"]] == [task.protocol.actions[0], "stop"]
+    # reset's observation, the one after the move, and (frames only) the one after "stop"
+    assert len(calls) == (3 if frames else 2)
+    assert bool(rec["steps"][-1]["frames"]) == frames
+    if frames:
+        assert (tmp_path / rec["steps"][-1]["frames"][task.cameras[0]]).is_file()

@@ -98,7 +98,10 @@ def run_episode(task: MotionTask, policy: Policy, seed: int, frames_dir: Path | 
             outcome = task.step(decision.action)
         else:
             outcome = task.move_continuous(decision.move_m or (0, 0, 0), decision.yaw_deg or 0.0)
-        obs = task.observe()
+        # the episode's last observation only when its frame is kept: no policy reads it,
+        # and it is a render per camera (about a tenth of a short episode's frames)
+        if not task.done or frames_dir is not None:
+            obs = task.observe()
         frames = _save_frames(obs, frames_dir, len(steps) + 1, root)
         if outcome.contacts:
             events.append(f"step {len(steps) + 1}: robot touched {', '.join(outcome.contacts)}")
