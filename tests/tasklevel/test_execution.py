@@ -227,3 +227,15 @@ def test_report_shows_r_and_a_gif_of_the_executed_plan(tmp_path, trials_root):
     assert len(frames) > 5 and np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 1
     text = html.read_text()
     assert "first plan executed: R 1" in text and "executed (initial)" in text
+    # built again, the report copies the GIF the trial's cache kept: no plan runs in physics
+    import recovlm.tasklevel.execution as execution
+
+    before = gifs[0].read_bytes()
+    gifs[0].unlink()
+
+    def no_physics(*a, **k):
+        raise AssertionError("the plan ran again")
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(execution, "execute_plan", no_physics)
+        write_report(tmp_path)
+    assert gifs[0].read_bytes() == before

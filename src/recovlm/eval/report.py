@@ -414,9 +414,9 @@ def write_trial_gifs(root: Path, cells: list[CellData], browser: list[dict[str, 
                      assets: Path, limit: int, width: int = GIF_WIDTH) -> int:
     """A GIF of the first plan of each of the first ``limit`` (-1: all) trials of every
     task-level cell, executed again by the arm from the trial's failure state (in this
-    process, one after the other: the scene's renderer is one GL context)."""
-    from PIL import Image
-
+    process, one after the other: the scene's renderer is one GL context). Each GIF is kept
+    in the trial's cache beside the execution's result, so a report built again (or another
+    report of the same trials) copies it instead of running the plan in physics again."""
     n = 0
     for c, b in zip(cells, browser):
         trials = [eb for eb in b["episodes"] if eb["kind"] == "trial" and eb.get("executions")]
@@ -424,21 +424,43 @@ def write_trial_gifs(root: Path, cells: list[CellData], browser: list[dict[str, 
             meta = Path(eb["trial_folder"] or "") / "trial.json"
             if not meta.exists():
                 continue
-            from recovlm.tasklevel.execution import execute_plan
-            from recovlm.tasklevel.trials import _read_trial
-
-            frames: list[np.ndarray] = []
-            execute_plan(_read_trial(meta), eb["executions"][0]["plan"], frames=frames)
-            small = [np.asarray(Image.fromarray(f).resize(
-                (width, round(f.shape[0] * width / f.shape[1])), Image.BILINEAR))
-                for f in frames]
             name = f"{_slug(c.key)}_{_slug(str(eb['index']))}_exec.gif"
-            import imageio.v3 as iio
-            iio.imwrite(assets / name, np.stack(small), extension=".gif",
-                        duration=int(1000 * GIF_FRAME_S), loop=0)
+            _execution_gif(meta, eb["executions"][0]["plan"], assets / name, width)
             eb["gif"] = f"{ASSETS}/{name}"
             n += 1
     return n
+
+
+def _execution_gif(meta: Path, plan: list[str], path: Path, width: int) -> None:
+    """``path``: the GIF of ``plan`` executed on the trial of ``meta``, from the trial's cache
+    when a report made it before (the same plan, executor version, width and frame time)."""
+    import shutil
+
+    import imageio.v3 as iio
+    from PIL import Image
+
+    from recovlm.tasklevel.execution import execute_plan, execution_cache_file
+    from recovlm.tasklevel.trials import _read_trial
+
+    trial = _read_trial(meta)
+    cached = execution_cache_file(trial, plan, f".w{width}-{int(1000 * GIF_FRAME_S)}ms.gif")
+    if cached is not None and cached.is_file():
+        shutil.copyfile(cached, path)
+        return
+    frames: list[np.ndarray] = []
+    execute_plan(trial, plan, frames=frames)
+    small = [np.asarray(Image.fromarray(f).resize(
+        (width, round(f.shape[0] * width / f.shape[1])), Image.BILINEAR)) for f in frames]
+    iio.imwrite(path, np.stack(small), extension=".gif", duration=int(1000 * GIF_FRAME_S),
+                loop=0)
+    if cached is not None:
+        try:  # a cache that cannot be written costs the next report the execution, no more
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cached.with_suffix(f".{os.getpid()}.tmp")
+            shutil.copyfile(path, tmp)
+            tmp.replace(cached)
+        except OSError:
+            pass
 
 
 # ------------------------------------------------------------------------------ one file

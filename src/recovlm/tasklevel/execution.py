@@ -623,25 +623,26 @@ def _execute(trial, lw: LegoWorld, calls: list[SkillCall], frames: list[np.ndarr
 
 
 # ----------------------------------------------------------------------------- grading
-def _cache_path(trial, calls: list[SkillCall]):
-    """Where the execution of ``calls`` on ``trial`` is kept: the trial's own cache folder,
-    keyed by the plan's skill calls and the executor version (physics is deterministic, so
-    the same plan on the same trial always ends the same way)."""
+def execution_cache_file(trial, plan: Iterable[SkillCall | str] | str, suffix: str = ".json"):
+    """Where what comes of executing ``plan`` on ``trial`` is kept (``.json``: the result; a
+    report keeps its GIF of the execution beside it): the trial's own cache folder, keyed by
+    the plan's skill calls and the executor version (physics is deterministic, so the same
+    plan on the same trial always ends the same way). None for a trial with no folder."""
     import hashlib
     import json
     from pathlib import Path
 
     if not getattr(trial, "folder", ""):
         return None
-    key = json.dumps([EXECUTOR_VERSION, [str(c) for c in calls]])
+    key = json.dumps([EXECUTOR_VERSION, [str(c) for c in coerce_plan(plan)]])
     return Path(trial.folder) / "executions" / (hashlib.sha1(key.encode()).hexdigest()[:16]
-                                                 + ".json")
+                                                 + suffix)
 
 
 def execute_cached(trial, plan: Iterable[SkillCall | str] | str) -> ExecutionResult:
     """:func:`execute_plan`, read back from the trial's cache when this plan ran before."""
     calls = coerce_plan(plan)
-    path = _cache_path(trial, calls)
+    path = execution_cache_file(trial, calls)
     if path is not None and path.exists():
         return ExecutionResult.model_validate_json(path.read_text(encoding="utf-8"))
     result = execute_plan(trial, calls)
