@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import pickle
 
+import pytest
+
 from recovlm.eval.executors import (EpisodeJob, Executor, InlineExecutor, ProcessExecutor,
                                     local_executor)
 from recovlm.eval.options import BenchOptions
@@ -75,3 +77,73 @@ def test_local_executor_uses_threads_only_for_model_cells(tmp_path):
     assert isinstance(pool, ProcessExecutor) and pool.threads == 4
     pool = local_executor(BenchOptions(workers=3, max_concurrency=4), reference)
     assert isinstance(pool, ProcessExecutor) and (pool.workers, pool.threads) == (3, 1)
+
+
+# ------------------------------------------------------------------ the worker processes
+def _probe(name: str) -> tuple[str | None, bool, int]:
+    """What a worker sees: an environment variable, whether MuJoCo was loaded before its
+    first job, its OS parent."""
+    import os
+    import sys
+
+    return os.environ.get(name), "mujoco" in sys.modules, os.getppid()
+
+
+def test_workers_start_loaded_and_see_the_environment_of_now(monkeypatch):
+    """Workers are forks of a fork server that imported MuJoCo (not spawned from scratch),
+    and each pool's workers get the parent's environment as it is when the pool starts, not
+    as it was when the server started."""
+    import multiprocessing as mp
+    import os
+
+    from recovlm.tasklevel.suite import physics_pool
+
+    if "forkserver" not in mp.get_all_start_methods():
+        pytest.skip("no fork server on this platform: workers are spawned")
+    monkeypatch.delenv("RECOVLM_PROBE", raising=False)
+    with physics_pool(1) as pool:
+        first = pool.submit(_probe, "RECOVLM_PROBE").result(timeout=120)
+    monkeypatch.setenv("RECOVLM_PROBE", "set after the server started")
+    with physics_pool(1) as pool:
+        second = pool.submit(_probe, "RECOVLM_PROBE").result(timeout=120)
+    assert first[0] is None and second[0] == "set after the server started"
+    assert first[1] and second[1]  # preloaded by the server
+    assert first[2] == second[2] != os.getpid()  # both forked by the one server
+
+
+def test_a_killed_sweep_leaves_no_worker_or_server_behind(tmp_path):
+    """SIGKILL of a ``bench --workers 2`` mid-sweep: its worker processes and its fork server
+    are gone within seconds (the server exits when its parent does; the workers die with the
+    server, PR_SET_PDEATHSIG)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from recovlm.eval.records import read_episodes
+    from tests.raycluster import _session
+
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text("name: k\nepisodes: 8\nseed: 5\nsave_frames: false\ngroups:\n"
+                   "  - tasks: [target-reach]\n    policies: [reference]\n")
+    log = tmp_path / "out" / "target-reach__reference__-__-" / "episodes.jsonl"
+    proc = subprocess.Popen([sys.executable, "-m", "recovlm.cli", "bench", str(cfg), "--out",
+                             str(tmp_path / "out"), "--workers", "2"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        deadline = time.time() + 180
+        while time.time() < deadline and proc.poll() is None and not read_episodes(log):
+            time.sleep(0.05)
+        assert proc.poll() is None, "the sweep ended before it could be killed"
+        assert len(_session(proc.pid)) >= 4  # the sweep, the server, two workers
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        deadline = time.time() + 15
+        while time.time() < deadline and _session(proc.pid):
+            time.sleep(0.1)
+        assert not _session(proc.pid)
+    finally:
+        for pid in _session(proc.pid):
+            os.kill(pid, signal.SIGKILL)

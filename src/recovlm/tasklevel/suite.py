@@ -30,7 +30,7 @@ its mean, standard deviation and range, the spread the paper's 15 = 3 x 5 sample
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
+import os
 import time
 from collections import deque
 from concurrent.futures import Executor, Future, ProcessPoolExecutor
@@ -491,11 +491,15 @@ class _SuiteRun:
 
 
 def physics_pool(workers: int) -> ProcessPoolExecutor:
-    """Worker processes for rendering and executing (spawned: the parent may hold a GL
-    context, which a forked child must not share)."""
+    """Worker processes for rendering and executing (forked from recovlm's fork server, see
+    :mod:`recovlm.eval.executors.forkserver`: never from this process, which may hold a GL
+    context that a forked child must not share), with this process's environment."""
+    from recovlm.eval.executors.forkserver import adopt_environment, worker_context
+
     if not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a positive whole number, got {workers!r}")
-    return ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"))
+    return ProcessPoolExecutor(workers, mp_context=worker_context(),
+                               initializer=adopt_environment, initargs=(dict(os.environ),))
 
 
 RenderKey = tuple[str, str, FailureType, int, "Path | None", str]

@@ -1,12 +1,14 @@
 """Executors on this machine: :class:`InlineExecutor` runs episodes one after another in this
-process; :class:`ProcessExecutor` runs them in ``workers`` spawned processes with ``threads``
-episode threads each.
+process; :class:`ProcessExecutor` runs them in ``workers`` worker processes (forked from a
+fork server that has imported recovlm, see :mod:`.forkserver`) with ``threads`` episode
+threads each.
 
 Threads exist for model latency: with ``max_concurrency`` C and W workers, a sweep with model
 policies runs ceil(C / W) threads per worker (:func:`local_executor`), so C model calls can be
 in flight while simulation stays in W processes; rendering inside one process is serialized
 by its GL lock. Rate limits are split evenly over the workers. Workers die with the parent
-(``PR_SET_PDEATHSIG`` and a parent check), and a cancelled pool starts no new episode.
+(its fork server exits with it, the workers with the server: ``PR_SET_PDEATHSIG``; and a
+parent check), and a cancelled pool starts no new episode.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ from typing import Any
 
 from recovlm.eval.executors.base import EpisodeJob, EpisodeResult, Executor
 from recovlm.eval.executors.episode import EpisodeRunner
+from recovlm.eval.executors.forkserver import adopt_environment, parent_alive, worker_context
 from recovlm.eval.options import BenchOptions
 from recovlm.eval.outdir import OutputDirError
 from recovlm.eval.runner import is_outage
@@ -99,10 +102,11 @@ def _run_job(runner: EpisodeRunner, job: EpisodeJob,
 
 
 def _worker_main(jobs: Any, results: Any, threads: int, rpm: float | None, tpm: float | None,
-                 parent: int, stop: Any) -> None:
+                 env: dict[str, str], stop: Any) -> None:
     """A worker process: ``threads`` episode threads pulling jobs until a ``None`` arrives
     (or ``stop`` is set: the sweep was cancelled; episodes in flight finish first)."""
     _die_with_parent()
+    adopt_environment(env)
     import recovlm.sim.gl  # noqa: F401  (choose the OpenGL backend before mujoco loads)
     limiter = _limiter(rpm, tpm)
     gl_lock = threading.Lock()
@@ -112,7 +116,7 @@ def _worker_main(jobs: Any, results: Any, threads: int, rpm: float | None, tpm: 
         try:
             while not stop.is_set():
                 job = jobs.get()
-                if job is None or os.getppid() != parent or stop.is_set():
+                if job is None or not parent_alive() or stop.is_set():
                     return
                 results.put(_run_job(runner, job))
         finally:
@@ -126,14 +130,12 @@ def _worker_main(jobs: Any, results: Any, threads: int, rpm: float | None, tpm: 
 
 
 class ProcessExecutor:
-    """Episodes in ``workers`` spawned processes, ``threads`` episode threads each; started
+    """Episodes in ``workers`` worker processes, ``threads`` episode threads each; started
     when ``results`` is first iterated, with no more workers than jobs."""
 
     def __init__(self, workers: int, threads: int = 1, rpm: float | None = None,
                  tpm: float | None = None):
-        import multiprocessing as mp
-
-        self.ctx = mp.get_context("spawn")
+        self.ctx = worker_context()
         self.workers, self.threads, self.rpm, self.tpm = workers, threads, rpm, tpm
         self.jobs: list[EpisodeJob] = []
         self.stop = self.ctx.Event()
@@ -156,7 +158,7 @@ class ProcessExecutor:
         rpm = self.rpm / workers if self.rpm else None
         tpm = self.tpm / workers if self.tpm else None
         self.procs = [self.ctx.Process(target=_worker_main, daemon=True,
-                                       args=(jq, rq, self.threads, rpm, tpm, os.getpid(),
+                                       args=(jq, rq, self.threads, rpm, tpm, dict(os.environ),
                                              self.stop))
                       for _ in range(workers)]
         for p in self.procs:
