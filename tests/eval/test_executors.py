@@ -93,13 +93,13 @@ def test_workers_start_loaded_and_see_the_environment_of_now(monkeypatch):
     """Workers are forks of a fork server that imported MuJoCo (not spawned from scratch),
     and each pool's workers get the parent's environment as it is when the pool starts, not
     as it was when the server started."""
-    import multiprocessing as mp
     import os
+    import sys
 
     from recovlm.tasklevel.suite import physics_pool
 
-    if "forkserver" not in mp.get_all_start_methods():
-        pytest.skip("no fork server on this platform: workers are spawned")
+    if not sys.platform.startswith("linux"):
+        pytest.skip("workers are forked from a fork server on Linux only (spawned elsewhere)")
     monkeypatch.delenv("RECOVLM_PROBE", raising=False)
     with physics_pool(1) as pool:
         first = pool.submit(_probe, "RECOVLM_PROBE").result(timeout=120)

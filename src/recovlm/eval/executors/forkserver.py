@@ -1,7 +1,7 @@
 """How recovlm starts its worker processes (the local executor's episode workers, the
 task-level suites' physics pool): forked from a **fork server** that has already imported
-what every worker needs (:data:`WORKER_PRELOAD`), where the platform has one; spawned
-elsewhere.
+what every worker needs (:data:`WORKER_PRELOAD`), on Linux; spawned elsewhere (macOS forbids
+much after a fork once system frameworks are loaded, and Windows has no fork).
 
 Why not spawn: a spawned worker imports Python, NumPy, MuJoCo, OpenCV and recovlm again,
 about a second of CPU each, before its first episode; a fork of the server starts with them
@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import os
+import sys
 from typing import Any
 
 #: the modules a worker imports before its first job (recovlm.sim.gl first: it chooses the
@@ -33,8 +34,8 @@ WORKER_PRELOAD = ("recovlm.sim.gl", "mujoco", "cv2", "recovlm.eval.executors.epi
 
 def worker_context() -> Any:
     """The multiprocessing context for recovlm's worker processes: the fork server (with
-    :data:`WORKER_PRELOAD`) where the platform has one, otherwise spawn."""
-    if "forkserver" not in mp.get_all_start_methods():
+    :data:`WORKER_PRELOAD`) on Linux, otherwise spawn."""
+    if not sys.platform.startswith("linux") or "forkserver" not in mp.get_all_start_methods():
         return mp.get_context("spawn")
     ctx = mp.get_context("forkserver")
     ctx.set_forkserver_preload(list(WORKER_PRELOAD))
