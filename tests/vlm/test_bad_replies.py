@@ -80,11 +80,10 @@ def test_anthropic_200_that_is_not_a_message_is_an_outage(body, anthropic_server
 def test_slow_trickle_is_bounded_by_the_request_timeout(openai_server):
     from recovlm.vlm.openai_backend import OpenAIClient
 
-    # 8 bytes every 0.1 s: each read gets bytes well within the 0.5 s timeout (a trickle of
+    # the slow-trickle fault's reply, 8 bytes every 0.1 s: each read gets bytes well within the 0.5 s timeout (a trickle of
     # 0.5 s raced it: on a loaded machine a read timed out first, another error), while the
     # whole body would take tens of seconds: only the deadline on the whole reply ends it
-    reply = fault_reply("slow-trickle")
-    openai_server.default = Reply(body=reply.body, trickle_s=0.1)
+    openai_server.default = Reply(body=chat_reply('{"action": "stop"}').body, trickle_s=0.1)
     client = OpenAIClient("m", base_url=openai_server.url + "/v1", api_key="k", timeout=0.5,
                           retry=RetryPolicy(max_attempts=2, base_delay_s=0.0, sleep=lambda s: None))
     t0 = time.perf_counter()
