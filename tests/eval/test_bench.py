@@ -242,14 +242,13 @@ def test_dry_run_prints_queries_and_cost_and_sends_nothing(tmp_path, paper_rows)
 
 def test_dry_run_tables_are_readable_at_80_columns(tmp_path, paper_rows):
     """As a user sees it in an 80-column terminal: no line wider, nothing cut (no ellipsis),
-    and every row's task, strategy and model whole."""
-    src = str(Path(__file__).resolve().parents[2] / "src")
-    env = dict(os.environ, COLUMNS="80", PYTHONPATH=src + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    proc = subprocess.run([sys.executable, "-m", "recovlm.cli", "bench", "paper", "--out",
-                           str(tmp_path / "o"), "--dry-run"], capture_output=True, text=True,
-                          env=env, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    out = proc.stdout
+    and every row's task, strategy and model whole. (In process, as the test above: the
+    terminal's width is read from COLUMNS when the command prints, and the first-step
+    queries it estimates are the ones already built.)"""
+    result = runner.invoke(app, ["bench", "paper", "--out", str(tmp_path / "o"), "--dry-run"],
+                           env={"COLUMNS": "80"})
+    assert result.exit_code == 0, result.output[-2000:]
+    out = result.stdout
     lines = out.splitlines()
     assert all(len(line) <= 80 for line in lines), max(lines, key=len)
     assert "\u2026" not in out and "..." not in out

@@ -137,14 +137,14 @@ def test_varied_lego_trials_hold_an_object_of_the_target_colour(tmp_path, suite,
         for d, gid in zip(placed, ids):  # painted the trial's target colour, drawn
             assert np.allclose(m.geom_rgba[gid], PALETTE[t.target_color])
             assert m.geom_group[gid] == DISTRACTOR_GROUP
-        seg = lw.world.render_segmentation(cam)[..., 0]
+        seg = lw.world.render_geom_ids(cam)
         assert all((seg == gid).sum() > 20 for gid in ids)  # in the picture
         bricks = [g for gs in lw.brick_geoms for g in gs]
         seen = np.isin(seg, bricks).sum()
         saved = m.geom_group[ids].copy()
         m.geom_group[ids] = 3
         try:  # and hiding nothing: every brick pixel is there without them too
-            assert np.isin(lw.world.render_segmentation(cam)[..., 0], bricks).sum() == seen
+            assert np.isin(lw.world.render_geom_ids(cam), bricks).sum() == seen
         finally:
             m.geom_group[ids] = saved
 

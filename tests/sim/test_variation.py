@@ -114,7 +114,7 @@ def test_segmentation_leaves_the_surfaces_out_and_the_boxes_as_they_were():
         w.segmentation_skip = skip
         assert lean == full
         groups = w.model.geom_group.copy()
-        w.render_segmentation("top")
+        w.render_geom_ids("top")
         assert np.array_equal(groups, w.model.geom_group)  # the groups are put back
     finally:
         task.close()

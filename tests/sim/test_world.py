@@ -90,3 +90,53 @@ def test_extract_from_wheel(tmp_path):
     assert (dest / "robots/kinova3/meshes/a.stl").exists()
     assert not (dest / "robots/panda").exists()
     assert (dest / ".complete").exists()
+
+
+def _mujoco_geom_ids(world: World, camera: str) -> np.ndarray:
+    """MuJoCo's own segmentation of the same scene, as a geom id per pixel (-1: none)."""
+    import mujoco
+
+    r = mujoco.Renderer(world.model, world.height, world.width)
+    try:
+        r.update_scene(world.data, camera=camera, scene_option=world._scene_option)
+        r.enable_segmentation_rendering()
+        seg = r.render()
+    finally:
+        r.close()
+    return np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
+
+
+@pytest.mark.parametrize("task_id,variation", [("grasp-3d", "clean"), ("rotation", "clean"),
+                                               ("lego-assembly", "clean"), ("grasp-2d", "hard")])
+def test_geom_ids_are_mujocos_segmentation(task_id, variation):
+    """The lookup read-out gives MuJoCo's own segmentation pixel for pixel: from every
+    camera, at the start and after a move, with the robot hidden too, and on a varied scene
+    (its textured surfaces left out of both)."""
+    task = make_task(task_id, variation=variation)
+    try:
+        task.reset(3)
+        w = task.world
+        for moved in (False, True):
+            if moved:
+                task.step(task.protocol.actions[0])
+            for cam in task.cameras:
+                ids = w.render_geom_ids(cam)
+                assert ids.shape == (w.height, w.width) and ids.dtype == np.int32
+                skip, saved = w.segmentation_skip, w.model.geom_group.copy()
+                w.model.geom_group[skip] = 3
+                try:
+                    want = _mujoco_geom_ids(w, cam)
+                finally:
+                    w.model.geom_group[:] = saved
+                assert np.array_equal(ids, want)
+                assert len(np.unique(ids)) > 3  # a real picture: background and several geoms
+                with w.hidden_geom_groups(1):  # the robot's visuals
+                    hidden = w.render_geom_ids(cam)
+                    w.model.geom_group[skip] = 3
+                    try:
+                        assert np.array_equal(hidden, _mujoco_geom_ids(w, cam))
+                    finally:
+                        w.model.geom_group[:] = saved
+                assert not np.array_equal(hidden, ids)  # the arm was in the picture
+    finally:
+        task.close()

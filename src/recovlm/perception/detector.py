@@ -17,7 +17,6 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
-import mujoco
 import numpy as np
 
 if TYPE_CHECKING:
@@ -78,29 +77,29 @@ class OracleSegmentationDetector:
         self.world = world
         self.min_pixels = min_pixels
         model = world.model
-        self._geoms: dict[str, np.ndarray] = {}
+        #: per label, a table over geom id + 1 (0: no geom): is it part of the object?
+        self._member: dict[str, np.ndarray] = {}
         for label, bodies in objects.items():
-            body_ids = {model.body(b).id for b in bodies}
-            self._geoms[label] = np.array([g for g in range(model.ngeom)
-                                           if model.geom_bodyid[g] in body_ids])
+            body_ids = [model.body(b).id for b in bodies]
+            member = np.zeros(model.ngeom + 1, dtype=bool)
+            member[1:] = np.isin(model.geom_bodyid, body_ids)
+            self._member[label] = member
 
     def detect(self, image: np.ndarray | None, names: Sequence[str], camera: str | None = None) -> list[Box]:
         if camera is None:
             raise ValueError("the oracle detector renders segmentation: pass the camera name")
-        unknown = [n for n in names if n not in self._geoms]
+        unknown = [n for n in names if n not in self._member]
         if unknown:
-            raise ValueError(f"oracle detector: unknown objects {unknown}; known {list(self._geoms)}")
-        seg = self.world.render_segmentation(camera)
-        ids, types = seg[..., 0], seg[..., 1]
-        geom_px = types == int(mujoco.mjtObj.mjOBJ_GEOM)
+            raise ValueError(f"oracle detector: unknown objects {unknown}; known {list(self._member)}")
+        slots = self.world.render_geom_ids(camera) + 1  # 0: no geom
         boxes = []
         for label in names:
-            hit = geom_px & np.isin(ids, self._geoms[label])
-            if hit.sum() < self.min_pixels:
+            hit = np.take(self._member[label], slots)
+            if np.count_nonzero(hit) < self.min_pixels:
                 continue
-            rows, cols = np.nonzero(hit)
-            boxes.append(Box(label, float(cols.min()), float(rows.min()), float(cols.max() + 1),
-                             float(rows.max() + 1), 1.0, self.name))
+            rows, cols = np.flatnonzero(hit.any(axis=1)), np.flatnonzero(hit.any(axis=0))
+            boxes.append(Box(label, float(cols[0]), float(rows[0]), float(cols[-1] + 1),
+                             float(rows[-1] + 1), 1.0, self.name))
         return boxes
 
 

@@ -364,9 +364,8 @@ class SceneVariation:
             m.geom_group[tiles] = SURFACE_GROUP
             world.segmentation_skip = np.zeros(0, int)
             for cam in range(m.ncam):
-                seg = world.render_segmentation(m.camera(cam).name)
-                geom_px = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
-                seen.update(int(g) for g in np.unique(seg[..., 0][geom_px]))
+                ids = world.render_geom_ids(m.camera(cam).name)
+                seen.update(int(g) for g in np.unique(ids[ids >= 0]))
         finally:
             m.geom_group[:] = saved
             world.segmentation_skip = skip

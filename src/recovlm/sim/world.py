@@ -18,6 +18,7 @@ import numpy as np
 
 from recovlm.sim.gl import RenderingUnavailableError, gl_problem
 from recovlm.sim.ik import ArmIK, orientation_error
+from recovlm.sim.render import OffscreenRenderer
 from recovlm.sim.robot import GRIPPER_CLOSED, GRIPPER_OPEN, HOME_QPOS, RobotNames
 from recovlm.sim.scene import IMAGE_HEIGHT, IMAGE_WIDTH, CameraSpec
 
@@ -72,11 +73,11 @@ class World:
         self.ik = ArmIK(m, self.names.eef_body, self.arm_qpos_adr, self.arm_dof_adr, ranges)
         self.target_mat = down_orientation()
         self.width, self.height = width, height
-        self._renderer: mujoco.Renderer | None = None
+        self._renderer: OffscreenRenderer | None = None
         self._scene_option = mujoco.MjvOption()
         self._scene_option.sitegroup[:] = 0
         self._hold_eq = self._find_hold_equality()
-        #: geom ids left out of segmentation renders (see :meth:`render_segmentation`)
+        #: geom ids left out of segmentation renders (see :meth:`render_geom_ids`)
         self.segmentation_skip = np.zeros(0, int)
         self.reset()
 
@@ -271,12 +272,12 @@ class World:
 
     # -------------------------------------------------------------- cameras
     @property
-    def renderer(self) -> mujoco.Renderer:
+    def renderer(self) -> OffscreenRenderer:
         if self._renderer is None:
             if gl_problem():
                 raise RenderingUnavailableError(gl_problem())
             try:
-                self._renderer = mujoco.Renderer(self.model, self.height, self.width)
+                self._renderer = OffscreenRenderer(self.model, self.height, self.width)
             except mujoco.FatalError as err:
                 raise RenderingUnavailableError(
                     f"MuJoCo could not create an OpenGL context ({err}). Import recovlm before "
@@ -285,13 +286,14 @@ class World:
         return self._renderer
 
     def render(self, camera: str) -> np.ndarray:
-        """An RGB frame (H x W x 3, uint8) from a named camera."""
+        """An RGB frame (H x W x 3, uint8) from a named camera (a new array each call)."""
         r = self.renderer
         r.update_scene(self.data, camera=camera, scene_option=self._scene_option)
-        return r.render().copy()
+        return r.render()
 
-    def render_segmentation(self, camera: str) -> np.ndarray:
-        """Per-pixel (object id, object type) from MuJoCo's segmentation rendering.
+    def render_geom_ids(self, camera: str) -> np.ndarray:
+        """Per pixel (H x W, int32), the id of the geom a named camera sees there, -1 where
+        it sees none, from MuJoCo's segmentation rendering (see :mod:`recovlm.sim.render`).
 
         The geoms in :attr:`segmentation_skip` (a scene variation's painted table and floor,
         which lie under everything) are left out: nothing looked up in a segmentation is
@@ -300,12 +302,10 @@ class World:
         skip = self.segmentation_skip
         saved = self.model.geom_group[skip].copy()
         self.model.geom_group[skip] = 3  # hidden by the default MjvOption
-        r.enable_segmentation_rendering()
         try:
             r.update_scene(self.data, camera=camera, scene_option=self._scene_option)
-            return r.render().copy()
+            return r.geom_ids()
         finally:
-            r.disable_segmentation_rendering()
             self.model.geom_group[skip] = saved
 
     @contextmanager

@@ -293,11 +293,10 @@ class GraspTask(DetectorBoxTask):
         try:
             w.model.geom_rgba[list(ids.values()), 3] = 1.0
             for cam in (SIDE_CAMERA.name, TOP_CAMERA.name):
-                seg = w.render_segmentation(cam)
-                geom_px = seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM)
+                seen = w.render_geom_ids(cam)
                 out[cam] = {}
                 for name, g in ids.items():
-                    rows, cols = np.nonzero(geom_px & (seg[..., 0] == g))
+                    rows, cols = np.nonzero(seen == g)
                     if len(rows):
                         out[cam][name] = np.array([cols.mean(), rows.mean()])
         finally:
