@@ -28,7 +28,7 @@ from tests.conftest_servers import Reply, chat_reply, make_openai_server
 
 ray = pytest.importorskip("ray", reason="the Ray executor needs the [ray] extra")
 
-from recovlm.eval.executors.ray import RayExecutor  # noqa: E402
+from recovlm.eval.executors.ray import RayExecutor, connect  # noqa: E402
 
 pytestmark = pytest.mark.slow
 STOP = '{"action": "stop"}'  # ends a recovlm_relative target-reach episode after one call
@@ -44,8 +44,9 @@ def local_ray():
     PYTHONPATH so they import this checkout)."""
     old = {k: os.environ.get(k) for k in ENV}
     os.environ.update(ENV)
-    ray.init(address="local", num_cpus=2, object_store_memory=200 * 1024 * 1024, include_dashboard=False,
-             log_to_driver=False, configure_logging=False)
+    # started as the executor starts one (so that its actors get the idle workers Ray
+    # prestarts, as a user's local sweep does)
+    connect(ray, None, {"num_cpus": 2})
     try:
         yield
     finally:
@@ -537,3 +538,15 @@ def test_task_level_physics_runs_as_ray_tasks_and_gives_the_local_records(local_
                  .items() if k != "trial_generation_s"} for r, d in ((a[0], "ray"), (b[0], "local"))]
         assert same[0] == same[1] and len(a) == len(b) == 1
         assert a[0]["metrics"]["recovered"] == 1.0
+
+
+def test_a_ray_started_here_is_sent_only_the_environment_it_lacks(local_ray, monkeypatch):
+    """The module's Ray was started by this process (``connect``), so its workers have this
+    process's ``MUJOCO_GL``: the actors get no ``runtime_env`` (and can start in the idle
+    workers Ray prestarted); a value changed since goes to them."""
+    from recovlm.eval.executors.ray import runtime_env
+
+    assert os.environ.get("MUJOCO_GL")
+    assert runtime_env() == {}
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    assert runtime_env() == {"env_vars": {"MUJOCO_GL": "osmesa"}}

@@ -13,7 +13,9 @@ cell needs many episodes waiting on the model per CPU: an actor runs ``threads``
 (a threaded actor, its simulator calls behind one GL lock, as :mod:`.local` does), where
 tasks would need one process, and one MuJoCo, each. MuJoCo is imported only in the actors;
 ``MUJOCO_GL`` goes to them through ``runtime_env`` when the driver has it set (otherwise each
-node probes its own backend: a GPU node's EGL, a CPU node's OSMesa).
+node probes its own backend: a GPU node's EGL, a CPU node's OSMesa), unless the driver
+started this Ray itself with that value (its workers have it, and an actor without a
+``runtime_env`` can start in an idle worker Ray prestarted rather than in a new process).
 
 Shared by every node: the rate limit and the response cache, one actor each on the driver's
 node (:mod:`.ray_services`, which says why).
@@ -69,10 +71,28 @@ def import_ray() -> Any:
     return ray
 
 
+#: (its GCS address, the forwarded variables as they were) for the Ray this process last
+#: started of its own: its raylet, and so every worker it starts, has that environment
+_STARTED_WITH: tuple[str | None, dict[str, str | None]] | None = None
+
+
 def runtime_env() -> dict[str, Any]:
-    """What the actors' processes get: the GL backend the driver was told to use."""
+    """What the actors' processes get: the GL backend the driver was told to use, unless
+    they have it already. A Ray this process started gave its workers this process's
+    environment, so what has not changed since is not sent again: an actor with a
+    ``runtime_env`` cannot take one of the idle workers Ray started beforehand and waits for
+    a fresh process (Python, Ray and recovlm imported again)."""
     env = {k: os.environ[k] for k in FORWARDED_ENV if os.environ.get(k)}
+    if _STARTED_WITH is not None and _current_gcs() == _STARTED_WITH[0]:
+        env = {k: v for k, v in env.items() if _STARTED_WITH[1].get(k) != v}
     return {"env_vars": env} if env else {}
+
+
+def _current_gcs() -> str | None:
+    """The GCS address of the Ray this process is connected to (None: none)."""
+    import ray
+
+    return ray.get_runtime_context().gcs_address if ray.is_initialized() else None
 
 
 def connect(ray: Any, address: str | None, init_kwargs: dict[str, Any] | None = None) -> bool:
@@ -86,14 +106,18 @@ def connect(ray: Any, address: str | None, init_kwargs: dict[str, Any] | None = 
     if address:
         kwargs["address"] = address
     else:
-        kwargs.update(address="local", num_cpus=os.cpu_count() or 1,
-                      object_store_memory=kwargs.get("object_store_memory", LOCAL_OBJECT_STORE))
+        kwargs["address"] = "local"
+        kwargs.setdefault("num_cpus", os.cpu_count() or 1)
+        kwargs.setdefault("object_store_memory", LOCAL_OBJECT_STORE)
         kwargs.setdefault("include_dashboard", False)
+    global _STARTED_WITH
+    started_with = {k: os.environ.get(k) for k in FORWARDED_ENV}
     try:
         ray.init(**kwargs)
     except (ConnectionError, RuntimeError, ValueError) as err:
         raise RayUnavailableError(f"cannot reach the Ray cluster at {address}: "
                                   f"{str(err).splitlines()[0] if str(err) else err}") from None
+    _STARTED_WITH = None if address else (_current_gcs(), started_with)
     return True
 
 
