@@ -147,13 +147,12 @@ def _bench_cmd(cfg: Path, workers: int) -> list[str]:
 
 @pytest.fixture(scope="module")
 def uninterrupted(tmp_path_factory):
-    """The 6-episode sweep run once without interruption (inline executor)."""
+    """The 6-episode sweep run once without interruption (inline executor, in this process:
+    the killed runs below are the ones that need a process of their own)."""
     root = tmp_path_factory.mktemp("straight")
     cfg = write(root, TR.format(episodes=6))
-    env = dict(os.environ, COLUMNS="200")
-    done = subprocess.run(_bench_cmd(cfg, 1) + ["--out", str(root / "out")], env=env,
-                          capture_output=True, text=True, timeout=240)
-    assert done.returncode == 0, done.stderr
+    done = run_bench(load_plan(cfg), root / "out", BenchOptions(workers=1))
+    assert not done.errors and done.ran == 6
     return root / "out" / "target-reach__reference__-__-"
 
 
