@@ -88,26 +88,52 @@ def test_one_rate_limit_holds_across_both_nodes(cluster, tmp_path):
     assert t[-1] - t[0] >= (n - rpm) * 60.0 / rpm - 1.0
 
 
+def _hold_cpu_of(node: str):
+    """An actor holding the one CPU of ``node``, so that the next simulator actor can only
+    start on the other node (a placement the test decides, not a race between two actors
+    starting)."""
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    @ray.remote(num_cpus=1)
+    class Hold:
+        def node(self) -> str:
+            return ray.get_runtime_context().get_node_id()
+
+    hold = Hold.options(scheduling_strategy=NodeAffinitySchedulingStrategy(node, soft=False)
+                        ).remote()
+    assert ray.get(hold.node.remote(), timeout=120) == node
+    return hold
+
+
 def test_a_hit_recorded_on_one_node_is_a_hit_on_the_other(cluster, tmp_path):
+    """Every answer recorded on one node; then, with that node's CPU taken, the same
+    episodes on the other node are all cache hits, and so is a replay with no server."""
     cache = tmp_path / "cache.sqlite"
     server = _timed_server(0.0)
     try:
-        one = RayExecutor(workers=1)  # every answer recorded from a single node
+        one = RayExecutor(workers=1)
         recorded = run_all(one, model_jobs(tmp_path, 4, server, cache=str(cache),
                                            cache_mode="use"))
         assert len(server.requests) == 4 and len(set(one.placement.values())) == 1
-        both = RayExecutor(workers=2, threads=1)
-        again = run_all(both, model_jobs(tmp_path, 4, server, cache=str(cache),
-                                         cache_mode="use"))
-        assert len(server.requests) == 4  # no node asked the server again
-        assert len(set(both.placement.values())) == 2
+        first = next(iter(one.placement.values()))
+        hold = _hold_cpu_of(first)
+        try:
+            other = RayExecutor(workers=1)
+            again = run_all(other, model_jobs(tmp_path, 4, server, cache=str(cache),
+                                              cache_mode="use"))
+            assert len(server.requests) == 4  # the other node did not ask the server again
+            assert len(set(other.placement.values())) == 1
+            assert first not in set(other.placement.values())
+            server.close()
+            replay = RayExecutor(workers=1)
+            replayed = run_all(replay, model_jobs(tmp_path, 4, server, cache=str(cache),
+                                                  cache_mode="replay"))  # no server: closed
+            assert first not in set(replay.placement.values())
+        finally:
+            ray.kill(hold)
     finally:
         server.close()
-    replay = RayExecutor(workers=2)
-    replayed = run_all(replay, model_jobs(tmp_path, 4, server, cache=str(cache),
-                                          cache_mode="replay"))  # no server: it is closed
     assert answered(recorded) == answered(again) == answered(replayed)
-    assert len(set(replay.placement.values())) == 2
 
 
 def test_a_node_lost_mid_sweep_loses_nothing(cluster, tmp_path):
