@@ -7,8 +7,8 @@ pixel, by decoding the id colours with a two-channel fancy index over the whole 
 flipping the two-channel result. :meth:`OffscreenRenderer.geom_ids` reads the same pixels (the
 same ``mjr_render`` with the same id colours, the same ``mjr_readPixels``) and decodes them with
 one table lookup into a geom id per pixel, -1 where no geom is seen: the same answer (a test
-compares the two) for 13% less CPU per segmentation (19.7 -> 17.1 ms, grasp-3d's side camera,
-llvmpipe; drawing the frame is the rest).
+compares the two) for a sixth less CPU per segmentation (19.2 -> 16.2 ms, grasp-3d's side
+camera, llvmpipe: ``benchmarks/bench_segmentation.py``; drawing the frame is the rest).
 
 RGB frames are ``mujoco.Renderer``'s own.
 """
