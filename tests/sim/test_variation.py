@@ -16,14 +16,16 @@ MOTION = ("target-reach", "rotation", "grasp-1d", "grasp-2d", "grasp-3d", "lego-
 
 #: sha256 (first 16 hex digits) of each task's frames at seed 0, after reset and after its
 #: first action, rendered by the main branch before variation levels existed: clean must
-#: reproduce them bit for bit
+#: reproduce them bit for bit. One was regenerated on purpose: grasp-3d's frame after its
+#: first move, when the arm's solve left NumPy's BLAS for MuJoCo's routines (the move's last
+#: bits, and so its contacts, had depended on the CPU's OpenBLAS kernel; now they do not)
 CLEAN_FRAMES = {
     "target-reach": ({"top": "dc8b8b1076c589a0"}, {"top": "6a11b6e301a84e27"}),
     "rotation": ({"top": "5c011cba71841f16"}, {"top": "066a20d65cdeef31"}),
     "grasp-1d": ({"side": "d04cb1bf01caece1"}, {"side": "38ef9cd9b8977aaf"}),
     "grasp-2d": ({"side": "1fa67b829ccfcc5f"}, {"side": "709d5b1d54bcb716"}),
     "grasp-3d": ({"side": "8c23fec8974b750e", "top": "5ee30787d848b172"},
-                 {"side": "baed659b6df6dbbf", "top": "2e8209209e49d6bf"}),
+                 {"side": "e88185613c94da31", "top": "499e7cb8d6e15e75"}),
     "lego-assembly": ({"side": "179677c1310f1749", "top": "4053b817ffb8cc08"},
                       {"side": "2a4a100d6224b35f", "top": "ef49fba5be9cfbbb"}),
 }

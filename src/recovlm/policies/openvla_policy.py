@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from recovlm import numerics
 from recovlm.policies.base import Decision
 from recovlm.policies.factory import POLICIES
 from recovlm.vlm.options import ModelOptions
@@ -75,7 +76,7 @@ class OpenVLAPolicy:
         if obs.step_unit == "deg":
             yaw = float(np.clip(np.rad2deg(a[5]) * self.scale, -size, size))
             return {"yaw_deg": yaw}
-        move = self.scale * self.rotation @ a[:3]
+        move = self.scale * numerics.matmul(self.rotation, a[:3])
         move = np.clip(move, -size, size) * self.task.movable_axes()
         return {"move_m": tuple(float(v) for v in move)}
 

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
+from recovlm import numerics
 from recovlm.perception.servo import FEATURES, PerceptionError, ServoError, has_features
 from recovlm.policies.base import Decision
 from recovlm.policies.factory import POLICIES
@@ -67,7 +68,7 @@ class ReferencePolicy:
             for cam, direction in effect.image_dirs.items():
                 if cam in errors:
                     e = errors[cam]
-                    score += float(np.dot(e.error_px, direction)) / (obs.step_size * e.px_per_unit)
+                    score += numerics.dot(e.error_px, direction) / (obs.step_size * e.px_per_unit)
             scores[action] = score
         best = max(scores, key=scores.get)
         info = {"scores_in_steps": {k: round(v, 3) for k, v in scores.items()},

@@ -22,6 +22,8 @@ from typing import Any
 
 import numpy as np
 
+from recovlm import numerics
+
 ImageMetricFn = Callable[[dict[str, np.ndarray]], dict[str, float]]
 _IMAGE_METRICS: dict[str, ImageMetricFn] = {}
 
@@ -63,7 +65,7 @@ def _target_reach(images: dict[str, np.ndarray]) -> dict[str, float]:
     # as it arrives, which would pull the marker's blob centre away from the true centre
     centre = np.array([(gx0 + gx1) / 2, (gy0 + gy1) / 2])
     return {"coverage": float(min(1.0, inter / area)),
-            "pixel_distance": float(np.linalg.norm(np.asarray(cube.center) - centre))}
+            "pixel_distance": numerics.norm(np.asarray(cube.center) - centre)}
 
 
 # ----------------------------------------------------------------------- operator grading

@@ -43,6 +43,7 @@ import numpy as np
 from PIL import Image
 from pydantic import BaseModel, ValidationError
 
+from recovlm import numerics
 from recovlm.robot.base import (EpisodeInfo, EpisodeStart, Move, Robot, RobotError, RobotInfo,
                                 StepRequest, StepResult)
 
@@ -253,8 +254,8 @@ class RobotServer:
             return move, []
         t = np.asarray(move.translation_m, float)
         lim = self.limits
-        if float(np.linalg.norm(t)) > lim.max_translation_m + 1e-12:
-            raise _HTTPError(400, f"move of {np.linalg.norm(t):.4f} m exceeds this robot's "
+        if numerics.norm(t) > lim.max_translation_m + 1e-12:
+            raise _HTTPError(400, f"move of {numerics.norm(t):.4f} m exceeds this robot's "
                                   f"largest move, {lim.max_translation_m} m "
                                   "(--max-translation-m)")
         if abs(move.yaw_deg) > lim.max_yaw_deg + 1e-12:

@@ -14,6 +14,7 @@ import threading
 
 import numpy as np
 
+from recovlm import numerics
 from recovlm.robot.base import Applied, EpisodeInfo, Move, Pose, RobotError, RobotInfo
 from recovlm.tasks.base import MotionTask
 
@@ -79,7 +80,7 @@ class SimRobot:
             w = t.world
             yaw0 = w.ee_yaw()
             res = w.move_ee(np.asarray(move.translation_m, float), np.deg2rad(move.yaw_deg))
-            dyaw = float(np.angle(np.exp(1j * (w.ee_yaw() - yaw0))))
+            dyaw = numerics.wrap_angle(w.ee_yaw() - yaw0)
             achieved, contacts = [*res.achieved.tolist(), dyaw], list(res.contacts)
         events: list[str] = []
         t.step_index += 1

@@ -3,6 +3,10 @@
 mink's QP fails on the full scene because of the gripper's coupled finger joints, and the
 problem here is small (one site, a fixed orientation, short moves), so a few Newton steps of
 damped least squares on a scratch ``MjData`` are enough and never touch the physics state.
+
+Every product, the Cholesky solve and the norms go through MuJoCo's own routines, not NumPy's
+BLAS: the solve then gives the same joints, to the last bit, under every BLAS kernel (see
+:mod:`recovlm.numerics`), and the physics that follows is the same episode on every machine.
 """
 
 from __future__ import annotations
@@ -13,7 +17,9 @@ import numpy as np
 
 def orientation_error(current: np.ndarray, target: np.ndarray) -> np.ndarray:
     """Rotation vector (world frame) that takes ``current`` to ``target`` (3x3 matrices)."""
-    rel = target @ current.T
+    rel = np.empty((3, 3))
+    mujoco.mju_mulMatMatT(rel, np.ascontiguousarray(target, float),
+                          np.ascontiguousarray(current, float))
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, rel.reshape(-1))
     vel = np.zeros(3)
@@ -35,6 +41,10 @@ class ArmIK:
         self.damping = damping
         self._jacp = np.zeros((3, model.nv))
         self._jacr = np.zeros((3, model.nv))
+        n = len(dof_adr)
+        self._jjt = np.empty((6, 6))
+        self._y = np.empty(6)
+        self._dq = np.empty(n)
 
     def solve(self, qpos_full: np.ndarray, target_pos: np.ndarray, target_mat: np.ndarray,
               iterations: int = 100, tol: float = 1e-6) -> tuple[np.ndarray, float]:
@@ -48,14 +58,20 @@ class ArmIK:
             pos = d.xpos[self.body_id]
             mat = d.xmat[self.body_id].reshape(3, 3)
             err = np.concatenate([target_pos - pos, 0.5 * orientation_error(mat, target_mat)])
-            err_norm = float(np.linalg.norm(err[:3]))
-            if err_norm < tol and np.linalg.norm(err[3:]) < 1e-5:
+            err_norm = mujoco.mju_norm(err[:3])
+            if err_norm < tol and mujoco.mju_norm(err[3:]) < 1e-5:
                 break
             mujoco.mj_jacBody(self.model, d, self._jacp, self._jacr, self.body_id)
             jac = np.vstack([self._jacp, self._jacr])[:, self.dof_adr]
-            jjt = jac @ jac.T + self.damping**2 * np.eye(6)
-            dq = jac.T @ np.linalg.solve(jjt, err)
-            step = np.linalg.norm(dq)
+            # dq = J' (J J' + damping^2 I)^-1 err, through MuJoCo's routines (see the docstring)
+            jjt, y, dq = self._jjt, self._y, self._dq
+            mujoco.mju_mulMatMatT(jjt, jac, jac)
+            jjt[np.diag_indices(6)] += self.damping**2
+            mujoco.mju_cholFactor(jjt, 0.0)
+            mujoco.mju_cholSolve(y, jjt, err)
+            mujoco.mju_mulMatTVec(dq, jac, y)
+            dq = dq.copy()
+            step = mujoco.mju_norm(dq)
             if step > 0.2:
                 dq *= 0.2 / step
             q = d.qpos[self.qpos_adr] + dq

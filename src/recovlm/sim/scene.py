@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from recovlm import numerics
 from recovlm.sim.robot import build_robot_spec
 
 TABLE_TOP_Z = 0.0
@@ -39,12 +40,12 @@ class CameraSpec:
 def camera_xyaxes(cam: CameraSpec) -> np.ndarray:
     """MuJoCo's camera frame: x to the image right, y to the image top, looking along -z."""
     forward = np.asarray(cam.lookat, float) - np.asarray(cam.pos, float)
-    forward /= np.linalg.norm(forward)
+    forward /= numerics.norm(forward)
     up = np.asarray(cam.up, float)
     right = np.cross(forward, up)
-    if np.linalg.norm(right) < 1e-9:
+    if numerics.norm(right) < 1e-9:
         raise ValueError(f"camera {cam.name}: up vector is parallel to the view direction")
-    right /= np.linalg.norm(right)
+    right /= numerics.norm(right)
     true_up = np.cross(right, forward)
     return np.concatenate([right, true_up])
 

@@ -33,6 +33,7 @@ look of an episode, not its start. Each episode's scenario records what varied.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -42,6 +43,8 @@ import cv2
 import mujoco
 import numpy as np
 from pydantic import BaseModel, ConfigDict
+
+from recovlm import numerics
 
 __all__ = ["LEVELS", "LEVEL_SPECS", "Distractor", "LevelSpec", "SceneVariation",
            "VariationLevel", "check_level"]
@@ -272,13 +275,13 @@ class SceneVariation:
             aim = p0 + d0 * (-p0[2] / d0[2]) if d0[2] < -1e-6 else p0 + d0
             d = _tilt(d0, np.deg2rad(s.light_tilt_deg), rng)
             m.light_dir[i] = d
-            m.light_pos[i] = aim - d * np.linalg.norm(aim - p0)
+            m.light_pos[i] = aim - d * numerics.norm(aim - p0)
             gain = rng.uniform(*s.light_gain)
             tint = _warmth(rng, s.light_tint, brightness=0.0)
             m.light_diffuse[i] = np.clip(n["light_diffuse"][i] * gain * tint, 0.0, 1.0)
             lights.append({"dir": np.round(d, 3).tolist(), "gain": round(float(gain), 3),
                            "tint": np.round(tint, 3).tolist(),
-                           "tilt_deg": round(float(np.degrees(np.arccos(np.clip(d @ d0, -1, 1)))), 2)})
+                           "tilt_deg": round(math.degrees(math.acos(min(1.0, max(-1.0, numerics.dot(d, d0))))), 2)})
         amb = rng.uniform(*s.ambient_gain)
         m.vis.headlight.ambient[:] = n["ambient"] * amb
         return lights, round(float(amb), 3)
@@ -290,11 +293,11 @@ class SceneVariation:
         centre = np.array([0.45, 0.0, 0.0])
         for i in range(m.ncam):
             p0, q0 = n["cam_pos"][i], n["cam_quat"][i]
-            shift = rng.uniform(-1.0, 1.0, 3) * s.camera_shift * np.linalg.norm(p0 - centre)
+            shift = rng.uniform(-1.0, 1.0, 3) * s.camera_shift * numerics.norm(p0 - centre)
             angles = rng.uniform(-1.0, 1.0, 3) * np.deg2rad(s.camera_tilt_deg)
             dq = np.zeros(4)
-            mujoco.mju_axisAngle2Quat(dq, angles / max(np.linalg.norm(angles), 1e-12),
-                                      float(np.linalg.norm(angles)))
+            mujoco.mju_axisAngle2Quat(dq, angles / max(numerics.norm(angles), 1e-12),
+                                      numerics.norm(angles))
             q = np.zeros(4)
             mujoco.mju_mulQuat(q, q0, dq)  # about the camera's own axes
             m.cam_pos[i] = p0 + shift
@@ -393,11 +396,11 @@ class SceneVariation:
         centre = np.array([0.45, 0.0, 0.0])
         for i in range(m.ncam):
             shift = (rng.uniform(-1.0, 1.0, 3) * s.camera_shift * share
-                     * np.linalg.norm(m.cam_pos[i] - centre))
+                     * numerics.norm(m.cam_pos[i] - centre))
             angles = rng.uniform(-1.0, 1.0, 3) * np.deg2rad(s.camera_tilt_deg * share)
             dq, q = np.zeros(4), np.zeros(4)
-            mujoco.mju_axisAngle2Quat(dq, angles / max(np.linalg.norm(angles), 1e-12),
-                                      float(np.linalg.norm(angles)))
+            mujoco.mju_axisAngle2Quat(dq, angles / max(numerics.norm(angles), 1e-12),
+                                      numerics.norm(angles))
             mujoco.mju_mulQuat(q, m.cam_quat[i].copy(), dq)
             m.cam_pos[i] = m.cam_pos[i] + shift
             m.cam_quat[i] = q
@@ -439,7 +442,7 @@ class SceneVariation:
                 continue
             k = rng.uniform(lo, hi)
             geom.size[:] = np.array(_pad(dis.size)) * k
-            radius = float(np.linalg.norm(np.array(dis.size[:2] if dis.shape == "box" else dis.size[:1])) * k)
+            radius = float(numerics.norm(np.array(dis.size[:2] if dis.shape == "box" else dis.size[:1])) * k)
             spot = _free_spot(rng, dis, radius, keepout, placed)
             if spot is None:
                 continue
@@ -589,8 +592,8 @@ def _free_spot(rng: np.random.Generator, dis: Distractor, radius: float,
     for _ in range(200):
         xy = np.array([rng.uniform(*dis.region[0]), rng.uniform(*dis.region[1])])
         z = float(rng.choice(dis.z))
-        clear = all(np.linalg.norm(xy - np.asarray(c[:2], float)) > r + radius for c, r in keepout)
-        clear &= all(np.linalg.norm(xy - p) > rp + radius + 0.01 or abs(z - pz) > 0.05
+        clear = all(numerics.norm(xy - np.asarray(c[:2], float)) > r + radius for c, r in keepout)
+        clear &= all(numerics.norm(xy - p) > rp + radius + 0.01 or abs(z - pz) > 0.05
                      for p, rp, pz in placed)
         if clear:
             return xy, z
@@ -612,13 +615,13 @@ def _has_geom(m: mujoco.MjModel, name: str) -> bool:
 
 def _tilt(direction: np.ndarray, max_angle: float, rng: np.random.Generator) -> np.ndarray:
     """``direction`` turned by an angle up to ``max_angle`` about a random perpendicular axis."""
-    d = np.asarray(direction, float) / np.linalg.norm(direction)
+    d = np.asarray(direction, float) / numerics.norm(direction)
     axis = np.cross(d, rng.normal(size=3))
-    axis /= np.linalg.norm(axis)
+    axis /= numerics.norm(axis)
     a = rng.uniform(0.3, 1.0) * max_angle
     # Rodrigues' rotation of d about the unit axis by a
-    out = d * np.cos(a) + np.cross(axis, d) * np.sin(a) + axis * (axis @ d) * (1 - np.cos(a))
-    return out / np.linalg.norm(out)
+    out = d * np.cos(a) + np.cross(axis, d) * np.sin(a) + axis * numerics.dot(axis, d) * (1 - np.cos(a))
+    return out / numerics.norm(out)
 
 
 def _pattern(kind: str, rng: np.random.Generator, n: int, half: np.ndarray

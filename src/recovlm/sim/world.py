@@ -9,6 +9,7 @@ methods.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -16,6 +17,7 @@ from dataclasses import dataclass, field
 import mujoco
 import numpy as np
 
+from recovlm import numerics
 from recovlm.sim.gl import RenderingUnavailableError, gl_problem
 from recovlm.sim.ik import ArmIK, orientation_error
 from recovlm.sim.render import OffscreenRenderer
@@ -26,14 +28,14 @@ __all__ = ["CameraSpec", "MoveResult", "World", "down_orientation", "rot_z"]
 
 
 def rot_z(angle: float) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
+    c, s = math.cos(angle), math.sin(angle)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def down_orientation(yaw: float = 0.0) -> np.ndarray:
     """Gripper pointing straight down (approach axis -z), rotated by ``yaw`` about world z."""
     base = np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]])
-    return rot_z(yaw) @ base
+    return numerics.matmul(rot_z(yaw), base)
 
 
 @dataclass
@@ -107,7 +109,7 @@ class World:
     def ee_yaw(self) -> float:
         """Heading of the gripper's x axis in the table plane (radians)."""
         x_axis = self.ee_mat()[:, 0]
-        return float(np.arctan2(x_axis[1], x_axis[0]))
+        return math.atan2(x_axis[1], x_axis[0])
 
     def set_free_body_pose(self, body: str, pos, quat=(1.0, 0.0, 0.0, 0.0)) -> None:
         jid = self.model.body(body).jntadr[0]
@@ -140,15 +142,15 @@ class World:
         delta = np.asarray(delta, float)
         start = self.ee_pos()
         target = start + delta
-        self.target_mat = rot_z(delta_yaw) @ self.target_mat
+        self.target_mat = numerics.matmul(rot_z(delta_yaw), self.target_mat)
         steps = 0
         q_goal, _ = self.ik.solve(self.data.qpos, target, self.target_mat)
         steps += self._ramp_to(q_goal)
         steps += self.settle()
         for _ in range(max_corrections):
             residual = target - self.ee_pos()
-            rot_res = np.linalg.norm(orientation_error(self.ee_mat(), self.target_mat))
-            if np.linalg.norm(residual) < self.POSITION_TOL and rot_res < 2e-3:
+            rot_res = numerics.norm(orientation_error(self.ee_mat(), self.target_mat))
+            if numerics.norm(residual) < self.POSITION_TOL and rot_res < 2e-3:
                 break
             q_fix, _ = self.ik.solve(self.data.qpos, target, self.target_mat)
             # The servos sag under load by a steady offset; shift their targets by the joint
@@ -156,7 +158,7 @@ class World:
             self.data.ctrl[self.arm_act] += q_fix - self.data.qpos[self.arm_qpos_adr]
             steps += self.settle()
         achieved = self.ee_pos() - start
-        return MoveResult(delta, achieved, float(np.linalg.norm(target - self.ee_pos())), steps,
+        return MoveResult(delta, achieved, numerics.norm(target - self.ee_pos()), steps,
                           self.robot_contacts())
 
     def _ramp_to(self, q_goal: np.ndarray) -> int:
@@ -239,9 +241,9 @@ class World:
         b1, b2 = self.model.eq_obj1id[eq], self.model.eq_obj2id[eq]
         p1, r1 = self.data.xpos[b1], self.data.xmat[b1].reshape(3, 3)
         p2, r2 = self.data.xpos[b2], self.data.xmat[b2].reshape(3, 3)
-        rel_pos = r1.T @ (p2 - p1)
+        rel_pos = numerics.matmul(r1.T, p2 - p1)
         rel_quat = np.zeros(4)
-        mujoco.mju_mat2Quat(rel_quat, (r1.T @ r2).reshape(-1))
+        mujoco.mju_mat2Quat(rel_quat, numerics.matmul(r1.T, r2).reshape(-1))
         self.model.eq_data[eq, :3] = 0.0
         self.model.eq_data[eq, 3:6] = rel_pos
         self.model.eq_data[eq, 6:10] = rel_quat
@@ -324,9 +326,9 @@ class World:
         """Pixel coordinates (u right, v down) of a world point in a camera's image."""
         cam = self.data.camera(camera)
         pos, mat = cam.xpos, cam.xmat.reshape(3, 3)
-        local = mat.T @ (np.asarray(point, float) - pos)  # camera looks along -z, y up
-        fovy = np.deg2rad(self.model.camera(camera).fovy[0])
-        f = 0.5 * self.height / np.tan(0.5 * fovy)
+        local = numerics.matmul(mat.T, np.asarray(point, float) - pos)  # looks along -z, y up
+        fovy = math.radians(float(self.model.camera(camera).fovy[0]))
+        f = 0.5 * self.height / math.tan(0.5 * fovy)
         u = self.width / 2 + f * local[0] / -local[2]
         v = self.height / 2 - f * local[1] / -local[2]
         return np.array([u, v])

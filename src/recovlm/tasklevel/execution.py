@@ -38,6 +38,7 @@ import mujoco
 import numpy as np
 from pydantic import BaseModel, Field
 
+from recovlm import numerics
 from recovlm.sim.robot import GRIPPER_CLOSED, GRIPPER_PREFIX
 from recovlm.skills.library import (PreconditionError, Skill, SkillCall, SkillEffect,
                                     apply_effect, resolve_skill)
@@ -272,8 +273,8 @@ class SkillExecutor:
                 if abs(p[2] - pos[2]) > scenes.BRICK_H * 0.9:
                     continue
                 rel = p[:2] - pos[:2]
-                if abs(rel @ side) < 2 * scenes.BRICK_HALF + 0.012:
-                    room = min(room, abs(rel @ axis))
+                if abs(numerics.dot(rel, side)) < 2 * scenes.BRICK_HALF + 0.012:
+                    room = min(room, abs(numerics.dot(rel, axis)))
             score = room - 1e-3 * abs(_wrap(yaw - self.yaw))
             if score > best_room:
                 best, best_room = yaw, score
@@ -328,7 +329,7 @@ class SkillExecutor:
         for g in self._finger_geoms if geoms is None else geoms:
             r = d.geom_xmat[g].reshape(3, 3)
             c, half = m.geom_aabb[g, :3], m.geom_aabb[g, 3:]
-            low = min(low, d.geom_xpos[g][2] + float(r[2] @ c) - float(np.abs(r[2]) @ half))
+            low = min(low, d.geom_xpos[g][2] + numerics.dot(r[2], c) - numerics.dot(np.abs(r[2]), half))
         return float(low)
 
     def _release(self, aim: Callable[[], None] | None = None) -> None:
@@ -401,7 +402,7 @@ class SkillExecutor:
                 _quat_yaw(mat)
             yaw = min((_wrap(yaw + k * math.pi) for k in (0, 1)),
                       key=lambda a: abs(_wrap(a - self.yaw)))
-            low = pos[2] - max(float(np.abs(mat[2]) @ [scenes.BRICK_HALF, scenes.BRICK_HALF,
+            low = pos[2] - max(numerics.dot(np.abs(mat[2]), [scenes.BRICK_HALF, scenes.BRICK_HALF,
                                                         scenes.BRICK_H / 2]), 0.0)
             self._gripper(PREGRASP_CTRL)
             self._travel([pos[0], pos[1], low + GRASP_ABOVE_BOTTOM + 0.03], yaw)
@@ -520,13 +521,13 @@ def physical_differences(lw: LegoWorld, reference: ReferenceStructure,
         for k, b in enumerate(plate):
             if k in used or b["color"] != pb.color:
                 continue
-            if np.linalg.norm(np.array(b["pos"]) - goal) <= HALF_STUD:
+            if numerics.norm(np.array(b["pos"]) - goal) <= HALF_STUD:
                 hit = k
                 break
         if hit is None:
             near = [b for b in plate if b["slot"] == pb.slot.model_dump()]
             what = (f"a {near[0]['color']} brick off by "
-                    f"{1000 * np.linalg.norm(np.array(near[0]['pos']) - goal):.1f} mm"
+                    f"{1000 * numerics.norm(np.array(near[0]['pos']) - goal):.1f} mm"
                     if near else "nothing")
             out.append(f"the {pb.describe()} is missing ({what} there)")
             continue

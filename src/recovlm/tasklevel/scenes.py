@@ -30,12 +30,14 @@ the key light, and a small camera offset.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import mujoco
 import numpy as np
 
+from recovlm import numerics
 from recovlm.sim.scene import CameraSpec, add_box, add_camera, add_free_body, base_scene
 from recovlm.sim.variation import Distractor, SceneVariation
 from recovlm.sim.world import World, down_orientation
@@ -241,9 +243,9 @@ class LegoWorld:
         p1, r1 = d.xpos[b1], d.xmat[b1].reshape(3, 3)
         p2, r2 = d.xpos[b2], d.xmat[b2].reshape(3, 3)
         q = np.zeros(4)
-        mujoco.mju_mat2Quat(q, (r1.T @ r2).reshape(-1))
+        mujoco.mju_mat2Quat(q, numerics.matmul(r1.T, r2).reshape(-1))
         m.eq_data[eq, :3] = 0.0
-        m.eq_data[eq, 3:6] = r1.T @ (p2 - p1)
+        m.eq_data[eq, 3:6] = numerics.matmul(r1.T, p2 - p1)
         m.eq_data[eq, 6:10] = q
         m.eq_data[eq, 10] = 1.0
         d.eq_active[eq] = 1
@@ -307,7 +309,7 @@ class LegoWorld:
             bid = self.brick_ids[idx]
             pos = d.xpos[bid].copy()
             zaxis = d.xmat[bid].reshape(3, 3)[:, 2]
-            tilt = float(np.degrees(np.arccos(np.clip(abs(zaxis[2]), -1, 1))))
+            tilt = math.degrees(math.acos(min(1.0, abs(float(zaxis[2])))))
             on_plate = (abs(pos[0] - PLATE_ORIGIN[0] - SLOT_PITCH) < 2.6 * SLOT_PITCH
                         and abs(pos[1] - PLATE_ORIGIN[1]) < 1.6 * SLOT_PITCH and pos[2] < 0.12
                         and bid not in held_bodies)
@@ -317,7 +319,7 @@ class LegoWorld:
             out.append({
                 "color": color, "pos": pos.round(5).tolist(), "tilt_deg": round(tilt, 2),
                 "held": bid in held_bodies, "finger_contact": bid in touching,
-                "near_gripper_m": round(float(np.linalg.norm(pos - ee)), 4),
+                "near_gripper_m": round(numerics.norm(pos - ee), 4),
                 "on_plate": bool(on_plate), "in_pickup": bool(in_pickup),
                 "slot": snap(pos).model_dump() if on_plate else None,
             })

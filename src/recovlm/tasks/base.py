@@ -14,6 +14,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from recovlm import numerics
 from recovlm.sim.variation import TABLE_TILES, Distractor, SceneVariation
 from recovlm.sim.world import World
 from recovlm.spec import ProtocolSpec
@@ -260,7 +261,7 @@ class MotionTask(ABC):
         if actions:
             yaw0 = self.world.ee_yaw()
             res = self.world.move_ee(delta, dyaw)
-            dyaw_done = float(np.angle(np.exp(1j * (self.world.ee_yaw() - yaw0))))
+            dyaw_done = numerics.wrap_angle(self.world.ee_yaw() - yaw0)
             achieved, contacts = [*res.achieved.tolist(), dyaw_done], res.contacts
         else:
             achieved, contacts = [0.0] * 4, []

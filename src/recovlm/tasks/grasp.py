@@ -95,12 +95,14 @@ model's open pose, do not collide with the bottle.
 from __future__ import annotations
 
 import hashlib
+import math
 from abc import abstractmethod
 from typing import Any, ClassVar
 
 import mujoco
 import numpy as np
 
+from recovlm import numerics
 from recovlm.perception.color import blobs, largest_blob
 from recovlm.perception.detector import Box, OracleSegmentationDetector
 from recovlm.perception.overlay import BOX_PAD_PX
@@ -191,7 +193,7 @@ EFFECTS = {
 
 
 def bottle_tilt_deg(mat: np.ndarray) -> float:
-    return float(np.rad2deg(np.arccos(np.clip(mat[2, 2], -1.0, 1.0))))
+    return math.degrees(math.acos(min(1.0, max(-1.0, float(mat[2, 2])))))
 
 
 class GraspTask(DetectorBoxTask):
@@ -360,14 +362,14 @@ class GraspTask(DetectorBoxTask):
             dp = np.zeros(3)
             dp[k] = 1e-4
             jac[:, k] = (projected(p + dp) - projected(p - dp)) / 2e-4
-        p -= np.linalg.solve(jac, projected(p) - target)
+        p -= numerics.solve(jac, projected(p) - target)
         w.teleport_ee([IK_SEED_X, p[1], p[2]], HORIZONTAL)  # a seed pose the IK reaches from home
         for _ in range(6):
             w.teleport_ee(p, HORIZONTAL)
             r = self._tape_features(p) - target
             if np.max(np.abs(r)) < 0.1:
                 break
-            p -= np.linalg.solve(jac, r)
+            p -= numerics.solve(jac, r)
         return p
 
     def _solve_inputs(self) -> str:
@@ -442,7 +444,7 @@ class GraspTask(DetectorBoxTask):
 
     def bottle_displacement(self) -> float:
         """Horizontal distance of the bottle from where it stood at the episode start (m)."""
-        return float(np.linalg.norm(self.world.body_pos("bottle")[:2] - self._bottle_xy0))
+        return float(numerics.norm(self.world.body_pos("bottle")[:2] - self._bottle_xy0))
 
     def fingers_on_bottle(self) -> bool:
         """Both fingers touch the bottle's body (a grip on the cap alone does not count)."""
@@ -477,7 +479,7 @@ class GraspTask(DetectorBoxTask):
         w = self.world
         events: list[str] = []
         offset = w.ee_pos() - self._pregrasp
-        self._dist_at_finish = float(np.linalg.norm(offset))
+        self._dist_at_finish = float(numerics.norm(offset))
         events.append("grasp from " + ", ".join(f"d{a}={v * 100:+.1f} cm" for a, v in zip("xyz", offset))
                       + " of the pre-grasp pose")
         self._note_bottle(events, "before the grasp")
@@ -519,7 +521,7 @@ class GraspTask(DetectorBoxTask):
         """``in_hand_tilt_deg`` is the bottle's tilt: after the lift, how it hangs in the hand."""
         w = self.world
         return {"success": self._success, "knocked_over": float(self._knocked_at is not None),
-                "grasp_pose_distance_m": float(np.linalg.norm(w.ee_pos() - self._pregrasp))
+                "grasp_pose_distance_m": float(numerics.norm(w.ee_pos() - self._pregrasp))
                 if not self.done else self._final_distance(),
                 "bottle_displacement_m": self._max_push if self._closed
                 else max(self._max_push, self.bottle_displacement()),
@@ -527,7 +529,7 @@ class GraspTask(DetectorBoxTask):
 
     def _final_distance(self) -> float:
         if not hasattr(self, "_dist_at_finish") or self._dist_at_finish is None:
-            return float(np.linalg.norm(self.world.ee_pos() - self._pregrasp))
+            return float(numerics.norm(self.world.ee_pos() - self._pregrasp))
         return self._dist_at_finish
 
     def description(self) -> dict[str, str]:

@@ -43,6 +43,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from recovlm import numerics
 from recovlm.perception.color import largest_blob, mask
 from recovlm.perception.servo import PerceptionError, ServoError, features_for
 from recovlm.sim.scene import BLUE, GREEN, RED, CameraSpec, add_box, add_camera, add_free_body, base_scene
@@ -172,7 +173,7 @@ class LegoAssembly(MotionTask):
                 "start_distance_m": round(float(dist), 5)}
 
     def metrics(self) -> dict[str, float]:
-        return {"final_distance_m": float(np.linalg.norm(self.world.body_pos("brick") - self.target()))}
+        return {"final_distance_m": float(numerics.norm(self.world.body_pos("brick") - self.target()))}
 
     def description(self) -> dict[str, str]:
         return {"tool": "the yellow Lego brick held by the gripper", "target": "the red squares",

@@ -24,6 +24,7 @@ it stops at the first), so the ceiling is 2.1 degrees (about 1 degree on average
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import cv2
@@ -152,7 +153,7 @@ class Rotation(DetectorBoxTask):
 
     def block_yaw(self) -> float:
         mat = self.world.body_mat("block")
-        return float(np.arctan2(mat[1, 0], mat[0, 0]))
+        return math.atan2(mat[1, 0], mat[0, 0])
 
     def metrics(self) -> dict[str, float]:
         return {"final_angle_error_deg": angle_between_axes_deg(self.world.ee_yaw(), self.block_yaw())}
@@ -168,7 +169,7 @@ class Rotation(DetectorBoxTask):
 
 def _line_angle_deg(d: np.ndarray) -> float:
     """Heading (deg) of an image direction (du, dv), y-up, as an undirected line in [0, 180)."""
-    return float(np.rad2deg(np.arctan2(-d[1], d[0])) % 180.0)
+    return math.degrees(math.atan2(-d[1], d[0])) % 180.0
 
 
 def _fold(angle_deg: float) -> float:

@@ -32,12 +32,14 @@ per axis, so a perfect controller reaches coverage 1.0 and about 12 px (the view
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import mujoco
 import numpy as np
 from shapely.geometry import Polygon, box
 
+from recovlm import numerics
 from recovlm.perception.color import largest_blob
 from recovlm.perception.servo import PerceptionError, ServoError, features_for
 from recovlm.sim.scene import BLUE, GREEN, RED, CameraSpec, add_box, add_camera, add_free_body, base_scene
@@ -156,7 +158,7 @@ class TargetReach(MotionTask):
         w.close_on("cube")
         w.settle()
         return {"goal_xy": goal.round(4).tolist(), "start_xy": start.round(4).tolist(),
-                "start_distance_m": round(float(np.linalg.norm(start - goal)), 4)}
+                "start_distance_m": round(float(numerics.norm(start - goal)), 4)}
 
     def goal_xy(self) -> np.ndarray:
         return self.world.data.mocap_pos[self.world.model.body("goal").mocapid[0]][:2].copy()
@@ -165,14 +167,14 @@ class TargetReach(MotionTask):
         w = self.world
         cube = w.body_pos("cube")
         mat = w.body_mat("cube")
-        yaw = float(np.arctan2(mat[1, 0], mat[0, 0]))
+        yaw = math.atan2(mat[1, 0], mat[0, 0])
         goal = self.goal_xy()
         # The cube's footprint centre on the table, so that a cube right above the goal scores 0
         # whatever the camera's parallax.
-        px = np.linalg.norm(w.project("top", [cube[0], cube[1], 0.0])
+        px = numerics.norm(w.project("top", [cube[0], cube[1], 0.0])
                             - w.project("top", [goal[0], goal[1], 0.0]))
         return {"coverage": coverage(cube[:2], yaw, goal), "pixel_distance": float(px),
-                "distance_m": float(np.linalg.norm(cube[:2] - goal))}
+                "distance_m": float(numerics.norm(cube[:2] - goal))}
 
     def description(self) -> dict[str, str]:
         return {"tool": "the blue cube held by the gripper", "target": "the red square",

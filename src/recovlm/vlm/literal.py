@@ -33,6 +33,7 @@ policy, cache, logs and report as a real model; its answers cost nothing and are
 
 from __future__ import annotations
 
+import math
 import json
 import re
 import time
@@ -45,6 +46,7 @@ import cv2
 import numpy as np
 from pydantic import BaseModel
 
+from recovlm import numerics
 from recovlm.perception.color import HSV_RANGES, Blob, blobs, mask
 from recovlm.vlm._backend import finish_response
 from recovlm.vlm.base import ImagePart, Message, Usage, VLMResponse
@@ -369,7 +371,7 @@ def _long_side_angle(image: np.ndarray, name: str, within: _Thing | None) -> flo
     d = np.array([np.cos(np.deg2rad(ang)), np.sin(np.deg2rad(ang))])
     if h > w:
         d = np.array([-d[1], d[0]])
-    return float(np.rad2deg(np.arctan2(-d[1], d[0])) % 180.0)
+    return math.degrees(math.atan2(-d[1], d[0])) % 180.0
 
 
 def _fold(deg: float) -> float:
@@ -549,7 +551,7 @@ class LiteralClient:
         offset = _point(target, hit.group("gp")) - _point(tool, hit.group("tp"))
         rows = hit.group("rel") == "the same height as" or hit.group("side") in ("above", "below")
         axis = np.array([0.0, 1.0]) if rows else np.array([1.0, 0.0])
-        along = float(offset @ axis)
+        along = numerics.dot(offset, axis)
         scale = reading.px_per_cm(image, 1 if rows else 0)
         if hit.group("gap"):  # "about 1 cm left of": the tool stops that far short
             sign = 1.0 if hit.group("side") in ("left of", "above") else -1.0
@@ -559,8 +561,8 @@ class LiteralClient:
             return "aligned", (f"{hit.group('tp')} of {hit.group('tool')} is {abs(along):.0f} px "
                                f"({abs(along) / scale:.1f} cm) from {hit.group('gp')} of "
                                f"{hit.group('target')} in the {cam} image: aligned")
-        best = max(moves, key=lambda o: float((o.direction if o.direction is not None
-                                              else np.zeros(2)) @ (axis * along)))
+        best = max(moves, key=lambda o: numerics.dot(o.direction if o.direction is not None
+                                              else np.zeros(2), axis * along))
         return best.name, (f"{hit.group('tool')} is {abs(along):.0f} px ({abs(along) / scale:.1f} "
                            f"cm) {'above' if rows and along > 0 else 'below' if rows else 'left of' if along > 0 else 'right of'} "
                            f"{hit.group('gp')} of {hit.group('target')} in the {cam} image; "
@@ -574,7 +576,7 @@ class LiteralClient:
         if len(pieces.pieces) < 2:
             raise LiteralReadError(f"{par.group('tool')}: two pieces are not visible")
         d = pieces.pieces[0] - pieces.pieces[1]
-        tool_angle = float(np.rad2deg(np.arctan2(-d[1], d[0])) % 180.0)
+        tool_angle = math.degrees(math.atan2(-d[1], d[0])) % 180.0
         box = None
         box_name = next((n for n in (reading.target or "",) if "box" in n), None)
         if box_name:
