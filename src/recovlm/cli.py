@@ -100,6 +100,7 @@ def run_cmd(
     seed: int = typer.Option(0, help="Run seed; episode seeds derive from it"),
     out: Path = typer.Option(Path("runs/latest"), help="Output directory"),
     resume: bool = typer.Option(False, help="Continue a run in OUT, skipping finished episodes"),
+    accept_provenance: bool = typer.Option(False, help="With --resume: add to a folder whose episodes another setup made (other MuJoCo, renderer, recovlm...; see run.json's provenance)"),
     frames: bool = typer.Option(True, help="Save every step's camera images as JPEG files"),
     base_url: Optional[str] = typer.Option(None, help="OpenAI-compatible server URL for --vlm openai:MODEL (vLLM, Ollama...)"),
     cache: Optional[Path] = typer.Option(None, help="VLM response cache file (SQLite)"),
@@ -118,6 +119,9 @@ def run_cmd(
     variation: str = typer.Option("clean", help="Scene variation level: clean (the paper's scenes, default) | mild | hard (light, camera, textures, distractors, sensor; seeded from each episode's seed)"),
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
+    from recovlm.eval.outdir import accept_provenance_changes
+
+    accept_provenance_changes(accept_provenance)
     from recovlm.spec import is_spec_path
     from recovlm.tasklevel.trials import SUITES
 
@@ -427,6 +431,7 @@ def bench_cmd(
     rpm: Optional[float] = typer.Option(None, help="Request limit per minute, all workers together"),
     tpm: Optional[float] = typer.Option(None, help="Token limit per minute, all workers together"),
     resume: bool = typer.Option(False, help="Continue a sweep in OUT, skipping finished episodes"),
+    accept_provenance: bool = typer.Option(False, help="With --resume: add to a folder whose episodes another setup made (other MuJoCo, renderer, recovlm...; see run.json's provenance)"),
     dry_run: bool = typer.Option(False, help="Print queries, images, tokens and cost; send nothing"),
     tasks: Optional[str] = typer.Option(None, help="Only these tasks (comma-separated)"),
     policies: Optional[str] = typer.Option(
@@ -443,6 +448,9 @@ def bench_cmd(
     address: Optional[str] = typer.Option(None, help="With --executor ray: the cluster (auto, ray://host:10001); default: the config's address, else a Ray started here"),
 ) -> None:
     """Run a sweep (tasks x policies x strategies x models x seeds) from a config; write tables."""
+    from recovlm.eval.outdir import accept_provenance_changes
+
+    accept_provenance_changes(accept_provenance)
     if workers < 1 or max_concurrency < 1:
         fail("--workers and --max-concurrency must be at least 1")
     if (rpm is not None and rpm <= 0) or (tpm is not None and tpm <= 0):

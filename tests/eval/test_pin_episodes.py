@@ -63,13 +63,13 @@ def sweep_records(out: Path) -> dict[str, list[dict[str, Any]]]:
     return cells
 
 
-def first_difference(got: Any, want: Any, path: str = "") -> str | None:
-    """Where ``got`` first differs from ``want`` (floats to a relative 1e-6), or None."""
+def first_difference(got: Any, want: Any, path: str = "", rel_tol: float = 1e-6) -> str | None:
+    """Where ``got`` first differs from ``want`` (floats to ``rel_tol``), or None."""
     if isinstance(want, dict) and isinstance(got, dict):
         for k in sorted(set(want) | set(got)):
             if k not in got or k not in want:
                 return f"{path}.{k}: {'missing' if k not in got else 'unexpected'}"
-            d = first_difference(got[k], want[k], f"{path}.{k}")
+            d = first_difference(got[k], want[k], f"{path}.{k}", rel_tol)
             if d:
                 return d
         return None
@@ -77,13 +77,13 @@ def first_difference(got: Any, want: Any, path: str = "") -> str | None:
         if len(got) != len(want):
             return f"{path}: {len(got)} items, golden {len(want)}"
         for i, (g, w) in enumerate(zip(got, want)):
-            d = first_difference(g, w, f"{path}[{i}]")
+            d = first_difference(g, w, f"{path}[{i}]", rel_tol)
             if d:
                 return d
         return None
     if (isinstance(want, float) or isinstance(got, float)) and not isinstance(want, bool) \
             and isinstance(want, (int, float)) and isinstance(got, (int, float)):
-        return None if math.isclose(got, want, rel_tol=1e-6, abs_tol=1e-9) else \
+        return None if math.isclose(got, want, rel_tol=rel_tol, abs_tol=1e-3 * rel_tol) else \
             f"{path}: {got!r}, golden {want!r}"
     return None if got == want else f"{path}: {str(got)[:200]!r}, golden {str(want)[:200]!r}"
 

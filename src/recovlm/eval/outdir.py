@@ -14,6 +14,14 @@ change answers (image size, replanning rounds...), and the record schema. ``--re
 it with the run being started and refuses a mismatch in one line that names every field that
 differs, so a summary never counts episodes of another run. A folder written before
 ``run.json`` existed is checked against what its records say (task, policy, strategy).
+
+**The provenance.** ``run.json`` also records the software the episodes were made with
+(:mod:`recovlm.eval.provenance`: versions, the C library, the CPU's FMA, the GL renderer, the
+BLAS kernel...). A resume on a setup that differs in a way that can change episodes (another
+MuJoCo, Mesa or renderer, another recovlm...) is refused in one line naming each difference,
+unless the caller accepts it (``--accept-provenance``, :func:`accept_provenance_changes`);
+every resume whose provenance differs at all, accepted or harmless, is appended to
+``provenance_resumed`` so the folder says what made each of its parts.
 """
 
 from __future__ import annotations
@@ -24,10 +32,22 @@ import os
 from pathlib import Path
 from typing import Any
 
+from recovlm.eval import provenance
 from recovlm.eval.records import RECORD_SCHEMA, write_json_atomic
 
 LOCK_FILE = ".recovlm.lock"
 RUN_FILE = "run.json"
+
+#: set by ``--accept-provenance``: a resume may add episodes made on a setup that differs
+_accept_provenance = False
+
+
+def accept_provenance_changes(accept: bool = True) -> None:
+    """Let resumes in this process add to folders whose episodes another setup made (the
+    command line's ``--accept-provenance``; process-wide, since sweeps open folders from
+    threads)."""
+    global _accept_provenance
+    _accept_provenance = bool(accept)
 
 
 class OutputDirError(RuntimeError):
@@ -112,7 +132,9 @@ def check_identity(out: Path, identity: dict[str, Any], records: list[dict[str, 
     """
     out = Path(out)
     path = out / RUN_FILE
-    wanted = {"record_schema": RECORD_SCHEMA, "identity": identity}
+    here = provenance.collect()
+    wanted: dict[str, Any] = {"record_schema": RECORD_SCHEMA, "identity": identity,
+                              "provenance": here}
     if records:
         diffs: list[str] = []
         schemas = sorted({int(r.get("record_schema", 1)) for r in records})
@@ -140,6 +162,8 @@ def check_identity(out: Path, identity: dict[str, Any], records: list[dict[str, 
         if diffs:
             raise OutputDirError(f"{out} holds results of another run ({'; '.join(diffs)}); "
                                  "resume it with the same options or choose another --out")
+        if stored is not None:
+            wanted = _resumed_provenance(out, stored, wanted)
         if stored == wanted:
             return
     try:
@@ -147,3 +171,26 @@ def check_identity(out: Path, identity: dict[str, Any], records: list[dict[str, 
     except OSError as err:
         raise OutputDirError(f"cannot write to output directory {out}: "
                              f"{err.strerror or err}") from None
+
+
+def _resumed_provenance(out: Path, stored: dict[str, Any], wanted: dict[str, Any]
+                        ) -> dict[str, Any]:
+    """The ``run.json`` a resume leaves: the first run's provenance kept, this setup's added
+    to ``provenance_resumed`` where it differs; refused where it differs in a way that can
+    change episodes and the caller has not accepted that."""
+    first = stored.get("provenance")
+    if not isinstance(first, dict):  # written before provenance was recorded: start it now
+        return {**stored, "provenance": wanted["provenance"]}
+    here = wanted["provenance"]
+    history = [h for h in stored.get("provenance_resumed", []) if isinstance(h, dict)]
+    last = history[-1]["provenance"] if history else first
+    if here == last:
+        return stored
+    changes = provenance.episode_changes(first, here)
+    if changes and not _accept_provenance:
+        raise OutputDirError(f"{out}'s episodes were made on another setup ({'; '.join(changes)}),"
+                             " so this machine would not give the same episodes: resume it where "
+                             "it ran, choose another --out, or pass --accept-provenance to add "
+                             "to it anyway")
+    history.append({"provenance": here, "episode_changes": changes})
+    return {**stored, "provenance": first, "provenance_resumed": history}
