@@ -1,7 +1,13 @@
 """A real Ray cluster of two nodes on this machine, for the multi-node tests and benchmarks:
 ``ray start --head --block`` and a second ``ray start --address --block`` (its own raylet,
 its own node id), each in its own session on free ports, so that stopping it kills its
-processes only (never ``ray stop``, which would stop every Ray on the machine)."""
+processes only (never ``ray stop``, which would stop every Ray on the machine).
+
+Every wait has a deadline that holds on a loaded 2-core machine (:data:`START_DEADLINE_S`,
+``RECOVLM_TEST_RAY_START_S`` overrides it) and watches the ``ray start`` process too: a node
+whose ``ray start`` exits (a port taken between :func:`free_port` and its bind, say) fails at
+once, and the head is started again once on fresh ports; a failure says what did not come up,
+how long it waited, the machine's load, and the last lines ``ray start`` printed."""
 
 from __future__ import annotations
 
@@ -11,9 +17,18 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 from typing import Any
+
+#: seconds a node may take to come up: generous, because two busy loops beside the suite on
+#: 2 cores slow Ray's many processes' start several times
+START_DEADLINE_S = float(os.environ.get("RECOVLM_TEST_RAY_START_S", "240"))
+
+
+class ClusterStartError(RuntimeError):
+    """A node of the test cluster did not come up (the message says which part and why)."""
 
 
 def free_port() -> int:
@@ -46,13 +61,50 @@ def _accepts(port: int) -> bool:
         return False
 
 
-def _wait(ok: Any, what: str, timeout: float = 90.0) -> None:
+def _tail(path: Path | None, lines: int = 8) -> str:
+    try:
+        text = path.read_text(encoding="utf-8", errors="replace") if path else ""
+    except OSError:
+        return ""
+    return " | ".join(text.strip().splitlines()[-lines:])
+
+
+def _wait(ok: Any, what: str, timeout: float | None = None,
+          procs: list[subprocess.Popen] | None = None) -> None:
+    """Poll ``ok()`` until it holds; fail at once if one of ``procs`` (``ray start --block``
+    processes) has exited, and after ``timeout`` seconds otherwise, naming ``what``."""
+    timeout = START_DEADLINE_S if timeout is None else timeout
     t0 = time.monotonic()
-    while time.monotonic() - t0 < timeout:
+    while True:
         if ok():
             return
+        for proc in procs or []:
+            if not getattr(proc, "stopped", False) and proc.poll() is not None:
+                raise ClusterStartError(
+                    f"{what} did not come up: `ray start` exited with {proc.returncode} after "
+                    f"{time.monotonic() - t0:.1f} s; it said: "
+                    f"{_tail(getattr(proc, 'log_path', None)) or '(nothing)'}")
+        if time.monotonic() - t0 > timeout:
+            load = " ".join(f"{x:.1f}" for x in os.getloadavg())
+            logs = "; ".join(f"`ray start` said: {_tail(getattr(p, 'log_path', None))}"
+                             for p in procs or [] if _tail(getattr(p, 'log_path', None)))
+            raise ClusterStartError(f"{what} did not come up in {timeout:.0f} s (load average "
+                                    f"{load})" + (f"; {logs}" if logs else ""))
         time.sleep(0.2)
-    raise RuntimeError(f"timed out waiting for {what}")
+
+
+def ensure_auth_token() -> None:
+    """Ray 2.61 and later start clusters with token authentication: every node and the driver
+    need one token. Make sure the default one exists, as a bare ``ray.init()`` and Ray's own
+    throwaway test clusters do (``~/.ray/auth_token``, or ``RAY_AUTH_TOKEN_PATH``); `ray start`
+    refuses to start without it."""
+    try:
+        from ray._raylet import (AuthenticationMode, AuthenticationTokenLoader,
+                                 get_authentication_mode)
+    except ImportError:  # a Ray from before token authentication
+        return
+    if get_authentication_mode() == AuthenticationMode.TOKEN:
+        AuthenticationTokenLoader.instance().create_token_if_missing()
 
 
 def alive_nodes() -> int:
@@ -94,22 +146,45 @@ class TwoNodeCluster:
                f"--node-manager-port={free_port()}",  # fixed: kill_node_id finds it by port
                *([] if self.log_monitor else ["--include-log-monitor=false"]),
                *args]
-        proc = subprocess.Popen(cmd, env=self.env, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL, start_new_session=True)
+        log = tempfile.NamedTemporaryFile(prefix="ray-start-", suffix=".log", delete=False)
+        proc = subprocess.Popen(cmd, env=self.env, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+        log.close()
+        proc.log_path = Path(log.name)  # type: ignore[attr-defined]
         self.procs.append(proc)
         return proc
 
-    def start_node(self) -> None:
+    def start_node(self) -> subprocess.Popen:
         """One more raylet joining the head (on the same machine: its own node id)."""
-        self._start(f"--address={self.address}", "--node-ip-address=127.0.0.1")
+        return self._start(f"--address={self.address}", "--node-ip-address=127.0.0.1")
+
+    def _start_head(self) -> subprocess.Popen:
+        client = ([f"--ray-client-server-port={free_port()}"]  # not Ray's fixed 10001
+                  if importlib.util.find_spec("grpc") else [])  # (ray[client] only)
+        head = self._start("--head", f"--port={self.port}", "--node-ip-address=127.0.0.1",
+                           "--include-dashboard=false", *client)
+        _wait(lambda: _accepts(self.port), f"the head node's GCS (port {self.port})",
+              procs=[head])
+        return head
 
     def __enter__(self) -> "TwoNodeCluster":
+        ensure_auth_token()
         try:
-            client = ([f"--ray-client-server-port={free_port()}"]  # not Ray's fixed 10001
-                      if importlib.util.find_spec("grpc") else [])  # (ray[client] only)
-            self._start("--head", f"--port={self.port}", "--node-ip-address=127.0.0.1",
-                        "--include-dashboard=false", *client)
-            _wait(lambda: _accepts(self.port), "the head node's GCS")
+            try:
+                self._start_head()
+            except ClusterStartError as first:
+                if self.procs[-1].poll() is None:
+                    raise  # still starting after the deadline: another try would not help
+                # it exited: most often a port taken since free_port(); once more, new ports
+                self.stop()
+                self.procs.clear()
+                self.port = free_port()
+                self.address = f"127.0.0.1:{self.port}"
+                try:
+                    self._start_head()
+                except ClusterStartError as second:
+                    raise ClusterStartError(f"{second} (and before, on other ports: {first})") \
+                        from None
             self.start_node()
         except BaseException:
             self.stop()
@@ -121,7 +196,15 @@ class TwoNodeCluster:
         import ray
 
         ray.init(address=self.address, log_to_driver=False, configure_logging=False)
-        _wait(lambda: alive_nodes() >= nodes, f"{nodes} alive nodes")
+        self.wait_for_nodes(nodes)
+
+    def wait_for_nodes(self, nodes: int = 2) -> None:
+        """Until ``nodes`` nodes are alive (this process is connected), or a clear error."""
+        try:
+            _wait(lambda: alive_nodes() >= nodes, f"{nodes} alive nodes of the cluster at "
+                  f"{self.address}", procs=self.procs)
+        except ClusterStartError as err:
+            raise ClusterStartError(f"{err} (alive: {alive_nodes()})") from None
 
     def kill_node_id(self, node_id: str) -> None:
         """Stop the node ``node_id`` (its raylet and workers: as a lost machine goes); never
@@ -147,6 +230,7 @@ class TwoNodeCluster:
     def _stop(proc: subprocess.Popen) -> None:
         """Every process of the node's session (Ray's workers set their own process group,
         so a group kill would miss them): SIGTERM, then SIGKILL for what is left."""
+        proc.stopped = True  # type: ignore[attr-defined]  (on purpose: no wait watches it)
         for sig, pause in ((signal.SIGTERM, 3.0), (signal.SIGKILL, 0.0)):
             left = _session(proc.pid)
             for pid in left:
@@ -165,6 +249,10 @@ class TwoNodeCluster:
     def stop(self) -> None:
         for proc in reversed(self.procs):
             self._stop(proc)
+            try:
+                proc.log_path.unlink()  # type: ignore[attr-defined]
+            except (AttributeError, OSError):
+                pass
         try:
             if self.previous is not None:
                 self.current.write_text(self.previous)

@@ -7,7 +7,6 @@ server; a node lost mid-sweep loses nothing (its episodes run on the other node)
 from __future__ import annotations
 
 import os
-import time
 
 import pytest
 
@@ -52,9 +51,7 @@ def cluster(two_nodes):
     machine goes) joins again first, only for a test that comes after it."""
     if alive_nodes() < 2:
         two_nodes.start_node()
-        deadline = time.time() + 90
-        while time.time() < deadline and alive_nodes() < 2:
-            time.sleep(0.5)
+        two_nodes.wait_for_nodes(2)
     assert alive_nodes() >= 2
     return two_nodes
 
