@@ -198,7 +198,8 @@ def test_the_server_enforces_its_limits_and_stop(sim_server):
         client.stop()
         with pytest.raises(RobotError, match="stopped \\(POST /stop\\)"):
             client.step(ep.episode_id, i, Move(kind="move", translation_m=(-0.01, 0, 0)))
-        again = client.start_episode(1, None)  # a new episode may move again
+        client.resume()  # the operator releases the stop; then a new episode may move
+        again = client.start_episode(1, None)
         client.step(again.episode_id, 0, Move(kind="hold"))
     finally:
         client.close()

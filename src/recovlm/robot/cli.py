@@ -5,6 +5,7 @@ build, one clear line for errors a user can fix."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, Callable, NoReturn, Optional
 
@@ -15,9 +16,11 @@ def parse_box(text: str) -> tuple[tuple[float, float, float], tuple[float, float
     """``xmin,ymin,zmin,xmax,ymax,zmax`` (metres) -> a box; a clear error otherwise."""
     try:
         v = [float(x) for x in text.split(",")]
+        if not all(math.isfinite(x) for x in v):
+            raise ValueError
     except ValueError:
-        raise ValueError(f"--workspace {text!r}: six numbers, xmin,ymin,zmin,xmax,ymax,zmax "
-                         "(metres)") from None
+        raise ValueError(f"--workspace {text!r}: six finite numbers, xmin,ymin,zmin,xmax,ymax,"
+                         "zmax (metres)") from None
     if len(v) != 6:
         raise ValueError(f"--workspace {text!r}: six numbers, xmin,ymin,zmin,xmax,ymax,zmax, "
                          f"got {len(v)}")
@@ -58,8 +61,9 @@ def serve(sim: Optional[str], kinova: Optional[Path], host: str, port: int,
 
     try:
         box = parse_box(workspace) if workspace else None
-        if max_translation_m <= 0 or max_yaw_deg <= 0:
-            raise ValueError("--max-translation-m and --max-yaw-deg must be positive")
+        if not all(math.isfinite(v) and v > 0 for v in (max_translation_m, max_yaw_deg)):
+            raise ValueError(f"--max-translation-m {max_translation_m} and --max-yaw-deg "
+                             f"{max_yaw_deg}: each must be a finite positive number")
         if image_format not in (None, "jpeg", "png"):
             raise ValueError(f"--image-format must be jpeg or png, not {image_format!r}")
         robot = build_robot(sim, kinova, elements, max_translation_m, max_yaw_deg)

@@ -3,8 +3,10 @@
 :class:`RobotClient` speaks the wire protocol of :mod:`recovlm.robot.server` with httpx. A
 request that fails in transport (refused, reset, timed out) is sent again, the same bytes and
 the same ``step_id``, a few times with a growing pause; then :class:`RobotConnectionError`
-ends the run. An answer the server gives (a 4xx or 5xx with its reason) is not retried: it is
-the robot saying no.
+ends the run. A request has a total deadline (``timeout`` seconds for the whole answer, so
+a server that trickles a byte at a time cannot hold the run: a socket's read timeout
+restarts with every byte). An answer the server gives (a 4xx or 5xx with its reason) is not
+retried: it is the robot saying no.
 
 :class:`RobotEpisode` gives the episode loop of :mod:`recovlm.eval.runner` what it expects of
 a task (``reset``, ``observe``, ``step``, ``step_actions``, ``move_continuous``,
@@ -12,7 +14,9 @@ a task (``reset``, ``observe``, ``step``, ``step_actions``, ``move_continuous``,
 decision in action names becomes a relative Cartesian move: the spec's effects times the step
 size of this step (shrinking by the protocol's factor), exactly as the simulator computes it,
 so a run through the server logs the same episodes as one in process. It counts the step
-budget and marks the last step ``final``.
+budget and marks the last step ``final``, and it cuts every move at the spec's
+``workspace`` box (as the simulator cuts at its task's box, with the same event), whatever
+box the server holds.
 """
 
 from __future__ import annotations
@@ -29,13 +33,15 @@ from PIL import Image
 
 from recovlm.robot.base import (PROTOCOL_VERSION, EpisodeInfo, Move, Pose, RobotConnectionError,
                                 RobotError, RobotInfo, StepRequest, StepResult)
+from recovlm.robot.server import limit_to_workspace
 from recovlm.spec import TaskSpec
 from recovlm.tasks.base import Observation, StepOutcome
+from recovlm.vlm.retry import DeadlineExceeded, with_deadline
 from recovlm.vlm.urls import URLError, check_url
 
 #: pauses (seconds) between transport retries of one request
 RETRY_PAUSES = (0.2, 0.5, 1.0)
-_TRANSPORT_ERRORS = (httpx.TransportError,)
+_TRANSPORT_ERRORS = (httpx.TransportError, DeadlineExceeded)
 
 
 def decode_image(entry: dict[str, str]) -> np.ndarray:
@@ -55,8 +61,11 @@ class RobotClient:
             check_url(url, "--robot")
         except URLError as err:
             raise RobotError(str(err)) from None
+        if not (isinstance(timeout, (int, float)) and 0 < timeout < float("inf")):
+            raise RobotError(f"robot client timeout {timeout!r}: a finite number of seconds")
         self.url = url.rstrip("/")
         self.retry_pauses = tuple(retry_pauses)
+        self.timeout = float(timeout)
         self._http = httpx.Client(base_url=self.url, timeout=timeout)
 
     def close(self) -> None:
@@ -70,7 +79,8 @@ class RobotClient:
             if attempt:
                 time.sleep(self.retry_pauses[attempt - 1])
             try:
-                resp = self._http.request(method, path, json=json, params=params)
+                resp = with_deadline(lambda: self._http.request(method, path, json=json,
+                                                                params=params), self.timeout)
             except _TRANSPORT_ERRORS as err:
                 last = err
                 continue
@@ -119,6 +129,10 @@ class RobotClient:
 
     def stop(self) -> None:
         self._request("POST", "/stop")
+
+    def resume(self) -> None:
+        """Release a stop (``POST /resume``): the operator has checked the arm."""
+        self._request("POST", "/resume")
 
     def home(self) -> None:
         self._request("POST", "/home")
@@ -274,6 +288,17 @@ class RobotEpisode:
         if self.done:
             raise RuntimeError("episode is over; call reset()")
 
+    def _inside_workspace(self, move: Move) -> tuple[Move, list[str]]:
+        """The move cut at the spec's workspace box, and the cut's event (none if inside)."""
+        box = self.task_spec.workspace
+        if box is None or move.kind != "move" or not any(move.translation_m):
+            return move, []
+        here = np.asarray(self.client.pose().xyz, float)
+        cut, events = limit_to_workspace(here, np.asarray(move.translation_m, float), box)
+        if not events:
+            return move, []
+        return move.model_copy(update={"translation_m": tuple(float(v) for v in cut)}), events
+
     def _send(self, move: Move) -> StepResult:
         res = self.client.step(self._episode_id, self.step_index, move)
         if res.replayed:  # the log says a request was retried (it moved once)
@@ -283,7 +308,9 @@ class RobotEpisode:
     def _made_step(self, label: str, size: float, requested: list[float],
                    move: Move) -> StepOutcome:
         final = self.step_index + 1 >= self.task_spec.protocol.max_steps
+        move, cut = self._inside_workspace(move)
         res = self._send(move.model_copy(update={"final": final}))
+        res.events[:0] = [e for e in cut if e not in res.events]
         self.step_index += 1
         self.done = final or res.done
         self._metrics = self._measured(dict(res.metrics))

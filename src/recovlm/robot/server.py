@@ -9,15 +9,20 @@ Routes (bodies are the pydantic models of :mod:`recovlm.robot.base`):
 ``GET  /observe``   ``{"episode_id", "images": {camera: {"format", "data"}}}``
 ``GET  /pose``      :class:`Pose` of the tool
 ``POST /step``      :class:`StepRequest` -> :class:`StepResult`
-``POST /stop``      halt now; every move is refused until a new episode starts
-``POST /home``      go to the home pose (no episode needed)
+``POST /stop``      halt now; nothing moves (no step, episode start or home) until a resume
+``POST /resume``    release a stop (the operator has checked the arm): episodes may start
+``POST /home``      go to the home pose (no episode needed; refused while stopped)
 =================== ==================================================================
 
 Why the server and not the client holds the safety rules: a client is whatever a user runs
 (any policy, any bug); the server is next to the arm. It cuts every move at its workspace box
 (the move is shortened to the boundary, and the step's events say so, as in the simulator),
 refuses a move longer than ``max_translation_m`` or a turn past ``max_yaw_deg`` outright (a
-400 naming the limit), and after ``POST /stop`` moves nothing until the next episode.
+400 naming the limit; the limits themselves must be finite and positive), and after
+``POST /stop`` moves nothing at all, not a step, not a new episode's reset, not ``/home``,
+until an explicit ``POST /resume``. A request body is read only up to :data:`MAX_BODY`
+bytes, whatever its ``Content-Length`` says (a negative or missing one on a POST reads
+nothing; a chunked body is refused).
 
 Why step ids: a client that timed out cannot know whether its step ran. It sends the same
 request again; the server answers a ``step_id`` it has seen from its record (``replayed``),
@@ -37,11 +42,11 @@ import threading
 import uuid
 from concurrent.futures import ThreadPoolExecutor
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from PIL import Image
-from pydantic import BaseModel, ValidationError
+from pydantic import BaseModel, Field, ValidationError, field_validator
 
 from recovlm import numerics
 from recovlm.robot.base import (EpisodeInfo, EpisodeStart, Move, Robot, RobotError, RobotInfo,
@@ -56,8 +61,20 @@ class Limits(BaseModel):
     task's box), and a real robot must be given one."""
 
     workspace: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
-    max_translation_m: float = 0.10
-    max_yaw_deg: float = 30.0
+    max_translation_m: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 0.10
+    max_yaw_deg: Annotated[float, Field(gt=0, allow_inf_nan=False)] = 30.0
+
+    @field_validator("workspace")
+    @classmethod
+    def _a_real_box(cls, box):
+        if box is None:
+            return box
+        lo, hi = box
+        if not all(np.isfinite([*lo, *hi])):
+            raise ValueError("the workspace box must be finite")
+        if any(a >= b for a, b in zip(lo, hi)):
+            raise ValueError("the workspace box needs every min below its max")
+        return box
 
 
 def encode_image(image: np.ndarray, fmt: Literal["jpeg", "png"], quality: int = 95) -> str:
@@ -179,11 +196,11 @@ class RobotServer:
 
     def start_episode(self, req: EpisodeStart) -> EpisodeInfo:
         with self._lock:
+            self._refuse_if_stopped("start an episode")
             info = self._call(self.robot.start_episode, req.seed, req.visual_elements,
                               req.finish)
             episode = _Episode(uuid.uuid4().hex)
             self._episode = episode
-            self._stopped.clear()
             return info.model_copy(update={"episode_id": episode.id})
 
     def observe(self, episode_id: str | None) -> dict[str, Any]:
@@ -204,9 +221,7 @@ class RobotServer:
                     raise _HTTPError(409, f"step id {req.step_id} was step {seen.index}, "
                                           f"not {req.index}")
                 return seen.model_copy(update={"replayed": True})
-            if self._stopped.is_set():
-                raise _HTTPError(409, "the robot was stopped (POST /stop); start a new "
-                                      "episode to move again")
+            self._refuse_if_stopped("move")
             if ep.done:
                 raise _HTTPError(409, "the episode is over; start a new one")
             if req.index != ep.next_index:
@@ -228,8 +243,19 @@ class RobotServer:
         self.robot.halt()
         return {"stopped": True}
 
+    def resume(self) -> dict[str, Any]:
+        """Release a stop: the operator says the arm may move again. The episode the stop
+        interrupted stays over (its next step is refused); a new one may start."""
+        with self._lock:
+            was = self._stopped.is_set()
+            self._stopped.clear()
+            if was and self._episode is not None:
+                self._episode.done = True
+        return {"stopped": False}
+
     def home(self) -> dict[str, Any]:
         with self._lock:
+            self._refuse_if_stopped("go home")
             self._call(self.robot.home)
             if self._episode is not None:
                 self._episode.done = True  # the scene's start state is gone
@@ -240,6 +266,11 @@ class RobotServer:
             return self._call(self.robot.tool_pose).model_dump()
 
     # ------------------------------------------------------------------ helpers
+    def _refuse_if_stopped(self, what: str) -> None:
+        if self._stopped.is_set():
+            raise _HTTPError(409, f"the robot was stopped (POST /stop) and will not {what}: "
+                                  "check the arm, then POST /resume to release it")
+
     def _current(self, episode_id: str | None) -> _Episode:
         ep = self._episode
         if ep is None:
@@ -271,10 +302,7 @@ class RobotServer:
         path, _, query = h.path.partition("?")
         params = dict(p.split("=", 1) for p in query.split("&") if "=" in p)
         try:
-            length = int(h.headers.get("Content-Length") or 0)
-            if length > MAX_BODY:
-                raise _HTTPError(413, f"request body over {MAX_BODY} bytes")
-            raw = h.rfile.read(length) if length else b""
+            raw = self._read_body(h)
             body = self._route(method, path, params, raw)
             self._send(h, 200, body)
         except _HTTPError as err:
@@ -287,6 +315,24 @@ class RobotServer:
             self._send(h, 409, {"error": str(err)})
         except Exception as err:  # the robot failed: say so, keep serving
             self._send(h, 500, {"error": f"{type(err).__name__}: {err}"})
+
+    @staticmethod
+    def _read_body(h: BaseHTTPRequestHandler) -> bytes:
+        """At most :data:`MAX_BODY` bytes, read only as far as a valid ``Content-Length``
+        says (never "to the end of the stream")."""
+        if "chunked" in (h.headers.get("Transfer-Encoding") or "").lower():
+            h.close_connection = True
+            raise _HTTPError(411, "chunked request bodies are not accepted: send "
+                                  "Content-Length")
+        text = (h.headers.get("Content-Length") or "0").strip()
+        if not text.isdigit():  # also "-1", "+5", "1e3": a length is digits only
+            h.close_connection = True
+            raise _HTTPError(400, f"Content-Length {text[:40]!r} is not a length in bytes")
+        length = int(text)
+        if length > MAX_BODY:
+            h.close_connection = True  # the unread body must not be taken for a request
+            raise _HTTPError(413, f"request body over {MAX_BODY} bytes")
+        return h.rfile.read(length) if length else b""
 
     def _route(self, method: str, path: str, params: dict[str, str], raw: bytes) -> Any:
         def body(model: type[BaseModel]) -> Any:
@@ -305,6 +351,7 @@ class RobotServer:
             ("GET", "/pose"): self.pose,
             ("POST", "/step"): lambda: self.step(body(StepRequest)).model_dump(mode="json"),
             ("POST", "/stop"): self.stop,
+            ("POST", "/resume"): self.resume,
             ("POST", "/home"): self.home,
         }
         handler = routes.get((method, path))
