@@ -39,6 +39,7 @@ from recovlm.vlm.options import ModelOptions
 from recovlm.prompting.answers import ALIGNED
 from recovlm.prompting.builder import PromptBuilder, Query, visual_elements_for
 from recovlm.prompting.strategy import DEFAULT_STRATEGY, Strategy, get_strategy
+from recovlm.prompting.templates import environment
 from recovlm.spec import TaskSpec, as_spec
 from recovlm.tasks.base import MotionTask, Observation
 from recovlm.vlm.base import Message, ParseError, VLMClient, VLMResponse
@@ -101,6 +102,7 @@ class VLMPolicy:
         self.strategy = self.spec.name
         self.model_name = getattr(client, "name", type(client).__name__)
         self.prompt_dir = prompt_dir
+        environment(prompt_dir)  # a user's prompt folder is checked now, not mid-episode
         self.params = {**self.spec.model_params(), **dict(params or {})}
         self.visual_elements = visual_elements_for(self.spec, task)
         #: what the task's marker geoms and boxes must look like (whoever builds the task

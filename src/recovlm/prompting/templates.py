@@ -7,7 +7,14 @@ labels, which elements belong to the original scene, wording) come from
 ``motion/<task-id>/task.yaml`` (which may ``extends:`` a shared one); a task without one falls
 back to :meth:`MotionTask.description` only where the key visual elements are shown, since
 those names mention them. A user can point ``RECOVLM_PROMPTS`` (or
-``prompt_dir=``) at a folder with the same layout to override any file.
+``prompt_dir=``, a config's ``options: {prompt_dir: DIR}``) at a folder with the same layout
+to override any file.
+
+Templates run in Jinja's immutable sandbox with no globals but ``range``, ``dict`` and
+``namespace``: a template (a user's folder, a shared config) cannot reach Python's objects,
+the environment (an API key) or the shell. A user's folder is checked when it is first used:
+it must be a folder, and each of its ``.j2`` files must parse and touch no ``_``-attribute and
+no unknown global, each fault one line naming the file and line (:class:`PromptDirError`).
 """
 
 from __future__ import annotations
@@ -19,7 +26,9 @@ from pathlib import Path
 from typing import Any
 
 import jinja2
+import jinja2.nodes
 import yaml
+from jinja2.sandbox import ImmutableSandboxedEnvironment
 
 from recovlm import plainyaml
 
@@ -40,13 +49,64 @@ def _search_path(prompt_dir: str | Path | None) -> list[str]:
     return dirs
 
 
+#: the only globals a prompt template sees
+TEMPLATE_GLOBALS = ("range", "dict", "namespace")
+
+
+class PromptDirError(ValueError):
+    """A user's prompt folder that cannot be used (missing, or a template that does not parse
+    or reaches outside the sandbox): one line naming the file."""
+
+
 @lru_cache(maxsize=8)
 def environment(prompt_dir: str | None = None) -> jinja2.Environment:
-    env = jinja2.Environment(loader=jinja2.FileSystemLoader(_search_path(prompt_dir)),
-                             undefined=jinja2.StrictUndefined, trim_blocks=True,
-                             lstrip_blocks=True, keep_trailing_newline=False,
-                             autoescape=False)
+    env = ImmutableSandboxedEnvironment(
+        loader=jinja2.FileSystemLoader(_search_path(prompt_dir)),
+        undefined=jinja2.StrictUndefined, trim_blocks=True, lstrip_blocks=True,
+        keep_trailing_newline=False, autoescape=False)
+    env.globals = {k: v for k, v in env.globals.items() if k in TEMPLATE_GLOBALS}
+    user = prompt_dir or os.environ.get("RECOVLM_PROMPTS")
+    if user:
+        check_prompt_dir(Path(user), env)
     return env
+
+
+def check_prompt_dir(root: Path, env: jinja2.Environment) -> None:
+    """Refuse a user prompt folder that is missing, or one of whose templates does not parse,
+    reads a ``_``-attribute (the way out of every Jinja sandbox escape) or names a global
+    that templates do not have."""
+    if not root.is_dir():
+        raise PromptDirError(f"prompt folder {root} is not a folder (RECOVLM_PROMPTS or "
+                             "prompt_dir)")
+    for path in sorted(root.rglob("*.j2")):
+        try:
+            source = path.read_text(encoding="utf-8")
+            tree = env.parse(source, name=str(path))
+        except UnicodeDecodeError:
+            raise PromptDirError(f"{path}: not UTF-8 text") from None
+        except OSError as err:
+            raise PromptDirError(f"{path}: cannot be read ({err.strerror or err})") from None
+        except jinja2.TemplateSyntaxError as err:
+            raise PromptDirError(f"{path}:{err.lineno}: {err.message}") from None
+        for node in tree.find_all((jinja2.nodes.Getattr, jinja2.nodes.Getitem)):
+            key = node.attr if isinstance(node, jinja2.nodes.Getattr) else (
+                node.arg.value if isinstance(node.arg, jinja2.nodes.Const) else None)
+            if isinstance(key, str) and key.startswith("_"):
+                raise PromptDirError(f"{path}:{node.lineno}: reads {key!r}; prompt templates "
+                                     "may not reach Python internals")
+        for node in tree.find_all(jinja2.nodes.Const):  # |attr('__class__'), ['__x__']...
+            if isinstance(node.value, str) and node.value.startswith("__"):
+                raise PromptDirError(f"{path}:{node.lineno}: names {node.value!r}; prompt "
+                                     "templates may not reach Python internals")
+        for node in tree.find_all(jinja2.nodes.Name):
+            if node.ctx == "load" and node.name in _JINJA_DEFAULT_GLOBALS \
+                    and node.name not in TEMPLATE_GLOBALS:
+                raise PromptDirError(f"{path}:{node.lineno}: uses {node.name!r}, which prompt "
+                                     f"templates do not have (they have "
+                                     f"{', '.join(TEMPLATE_GLOBALS)})")
+
+
+_JINJA_DEFAULT_GLOBALS = frozenset(jinja2.Environment().globals)
 
 
 def template_name(task_id: str, part: str, prompt_dir: str | None = None) -> str:
@@ -65,7 +125,10 @@ def template_name(task_id: str, part: str, prompt_dir: str | None = None) -> str
 def render(task_id: str, part: str, context: dict[str, Any],
            prompt_dir: str | None = None) -> str:
     name = template_name(task_id, part, prompt_dir)
-    text = environment(prompt_dir).get_template(name).render(**context)
+    try:
+        text = environment(prompt_dir).get_template(name).render(**context)
+    except jinja2.exceptions.SecurityError as err:
+        raise PromptDirError(f"prompt template {name}: {err}") from None
     # collapse the blank lines that template logic leaves behind
     lines, blank = [], False
     for line in text.strip().splitlines():
