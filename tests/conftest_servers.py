@@ -17,6 +17,7 @@ Use from any test folder: ``tests/conftest.py`` lists this module in ``pytest_pl
 from __future__ import annotations
 
 import base64
+import gzip
 import json
 import threading
 import time
@@ -278,10 +279,13 @@ def anthropic_error(status: int, message: str = "fake error", *,
 
 #: the faults the reliability suite injects (tests/test_faults.py, docs/reliability.md)
 FAULTS = ("500", "401", "timeout", "mid-body-close", "html-200", "empty-choices", "wrong-enum",
-          "slow-trickle")
+          "slow-trickle", "content-not-text", "gzip-bomb")
 #: the faults that are outages (no answer from the model); "wrong-enum" is an answer that
 #: fails validation: a parse failure, which is a result
 OUTAGE_FAULTS = tuple(f for f in FAULTS if f != "wrong-enum")
+
+
+_GZIP_BOMB = gzip.compress(b" " * (64 << 20), compresslevel=9)
 
 
 def fault_reply(fault: str, *, delay_s: float = 5.0) -> Reply:
@@ -305,6 +309,13 @@ def fault_reply(fault: str, *, delay_s: float = 5.0) -> Reply:
         return chat_reply('{"action": "sideways", "detected": "maybe", "failure_type": "x"}')
     if fault == "slow-trickle":
         return Reply(body=chat_reply('{"action": "stop"}').body, trickle_s=0.5)
+    if fault == "content-not-text":  # a 200 that parses, with a number for its content
+        reply = chat_reply("unused")
+        reply.body["choices"][0]["message"]["content"] = 12345
+        return reply
+    if fault == "gzip-bomb":  # 64 KiB on the wire, 64 MiB inflated: over the reply cap
+        return Reply(body=_GZIP_BOMB, headers={"Content-Type": "application/json",
+                                               "Content-Encoding": "gzip"})
     raise ValueError(f"unknown fault {fault!r}; known: {FAULTS}")
 
 

@@ -4,6 +4,8 @@ over real HTTP to a local server."""
 
 from __future__ import annotations
 
+import gzip
+import json
 import time
 
 import pytest
@@ -23,12 +25,38 @@ def _retry() -> RetryPolicy:
     return RetryPolicy(max_attempts=3, base_delay_s=0.0, sleep=lambda s: None)
 
 
+def _edited(edit) -> Reply:
+    reply = chat_reply('{"action": "up"}')
+    edit(reply.body)
+    return reply
+
+
+def _raw_json(text: str) -> Reply:
+    return Reply(body=text.encode(), headers={"Content-Type": "application/json"})
+
+
+_GOOD = json.dumps(chat_reply('{"action": "up"}').body)
+
 NOT_COMPLETIONS = {
     "html": Reply(body="<html><body>502 Bad Gateway</body></html>",
                   headers={"Content-Type": "text/html"}),
     "unparseable": Reply(body=b'{"choices": [', headers={"Content-Type": "application/json"}),
     "empty-choices": fault_reply("empty-choices"),
     "not-an-object": Reply(body=b'"hello"', headers={"Content-Type": "application/json"}),
+    # issue 26: a 200 that parses but is not a usable completion
+    "content-number": _edited(lambda b: b["choices"][0]["message"].update(content=12345)),
+    "content-list": _edited(lambda b: b["choices"][0]["message"].update(content=["up"])),
+    "tokens-string": _edited(lambda b: b["usage"].update(prompt_tokens="many")),
+    "tokens-negative": _edited(lambda b: b["usage"].update(completion_tokens=-1e9)),
+    "tokens-float": _edited(lambda b: b["usage"].update(completion_tokens=3.5)),
+    "tokens-infinite": _raw_json(_GOOD.replace('"prompt_tokens": 11', '"prompt_tokens": 1e999')),
+    "model-number": _edited(lambda b: b.update(model=7)),
+    # a 64 KiB gzip body that inflates to 64 MiB, and a 9 MiB body: capped, never decoded
+    "gzip-bomb": Reply(body=gzip.compress(b" " * (64 << 20), compresslevel=9),
+                       headers={"Content-Type": "application/json", "Content-Encoding": "gzip"}),
+    "huge-body": _raw_json(_GOOD[:-1] + ', "pad": "' + "x" * (9 << 20) + '"}'),
+    "brotli-unasked": Reply(body=b"\x8b\x02\x80", headers={"Content-Type": "application/json",
+                                                          "Content-Encoding": "br"}),
 }
 
 
@@ -47,6 +75,17 @@ def test_openai_200_that_is_not_a_completion_is_retried_then_an_outage(name, ope
     assert client.complete([Message.user("hi")], Answer).parsed.action == "up"
 
 
+def test_a_gzip_reply_within_the_cap_is_read(openai_server):
+    from recovlm.vlm.openai_backend import OpenAIClient
+
+    openai_server.default = Reply(body=gzip.compress(_GOOD.encode()),
+                                  headers={"Content-Type": "application/json",
+                                           "Content-Encoding": "gzip"})
+    client = OpenAIClient("m", base_url=openai_server.url + "/v1", api_key="k", retry=_retry())
+    response = client.complete([Message.user("hi")], Answer)
+    assert response.parsed.action == "up" and response.usage.input_tokens == 11
+
+
 def test_openai_completion_with_invalid_content_is_a_parse_error(openai_server):
     from recovlm.vlm.openai_backend import OpenAIClient
 
@@ -57,9 +96,21 @@ def test_openai_completion_with_invalid_content_is_a_parse_error(openai_server):
     assert len(openai_server.requests) == 1  # an answer: not retried as an outage
 
 
+def _anthropic_edited(edit) -> Reply:
+    reply = anthropic_reply(tool_input={"action": "up"})
+    edit(reply.body)
+    return reply
+
+
 @pytest.mark.parametrize("body", [
     Reply(body="<html>gateway</html>", headers={"Content-Type": "text/html"}),
     Reply(body=b"{", headers={"Content-Type": "application/json"}),
+    _anthropic_edited(lambda b: b["usage"].update(input_tokens=-5)),
+    _anthropic_edited(lambda b: b["usage"].update(output_tokens="lots")),
+    _anthropic_edited(lambda b: b["content"].append({"type": "text", "text": 42})),
+    _anthropic_edited(lambda b: b.update(model=["claude"])),
+    Reply(body=gzip.compress(b" " * (64 << 20), compresslevel=9),
+          headers={"Content-Type": "application/json", "Content-Encoding": "gzip"}),
 ])
 def test_anthropic_200_that_is_not_a_message_is_an_outage(body, anthropic_server):
     pytest.importorskip("anthropic")
@@ -73,6 +124,7 @@ def test_anthropic_200_that_is_not_a_message_is_an_outage(body, anthropic_server
     assert not isinstance(err.value, ParseError)
     assert len(anthropic_server.requests) == 3
     assert anthropic_server.url in str(err.value)
+    assert "Traceback" not in str(err.value)
     anthropic_server.default = anthropic_reply(tool_input={"action": "up"})
     assert client.complete([Message.user("hi")], Answer).parsed.action == "up"
 

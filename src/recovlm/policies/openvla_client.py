@@ -20,6 +20,7 @@ import httpx
 import numpy as np
 
 from recovlm.vlm.base import VLMError
+from recovlm.vlm.http import capped_transport
 from recovlm.vlm.retry import RetryPolicy, call_with_retry, classify_httpx_exception
 
 __all__ = ["OpenVLAClient", "OpenVLAError", "json_numpy_default", "json_numpy_hook",
@@ -64,7 +65,7 @@ class OpenVLAClient:
         self.double_encode = double_encode
         self.retry = retry or RetryPolicy()
         self.timeout = float(timeout)  # per request; the retry budget caps it further
-        self._http = http_client or httpx.Client(timeout=timeout)
+        self._http = http_client or httpx.Client(timeout=timeout, transport=capped_transport(httpx))
         self._own_http = http_client is None
         self.last_latency_s = 0.0
         self.last_request_bytes = 0

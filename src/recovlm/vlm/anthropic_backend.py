@@ -18,9 +18,10 @@ from pydantic import BaseModel
 
 from ._backend import BaseBackend, EncodedMessage, schema_json, schema_name
 from .base import AuthenticationError, Usage, VLMResponse
+from .http import sdk_http_client
 from .images import EncodedImage, ImageEncoding
-from .retry import (BadReplyError, RetryPolicy, call_with_retry, parse_reply,
-                    sdk_error_classifier, with_deadline)
+from .retry import (BadReplyError, RetryPolicy, call_with_retry, parse_reply, reply_text,
+                    sdk_error_classifier, token_count, with_deadline)
 from .urls import check_url
 from .usage import estimate_cost
 from .factory import BACKENDS, drop_options
@@ -48,6 +49,14 @@ def _message_of(raw: Any) -> Any:
     msg = parse_reply(raw, AnthropicMessage, "a message")
     if not isinstance(msg.content, list):
         raise BadReplyError(f"HTTP {raw.status_code} reply is not a message: {str(msg)[:120]!r}")
+    status = raw.status_code
+    for block in msg.content:
+        if getattr(block, "type", "") == "text":
+            reply_text(getattr(block, "text", None), "text block", status, optional=False)
+    reply_text(getattr(msg, "model", None), "model", status)
+    u = getattr(msg, "usage", None)
+    for name in ("input_tokens", "output_tokens"):
+        token_count(getattr(u, name, None), f"usage.{name}", status)
     return msg  # an empty content list is the model's (empty) answer: a parse failure at most
 
 
@@ -79,8 +88,9 @@ class AnthropicClient(BaseBackend):
         self._secret = key
         self.timeout = float(timeout)  # per request; the retry budget caps it further
         self._classify = sdk_error_classifier(anthropic)
-        self._client = anthropic.Anthropic(api_key=key, base_url=self.base_url,
-                                           max_retries=0, timeout=timeout)
+        self._client = anthropic.Anthropic(  # reply bodies capped before anything inflates
+            api_key=key, base_url=self.base_url, max_retries=0, timeout=timeout,
+            http_client=sdk_http_client(anthropic))
         self._sdk_params = frozenset(
             inspect.signature(self._client.messages.create).parameters)
 

@@ -18,9 +18,10 @@ from pydantic import BaseModel
 
 from ._backend import BaseBackend, EncodedMessage, schema_json, schema_name
 from .base import AuthenticationError, Usage, VLMResponse
+from .http import sdk_http_client
 from .images import EncodedImage, ImageEncoding
-from .retry import (BadReplyError, RetryPolicy, call_with_retry, parse_reply,
-                    sdk_error_classifier, with_deadline)
+from .retry import (BadReplyError, RetryPolicy, call_with_retry, parse_reply, reply_text,
+                    sdk_error_classifier, token_count, with_deadline)
 from .urls import check_url
 from .usage import estimate_cost
 from .factory import BACKENDS
@@ -49,8 +50,15 @@ def completion_of(raw: Any) -> Any:
     if not isinstance(choices, list) or not choices:
         raise BadReplyError(f"HTTP {raw.status_code} reply has no choices (the server "
                             "returned no answer)")
-    if getattr(choices[0], "message", None) is None:
+    message = getattr(choices[0], "message", None)
+    if message is None:
         raise BadReplyError(f"HTTP {raw.status_code} reply's first choice has no message")
+    status = raw.status_code
+    reply_text(message.content, "message content", status)
+    reply_text(getattr(completion, "model", None), "model", status)
+    u = getattr(completion, "usage", None)
+    for name in ("prompt_tokens", "completion_tokens"):
+        token_count(getattr(u, name, None), f"usage.{name}", status)
     return completion
 
 
@@ -86,6 +94,8 @@ class OpenAIClient(BaseBackend):
             key = "EMPTY"  # local servers (vLLM, Ollama) ignore it but the SDK needs one
         self._secret = key
         self.timeout = float(timeout)  # per request; the retry budget caps it further
+        if http_client is None:  # reply bodies capped before anything inflates them
+            http_client = sdk_http_client(openai)
         self._client = openai.OpenAI(base_url=self.base_url, api_key=key, max_retries=0,
                                      timeout=timeout, http_client=http_client)
 

@@ -28,7 +28,7 @@ from .base import AuthenticationError, VLMError
 
 __all__ = ["RetryPolicy", "Failure", "call_with_retry", "parse_retry_after",
            "classify_status", "classify_httpx_exception", "scrub", "BadReplyError",
-           "DeadlineExceeded", "with_deadline", "parse_reply"]
+           "DeadlineExceeded", "with_deadline", "parse_reply", "token_count", "reply_text"]
 
 T = TypeVar("T")
 
@@ -54,6 +54,34 @@ def parse_reply(raw: Any, expected: type, what: str) -> Any:
         raise BadReplyError(f"HTTP {raw.status_code} reply ({ctype}) is not {what}: "
                             f"{str(parsed)[:120]!r}")
     return parsed
+
+
+#: the largest token count a reply may report (a larger one is not a count, it is garbage)
+MAX_TOKEN_COUNT = 10**9
+
+
+def token_count(value: Any, field: str, status: int) -> int:
+    """A reply's usage count as an int, or :class:`BadReplyError` where it is not a
+    non-negative integer ("many", 1e999, -1e9, true): such a reply is not a usable completion,
+    and its numbers must never reach a summary. A missing count is 0 (many local servers
+    send no usage)."""
+    if value is None:
+        return 0
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_TOKEN_COUNT:
+        raise BadReplyError(f"HTTP {status} reply's {field} is {str(value)[:40]!r}, not a "
+                            "count of tokens")
+    return value
+
+
+def reply_text(value: Any, field: str, status: int, optional: bool = True) -> str | None:
+    """A reply's text field (content, model name) as a string, or :class:`BadReplyError`
+    where it is a number, a list or an object."""
+    if value is None and optional:
+        return None
+    if not isinstance(value, str):
+        raise BadReplyError(f"HTTP {status} reply's {field} is {type(value).__name__} "
+                            f"{str(value)[:40]!r}, not text")
+    return value
 
 
 class DeadlineExceeded(Exception):
