@@ -252,7 +252,8 @@ def open_sim_run(task: str, policy: str, model, options: dict, seed: int,
     identity = run_identity(meta, seed, {"image_max_side": model.image_max_side,
                                          "unnorm_key": unnorm_key,
                                          # clean: no entry, so runs made before levels resume
-                                         "variation": None if variation == "clean" else variation})
+                                         "variation": None if variation == "clean" else variation},
+                            strategy=getattr(pol, "spec", None))
     return MotionRun(env, pol, meta, identity, f"{task} [{policy}] episodes")
 
 

@@ -70,16 +70,17 @@ def test_resume_with_another_task_is_refused(tmp_path):
     assert "task" in _one_error_line(result)
 
 
-def test_resume_of_a_folder_without_run_json_checks_the_records(tmp_path):
+def test_resume_of_a_folder_without_run_json_is_refused(tmp_path):
+    """Records alone cannot say which model, strategy parts and options made them (issue 26:
+    such a folder resumed under another model mixed both in one summary)."""
     out = tmp_path / "run"
     assert _ref_run(out).exit_code == 0
     (out / "run.json").unlink()  # a folder written before run.json existed
-    result = runner.invoke(app, ["run", "rotation", "--episodes", "1", "--no-frames", "--resume",
-                                 "--out", str(out)])
-    assert "task" in _one_error_line(result)
-    again = _ref_run(out, "--episodes", "2", "--resume")  # same run: accepted, run.json written
-    assert again.exit_code == 0, again.output
-    assert (out / "run.json").exists() and len(read_episodes(out / "episodes.jsonl")) == 2
+    for args in (["run", "rotation"], ["run", "target-reach"]):  # another run, and the same
+        result = runner.invoke(app, [*args, "--episodes", "2", "--no-frames", "--resume",
+                                     "--out", str(out)])
+        assert "no run.json" in _one_error_line(result)
+    assert not (out / "run.json").exists() and len(read_episodes(out / "episodes.jsonl")) == 1
 
 
 def test_records_of_another_schema_are_refused(tmp_path):

@@ -12,8 +12,9 @@ machines is not protected.)
 ``kind`` (motion or task level), task, policy, strategy, model, run seed, the options that
 change answers (image size, replanning rounds...), and the record schema. ``--resume`` compares
 it with the run being started and refuses a mismatch in one line that names every field that
-differs, so a summary never counts episodes of another run. A folder written before
-``run.json`` existed is checked against what its records say (task, policy, strategy).
+differs, so a summary never counts episodes of another run. A folder that holds episodes
+but no ``run.json`` is refused: its records cannot say which model, strategy parts and
+options made them.
 
 **The provenance.** ``run.json`` also records the software the episodes were made with
 (:mod:`recovlm.eval.provenance`: versions, the C library, the CPU's FMA, the GL renderer, the
@@ -120,10 +121,6 @@ def identity_diff(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     return diffs
 
 
-# the record fields that say which run a record belongs to (folders without run.json)
-_RECORD_FIELDS = ("task", "policy", "strategy")
-
-
 def check_identity(out: Path, identity: dict[str, Any], records: list[dict[str, Any]]) -> None:
     """Refuse to add to ``out`` when it holds results of another run; else write ``run.json``.
 
@@ -151,14 +148,11 @@ def check_identity(out: Path, identity: dict[str, Any], records: list[dict[str, 
                                      f"episodes in {out} belong to, so they cannot be resumed "
                                      "safely: choose another --out") from None
             diffs += identity_diff(stored["identity"], identity)
-        else:  # written before run.json existed: what the records say
-            for field in _RECORD_FIELDS:
-                if field not in identity:
-                    continue
-                seen = sorted({_show(r.get(field)) for r in records})
-                if seen != [_show(identity[field])]:
-                    diffs.append(f"{field}: {', '.join(seen)} there, "
-                                 f"{_show(identity[field])} here")
+        else:  # records with no run.json: which run made them cannot be known
+            raise OutputDirError(
+                f"{out} holds {len(records)} finished episodes but no {RUN_FILE}, so what they "
+                "are results of (model, strategy parts, options, seed) cannot be checked and "
+                "another run's episodes could be counted with these: choose another --out")
         if diffs:
             raise OutputDirError(f"{out} holds results of another run ({'; '.join(diffs)}); "
                                  "resume it with the same options or choose another --out")

@@ -191,19 +191,23 @@ def read_log(log: Path) -> list[dict[str, Any]]:
 
 
 def run_identity(meta: dict[str, Any], seed: int, options: dict[str, Any] | None = None,
-                 kind: str = "motion") -> dict[str, Any]:
+                 kind: str = "motion", strategy: Any = None) -> dict[str, Any]:
     """What a run folder's results are results of (see :mod:`recovlm.eval.outdir`): for a
-    motion run the strategy's parts too, so a preset whose loop changed, or a spec string
-    that names other parts, is not resumed into the folder."""
+    motion run the strategy's parts too (its content), so a preset whose loop changed, a
+    spec string that names other parts, or a strategy file that calls itself ``full`` with
+    other parts, is not resumed into the folder. ``strategy``: the strategy the policy runs
+    (a :class:`~recovlm.prompting.strategy.Strategy`, or the spec string or file it was made
+    from); by default the one ``meta["strategy"]`` names."""
     identity = {"kind": kind, "task": meta.get("task"), "policy": meta.get("policy"),
                 "strategy": meta.get("strategy"), "model": meta.get("model"), "seed": seed,
                 "options": {k: v for k, v in sorted((options or {}).items()) if v is not None}}
-    if kind == "motion" and meta.get("strategy"):
+    if kind == "motion" and (strategy is not None or meta.get("strategy")):
         from recovlm.prompting.strategy import get_strategy
         try:
-            identity["strategy_parts"] = get_strategy(meta["strategy"]).parts()
-        except ValueError:  # a policy's own strategy label (not a prompt strategy)
-            pass
+            parts = get_strategy(strategy if strategy is not None else meta["strategy"]).parts()
+        except (ValueError, OSError):  # a policy's own strategy label (not a prompt strategy)
+            return identity
+        identity["strategy_parts"] = parts
     return identity
 
 

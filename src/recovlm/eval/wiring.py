@@ -25,7 +25,8 @@ def cell_identity(cell: Cell) -> dict[str, Any]:
     if cell.variation != "clean":  # clean: as before levels existed, so old sweeps resume
         options["variation"] = cell.variation
     return run_identity(cell.meta, cell.seed, options,
-                        kind="task-level" if cell.task_level else "motion")
+                        kind="task-level" if cell.task_level else "motion",
+                        strategy=cell.strategy)
 
 
 def policy_options(cell: Cell, opts: BenchOptions, cfg_defaults: dict[str, Any]) -> dict[str, Any]:

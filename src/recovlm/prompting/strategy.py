@@ -142,6 +142,12 @@ class Strategy:
     image_detail: ImageDetail = "default"
 
     def __post_init__(self) -> None:
+        if not isinstance(self.name, str):
+            raise ValueError(f"a strategy's name must be text, not {self.name!r}")
+        for f in fields(self):  # a quoted "false" in a file must not turn a part on
+            value = getattr(self, f.name)
+            if isinstance(f.default, bool) and not isinstance(value, bool):
+                raise ValueError(f"{f.name} must be true or false, not {value!r}")
         for part, allowed in CHOICE_PARTS.items():
             value = getattr(self, part)
             if value not in allowed:
@@ -288,8 +294,12 @@ def _spec_changes(spec: str, mods: list[str]) -> dict[str, Any]:
                     changes[key] = NUMERIC_PARTS[key][0](float(value))
                 except ValueError:
                     raise ValueError(f"{key} in {spec!r} must be a number, not {value!r}") from None
+            elif value.lower() in ("1", "true", "yes", "on"):
+                changes[key] = True
+            elif value.lower() in ("0", "false", "no", "off"):
+                changes[key] = False
             else:
-                changes[key] = value.lower() in ("1", "true", "yes", "on")
+                raise ValueError(f"{key} in {spec!r} must be true or false, not {value!r}")
         else:
             key = body
             changes[key] = sign == "+"

@@ -133,6 +133,7 @@ def open_robot_run(task: str, robot_url: str, policy: str, model: Any, options: 
     unnorm_key = options.get("unnorm_key") if policy == "openvla" else None
     # a run on a robot is its own run: not resumed into an in-process folder, nor the reverse
     identity = run_identity(meta, seed, {"robot": True, "image_max_side": model.image_max_side,
-                                         "unnorm_key": unnorm_key})
+                                         "unnorm_key": unnorm_key},
+                            strategy=getattr(pol, "spec", None))
     return MotionRun(env, pol, meta, identity, f"{spec.id} [{policy}] on {env.robot.name}",
                      outage_code=1)
