@@ -633,9 +633,13 @@ def optimize_cmd(
         return
     from recovlm.vlm.base import VLMError
 
+    from recovlm.eval.outdir import OutputDirError, lock_output
+
     try:
-        result = run_optimize(opts, search_space, log=lambda m: console.print(m, markup=False))
-    except (ValueError, RuntimeError, VLMError) as err:
+        with lock_output(out):  # one writer: two searches in one folder would mix trials
+            result = run_optimize(opts, search_space,
+                                  log=lambda m: console.print(m, markup=False))
+    except (ValueError, RuntimeError, VLMError, OutputDirError) as err:
         fail(str(err))
     console.print(f"strategy: {result['strategy_file']} (use it as --strategy); report: "
                   f"{result['report']}" + ("  [FIXTURE run: not a result]" if opts.fixture else ""))

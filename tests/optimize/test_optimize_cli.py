@@ -235,3 +235,66 @@ def test_bench_config_takes_a_strategy_file(run, tmp_path):
     episodes = [json.loads(p.read_text().splitlines()[0])
                 for p in (tmp_path / "b").glob("*/episodes.jsonl")]
     assert sorted(e["strategy"] for e in episodes) == ["full", "optimized-target-reach-fixture"]
+
+
+# ------------------------------------------------------------------ issue 26: points 3 and 6
+@pytest.mark.parametrize("change", [["--val-seeds", "103"], ["--test-seeds", "101"],
+                                    ["--vlm", "literal:"]])
+def test_resume_of_another_search_is_refused(run, change):
+    """Another model, or swapped seeds (the train seeds would become the held-out test), is
+    another search: refused in one line, nothing run, the folder unchanged."""
+    root, out, _ = run
+    args = list(ARGS)
+    for flag, value in zip(change[::2], change[1::2]):
+        args[args.index(flag) + 1] = value
+    if "--test-seeds" in change:
+        args[args.index("--train-seeds") + 1] = "1000"
+    before = (out / "study.db").stat().st_mtime_ns
+    res = invoke("optimize", "target-reach", *args, "--space", str(root / "space.yaml"),
+                 "--out", str(out), "--resume")
+    assert res.exit_code != 0 and "Traceback" not in res.output
+    lines = [ln for ln in res.output.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and "another search" in lines[0], res.output
+    assert (out / "study.db").stat().st_mtime_ns == before
+
+
+def test_a_spent_budget_ends_the_search_not_the_run(tmp_path):
+    """The literal answerer scores 1.0 from the first trial; a call budget that the search
+    spends leaves a strategy file, tested, and exit 0 (it ended the run with exit 2)."""
+    (tmp_path / "space.yaml").write_text(SPACE)
+    out = tmp_path / "out"
+    res = invoke("optimize", "target-reach", *ARGS[:ARGS.index("--trials")], "--trials", "6",
+                 "--top-k", "2", "--variation", "clean", "--gepa-episodes", "0",
+                 "--budget-calls", "40", "--space", str(tmp_path / "space.yaml"),
+                 "--out", str(out))
+    assert res.exit_code == 0, res.output[-3000:]
+    assert (out / "strategy.yaml").exists() and (out / "result.json").exists()
+    result = json.loads((out / "result.json").read_text())
+    assert result["test"]["levels"]["clean"]["optimized"]["episodes"] == 1
+    history = [json.loads(line) for line in (out / "history.jsonl").read_text().splitlines()]
+    assert len(history) < 6  # the budget stopped the search
+    spent = json.loads((out / "budget.json").read_text())
+    assert spent["calls"] >= 40
+
+
+def test_the_budget_file_counts_every_call_as_it_is_sent(tmp_path):
+    from recovlm.optimize.evaluate import BudgetMeter
+    from recovlm.vlm.base import VLMResponse
+
+    meter = BudgetMeter(max_calls=10, path=tmp_path / "budget.json")
+    for _ in range(3):
+        meter.record(VLMResponse(text="x", cost_usd=0.01))
+    # what a process killed now would leave behind
+    assert json.loads((tmp_path / "budget.json").read_text())["calls"] == 3
+
+
+def test_two_searches_in_one_folder_one_is_refused(tmp_path):
+    from recovlm.eval.outdir import lock_output
+
+    (tmp_path / "space.yaml").write_text(SPACE)
+    out = tmp_path / "out"
+    with lock_output(out):  # another optimize (or run) writes here
+        res = invoke("optimize", "target-reach", *ARGS, "--space", str(tmp_path / "space.yaml"),
+                     "--out", str(out))
+    assert res.exit_code != 0 and "in use by another recovlm run" in res.output
+    assert not (out / "study.db").exists()

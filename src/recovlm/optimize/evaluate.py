@@ -14,6 +14,7 @@ episode loop stops instead of recording it as a policy error).
 from __future__ import annotations
 
 import json
+import os
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -70,6 +71,8 @@ class BudgetMeter:
     cached: int = 0
     unpriced: int = 0
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+    #: where the spending is kept after every call (so a kill loses no count), if anywhere
+    path: Path | None = None
 
     def exhausted(self) -> bool:
         return ((self.max_calls is not None and self.calls >= self.max_calls)
@@ -87,6 +90,20 @@ class BudgetMeter:
                 self.unpriced += 1
             else:
                 self.usd += float(resp.cost_usd)
+            self._save_locked()
+
+    def save(self) -> None:
+        with self.lock:
+            self._save_locked()
+
+    def _save_locked(self) -> None:
+        if self.path is None:
+            return
+        # atomic (a kill leaves the old count or the new one, never half a file); no fsync:
+        # it is after every call, and what it guards against is a killed process
+        tmp = self.path.with_name(self.path.name + ".tmp")
+        tmp.write_text(json.dumps(self.state()), encoding="utf-8")
+        os.replace(tmp, self.path)
 
     def state(self) -> dict[str, Any]:
         return {"calls": self.calls, "usd": round(self.usd, 6), "cached": self.cached,

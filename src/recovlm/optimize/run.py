@@ -16,7 +16,14 @@ the result on held-out seeds.
    (:mod:`recovlm.optimize.adaptive`), its rule learnt before step 6, tested after it.
 
 The run keeps a copy of its search space (``space.yaml``), which ``--resume`` and
-``recovlm optimize-adaptive`` read, so the space is given once.
+``recovlm optimize-adaptive`` read, so the space is given once, and its identity
+(``run.json``: tasks and weights, model, endpoint, the three seed lists, variation, sampler
+seed, reflection model), which ``--resume`` must match: another task, model or seed list
+would be ranked with the old trials and make ``strategy.yaml``'s provenance false. The folder
+is locked for the run (one writer), and ``budget.json`` is written after every call, so a
+budget counts every call ever sent, across kills. A spent budget ends the search, not the
+run: the trials that finished are ranked (on the val seeds where the budget still allows,
+else on their train scores), and the winner is written and tested.
 
 A run with a fixture model (``literal-limited:``) is labelled a fixture in every file.
 """
@@ -134,19 +141,59 @@ def _fixture_cost(inp: int, outp: int) -> float:
     return (inp * FIXTURE_PRICES[0] + outp * FIXTURE_PRICES[1]) / 1e6
 
 
+def run_identity(o: OptimizeOptions) -> dict[str, Any]:
+    """What this folder's trials are trials of: a resume must be the same search."""
+    return {"tasks": dict(o.tasks), "vlm": o.vlm, "base_url": o.base_url, "train": list(o.train),
+            "val": list(o.val), "test": list(o.test), "variation": o.variation,
+            "seed": o.seed, "reflection": o.reflection}
+
+
+def check_identity(o: OptimizeOptions) -> None:
+    """Refuse a ``--resume`` whose task, model, endpoint or seeds differ from the run's (one
+    line naming each); a new run writes ``run.json``."""
+    from recovlm.eval.outdir import OutputDirError, identity_diff
+    from recovlm.eval.records import write_json_atomic
+
+    path = o.out / "run.json"
+    here = run_identity(o)
+    if o.resume and (o.out / "study.db").exists():
+        try:
+            stored = json.loads(path.read_text(encoding="utf-8"))["identity"]
+        except (OSError, ValueError, KeyError, TypeError):
+            raise ValueError(f"{o.out} holds a search but no readable run.json, so what its "
+                             "trials are trials of (task, model, seeds) cannot be checked: "
+                             "choose another --out") from None
+        diffs = identity_diff(stored, here)
+        if diffs:
+            raise ValueError(f"{o.out} holds another search ({'; '.join(diffs)}); resume it "
+                             "with the same tasks, model, endpoint and seeds, or choose "
+                             "another --out")
+        return
+    o.out.mkdir(parents=True, exist_ok=True)
+    try:
+        write_json_atomic(path, {"identity": here})
+    except (OSError, OutputDirError) as err:
+        raise ValueError(f"cannot write to {o.out}: {err}") from None
+
+
 def load_meter(o: OptimizeOptions) -> BudgetMeter:
-    """The budget meter, with what an earlier run of this folder spent (``--resume``)."""
-    meter = BudgetMeter(o.budget_calls, o.budget_usd)
+    """The budget meter, with what an earlier run of this folder spent (``--resume``); it
+    writes ``budget.json`` after every call it counts."""
     path = o.out / "budget.json"
+    meter = BudgetMeter(o.budget_calls, o.budget_usd, path=path)
     if o.resume and path.exists():
-        spent = json.loads(path.read_text(encoding="utf-8"))
-        meter.calls, meter.usd = int(spent["calls"]), float(spent["usd"])
-        meter.cached = int(spent.get("cached", 0))
+        try:
+            spent = json.loads(path.read_text(encoding="utf-8"))
+            meter.calls, meter.usd = int(spent["calls"]), float(spent["usd"])
+            meter.cached = int(spent.get("cached", 0))
+        except (OSError, ValueError, KeyError, TypeError) as err:
+            raise ValueError(f"{path} cannot be read ({err}); it says what this search has "
+                             "spent, so the budget cannot be kept: choose another --out") from None
     return meter
 
 
 def save_meter(o: OptimizeOptions, meter: BudgetMeter) -> None:
-    (o.out / "budget.json").write_text(json.dumps(meter.state()), encoding="utf-8")
+    meter.save()
 
 
 def run_optimize(o: OptimizeOptions, space: SearchSpace, log: Callable[[str], None] = print
@@ -156,6 +203,7 @@ def run_optimize(o: OptimizeOptions, space: SearchSpace, log: Callable[[str], No
     from recovlm.vlm.cache import ResponseCache
 
     o.out.mkdir(parents=True, exist_ok=True)
+    check_identity(o)
     record_space(o.out, o.space, overwrite=not o.resume)
     cache = ResponseCache(o.out / "cache.sqlite", "use")
     meter = load_meter(o)
@@ -175,7 +223,10 @@ def run_optimize(o: OptimizeOptions, space: SearchSpace, log: Callable[[str], No
     winner = text["strategy"] if text and text["val"] > chosen["val"] else chosen["strategy"]
     result = write_results(o, space, study, chosen, text, winner, meter)
     adaptive = None
-    if o.adaptive:  # the rule is learnt on train and val before any test seed is run
+    if o.adaptive and not chosen["candidates"]:
+        log("adaptive: skipped: no trial was scored on the val seeds (the budget was spent)")
+        result["adaptive"] = {"skipped": "no val-scored trial"}
+    elif o.adaptive:  # the rule is learnt on train and val before any test seed is run
         from recovlm.optimize.adaptive import AdaptiveChoice, BudgetExhausted
         adaptive = AdaptiveChoice.for_run(o.out, space, result, o.adaptive, o.test, cache,
                                           meter, base_url=o.base_url, log=log)
@@ -205,16 +256,29 @@ def select(study: Any, space: SearchSpace, val: Evaluator, top_k: int, log) -> d
     done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
     if not done:
         raise RuntimeError("no trial finished (the budget may be too small for one trial)")
+    from recovlm.optimize.evaluate import BudgetExhausted
+
     top = sorted(done, key=lambda t: (-t.value, t.user_attrs.get("cost_per_episode", 0)))[:top_k]
     rows = []
     for t in top:
         s = trial_strategy(space, t)
-        score = weighted_score(val.run(s), val.tasks)
-        rows.append({"trial": t.number, "train": t.value, "val": score, "strategy": s,
-                     "cost_per_episode": t.user_attrs.get("cost_per_episode", 0.0)})
-        log(f"val: trial {t.number}: train {t.value:.3f}, val {score:.3f}")
-    best = max(rows, key=lambda r: (r["val"], -r["cost_per_episode"]))
-    return {**best, "candidates": [{k: v for k, v in r.items() if k != "strategy"} for r in rows]}
+        row = {"trial": t.number, "train": t.value, "val": None, "strategy": s,
+               "cost_per_episode": t.user_attrs.get("cost_per_episode", 0.0)}
+        try:
+            row["val"] = weighted_score(val.run(s), val.tasks)
+            log(f"val: trial {t.number}: train {t.value:.3f}, val {row['val']:.3f}")
+        except BudgetExhausted as err:  # the search spent it: rank by the train score
+            log(f"val: trial {t.number}: not scored on the val seeds ({err}); ranked by its "
+                f"train score {t.value:.3f}")
+        rows.append(row)
+    scored = [r for r in rows if r["val"] is not None]
+    if scored:
+        best = max(scored, key=lambda r: (r["val"], -r["cost_per_episode"]))
+    else:
+        best = max(rows, key=lambda r: (r["train"], -r["cost_per_episode"]))
+        best = {**best, "val": best["train"], "val_from": "train (budget spent)"}
+    return {**best, "candidates": [{k: v for k, v in r.items() if k != "strategy"}
+                                   for r in scored]}
 
 
 def trial_strategy(space: SearchSpace, trial: Any) -> Strategy:
