@@ -93,3 +93,80 @@ def test_turns_per_case_are_bounded_and_configurable(tmp_path):
     _case(tmp_path / "long", "pick_fail1_case3", turns=80)
     more = run_cases([tmp_path / "long"], Client(), tmp_path / "o2", max_turns=100, grade=False)
     assert more.records[0].error is None and len(more.records[0].turns) == 80
+
+
+# ----------------------------------------------------------------- issue 26, point 8
+def _scored(report) -> list:
+    return [r for r in report.records if r.error is None]
+
+
+def test_a_lone_surrogate_escape_is_that_case_failure_only(tmp_path):
+    root = tmp_path / "cases"
+    _case(root, "pick_fail1_case1")
+    bad = _case(root, "pick_fail2_case1")
+    text = (bad / "query.json").read_text().replace("This happened.", "This \\ud800 happened.")
+    (bad / "query.json").write_text(text)
+    report = run_cases(root, Client(), tmp_path / "out")
+    errors = {r.case: r.error for r in report.records if r.error}
+    assert list(errors) == ["pick_fail2_case1"] and "lone surrogate" in errors["pick_fail2_case1"]
+    assert [r.case for r in _scored(report)] == ["pick_fail1_case1"]
+    json.loads((tmp_path / "out" / "summary.json").read_text())  # written, readable
+
+
+def test_a_folder_name_that_is_not_utf8_is_that_case_failure_only(tmp_path):
+    import os
+
+    root = tmp_path / "cases"
+    _case(root, "pick_fail1_case1")
+    raw = os.fsencode(str(root)) + b"/pick_fail3_case\xff"
+    os.mkdir(raw)
+    good = root / "pick_fail1_case1"
+    for f in ("ref.jpg", "obs.jpg", "query.json"):
+        with open(os.fsencode(str(good / f)), "rb") as src, open(raw + b"/" + f.encode(), "wb") as dst:
+            dst.write(src.read())
+    report = run_cases(root, Client(), tmp_path / "out")
+    assert len(report.records) == 2
+    bad = [r for r in report.records if r.error]
+    assert len(bad) == 1 and "not UTF-8" in bad[0].error and "\ufffd" in bad[0].case
+    assert len(_scored(report)) == 1
+    assert (tmp_path / "out" / "cases.jsonl").read_text(encoding="utf-8").count("\n") == 2
+
+
+def test_images_per_turn_and_per_case_are_bounded(tmp_path):
+    from recovlm.cases.format import MAX_CASE_IMAGES, MAX_TURN_IMAGES
+
+    root = tmp_path / "cases"
+    flood = _case(root, "pick_fail1_case1")
+    q = json.loads((flood / "query.json").read_text())
+    q["query"][1][1] = ["obs.jpg"] * 2000
+    (flood / "query.json").write_text(json.dumps(q))
+    many = _case(root, "pick_fail2_case1", turns=12)
+    q = json.loads((many / "query.json").read_text())
+    for turn in q["query"][2:]:
+        turn[1] = ["obs.jpg"] * MAX_TURN_IMAGES  # within a turn's cap, past the case's
+    (many / "query.json").write_text(json.dumps(q))
+    client = Client()
+    report = run_cases(root, client, tmp_path / "out")
+    errors = {r.case: r.error for r in report.records}
+    assert f"names 2000 images, more than the {MAX_TURN_IMAGES}" in errors["pick_fail1_case1"]
+    assert f"more than the {MAX_CASE_IMAGES} a case may send" in errors["pick_fail2_case1"]
+    assert client.calls == 0  # refused before any request
+
+
+def test_cases_resume_with_another_model_is_refused(tmp_path):
+    root = tmp_path / "cases"
+    _case(root, "pick_fail1_case1")
+    out = tmp_path / "out"
+    run_cases(root, Client(), out)
+
+    class Other(Client):
+        name = "scripted:other"
+
+    from recovlm.eval.outdir import OutputDirError
+    import pytest
+
+    with pytest.raises(OutputDirError, match="another run .*client"):
+        run_cases(root, Other(), out, resume=True)
+    (out / "run.json").unlink()
+    with pytest.raises(OutputDirError, match="no readable run.json"):
+        run_cases(root, Client(), out, resume=True)

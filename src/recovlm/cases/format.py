@@ -32,6 +32,10 @@ MAX_IMAGE_PIXELS = 64_000_000
 MAX_TURNS = 50
 #: the largest query.json read
 MAX_QUERY_BYTES = 2_000_000
+#: the most images one turn may name, and the whole case (each request resends the
+#: conversation's images, so the case's total is what its last request carries)
+MAX_TURN_IMAGES = 16
+MAX_CASE_IMAGES = 64
 _NAME = re.compile(r"^(?P<phase>pick|place)_(?:fail(?P<num>\d+)|(?P<ok>success))"
                    r"(?:_case(?P<case>\d+))?", re.I)
 
@@ -140,6 +144,11 @@ def load_case(case_dir: Path, *, missing_images: str = "error", max_turns: int =
                               "have (--max-turns)")
     warnings: list[str] = []
     turns = [_turn(item, i, case_dir, missing_images, warnings) for i, item in enumerate(query)]
+    total = sum(len(t.images) for t in turns)
+    if total > MAX_CASE_IMAGES:
+        raise CaseFormatError(f"{name}: its turns name {total} images, more than the "
+                              f"{MAX_CASE_IMAGES} a case may send (every request resends "
+                              "the conversation's images)")
     phase, label = label_from_name(name)
     if label is None:
         warnings.append(f"no failure label in the folder name {name!r} "
@@ -167,6 +176,11 @@ def _read_query_file(case_dir: Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise CaseFormatError(f"{name}: {QUERY_FILE} must hold an object with 'system_msg' "
                               f"and 'query', not a {type(data).__name__}")
+    try:  # a lone surrogate escape ("\ud800") parses, but is not text anything can send
+        json.dumps(data, ensure_ascii=False).encode("utf-8")
+    except UnicodeEncodeError as err:
+        raise CaseFormatError(f"{name}: {QUERY_FILE} holds {err.object[err.start:err.end]!r}, "
+                              "a lone surrogate escape, which is not text: fix the escape")
     return data
 
 
@@ -187,6 +201,9 @@ def _turn(item: Any, i: int, case_dir: Path, missing_images: str, warnings: list
     elif not isinstance(imgs, list):
         raise CaseFormatError(f"{where}: the images must be a list of file names or null, "
                               f"got {json.dumps(imgs)[:80]}")
+    if len(imgs) > MAX_TURN_IMAGES:
+        raise CaseFormatError(f"{where}: names {len(imgs)} images, more than the "
+                              f"{MAX_TURN_IMAGES} a turn may send")
     kept: list[str] = []
     for img in imgs:
         img = _safe_image(case_dir, img, where)

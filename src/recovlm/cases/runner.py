@@ -205,6 +205,12 @@ def target_color(case: Case) -> str | None:
     return None
 
 
+def as_text(name: str) -> str:
+    """A file name as text: bytes that are not UTF-8 (kept by Python as surrogate escapes)
+    become U+FFFD, so the name can be written to JSON and shown."""
+    return name.encode("utf-8", "surrogateescape").decode("utf-8", "replace")
+
+
 def _save(record: CaseRecord, case_out: Path, name: str = ANSWERS_FILE) -> None:
     case_out.mkdir(parents=True, exist_ok=True)
     tmp = case_out / (name + ".tmp")
@@ -255,10 +261,16 @@ def run_case(case_dir: Path, client: VLMClient, out: Path, *, grade: bool = True
         params["repeat"] = int(repeat)  # key-only: a cache entry per sample
     t0 = time.perf_counter()
     phase, label = label_from_name(case_dir.name)
-    record = CaseRecord(case=case_dir.name, path=str(case_dir), client=getattr(client, "name", ""),
+    shown = as_text(case_dir.name)
+    record = CaseRecord(case=shown, path=as_text(str(case_dir)),
+                        client=getattr(client, "name", ""),
                         label=label.value if label else None, phase=phase, repeat=repeat)
-    case_out = Path(out) / (out_name or case_dir.name)
+    case_out = Path(out) / as_text(out_name or case_dir.name)
     name = answers_file(repeat)
+    if shown != case_dir.name:  # the folder's name is not UTF-8: nothing can report it
+        record.error = (f"the case folder's name is not UTF-8 text ({shown!r}): rename it")
+        _save(record, case_out, name)
+        return record
     try:
         case: Case = load_case(case_dir, missing_images=missing_images, max_turns=max_turns)
     except CaseFormatError as e:
@@ -417,7 +429,14 @@ def run_cases(dirs: list[Path] | Path, client: VLMClient, out: Path, *, grade: b
         raise ValueError(f"--max-turns must be at least 1, got {max_turns}")
     out = Path(out)
     case_dirs = discover_cases(list(dirs))
+    identity = {"kind": "cases", "client": getattr(client, "name", ""),
+                "base_url": getattr(client, "base_url", None),
+                "judge": getattr(judge, "name", "") if grade and judge is not None else None,
+                "grade": grade, "structure_set": structure_set, "ignore_colors": ignore_colors,
+                "missing_images": missing_images, "params": dict(params or {}),
+                "max_turns": max_turns}
     with lock_output(out):
+        _check_identity(out, identity, resume)
         records: list[CaseRecord] = []
         names: set[str] = set()
         try:
@@ -436,6 +455,30 @@ def run_cases(dirs: list[Path] | Path, client: VLMClient, out: Path, *, grade: b
         finally:  # an outage stops the run: what finished is summarized all the same
             report = _write_report(records, client, out, judge if grade else None, repeats)
     return report
+
+
+def _check_identity(out: Path, identity: dict[str, Any], resume: bool) -> None:
+    """A ``--resume`` keeps answers only of the same run (model, endpoint, judge, grading
+    options): refused in one line naming each difference, or where the folder holds answers
+    but no ``run.json``; otherwise ``run.json`` is (re)written."""
+    from recovlm.eval.outdir import RUN_FILE, OutputDirError, identity_diff
+    from recovlm.eval.records import write_json_atomic
+
+    path = out / RUN_FILE
+    if resume and any(out.glob(f"*/{ANSWERS_FILE.split('.')[0]}*.json")):
+        try:
+            stored = json.loads(path.read_text(encoding="utf-8"))["identity"]
+        except (OSError, ValueError, KeyError, TypeError):
+            raise OutputDirError(f"{out} holds answers but no readable {RUN_FILE}, so which "
+                                 "model and options made them cannot be checked: choose "
+                                 "another --out") from None
+        diffs = identity_diff(stored, identity)
+        if diffs:
+            raise OutputDirError(f"{out} holds answers of another run ({'; '.join(diffs)}); "
+                                 "resume it with the same model and options or choose "
+                                 "another --out")
+        return
+    write_json_atomic(path, {"identity": identity})
 
 
 def _finished(case_out: Path, case_dir: Path, grade: bool, repeat: int = 0) -> CaseRecord | None:
