@@ -81,10 +81,18 @@ def test_reply_forms(client, openvla_server, image, reply):
 
 
 def test_error_reply(client, openvla_server, image):
-    openvla_server.push("error")
+    openvla_server.default = "error"
     with pytest.raises(OpenVLAError, match="error"):
         client.act(image, "go")
-    assert len(openvla_server.requests) == 1  # a model failure is not retried
+    # a 200 that is no action is retried like a 5xx (the server may come back), then it is
+    # an outage: never an action
+    assert len(openvla_server.requests) == 3
+
+
+def test_one_bad_200_then_an_action_is_the_action(client, openvla_server, image):
+    openvla_server.push(Reply(body={"status": "warming up"}))
+    assert np.allclose(client.act(image, "go"), [0.01, -0.02, 0.03, 0.0, 0.0, 0.1, 1.0])
+    assert len(openvla_server.requests) == 2
 
 
 @pytest.mark.parametrize("body,match", [
@@ -95,13 +103,13 @@ def test_error_reply(client, openvla_server, image):
     ({"foo": 1}, "not an action"),
 ])
 def test_bad_replies(client, openvla_server, image, body, match):
-    openvla_server.push(Reply(body=body))
+    openvla_server.default = Reply(body=body)
     with pytest.raises(OpenVLAError, match=match):
         client.act(image, "go")
 
 
 def test_not_json(client, openvla_server, image):
-    openvla_server.push(Reply(body="<html>oops</html>"))
+    openvla_server.default = Reply(body="<html>oops</html>")
     with pytest.raises(OpenVLAError, match="not JSON"):
         client.act(image, "go")
 

@@ -185,3 +185,50 @@ def test_the_spec_workspace_is_enforced_on_every_move(server):
         assert "move cut at the workspace limit" in events
     finally:
         env.close()
+
+
+class _Hostile(BaseHTTPRequestHandler):
+    """A robot server whose answers are JSON but not the protocol's."""
+
+    protocol_version = "HTTP/1.1"
+    answers: dict = {}
+
+    def log_message(self, *args):
+        pass
+
+    def _answer(self):
+        import json
+
+        body = json.dumps(self.answers.get(self.path.split("?")[0], {})).encode()
+        self.send_response(200)
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Length", str(len(body)))
+        self.end_headers()
+        self.wfile.write(body)
+
+    do_GET = do_POST = _answer
+
+
+@pytest.mark.parametrize("path,answer,call,match", [
+    ("/info", {"cameras": 7}, lambda c: c.info(), "not a RobotInfo"),
+    ("/pose", {"xyz": "here"}, lambda c: c.pose(), "not a Pose"),
+    ("/observe", {"images": ["x"]}, lambda c: c.observe("e"), "has no images"),
+    ("/observe", {"images": {"top": {"format": "png", "data": 5}}}, lambda c: c.observe("e"),
+     "does not decode"),
+    ("/episodes", [], lambda c: c.start_episode(0), "not a EpisodeInfo"),
+    ("/step", {"index": "two"},
+     lambda c: c.step("e", 0, Move(kind="hold")), "not a StepResult"),
+])
+def test_a_hostile_robot_servers_answers_are_one_line_errors(path, answer, call, match):
+    handler = type("H", (_Hostile,), {"answers": {path: answer}})
+    httpd = ThreadingHTTPServer(("127.0.0.1", 0), handler)
+    httpd.daemon_threads = True
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    client = RobotClient(f"http://127.0.0.1:{httpd.server_address[1]}", retry_pauses=())
+    try:
+        with pytest.raises(RobotError, match=match):
+            call(client)
+    finally:
+        client.close()
+        httpd.shutdown()
+        httpd.server_close()

@@ -54,6 +54,9 @@ class ConfigError(ValueError):
 MAX_CONFIG_BYTES = 1_000_000
 #: the most cells one config may expand to
 MAX_CELLS = 10_000
+#: the most episodes (or task-level samples) one config may ask for in all: a sweep's jobs
+#: are built before any runs, and 10,000 seeds x 100,000 episodes would be 10^9 of them
+MAX_JOBS = 1_000_000
 #: group ``options`` for motion cells (passed to recovlm.policies.factory.make_policy)
 MOTION_OPTIONS = frozenset({"image_max_side", "prompt_dir", "params", "scale", "unnorm_key",
                             "openvla_url", "timeout", "cache", "cache_mode", "base_url"})
@@ -259,6 +262,10 @@ def expand(cfg: BenchConfig, source: str = "", only_tasks: list[str] | None = No
             if len(plan.cells) > MAX_CELLS:
                 raise ConfigError(f"{source}: more than {MAX_CELLS:,} cells; split the sweep "
                                   "into several configs")
+    jobs = sum(c.episodes for c in plan.cells)
+    if jobs > MAX_JOBS:
+        raise ConfigError(f"{source}: {jobs:,} episodes in all, more than the {MAX_JOBS:,} one "
+                          "sweep may run; split the sweep into several configs")
     return plan
 
 

@@ -21,7 +21,8 @@ import numpy as np
 
 from recovlm.vlm.base import VLMError
 from recovlm.vlm.http import capped_transport
-from recovlm.vlm.retry import RetryPolicy, call_with_retry, classify_httpx_exception
+from recovlm.vlm.retry import (BadReplyError, RetryPolicy, call_with_retry,
+                               classify_httpx_exception)
 
 __all__ = ["OpenVLAClient", "OpenVLAError", "json_numpy_default", "json_numpy_hook",
            "ACTION_DIM", "DEFAULT_UNNORM_KEY"]
@@ -107,19 +108,27 @@ class OpenVLAClient:
             unnorm_key: str | None = None) -> np.ndarray:
         data = self.payload(image, instruction, unnorm_key)
 
-        def once(timeout: float) -> httpx.Response:
+        def once(timeout: float) -> np.ndarray:
             r = self._http.post(f"{self.url}/act", content=data, timeout=timeout,
                                 headers={"Content-Type": "application/json"})
             r.raise_for_status()
-            return r
+            try:  # a 200 that is not an action is no answer: retried like a 5xx
+                return self.parse_action(r.content)
+            except OpenVLAError as err:
+                raise BadReplyError(str(err)) from None
 
         t0 = time.perf_counter()
-        resp = call_with_retry(once, self.retry, classify_httpx_exception,
-                               what=f"OpenVLA request to {self.url}/act",
-                               timeout_s=self.timeout)
+        try:
+            action = call_with_retry(once, self.retry, classify_httpx_exception,
+                                     what=f"OpenVLA request to {self.url}/act",
+                                     timeout_s=self.timeout)
+        except OpenVLAError:
+            raise
+        except VLMError as err:  # retries spent: the outage, as the OpenVLA error it is
+            raise OpenVLAError(str(err)) from None
         self.last_latency_s = time.perf_counter() - t0
         self.last_request_bytes = len(data)
-        return self.parse_action(resp.content)
+        return action
 
     @staticmethod
     def parse_action(content: bytes | str) -> np.ndarray:

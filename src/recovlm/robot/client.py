@@ -30,6 +30,7 @@ from typing import Any, Callable
 import httpx
 import numpy as np
 from PIL import Image
+from pydantic import ValidationError
 
 from recovlm.robot.base import (PROTOCOL_VERSION, EpisodeInfo, Move, Pose, RobotConnectionError,
                                 RobotError, RobotInfo, StepRequest, StepResult)
@@ -48,8 +49,20 @@ def decode_image(entry: dict[str, str]) -> np.ndarray:
     try:
         raw = base64.b64decode(entry["data"], validate=True)
         return np.asarray(Image.open(io.BytesIO(raw)).convert("RGB"))
-    except (KeyError, ValueError, OSError) as err:
+    except (KeyError, TypeError, ValueError, OSError, Image.DecompressionBombError) as err:
         raise RobotError(f"the robot sent an image that does not decode: {err}") from None
+
+
+def _answer(model: Any, data: Any, what: str) -> Any:
+    """The server's answer as ``model``, or one :class:`RobotError` line saying what is wrong
+    with it (a hostile or broken server never becomes a traceback or a result)."""
+    try:
+        return model.model_validate(data)
+    except ValidationError as err:
+        first = err.errors()[0]
+        loc = ".".join(str(p) for p in first["loc"]) or "answer"
+        raise RobotError(f"robot server {what}: the answer is not a {model.__name__} "
+                         f"({loc}: {first['msg']})") from None
 
 
 class RobotClient:
@@ -100,7 +113,7 @@ class RobotClient:
             "the server again and rerun with --resume")
 
     def info(self) -> RobotInfo:
-        info = RobotInfo.model_validate(self._request("GET", "/info"))
+        info = _answer(RobotInfo, self._request("GET", "/info"), "GET /info")
         if info.protocol != PROTOCOL_VERSION:
             raise RobotError(f"robot server speaks protocol {info.protocol}, this client "
                              f"{PROTOCOL_VERSION}: use the same recovlm version on both sides")
@@ -108,24 +121,28 @@ class RobotClient:
 
     def start_episode(self, seed: int, visual_elements: list[str] | None = None,
                       finish: dict[str, Any] | None = None) -> EpisodeInfo:
-        return EpisodeInfo.model_validate(self._request(
+        return _answer(EpisodeInfo, self._request(
             "POST", "/episodes", {"seed": int(seed), "visual_elements": visual_elements,
-                                  "finish": finish}))
+                                  "finish": finish}), "POST /episodes")
 
     def observe(self, episode_id: str) -> dict[str, np.ndarray]:
         data = self._request("GET", "/observe", params={"episode_id": episode_id})
-        return {cam: decode_image(entry) for cam, entry in data["images"].items()}
+        images = data.get("images") if isinstance(data, dict) else None
+        if not isinstance(images, dict) or not all(isinstance(e, dict) for e in images.values()):
+            raise RobotError("robot server GET /observe: the answer has no images "
+                             "({camera: {format, data}})")
+        return {str(cam): decode_image(entry) for cam, entry in images.items()}
 
     def step(self, episode_id: str, index: int, move: Move,
              step_id: str | None = None) -> StepResult:
         """One step; the id is made once here, so every retry of it carries the same one."""
         req = StepRequest(episode_id=episode_id, step_id=step_id or uuid.uuid4().hex,
                           index=index, move=move)
-        return StepResult.model_validate(self._request("POST", "/step",
-                                                       req.model_dump(mode="json")))
+        return _answer(StepResult, self._request("POST", "/step", req.model_dump(mode="json")),
+                       "POST /step")
 
     def pose(self) -> Pose:
-        return Pose.model_validate(self._request("GET", "/pose"))
+        return _answer(Pose, self._request("GET", "/pose"), "GET /pose")
 
     def stop(self) -> None:
         self._request("POST", "/stop")

@@ -104,6 +104,7 @@ def connect(ray: Any, address: str | None, init_kwargs: dict[str, Any] | None = 
     kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False,
                               **(init_kwargs or {})}
     if address:
+        _check_reachable(address)
         kwargs["address"] = address
     else:
         kwargs["address"] = "local"
@@ -119,6 +120,31 @@ def connect(ray: Any, address: str | None, init_kwargs: dict[str, Any] | None = 
                                   f"{str(err).splitlines()[0] if str(err) else err}") from None
     _STARTED_WITH = None if address else (_current_gcs(), started_with)
     return True
+
+
+def _check_reachable(address: str, timeout_s: float = 10.0) -> None:
+    """A ``host:port`` (or ``ray://host:port``) that nothing answers at fails in seconds with
+    one line; ``ray.init`` itself would wait for the GCS for minutes. ``auto`` is Ray's."""
+    import socket
+    import time
+
+    target = address[len("ray://"):] if address.startswith("ray://") else address
+    host, sep, port = target.rpartition(":")
+    if not sep or not port.isdigit() or address == "auto":
+        return
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with socket.create_connection((host.strip("[]") or "127.0.0.1", int(port)),
+                                          timeout=2.0):
+                return
+        except OSError as err:
+            if time.monotonic() >= deadline:
+                raise RayUnavailableError(
+                    f"cannot reach the Ray cluster at {address}: nothing answers there "
+                    f"({err.strerror or err}) after {timeout_s:.0f} s; start it with `ray "
+                    "start --head` or check --address") from None
+        time.sleep(0.5)
 
 
 class _ClusterRunner(EpisodeRunner):
