@@ -734,7 +734,8 @@ def print_summary(summary: dict) -> None:
     warnings = []
     if summary.get("parse_failures"):
         warnings.append(f"{summary['parse_failures']} model answers stayed invalid after a retry "
-                        "(each ended its episode with stop)")
+                        "(each was taken as no move along its axis, as the paper's code "
+                        "does; a strategy with stop_ends_episode ends its episode instead)")
     if summary.get("policy_errors"):
         warnings.append(f"{summary['policy_errors']} episodes ended early on a policy error "
                         "(see 'events' in episodes.jsonl)")

@@ -286,3 +286,35 @@ def test_every_episode_gets_a_small_gif_unless_capped(tmp_path):
     write_report(out, gif_episodes=1)
     assert len(list((out / "report_assets").glob("*.gif"))) == 1
     assert "capped at 1 per cell" in " ".join((out / "report.html").read_text().split())
+
+
+def test_the_single_file_embeds_nothing_from_outside_the_run_folder(tmp_path):
+    """A record whose frame path points out of the run folder ('../..', an absolute path, a
+    symlink to elsewhere) is not read into report_single.html (issue 26)."""
+    from PIL import Image
+
+    from recovlm.eval.report import _embedded_image, _inside
+
+    run = tmp_path / "run"
+    (run / "frames").mkdir(parents=True)
+    Image.new("RGB", (8, 8)).save(run / "frames" / "a.jpg")
+    secret = tmp_path / "secret.jpg"
+    Image.new("RGB", (8, 8), (255, 0, 0)).save(secret)
+    (run / "frames" / "link.jpg").symlink_to(secret)
+    assert _inside(run, "frames/a.jpg") == (run / "frames" / "a.jpg").resolve()
+    for hostile in ("../secret.jpg", str(secret), "frames/link.jpg", "frames/../../secret.jpg"):
+        assert _inside(run, hostile) is None, hostile
+    assert _embedded_image(_inside(run, "frames/a.jpg"), 4).startswith("data:image/jpeg")
+
+
+@pytest.mark.parametrize("content,match", [('{"metrics": 5', "cannot be read"),
+                                           ("[1, 2]", "holds a list, not a summary"),
+                                           ('{"task": "t", "metrics": {"m": 5}}', "metrics.m")])
+def test_a_damaged_summary_is_one_line(tmp_path, content, match):
+    cell = tmp_path / "sweep" / "cell"
+    cell.mkdir(parents=True)
+    (cell / "summary.json").write_text(content)
+    result = runner.invoke(app, ["report", str(tmp_path / "sweep")])
+    assert result.exit_code != 0 and "Traceback" not in result.output
+    lines = [ln for ln in result.output.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and match in lines[0], result.output

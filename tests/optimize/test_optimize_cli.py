@@ -298,3 +298,24 @@ def test_two_searches_in_one_folder_one_is_refused(tmp_path):
                      "--out", str(out))
     assert res.exit_code != 0 and "in use by another recovlm run" in res.output
     assert not (out / "study.db").exists()
+
+
+@pytest.mark.parametrize("name,content,match", [
+    ("study.db", b"garbage\x00\xff", "cannot be read as the run's Optuna study"),
+    ("strategy.yaml", b"garbage\x00\xff", "has no readable provenance"),
+    ("strategy.yaml", b"recovlm_strategy: 1\nname: x\nparts: {}\n", "has no readable provenance"),
+    ("result.json", b'{"chosen": 5}', "is not the result.json"),
+    ("budget.json", b"{", "budget.json cannot be read"),
+])
+def test_a_damaged_run_folder_is_one_line_for_optimize_adaptive(run, tmp_path, name, content,
+                                                                match):
+    import shutil
+
+    _, out, _ = run
+    damaged = tmp_path / "damaged"
+    shutil.copytree(out, damaged)
+    (damaged / name).write_bytes(content)
+    res = invoke("optimize-adaptive", str(damaged))
+    assert res.exit_code != 0 and "Traceback" not in res.output
+    lines = [ln for ln in res.output.splitlines() if ln.startswith("error:")]
+    assert len(lines) == 1 and match in lines[0], res.output

@@ -475,6 +475,18 @@ def _data_uri(data: bytes, mime: str) -> str:
     return f"data:{mime};base64,{base64.b64encode(data).decode('ascii')}"
 
 
+def _inside(root: Path, relative: Any) -> Path | None:
+    """``root / relative`` when it is a file name inside ``root`` (symlinks resolved), else
+    None: the single file embeds what the run folder holds, nothing a record points at
+    elsewhere (``/home/me/.ssh/...``, ``../../``)."""
+    try:
+        base = Path(root).resolve()
+        path = (base / str(relative)).resolve()
+    except (OSError, ValueError, RuntimeError):
+        return None
+    return path if path.is_relative_to(base) else None
+
+
 def _embedded_image(path: Path, max_width: int | None) -> str | None:
     """``path`` as a data URI: PNGs as they are (plots), other images as JPEG no wider than
     ``max_width``; None when it cannot be read."""
@@ -505,8 +517,9 @@ def _embed_images(root: Path, cells: list[CellData], ctx: dict[str, Any], gif_di
     import copy
 
     def embed(items: list[dict[str, Any]], key: str, width: int | None) -> list[dict[str, Any]]:
-        for item in items:
-            item[key] = _embedded_image(root / item[key], width)
+        for item in items:  # a path out of the run folder (a record's "../..") is not read
+            path = _inside(root, item[key])
+            item[key] = _embedded_image(path, width) if path is not None else None
         return [item for item in items if item[key]]  # one that cannot be read is left out
 
     ctx = copy.deepcopy(ctx)
@@ -522,8 +535,9 @@ def _embed_images(root: Path, cells: list[CellData], ctx: dict[str, Any], gif_di
                 step["images"] = embed(step["images"], "src", SINGLE_FRAME_WIDTH)
             if eb["kind"] != "episode":
                 if eb.get("gif"):  # a trial's executed plan: the GIF written for the folder
-                    g = root / eb["gif"]
-                    eb["gif"] = _data_uri(g.read_bytes(), "image/gif") if g.exists() else None
+                    g = _inside(root, eb["gif"])
+                    eb["gif"] = (_data_uri(g.read_bytes(), "image/gif")
+                                 if g is not None and g.is_file() else None)
                 continue
             eb["gif"] = None
             if gif_episodes is not None and 0 <= gif_episodes <= gifs:

@@ -24,7 +24,7 @@ from typing import Any
 
 import yaml
 
-from recovlm.eval.records import is_trial, read_episodes, record_key
+from recovlm.eval.records import EpisodeLogError, is_trial, read_episodes, record_key
 from recovlm.eval.stats import wilson
 from recovlm.skills.failures import SUITES
 
@@ -79,16 +79,41 @@ class CellData:
         return " ".join(parts)
 
 
+def _read_summary(path: Path) -> dict[str, Any]:
+    """A cell's ``summary.json``, or one :class:`EpisodeLogError` line saying what is wrong
+    with it (a damaged file is never skipped silently, nor a traceback)."""
+    fix = "rerun the cell with --resume to write it again, or remove the cell's folder"
+    try:
+        summary = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as err:
+        raise EpisodeLogError(f"{path} cannot be read ({type(err).__name__}: "
+                              f"{str(err)[:80]}); {fix}") from None
+    if not isinstance(summary, dict):
+        raise EpisodeLogError(f"{path} holds a {type(summary).__name__}, not a summary; {fix}")
+    metrics = summary.get("metrics", {})
+    bad = None if isinstance(metrics, dict) else "metrics"
+    for name, m in (metrics.items() if isinstance(metrics, dict) else ()):
+        ci = m.get("ci95") if isinstance(m, dict) else None
+        if not (isinstance(m, dict) and isinstance(m.get("mean"), (int, float, type(None)))
+                and (ci is None or (isinstance(ci, list) and len(ci) == 2
+                                    and all(isinstance(v, (int, float, type(None))) for v in ci)))):
+            bad = f"metrics.{name}"
+            break
+    for key in ("task", "policy"):
+        if not isinstance(summary.get(key, ""), str):
+            bad = bad or key
+    if bad:
+        raise EpisodeLogError(f"{path}: {bad} is not what recovlm writes there; {fix}")
+    return summary
+
+
 def load_cells(root: Path, with_episodes: bool = True) -> list[CellData]:
     cells = []
     root = Path(root)
     # a sweep folder (one sub-folder per cell), or a single `recovlm run` folder
     paths = [root / "summary.json"] if (root / "summary.json").exists() else sorted(root.glob("*/summary.json"))
     for summary_path in paths:
-        try:
-            summary = json.loads(summary_path.read_text(encoding="utf-8"))
-        except (OSError, json.JSONDecodeError):
-            continue
+        summary = _read_summary(summary_path)
         eps = read_episodes(summary_path.parent / "episodes.jsonl") if with_episodes else []
         seen, unique = set(), []
         for i, ep in enumerate(eps):  # first copy of an index (task level: trial, repeat) only

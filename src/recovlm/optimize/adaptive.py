@@ -105,13 +105,20 @@ def pick_candidates(space: Any, out: Path, result: dict[str, Any], k: int | None
     from recovlm.optimize.search import open_study
     from recovlm.prompting.strategy import get_strategy
 
-    study = open_study(out, resume=True, seed=0, prune_after=1)
-    by_number = {t.number: t for t in study.trials
-                 if t.state == optuna.trial.TrialState.COMPLETE}
+    try:
+        study = open_study(out, resume=True, seed=0, prune_after=1)
+        by_number = {t.number: t for t in study.trials
+                     if t.state == optuna.trial.TrialState.COMPLETE}
+    except Exception as err:  # noqa: BLE001 - SQLAlchemy's and Optuna's many errors
+        raise ValueError(f"{out / 'study.db'} cannot be read as the run's Optuna study "
+                         f"({type(err).__name__}: {str(err).splitlines()[0][:100]})") from None
     winner = get_strategy(str(out / "strategy.yaml"))
     rows = sorted(result["chosen"]["candidates"], key=lambda c: -c["val"])
     cands = [("winner", winner)]
     for c in rows[:k]:
+        if c["trial"] not in by_number:
+            raise ValueError(f"{out / 'result.json'} names trial {c['trial']}, which "
+                             f"{out / 'study.db'} has not finished")
         s = trial_strategy(space, by_number[c["trial"]])
         if replace(s, name="x") != replace(winner, name="x"):
             cands.append((f"trial-{c['trial']}", s))
@@ -140,11 +147,20 @@ class AdaptiveChoice:
         from recovlm.plainyaml import load as load_yaml
 
         out = Path(out)
-        prov = load_yaml((out / "strategy.yaml").read_text(encoding="utf-8"))["provenance"]
-        return cls(out, dict(prov["tasks"]), prov["vlm"],
-                   {"train": list(prov["train_seeds"]), "val": list(prov["val_seeds"])},
-                   test_seeds, pick_candidates(space, out, result, k), cache, meter,
-                   base_url=base_url, log=log)
+        path = out / "strategy.yaml"
+        try:
+            prov = load_yaml(path.read_text(encoding="utf-8"))["provenance"]
+            tasks, vlm = dict(prov["tasks"]), prov["vlm"]
+            fit = {"train": [int(x) for x in prov["train_seeds"]],
+                   "val": [int(x) for x in prov["val_seeds"]]}
+            if not isinstance(vlm, str) or not all(isinstance(t, str) for t in tasks):
+                raise TypeError("tasks and vlm must be names")
+        except Exception as err:  # noqa: BLE001 - unreadable, not YAML, or not its shape
+            raise ValueError(f"{path} has no readable provenance (tasks, vlm, train_seeds, "
+                             f"val_seeds) as `recovlm optimize` writes it ({type(err).__name__}: "
+                             f"{str(err)[:80]})") from None
+        return cls(out, tasks, vlm, fit, test_seeds, pick_candidates(space, out, result, k),
+                   cache, meter, base_url=base_url, log=log)
 
     def _scenes(self, phase: str, seeds: list[int], meter: BudgetMeter
                 ) -> tuple[list[tuple[str, int]], np.ndarray, np.ndarray]:
@@ -228,6 +244,25 @@ class AdaptiveChoice:
         return report
 
 
+def _read_result(path: Path) -> dict[str, Any]:
+    """A finished run's ``result.json``, checked for what this step reads (the val-scored
+    candidates, the test seeds), or one :class:`ValueError` line."""
+    try:
+        result = json.loads(path.read_text(encoding="utf-8"))
+        cands = result["chosen"]["candidates"]
+        ok = isinstance(cands, list) and all(
+            isinstance(c, dict) and isinstance(c.get("trial"), int)
+            and isinstance(c.get("val"), (int, float)) for c in cands)
+        seeds = [int(x) for x in result["test"]["seeds"]]
+        if not ok or not seeds:
+            raise TypeError("candidates or test seeds malformed")
+    except Exception as err:  # noqa: BLE001 - unreadable, not JSON, or not its shape
+        raise ValueError(f"{path} is not the result.json `recovlm optimize` writes "
+                         f"({type(err).__name__}: {str(err)[:80]}); run the search again "
+                         "into another --out") from None
+    return result
+
+
 def adaptive_choice(out: "str | Path", k: int | None = None, space: "str | Path | None" = None,
                     *, base_url: str | None = None, budget_calls: int | None = None,
                     budget_usd: float | None = None, log: Callable[[str], None] = print
@@ -246,7 +281,7 @@ def adaptive_choice(out: "str | Path", k: int | None = None, space: "str | Path 
     if space is None and not (out / RECORDED).is_file():
         raise ValueError(f"{out / RECORDED} is missing (a run made before the search space was "
                          "recorded): pass --space FILE, the space that run was given")
-    result = json.loads((out / "result.json").read_text(encoding="utf-8"))
+    result = _read_result(out / "result.json")
     n = len(result["chosen"]["candidates"])
     if k is not None and not 1 <= k <= n:
         raise ValueError(f"--candidates must be between 1 and the {n} trials the run scored "
@@ -255,9 +290,13 @@ def adaptive_choice(out: "str | Path", k: int | None = None, space: "str | Path 
     record_space(out, space)
     meter = BudgetMeter(budget_calls, budget_usd)
     if (out / "budget.json").is_file():
-        spent = json.loads((out / "budget.json").read_text(encoding="utf-8"))
-        meter.calls, meter.usd = int(spent["calls"]), float(spent["usd"])
-        meter.cached = int(spent.get("cached", 0))
+        try:
+            spent = json.loads((out / "budget.json").read_text(encoding="utf-8"))
+            meter.calls, meter.usd = int(spent["calls"]), float(spent["usd"])
+            meter.cached = int(spent.get("cached", 0))
+        except Exception as err:  # noqa: BLE001
+            raise ValueError(f"{out / 'budget.json'} cannot be read ({type(err).__name__}); "
+                             "it says what the run spent, so no budget can be kept") from None
     cache = ResponseCache(out / "cache.sqlite", "use")
     choice = AdaptiveChoice.for_run(out, space_, result, k, list(result["test"]["seeds"]),
                                     cache, meter, base_url=base_url, log=log)

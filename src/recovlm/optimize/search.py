@@ -47,12 +47,16 @@ def open_study(out: Path, resume: bool, seed: int, prune_after: int):
     db = Path(out) / "study.db"
     if not resume:
         check_new_folder(out)
-    storage = optuna.storages.RDBStorage(f"sqlite:///{db}")
     # multivariate: the knobs act together (a marker helps only when it is shown and big)
     sampler = optuna.samplers.TPESampler(seed=seed, n_startup_trials=6, multivariate=True)
     pruner = optuna.pruners.MedianPruner(n_startup_trials=4, n_warmup_steps=max(0, prune_after - 1))
-    return optuna.create_study(study_name=STUDY_NAME, storage=storage, sampler=sampler,
-                               pruner=pruner, direction="maximize", load_if_exists=resume)
+    try:
+        storage = optuna.storages.RDBStorage(f"sqlite:///{db}")
+        return optuna.create_study(study_name=STUDY_NAME, storage=storage, sampler=sampler,
+                                   pruner=pruner, direction="maximize", load_if_exists=resume)
+    except Exception as err:  # noqa: BLE001 - SQLAlchemy's and Optuna's many errors
+        raise ValueError(f"{db} cannot be read as this run's Optuna study ({type(err).__name__}"
+                         f": {str(err).splitlines()[0][:100]}); choose another --out") from None
 
 
 def run_search(space: SearchSpace, train: Evaluator, meter: BudgetMeter, out: Path, *,
