@@ -232,3 +232,23 @@ def test_a_hostile_robot_servers_answers_are_one_line_errors(path, answer, call,
         client.close()
         httpd.shutdown()
         httpd.server_close()
+
+
+def test_the_clients_answers_are_capped_before_decoding(monkeypatch):
+    import recovlm.robot.client as client_module
+
+    class Big(_Hostile):
+        answers = {"/pose": {"xyz": [0, 0, 0], "pad": "x" * 5000}}
+
+    monkeypatch.setattr(client_module, "MAX_ANSWER_BYTES", 1000)
+    httpd = ThreadingHTTPServer(("127.0.0.1", 0), Big)
+    httpd.daemon_threads = True
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    client = RobotClient(f"http://127.0.0.1:{httpd.server_address[1]}", retry_pauses=())
+    try:
+        with pytest.raises(RobotConnectionError, match="over recovlm's 1000 byte cap"):
+            client.pose()
+    finally:
+        client.close()
+        httpd.shutdown()
+        httpd.server_close()

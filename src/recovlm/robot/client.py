@@ -37,9 +37,12 @@ from recovlm.robot.base import (PROTOCOL_VERSION, EpisodeInfo, Move, Pose, Robot
 from recovlm.robot.server import limit_to_workspace
 from recovlm.spec import TaskSpec
 from recovlm.tasks.base import Observation, StepOutcome
+from recovlm.vlm.http import capped_transport
 from recovlm.vlm.retry import DeadlineExceeded, with_deadline
 from recovlm.vlm.urls import URLError, check_url
 
+#: the largest answer the client reads from a robot server (its images included)
+MAX_ANSWER_BYTES = 64 * 1024 * 1024
 #: pauses (seconds) between transport retries of one request
 RETRY_PAUSES = (0.2, 0.5, 1.0)
 _TRANSPORT_ERRORS = (httpx.TransportError, DeadlineExceeded)
@@ -79,7 +82,9 @@ class RobotClient:
         self.url = url.rstrip("/")
         self.retry_pauses = tuple(retry_pauses)
         self.timeout = float(timeout)
-        self._http = httpx.Client(base_url=self.url, timeout=timeout)
+        # answers capped before anything decodes them (a few camera images are megabytes)
+        self._http = httpx.Client(base_url=self.url, timeout=timeout,
+                                  transport=capped_transport(httpx, MAX_ANSWER_BYTES))
 
     def close(self) -> None:
         self._http.close()
