@@ -247,7 +247,7 @@ def open_sim_run(task: str, policy: str, model, options: dict, seed: int,
         fail(str(err))
     meta = {"task": task, "policy": policy,
             "strategy": getattr(pol, "strategy", options["strategy"]), "model": model.spec,
-            "variation": variation}
+            "variation": variation, **model.endpoint_meta()}
     unnorm_key = options["unnorm_key"] if policy == "openvla" else None
     identity = run_identity(meta, seed, {"image_max_side": model.image_max_side,
                                          "unnorm_key": unnorm_key,

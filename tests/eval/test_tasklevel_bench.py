@@ -113,13 +113,21 @@ def test_bench_with_model_cells_end_to_end_then_replay(tmp_path, openai_server, 
     tables = (out / "tables.md").read_text()
     assert "lego-pick" in tables and "target-reach" in tables and "test-model" in tables
 
-    # replay: no server, the same episodes from the cache
+    # replay: the server gone (the same URL answers nothing now), the same episodes from the
+    # cache; its key holds the server, so an answer recorded against one server never replays
+    # for another (issue 25)
     calls = len(openai_server.requests)
+    url = openai_server.url + "/v1"
+    openai_server.close()
     replay = tmp_path / "replay"
-    res = runner.invoke(app, ["bench", str(cfg), "--out", str(replay), "--base-url", DEAD_URL,
+    res = runner.invoke(app, ["bench", str(cfg), "--out", str(replay), "--base-url", url,
                               "--cache-mode", "replay", *common], env={"COLUMNS": "200"})
     assert res.exit_code == 0, res.output
     assert len(openai_server.requests) == calls
+    other = runner.invoke(app, ["bench", str(cfg), "--out", str(tmp_path / "other"),
+                                "--base-url", DEAD_URL, "--cache-mode", "replay", *common],
+                          env={"COLUMNS": "200"})
+    assert other.exit_code != 0 and "cache miss in replay mode" in other.output
     for cell in (TR_CELL, LP_CELL):
         a = sorted(map(_comparable, read_episodes(out / cell / "episodes.jsonl")))
         b = sorted(map(_comparable, read_episodes(replay / cell / "episodes.jsonl")))

@@ -50,7 +50,7 @@ from recovlm.eval.records import append_episode, write_json_atomic
 from recovlm.eval.runner import (OutputDirError, episode_record, episode_seeds,
                                  finished_episodes, is_outage, open_run, write_summary)
 from recovlm.eval.suite_cell import run_task_level, suite_trial_counts
-from recovlm.eval.wiring import cell_identity, policy_options
+from recovlm.eval.wiring import cell_endpoint, cell_identity, cell_meta, policy_options
 
 __all__ = ["BenchOptions", "BenchResult", "Sweep", "run_bench"]
 
@@ -105,6 +105,7 @@ class Sweep:
         self.suites = [c for c in plan.runnable if c.task_level]
         self.done: dict[str, dict[int, dict[str, Any]]] = {}  # cell -> index -> record
         self.suite_counts: dict[str, tuple[int, int]] = {}  # cell -> (samples, already done)
+        self.meta: dict[str, dict[str, Any]] = {}  # cell -> its meta with its endpoint
 
     def run(self, on_start: Callable[[int, int], None] | None = None,
             on_cells: Callable[[dict[str, int]], None] | None = None) -> BenchResult:
@@ -127,7 +128,8 @@ class Sweep:
             for key, c in self.motion.items():  # finished earlier (resume) or partly failed
                 if key not in self.result.cells and self.done[key]:
                     self.result.cells[key] = write_summary(self.out / key, self.done[key],
-                                                           c.episodes, c.seed, c.meta)
+                                                           c.episodes, c.seed,
+                                                           self.meta.get(key, c.meta))
             for c in self.suites:
                 self._run_suite(c, pool)
         self.result.wall_s = time.perf_counter() - t0
@@ -154,7 +156,9 @@ class Sweep:
         cfg = self.plan.config
         save = cfg.save_frames if self.opts.save_frames is None else self.opts.save_frames
         cell_out = self.out / cell.key
-        open_run(cell_out, cell_identity(cell), self.opts.resume, bool(save))
+        endpoint = cell_endpoint(cell, self.opts, cfg.base_url)
+        self.meta[cell.key] = cell_meta(cell, endpoint)
+        open_run(cell_out, cell_identity(cell, endpoint), self.opts.resume, bool(save))
         self.done[cell.key] = finished_episodes(cell_out, cell.seed, cell.episodes)
         options = policy_options(cell, self.opts, {"base_url": cfg.base_url, "cache": cfg.cache,
                                                    "cache_mode": cfg.cache_mode})
@@ -186,7 +190,7 @@ class Sweep:
         c = self.motion[key]
         if index in self.done[key] or res.record is None:
             return  # never twice
-        record = episode_record(index, res.record, c.meta)
+        record = episode_record(index, res.record, self.meta.get(key, c.meta))
         append_episode(self.out / key / "episodes.jsonl", record)
         self.done[key][index] = record
         self.result.ran += 1
@@ -194,7 +198,7 @@ class Sweep:
             self.on_episode(key, record)
         if len(self.done[key]) >= c.episodes:
             self.result.cells[key] = write_summary(self.out / key, self.done[key], c.episodes,
-                                                   c.seed, c.meta)
+                                                   c.seed, self.meta.get(key, c.meta))
 
     def _trial_landed(self, key: str, record: dict[str, Any]) -> None:
         self.result.trials += 1

@@ -201,6 +201,8 @@ def run_identity(meta: dict[str, Any], seed: int, options: dict[str, Any] | None
     identity = {"kind": kind, "task": meta.get("task"), "policy": meta.get("policy"),
                 "strategy": meta.get("strategy"), "model": meta.get("model"), "seed": seed,
                 "options": {k: v for k, v in sorted((options or {}).items()) if v is not None}}
+    if meta.get("endpoint"):  # a model is its name and its server (none: the official API)
+        identity["endpoint"] = meta["endpoint"]
     if kind == "motion" and (strategy is not None or meta.get("strategy")):
         from recovlm.prompting.strategy import get_strategy
         try:

@@ -17,7 +17,7 @@ from typing import Any
 
 from recovlm.eval.config import BenchConfig, Cell
 from recovlm.eval.options import BenchOptions
-from recovlm.eval.wiring import cell_identity
+from recovlm.eval.wiring import cell_endpoint, cell_identity
 from recovlm.vlm.options import ModelOptions
 
 
@@ -95,5 +95,6 @@ def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: BenchConfig,
     return run_suite(cell.task, rec, seeds=cell.episodes, seed=cell.seed, out=cell_out,
                      resume=opts.resume, structure_sets=o.get("structure_sets"),
                      failures=o.get("failures"), on_trial=on_trial, judge=judge,
-                     repeats=_repeats(cell), identity=cell_identity(cell),
+                     repeats=_repeats(cell),
+                     identity=cell_identity(cell, cell_endpoint(cell, opts, cfg.base_url)),
                      workers=opts.workers, variation=cell.variation, pool=pool)

@@ -62,7 +62,12 @@ class CellData:
 
     @property
     def model(self) -> str | None:
-        return self.summary.get("model")
+        """The model as the tables name it: with its server when that is not the official
+        API ("openai:gpt-4o @ localhost:8000"), so no local server's rows read as GPT-4o."""
+        from recovlm.vlm.urls import endpoint_label
+
+        model, endpoint = self.summary.get("model"), self.summary.get("endpoint")
+        return f"{model} @ {endpoint_label(endpoint)}" if model and endpoint else model
 
     @property
     def variation(self) -> str:

@@ -19,12 +19,29 @@ TRANSPORT_OPTIONS = frozenset({"timeout", "cache", "cache_mode", "base_url", "op
                                "retry_budget"})
 
 
-def cell_identity(cell: Cell) -> dict[str, Any]:
+def cell_endpoint(cell: Cell, opts: BenchOptions, cfg_base_url: str | None) -> str | None:
+    """The server a cell's model answers at, when not its official API (see
+    :func:`recovlm.vlm.urls.endpoint_of`): the command line's ``--base-url``, the group's,
+    the config's, or the SDK's environment variable."""
+    from recovlm.vlm.urls import endpoint_of
+
+    if cell.model is None:
+        return None
+    base_url = opts.model.base_url or dict(cell.options).get("base_url") or cfg_base_url
+    return endpoint_of(cell.model, base_url)
+
+
+def cell_meta(cell: Cell, endpoint: str | None) -> dict[str, Any]:
+    """The cell's meta (its summary's and records' identity fields), with its endpoint."""
+    return {**cell.meta, **({"endpoint": endpoint} if endpoint else {})}
+
+
+def cell_identity(cell: Cell, endpoint: str | None = None) -> dict[str, Any]:
     """What a cell folder's results are results of (see :mod:`recovlm.eval.outdir`)."""
     options = {k: v for k, v in cell.options if k not in TRANSPORT_OPTIONS}
     if cell.variation != "clean":  # clean: as before levels existed, so old sweeps resume
         options["variation"] = cell.variation
-    return run_identity(cell.meta, cell.seed, options,
+    return run_identity(cell_meta(cell, endpoint), cell.seed, options,
                         kind="task-level" if cell.task_level else "motion",
                         strategy=cell.strategy)
 

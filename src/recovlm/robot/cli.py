@@ -129,7 +129,8 @@ def open_robot_run(task: str, robot_url: str, policy: str, model: Any, options: 
         env.before_episode = lambda seed_: console.input(
             f"set the scene for the episode with seed {seed_}, then press Enter ")
     meta = {"task": spec.id, "policy": policy,
-            "strategy": getattr(pol, "strategy", options.get("strategy")), "model": model.spec}
+            "strategy": getattr(pol, "strategy", options.get("strategy")), "model": model.spec,
+            **model.endpoint_meta()}
     unnorm_key = options.get("unnorm_key") if policy == "openvla" else None
     # a run on a robot is its own run: not resumed into an in-process folder, nor the reverse
     identity = run_identity(meta, seed, {"robot": True, "image_max_side": model.image_max_side,

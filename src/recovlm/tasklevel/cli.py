@@ -112,7 +112,7 @@ def run_tasklevel(task: str, *, policy: str, strategy: str | None, model: ModelO
                   + (f", each sampled {repeats} times" if repeats > 1 else "")
                   + f"; A graded by the {grader.name} judge; variation {variation}")
     identity = run_identity({"task": task, "policy": rec.name, "strategy": rec.strategy,
-                             "model": rec.model}, seed,
+                             "model": rec.model, **model.endpoint_meta()}, seed,
                             {"replan_rounds": replan_rounds if policy == "vlm" else None,
                              "image_max_side": model.image_max_side, "judge": grader.name,
                              "sampling": sampling,

@@ -380,7 +380,8 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
                      "closed_set": getattr(recoverer, "closed_set_source", None), **(mode or {})},
             "executed": execute, "seed": seed, "seeds": seeds, "trial_seeds": list(range(seed, seed + seeds)),
             "structure_sets": sorted({s for s, _, _ in keys}),
-            "generation_s_per_trial": _mean([r.get("trial_generation_s") for r in run.records])}
+            "generation_s_per_trial": _mean([r.get("trial_generation_s") for r in run.records]),
+            **({"endpoint": identity["endpoint"]} if identity.get("endpoint") else {})}
     summary = summarize_suite(suite, run.records, meta)
     write_json_atomic(out / "summary.json", summary)
     return summary

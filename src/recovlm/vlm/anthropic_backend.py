@@ -22,7 +22,7 @@ from .http import sdk_http_client
 from .images import EncodedImage, ImageEncoding
 from .retry import (BadReplyError, RetryPolicy, call_with_retry, parse_reply, reply_text,
                     sdk_error_classifier, token_count, with_deadline)
-from .urls import check_url
+from .urls import check_url, endpoint_of
 from .usage import estimate_cost
 from .factory import BACKENDS, drop_options
 
@@ -98,7 +98,8 @@ class AnthropicClient(BaseBackend):
         return f"AnthropicClient(model={self.model!r}, base_url={self.base_url!r})"
 
     def settings(self) -> dict[str, Any]:
-        return {"structured": self.structured}
+        endpoint = endpoint_of(f"anthropic:{self.model}", self.base_url)
+        return {"structured": self.structured, **({"endpoint": endpoint} if endpoint else {})}
 
     def to_wire(self, prepared: list[EncodedMessage]) -> tuple[str, list[dict[str, Any]]]:
         system: list[str] = []

@@ -22,7 +22,7 @@ from .http import sdk_http_client
 from .images import EncodedImage, ImageEncoding
 from .retry import (BadReplyError, RetryPolicy, call_with_retry, parse_reply, reply_text,
                     sdk_error_classifier, token_count, with_deadline)
-from .urls import check_url
+from .urls import check_url, endpoint_of
 from .usage import estimate_cost
 from .factory import BACKENDS
 
@@ -103,7 +103,11 @@ class OpenAIClient(BaseBackend):
         return f"OpenAIClient(model={self.model!r}, base_url={self.base_url!r})"
 
     def settings(self) -> dict[str, Any]:
-        return {"structured": self.structured, "image_detail": self.image_detail}
+        # the server is part of the key: an answer recorded against one server never replays
+        # for another (the official API adds nothing, so its recorded keys stay as they were)
+        endpoint = endpoint_of(f"openai:{self.model}", self.base_url)
+        return {"structured": self.structured, "image_detail": self.image_detail,
+                **({"endpoint": endpoint} if endpoint else {})}
 
     # -- wire format ---------------------------------------------------------------------
     def _image_part(self, img: EncodedImage) -> dict[str, Any]:

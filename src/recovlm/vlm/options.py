@@ -129,6 +129,15 @@ class ModelOptions(BaseModel):
         return self
 
     # -- what consumers build from them --------------------------------------------------
+    def endpoint_meta(self) -> dict[str, str]:
+        """``{"endpoint": URL}`` when the model answers at a server other than its official
+        API (a model is its name and its endpoint: :func:`recovlm.vlm.urls.endpoint_of`),
+        else nothing; for a run's meta and identity."""
+        from recovlm.vlm.urls import endpoint_of
+
+        endpoint = endpoint_of(self.spec, self.base_url)
+        return {"endpoint": endpoint} if endpoint else {}
+
     def with_spec(self, spec: str | None) -> "ModelOptions":
         """The same transport for another model (a judge, a sweep cell's model)."""
         return ModelOptions.build(**{**self.model_dump(), "spec": spec})

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from urllib.parse import urlparse
 
-__all__ = ["URLError", "check_url"]
+__all__ = ["URLError", "check_url", "endpoint_label", "endpoint_of"]
 
 
 class URLError(ValueError):
@@ -30,3 +30,41 @@ def check_url(url: str, option: str = "--base-url") -> str:
     if port == 0:
         raise URLError(f"{option} {url!r} has port 0 ({example})")
     return url
+
+
+#: each API backend's official host, and the variable its SDK reads another URL from
+OFFICIAL_ENDPOINTS = {"openai": ("api.openai.com", "OPENAI_BASE_URL"),
+                      "anthropic": ("api.anthropic.com", "ANTHROPIC_BASE_URL")}
+
+
+def endpoint_of(spec: str | None, base_url: str | None = None) -> str | None:
+    """Where a model spec's requests go, when that is not the backend's official API: the URL
+    as ``scheme://host:port/path`` (no credentials, query or fragment: never a key). None
+    for the official endpoint and for backends that call no server (``literal:``, ``hf:``).
+
+    A model is its name *and* its endpoint: a local server answering as ``openai:gpt-4o`` is
+    not GPT-4o, so the endpoint goes into run identities, summaries, table labels and cache
+    keys."""
+    import os
+
+    backend = (spec or "").partition(":")[0]
+    if backend not in OFFICIAL_ENDPOINTS:
+        return None
+    host, env = OFFICIAL_ENDPOINTS[backend]
+    url = base_url or os.environ.get(env) or None
+    if not url:
+        return None
+    parts = urlparse(url.strip())
+    if (parts.hostname or "") == host:
+        return None
+    port = f":{parts.port}" if parts.port else ""
+    path = parts.path.rstrip("/")
+    return f"{parts.scheme}://{parts.hostname}{port}{path}"
+
+
+def endpoint_label(endpoint: str | None) -> str:
+    """``host:port`` of an endpoint, for table labels ("gpt-4o @ localhost:8000")."""
+    if not endpoint:
+        return ""
+    parts = urlparse(endpoint)
+    return f"{parts.hostname}{f':{parts.port}' if parts.port else ''}{parts.path.rstrip('/')}"
