@@ -46,7 +46,7 @@ def test_cases_command_runs_a_folder(tmp_path, openai_server):
     (broken / "obs.jpg").unlink()  # a missing image: this case errors, the other runs
     openai_server.default = _answer
     out = tmp_path / "out"
-    result = runner.invoke(app, ["cases", str(cases), "--vlm", "openai:test-model",
+    result = runner.invoke(app, ["cases", "--closed-set", str(cases), "--vlm", "openai:test-model",
                                  "--base-url", openai_server.url + "/v1", "--out", str(out)],
                            env={"OPENAI_API_KEY": "sk-test-SECRET123"})
     assert result.exit_code == 0, result.output
@@ -71,7 +71,7 @@ def test_cases_command_repeats_rule_judge_and_bad_input(tmp_path, openai_server)
     cases = tmp_path / "cases"
     _case(cases, "pick_fail1_case1")
     openai_server.default = _answer
-    base = ["cases", str(cases), "--vlm", "openai:test-model", "--base-url",
+    base = ["cases", "--closed-set", str(cases), "--vlm", "openai:test-model", "--base-url",
             openai_server.url + "/v1", "--out", str(tmp_path / "o")]
     result = runner.invoke(app, base + ["--repeats", "1", "--judge", "rule",
                                         "--sampling", "greedy"])
@@ -88,7 +88,7 @@ def test_cases_command_repeats_rule_judge_and_bad_input(tmp_path, openai_server)
 
 def test_cases_command_requires_a_key_for_openai(tmp_path):
     _case(tmp_path, "pick_fail1_case1")
-    result = runner.invoke(app, ["cases", str(tmp_path), "--vlm", "openai:gpt-4o", "--out", str(tmp_path / "o")],
+    result = runner.invoke(app, ["cases", "--closed-set", str(tmp_path), "--vlm", "openai:gpt-4o", "--out", str(tmp_path / "o")],
                            env={"OPENAI_API_KEY": "", "OPENAI_BASE_URL": ""})
     assert result.exit_code == 2 and "OPENAI_API_KEY" in result.output
 
@@ -104,7 +104,7 @@ def test_cases_command_takes_the_model_transport_flags(tmp_path, openai_server):
 
     _case(tmp_path / "cases", "pick_fail1_case1")
     openai_server.default = lambda req: Reply(body=chat_reply("late").body, delay_s=10.0)
-    args = ["cases", str(tmp_path / "cases"), "--vlm", "openai:test-model",
+    args = ["cases", "--closed-set", str(tmp_path / "cases"), "--vlm", "openai:test-model",
             "--base-url", openai_server.url + "/v1", "--out", str(tmp_path / "out"),
             "--repeats", "1", "--no-grade"]
     env = {"OPENAI_API_KEY": "sk-test"}

@@ -156,7 +156,7 @@ def _case(root: Path, name: str) -> None:
 
 
 def _cases(server, root: Path, out: Path, env: dict, *extra: str):
-    return runner.invoke(app, ["cases", str(root), "--vlm", "openai:fake", "--base-url",
+    return runner.invoke(app, ["cases", "--closed-set", str(root), "--vlm", "openai:fake", "--base-url",
                                server.url + "/v1", "--out", str(out), "--repeats", "1",
                                "--judge", "rule", *extra], env=env)
 

@@ -360,6 +360,7 @@ def cases_cmd(
     sampling: str = typer.Option("release", help="release (as the paper's code: no temperature sent, so the provider's default, 1 for OpenAI; max_tokens 512) | greedy (temperature 0)"),
     max_turns: int = typer.Option(50, help="Most turns a case may have (each turn resends the whole conversation); longer cases are refused"),
     resume: bool = typer.Option(False, help="Keep the cases in OUT whose answers are finished; run the others"),
+    closed_set: bool = typer.Option(False, "--closed-set", help="Also ask for the failure id from the list (A closed set), on a branch of each conversation; not the paper's, and it resends every photo"),
 ) -> None:
     """Run task-level cases in the paper's folder format (query.json + images) with a VLM."""
     from recovlm.cases.runner import run_cases
@@ -387,7 +388,7 @@ def cases_cmd(
                            ignore_colors=not keep_colors,
                            missing_images="skip" if skip_missing_images else "error",
                            params=params, judge=grader, repeats=repeats,
-                           max_turns=max_turns, resume=resume)
+                           max_turns=max_turns, resume=resume, closed_set=closed_set)
     except AuthenticationError as err:
         fail(str(err))
     except VLMError as err:  # an outage: finished cases are kept

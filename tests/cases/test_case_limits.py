@@ -66,7 +66,7 @@ def test_decompression_bomb_is_that_case_failure_and_the_run_goes_on(tmp_path):
     _case(root, "pick_fail1_case1", image=lambda p: _png_bomb(p, 9_000))
     _case(root, "pick_fail1_case2")
     client = Client()
-    report = run_cases([root], client, tmp_path / "out")
+    report = run_cases([root], client, tmp_path / "out", closed_set=True)
     by = {r.case: r for r in report.records}
     assert f"more than the {MAX_IMAGE_PIXELS:,} pixels" in by["pick_fail1_case1"].error
     assert by["pick_fail1_case2"].grade is not None
@@ -81,17 +81,17 @@ def test_turns_per_case_are_bounded_and_configurable(tmp_path):
     _case(root, "pick_fail1_case1", turns=3000)
     _case(root, "pick_fail1_case2")
     client = Client()
-    report = run_cases([root], client, tmp_path / "out")
+    report = run_cases([root], client, tmp_path / "out", closed_set=True)
     by = {r.case: r for r in report.records}
     assert f"more than the {MAX_TURNS}" in by["pick_fail1_case1"].error
     assert "--max-turns" in by["pick_fail1_case1"].error
     assert client.calls == 6  # 3 turns, the summary, the closed-set branch, the judge
-    result = runner.invoke(app, ["cases", str(root / "pick_fail1_case1"), "--vlm", "openai:x",
+    result = runner.invoke(app, ["cases", "--closed-set", str(root / "pick_fail1_case1"), "--vlm", "openai:x",
                                  "--base-url", "http://127.0.0.1:9/v1", "--max-turns", "0",
                                  "--out", str(tmp_path / "o")], env={"OPENAI_API_KEY": "sk-x"})
     assert result.exit_code == 2 and "--max-turns must be at least 1" in result.output
     _case(tmp_path / "long", "pick_fail1_case3", turns=80)
-    more = run_cases([tmp_path / "long"], Client(), tmp_path / "o2", max_turns=100, grade=False)
+    more = run_cases([tmp_path / "long"], Client(), tmp_path / "o2", max_turns=100, grade=False, closed_set=True)
     assert more.records[0].error is None and len(more.records[0].turns) == 80
 
 
@@ -106,7 +106,7 @@ def test_a_lone_surrogate_escape_is_that_case_failure_only(tmp_path):
     bad = _case(root, "pick_fail2_case1")
     text = (bad / "query.json").read_text().replace("This happened.", "This \\ud800 happened.")
     (bad / "query.json").write_text(text)
-    report = run_cases(root, Client(), tmp_path / "out")
+    report = run_cases(root, Client(), tmp_path / "out", closed_set=True)
     errors = {r.case: r.error for r in report.records if r.error}
     assert list(errors) == ["pick_fail2_case1"] and "lone surrogate" in errors["pick_fail2_case1"]
     assert [r.case for r in _scored(report)] == ["pick_fail1_case1"]
@@ -124,7 +124,7 @@ def test_a_folder_name_that_is_not_utf8_is_that_case_failure_only(tmp_path):
     for f in ("ref.jpg", "obs.jpg", "query.json"):
         with open(os.fsencode(str(good / f)), "rb") as src, open(raw + b"/" + f.encode(), "wb") as dst:
             dst.write(src.read())
-    report = run_cases(root, Client(), tmp_path / "out")
+    report = run_cases(root, Client(), tmp_path / "out", closed_set=True)
     assert len(report.records) == 2
     bad = [r for r in report.records if r.error]
     assert len(bad) == 1 and "not UTF-8" in bad[0].error and "\ufffd" in bad[0].case
@@ -146,7 +146,7 @@ def test_images_per_turn_and_per_case_are_bounded(tmp_path):
         turn[1] = ["obs.jpg"] * MAX_TURN_IMAGES  # within a turn's cap, past the case's
     (many / "query.json").write_text(json.dumps(q))
     client = Client()
-    report = run_cases(root, client, tmp_path / "out")
+    report = run_cases(root, client, tmp_path / "out", closed_set=True)
     errors = {r.case: r.error for r in report.records}
     assert f"names 2000 images, more than the {MAX_TURN_IMAGES}" in errors["pick_fail1_case1"]
     assert f"more than the {MAX_CASE_IMAGES} a case may send" in errors["pick_fail2_case1"]
@@ -157,7 +157,7 @@ def test_cases_resume_with_another_model_is_refused(tmp_path):
     root = tmp_path / "cases"
     _case(root, "pick_fail1_case1")
     out = tmp_path / "out"
-    run_cases(root, Client(), out)
+    run_cases(root, Client(), out, closed_set=True)
 
     class Other(Client):
         name = "scripted:other"
@@ -166,7 +166,7 @@ def test_cases_resume_with_another_model_is_refused(tmp_path):
     import pytest
 
     with pytest.raises(OutputDirError, match="another run .*client"):
-        run_cases(root, Other(), out, resume=True)
+        run_cases(root, Other(), out, resume=True, closed_set=True)
     (out / "run.json").unlink()
     with pytest.raises(OutputDirError, match="no readable run.json"):
-        run_cases(root, Client(), out, resume=True)
+        run_cases(root, Client(), out, resume=True, closed_set=True)

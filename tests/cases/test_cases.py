@@ -116,7 +116,7 @@ def test_labels_from_folder_names():
 def test_conversation_turns_and_images_in_order(tmp_path):
     make_case(tmp_path / "in", "pick_fail2_case1", exif_on="obs.jpg")
     client = ScriptedClient()
-    report = run_cases([tmp_path / "in"], client, tmp_path / "out")
+    report = run_cases([tmp_path / "in"], client, tmp_path / "out", closed_set=True)
     rec = report.records[0]
     assert rec.error is None and len(rec.turns) == 6
     # 6 conversation calls, the summary, the closed-set branch, the judge
@@ -160,7 +160,7 @@ def test_answers_saved_and_read_back(tmp_path):
         plan=["1. Pick up the wrong block", "2. Move to discard location", "3. Place",
               "4. Move to pickup location", "5. Pick", "6. Move to place location",
               "7. Place"])})
-    report = run_cases(tmp_path / "in" / "place_fail6_case2", client, tmp_path / "out")
+    report = run_cases(tmp_path / "in" / "place_fail6_case2", client, tmp_path / "out", closed_set=True)
     saved = load_answers(tmp_path / "out" / "place_fail6_case2")
     assert saved == report.records[0]
     assert [t.answer for t in saved.turns] == [f"answer {k}" for k in range(1, 7)]
@@ -191,7 +191,7 @@ def test_broken_cases_recorded_others_complete(tmp_path):
     (root / "place_fail6_case1").mkdir()  # no query.json at all
     (root / "notes").mkdir()  # not a case: ignored
     client = ScriptedClient()
-    report = run_cases([root], client, tmp_path / "out")
+    report = run_cases([root], client, tmp_path / "out", closed_set=True)
     by = {r.case: r for r in report.records}
     assert list(by) == ["pick_fail1_case1", "pick_fail1_case2", "pick_fail2_case1",
                         "pick_fail2_case2", "pick_fail3_case1", "pick_fail3_case2",
@@ -217,7 +217,7 @@ def test_missing_images_can_be_skipped(tmp_path):
     make_case(tmp_path, "pick_fail1_case2", images=("ref.jpg",))
     client = ScriptedClient()
     report = run_cases([tmp_path / "pick_fail1_case2"], client, tmp_path / "out",
-                       missing_images="skip")
+                       missing_images="skip", closed_set=True)
     rec = report.records[0]
     assert rec.error is None and rec.turns[1].images == []
     assert any("obs.jpg" in w for w in rec.warnings)
@@ -244,7 +244,7 @@ def test_model_error_mid_conversation_keeps_partial_answers(tmp_path):
                 raise RuntimeError("server exploded")
             return super().complete(messages, schema, **params)
 
-    report = run_cases([tmp_path / "in"], Flaky(), tmp_path / "out")
+    report = run_cases([tmp_path / "in"], Flaky(), tmp_path / "out", closed_set=True)
     by = {r.case: r for r in report.records}
     assert "server exploded" in by["pick_fail2_case1"].error
     assert len(load_answers(tmp_path / "out" / "pick_fail2_case1").turns) == 1
@@ -259,7 +259,7 @@ def test_authentication_error_stops_the_run(tmp_path):
             raise AuthenticationError("bad key")
 
     with pytest.raises(AuthenticationError):
-        run_cases([tmp_path / "in"], NoKey(), tmp_path / "out")
+        run_cases([tmp_path / "in"], NoKey(), tmp_path / "out", closed_set=True)
     assert load_answers(tmp_path / "out" / "pick_fail1_case1").error == "authentication failed"
 
 
@@ -289,7 +289,7 @@ def test_dap_grading_and_table(tmp_path):
     case("place_fail5_case1", "t6")
     scripts["t6"] = "I think it went fine."
     client = ScriptedClient(summaries=scripts, verdicts={"t2": False})
-    report = run_cases([root], client, tmp_path / "out")
+    report = run_cases([root], client, tmp_path / "out", closed_set=True)
     rows = {r.failure_type: r for r in report.rows}
     pm = rows["pick_multiple"]
     assert (pm.n, pm.detection, pm.analysis, pm.planning) == (3, 2, 1, 1)
@@ -350,7 +350,7 @@ def test_through_real_openai_backend_over_http(tmp_path, openai_server):
                        json.dumps({"failure_type": "pick_wrong_color"}),
                        json.dumps({"correct": True, "explanation": "a red block, not green"}))
     client = factory.make_client("openai:test-model", base_url=openai_server.url + "/v1")
-    report = run_cases([root], client, tmp_path / "out")
+    report = run_cases([root], client, tmp_path / "out", closed_set=True)
     by = {r.case: r for r in report.records}
     assert "must hold an object" in by["pick_fail3_case2"].error
     rec = by["pick_fail3_case1"]
@@ -390,9 +390,22 @@ def test_corrupt_image_is_found_before_any_model_call(tmp_path, damage):
     with pytest.raises(CaseFormatError, match="obs.jpg.*cannot be decoded"):
         load_case(d)
     client = ScriptedClient()
-    report = run_cases([tmp_path / "in"], client, tmp_path / "out")
+    report = run_cases([tmp_path / "in"], client, tmp_path / "out", closed_set=True)
     rec = report.records[0]
     assert rec.error and "cannot be decoded" in rec.error and rec.turns == []
     assert client.calls == []  # checked before a single model call
     skipped = load_case(d, missing_images="skip")
     assert skipped.turns[1].images == [] and any("obs.jpg" in w for w in skipped.warnings)
+
+
+def test_the_closed_set_question_is_opt_in(tmp_path):
+    """By default a case is the paper's conversation and its summary: the closed-set branch
+    (which resends every photo) is asked only with closed_set=True (--closed-set)."""
+    root = tmp_path / "in"
+    make_case(root, "pick_fail1_case1")
+    plain, branched = ScriptedClient(), ScriptedClient()
+    run_cases([root], plain, tmp_path / "plain")
+    run_cases([root], branched, tmp_path / "branched", closed_set=True)
+    assert len(branched.calls) == len(plain.calls) + 1
+    assert load_answers(tmp_path / "plain" / "pick_fail1_case1").closed_set_turn is None
+    assert load_answers(tmp_path / "branched" / "pick_fail1_case1").closed_set_turn is not None

@@ -127,14 +127,20 @@ class CasesReport(BaseModel):
     judge: str = ""
     repeats: int = 1
 
+    @property
+    def closed_set_asked(self) -> bool:
+        """Whether any sample was asked the closed-set question (``--closed-set``)."""
+        return any(r.closed_set_turn is not None for r in self.records)
+
     def to_markdown(self) -> str:
         lines = [f"Task-level cases, {self.client}: D / A / P out of n scored samples "
                  f"(cases x {self.repeats} repeat(s)); A judged by {self.judge or '-'}", "",
                  "| failure | n | D | A | P | A closed set | P minimal | errors |",
                  "|---|---|---|---|---|---|---|---|"]
         for r in [*self.rows, self.total]:
+            closed = f"{r.analysis_closed}/{r.n}" if self.closed_set_asked else "- (not asked)"
             lines.append(f"| {r.name} | {r.n} | {r.detection}/{r.n} | {r.analysis}/{r.n} | "
-                         f"{r.planning}/{r.n} | {r.analysis_closed}/{r.n} | "
+                         f"{r.planning}/{r.n} | {closed} | "
                          f"{r.planning_minimal}/{r.n} | {r.errors} |")
         errs = [rec for rec in self.records if rec.error]
         if errs:
@@ -152,6 +158,8 @@ class CasesReport(BaseModel):
         from recovlm.tasklevel.suite import spread
 
         cols = ("detection", "analysis", "planning", "analysis_closed", "planning_minimal")
+        if not self.closed_set_asked:  # not asked: no rate, rather than a rate of 0
+            cols = tuple(c for c in cols if c != "analysis_closed")
         per_repeat = {}
         for k in cols:
             rates = []
@@ -251,7 +259,7 @@ def run_case(case_dir: Path, client: VLMClient, out: Path, *, grade: bool = True
              structure_set: str = DEFAULT_STRUCTURE_SET, ignore_colors: bool = True,
              missing_images: str = "error", params: dict[str, Any] | None = None,
              out_name: str | None = None, judge: Any = None, repeat: int = 0,
-             max_turns: int = MAX_TURNS) -> CaseRecord:
+             max_turns: int = MAX_TURNS, closed_set: bool = False) -> CaseRecord:
     """Run one case folder (sample ``repeat`` of it); returns its record (with ``error`` set
     when it failed), or raises the :class:`VLMError` of a model outage after saving the record
     with that error. ``judge`` grades A (default: ``client`` itself as the judge)."""
@@ -289,7 +297,7 @@ def run_case(case_dir: Path, client: VLMClient, out: Path, *, grade: bool = True
         record.recorded = _record_points(case.record_points, record.turns)
         if grade and case.label is not None:
             _grade(record, case, messages, client, params, structure_set, ignore_colors,
-                   judge)
+                   judge, closed_set)
     except AuthenticationError:
         record.error = "authentication failed"
         _save(record, case_out, name)
@@ -328,7 +336,7 @@ def _converse(case: Case, client: VLMClient, params: dict[str, Any], record: Cas
 
 def _grade(record: CaseRecord, case: Case, messages: list[Message], client: VLMClient,
            params: dict[str, Any], structure_set: str, ignore_colors: bool,
-           judge: Any = None) -> None:
+           judge: Any = None, closed_set: bool = False) -> None:
     from recovlm.tasklevel.judge import JudgeCase, VLMJudge
 
     prompt = _grading_prompt(case.phase)
@@ -341,14 +349,15 @@ def _grade(record: CaseRecord, case: Case, messages: list[Message], client: VLMC
                                    plan_reason="no valid summary", structure_set=structure_set)
         return
     summary = CaseSummary.model_validate(resp.parsed.model_dump())
-    # the closed-set question, on a branch: the summary's answer joins the copy, not the case
-    closed = _closed_set_prompt()
-    branch = [*messages, Message.user(prompt), Message.assistant(resp.text or ""),
-              Message.user(closed)]
-    cresp = complete_structured(client, branch, ClosedSetAnswer, **params)
-    record.closed_set_turn = _turn_record(len(record.turns) + 1, closed, [], cresp)
-    if cresp.parsed is not None:
-        summary = summary.model_copy(update={"failure_type": cresp.parsed.failure_type})
+    if closed_set:  # opt-in (--closed-set): it resends every photo of the conversation
+        # the closed-set question, on a branch: the summary's answer joins the copy only
+        closed = _closed_set_prompt()
+        branch = [*messages, Message.user(prompt), Message.assistant(resp.text or ""),
+                  Message.user(closed)]
+        cresp = complete_structured(client, branch, ClosedSetAnswer, **params)
+        record.closed_set_turn = _turn_record(len(record.turns) + 1, closed, [], cresp)
+        if cresp.parsed is not None:
+            summary = summary.model_copy(update={"failure_type": cresp.parsed.failure_type})
     record.summary = summary
     answers = [record.turns[i].answer for i in analysis_turns(case) if i < len(record.turns)]
     record.analysis_text = "\n\n".join(a for a in answers if a.strip()) or summary.reason
@@ -410,7 +419,7 @@ def run_cases(dirs: list[Path] | Path, client: VLMClient, out: Path, *, grade: b
               structure_set: str = DEFAULT_STRUCTURE_SET, ignore_colors: bool = True,
               missing_images: str = "error", params: dict[str, Any] | None = None,
               judge: Any = None, repeats: int = 1, max_turns: int = MAX_TURNS,
-              resume: bool = False) -> CasesReport:
+              resume: bool = False, closed_set: bool = False) -> CasesReport:
     """Run every case among ``dirs`` (case folders, or parents of case folders) with
     ``client``; write ``OUT/<case>/answers.json``, ``OUT/cases.jsonl``, ``OUT/summary.json``
     and ``OUT/summary.md``.
@@ -419,7 +428,9 @@ def run_cases(dirs: list[Path] | Path, client: VLMClient, out: Path, *, grade: b
     ``ignore_colors`` drops the colours plans name, because a photo's colours are not the
     stand-in's. ``missing_images``: ``"error"`` or ``"skip"`` (see :func:`load_case`).
     ``max_turns``: cases with more turns are refused. ``resume``: keep the cases of ``out``
-    whose answers are finished (no error) and run the others. ``out`` is locked for the run.
+    whose answers are finished (no error) and run the others. ``closed_set``: also ask the
+    closed-set question (the failure id from the list, on a branch; it resends every photo,
+    so it is opt-in). ``out`` is locked for the run.
     """
     from recovlm.eval.outdir import lock_output
 
@@ -434,7 +445,7 @@ def run_cases(dirs: list[Path] | Path, client: VLMClient, out: Path, *, grade: b
                 "judge": getattr(judge, "name", "") if grade and judge is not None else None,
                 "grade": grade, "structure_set": structure_set, "ignore_colors": ignore_colors,
                 "missing_images": missing_images, "params": dict(params or {}),
-                "max_turns": max_turns}
+                "max_turns": max_turns, **({"closed_set": True} if closed_set else {})}
     with lock_output(out):
         _check_identity(out, identity, resume)
         records: list[CaseRecord] = []
@@ -451,7 +462,7 @@ def run_cases(dirs: list[Path] | Path, client: VLMClient, out: Path, *, grade: b
                         case_dir, client, out, grade=grade, structure_set=structure_set,
                         ignore_colors=ignore_colors, missing_images=missing_images,
                         params=params, out_name=name, judge=judge, repeat=rep,
-                        max_turns=max_turns))
+                        max_turns=max_turns, closed_set=closed_set))
         finally:  # an outage stops the run: what finished is summarized all the same
             report = _write_report(records, client, out, judge if grade else None, repeats)
     return report
