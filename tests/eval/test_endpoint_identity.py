@@ -88,3 +88,13 @@ def test_the_cache_key_holds_the_server(monkeypatch):
     local, other, official = key("http://127.0.0.1:1/v1"), key("http://127.0.0.1:2/v1"), key(None)
     assert local != other and local != official
     assert "endpoint" not in json.dumps(official)  # recorded official caches keep their keys
+
+
+def test_a_self_judged_a_is_marked_in_the_tables(tmp_path):
+    from recovlm.eval.tables import cell_mode
+
+    own = CellData("c", tmp_path, {"model": "openai:gpt-4o", "mode": {"judge": "openai:gpt-4o"},
+                                   "metrics": {}})
+    other = CellData("c", tmp_path, {"model": "openai:gpt-4o",
+                                     "mode": {"judge": "openai:gpt-4o-mini"}, "metrics": {}})
+    assert "self-judged" in cell_mode(own) and "self-judged" not in cell_mode(other)

@@ -346,7 +346,9 @@ def cell_mode(c: CellData) -> str:
     s = c.summary
     mode = s.get("mode") or {}
     judge = mode.get("judge", s.get("judge"))
-    parts = [f"judge {judge}" if judge else "A by closed set (no judge)"]
+    self_judged = bool(judge) and judge == s.get("model")
+    parts = [(f"judge {judge} (self-judged: the model grades its own analysis)" if self_judged
+              else f"judge {judge}") if judge else "A by closed set (no judge)"]
     if mode.get("sampling"):
         parts.append(f"sampling {mode['sampling']}")
     reps = int(mode.get("repeats", s.get("repeats", 1)) or 1)
