@@ -143,7 +143,9 @@ def test_report_files_stay_inside_the_folder(reported):
     assert (sweep / "report_assets" / f"confusion_{REF_CELL}.png").exists()
     assert "This report is a folder" in html and "This report is a folder" in md
     # the task-level cells name their mode; the new columns are shown per trial
-    assert "judge openai:test-model, sampling release, 1 repeat" in html
+    # (the VLM cell's own model judged it: marked self-judged, issue 25)
+    assert ("judge openai:test-model (self-judged: the model grades its own analysis), "
+            "sampling release, 1 repeat") in html
     assert "judge rule, 1 repeat" in html and "Mode: judge rule" in md
     assert "A closed set" in html and "P minimal" in html and "free-text analysis" in html
     assert "No block is attached to the gripper." in html  # the judged text
