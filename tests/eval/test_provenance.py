@@ -77,13 +77,13 @@ def test_a_resume_under_another_blas_kernel_is_accepted_and_recorded(tmp_path):
     # the kernel does not change episodes (tests/eval/test_same_episodes_anywhere.py)
     out = tmp_path / "run"
     assert _run(out).exit_code == 0
-    _edit_provenance(out, blas__coretype="SkylakeX")
+    _edit_provenance(out, blas__coretype="AnotherKernel")  # not this machine's, whatever it is
     result = _run(out, "--episodes", "2", "--resume")
     assert result.exit_code == 0, result.output
     stored = json.loads((out / "run.json").read_text())
     (resumed,) = stored["provenance_resumed"]
     assert resumed["episode_changes"] == []
-    assert resumed["provenance"]["blas"]["coretype"] != "SkylakeX"
+    assert resumed["provenance"]["blas"]["coretype"] != "AnotherKernel"
     # the same setup again adds no entry
     assert _run(out, "--episodes", "2", "--resume").exit_code == 0
     assert len(json.loads((out / "run.json").read_text())["provenance_resumed"]) == 1
