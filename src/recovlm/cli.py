@@ -446,7 +446,7 @@ def bench_cmd(
     openvla_url: Optional[str] = typer.Option(None, help="OpenVLA server URL for openvla cells"),
     timeout: Optional[float] = typer.Option(None, help="Seconds per model/OpenVLA request (model and openvla cells)"),
     retry_budget: Optional[float] = typer.Option(None, help=RETRY_BUDGET_HELP),
-    executor: Optional[str] = typer.Option(None, help="Where episodes run: local (worker processes here) | ray (a Ray cluster; pip install 'recovlm[ray]'); default: the config's executor, else local"),
+    executor: Optional[str] = typer.Option(None, help="Where episodes run: local (worker processes here) | ray (a Ray cluster; pip install 'recovlm\\[ray]'); default: the config's executor, else local"),
     address: Optional[str] = typer.Option(None, help="With --executor ray: the cluster (auto, ray://host:10001); default: the config's address, else a Ray started here"),
 ) -> None:
     """Run a sweep (tasks x policies x strategies x models x seeds) from a config; write tables."""

@@ -102,3 +102,18 @@ def test_no_chat_template_is_a_clear_error(tmp_path, tiny_model):
         pc.write_text(json.dumps(data))
     with pytest.raises(ValueError, match="chat template"):
         make_client(f"hf:{folder}", device="cpu")
+
+
+def test_a_missing_or_empty_model_folder_is_one_line(tmp_path):
+    from typer.testing import CliRunner
+
+    from recovlm.cli import app
+
+    (tmp_path / "empty").mkdir()
+    for path in (tmp_path / "nowhere", tmp_path / "empty"):
+        result = CliRunner().invoke(app, ["run", "rotation", "--policy", "vlm", "--vlm",
+                                          f"hf:{path}", "--episodes", "1", "--no-frames",
+                                          "--out", str(tmp_path / "o")])
+        assert result.exit_code != 0 and "Traceback" not in result.output, result.output
+        lines = [ln for ln in result.output.splitlines() if ln.startswith("error:")]
+        assert len(lines) == 1 and "hf backend" in lines[0], result.output

@@ -32,7 +32,10 @@ DEFAULT_SAMPLING = "release"
 def suite_rows() -> list[list[str]]:
     """Rows for the ``recovlm tasks`` table (task, actions, steps, step, metric)."""
     skills = "6 skills (plan)"
-    return [[t, skills, "plan", "task level", "detection, analysis, planning"] for t in SUITES]
+    return [*([t, skills, "plan", "task level", "detection, analysis, planning, recovered"]
+              for t in SUITES),
+            ["lego-build", "6 skills, monitored", "3-brick program", "one injected failure",
+             "completed, detected, recovered, false alarms"]]
 
 
 def make_judge(policy: str, judge: str | None = None, model: ModelOptions | None = None):

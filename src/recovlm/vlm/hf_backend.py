@@ -51,8 +51,9 @@ class HFClient(BaseBackend):
                  image: ImageEncoding | None = None, retry: RetryPolicy | None = None,
                  default_params: dict[str, Any] | None = None) -> None:
         folder = Path(path).expanduser()
-        if not folder.is_dir():
-            raise FileNotFoundError(f"hf backend: model folder not found: {folder}")
+        if not folder.is_dir():  # a ValueError: the command line says it in one line
+            raise ValueError(f"hf backend: model folder not found: {folder} (hf:PATH takes a "
+                             "local folder a model was saved into with save_pretrained)")
         defaults = dict(default_params or {})
         defaults.setdefault("max_new_tokens", max_new_tokens)
         super().__init__(str(path), image=image, retry=retry, default_params=defaults)
@@ -60,14 +61,18 @@ class HFClient(BaseBackend):
         self._torch = torch
         self.folder = folder
         self.device = device or ("cuda" if torch.cuda.is_available() else "cpu")
-        self.processor = transformers.AutoProcessor.from_pretrained(folder,
-                                                                    local_files_only=True)
         kwargs: dict[str, Any] = {"local_files_only": True}
         if dtype is not None:
             key = "dtype" if int(transformers.__version__.split(".")[0]) >= 5 else "torch_dtype"
             kwargs[key] = dtype if dtype == "auto" else getattr(torch, dtype)
-        self.hf_model = transformers.AutoModelForImageTextToText.from_pretrained(
-            folder, **kwargs).to(self.device).eval()
+        try:
+            self.processor = transformers.AutoProcessor.from_pretrained(folder,
+                                                                        local_files_only=True)
+            self.hf_model = transformers.AutoModelForImageTextToText.from_pretrained(
+                folder, **kwargs).to(self.device).eval()
+        except (OSError, ValueError, KeyError) as err:  # not a model folder it can load
+            raise ValueError(f"hf backend: {folder} is not a model transformers can load "
+                             f"({type(err).__name__}: {str(err).splitlines()[0][:160]})") from None
         if getattr(self.processor, "chat_template", None) is None:
             raise ValueError(f"hf backend: {folder} has no chat template in its processor "
                              f"(chat_template.json or chat_template.jinja)")
