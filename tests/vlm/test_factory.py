@@ -45,7 +45,7 @@ def test_make_client_openai_compatible(openai_server, monkeypatch, tmp_path):
 def test_hf_rejects_base_url_and_missing_folder(tmp_path):
     with pytest.raises(ValueError, match="base-url"):
         make_client("hf:/x", base_url="http://localhost:8000/v1")
-    with pytest.raises(FileNotFoundError, match="nothere"):
+    with pytest.raises(ValueError, match="nothere"):  # one line at the command line
         make_client(f"hf:{tmp_path / 'nothere'}")
 
 
