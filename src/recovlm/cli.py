@@ -120,15 +120,13 @@ def run_cmd(
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
     from recovlm.eval.outdir import accept_provenance_changes
-
-    accept_provenance_changes(accept_provenance)
     from recovlm.spec import is_spec_path
     from recovlm.tasklevel.trials import SUITES
 
+    accept_provenance_changes(accept_provenance)
     variation = check_variation(variation)
     model = model_options(spec=vlm, base_url=base_url, cache=cache, cache_mode=cache_mode,
-                          timeout=timeout, image_max_side=image_max_side,
-                          retry_budget=retry_budget)
+                          timeout=timeout, image_max_side=image_max_side, retry_budget=retry_budget)
     check_base_url(openvla_url, "--openvla-url")
     on_robot = robot is not None or is_spec_path(task)
     if on_robot:

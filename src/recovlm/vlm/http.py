@@ -77,35 +77,15 @@ def _classes(http: ModuleType) -> tuple[type, type]:
                                   request=request, extensions=response.extensions)
 
         def _read(self, response: http.Response, request: http.Request) -> bytes:
-            declared = response.headers.get("content-length", "")
-            if declared.isdigit() and int(declared) > self.max_bytes:
-                raise ReplyTooLargeError(self._too_large(request, f"says {declared} bytes"),
-                                         request=request)
-            chunks, size = [], 0
-            for chunk in response.stream:
-                size += len(chunk)
-                if size > self.max_bytes:
-                    raise ReplyTooLargeError(self._too_large(request, "kept coming"),
-                                             request=request)
-                chunks.append(chunk)
-            return b"".join(chunks)
+            return _read_capped(response, self.max_bytes, self._too_large(request, "{how}"),
+                                lambda msg: ReplyTooLargeError(msg, request=request))
 
         def _inflate(self, body: bytes, encoding: str, request: http.Request) -> bytes:
-            wbits = 16 + zlib.MAX_WBITS if encoding in _GZIP else zlib.MAX_WBITS
-            try:
-                inflater = zlib.decompressobj(wbits)
-                out = inflater.decompress(body, self.max_bytes + 1)
-            except zlib.error:
-                try:  # "deflate" is raw deflate on some servers
-                    inflater = zlib.decompressobj(-zlib.MAX_WBITS)
-                    out = inflater.decompress(body, self.max_bytes + 1)
-                except zlib.error as err:
-                    raise http.DecodingError(f"reply from {request.url.host} does not inflate "
-                                              f"({encoding}): {err}", request=request) from None
-            if len(out) > self.max_bytes or inflater.unconsumed_tail:
-                raise ReplyTooLargeError(self._too_large(request, f"inflates ({encoding}) past it"),
-                                         request=request)
-            return out
+            return _inflate_capped(body, encoding, self.max_bytes,
+                                   self._too_large(request, "{how}"),
+                                   lambda msg: ReplyTooLargeError(msg, request=request),
+                                   lambda msg: http.DecodingError(msg, request=request),
+                                   request.url.host)
 
         def _too_large(self, request: http.Request, how: str) -> str:
             return (f"reply from {request.url.host} is over recovlm's {self.max_bytes} byte cap "
@@ -118,3 +98,38 @@ def _classes(http: ModuleType) -> tuple[type, type]:
 
 CappedTransport = _classes(httpx)[1]
 ReplyTooLargeError = _classes(httpx)[0]
+
+
+def _read_capped(response: Any, max_bytes: int, too_large: str, error: Any) -> bytes:
+    """A response's raw body, at most ``max_bytes`` (a declared length past it is refused
+    before reading); ``too_large`` has a ``{how}`` slot, ``error`` makes the exception."""
+    declared = response.headers.get("content-length", "")
+    if declared.isdigit() and int(declared) > max_bytes:
+        raise error(too_large.format(how=f"says {declared} bytes"))
+    chunks, size = [], 0
+    for chunk in response.stream:
+        size += len(chunk)
+        if size > max_bytes:
+            raise error(too_large.format(how="kept coming"))
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+def _inflate_capped(body: bytes, encoding: str, max_bytes: int, too_large: str, error: Any,
+                    decoding_error: Any, host: str) -> bytes:
+    """A gzip or deflate body inflated to at most ``max_bytes`` (raw deflate too, which some
+    servers send as "deflate")."""
+    wbits = 16 + zlib.MAX_WBITS if encoding in _GZIP else zlib.MAX_WBITS
+    try:
+        inflater = zlib.decompressobj(wbits)
+        out = inflater.decompress(body, max_bytes + 1)
+    except zlib.error:
+        try:
+            inflater = zlib.decompressobj(-zlib.MAX_WBITS)
+            out = inflater.decompress(body, max_bytes + 1)
+        except zlib.error as err:
+            raise decoding_error(f"reply from {host} does not inflate ({encoding}): {err}") \
+                from None
+    if len(out) > max_bytes or inflater.unconsumed_tail:
+        raise error(too_large.format(how=f"inflates ({encoding}) past it"))
+    return out
