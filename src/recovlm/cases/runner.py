@@ -432,7 +432,7 @@ def run_cases(dirs: list[Path] | Path, client: VLMClient, out: Path, *, grade: b
     closed-set question (the failure id from the list, on a branch; it resends every photo,
     so it is opt-in). ``out`` is locked for the run.
     """
-    from recovlm.eval.outdir import lock_output
+    from recovlm.eval.outdir import check_recorded_identity, lock_output
 
     if isinstance(dirs, (str, Path)):
         dirs = [Path(dirs)]
@@ -447,7 +447,8 @@ def run_cases(dirs: list[Path] | Path, client: VLMClient, out: Path, *, grade: b
                 "missing_images": missing_images, "params": dict(params or {}),
                 "max_turns": max_turns, **({"closed_set": True} if closed_set else {})}
     with lock_output(out):
-        _check_identity(out, identity, resume)
+        check_recorded_identity(out, identity, resume and any(out.glob("*/answers*.json")),
+                                "answers")
         records: list[CaseRecord] = []
         names: set[str] = set()
         try:
@@ -466,30 +467,6 @@ def run_cases(dirs: list[Path] | Path, client: VLMClient, out: Path, *, grade: b
         finally:  # an outage stops the run: what finished is summarized all the same
             report = _write_report(records, client, out, judge if grade else None, repeats)
     return report
-
-
-def _check_identity(out: Path, identity: dict[str, Any], resume: bool) -> None:
-    """A ``--resume`` keeps answers only of the same run (model, endpoint, judge, grading
-    options): refused in one line naming each difference, or where the folder holds answers
-    but no ``run.json``; otherwise ``run.json`` is (re)written."""
-    from recovlm.eval.outdir import RUN_FILE, OutputDirError, identity_diff
-    from recovlm.eval.records import write_json_atomic
-
-    path = out / RUN_FILE
-    if resume and any(out.glob(f"*/{ANSWERS_FILE.split('.')[0]}*.json")):
-        try:
-            stored = json.loads(path.read_text(encoding="utf-8"))["identity"]
-        except (OSError, ValueError, KeyError, TypeError):
-            raise OutputDirError(f"{out} holds answers but no readable {RUN_FILE}, so which "
-                                 "model and options made them cannot be checked: choose "
-                                 "another --out") from None
-        diffs = identity_diff(stored, identity)
-        if diffs:
-            raise OutputDirError(f"{out} holds answers of another run ({'; '.join(diffs)}); "
-                                 "resume it with the same model and options or choose "
-                                 "another --out")
-        return
-    write_json_atomic(path, {"identity": identity})
 
 
 def _finished(case_out: Path, case_dir: Path, grade: bool, repeat: int = 0) -> CaseRecord | None:

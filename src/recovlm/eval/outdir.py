@@ -167,6 +167,34 @@ def check_identity(out: Path, identity: dict[str, Any], records: list[dict[str, 
                              f"{err.strerror or err}") from None
 
 
+def check_recorded_identity(out: Path, identity: dict[str, Any], resumes_results: bool,
+                            what: str, other: str | None = None) -> None:
+    """For folders whose results are not an episode log (``cases``, ``optimize``): when
+    ``resumes_results`` (a ``--resume`` into a folder that holds ``what``), its ``run.json``
+    must hold ``identity``, refused in one line naming each difference, or where it is
+    missing; otherwise ``run.json`` is (re)written. ``other`` names them when they are
+    another run's (default: "WHAT of another run")."""
+    out = Path(out)
+    path = out / RUN_FILE
+    if resumes_results:
+        try:
+            stored = json.loads(path.read_text(encoding="utf-8"))["identity"]
+        except (OSError, ValueError, KeyError, TypeError):
+            raise OutputDirError(f"{out} holds {what} but no readable {RUN_FILE}, so what made "
+                                 "them cannot be checked: choose another --out") from None
+        diffs = identity_diff(stored, identity)
+        if diffs:
+            raise OutputDirError(f"{out} holds {other or what + ' of another run'} "
+                                 f"({'; '.join(diffs)}); "
+                                 "resume it with the same options or choose another --out")
+        return
+    try:
+        write_json_atomic(path, {"identity": identity})
+    except OSError as err:
+        raise OutputDirError(f"cannot write to output directory {out}: "
+                             f"{err.strerror or err}") from None
+
+
 def _resumed_provenance(out: Path, stored: dict[str, Any], wanted: dict[str, Any]
                         ) -> dict[str, Any]:
     """The ``run.json`` a resume leaves: the first run's provenance kept, this setup's added

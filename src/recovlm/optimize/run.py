@@ -151,29 +151,11 @@ def run_identity(o: OptimizeOptions) -> dict[str, Any]:
 def check_identity(o: OptimizeOptions) -> None:
     """Refuse a ``--resume`` whose task, model, endpoint or seeds differ from the run's (one
     line naming each); a new run writes ``run.json``."""
-    from recovlm.eval.outdir import OutputDirError, identity_diff
-    from recovlm.eval.records import write_json_atomic
+    from recovlm.eval.outdir import check_recorded_identity
 
-    path = o.out / "run.json"
-    here = run_identity(o)
-    if o.resume and (o.out / "study.db").exists():
-        try:
-            stored = json.loads(path.read_text(encoding="utf-8"))["identity"]
-        except (OSError, ValueError, KeyError, TypeError):
-            raise ValueError(f"{o.out} holds a search but no readable run.json, so what its "
-                             "trials are trials of (task, model, seeds) cannot be checked: "
-                             "choose another --out") from None
-        diffs = identity_diff(stored, here)
-        if diffs:
-            raise ValueError(f"{o.out} holds another search ({'; '.join(diffs)}); resume it "
-                             "with the same tasks, model, endpoint and seeds, or choose "
-                             "another --out")
-        return
     o.out.mkdir(parents=True, exist_ok=True)
-    try:
-        write_json_atomic(path, {"identity": here})
-    except (OSError, OutputDirError) as err:
-        raise ValueError(f"cannot write to {o.out}: {err}") from None
+    check_recorded_identity(o.out, run_identity(o), o.resume and (o.out / "study.db").exists(),
+                            "a search", other="another search")
 
 
 def load_meter(o: OptimizeOptions) -> BudgetMeter:

@@ -70,7 +70,6 @@ class ArmIK:
             mujoco.mju_cholFactor(jjt, 0.0)
             mujoco.mju_cholSolve(y, jjt, err)
             mujoco.mju_mulMatTVec(dq, jac, y)
-            dq = dq.copy()
             step = mujoco.mju_norm(dq)
             if step > 0.2:
                 dq *= 0.2 / step

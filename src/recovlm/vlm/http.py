@@ -77,46 +77,44 @@ def _classes(http: ModuleType) -> tuple[type, type]:
                                   request=request, extensions=response.extensions)
 
         def _read(self, response: http.Response, request: http.Request) -> bytes:
-            return _read_capped(response, self.max_bytes, self._too_large(request, "{how}"),
-                                lambda msg: ReplyTooLargeError(msg, request=request))
+            return _read_capped(response, self.max_bytes, self._too_large(request))
 
         def _inflate(self, body: bytes, encoding: str, request: http.Request) -> bytes:
-            return _inflate_capped(body, encoding, self.max_bytes,
-                                   self._too_large(request, "{how}"),
-                                   lambda msg: ReplyTooLargeError(msg, request=request),
-                                   lambda msg: http.DecodingError(msg, request=request),
-                                   request.url.host)
+            def undecodable(why: str) -> Exception:
+                return http.DecodingError(f"reply from {request.url.host} does not inflate "
+                                          f"({encoding}): {why}", request=request)
 
-        def _too_large(self, request: http.Request, how: str) -> str:
-            return (f"reply from {request.url.host} is over recovlm's {self.max_bytes} byte cap "
-                    f"({how}): not read further")
+            return _inflate_capped(body, encoding, self.max_bytes, self._too_large(request),
+                                   undecodable)
+
+        def _too_large(self, request: http.Request) -> Any:
+            """The error for a reply over the cap, given how it was found to be."""
+            return lambda how: ReplyTooLargeError(
+                f"reply from {request.url.host} is over recovlm's {self.max_bytes} byte cap "
+                f"({how}): not read further", request=request)
 
         def close(self) -> None:
             self.inner.close()
     return ReplyTooLargeError, CappedTransport
 
 
-CappedTransport = _classes(httpx)[1]
-ReplyTooLargeError = _classes(httpx)[0]
-
-
-def _read_capped(response: Any, max_bytes: int, too_large: str, error: Any) -> bytes:
+def _read_capped(response: Any, max_bytes: int, too_large: Any) -> bytes:
     """A response's raw body, at most ``max_bytes`` (a declared length past it is refused
-    before reading); ``too_large`` has a ``{how}`` slot, ``error`` makes the exception."""
+    before reading); ``too_large(how)`` is the error to raise."""
     declared = response.headers.get("content-length", "")
     if declared.isdigit() and int(declared) > max_bytes:
-        raise error(too_large.format(how=f"says {declared} bytes"))
+        raise too_large(f"says {declared} bytes")
     chunks, size = [], 0
     for chunk in response.stream:
         size += len(chunk)
         if size > max_bytes:
-            raise error(too_large.format(how="kept coming"))
+            raise too_large("kept coming")
         chunks.append(chunk)
     return b"".join(chunks)
 
 
-def _inflate_capped(body: bytes, encoding: str, max_bytes: int, too_large: str, error: Any,
-                    decoding_error: Any, host: str) -> bytes:
+def _inflate_capped(body: bytes, encoding: str, max_bytes: int, too_large: Any,
+                    undecodable: Any) -> bytes:
     """A gzip or deflate body inflated to at most ``max_bytes`` (raw deflate too, which some
     servers send as "deflate")."""
     wbits = 16 + zlib.MAX_WBITS if encoding in _GZIP else zlib.MAX_WBITS
@@ -128,8 +126,7 @@ def _inflate_capped(body: bytes, encoding: str, max_bytes: int, too_large: str, 
             inflater = zlib.decompressobj(-zlib.MAX_WBITS)
             out = inflater.decompress(body, max_bytes + 1)
         except zlib.error as err:
-            raise decoding_error(f"reply from {host} does not inflate ({encoding}): {err}") \
-                from None
+            raise undecodable(str(err)) from None
     if len(out) > max_bytes or inflater.unconsumed_tail:
-        raise error(too_large.format(how=f"inflates ({encoding}) past it"))
+        raise too_large(f"inflates ({encoding}) past it")
     return out
