@@ -27,7 +27,7 @@ def test_openvla_step_maps_the_7_vector(openvla_server):
     # default reply [0.01, -0.02, 0.03, 0, 0, 0.1, 1]: z cannot move in target-reach
     assert d.move_m == pytest.approx((0.01, -0.02, 0.0))
     body = json_numpy_decode(openvla_server.bodies[0])
-    assert body["instruction"] == "move the blue cube to the green goal area"
+    assert body["instruction"] == "move the blue cube to the green box"
     assert body["unnorm_key"] == "bridge_orig"
     assert np.array_equal(body["image"], obs.images["top"])
     q = d.queries[0]

@@ -136,7 +136,7 @@ def test_original_prompt(target_reach):
     [q] = b.plan(obs)
     text = user_text(q)
     assert q.schema is ContinuousMove and n_images(q) == 1
-    assert "How to move the blue cube to the green goal area?" in text
+    assert "How to move the blue cube to the green box?" in text
     assert "metres" in text and "dz: cannot move" in text
     assert "red square" not in text and "Key visual elements" not in text
     assert task.enabled_elements == ("goal_area",)
@@ -146,7 +146,7 @@ def test_relative_prompt(target_reach):
     task, obs, b = target_reach("recovlm_relative")
     [q] = b.plan(obs)
     text = user_text(q)
-    assert "What is the relative position of the blue cube to the green goal area" in text
+    assert "What is the relative position of the blue cube to the green box" in text
     assert '"up": moves the blue cube towards the top of the image' in text
     assert '"forward": moves the blue cube towards the right of the image' in text
     assert q.schema.__name__.startswith("Action_")

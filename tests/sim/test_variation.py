@@ -12,15 +12,17 @@ import recovlm  # noqa: F401  (GL backend before mujoco)
 from recovlm.sim.variation import LEVEL_SPECS, SceneVariation, check_level, degrade
 from recovlm.tasks.registry import make_task
 
-MOTION = ("target-reach", "rotation", "grasp-1d", "grasp-2d", "grasp-3d", "lego-assembly")
+MOTION = ("target-reach", "target-reach-wide", "rotation", "grasp-1d", "grasp-2d", "grasp-3d", "lego-assembly")
 
 #: sha256 (first 16 hex digits) of each task's frames at seed 0, after reset and after its
 #: first action, rendered by the main branch before variation levels existed: clean must
-#: reproduce them bit for bit. One was regenerated on purpose: grasp-3d's frame after its
+#: reproduce them bit for bit (target-reach's are the wide goal's, now target-reach-wide; the
+#: paper's geometry is new, its frames recorded when it came). One was regenerated on purpose: grasp-3d's frame after its
 #: first move, when the arm's solve left NumPy's BLAS for MuJoCo's routines (the move's last
 #: bits, and so its contacts, had depended on the CPU's OpenBLAS kernel; now they do not)
 CLEAN_FRAMES = {
-    "target-reach": ({"top": "dc8b8b1076c589a0"}, {"top": "6a11b6e301a84e27"}),
+    "target-reach": ({"top": "a3feb8719abbc273"}, {"top": "96d3dbd637bf4d15"}),
+    "target-reach-wide": ({"top": "dc8b8b1076c589a0"}, {"top": "6a11b6e301a84e27"}),
     "rotation": ({"top": "5c011cba71841f16"}, {"top": "066a20d65cdeef31"}),
     "grasp-1d": ({"side": "d04cb1bf01caece1"}, {"side": "38ef9cd9b8977aaf"}),
     "grasp-2d": ({"side": "1fa67b829ccfcc5f"}, {"side": "709d5b1d54bcb716"}),
@@ -35,8 +37,10 @@ CLEAN_FRAMES = {
 #: were taken on these pixels, so a change to them must be deliberate (the last ones: one
 #: colour-sharing distractor in every mild scene, and 8 table boxes on target-reach)
 VARIED_FRAMES = {
-    ("target-reach", "mild"): {"top": "e8c50289576aad14"},
-    ("target-reach", "hard"): {"top": "f3327c2fb473d741"},
+    ("target-reach", "mild"): {"top": "828d8991e6264dad"},
+    ("target-reach", "hard"): {"top": "29c82fa4d3706a06"},
+    ("target-reach-wide", "mild"): {"top": "e8c50289576aad14"},
+    ("target-reach-wide", "hard"): {"top": "f3327c2fb473d741"},
     ("rotation", "mild"): {"top": "6459d3f122be4334"},
     ("rotation", "hard"): {"top": "08e428a057cdfa1e"},
     ("grasp-1d", "mild"): {"side": "bdc1991a4b2106ff"},

@@ -1,5 +1,6 @@
-"""Target Reach: actions move the cube the documented way, metrics on known states, the
-Gymnasium contract, and the reference controller solving it."""
+"""Target Reach: actions move the cube the documented way, metrics on known states (the
+paper's geometry, whose 3 cm offset costs coverage, and the wide goal), the Gymnasium
+contract, and the reference controller solving it."""
 
 import gymnasium as gym
 import numpy as np
@@ -10,7 +11,7 @@ import recovlm.tasks.gym_env  # noqa: F401  (registers the envs)
 from recovlm.eval.runner import episode_seeds, run_episode
 from recovlm.policies.reference import ReferencePolicy
 from recovlm.tasks import make_task
-from recovlm.tasks.target_reach import CUBE_HALF, GOAL_HALF, coverage
+from recovlm.tasks.target_reach import CUBE_HALF, GOAL_HALF, RELEASE_BOX_PX, coverage
 
 
 @pytest.fixture(scope="module")
@@ -18,6 +19,65 @@ def task():
     t = make_task("target-reach")
     yield t
     t.close()
+
+
+@pytest.fixture(scope="module")
+def wide():
+    t = make_task("target-reach-wide")
+    yield t
+    t.close()
+
+
+def _hold_off_goal(task, dx: float, dy: float) -> dict:
+    task._hold_at(task.goal_xy() + np.array([dx, dy]))
+    return task.metrics()
+
+
+def test_paper_geometry_a_3cm_offset_costs_coverage(task):
+    """The paper's box is drawn around the cube as seen at the goal: on it, full coverage and
+    0 px; 3 cm off along either table axis, under 40% of the cube is in the box (the wide
+    goal still covers fully there), as the paper's 31% at 34 px says."""
+    task.reset(0)
+    at = _hold_off_goal(task, 0.0, 0.0)
+    assert at["coverage"] == pytest.approx(1.0) and at["pixel_distance"] == pytest.approx(0.0)
+    for dx, dy in ((0.03, 0.0), (-0.03, 0.0), (0.0, 0.03), (0.0, -0.03)):
+        m = _hold_off_goal(task, dx, dy)
+        assert m["coverage"] < 0.4, (dx, dy, m)
+        assert 20 < m["pixel_distance"] < 40, (dx, dy, m)
+        assert m["distance_m"] == pytest.approx(0.03, abs=1e-3)
+    near = _hold_off_goal(task, 0.01, 0.0)
+    far = _hold_off_goal(task, 0.02, 0.0)
+    assert 1.0 > near["coverage"] > far["coverage"] > 0.4
+    assert far["pixel_distance"] == pytest.approx(2 * near["pixel_distance"], rel=0.2)
+
+
+def test_paper_pixel_distance_is_in_the_release_frames_pixels(task):
+    """The view's own pixels, scaled so the goal box is the release's 52 px wide."""
+    task.reset(1)
+    x0, _, x1, _ = task.goal_box_px()
+    m = _hold_off_goal(task, 0.02, 0.0)
+    assert m["pixel_distance"] == pytest.approx(m["pixel_distance_view"] * RELEASE_BOX_PX
+                                                / (x1 - x0))
+    assert 20 < x1 - x0 < 45  # the cube is about 24 px wide in the top view
+
+
+def test_paper_goal_is_drawn_over_the_cube(task):
+    """The box and the red square are drawn on the frame (nothing is on the table), over the
+    cube when it is at the goal, as the release draws them."""
+    from recovlm.perception.color import mask
+
+    task.reset(2)
+    task._hold_at(task.goal_xy())
+    image = task.observe().images["top"]
+    raw = task.world.render("top")
+    x0, y0, x1, y1 = task.goal_box_px()
+    assert mask(raw, "green").sum() == 0 and mask(raw, "red").sum() == 0
+    green = mask(image, "green")
+    assert green[y0, x0:x1].all() and green[y0:y1, x0].all()
+    mx0, my0, mx1, my1 = task.marker_box_px()
+    assert mask(image, "red")[my0:my1, mx0:mx1].all()
+    assert (mx1 - mx0) == pytest.approx((x1 - x0) / 2, abs=2)
+    assert mask(image, "blue")[y0:y1, x0:x1].sum() > 30  # the cube seen around the square
 
 
 def test_coverage_on_hand_built_states():
@@ -86,9 +146,10 @@ def _px_per_m(task, axis: int) -> float:
 
 
 @pytest.mark.parametrize("axis", [0, 1])
-def test_pixel_distance_on_hand_built_states(task, axis):
-    """A cube placed 5 cm off the goal along one axis is the view's scale x 5 cm away in
-    pixels; half-way there, half as far."""
+def test_pixel_distance_on_hand_built_states(wide, axis):
+    """The wide goal: a cube placed 5 cm off the goal along one axis is the view's scale x
+    5 cm away in pixels; half-way there, half as far."""
+    task = wide
     task.reset(2)
     goal = task.goal_xy()
     scale = _px_per_m(task, axis)
@@ -131,11 +192,14 @@ def test_gymnasium_env_checker_passes():
     env.close()
 
 
-def test_reference_controller_reaches_the_goal(task):
+def test_reference_controller_reaches_the_goal(task, wide):
+    """Past the ceiling's guarantee (its worst case) on the paper's goal; full on the wide."""
     policy = ReferencePolicy()
     results = [run_episode(task, policy, s)["metrics"]["coverage"] for s in episode_seeds(0, 5)]
+    assert np.mean(results) >= task.ceiling["coverage"]
+    assert min(results) > 0.3
+    results = [run_episode(wide, policy, s)["metrics"]["coverage"] for s in episode_seeds(0, 3)]
     assert np.mean(results) >= 0.9
-    assert min(results) > 0.5
 
 
 def test_reference_controller_never_reads_state(task, monkeypatch):
@@ -167,7 +231,7 @@ def test_without_key_visual_elements_the_goal_stays():
     try:
         image = bare.reset(3).images["top"]
         assert bare.enabled_elements == ("goal_area",)
-        assert mask(image, "green").sum() > 1000
+        assert mask(image, "green").sum() > 200  # the box's 3 px outline
         assert mask(image, "red").sum() == 0
     finally:
         bare.close()
