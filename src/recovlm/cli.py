@@ -86,6 +86,24 @@ def fetch_assets_cmd(wheel: Optional[Path] = typer.Option(None, help="A local ro
     console.print(f"robot assets ready in {path}")
 
 
+WORDING_HELP = ("Whose words ask the model: recovlm (default: sizes, the step, what each "
+                "action does, an 'aligned' option; JSON answers) | paper (the paper's code "
+                "release's prompts and answer parsing, two directions per axis)")
+
+
+def worded(strategy: Optional[str], wording: Optional[str], default: str = "full") -> Optional[str]:
+    """``strategy`` asked in ``wording`` (``full`` -> ``full+wording=paper``); one line for a
+    bad value."""
+    from recovlm.prompting.strategy import with_wording
+
+    if wording is None:
+        return strategy
+    try:
+        return with_wording(strategy or default, wording)
+    except ValueError as err:
+        fail(str(err))
+
+
 RETRY_BUDGET_HELP = ("Seconds one model/OpenVLA request may spend retrying transient errors "
                      "(429, 5xx, timeouts) before the run stops as an outage (default 300)")
 
@@ -95,6 +113,7 @@ def run_cmd(
     task: str = typer.Argument(..., help="Task id (see `recovlm tasks`)"),
     policy: str = typer.Option("reference", help="reference | vlm | openvla"),
     strategy: Optional[str] = typer.Option(None, help="Prompt strategy: original | relative | decomposed | full"),
+    wording: Optional[str] = typer.Option(None, help=WORDING_HELP),
     vlm: Optional[str] = typer.Option(None, help="VLM spec BACKEND:MODEL, e.g. openai:gpt-4o"),
     episodes: Optional[int] = typer.Option(None, help="Number of episodes (default 10); lego-pick/lego-place: trial seeds per structure set and failure type (default 5, the paper's)"),
     seed: int = typer.Option(0, help="Run seed; episode seeds derive from it"),
@@ -133,6 +152,9 @@ def run_cmd(
         check_robot_run(task, robot, variation)
     check_suite_flags(task, judge=judge, repeats=repeats, sampling=sampling)
     check_counts(episodes, seed)
+    if wording is not None and policy != "vlm":
+        fail(f"--wording is how a model is asked: it needs --policy vlm, not {policy}")
+    strategy = worded(strategy, wording, "original" if task in SUITES else "full")
     if task == "lego-build" and not on_robot:  # monitored builds: recovlm.tasklevel.build
         from recovlm.tasklevel.cli import run_lego_build
 
@@ -404,6 +426,7 @@ def cases_cmd(
 def prompts_cmd(
     task: str = typer.Argument(..., help="Task id (see `recovlm tasks`)"),
     strategy: str = typer.Option("full", help="Prompt strategy: original | relative | decomposed | full, or e.g. relative+axes"),
+    wording: Optional[str] = typer.Option(None, help=WORDING_HELP),
     seed: int = typer.Option(0, help="Run seed, as for `recovlm run` (its first episode's scene)"),
     out: Path = typer.Option(Path("runs/prompts"), help="Output directory"),
     variation: str = typer.Option("clean", help="Scene variation level: clean | mild | hard"),
@@ -412,6 +435,7 @@ def prompts_cmd(
     from recovlm.prompting.dryrun import write_dry_run
     from recovlm.tasks.registry import UnknownTaskError
 
+    strategy = worded(strategy, wording)
     try:
         files = write_dry_run(task, strategy, seed, out, variation=variation)
     except (UnknownTaskError, ValueError) as err:

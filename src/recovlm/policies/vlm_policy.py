@@ -172,7 +172,11 @@ class VLMPolicy:
     def _ask(self, query: Query, records: list[dict[str, Any]]) -> VLMResponse:
         t0 = time.perf_counter()
         calls = _CallLog(self.client)
-        if query.schema is None:
+        if query.reader is not None:  # the release's way: free text, read by its keywords
+            resp = calls.complete(query.messages, **self.params)
+            resp.extra.setdefault("attempts", 1)
+            _read_as_the_release(resp, query)
+        elif query.schema is None:
             resp = calls.complete(query.messages, **self.params)
             resp.extra.setdefault("attempts", 1)
         else:
@@ -250,6 +254,17 @@ class VLMPolicy:
         self._last_axis = chosen
         return Decision(action=parsed[chosen].action, queries=records,
                         info={**info, "chosen_axis": axes[chosen].name})
+
+
+def _read_as_the_release(resp: VLMResponse, query: Query) -> None:
+    """``resp.parsed`` from its free text by the release's rules; an answer with none of its
+    options is a parse failure (no move, as in the release), never retried (it was not)."""
+    data = query.reader(resp.text or "")
+    if data is None:
+        resp.parsed = None
+        resp.extra["parse_failure"] = "none of the release's options is in the answer"
+        return
+    resp.parsed = query.schema.model_validate(data)
 
 
 class _AxisAnswer:

@@ -31,6 +31,7 @@ file, works without code here.
 from __future__ import annotations
 
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -61,6 +62,9 @@ class Query:
     images: list[dict[str, Any]] = field(default_factory=list)  # camera, label, annotated
     uses_analysis: bool = False  # depends on an earlier answer of the same step
     continues: str | None = None  # the query whose conversation this one continues
+    #: ``wording: paper``: the answer is free text, read by the release's rules into
+    #: ``schema`` (:mod:`recovlm.prompting.release`); ``None``: JSON validated against it
+    reader: "Callable[[str], dict[str, Any] | None] | None" = None
 
     def texts(self) -> list[dict[str, str]]:
         """Every text part with its role, in order (images are listed in ``images``)."""
@@ -83,7 +87,8 @@ class Query:
         return {"name": self.name, "kind": self.kind, "axis": self.axis.name if self.axis else None,
                 "templates": self.templates, "messages": msgs, "images": self.images,
                 "schema": self.schema.__name__ if self.schema else None,
-                "uses_analysis": self.uses_analysis, "continues": self.continues}
+                "uses_analysis": self.uses_analysis, "continues": self.continues,
+                **({"read_as": "the release's keywords"} if self.reader else {})}
 
     def image_count(self) -> int:
         return sum(1 for m in self.messages for p in m.parts if isinstance(p, ImagePart))
@@ -138,6 +143,11 @@ class PromptBuilder:
         self._crops: dict[str, tuple[np.ndarray, Any]] = {}
         self.facts = task.prompt_facts()
         self.axes = task_axes(task)
+        self.words_of = strategy.wording
+        from recovlm.prompting.release import axis_side
+        self._sides = {ax.name: axis_side(task, ax) for ax in self.axes}
+        if self.words_of == "paper":  # the release's words exist for this task, or say so now
+            template_name(task.id, "system", prompt_dir, "paper")
         shown = strategy.visual_elements and bool(task.shown_elements)
         names = dict(self.facts.get("names_with_elements" if shown else "names") or {})
         # MotionTask.description() names the things by their key visual elements, so it can
@@ -148,7 +158,7 @@ class PromptBuilder:
         rotation = bool(task.protocol.actions) and all(
             task.effects[a].yaw and not any(task.effects[a].translation)
             for a in task.protocol.actions)
-        self.wording = {**(ROTATION_WORDING if rotation else MOVE_WORDING),
+        self.verbs = {**(ROTATION_WORDING if rotation else MOVE_WORDING),
                         **(self.facts.get("wording") or {})}
         labels = self.facts.get("cameras") or {}
         self.camera_labels = {c: labels.get(c, f"the {c} camera view") for c in task.cameras}
@@ -193,7 +203,7 @@ class PromptBuilder:
         """The text knobs' variables: how the relation is asked, the summary's wording and
         the free-text instructions."""
         s = self.strategy
-        relation = self.wording["relation"]
+        relation = self.verbs["relation"]
         if s.position_wording == "relative":
             question = f"What is the relative {relation} of {self.tool} to {self.target}"
             phrase = f"the relative {relation} of {self.tool} to {self.target}"
@@ -215,14 +225,15 @@ class PromptBuilder:
                  "actions": [{"name": a, "meaning": meaning[a]} for a in ax.actions],
                  "aligned": aligned_meaning(task, ax, self.alignment.get(ax.name),
                                             self.camera_labels, self.tool, self.target, half),
-                 "choices": [*ax.actions, ALIGNED]} for ax in self.axes]
+                 "choices": [*ax.actions, ALIGNED], "paper": self._sides[ax.name]}
+                for ax in self.axes]
         return {
             "task_id": task.id, "task_title": task.title,
-            "context": self.facts.get("context") or (f"{self.wording['verb']} {self.tool} to "
-                                                     f"{self.wording['reach']} {self.target}."),
+            "context": self.facts.get("context") or (f"{self.verbs['verb']} {self.tool} to "
+                                                     f"{self.verbs['reach']} {self.target}."),
             "tool": self.tool, "target": self.target, "elements": self.elements,
             "sizes": self.sizes, "looks": self.looks,
-            "rotation": self.wording["verb"] == "rotate", **self.wording,
+            "rotation": self.verbs["verb"] == "rotate", **self.verbs,
             "judge": (self.facts.get("judge") or "").strip() if self.elements else "",
             "cameras": [{"name": c, "label": self.camera_labels[c]} for c in task.cameras],
             "actions": actions, "choices": [*task.protocol.actions, "stop"], "axes": axes,
@@ -315,9 +326,25 @@ class PromptBuilder:
         ctx["in_conversation"] = in_conversation
         if axis is not None:
             ctx["axis"] = next(a for a in ctx["axes"] if a["name"] == axis.name)
-        system = render(self.task.id, "system", ctx, self.prompt_dir)
-        text = render(self.task.id, part, ctx, self.prompt_dir)
+        system = render(self.task.id, "system", ctx, self.prompt_dir, self.words_of)
+        text = render(self.task.id, part, ctx, self.prompt_dir, self.words_of)
         return system, text, ctx
+
+    def _template(self, part: str) -> str:
+        return template_name(self.task.id, part, self.prompt_dir, self.words_of)
+
+    def _reader(self, schema: type[BaseModel] | None, axis: Axis | None):
+        """The release's reading of the answer (``wording: paper``), or ``None`` (JSON)."""
+        if self.words_of != "paper" or schema is None:
+            return None
+        from recovlm.prompting.release import reader_for
+
+        kind = ("amounts" if self.strategy.continuous and axis is None else
+                "directions" if axis is None else "axis")
+        if self.strategy.continuous and axis is not None:
+            raise ValueError("the paper's release has no per-axis amounts to read; with "
+                             "wording paper, original is one query")
+        return reader_for(self.task, kind, self.axes, axis)
 
     def _query(self, obs: Observation, name: str, kind: str, part: str, cams,
                schema: type[BaseModel] | None, axis: Axis | None = None,
@@ -325,20 +352,18 @@ class PromptBuilder:
         system, text, _ = self._render(obs, part, axis, analysis)
         image_parts, refs = self._images(obs, cams)
         msgs = [Message.system(system), Message.user(*image_parts, text)]
-        return Query(name, kind, [template_name(self.task.id, "system", self.prompt_dir),
-                                  template_name(self.task.id, part, self.prompt_dir)],
-                     msgs, schema, axis, refs, uses_analysis=analysis is not None)
+        return Query(name, kind, [self._template("system"), self._template(part)],
+                     msgs, schema, axis, refs, uses_analysis=analysis is not None,
+                     reader=self._reader(schema, axis))
 
     def _follow_up(self, obs: Observation, detector: Query, answer: str, name: str,
                    schema: type[BaseModel], axis: Axis | None) -> Query:
         """The summary turn: the detector's conversation, its answer, then the question."""
         _, text, _ = self._render(obs, "correction", axis, analysis=answer, in_conversation=True)
         msgs = [*detector.messages, Message.assistant(answer), Message.user(text)]
-        return Query(name, "correction",
-                     [*detector.templates, template_name(self.task.id, "correction",
-                                                         self.prompt_dir)],
+        return Query(name, "correction", [*detector.templates, self._template("correction")],
                      msgs, schema, axis, list(detector.images), uses_analysis=True,
-                     continues=detector.name)
+                     continues=detector.name, reader=self._reader(schema, axis))
 
     def _final_schema(self) -> type[BaseModel]:
         s = self.strategy

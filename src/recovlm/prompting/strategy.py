@@ -14,6 +14,7 @@ or ``"full+axis_combination=one"`` (a preset, then ``+part`` / ``-part`` / ``+pa
 
 from __future__ import annotations
 
+import re
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -26,6 +27,7 @@ ImageDetail = Literal["default", "low", "high", "auto"]
 Crop = Literal["none", "elements"]
 DetectorScope = Literal["per_axis", "shared"]
 AxisCombination = Literal["all", "one"]
+Wording = Literal["recovlm", "paper"]
 #: the parts that take one of a few words, with their allowed values
 CHOICE_PARTS: dict[str, tuple[str, ...]] = {
     "action_space": ("continuous", "discrete"),
@@ -36,6 +38,7 @@ CHOICE_PARTS: dict[str, tuple[str, ...]] = {
     "summary_wording": ("default", "brief"),
     "image_detail": ("default", "low", "high", "auto"),
     "crop": ("none", "elements"),
+    "wording": ("recovlm", "paper"),
 }
 #: numeric knobs: (type, lowest, highest); ``None`` bounds are open
 NUMERIC_PARTS: dict[str, tuple[type, float | None, float | None]] = {
@@ -54,7 +57,7 @@ NUMERIC_PARTS: dict[str, tuple[type, float | None, float | None]] = {
 STYLE_PARTS = ("marker_scale", "marker_color", "marker_opacity", "box_thickness",
                "box_labels", "grid", "image_size", "crop", "crop_margin", "position_wording",
                "summary_wording",
-               "instructions", "temperature", "image_detail")
+               "instructions", "temperature", "image_detail", "wording")
 
 
 @dataclass(frozen=True)
@@ -112,6 +115,14 @@ class Strategy:
       evolves);
     - model: ``temperature`` (-1: the client's default) and ``image_detail`` (OpenAI's
       ``detail``; ``default``: the client's).
+
+    ``wording``: whose words ask it. ``recovlm`` (the default): recovlm's templates, which
+    state sizes, the step, what each action does in the image and an ``aligned`` option with
+    its tolerance, answered in JSON. ``paper``: the paper's code release's own text for the
+    task and rung (``prompts/motion/<task>/paper/``), changed only where a word would be
+    false of the image, with its answer options (two directions per axis, no ``aligned``)
+    and its parsing (keywords in parentheses, read from free text); a task the release has
+    no words for is refused by name.
     """
 
     name: str = "custom"
@@ -140,6 +151,7 @@ class Strategy:
     instructions: str = ""
     temperature: float = -1.0
     image_detail: ImageDetail = "default"
+    wording: Wording = "recovlm"
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str):
@@ -240,6 +252,25 @@ def register_strategy(strategy: Strategy, *, overwrite: bool = False) -> Strateg
 
 def strategy_ids() -> list[str]:
     return list(STRATEGIES)
+
+
+def with_wording(spec: "str | None", wording: "str | None") -> "str | None":
+    """A strategy spec asked in ``wording`` (``paper`` | ``recovlm``; ``None``: as it is):
+    ``full`` -> ``full+wording=paper``, so the name every table and folder shows says it."""
+    if wording is None or spec is None:
+        return spec
+    if wording not in CHOICE_PARTS["wording"]:
+        raise ValueError(f"wording must be one of {', '.join(CHOICE_PARTS['wording'])}, "
+                         f"not {wording!r}")
+    base = re.sub(r"\+wording=\w+", "", spec)
+    if base.lower().endswith((".yaml", ".yml")):
+        if get_strategy(base).wording != wording:
+            raise ValueError(f"strategy file {base} is worded {get_strategy(base).wording!r};"
+                             f" set 'wording: {wording}' under its parts to ask it so")
+        return base
+    if get_strategy(base).wording == wording:
+        return base
+    return f"{base}+wording={wording}"
 
 
 def get_strategy(spec: "str | Strategy | dict[str, Any]") -> Strategy:

@@ -53,6 +53,10 @@ def _search_path(prompt_dir: str | Path | None) -> list[str]:
 TEMPLATE_GLOBALS = ("range", "dict", "namespace")
 
 
+class PaperWordingError(ValueError):
+    """``wording: paper`` for a task (or query) the paper's release has no words for."""
+
+
 class PromptDirError(ValueError):
     """A user's prompt folder that cannot be used (missing, or a template that does not parse
     or reaches outside the sandbox): one line naming the file."""
@@ -109,9 +113,29 @@ def check_prompt_dir(root: Path, env: jinja2.Environment) -> None:
 _JINJA_DEFAULT_GLOBALS = frozenset(jinja2.Environment().globals)
 
 
-def template_name(task_id: str, part: str, prompt_dir: str | None = None) -> str:
-    """The template file that renders ``part`` for ``task_id`` (task-specific or generic)."""
+def paper_worded_tasks(prompt_dir: str | None = None) -> list[str]:
+    """The motion tasks the paper's release has words for (``motion/<task>/paper/``)."""
+    return sorted({p.parent.parent.name for root in _search_path(prompt_dir)
+                   for p in (Path(root) / "motion").glob("*/paper/*.j2")})
+
+
+def template_name(task_id: str, part: str, prompt_dir: str | None = None,
+                  wording: str = "recovlm") -> str:
+    """The template file that renders ``part`` for ``task_id`` (task-specific or generic);
+    with ``wording="paper"``, the release's words for it (``motion/<task>/paper/<part>.j2``)
+    and nothing else: a task or part the release has no words for is one clear error."""
     env = environment(prompt_dir)
+    if wording == "paper":
+        name = f"motion/{task_id}/paper/{part}.j2"
+        try:
+            env.get_template(name)
+            return name
+        except jinja2.TemplateNotFound:
+            tasks = paper_worded_tasks(prompt_dir)
+            raise PaperWordingError(
+                f"the paper's release has no words for {task_id!r} ({part} query); "
+                f"--wording paper exists for {', '.join(tasks) or 'no task'}; use --wording "
+                f"recovlm for {task_id}") from None
     for name in (f"motion/{task_id}/{part}.j2", f"motion/generic/{part}.j2"):
         try:
             env.get_template(name)
@@ -123,8 +147,8 @@ def template_name(task_id: str, part: str, prompt_dir: str | None = None) -> str
 
 
 def render(task_id: str, part: str, context: dict[str, Any],
-           prompt_dir: str | None = None) -> str:
-    name = template_name(task_id, part, prompt_dir)
+           prompt_dir: str | None = None, wording: str = "recovlm") -> str:
+    name = template_name(task_id, part, prompt_dir, wording)
     try:
         text = environment(prompt_dir).get_template(name).render(**context)
     except jinja2.exceptions.SecurityError as err:

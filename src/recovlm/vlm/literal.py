@@ -601,6 +601,9 @@ class LiteralClient:
         return [(None, _options(text))]
 
     def _free_text(self, reading: _Reading) -> str:
+        release = _release_answer(reading)
+        if release is not None:
+            return release
         sentences = []
         for axis, options in self._axis_blocks(reading.question):
             if not options:
@@ -656,6 +659,78 @@ class LiteralClient:
         """The ``offset`` field of the one-axis-per-step answers: any misaligned axis is
         called "large", so the round-robin of that rule decides between them."""
         return "small" if choice == "aligned" else "large"
+
+
+# ------------------------------------------------ the release's words (wording: paper)
+#: "... move the blue cube it is holding horizontally (left or right) and vertically (upward or
+#: downward) to reach the target location marked by the green box?"
+_RELEASE_ASK = re.compile(r"move (?P<tool>the [\w ]+?) it is holding (?P<dirs>[^?]*?)\s*"
+                          r"to reach (?P<goal>[^?]+)\?")
+_RELEASE_OPTION = re.compile(r"^\s*-\s*\((?P<word>left|right|upward|downward)\)\s*$", re.M)
+_COLOUR_THING = re.compile(r"\b(?P<c>red|green|blue|yellow) (?P<n>\w+)")
+
+
+def _release_answer(reading: _Reading) -> str | None:
+    """The answer to a question in the release's words, as the release asks for it: the
+    direction(s) in parentheses. Its words offer two directions per axis and no "aligned", so a
+    literal reader always names one (and so oscillates about the goal). ``None``: not the
+    release's words. Its original query asks for metres but states no scale of the image: a
+    literal reader cannot give them, and says so (no parentheses: no move)."""
+    ask = _RELEASE_ASK.search(reading.first_question)
+    if ask is None:
+        return None
+    if "amount in meters" in reading.first_question:
+        return ("I cannot tell the amounts: the words give no scale of the image in metres, "
+                "so no amount can be read from it.")
+    goal = _COLOUR_THING.search(ask.group("goal"))
+    if goal is None:
+        return "I cannot tell: the words name no colour for the target."
+    image = next(iter(reading.images.values()))
+    try:
+        tool = _whole(image, ask.group("tool"))
+        target = _find(image, f"the {goal.group('c')} {goal.group('n')}")
+    except LiteralReadError as err:
+        return f"I cannot tell: {err}."
+    dx, dy = target.center - tool
+    words = {"horizontal": "right" if dx > 0 else "left",
+             "vertical": "downward" if dy > 0 else "upward"}
+    offered = set(_RELEASE_OPTION.findall(reading.question))
+    if reading.question == reading.first_question:  # the reasoning (or only) query
+        sides = [side for side, said in (("horizontal", "horizontally"), ("vertical", "vertically"))
+                 if said in ask.group("dirs")]
+    else:  # the summary turn: the sides its options offer
+        sides = [side for side, pair in (("horizontal", {"left", "right"}),
+                                         ("vertical", {"upward", "downward"})) if pair & offered]
+    if not sides:
+        return "I cannot tell which direction is asked for."
+    said = " and ".join(f"{abs(dx if s == 'horizontal' else dy):.0f} px "
+                        f"{('left of' if dx > 0 else 'right of') if s == 'horizontal' else ('above' if dy > 0 else 'below')}"
+                        for s in sides)
+    answer = ", ".join(words[s] for s in sides)
+    if reading.question != reading.first_question:  # "summarize ... into one of the options"
+        return f"({answer})"
+    return (f"{ask.group('tool').capitalize()} is {said} {target_name(goal)} in the image, so "
+            f"it should move ({answer}).")
+
+
+def target_name(goal: re.Match) -> str:
+    return f"the centre of the {goal.group('c')} {goal.group('n')}"
+
+
+def _whole(image: np.ndarray, name: str) -> np.ndarray:
+    """The centre of a thing found by the colour of its name, with the pieces a drawn line
+    cuts it into (within 4 px of its largest piece) joined."""
+    colour = _colour(name)
+    if colour is None:
+        raise LiteralReadError(f"the words name no colour for {name!r}, so it cannot be found")
+    found = _blobs(image, colour, min_area=3)
+    if not found:
+        raise LiteralReadError(f"nothing {colour} ({name}) is visible in the image")
+    a = found[0].bbox
+    near = [b for b in found if b.bbox[0] <= a[2] + 4 and a[0] <= b.bbox[2] + 4
+            and b.bbox[1] <= a[3] + 4 and a[1] <= b.bbox[3] + 4]
+    x0, y0, x1, y1 = _union(near)
+    return np.array([(x0 + x1) / 2, (y0 + y1) / 2])
 
 
 @BACKENDS.register("literal", model_optional=True)
