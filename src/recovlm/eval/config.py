@@ -72,6 +72,9 @@ class Group(BaseModel):
     tasks: list[str] = Field(min_length=1)
     policies: list[str] = Field(default_factory=lambda: ["reference"], min_length=1)
     strategies: list[str | None] = Field(default_factory=lambda: [None], min_length=1)
+    #: whose words ask the model (``recovlm`` | ``paper``, or both: one cell each); default
+    #: each strategy's own (recovlm's, unless a spec says ``+wording=paper``)
+    wording: list[Literal["recovlm", "paper"]] | None = None
     models: list[str | None] = Field(default_factory=lambda: [None], min_length=1)
     seeds: list[Annotated[int, Field(ge=0)]] | None = None
     episodes: int | None = Field(default=None, gt=0, le=100_000)
@@ -83,10 +86,18 @@ class Group(BaseModel):
     #: default the config's ``variation``
     variation: list[VariationLevel] | None = None
 
-    @field_validator("variation", mode="before")
+    @field_validator("variation", "wording", mode="before")
     @classmethod
     def _levels(cls, v: Any) -> Any:
         return [v] if isinstance(v, str) else v
+
+    def worded_strategies(self) -> list[str | None]:
+        """Each strategy in each of the group's wordings (``full`` -> ``full+wording=paper``)."""
+        from recovlm.prompting.strategy import with_wording
+
+        if not self.wording:
+            return list(self.strategies)
+        return [with_wording(s or "full", w) for s in self.strategies for w in self.wording]
 
 
 class BenchConfig(BaseModel):
@@ -286,7 +297,7 @@ def _check_group(g: Group, where: str, source: str) -> None:
         if p not in policies:
             raise ConfigError(f"{source}: {where}.policies[{pi}]: unknown policy {p!r}; "
                               f"known: {', '.join(sorted(policies))}")
-    for si, st in enumerate(g.strategies):
+    for si, st in enumerate(g.worded_strategies()):
         if st is not None and st not in strategies and not _composable(st):
             raise ConfigError(f"{source}: {where}.strategies[{si}]: unknown strategy {st!r}; "
                               f"known: {', '.join(sorted(strategies))}")
@@ -313,7 +324,7 @@ def _group_cells(cfg: BenchConfig, g: Group, gi: int, only_tasks: list[str] | No
     for t in g.tasks:
         for p in g.policies:
             takes_model = p in MODEL_POLICIES
-            for s in (g.strategies if takes_model else [None]):
+            for s in (g.worded_strategies() if takes_model else [None]):
                 for m in (g.models if takes_model else [None]):
                     for seed, level in ((sd, lv) for sd in seeds
                                         for lv in (g.variation or [cfg.variation])):
@@ -322,10 +333,23 @@ def _group_cells(cfg: BenchConfig, g: Group, gi: int, only_tasks: list[str] | No
                         if only_policies and p not in only_policies and m not in only_policies:
                             continue
                         skip = (f"policy {p} needs a model (set models in groups[{gi}])"
-                                if takes_model and m is None else None)
+                                if takes_model and m is None else _unworded(t, s))
                         yield Cell(t, p, s, m, seed, episodes, g.name or f"group{gi}", g.table,
                                    tuple(sorted(g.options.items())), len(seeds) > 1, skip,
                                    level)
+
+
+def _unworded(task: str, strategy: str | None) -> str | None:
+    """Why a cell asked in the paper's words cannot run: the release has none for its task."""
+    if not strategy or "wording=paper" not in strategy:
+        return None
+    from recovlm.prompting.templates import paper_worded_tasks
+
+    worded = paper_worded_tasks()
+    if task in worded:
+        return None
+    return (f"the paper's release has no words for {task} (wording paper exists for "
+            f"{', '.join(worded)})")
 
 
 #: what two groups naming one cell must agree on to be merged into that one cell

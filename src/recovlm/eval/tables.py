@@ -61,6 +61,19 @@ class CellData:
         return self.summary.get("strategy")
 
     @property
+    def wording(self) -> str:
+        """Whose words asked the model: ``paper`` (the release's) or ``recovlm``; ``-`` for a
+        policy that is not asked in words."""
+        if not self.strategy:
+            return "-"
+        return "paper" if "wording=paper" in self.strategy else "recovlm"
+
+    @property
+    def base_strategy(self) -> str | None:
+        """The strategy without its wording (``full+wording=paper`` -> ``full``)."""
+        return self.strategy.replace("+wording=paper", "") if self.strategy else None
+
+    @property
     def model(self) -> str | None:
         """The model as the tables name it: with its server when that is not the official
         API ("openai:gpt-4o @ localhost:8000"), so no local server's rows read as GPT-4o."""
@@ -199,21 +212,24 @@ def _long(row: str, source: str, column: str, m: dict[str, Any] | None, text: st
 def table_one(cells: list[CellData]) -> Table:
     spec = paper_results()["table_I"]
     cols = spec["columns"]
-    header = ["model / policy", "source"] + [c["label"] for c in cols.values()] + ["variation"]
+    header = (["model / policy", "wording", "source"] + [c["label"] for c in cols.values()]
+              + ["variation"])
     motion = [c for c in cells if c.task in {v["task"] for v in cols.values()}]
     groups: dict[tuple, dict[str, CellData]] = {}
     for c in motion:
-        groups.setdefault((c.policy, c.strategy, c.model, c.variation), {})[c.task] = c
+        groups.setdefault((c.policy, c.base_strategy, c.model, c.wording, c.variation),
+                          {})[c.task] = c
     rows, long = [], []
     level_order = {"clean": 0, "mild": 1, "hard": 2}
-    for (policy, strategy, model, level), by_task in sorted(
-            groups.items(), key=lambda kv: (*(str(x) for x in kv[0][:3]), level_order.get(kv[0][3], 9))):
+    for (policy, strategy, model, wording, level), by_task in sorted(
+            groups.items(), key=lambda kv: (*(str(x) for x in kv[0][:4]),
+                                            level_order.get(kv[0][4], 9))):
         label = " ".join(x for x in (policy, strategy, model) if x)
         if str(model).startswith("literal"):  # the ceiling of the words, not a model
             label = f"ceiling of the words ({strategy}, literal answerer)"
         if level != "clean":
             label = f"{label} [{level}]"
-        row = [label, "ours"]
+        row = [label, wording, "ours"]
         for col, c in cols.items():
             cell = by_task.get(c["task"])
             m = cell.summary["metrics"].get(c["metric"]) if cell else None
@@ -222,7 +238,7 @@ def table_one(cells: list[CellData]) -> Table:
             long.append(_long(label, "ours", col, m, text))
         rows.append(row + [level])
     for p in spec["rows"]:
-        row = [p["label"], "paper"]
+        row = [p["label"], "paper" if "GPT" in p["label"] else "-", "paper"]
         for col, c in cols.items():
             v = p["values"].get(col)
             row.append(fmt_paper(c["metric"], v))
@@ -231,7 +247,7 @@ def table_one(cells: list[CellData]) -> Table:
                          "count": v[0] if isinstance(v, list) else None,
                          "n": v[1] if isinstance(v, list) else None, "text": fmt_paper(c["metric"], v)})
         rows.append(row + ["real robot"])
-    ceiling_row = ["perfect controller (ceiling)", "geometry"]
+    ceiling_row = ["perfect controller (ceiling)", "-", "geometry"]
     any_ceiling = False
     for col, c in cols.items():
         v = next((x.summary.get("ceiling", {}).get(c["metric"]) for x in motion
@@ -261,27 +277,30 @@ def table_two(cells: list[CellData]) -> Table:
     spec = paper_results()["table_II"]
     order = {r["strategy"]: i for i, r in enumerate(spec["rows"])}
     paper = {r["strategy"]: r for r in spec["rows"]}
-    header = ["strategy", "policy / model", "coverage (ours)", "pixel distance (ours)",
+    header = ["strategy", "wording", "policy / model", "coverage (ours)", "pixel distance (ours)",
               "coverage (paper)", "pixel distance (paper)", "best-step coverage (ours)", "variation"]
     tr = [c for c in cells if c.task == spec["task"]]
-    tr.sort(key=lambda c: (c.policy != "vlm", order.get(c.strategy, 99), str(c.model),
-                           {"clean": 0, "mild": 1, "hard": 2}.get(c.variation, 9)))
+    tr.sort(key=lambda c: (c.policy != "vlm", order.get(c.base_strategy, 99), c.wording,
+                           str(c.model), {"clean": 0, "mild": 1, "hard": 2}.get(c.variation, 9)))
     rows, long = [], []
     for c in tr:
         cov = c.summary["metrics"].get("coverage")
         px = c.summary["metrics"].get("pixel_distance")
         best = c.summary.get("best_step_metrics", {}).get("coverage")
-        p = paper.get(c.strategy) if c.policy == "vlm" else None
-        label = paper[c.strategy]["label"] if c.strategy in paper else (c.strategy or "-")
+        p = paper.get(c.base_strategy) if c.policy == "vlm" else None
+        label = (paper[c.base_strategy]["label"] if c.base_strategy in paper
+                 else (c.strategy or "-"))
         who = " ".join(x for x in (c.policy, c.model) if x)
         if str(c.model).startswith("literal"):
             who = "ceiling of the words (literal answerer)"
-        rows.append([label, who, fmt_metric("coverage", cov), fmt_metric("pixel_distance", px),
+        rows.append([label, c.wording, who, fmt_metric("coverage", cov),
+                     fmt_metric("pixel_distance", px),
                      fmt_paper("coverage", p["coverage"]) if p else "-",
                      fmt_paper("pixel_distance", p["pixel_distance"]) if p else "-",
                      fmt_metric("coverage", best), c.variation])
-        long += [_long(f"{label} | {who}", "ours", "coverage", cov, rows[-1][2]),
-                 _long(f"{label} | {who}", "ours", "pixel_distance", px, rows[-1][3])]
+        long += [_long(f"{label} | {c.wording} | {who}", "ours", "coverage", cov, rows[-1][3]),
+                 _long(f"{label} | {c.wording} | {who}", "ours", "pixel_distance", px,
+                       rows[-1][4])]
     for r in paper.values():
         long += [{"row": r["label"], "source": "paper", "column": "coverage", "mean": r["coverage"],
                   "text": fmt_paper("coverage", r["coverage"])},
@@ -289,11 +308,18 @@ def table_two(cells: list[CellData]) -> Table:
                   "mean": r["pixel_distance"], "text": str(r["pixel_distance"])}]
     if not any(c.policy == "vlm" for c in tr):
         for r in paper.values():
-            rows.append([r["label"], f"paper only ({spec['model']})", "-", "-",
+            rows.append([r["label"], "paper", f"paper only ({spec['model']})", "-", "-",
                          fmt_paper("coverage", r["coverage"]), str(r["pixel_distance"]), "-",
                          "real robot"])
     ceiling = next((c.summary.get("ceiling") for c in tr if c.summary.get("ceiling")), None)
-    notes = ["Paper: GPT-4o on Target Reach, 10 episodes per row."]
+    notes = ["Paper: GPT-4o on Target Reach, 10 episodes per row.",
+             "Geometry as the paper's: the goal box drawn around the cube as seen at the goal "
+             "(a red square of half its width inside), coverage and pixel distance measured in "
+             "the frame; pixels are those of a frame where the box is 52 px wide, as in the "
+             "release's (target-reach-wide is recovlm's 12 cm goal, not in this table).",
+             "Wording: paper = the release's prompts and parsing (two directions per axis, no "
+             "'aligned', free text read by keywords); recovlm = recovlm's (sizes, the step, "
+             "what each action does, 'aligned' with its tolerance, JSON)."]
     if ceiling:
         notes.append("Ceiling of a perfect controller: " + ", ".join(
             f"{k} {fmt_paper(k, v)}" for k, v in ceiling.items()))
