@@ -1,5 +1,8 @@
 # The paper's whole protocol (the paper's Tables I-III), plus the reference controller on
-# every motion task so the sweep also runs offline. Cells whose task or policy is not in this
+# every motion task so the sweep also runs offline. Its tasks are the paper's (target-reach
+# with the paper's goal box); each model row is asked in the paper's release words where the
+# release has them (target-reach: all four rungs; `wording: paper`) and in recovlm's, beside
+# each other; cells of a task the release has no words for are skipped with that reason. Cells whose task or policy is not in this
 # checkout are skipped with a reason (see DIR/bench.json).
 #   recovlm bench paper --out runs/paper --dry-run          # what the model cells would cost
 #   recovlm bench paper --out runs/paper --policies reference
@@ -14,6 +17,7 @@ groups:
     tasks: [lego-assembly, rotation, target-reach, grasp-1d, grasp-2d, grasp-3d]
     policies: [vlm]
     strategies: [full]
+    wording: [paper, recovlm]
     models: ["openai:gpt-4o"]
   - name: table-I-openvla
     table: I
@@ -24,6 +28,7 @@ groups:
     tasks: [target-reach]
     policies: [vlm]
     strategies: [original, relative, decomposed, full]
+    wording: [paper, recovlm]
     models: ["openai:gpt-4o"]
   - name: table-III
     table: III
@@ -46,11 +51,21 @@ groups:
     policies: [vlm]
     strategies: [full]
     models: ["literal:"]
+  # ... and under the release's words, which offer no "aligned": the literal reader moves on
+  # every step and oscillates about the goal, as the paper reports of GPT-4o
+  - name: words-ceiling-paper
+    table: I
+    tasks: [target-reach]
+    policies: [vlm]
+    strategies: [full]
+    wording: [paper]
+    models: ["literal:"]
   - name: words-ceiling-II
     table: II
     tasks: [target-reach]
     policies: [vlm]
     strategies: [relative, decomposed]
+    wording: [paper, recovlm]
     models: ["literal:"]
   # ... and without the key visual elements, where the words say what each thing looks like
   - name: words-ceiling-decomposed
