@@ -462,6 +462,7 @@ def bench_cmd(
         None, help="Only these policies (comma-separated); a model spec (e.g. literal:) also "
                    "selects the cells of that model"),
     frames: Optional[bool] = typer.Option(None, help="Save frames (default: the config's save_frames)"),
+    wording: Optional[str] = typer.Option(None, help="Ask every model cell in these words only: paper | recovlm (default: each group's wording)"),
     base_url: Optional[str] = typer.Option(None, help="OpenAI-compatible server URL for the model cells"),
     cache: Optional[Path] = typer.Option(None, help="VLM response cache file (SQLite)"),
     cache_mode: Optional[str] = typer.Option(None, help="use | refresh | replay"),
@@ -479,7 +480,7 @@ def bench_cmd(
         fail("--workers and --max-concurrency must be at least 1")
     if (rpm is not None and rpm <= 0) or (tpm is not None and tpm <= 0):
         fail("--rpm and --tpm must be positive")
-    plan = load_bench_plan(config, tasks, policies, base_url, openvla_url)
+    plan = load_bench_plan(config, tasks, policies, base_url, openvla_url, wording)
     # the command line's transport, the config's cache filling in where it says none
     transport = model_options(base_url=base_url, cache=cache or plan.config.cache,
                               cache_mode=cache_mode or plan.config.cache_mode, timeout=timeout,
@@ -524,13 +525,14 @@ def _split(text: Optional[str]) -> Optional[list[str]]:
 
 
 def load_bench_plan(config: str, tasks: Optional[str], policies: Optional[str],
-                    base_url: Optional[str], openvla_url: Optional[str]):
+                    base_url: Optional[str], openvla_url: Optional[str],
+                    wording: Optional[str] = None):
     """The sweep's plan, its URLs checked; a bad config or URL is one line."""
     from recovlm.eval.config import ConfigError, load_plan
     from recovlm.vlm.urls import URLError, check_url
 
     try:
-        plan = load_plan(config, _split(tasks), _split(policies))
+        plan = load_plan(config, _split(tasks), _split(policies), wording)
         for url, name in ((base_url, "--base-url"), (openvla_url, "--openvla-url"),
                           (plan.config.base_url, "base_url in the config")):
             if url is not None:
@@ -806,13 +808,16 @@ def _usd(cost: Optional[float]) -> str:
 def print_estimate(rows: list, console: Console) -> None:
     """The dry run's cost table, one per model, a row per cell named by its task and
     strategy (never cut) and counts in five characters: readable at 80 columns."""
+
     console.print("[bold]dry run: the calls, images, tokens and cost of the model cells[/] "
                   "(upper bound: every step, and every replanning round, used)")
     by_model: dict[str, list] = {}
-    for r in rows:
-        by_model.setdefault(str(r.model or "-"), []).append(r)
-    for model, group in by_model.items():
-        table = _compact_table(f"model {model}")
+    for r in rows:  # one table per model and wording, so a row's strategy fits 80 columns
+        paper = "+wording=paper" in (r.strategy or "")
+        by_model.setdefault(f"model {r.model or '-'}" + (", the paper's words" if paper else ""),
+                            []).append(r)
+    for title, group in by_model.items():
+        table = _compact_table(title)
         table.add_column("task", no_wrap=True)
         table.add_column("strategy", overflow="fold", min_width=8)
         for col in ("eps", "steps", "calls", "judge", "imgs", "in", "out", "USD"):
@@ -821,7 +826,7 @@ def print_estimate(rows: list, console: Console) -> None:
             task = r.task or r.cell
             if r.seed is not None:
                 task += f" s{r.seed}"
-            table.add_row(task, r.strategy or "-",
+            table.add_row(task, (r.strategy or "-").replace("+wording=paper", ""),
                           str(r.episodes) + (f"x{r.repeats}" if r.repeats > 1 else ""),
                           str(r.steps), _short_count(r.queries),
                           _short_count(r.judge_queries) if r.judge_queries else "-",
@@ -862,6 +867,7 @@ def print_structure(plan, console: Console) -> None:
     """Per motion (task, strategy) with a model: the requests of one step, in order, which
     carry images and which continue an earlier turn (the paper's per-axis summary turns)."""
     from recovlm.eval.estimate import first_step_queries
+    from recovlm.prompting.strategy import strategy_label
 
     table = _compact_table("query structure of one step (motion cells with a model)")
     table.add_column("task", no_wrap=True)
@@ -876,7 +882,8 @@ def print_structure(plan, console: Console) -> None:
         shapes = first_step_queries(c.task, c.strategy)
         if not shapes:
             continue
-        table.add_row(c.task, str(c.strategy), str(len(shapes)), "\n".join(step_structure(shapes)))
+        table.add_row(c.task, strategy_label(c.strategy), str(len(shapes)),
+                      "\n".join(step_structure(shapes)))
     if seen:
         console.print(table)
 

@@ -16,6 +16,7 @@ import pytest
 from typer.testing import CliRunner
 
 from recovlm.cli import app
+from recovlm.prompting.strategy import strategy_label
 from recovlm.eval.bench import BenchOptions, run_bench
 from recovlm.eval.estimate import estimate_plan
 from recovlm.eval.config import ConfigError, load_config, load_plan, resolve_config
@@ -255,12 +256,15 @@ def test_dry_run_tables_are_readable_at_80_columns(tmp_path, paper_rows):
     assert len(rows) > 20
     for r in rows:
         assert f"model {r.model}" in out
-        strategy = re.escape(r.strategy or "-")
+        strategy = re.escape((r.strategy or "-").replace("+wording=paper", ""))
+        if "wording=paper" in (r.strategy or ""):
+            assert f"model {r.model}, the paper's words" in out
         row = re.compile(rf"^ ?{re.escape(r.task)} +{strategy} +{r.episodes} +{r.steps} ", re.M)
         assert row.search(out), (r.task, r.strategy, r.model)
     for task, strategy in {(r.task, r.strategy) for r in rows if r.model == "openai:gpt-4o"
                            and r.task not in ("lego-pick", "lego-place")}:
-        assert re.search(rf"^ ?{task} +{strategy} +\d+ +1 ", out, re.M), (task, strategy)
+        label = re.escape(strategy_label(strategy))
+        assert re.search(rf"^ ?{task} +{label} +\d+ +1 ", out, re.M), (task, strategy)
 
 
 def test_dry_run_counts_repeats_and_the_judge(tmp_path):

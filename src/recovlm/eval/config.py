@@ -388,6 +388,14 @@ def _composable(spec: str) -> bool:
 
 
 def load_plan(path: str | Path, only_tasks: list[str] | None = None,
-              only_policies: list[str] | None = None) -> Plan:
+              only_policies: list[str] | None = None, wording: str | None = None) -> Plan:
+    """The config's cells; ``wording`` (``paper`` | ``recovlm``) asks every model group in
+    those words only, whatever the config says."""
     resolved = resolve_config(path)
-    return expand(load_config(resolved), str(resolved), only_tasks, only_policies)
+    cfg = load_config(resolved)
+    if wording is not None:
+        if wording not in ("paper", "recovlm"):
+            raise ConfigError(f"--wording must be paper or recovlm, not {wording!r}")
+        cfg = cfg.model_copy(update={"groups": [
+            g.model_copy(update={"wording": [wording]}) for g in cfg.groups]})
+    return expand(cfg, str(resolved), only_tasks, only_policies)

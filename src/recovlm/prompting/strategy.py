@@ -273,6 +273,13 @@ def with_wording(spec: "str | None", wording: "str | None") -> "str | None":
     return f"{base}+wording={wording}"
 
 
+def strategy_label(spec: "str | None") -> str:
+    """A strategy spec as a narrow table shows it: ``full+wording=paper`` -> ``full (paper)``."""
+    if not spec:
+        return "-"
+    return spec.replace("+wording=paper", " (paper)")
+
+
 def get_strategy(spec: "str | Strategy | dict[str, Any]") -> Strategy:
     """A strategy from a registered name, a dict of parts, a spec string, or a strategy file.
 
