@@ -91,13 +91,16 @@ WORDING_HELP = ("Whose words ask the model: recovlm (default: sizes, the step, w
                 "release's prompts and answer parsing, two directions per axis)")
 
 
-def worded(strategy: Optional[str], wording: Optional[str], default: str = "full") -> Optional[str]:
+def worded(strategy: Optional[str], wording: Optional[str], default: str = "full",
+           policy: str = "vlm") -> Optional[str]:
     """``strategy`` asked in ``wording`` (``full`` -> ``full+wording=paper``); one line for a
-    bad value."""
+    bad value, or for a policy that is not asked in words."""
     from recovlm.prompting.strategy import with_wording
 
     if wording is None:
         return strategy
+    if policy != "vlm":
+        fail(f"--wording is how a model is asked: it needs --policy vlm, not {policy}")
     try:
         return with_wording(strategy or default, wording)
     except ValueError as err:
@@ -139,7 +142,6 @@ def run_cmd(
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
     from recovlm.eval.outdir import accept_provenance_changes
-    from recovlm.spec import is_spec_path
     from recovlm.tasklevel.trials import SUITES
 
     accept_provenance_changes(accept_provenance)
@@ -147,14 +149,10 @@ def run_cmd(
     model = model_options(spec=vlm, base_url=base_url, cache=cache, cache_mode=cache_mode,
                           timeout=timeout, image_max_side=image_max_side, retry_budget=retry_budget)
     check_base_url(openvla_url, "--openvla-url")
-    on_robot = robot is not None or is_spec_path(task)
-    if on_robot:
-        check_robot_run(task, robot, variation)
-    check_suite_flags(task, judge=judge, repeats=repeats, sampling=sampling)
-    check_counts(episodes, seed)
-    if wording is not None and policy != "vlm":
-        fail(f"--wording is how a model is asked: it needs --policy vlm, not {policy}")
-    strategy = worded(strategy, wording, "original" if task in SUITES else "full")
+    on_robot = check_robot_run(task, robot, variation)
+    check_suite_flags(task, judge=judge, repeats=repeats, sampling=sampling, seed=seed,
+                      episodes=episodes)
+    strategy = worded(strategy, wording, "decomposed" if task in SUITES else "full", policy)
     if task == "lego-build" and not on_robot:  # monitored builds: recovlm.tasklevel.build
         from recovlm.tasklevel.cli import run_lego_build
 
@@ -175,9 +173,12 @@ def run_cmd(
                    confirm=confirm_episodes)
 
 
-def check_suite_flags(task: str, **flags) -> None:
+def check_suite_flags(task: str, *, seed: int = 0, episodes: Optional[int] = None,
+                      **flags) -> None:
     """``--judge``, ``--repeats`` and ``--sampling`` belong to the task-level suites
-    (``--sampling`` to lego-build's VLM monitor too): given to another task, one line."""
+    (``--sampling`` to lego-build's VLM monitor too): given to another task, one line. The
+    counts (``--episodes``, ``--seed``) are checked too."""
+    check_counts(episodes, seed)
     from recovlm.tasklevel.trials import SUITES
 
     if task in SUITES:
@@ -207,8 +208,13 @@ def model_options(**fields):
         fail(str(err))
 
 
-def check_robot_run(task: str, robot: Optional[str], variation: str) -> None:
-    """``recovlm run`` on a robot: a spec file needs ``--robot``; the scene is the robot's."""
+def check_robot_run(task: str, robot: Optional[str], variation: str) -> bool:
+    """Whether ``recovlm run`` is on a robot (``--robot``, or a task spec file), checked: a
+    spec file needs ``--robot``; the scene is the robot's."""
+    from recovlm.spec import is_spec_path
+
+    if robot is None and not is_spec_path(task):
+        return False
     if robot is None:
         fail(f"{task} is a task spec file: it runs on a robot; pass --robot URL (try the "
              "simulator: recovlm robot-server --sim target-reach)")
@@ -216,6 +222,7 @@ def check_robot_run(task: str, robot: Optional[str], variation: str) -> None:
         fail("--variation varies the simulated scene; with --robot the scene is the robot "
              "server's (a real camera varies by itself)")
     check_base_url(robot, "--robot")
+    return True
 
 
 @dataclass
@@ -463,6 +470,7 @@ def bench_cmd(
                    "selects the cells of that model"),
     frames: Optional[bool] = typer.Option(None, help="Save frames (default: the config's save_frames)"),
     wording: Optional[str] = typer.Option(None, help="Ask every model cell in these words only: paper | recovlm (default: each group's wording)"),
+    judge: Optional[str] = typer.Option(None, help="Task-level model cells: who grades A (BACKEND:MODEL or 'rule') where a group names no judge; without it each model grades itself (marked self-judged)"),
     base_url: Optional[str] = typer.Option(None, help="OpenAI-compatible server URL for the model cells"),
     cache: Optional[Path] = typer.Option(None, help="VLM response cache file (SQLite)"),
     cache_mode: Optional[str] = typer.Option(None, help="use | refresh | replay"),
@@ -480,7 +488,7 @@ def bench_cmd(
         fail("--workers and --max-concurrency must be at least 1")
     if (rpm is not None and rpm <= 0) or (tpm is not None and tpm <= 0):
         fail("--rpm and --tpm must be positive")
-    plan = load_bench_plan(config, tasks, policies, base_url, openvla_url, wording)
+    plan = load_bench_plan(config, tasks, policies, base_url, openvla_url, wording, judge)
     # the command line's transport, the config's cache filling in where it says none
     transport = model_options(base_url=base_url, cache=cache or plan.config.cache,
                               cache_mode=cache_mode or plan.config.cache_mode, timeout=timeout,
@@ -526,13 +534,13 @@ def _split(text: Optional[str]) -> Optional[list[str]]:
 
 def load_bench_plan(config: str, tasks: Optional[str], policies: Optional[str],
                     base_url: Optional[str], openvla_url: Optional[str],
-                    wording: Optional[str] = None):
+                    wording: Optional[str] = None, judge: Optional[str] = None):
     """The sweep's plan, its URLs checked; a bad config or URL is one line."""
     from recovlm.eval.config import ConfigError, load_plan
     from recovlm.vlm.urls import URLError, check_url
 
     try:
-        plan = load_plan(config, _split(tasks), _split(policies), wording)
+        plan = load_plan(config, _split(tasks), _split(policies), wording, judge)
         for url, name in ((base_url, "--base-url"), (openvla_url, "--openvla-url"),
                           (plan.config.base_url, "base_url in the config")):
             if url is not None:

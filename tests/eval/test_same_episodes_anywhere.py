@@ -67,7 +67,8 @@ def test_the_pin_episodes_are_the_same_under_every_kernel(variant, tmp_path):
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     want = json.loads(gzip.decompress(GOLDEN.read_bytes()))
     cells = sorted(p.parent.name for p in out.glob("*/episodes.jsonl"))
-    assert len(cells) == 12 and all(c in want for c in cells)
+    motion_cells = [c for c in want if not c.startswith(("lego-pick", "lego-place"))]
+    assert cells == sorted(motion_cells) and len(cells) == 14
     assert any(c.startswith("grasp-") for c in cells)
     for cell in cells:
         rows = [json.loads(line) for line in

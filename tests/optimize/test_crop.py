@@ -19,7 +19,7 @@ from recovlm.vlm.base import ImagePart
 from recovlm.vlm.factory import make_client
 
 
-def _first(spec: str, seed: int, task: str = "target-reach"):
+def _first(spec: str, seed: int, task: str = "target-reach-wide"):
     s = get_strategy(spec)
     env = make_task(task)
     env.set_visual_elements(True if s.visual_elements else env.scene_elements or False)
@@ -103,7 +103,7 @@ def test_the_literal_answerers_read_cropped_images_as_frames(vlm, spec):
     # the same answers with and without the crop (it keeps every pixel of the named things
     # and their directions), on a few episodes
     def metrics(strategy):
-        env = make_task("target-reach")
+        env = make_task("target-reach-wide")  # the fixture's planted limits: the wide goal
         policy = VLMPolicy(make_client(vlm), get_strategy(strategy), env)
         try:
             return [run_episode(env, policy, seed)["metrics"] for seed in (0, 1)]

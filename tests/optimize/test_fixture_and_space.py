@@ -39,7 +39,7 @@ def test_params_and_token_rule():
 
 def _coverage(spec: str, seed: int) -> float:
     s = get_strategy(spec)
-    env = make_task("target-reach")
+    env = make_task("target-reach-wide")  # the planted limits are set on the wide goal
     policy = VLMPolicy(make_client("literal-limited:"), s, env)
     try:
         return run_episode(env, policy, seed)["metrics"]["coverage"]

@@ -39,7 +39,7 @@ def test_spec_strings_take_numeric_and_choice_knobs():
 
 
 def _first_query(strategy: Strategy, seed: int = 3):
-    env = make_task("target-reach")
+    env = make_task("target-reach-wide")  # a physical marker with a stated size
     env.set_visual_elements(True if strategy.visual_elements else ("goal_area",))
     env.set_element_style(strategy.element_style)
     q = PromptBuilder(env, strategy).plan(env.reset(seed))[0]
@@ -100,7 +100,7 @@ def test_strategy_file_round_trip_and_errors(tmp_path):
 
 def test_one_task_restyled_again_and_again_comes_back_to_its_own_look():
     # the optimizer reuses one task for every trial: a style must not leak into the next
-    env = make_task("target-reach")
+    env = make_task("target-reach-wide")  # a physical marker with a stated size
     env.reset(3)
     before = env.observe().images["top"].copy()
     for style in (replace(get_strategy("full"), marker_color="yellow", marker_scale=3.0,

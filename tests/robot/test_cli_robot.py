@@ -17,17 +17,17 @@ runner = CliRunner()
 
 
 def test_run_with_robot_equals_run_in_process(tmp_path):
-    local = runner.invoke(app, ["run", "target-reach", "--episodes", "2", "--seed", "4",
+    local = runner.invoke(app, ["run", "target-reach-wide", "--episodes", "2", "--seed", "4",
                                 "--out", str(tmp_path / "local"), "--no-frames"])
     assert local.exit_code == 0, local.output
     proc, url = _serve_in_subprocess()
     try:
-        remote = runner.invoke(app, ["run", "target-reach", "--robot", url, "--episodes", "2",
+        remote = runner.invoke(app, ["run", "target-reach-wide", "--robot", url, "--episodes", "2",
                                      "--seed", "4", "--out", str(tmp_path / "remote"),
                                      "--no-frames"])
         assert remote.exit_code == 0, remote.output
-        spec = yaml.safe_load(dump_spec(spec_of(get_task_class("target-reach"))))
-        spec.update(id="my-reach", perception="target-reach")
+        spec = yaml.safe_load(dump_spec(spec_of(get_task_class("target-reach-wide"))))
+        spec.update(id="my-reach", perception="target-reach-wide")
         (tmp_path / "my-reach.yaml").write_text(yaml.safe_dump(spec))
         mine = runner.invoke(app, ["run", str(tmp_path / "my-reach.yaml"), "--robot", url,
                                    "--episodes", "1", "--out", str(tmp_path / "mine")])
@@ -40,7 +40,7 @@ def test_run_with_robot_equals_run_in_process(tmp_path):
         tmp_path / "local" / "episodes.jsonl")
     assert json.loads((tmp_path / "mine" / "summary.json").read_text())["task"] == "my-reach"
     # the two kinds of run do not mix in one folder
-    mixed = runner.invoke(app, ["run", "target-reach", "--episodes", "3", "--seed", "4",
+    mixed = runner.invoke(app, ["run", "target-reach-wide", "--episodes", "3", "--seed", "4",
                                 "--out", str(tmp_path / "remote"), "--resume", "--no-frames"])
     assert mixed.exit_code == 2 and "robot" in mixed.output
 

@@ -186,9 +186,10 @@ def test_reference_policy_reaches_the_goal_through_server_and_driver(arm, tmp_pa
     robot = KinovaRobot(_config(home_joints_deg=None))
     box = ((0.30, -0.30, 0.05), (0.75, 0.30, 0.40))
     with RobotServer(robot, limits=Limits(workspace=box)) as server:
-        spec = spec_of(get_task_class("target-reach"))
+        spec = spec_of(get_task_class("target-reach-wide"))  # a physical goal on the table
         env = RobotEpisode(spec, RobotClient(server.url))
-        meta = {"task": "target-reach", "policy": "reference", "strategy": None, "model": None}
+        meta = {"task": "target-reach-wide", "policy": "reference", "strategy": None,
+                "model": None}
         summary = run_episodes(env, make_policy("reference"), 1, 0, tmp_path, meta,
                                save_frames=True)
         env.close()

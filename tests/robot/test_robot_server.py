@@ -32,7 +32,7 @@ from recovlm.spec import dump_spec, load_spec, spec_of
 from recovlm.tasks.registry import get_task_class, make_task
 from tests.conftest_servers import chat_reply
 
-TASK = "target-reach"
+TASK = "target-reach-wide"  # a physical goal on the table, as a real setup has
 META = {"task": TASK, "policy": "reference", "strategy": None, "model": None}
 
 
@@ -284,7 +284,7 @@ def test_yaml_only_task_runs_through_the_server(sim_server, tmp_path):
     """A task the code does not define: its own id, words, step protocol and budget, on the
     target-reach scene, with the reference perception it names."""
     data = yaml.safe_load(dump_spec(spec_of(get_task_class(TASK))))
-    data.update(id="cube-to-pad", title="Cube to pad", perception="target-reach")
+    data.update(id="cube-to-pad", title="Cube to pad", perception="target-reach-wide")
     data["protocol"].update(max_steps=8, step_size=0.05, shrink=0.95)
     data["facts"]["names"] = {"tool": "the blue cube", "target": "the green pad"}
     data["facts"]["names_with_elements"] = {"tool": "the blue cube",

@@ -256,3 +256,89 @@ def test_logged_turns_are_exactly_what_was_sent_with_usage(subset, openai_server
         assert "{" + "skills}" not in turn["text"] and "{" + "skill_text}" not in turn["text"]
         assert turn["input_tokens"] > 0 and turn["output_tokens"] > 0
         assert "latency_s" in turn and "cost_usd" in turn and "parse_failure" in turn
+
+
+def _user_texts(body) -> list[str]:
+    return [" ".join(p.get("text", "") for p in m["content"] if p.get("type") == "text")
+            if isinstance(m["content"], list) else m["content"]
+            for m in body["messages"] if m["role"] == "user"]
+
+
+def test_paper_wording_pick_is_the_release_conversation(subset, openai_server):
+    """`decomposed+wording=paper`: the release's system message and its pick case's turns
+    (the reference with the first, the observation with each of the next three), its
+    planning text with its six actions, then the structured summary recovlm grades."""
+    from recovlm.tasklevel.vlm_recoverer import PAPER
+
+    t = _trial(subset, "lego-pick", "pick_multiple")
+    answers = ["It holds a green block.", "Yes.", "No, two blocks are held.", "Yes, green.",
+               "No: the gripper picked up two green blocks.",
+               "1. Move gripper to discard location 2. Release ... 4. Pick"]
+    plan = ["Move to discard location", "Place", "Move to pickup location", "Pick"]
+    openai_server.push(*answers, _summary(True, plan), _closed("pick_multiple"))
+    out = VLMRecoverer(_client(openai_server), strategy=PAPER).run_trial(t)
+    bodies = openai_server.bodies
+    assert len(bodies) == 6 + 1 + 1
+    assert bodies[0]["messages"][0]["content"] == ("You are an AI assistant that helps the "
+                                                   "user detect the error in the robot's "
+                                                   "operation")
+    assert [_images(b) for b in bodies[:4]] == [1, 2, 3, 4]  # one more image per turn
+    said = _user_texts(bodies[5])
+    assert said[0].startswith(f"The goal of the gripper is to pick one {t.target_color} lego "
+                              "block shown in this image")
+    assert "Remeber in the reference image" in said[2]  # the release's text, verbatim
+    assert said[4].startswith("Based on all previous queries, is the gripper successfully "
+                              f"pick up single {t.target_color} block?")
+    assert "6. Sweap away tilted block at current location to clear it." in said[5]
+    assert [x["kind"] for x in out.turns][:6] == ["reference", "observation", "observation",
+                                                  "observation", "analysis", "plan"]
+    assert out.analysis_text == answers[4]
+    m, _ = grade_outcome(t, out)
+    assert m["detection"] == m["planning"] == 1.0
+
+
+def test_paper_wording_place_asks_position_only_of_its_wrong_position_cases(subset,
+                                                                           openai_server):
+    """As in the release: one place question; "on the correct position?" only in the
+    wrong-position (its fail7) trials, which the docs say is a hint the release gave."""
+    from recovlm.tasklevel.vlm_recoverer import PAPER, paper_turns, prompt_fields
+
+    kinds = {f: [k for k, _, _ in paper_turns("place", {**prompt_fields("t", "place", "red"),
+                                                         "failure_type": f})]
+             for f in ("fail_to_place", "place_wrong_position")}
+    assert kinds["fail_to_place"] == ["reference", "observation", "analysis", "plan"]
+    assert kinds["place_wrong_position"] == ["reference", "observation", "analysis",
+                                             "position", "plan"]
+    t = _trial(subset, "lego-place", "place_wrong_position")
+    openai_server.push("ok", "placed", "Yes.", "No, it is one stud to the left.", "plan",
+                       _summary(True, ["Pick", "Place"]), _closed("place_wrong_position"))
+    out = VLMRecoverer(_client(openai_server), strategy=PAPER).run_trial(t)
+    assert "one stud to the left" in out.analysis_text  # the position answer is judged too
+
+
+def test_paper_wording_has_no_original_conversation():
+    import pytest
+
+    from recovlm.tasklevel.vlm_recoverer import build
+    from recovlm.vlm.options import ModelOptions
+
+    with pytest.raises(ValueError, match="only its optimized task-level conversation"):
+        build("original+wording=paper", ModelOptions(spec="literal:"), 0, None)
+
+
+def test_a_model_judge_is_checked_by_the_rule_judge(subset, openai_server):
+    """Where a model grades A, the offline rule judge grades the same analysis beside it,
+    and the summary counts how often they agree."""
+    from recovlm.tasklevel.suite import judge_agreement
+
+    t = _trial(subset, "lego-pick", "pick_multiple")
+    openai_server.push("The gripper holds two green blocks.", _summary(True, []),
+                       _closed("pick_multiple"),
+                       json.dumps({"correct": True, "explanation": "named"}))
+    out = VLMRecoverer(_client(openai_server), strategy="original", replan_rounds=0).run_trial(t)
+    _, info = grade_outcome(t, out, VLMJudge(_client(openai_server)))
+    assert info["rule_judge"]["correct"] is True
+    assert info["rule_judge"]["predicted"] == "pick_multiple"
+    agree = judge_agreement([{"grading": info}, {"grading": {**info, "rule_judge": {
+        "correct": False}}}])
+    assert agree == {"agree": 1, "n": 2, "rate": 0.5}

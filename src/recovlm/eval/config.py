@@ -348,8 +348,12 @@ def _unworded(task: str, strategy: str | None) -> str | None:
     worded = paper_worded_tasks()
     if task in worded:
         return None
+    if task in TASK_LEVEL_SUITES:
+        return None if strategy.startswith("decomposed") else (
+            f"the paper's release has only its optimized task-level conversation: {task} "
+            "takes decomposed in the paper's words, not original")
     return (f"the paper's release has no words for {task} (wording paper exists for "
-            f"{', '.join(worded)})")
+            f"{', '.join(worded)} and the task-level suites)")
 
 
 #: what two groups naming one cell must agree on to be merged into that one cell
@@ -388,11 +392,19 @@ def _composable(spec: str) -> bool:
 
 
 def load_plan(path: str | Path, only_tasks: list[str] | None = None,
-              only_policies: list[str] | None = None, wording: str | None = None) -> Plan:
+              only_policies: list[str] | None = None, wording: str | None = None,
+              judge: str | None = None) -> Plan:
     """The config's cells; ``wording`` (``paper`` | ``recovlm``) asks every model group in
-    those words only, whatever the config says."""
+    those words only, whatever the config says; ``judge`` (``BACKEND:MODEL`` or ``rule``)
+    grades A in every task-level model group that names no judge of its own, so no model
+    grades itself."""
     resolved = resolve_config(path)
     cfg = load_config(resolved)
+    if judge is not None:
+        cfg = cfg.model_copy(update={"groups": [
+            g.model_copy(update={"options": {"judge": judge, **g.options}})
+            if "vlm" in g.policies and all(t in TASK_LEVEL_SUITES for t in g.tasks) else g
+            for g in cfg.groups]})
     if wording is not None:
         if wording not in ("paper", "recovlm"):
             raise ConfigError(f"--wording must be paper or recovlm, not {wording!r}")

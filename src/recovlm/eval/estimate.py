@@ -109,9 +109,8 @@ def estimate_task_level(c: Cell, per_image: int, output_tokens_per_turn: int = 2
     from recovlm.tasklevel.cli import DEFAULT_REPEATS, DEFAULT_REPLAN_ROUNDS
     from recovlm.tasklevel.judge import JudgeCase, is_rule_spec, judge_messages
     from recovlm.tasklevel.trials import SUITES, task_text, trial_keys
-    from recovlm.tasklevel.vlm_recoverer import (DEFAULT_STRATEGY, closed_set_text,
-                                                 free_text_queries, prompt, prompt_fields,
-                                                 replan_text, summary_text)
+    from recovlm.tasklevel.vlm_recoverer import (DEFAULT_STRATEGY, PAPER, closed_set_text,
+                                                 prompt, prompt_fields, replan_text)
 
     o = dict(c.options)
     keys = trial_keys(c.task, c.episodes, o.get("structure_sets"), o.get("failures"), seed=c.seed)
@@ -122,12 +121,12 @@ def estimate_task_level(c: Cell, per_image: int, output_tokens_per_turn: int = 2
     # a trial's prompts depend on it only through these fields (see prompt_fields)
     task = task_text(phase, keys[0][0], "green")
     fields = prompt_fields(task, phase, "green")
-    texts = [t for _, t in free_text_queries(c.strategy or DEFAULT_STRATEGY, phase, fields)]
-    texts.append(summary_text(fields))
-    context = _text_tokens(prompt("system")) + 2 * per_image
+    strategy = c.strategy or DEFAULT_STRATEGY
+    texts, images = _turn_shapes(strategy, phase, fields)
+    context = _text_tokens(prompt("paper/system" if strategy == PAPER else "system"))
     inp = 0
-    for t in texts:  # each turn sends everything so far plus its question
-        context += _text_tokens(t)
+    for t, k in zip(texts, images):  # each turn sends everything so far plus its question
+        context += _text_tokens(t) + k * per_image
         inp += context
         context += output_tokens_per_turn  # its answer joins the history
     inp += context + _text_tokens(closed_set_text(fields))  # the branch: all of it + its question
@@ -139,7 +138,7 @@ def estimate_task_level(c: Cell, per_image: int, output_tokens_per_turn: int = 2
     n = len(keys) * repeats
     spec = o.get("judge", c.model)
     judge = None if spec is None or is_rule_spec(spec) else str(spec)
-    est = TaskLevelEstimate(n, n * turns, 2 * n, n * inp, n * turns * output_tokens_per_turn,
+    est = TaskLevelEstimate(n, n * turns, sum(images) * n, n * inp, n * turns * output_tokens_per_turn,
                             judge, repeats=repeats, turns_per_sample=turns)
     if judge is not None:
         sample = JudgeCase(truth=FailureType.PICK_MULTIPLE_WRONG_COLOR, phase=phase,
@@ -149,6 +148,22 @@ def estimate_task_level(c: Cell, per_image: int, output_tokens_per_turn: int = 2
         est.judge_queries, est.judge_input_tokens = n, n * j_in
         est.judge_output_tokens = n * 60
     return est
+
+
+def _turn_shapes(strategy: str, phase: str, fields: dict[str, str]
+                 ) -> tuple[list[str], list[int]]:
+    """The texts of a trial's turns up to the summary, and the images each one attaches: the
+    release's (each image with the turn that sent it), else both with the first turn."""
+    from recovlm.tasklevel.vlm_recoverer import (PAPER, free_text_queries, paper_turns,
+                                                 summary_text)
+
+    if strategy == PAPER:
+        turns = paper_turns(phase, fields)
+        texts, images = [t for _, t, _ in turns], [int(im is not None) for *_, im in turns]
+    else:
+        texts = [t for _, t in free_text_queries(strategy, phase, fields)]
+        images = [2] + [0] * (len(texts) - 1)
+    return [*texts, summary_text(fields)], [*images, 0]
 
 
 def _cost(model_spec: str | None, inp: int, outp: int) -> float | None:

@@ -247,18 +247,9 @@ def table_one(cells: list[CellData]) -> Table:
                          "count": v[0] if isinstance(v, list) else None,
                          "n": v[1] if isinstance(v, list) else None, "text": fmt_paper(c["metric"], v)})
         rows.append(row + ["real robot"])
-    ceiling_row = ["perfect controller (ceiling)", "-", "geometry"]
-    any_ceiling = False
-    for col, c in cols.items():
-        v = next((x.summary.get("ceiling", {}).get(c["metric"]) for x in motion
-                  if x.task == c["task"] and c["metric"] in x.summary.get("ceiling", {})), None)
-        any_ceiling |= v is not None
-        text = "-" if v is None else (f"{100 * v:.2f}%" if c["metric"] == "coverage" else _num(v))
-        ceiling_row.append(text)
-        if v is not None:
-            long.append({"row": "ceiling", "source": "ceiling", "column": col, "mean": v, "text": text})
-    if any_ceiling:
-        rows.append(ceiling_row + ["-"])
+    ceiling_row = _ceiling_row(cols, motion, long)
+    if ceiling_row:
+        rows.append(ceiling_row)
     notes = ["Ours: mean over episodes with a 95% CI (bootstrap for distances, Wilson for rates).",
              "Paper: GPT-4o with all optimizations and OpenVLA, 10 random starts per task.",
              "Ceiling: what a perfect controller reaches under the shrinking-step protocol."]
@@ -270,6 +261,22 @@ def table_one(cells: list[CellData]) -> Table:
     if missing:
         notes.append(f"No results for: {', '.join(missing)}.")
     return Table("table_I", "Table I: motion-level tasks", header, rows, notes, long)
+
+
+def _ceiling_row(cols: dict, motion: list[CellData], long: list[dict]) -> list[str] | None:
+    """Table I's row of what a perfect controller reaches (``None``: no cell says)."""
+    row = ["perfect controller (ceiling)", "-", "geometry"]
+    any_ceiling = False
+    for col, c in cols.items():
+        v = next((x.summary.get("ceiling", {}).get(c["metric"]) for x in motion
+                  if x.task == c["task"] and c["metric"] in x.summary.get("ceiling", {})), None)
+        any_ceiling |= v is not None
+        text = "-" if v is None else (f"{100 * v:.2f}%" if c["metric"] == "coverage" else _num(v))
+        row.append(text)
+        if v is not None:
+            long.append({"row": "ceiling", "source": "ceiling", "column": col, "mean": v,
+                         "text": text})
+    return row + ["-"] if any_ceiling else None
 
 
 # ------------------------------------------------------------------------------ Table II
@@ -326,6 +333,22 @@ def table_two(cells: list[CellData]) -> Table:
     return Table("table_II", "Table II: prompt-strategy ablation on Target Reach", header, rows, notes, long)
 
 
+def _ceiling_row(cols: dict, motion: list[CellData], long: list[dict]) -> list[str] | None:
+    """Table I's row of what a perfect controller reaches (``None``: no cell says)."""
+    row = ["perfect controller (ceiling)", "-", "geometry"]
+    any_ceiling = False
+    for col, c in cols.items():
+        v = next((x.summary.get("ceiling", {}).get(c["metric"]) for x in motion
+                  if x.task == c["task"] and c["metric"] in x.summary.get("ceiling", {})), None)
+        any_ceiling |= v is not None
+        text = "-" if v is None else (f"{100 * v:.2f}%" if c["metric"] == "coverage" else _num(v))
+        row.append(text)
+        if v is not None:
+            long.append({"row": "ceiling", "source": "ceiling", "column": col, "mean": v,
+                         "text": text})
+    return row + ["-"] if any_ceiling else None
+
+
 # ------------------------------------------------------------------------------ Table III
 def failure_type_of(ep: dict[str, Any]) -> str | None:
     for source in (ep, ep.get("scenario") or {}, ep.get("case") or {}):
@@ -375,6 +398,11 @@ def cell_mode(c: CellData) -> str:
     self_judged = bool(judge) and judge == s.get("model")
     parts = [(f"judge {judge} (self-judged: the model grades its own analysis)" if self_judged
               else f"judge {judge}") if judge else "A by closed set (no judge)"]
+    agree = s.get("judge_agreement")
+    if agree and agree.get("n"):
+        parts.append(f"rule judge agrees {agree['agree']}/{agree['n']}")
+    if c.wording == "paper":
+        parts.append("the release's words")
     if mode.get("sampling"):
         parts.append(f"sampling {mode['sampling']}")
     reps = int(mode.get("repeats", s.get("repeats", 1)) or 1)

@@ -35,12 +35,14 @@ groups:
     # episodes = seeds per (failure type, structure set): 5 seeds x 3 structure sets = 15 trials
     # Defaults, as the release ran: each trial's conversation sampled once (repeats: 1; the
     # release sampled each photo case 5 times) at its settings (sampling: release, i.e.
-    # no temperature sent, so OpenAI's default 1, and max_tokens 512); A graded from free text by the same model (judge:
-    # the cell's model; 'rule' for the offline keyword judge).
+    # no temperature sent, so OpenAI's default 1, and max_tokens 512); A graded from free text
+    # by the judge `bench --judge` names, else by the same model, marked self-judged (judge:
+    # 'rule' for the offline keyword judge), with the rule judge's agreement beside it.
     episodes: 5
     tasks: [lego-pick, lego-place]
     policies: [vlm]
     strategies: [original, decomposed]
+    wording: [paper, recovlm]  # the release's conversation exists for decomposed only
     models: ["openai:gpt-4o"]
   # The ceiling of the words: the literal answerer (answers from the pixels and the prompt's
   # words only, no model, no network) through the same prompts and loop, so the tables show

@@ -28,9 +28,10 @@ ImageMetricFn = Callable[[dict[str, np.ndarray]], dict[str, float]]
 _IMAGE_METRICS: dict[str, ImageMetricFn] = {}
 
 
-def image_metric(name: str) -> Callable[[ImageMetricFn], ImageMetricFn]:
+def image_metric(*names: str) -> Callable[[ImageMetricFn], ImageMetricFn]:
     def register(fn: ImageMetricFn) -> ImageMetricFn:
-        _IMAGE_METRICS[name] = fn
+        for name in names:
+            _IMAGE_METRICS[name] = fn
         return fn
 
     return register
@@ -48,7 +49,7 @@ def image_metrics(perception: str | None, images: dict[str, np.ndarray]) -> dict
         return {}
 
 
-@image_metric("target-reach")
+@image_metric("target-reach", "target-reach-wide")
 def _target_reach(images: dict[str, np.ndarray]) -> dict[str, float]:
     from recovlm.perception.color import largest_blob
 

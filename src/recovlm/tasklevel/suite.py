@@ -124,10 +124,15 @@ def grade_outcome(trial: Trial, outcome: TrialOutcome, judge: Judge | None = Non
     else:
         verdict = None
         said_failure = outcome.summary.detected
+        rule: dict[str, Any] | None = None
         if judge is not None and said_failure == (trial.failure is not FailureType.NONE):
-            result = judge.grade(judge_case(trial, outcome))
+            case = judge_case(trial, outcome)
+            result = judge.grade(case)
             verdict = bool(result.correct)
             info_judge: dict[str, Any] | None = result.record()
+            if not isinstance(judge, RuleJudge):  # the offline judge beside it, for agreement
+                r = RuleJudge().grade(case)
+                rule = {"correct": r.correct, "predicted": r.predicted}
         elif judge is not None:
             verdict, info_judge = False, {"judge": judge.name, "correct": None,
                                           "explanation": "not asked: the detection was wrong"}
@@ -145,6 +150,8 @@ def grade_outcome(trial: Trial, outcome: TrialOutcome, judge: Judge | None = Non
                 "verified_plan_reason": final.plan_reason}
         if info_judge is not None:
             info["judge"] = info_judge
+        if rule is not None:
+            info["rule_judge"] = rule
     if trial.failure is FailureType.NONE:
         said_failure = outcome.summary is None or outcome.summary.detected
         m = {"false_alarm": float(said_failure), **m}
@@ -259,6 +266,7 @@ def summarize_suite(suite: str, records: list[dict], meta: dict[str, Any]) -> di
         rows.append(row)
     judge_errors = sum(1 for r in records if ((r.get("grading") or {}).get("judge") or {})
                        .get("error"))
+    agreement = judge_agreement(records)
     disagreements = [d for r in records
                      for d in ((r.get("grading") or {}).get("execution") or {})
                      .get("disagreements", [])]
@@ -267,7 +275,20 @@ def summarize_suite(suite: str, records: list[dict], meta: dict[str, Any]) -> di
             "per_repeat": per_repeat(failures), "per_failure_type": rows,
             "confusion": confusion_counts(suite, records),
             "errors": sum(1 for r in records if r.get("error")), "judge_errors": judge_errors,
-            "disagreements": disagreements}
+            "disagreements": disagreements,
+            **({"judge_agreement": agreement} if agreement is not None else {})}
+
+
+def judge_agreement(records: list[dict]) -> dict[str, Any] | None:
+    """Where a model judged A, how often the offline rule judge, given the same analysis,
+    gave the same verdict: ``{"agree": k, "n": n, "rate": k / n}``; ``None`` if it never ran."""
+    pairs = [(g["judge"].get("correct"), g["rule_judge"].get("correct"))
+             for r in records for g in [r.get("grading") or {}]
+             if g.get("rule_judge") and (g.get("judge") or {}).get("correct") is not None]
+    if not pairs:
+        return None
+    agree = sum(1 for a, b in pairs if bool(a) == bool(b))
+    return {"agree": agree, "n": len(pairs), "rate": agree / len(pairs)}
 
 
 def record_prediction(record: dict[str, Any]) -> str:

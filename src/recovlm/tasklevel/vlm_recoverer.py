@@ -59,7 +59,12 @@ from .cli import DEFAULT_SAMPLING, RECOVERERS
 from .suite import TrialOutcome
 from .trials import Trial
 
-STRATEGIES = ("original", "decomposed")
+STRATEGIES = ("original", "decomposed", "decomposed+wording=paper")
+#: the release's words (``prompts/tasklevel/paper/``, from its ``query.json`` cases): the
+#: optimized conversation only, so ``original`` has no paper wording
+PAPER = "decomposed+wording=paper"
+#: the one place question the release asks only of its wrong-position cases (fail7)
+POSITION_FAILURE = "place_wrong_position"
 #: the task-level strategy when none is named (the paper's optimized prompt)
 DEFAULT_STRATEGY = "decomposed"
 #: the release's sampling (task_level/utils.py make_gpt_call_request sends model, messages and
@@ -86,11 +91,29 @@ def prompt_fields(task: str, phase: str, target_color: str) -> dict[str, str]:
 
 
 def _fields(trial: Trial) -> dict[str, str]:
-    return prompt_fields(trial.task, trial.phase, trial.target_color)
+    return {**prompt_fields(trial.task, trial.phase, trial.target_color),
+            "failure_type": trial.failure.value}
+
+
+def paper_turns(phase: str, fields: dict[str, str]) -> list[tuple[str, str, str | None]]:
+    """(kind, text, image) of the release's conversation for a phase (``paper/<phase>.txt``):
+    the reference image with the first turn, the observation with each ``observation`` turn
+    (its pick cases send it three times), then the analysis and planning turns. The place
+    position question is asked, as in the release, of the wrong-position trials only."""
+    pieces = prompt(f"paper/{phase}").format(**fields).split("\n--- ")
+    turns: list[tuple[str, str, str | None]] = [("reference", pieces[0].strip(), "reference")]
+    for piece in pieces[1:]:
+        kind, _, text = piece.partition("\n")
+        if kind == "position" and fields.get("failure_type") != POSITION_FAILURE:
+            continue
+        turns.append((kind, text.strip(), "observation" if kind == "observation" else None))
+    return turns
 
 
 def free_text_queries(strategy: str, phase: str, fields: dict[str, str]) -> list[tuple[str, str]]:
     """(kind, text) of the free-text turns before the summary, for ``strategy``."""
+    if strategy == PAPER:
+        return [(kind, text) for kind, text, _ in paper_turns(phase, fields)]
     if strategy == "original":
         return [("detection", prompt("original").format(**fields))]
     crit = prompt(f"criteria_{phase}").format(**fields).split("\n---\n")
@@ -173,23 +196,19 @@ class VLMRecoverer:
         params = dict(self.params)
         if repeat:
             params["repeat"] = int(repeat)  # key-only: a cache entry per sample
-        messages: list[Message] = [Message.system(prompt("system"))]
+        paper = self.strategy == PAPER
+        messages: list[Message] = [Message.system(prompt("paper/system" if paper else "system"))]
         turns: list[dict[str, Any]] = []
         analysis = ""
-        for i, (kind, text) in enumerate(free_text_queries(self.strategy, fields["phase"],
-                                                           fields)):
-            parts: list = [text]
-            images: list[str] = []
-            if i == 0:
-                parts += [ImagePart(image=reference, label="reference image"),
-                          ImagePart(image=observation, label="observation image")]
-                images = [str(reference), str(observation)]
-            messages.append(Message.user(*parts))
+        for i, (kind, text, attached) in enumerate(self._turns(fields, reference, observation)):
+            images = [str(path) for path, _ in attached]
+            messages.append(Message.user(text, *(ImagePart(image=path, label=label)
+                                                 for path, label in attached)))
             resp = self.client.complete(messages, **params)
             messages.append(Message.assistant(resp.text or ""))
             turns.append(_turn(i, text, images, resp, kind))
-            if kind in ("analysis", "detection"):
-                analysis = resp.text or ""
+            if kind in ("analysis", "detection", "position"):  # position: the release's fail7
+                analysis = "\n".join(x for x in (analysis, resp.text or "") if x)
         text = summary_text(fields)
         summary, resp = self._summary(messages, text, params)
         turns.append(_turn(len(turns), text, [], resp, "summary"))  # logged exactly as sent
@@ -214,6 +233,19 @@ class VLMRecoverer:
             summary = summary.model_copy(update={"plan": new.plan})  # D and A stay as first said
         return TrialOutcome(summary=summary, turns=turns, initial_plan=initial_plan,
                             replans=replans, analysis_text=analysis or summary.reason)
+
+    def _turns(self, fields: dict[str, str], reference: Path, observation: Path
+               ) -> list[tuple[str, str, list[tuple[Path, str]]]]:
+        """(kind, text, images with their labels) of the free-text turns: the release's
+        (each image with the turns it sent it with), or recovlm's (both with the first)."""
+        ref, obs = (reference, "reference image"), (observation, "observation image")
+        if self.strategy == PAPER:
+            where = {"reference": [ref], "observation": [obs]}
+            return [(kind, text, where.get(image or "", []))
+                    for kind, text, image in paper_turns(fields["phase"], fields)]
+        return [(kind, text, [ref, obs] if i == 0 else [])
+                for i, (kind, text) in enumerate(free_text_queries(self.strategy,
+                                                                   fields["phase"], fields))]
 
     def _closed_set(self, fields: dict[str, str], messages: list[Message],
                     summary: CaseSummary, turns: list[dict[str, Any]], params: dict[str, Any]
@@ -253,6 +285,9 @@ def build(strategy: str | None, model: ModelOptions, replan_rounds: int,
         raise ValueError(f"{strategy} is a motion-level strategy file (recovlm optimize "
                          "searches the motion-level prompt); the task-level suites take "
                          f"--strategy {' or '.join(STRATEGIES)}")
+    if strategy is not None and strategy.startswith("original") and "wording=paper" in strategy:
+        raise ValueError("the paper's release has only its optimized task-level conversation; "
+                         "in the paper's words the task-level suites take decomposed")
     if strategy is not None and strategy not in STRATEGIES:
         raise ValueError(f"task-level strategy {strategy!r} is not one of {STRATEGIES}")
     sampling = sampling or DEFAULT_SAMPLING

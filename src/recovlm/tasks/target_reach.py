@@ -352,15 +352,18 @@ def target_reach_features(obs: Observation, memory: dict[str, Any]) -> dict[str,
         inside = marker is not None and goal.bbox[0] <= marker.u <= goal.bbox[2] and goal.bbox[1] <= marker.v <= goal.bbox[3]
         memory["goal_px"] = marker.center if inside else np.array([(goal.bbox[0] + goal.bbox[2]) / 2,
                                                                    (goal.bbox[1] + goal.bbox[3]) / 2])
-        memory["px_per_m"] = (goal.bbox[2] - goal.bbox[0]) / GOAL_SIZE_M[obs.task_id]
+        memory["goal_w"] = goal.bbox[2] - goal.bbox[0]
     pieces = blobs(image, "blue", min_area=5)  # a drawn box's line may cut the cube in pieces
     if not pieces:
         raise PerceptionError("target-reach: the blue cube is not visible in the top view")
+    if "px_per_m" not in memory:  # the goal's known width, else (a task of its own) the cube's
+        size = GOAL_SIZE_M.get(obs.task_id)
+        width = (memory["goal_w"] if size else pieces[0].bbox[2] - pieces[0].bbox[0])
+        memory["px_per_m"] = width / (size or 2 * CUBE_HALF)
     near = [b for b in pieces if _touching(b.bbox, pieces[0].bbox, 4)]
-    x0, y0 = min(b.bbox[0] for b in near), min(b.bbox[1] for b in near)
-    x1, y1 = max(b.bbox[2] for b in near), max(b.bbox[3] for b in near)
-    return {"top": ServoError(memory["goal_px"] - np.array([(x0 + x1) / 2, (y0 + y1) / 2]),
-                              memory["px_per_m"])}
+    area = sum(b.area for b in near)  # the pieces' joint centroid (one piece: its own)
+    centre = np.array([sum(b.area * b.u for b in near), sum(b.area * b.v for b in near)]) / area
+    return {"top": ServoError(memory["goal_px"] - centre, memory["px_per_m"])}
 
 
 def _touching(a, b, gap: int) -> bool:

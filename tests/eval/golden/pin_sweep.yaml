@@ -1,18 +1,26 @@
 # The pin sweep (tests/eval/test_pin_episodes.py): every motion task with the reference
-# controller and with the literal answerer (strategy full), and task-level trials of both
-# suites with the reference recoverer. Small enough to run in well under a minute.
+# controller and with the literal answerer (strategy full, and on target-reach in the paper's
+# words too), and task-level trials of both suites with the reference recoverer. Small enough
+# to run in well under a minute.
 name: pin
 episodes: 2
 seed: 0
 save_frames: false
 groups:
   - name: reference
-    tasks: [target-reach, rotation, lego-assembly, grasp-1d, grasp-2d, grasp-3d]
+    tasks: [target-reach, target-reach-wide, rotation, lego-assembly, grasp-1d, grasp-2d, grasp-3d]
     policies: [reference]
   - name: literal
     tasks: [target-reach, rotation, lego-assembly, grasp-1d, grasp-2d, grasp-3d]
     policies: [vlm]
     strategies: [full]
+    models: ["literal:"]
+    episodes: 1
+  - name: literal-paper-words
+    tasks: [target-reach]
+    policies: [vlm]
+    strategies: [full]
+    wording: [paper]
     models: ["literal:"]
     episodes: 1
   - name: tasklevel
