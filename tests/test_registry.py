@@ -47,7 +47,8 @@ def test_the_kinds_list_what_the_project_ships():
     from recovlm.tasks.registry import TASKS
     from recovlm.vlm.factory import BACKENDS
 
-    assert set(TASKS.names()) == {"target-reach", "target-reach-wide", "rotation", "lego-assembly", "grasp-1d",
+    assert set(TASKS.names()) == {"target-reach", "target-reach-wide", "rotation", "rotation-wrist",
+                                  "lego-assembly", "grasp-1d",
                                   "grasp-2d", "grasp-3d"}
     assert POLICIES.names() == ["openvla", "reference", "vlm"]
     assert BACKENDS.names() == ["anthropic", "hf", "literal", "literal-limited", "openai"]

@@ -68,7 +68,7 @@ def test_the_pin_episodes_are_the_same_under_every_kernel(variant, tmp_path):
     want = json.loads(gzip.decompress(GOLDEN.read_bytes()))
     cells = sorted(p.parent.name for p in out.glob("*/episodes.jsonl"))
     motion_cells = [c for c in want if not c.startswith(("lego-pick", "lego-place"))]
-    assert cells == sorted(motion_cells) and len(cells) == 14
+    assert cells == sorted(motion_cells) and len(cells) >= 14
     assert any(c.startswith("grasp-") for c in cells)
     for cell in cells:
         rows = [json.loads(line) for line in

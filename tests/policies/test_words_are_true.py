@@ -22,6 +22,7 @@ BARS = {  # metric, the bar of the method issue (per episode here: every episode
     "target-reach-wide": ("coverage", lambda v: v >= 0.9),
     "lego-assembly": ("final_distance_m", lambda v: v <= 0.002),
     "rotation": ("final_angle_error_deg", lambda v: v <= 3.0),
+    "rotation-wrist": ("final_angle_error_deg", lambda v: v <= 3.0),
     "grasp-1d": ("success", lambda v: v == 1.0),
     "grasp-2d": ("success", lambda v: v == 1.0),
     "grasp-3d": ("success", lambda v: v == 1.0),

@@ -93,9 +93,30 @@ def test_each_rung_uses_the_release_templates(spec, preset, parts):
 
 
 def test_a_task_without_release_words_is_refused_by_name():
-    with pytest.raises(PaperWordingError, match="no words for 'rotation'.*target-reach"):
-        VLMPolicy(LiteralClient(), with_wording("full", "paper"), "rotation").reset(
-            spec_of(get_task_class("rotation")).with_elements(True), 0)
+    with pytest.raises(PaperWordingError, match="no words for 'lego-assembly'.*rotation"):
+        VLMPolicy(LiteralClient(), with_wording("full", "paper"), "lego-assembly").reset(
+            spec_of(get_task_class("lego-assembly")).with_elements(True), 0)
+    # the release's rotation words name its key visual elements: only the full rung has them
+    with pytest.raises(PaperWordingError, match="name its key visual elements"):
+        VLMPolicy(LiteralClient(), with_wording("decomposed", "paper"), "rotation").reset(
+            spec_of(get_task_class("rotation")).with_elements(False), 0)
+
+
+def test_the_release_rotation_words(tmp_path):
+    """The paper's rotation (the base turns) in the release's words: its reasoning query and
+    its summary with (left)/(right), read as the marker's move in the front view."""
+    from typer.testing import CliRunner
+    from recovlm.cli import app
+
+    result = CliRunner().invoke(app, ["prompts", "rotation", "--wording", "paper", "--out",
+                                      str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    texts = "\n".join(p.read_text() for p in sorted(tmp_path.glob("q*.txt")))
+    assert ("in which direction the red marker should move horizontally (left or right) to get "
+            "closer to the blue detected object?") in texts
+    assert "should rotate to get closer to the blue bounding box" in texts
+    spec = spec_of(get_task_class("rotation"))
+    assert image_words(spec) == {"right": "rotate-left", "left": "rotate-right"}
 
 
 def test_free_text_answers_move_the_cube_as_read():

@@ -23,6 +23,7 @@ MENTIONS = {
                      r"\bblue\b"],
     "target_marker": [r"\bred\b", r"\bsquares?\b", r"\bmarkers?\b", r"\bmarks?\b"],
     "goal_area": [r"\bgoal area\b", r"\bgreen\b"],
+    "gripper_marker": [r"\bred\b", r"\bmarkers?\b"],
 }
 TASKS = task_ids()
 STRATEGIES = ("original", "relative", "decomposed", "full")
@@ -120,18 +121,33 @@ def test_queries_name_only_what_the_images_show(built, task_id, strategy):
         assert e not in text and f"- {e.replace('_', ' ')}\n" not in text
 
 
-def test_rotation_asks_for_a_rotation(built):
+def test_rotation_asks_for_a_turn_of_the_base(built):
+    """The paper's rotation: a turn of the base, whose move in the image the words state."""
     _, [q] = built("rotation", "original")
+    text = all_text([q])
+    assert q.schema is PlainRotation
+    assert "How to turn the robot's base so that the gripper is in line with the water bottle?" in text
+    assert "which moves the gripper towards the right of the image" in text
+    _, [q] = built("rotation", "relative")
+    text = all_text([q])
+    assert "relative position of the gripper to the water bottle" in text
+    assert ('"rotate-left": turns the robot\'s base counter-clockwise as seen from above, which '
+            "moves the gripper towards the right of the image") in text
+    assert "to within half a step (2.3 cm)" in text  # half of 5 degrees at its 0.52 m reach
+
+
+def test_wrist_rotation_asks_for_a_rotation(built):
+    _, [q] = built("rotation-wrist", "original")
     text = all_text([q])
     assert q.schema is PlainRotation  # the paper's original answer: the amount alone
     assert "How to rotate the gripper so that it is aligned with the yellow block?" in text
     assert "How to move" not in text and "degrees" in text and "dx" not in text
-    _, [q] = built("rotation", "relative")
+    _, [q] = built("rotation-wrist", "relative")
     text = all_text([q])
     assert "relative orientation of the gripper to the yellow block" in text
     assert "relative position" not in text and "moves" not in text
     assert "towards the" not in text  # a turn has no image direction
-    _, plan = built("rotation", "recovlm_full")
+    _, plan = built("rotation-wrist", "recovlm_full")
     assert "Judge the orientation by these elements" in all_text(plan)
 
 

@@ -12,18 +12,20 @@ import recovlm  # noqa: F401  (GL backend before mujoco)
 from recovlm.sim.variation import LEVEL_SPECS, SceneVariation, check_level, degrade
 from recovlm.tasks.registry import make_task
 
-MOTION = ("target-reach", "target-reach-wide", "rotation", "grasp-1d", "grasp-2d", "grasp-3d", "lego-assembly")
+MOTION = ("target-reach", "target-reach-wide", "rotation", "rotation-wrist", "grasp-1d", "grasp-2d", "grasp-3d", "lego-assembly")
 
 #: sha256 (first 16 hex digits) of each task's frames at seed 0, after reset and after its
 #: first action, rendered by the main branch before variation levels existed: clean must
-#: reproduce them bit for bit (target-reach's are the wide goal's, now target-reach-wide; the
-#: paper's geometry is new, its frames recorded when it came). One was regenerated on purpose: grasp-3d's frame after its
+#: reproduce them bit for bit (target-reach's and rotation's are now target-reach-wide's and
+#: rotation-wrist's; the paper's target-reach and rotation are new, their frames recorded when
+#: they came). One was regenerated on purpose: grasp-3d's frame after its
 #: first move, when the arm's solve left NumPy's BLAS for MuJoCo's routines (the move's last
 #: bits, and so its contacts, had depended on the CPU's OpenBLAS kernel; now they do not)
 CLEAN_FRAMES = {
     "target-reach": ({"top": "a3feb8719abbc273"}, {"top": "96d3dbd637bf4d15"}),
     "target-reach-wide": ({"top": "dc8b8b1076c589a0"}, {"top": "6a11b6e301a84e27"}),
-    "rotation": ({"top": "5c011cba71841f16"}, {"top": "066a20d65cdeef31"}),
+    "rotation": ({"front": "e70567ae5ce5dc4a"}, {"front": "f88562169fae0b36"}),
+    "rotation-wrist": ({"top": "5c011cba71841f16"}, {"top": "066a20d65cdeef31"}),
     "grasp-1d": ({"side": "d04cb1bf01caece1"}, {"side": "38ef9cd9b8977aaf"}),
     "grasp-2d": ({"side": "1fa67b829ccfcc5f"}, {"side": "709d5b1d54bcb716"}),
     "grasp-3d": ({"side": "8c23fec8974b750e", "top": "5ee30787d848b172"},
@@ -41,8 +43,10 @@ VARIED_FRAMES = {
     ("target-reach", "hard"): {"top": "29c82fa4d3706a06"},
     ("target-reach-wide", "mild"): {"top": "e8c50289576aad14"},
     ("target-reach-wide", "hard"): {"top": "f3327c2fb473d741"},
-    ("rotation", "mild"): {"top": "6459d3f122be4334"},
-    ("rotation", "hard"): {"top": "08e428a057cdfa1e"},
+    ("rotation", "mild"): {"front": "8b8f2e7444fbc05d"},
+    ("rotation", "hard"): {"front": "ded2e862f1584bf9"},
+    ("rotation-wrist", "mild"): {"top": "6459d3f122be4334"},
+    ("rotation-wrist", "hard"): {"top": "08e428a057cdfa1e"},
     ("grasp-1d", "mild"): {"side": "bdc1991a4b2106ff"},
     ("grasp-1d", "hard"): {"side": "8b00724a7cb212e2"},
     ("grasp-2d", "mild"): {"side": "4b055f830846e469"},
@@ -184,7 +188,14 @@ def test_camera_jitter_keeps_every_action_s_image_direction(task_id):
                     d = w.project(cam, moved) - w.project(cam, here)
                     cos = float(d @ np.array([du, dv]) / np.linalg.norm(d))
                     assert cos > np.cos(np.deg2rad(25)), (seed, action, cam, cos)
-            if task.protocol.step_unit == "deg":  # rotate-left turns the tool CCW in the image
+            if getattr(task, "turns_base", False):  # the marker moves the way its dirs say
+                cam = task.cameras[0]
+                for action, eff in task.effects.items():
+                    u0 = w.project(cam, task.marker_point())[0]
+                    task.step(action)
+                    du = w.project(cam, task.marker_point())[0] - u0
+                    assert np.sign(du) == np.sign(eff.image_dirs[cam][0]), (seed, action, du)
+            elif task.protocol.step_unit == "deg":  # rotate-left turns the tool CCW in the image
                 cam = task.cameras[0]
                 tips = [w.data.geom(f"kve_gripper_tape_{s}").xpos.copy() for s in ("left", "right")]
                 before = np.subtract(*[w.project(cam, p) for p in tips])
@@ -298,7 +309,7 @@ def test_gymnasium_make_takes_a_level():
     try:
         obs, info = env.reset(seed=3)
         assert info["scenario"]["variation"]["level"] == "hard"
-        assert obs["top"].shape == (480, 640, 3)
+        assert obs["front"].shape == (480, 640, 3)
     finally:
         env.close()
 

@@ -18,7 +18,7 @@ def test_owlvit_without_local_weights_fails_clearly(tmp_path):
 
 
 def test_oracle_box_matches_the_projected_object():
-    task = make_task("rotation")
+    task = make_task("rotation-wrist")
     try:
         task.reset(0)
         det = task.detector

@@ -1,15 +1,17 @@
+"""rotation-wrist: recovlm's wrist rotation (the paper's base rotation: test_base_rotation.py)."""
+
 import numpy as np
 import pytest
 
 from recovlm.perception.color import mask
 from recovlm.sim.world import down_orientation
 from recovlm.tasks.registry import make_task
-from recovlm.tasks.rotation import Rotation, angle_between_axes_deg
+from recovlm.tasks.rotation import RotationWrist as Rotation, angle_between_axes_deg
 
 
 @pytest.fixture(scope="module")
 def task():
-    t = make_task("rotation")
+    t = make_task("rotation-wrist")
     yield t
     t.close()
 
@@ -58,7 +60,7 @@ def test_stop_ends_the_episode(task):
 
 
 def test_detector_box_is_a_switchable_overlay():
-    t = make_task("rotation", key_visual_elements=("gripper_tape",))
+    t = make_task("rotation-wrist", key_visual_elements=("gripper_tape",))
     try:
         plain = t.reset(0).images["top"]
         assert mask(plain, "blue").sum() == 0 and t.last_boxes == {}
@@ -107,7 +109,7 @@ def test_docstring_states_the_code():
     assert f"by {R.START_OFFSET_DEG[0]:.0f} to {R.START_OFFSET_DEG[1]:.0f} degrees to a random side" in doc
     assert f"fingertips about {R.FINGERTIP_GAP * 100:.0f} cm above" in doc
     # and the gap is what the scene has: the lowest finger box above the block's top face
-    t = make_task("rotation")
+    t = make_task("rotation-wrist")
     try:
         t.reset(0)
         m, d = t.world.model, t.world.data

@@ -102,11 +102,13 @@ def action_meaning(task: MotionTask, action: str, camera_labels: dict[str, str],
 
 
 def aligned_meaning(task: MotionTask, axis: Axis, spec: "str | dict[str, str] | None",
-                    camera_labels: dict[str, str], tool: str, target: str, half: str) -> str:
+                    camera_labels: dict[str, str], tool: str, target: str, half: str,
+                    half_arc: str = "") -> str:
     """What "aligned" means along ``axis``, in words that hold in that axis's images.
 
     ``spec`` comes from the task's ``alignment:`` facts: a sentence (``{tool}``,
-    ``{target}``, ``{half}`` are filled in), or which points are compared
+    ``{target}``, ``{half}`` and, for a turn of the base, ``{half_arc}`` (half a step as the
+    arc the gripper swings along) are filled in), or which points are compared
     (``{"tool": "the centre", "target": "the left edge"}``; both default to the centre), and,
     where the goal leaves a gap between them, how far and on which side
     (``{"gap_cm": 1, "side": "left of"}``: the tool stops about 1 cm left of the target).
@@ -114,7 +116,8 @@ def aligned_meaning(task: MotionTask, axis: Axis, spec: "str | dict[str, str] | 
     along in the axis's camera.
     """
     if isinstance(spec, str):
-        return " ".join(spec.format(tool=tool, target=target, half=half).split())
+        return " ".join(spec.format(tool=tool, target=target, half=half,
+                                    half_arc=half_arc).split())
     spec = spec or {}
     tool_point = spec.get("tool", "the centre")
     target_point = spec.get("target", "the centre")

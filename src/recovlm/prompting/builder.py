@@ -146,8 +146,6 @@ class PromptBuilder:
         self.words_of = strategy.wording
         from recovlm.prompting.release import axis_side
         self._sides = {ax.name: axis_side(task, ax) for ax in self.axes}
-        if self.words_of == "paper":  # the release's words exist for this task, or say so now
-            template_name(task.id, "system", prompt_dir, "paper")
         shown = strategy.visual_elements and bool(task.shown_elements)
         names = dict(self.facts.get("names_with_elements" if shown else "names") or {})
         # MotionTask.description() names the things by their key visual elements, so it can
@@ -172,8 +170,21 @@ class PromptBuilder:
         # what the unmarked things look like: the key visual elements stand in for these
         # words when they are shown (optimization 1), so they are said only without them
         self.looks = [] if shown else list(self.facts.get("looks") or [])
+        if self.words_of == "paper":  # the release's words exist for this rung, or say so now
+            self._check_paper_words(shown)
         if shown:
             self._restyle_marker_words()
+
+    def _check_paper_words(self, shown: bool) -> None:
+        from recovlm.prompting.templates import PaperWordingError
+
+        template_name(self.task.id, "system", self.prompt_dir, "paper")
+        if self.facts.get("paper_needs_elements") and not shown:
+            raise PaperWordingError(
+                f"the release's words for {self.task.id} name its key visual elements "
+                f"({', '.join(self.task.visual_elements)}), which strategy "
+                f"{self.strategy.name!r} does not show; in the paper's words {self.task.id} "
+                "takes full (or +visual_elements)")
 
     def _restyle_marker_words(self) -> None:
         """Say what the style shows: a marker drawn in another colour is called by that
@@ -216,7 +227,10 @@ class PromptBuilder:
     # ------------------------------------------------------------------ context
     def context(self, obs: Observation) -> dict[str, Any]:
         task, s = self.task, self.strategy
-        actions = [{"name": a, "meaning": action_meaning(task, a, self.camera_labels, self.tool)}
+        said = self.facts.get("meanings") or {}  # a task's own words for what an action does
+        actions = [{"name": a, "meaning": (" ".join(said[a].format(tool=self.tool).split())
+                                           if a in said else
+                                           action_meaning(task, a, self.camera_labels, self.tool))}
                    for a in task.protocol.actions]
         meaning = {a["name"]: a["meaning"] for a in actions}
         half = step_text(obs.step_size / 2, obs.step_unit)
@@ -224,7 +238,8 @@ class PromptBuilder:
                  "cameras_text": self._cameras_text(ax.cameras),
                  "actions": [{"name": a, "meaning": meaning[a]} for a in ax.actions],
                  "aligned": aligned_meaning(task, ax, self.alignment.get(ax.name),
-                                            self.camera_labels, self.tool, self.target, half),
+                                            self.camera_labels, self.tool, self.target, half,
+                                            self._half_arc(obs)),
                  "choices": [*ax.actions, ALIGNED], "paper": self._sides[ax.name]}
                 for ax in self.axes]
         return {
@@ -246,6 +261,14 @@ class PromptBuilder:
             "analysis": None, "axis": None, "in_conversation": False,
             **self._wording_context(),
         }
+
+    def _half_arc(self, obs: Observation) -> str:
+        """Half this step of a base turn as the arc the gripper swings along ("2.2 cm"), for
+        a task whose facts give ``arc_radius_m``; else ``""``."""
+        radius = self.facts.get("arc_radius_m")
+        if not radius or obs.step_unit != "deg":
+            return ""
+        return step_text(float(radius) * np.deg2rad(obs.step_size / 2), "m")
 
     @property
     def _offset_field(self) -> bool:

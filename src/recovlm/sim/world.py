@@ -64,6 +64,7 @@ class World:
         self.names = names or RobotNames()
         m = self.model
         jids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, j) for j in self.names.arm_joints]
+        self.base_joint = jids[0]  # the arm's first joint: the base, about the vertical
         self.arm_qpos_adr = np.array([m.jnt_qposadr[j] for j in jids])
         self.arm_dof_adr = np.array([m.jnt_dofadr[j] for j in jids])
         ranges = np.array([m.jnt_range[j] if m.jnt_limited[j] else [0.0, 0.0] for j in jids])
@@ -159,6 +160,24 @@ class World:
             steps += self.settle()
         achieved = self.ee_pos() - start
         return MoveResult(delta, achieved, numerics.norm(target - self.ee_pos()), steps,
+                          self.robot_contacts())
+
+    def base_axis(self) -> np.ndarray:
+        """A point on the base joint's (vertical) axis, in the world frame."""
+        return self.data.xanchor[self.base_joint].copy()
+
+    def turn_base(self, delta_yaw: float) -> MoveResult:
+        """Turn joint 0, the base, by ``delta_yaw`` radians (counter-clockwise seen from
+        above), every other joint held: the gripper swings along its arc about the base and
+        turns with it, as the release's rotation does (``step_joint_tcp_rot_90``)."""
+        axis, here = self.base_axis(), self.ee_pos()
+        wanted = numerics.matmul(rot_z(delta_yaw), here - axis) + axis - here
+        self.target_mat = numerics.matmul(rot_z(delta_yaw), self.target_mat)
+        q_goal = self.data.ctrl[self.arm_act].copy()
+        q_goal[0] += delta_yaw * (1.0 if self.data.xaxis[self.base_joint][2] > 0 else -1.0)
+        steps = self._ramp_to(q_goal) + self.settle()
+        achieved = self.ee_pos() - here
+        return MoveResult(wanted, achieved, numerics.norm(wanted - achieved), steps,
                           self.robot_contacts())
 
     def _ramp_to(self, q_goal: np.ndarray) -> int:

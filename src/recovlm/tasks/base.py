@@ -88,6 +88,9 @@ class MotionTask(ABC):
     distractors: ClassVar[tuple[Distractor, ...]] = ()
     #: painted boxes a varied table pattern may use; each is a draw call on every frame
     table_tiles: ClassVar[int] = TABLE_TILES
+    #: a task in degrees turns the arm's base (joint 0; the paper's rotation) instead of the
+    #: gripper about its own vertical axis
+    turns_base: ClassVar[bool] = False
     #: geoms whose size a variation may change: only those whose size no prompt states
     variable_sizes: ClassVar[tuple[str, ...]] = ()
     #: the small flat key visual elements (red squares) whose size, colour and opacity a
@@ -260,7 +263,7 @@ class MotionTask(ABC):
         delta, limit_events = self._limit_to_workspace(delta)
         if actions:
             yaw0 = self.world.ee_yaw()
-            res = self.world.move_ee(delta, dyaw)
+            res = self._move(delta, dyaw)
             dyaw_done = numerics.wrap_angle(self.world.ee_yaw() - yaw0)
             achieved, contacts = [*res.achieved.tolist(), dyaw_done], res.contacts
         else:
@@ -286,10 +289,17 @@ class MotionTask(ABC):
             dyaw = 0.0
         requested = delta
         delta, limit_events = self._limit_to_workspace(delta)
-        res = self.world.move_ee(delta, np.deg2rad(dyaw))
+        res = self._move(delta, np.deg2rad(dyaw))
         outcome = StepOutcome("move", size, [*requested.tolist(), dyaw], [*res.achieved.tolist(), dyaw],
                               res.contacts, {}, limit_events)
         return self._end_step(outcome)
+
+    def _move(self, delta: np.ndarray, dyaw: float):
+        """The arm's move for a step: the gripper by ``delta`` and ``dyaw`` (radians), or for a
+        task that :attr:`turns_base`, the base by ``dyaw``."""
+        if self.turns_base:
+            return self.world.turn_base(dyaw)
+        return self.world.move_ee(delta, dyaw)
 
     def after_step(self, outcome: StepOutcome) -> None:
         """Called after every step but the last (which ``finish()`` judges): a task may log

@@ -20,6 +20,7 @@ GYM_TASKS: dict[str, tuple[str, int]] = {
     "recovlm/TargetReach-v0": ("target-reach", 20),
     "recovlm/TargetReachWide-v0": ("target-reach-wide", 20),
     "recovlm/Rotation-v0": ("rotation", 10),
+    "recovlm/RotationWrist-v0": ("rotation-wrist", 10),
     "recovlm/Grasp1D-v0": ("grasp-1d", 15),
     "recovlm/Grasp2D-v0": ("grasp-2d", 15),
     "recovlm/Grasp3D-v0": ("grasp-3d", 15),

@@ -1,4 +1,6 @@
-"""Rotation: turn the gripper about its vertical axis until it lines up with the target object.
+"""Rotation (wrist): turn the gripper about its vertical axis until it lines up with the target
+object. recovlm's own rotation task (``rotation-wrist``); the paper's, which turns the arm's
+base, is ``rotation`` (:mod:`recovlm.tasks.base_rotation`).
 
 **Task Description.** The gripper points straight down, its fingertips about 5 cm above a yellow
 block (8 x 3.5 x 3 cm) lying on the table. The gripper is aligned when its closing axis (the
@@ -104,10 +106,10 @@ class DetectorBoxTask(MotionTask):
 
 
 @register_task
-class Rotation(DetectorBoxTask):
-    id = "rotation"
-    title = "Rotation"
-    gym_id = "recovlm/Rotation-v0"
+class RotationWrist(DetectorBoxTask):
+    id = "rotation-wrist"
+    title = "Rotation (wrist)"
+    gym_id = "recovlm/RotationWrist-v0"
     protocol = MotionProtocol(actions=("rotate-left", "rotate-right"), max_steps=10,
                               step_size=5.0, step_unit="deg", metric="final_angle_error_deg")
     cameras = ("top",)
@@ -187,7 +189,7 @@ def _inside(box: tuple[int, int, int, int] | None, shape) -> np.ndarray:
     return keep
 
 
-@features_for("rotation")
+@features_for("rotation-wrist")
 def rotation_features(obs: Observation, memory: dict[str, Any]) -> dict[str, ServoError]:
     """Block's long axis (yellow top face, inside the blue box) minus the tape line's angle.
 

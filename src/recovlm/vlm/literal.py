@@ -666,6 +666,10 @@ class LiteralClient:
 #: downward) to reach the target location marked by the green box?"
 _RELEASE_ASK = re.compile(r"move (?P<tool>the [\w ]+?) it is holding (?P<dirs>[^?]*?)\s*"
                           r"to reach (?P<goal>[^?]+)\?")
+#: its rotation: "... in which direction the red marker should move horizontally (left or
+#: right) to get closer to the blue detected object?"
+_RELEASE_ASK_MARKER = re.compile(r"in which direction (?P<tool>the [\w ]+?) should move "
+                                 r"(?P<dirs>[^?]*?)\s*to get closer to (?P<goal>[^?]+)\?")
 _RELEASE_OPTION = re.compile(r"^\s*-\s*\((?P<word>left|right|upward|downward)\)\s*$", re.M)
 _COLOUR_THING = re.compile(r"\b(?P<c>red|green|blue|yellow) (?P<n>\w+)")
 
@@ -676,7 +680,8 @@ def _release_answer(reading: _Reading) -> str | None:
     literal reader always names one (and so oscillates about the goal). ``None``: not the
     release's words. Its original query asks for metres but states no scale of the image: a
     literal reader cannot give them, and says so (no parentheses: no move)."""
-    ask = _RELEASE_ASK.search(reading.first_question)
+    ask = (_RELEASE_ASK.search(reading.first_question)
+           or _RELEASE_ASK_MARKER.search(reading.first_question))
     if ask is None:
         return None
     if "amount in meters" in reading.first_question:

@@ -8,7 +8,8 @@ seed: 0
 save_frames: false
 groups:
   - name: reference
-    tasks: [target-reach, target-reach-wide, rotation, lego-assembly, grasp-1d, grasp-2d, grasp-3d]
+    tasks: [target-reach, target-reach-wide, rotation, rotation-wrist, lego-assembly, grasp-1d,
+            grasp-2d, grasp-3d]
     policies: [reference]
   - name: literal
     tasks: [target-reach, rotation, lego-assembly, grasp-1d, grasp-2d, grasp-3d]
@@ -17,7 +18,7 @@ groups:
     models: ["literal:"]
     episodes: 1
   - name: literal-paper-words
-    tasks: [target-reach]
+    tasks: [target-reach, rotation]
     policies: [vlm]
     strategies: [full]
     wording: [paper]

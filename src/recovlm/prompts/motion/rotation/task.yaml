@@ -1,48 +1,58 @@
-# Prompt facts for rotation, read by recovlm.prompting (see templates.py).
-# The original scene is the gripper above a yellow block; the red tape on the fingertips and
-# the detector's blue box are the key visual elements added by optimization 1 (paper,
-# Sec. IV-A), so none of them belongs to the scene.
+# Prompt facts for rotation (the paper's: the arm's base turns), read by recovlm.prompting. The
+# original scene is the gripper above a water bottle; the detector's blue box around the bottle
+# and the red marker drawn on the gripper are the key visual elements (paper, Sec. IV-A). The
+# wrist task recovlm had under this name is rotation-wrist.
 context: >-
-  The gripper points straight down just above a yellow block lying on the table. Turn the
-  gripper about its vertical axis until the line through its two fingers is parallel to the
-  long side of the block, so that the open fingers can close on the two ends of the block.
-  The gripper only turns; it does not move.
+  The gripper points straight down above a water bottle that stands on the table. The robot
+  turns its base (its first joint) to the left or to the right, which swings the whole arm,
+  and the gripper with it, sideways around the robot. Turn the base until the gripper is in
+  line with the bottle in the image, right above it.
 # names used when the key visual elements are hidden
 names:
   tool: the gripper
-  target: the yellow block
-# what the unmarked things look like (said only when the key visual elements are hidden)
+  target: the water bottle
 looks:
-  - The fingertips of the gripper are two small grey pads, one at the end of each of its black
-    fingers, and they are the lowest grey parts of the gripper in the image.
-# names used when they are shown
+  - The gripper is black, with grey fingers, at the end of the white arm.
+  - The water bottle is pale cyan, with a white cap.
 names_with_elements:
-  tool: the red tape on the gripper fingers
-  target: the yellow block in the blue box
-# a rotation: the templates ask for an orientation, not a position
+  tool: the red marker
+  target: the blue box
+# a turn of the base moves the gripper sideways in the image: the templates ask for a position
 wording:
-  relation: orientation
-  verb: rotate
-  reach: align with
-  reached: is aligned with
-judge: >-
-  Judge the orientation by these elements: the line through the two pieces of red tape is the
-  line along which the fingers close; it has to be parallel to the long side of the yellow
-  block in the blue box.
+  relation: position
+  verb: move
+  reach: get in line with
+  reached: is in line with
+# what each action does, true of the front view (a base turn, not a turn of the gripper)
+meanings:
+  rotate-left: >-
+    turns the robot's base counter-clockwise as seen from above, which moves {tool} towards
+    the right of the image
+  rotate-right: >-
+    turns the robot's base clockwise as seen from above, which moves {tool} towards the left
+    of the image
 elements:
-  detector_box: >-
-    an object detector draws a blue box around the yellow block (the box is upright in the
-    image; it shows where the block is, not how it is turned)
-  gripper_tape: >-
-    red tape is wrapped on the tip of each of the two gripper fingers
+  detector_box: an object detector draws a blue box around the water bottle
+  gripper_marker: a red marker is drawn on the gripper's fingers
+judge: >-
+  Judge the position by these elements: the red marker shows where the gripper is; it has to
+  be at the same left-right position as the centre of the blue box.
 cameras:
-  top: the view from above the block, looking down at a slant from the robot's right
-# what "aligned" means for the one turning axis, true of the top view
+  front: the view from across the table, facing the robot
+# what "aligned" means, true of the front view ({half_arc}: half a step of the base, as the
+# arc the gripper swings along)
 alignment:
   rotate-left/rotate-right: >-
-    the line through the two fingertips of {tool} is parallel to the long side of
-    {target} in the image, to within half a step ({half})
+    the centre of {tool} is at the same left-right position as the centre of {target} in the
+    image, to within half a step ({half_arc})
 alignment_with_elements:
   rotate-left/rotate-right: >-
-    the line through the two pieces of red tape is parallel to the long side of the yellow
-    block in the image, to within half a step ({half})
+    the centre of the red marker is at the same left-right position as the centre of the blue
+    box in the image, to within half a step ({half_arc})
+# the gripper's reach: how far it swings per degree of the base (for {half_arc})
+arc_radius_m: 0.52
+sizes:
+  - The water bottle is 4 cm wide.
+# the release's words for this task name the red marker and the blue box: --wording paper
+# needs the key visual elements shown (the full rung)
+paper_needs_elements: true
