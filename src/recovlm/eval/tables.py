@@ -252,7 +252,9 @@ def table_one(cells: list[CellData]) -> Table:
         rows.append(ceiling_row)
     notes = ["Ours: mean over episodes with a 95% CI (bootstrap for distances, Wilson for rates).",
              "Paper: GPT-4o with all optimizations and OpenVLA, 10 random starts per task.",
-             "Ceiling: what a perfect controller reaches under the shrinking-step protocol."]
+             "Ceiling: what a perfect controller is sure of under the shrinking-step protocol "
+             "(its worst case, half the last step off; target-reach's 58% is that case, "
+             "a perfect controller's mean is higher)."]
     oracle = sorted({x.task for x in motion if x.summary.get("detector_is_oracle")})
     if oracle:
         notes.append(f"Detector boxes in {', '.join(oracle)} come from an oracle detector (exact "
