@@ -144,8 +144,9 @@ def test_report_files_stay_inside_the_folder(reported):
     assert "This report is a folder" in html and "This report is a folder" in md
     # the task-level cells name their mode; the new columns are shown per trial
     # (the VLM cell's own model judged it: marked self-judged, issue 25)
-    assert ("judge openai:test-model (self-judged: the model grades its own analysis), "
-            "sampling release, 1 repeat") in html
+    # ... with the offline rule judge's agreement beside it
+    assert re.search(r"judge openai:test-model \(self-judged: the model grades its own "
+                     r"analysis\), rule judge agrees \d+/\d+, sampling release, 1 repeat", html)
     assert "judge rule, 1 repeat" in html and "Mode: judge rule" in md
     assert "A closed set" in html and "P minimal" in html and "free-text analysis" in html
     assert "No block is attached to the gripper." in html  # the judged text

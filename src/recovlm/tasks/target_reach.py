@@ -1,8 +1,25 @@
-"""Target Reach: move the blue cube held by the gripper onto the green goal area.
+"""Target Reach: move the blue cube held by the gripper into the goal, as the paper does it.
 
-**Task Description.** The gripper holds a 4 cm blue cube just above the table. A 12 cm green
-square on the table is the goal area; a 2.5 cm red square marks its centre (a key visual
-element). A camera looks down on the table at about 55 degrees from the robot's right. The policy moves the cube in
+Two tasks share this module:
+
+- ``target-reach`` (the paper's geometry, the default): the goal is a green box *drawn on the
+  frame*, as the paper's release draws its 52 x 52 px box on the centre of its camera frame:
+  around where the held cube is seen when it is at the goal (2 px clear of it, a 3 px line),
+  with a filled red square of half its width on its centre (the key visual element), both
+  drawn over everything, the cube too. Coverage and pixel distance are measured in the frame as
+  the release measures them: the share of the cube, as the top view sees it, inside the box,
+  and the distance of its centre to the box's centre in pixels of a frame where the box is
+  52 px wide. A 3 cm offset leaves 32-39% of the cube in the box. Ceiling: a perfect
+  controller ends within half the last step (1.37 cm) per axis, whose worst case is 58% and
+  19 px.
+- ``target-reach-wide`` (recovlm's first goal): a physical 12 cm green square on the table
+  (3x the cube) with a 2.5 cm red square on its centre; coverage is the cube's footprint
+  inside the square, pixel distance the footprint centre to the goal centre in the top view
+  (about 6 px/cm). The cube is wholly inside while within 4 cm per axis, so a perfect
+  controller reaches coverage 1.0 and about 12 px.
+
+**Task Description.** The gripper holds a 4 cm blue cube just above the table. A camera looks
+down on the table at about 55 degrees from the robot's right. The policy moves the cube in
 the table plane with the paper's actions; their names follow the image, not the robot:
 
 ======== ================= ===========================================
@@ -21,13 +38,6 @@ it is cut at the boundary and the log says so).
 **Randomizations.** From the episode seed: the goal centre (x in [0.47, 0.60] m, y in
 [-0.10, 0.10] m) and the cube's start, 0.10 to 0.22 m from the goal in a uniformly random
 direction, within the arm's reach.
-
-**Success Conditions.** ``coverage``: the share of the cube's footprint inside the goal area
-(intersection area / cube footprint area, as in the paper's release), after the last step and at
-the best step. ``pixel_distance``: the centre of the cube's footprint to the goal centre,
-both on the table plane, projected into the 640x480 top view. Ceiling: the last step is 2.7 cm; a perfect controller ends within about
-1.4 cm per axis of the goal centre, and the cube is wholly inside the goal while within 4 cm
-per axis, so a perfect controller reaches coverage 1.0 and about 12 px (the view shows about 6 px/cm).
 """
 
 from __future__ import annotations
