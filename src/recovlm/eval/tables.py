@@ -335,22 +335,6 @@ def table_two(cells: list[CellData]) -> Table:
     return Table("table_II", "Table II: prompt-strategy ablation on Target Reach", header, rows, notes, long)
 
 
-def _ceiling_row(cols: dict, motion: list[CellData], long: list[dict]) -> list[str] | None:
-    """Table I's row of what a perfect controller reaches (``None``: no cell says)."""
-    row = ["perfect controller (ceiling)", "-", "geometry"]
-    any_ceiling = False
-    for col, c in cols.items():
-        v = next((x.summary.get("ceiling", {}).get(c["metric"]) for x in motion
-                  if x.task == c["task"] and c["metric"] in x.summary.get("ceiling", {})), None)
-        any_ceiling |= v is not None
-        text = "-" if v is None else (f"{100 * v:.2f}%" if c["metric"] == "coverage" else _num(v))
-        row.append(text)
-        if v is not None:
-            long.append({"row": "ceiling", "source": "ceiling", "column": col, "mean": v,
-                         "text": text})
-    return row + ["-"] if any_ceiling else None
-
-
 # ------------------------------------------------------------------------------ Table III
 def failure_type_of(ep: dict[str, Any]) -> str | None:
     for source in (ep, ep.get("scenario") or {}, ep.get("case") or {}):

@@ -86,6 +86,17 @@ DISTRACTORS = (
 )
 
 
+def _add_held_cube(spec) -> None:
+    """The 4 cm blue cube, the weld that holds it in the gripper, and the top camera."""
+    cube = add_free_body(spec, "cube", (0.4, 0.0, CUBE_HALF))
+    add_box(cube, "cube", (CUBE_HALF,) * 3, (0, 0, 0), BLUE, mass=0.05,
+            friction=[1.5, 0.01, 0.0001])
+    eq = spec.add_equality(name="hold", type=mujoco.mjtEq.mjEQ_WELD, name1="gripper/eef",
+                           name2="cube", objtype=mujoco.mjtObj.mjOBJ_BODY)
+    eq.active = False
+    add_camera(spec, TOP_CAMERA)
+
+
 def square(cx: float, cy: float, half: float, yaw: float = 0.0) -> Polygon:
     c, s = np.cos(yaw), np.sin(yaw)
     corners = [(-half, -half), (half, -half), (half, half), (-half, half)]
@@ -141,13 +152,7 @@ class TargetReachWide(MotionTask):
                 collide=False)
         add_box(goal, "kve_target_marker", (MARKER_HALF, MARKER_HALF, 0.0005), (0, 0, 0.0012),
                 RED, collide=False)
-        cube = add_free_body(spec, "cube", (0.4, 0.0, CUBE_HALF))
-        add_box(cube, "cube", (CUBE_HALF,) * 3, (0, 0, 0), BLUE, mass=0.05,
-                friction=[1.5, 0.01, 0.0001])
-        eq = spec.add_equality(name="hold", type=mujoco.mjtEq.mjEQ_WELD, name1="gripper/eef",
-                               name2="cube", objtype=mujoco.mjtObj.mjOBJ_BODY)
-        eq.active = False
-        add_camera(spec, TOP_CAMERA)
+        _add_held_cube(spec)
         return self.make_world(spec)
 
     def keepout(self) -> list[tuple[tuple[float, float], float]]:
@@ -247,13 +252,7 @@ class TargetReach(TargetReachWide):
     def build_world(self) -> World:
         spec = base_scene()
         spec.worldbody.add_body(name="goal", pos=[0.55, 0.0, 0.0], mocap=True)
-        cube = add_free_body(spec, "cube", (0.4, 0.0, CUBE_HALF))
-        add_box(cube, "cube", (CUBE_HALF,) * 3, (0, 0, 0), BLUE, mass=0.05,
-                friction=[1.5, 0.01, 0.0001])
-        eq = spec.add_equality(name="hold", type=mujoco.mjtEq.mjEQ_WELD, name1="gripper/eef",
-                               name2="cube", objtype=mujoco.mjtObj.mjOBJ_BODY)
-        eq.active = False
-        add_camera(spec, TOP_CAMERA)
+        _add_held_cube(spec)
         return self.make_world(spec)
 
     def keepout(self) -> list[tuple[tuple[float, float], float]]:
