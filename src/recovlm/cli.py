@@ -633,6 +633,7 @@ def optimize_cmd(
     space: Optional[Path] = typer.Option(None, help="Search space YAML (default: the shipped recovlm/optimize/space.yaml; with --resume: the copy OUT/space.yaml the run recorded, which a given file must match)"),
     variation: str = typer.Option("mild", help="Scene variation level of the second held-out test (clean: only the clean test)"),
     adaptive: int = typer.Option(0, help="After the held-out test, a prompt per scene among the winner and the K best val trials (K <= --top-k; 0: off); see optimize-adaptive"),
+    wording: Optional[str] = typer.Option(None, help="Search in these words: paper (the release's prompts; its tasks only) | recovlm (default: the space's start)"),
     base_url: Optional[str] = typer.Option(None, help="OpenAI-compatible server URL for --vlm openai:MODEL"),
     resume: bool = typer.Option(False, help="Continue the search in OUT (finished trials are not run again)"),
     dry_run: bool = typer.Option(False, help="Print the cost preview and stop; send nothing"),
@@ -647,16 +648,15 @@ def optimize_cmd(
 
     check_base_url(base_url)
     try:
-        parse_spec(vlm)
-        if reflection:
-            parse_spec(reflection)
+        for spec in (vlm, reflection or vlm):
+            parse_spec(spec)
         opts = OptimizeOptions(
             tasks=_task_weights(tasks), vlm=vlm, out=out, train=parse_seeds(train_seeds, "--train-seeds"),
             val=parse_seeds(val_seeds, "--val-seeds"), test=parse_seeds(test_seeds, "--test-seeds"),
             trials=trials, prune_after=prune_after, budget_usd=budget_usd, budget_calls=budget_calls,
             space=space, resume=resume, base_url=base_url, variation=check_level(variation),
             reflection=reflection, gepa_episodes=gepa_episodes, top_k=top_k, seed=seed,
-            adaptive=adaptive)
+            adaptive=adaptive, wording=wording)
         search_space = check_options(opts)
     except ValueError as err:
         fail(str(err))
@@ -664,9 +664,8 @@ def optimize_cmd(
     if dry_run:
         console.print("nothing was sent (dry run)")
         return
-    from recovlm.vlm.base import VLMError
-
     from recovlm.eval.outdir import OutputDirError, lock_output
+    from recovlm.vlm.base import VLMError
 
     try:
         with lock_output(out):  # one writer: two searches in one folder would mix trials

@@ -319,3 +319,25 @@ def test_a_damaged_run_folder_is_one_line_for_optimize_adaptive(run, tmp_path, n
     assert res.exit_code != 0 and "Traceback" not in res.output
     lines = [ln for ln in res.output.splitlines() if ln.startswith("error:")]
     assert len(lines) == 1 and match in lines[0], res.output
+
+
+def test_a_search_in_the_papers_words(tmp_path):
+    """``--wording paper``: every trial (the start, the winner) asked in the release's words,
+    recorded in the folder's space copy and identity; a resume in other words is refused, and
+    a task the release has no words for is refused before any call."""
+    (tmp_path / "space.yaml").write_text("start: full\nknobs:\n  grid: {choices: [0, 4]}\n")
+    out = tmp_path / "out"
+    args = ["optimize", "target-reach", "--vlm", "literal:", "--train-seeds", "101",
+            "--val-seeds", "102", "--test-seeds", "1000", "--trials", "1", "--top-k", "1",
+            "--variation", "clean", "--gepa-episodes", "0", "--space",
+            str(tmp_path / "space.yaml"), "--out", str(out)]
+    res = invoke(*args, "--wording", "paper")
+    assert res.exit_code == 0, res.output
+    assert get_strategy(str(out / "strategy.yaml")).wording == "paper"
+    assert "start: full+wording=paper" in (out / "space.yaml").read_text()
+    assert json.loads((out / "run.json").read_text())["identity"]["wording"] == "paper"
+    res = invoke(*args, "--wording", "recovlm", "--resume")
+    assert res.exit_code == 2 and "wording" in res.output
+    res = invoke("optimize", "lego-assembly", "--vlm", "literal:", "--wording", "paper",
+                 "--out", str(tmp_path / "lego"))
+    assert res.exit_code == 2 and "no words for lego-assembly" in res.output

@@ -65,6 +65,7 @@ class OptimizeOptions(BaseModel):
     top_k: int = 3
     seed: int = 0
     adaptive: int = 0  # >0: the instance-adaptive choice among the winner and this many val trials
+    wording: str | None = None  # paper | recovlm: every trial asked in those words
 
     @property
     def fixture(self) -> bool:
@@ -96,8 +97,9 @@ def check_options(o: OptimizeOptions) -> SearchSpace:
     for name, value in (("--budget-usd", o.budget_usd), ("--budget-calls", o.budget_calls)):
         if value is not None and value <= 0:
             raise ValueError(f"{name} must be positive, got {value}")
+    check_wording(o)
     # a resumed run reads the space it recorded; a --space given again must be the same
-    space = run_space(o.out, o.space, reuse=o.resume)
+    space = run_space(o.out, o.space, reuse=o.resume, wording=o.wording)
     if not o.resume:  # before the space is recorded over the one of that search
         from recovlm.optimize.search import check_new_folder
         check_new_folder(o.out)
@@ -141,11 +143,28 @@ def _fixture_cost(inp: int, outp: int) -> float:
     return (inp * FIXTURE_PRICES[0] + outp * FIXTURE_PRICES[1]) / 1e6
 
 
+def check_wording(o: OptimizeOptions) -> None:
+    """``--wording paper`` only for tasks the paper's release has words for (one line)."""
+    if o.wording is None:
+        return
+    if o.wording not in ("paper", "recovlm"):
+        raise ValueError(f"--wording must be paper or recovlm, not {o.wording!r}")
+    from recovlm.prompting.templates import paper_worded_tasks
+
+    missing = [t for t in o.tasks if o.wording == "paper" and t not in paper_worded_tasks()]
+    if missing:
+        raise ValueError(f"the paper's release has no words for {', '.join(missing)}; "
+                         f"--wording paper exists for {', '.join(paper_worded_tasks())}")
+
+
 def run_identity(o: OptimizeOptions) -> dict[str, Any]:
     """What this folder's trials are trials of: a resume must be the same search."""
-    return {"tasks": dict(o.tasks), "vlm": o.vlm, "base_url": o.base_url, "train": list(o.train),
-            "val": list(o.val), "test": list(o.test), "variation": o.variation,
-            "seed": o.seed, "reflection": o.reflection}
+    identity = {"tasks": dict(o.tasks), "vlm": o.vlm, "base_url": o.base_url,
+                "train": list(o.train), "val": list(o.val), "test": list(o.test),
+                "variation": o.variation, "seed": o.seed, "reflection": o.reflection}
+    if o.wording is not None:  # a search in the paper's words is another search
+        identity["wording"] = o.wording
+    return identity
 
 
 def check_identity(o: OptimizeOptions) -> None:
@@ -186,7 +205,7 @@ def run_optimize(o: OptimizeOptions, space: SearchSpace, log: Callable[[str], No
 
     o.out.mkdir(parents=True, exist_ok=True)
     check_identity(o)
-    record_space(o.out, o.space, overwrite=not o.resume)
+    record_space(o.out, o.space, overwrite=not o.resume, wording=o.wording)
     cache = ResponseCache(o.out / "cache.sqlite", "use")
     meter = load_meter(o)
     ev = {p: Evaluator(p, o.tasks, seeds, o.vlm, o.out, meter, base_url=o.base_url, cache=cache)

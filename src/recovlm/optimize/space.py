@@ -159,7 +159,18 @@ def space_difference(recorded: SearchSpace, given: SearchSpace) -> str | None:
     return None
 
 
-def run_space(out: "str | Path", given: "str | Path | None", *, reuse: bool) -> SearchSpace:
+def worded(space: SearchSpace, wording: str | None) -> SearchSpace:
+    """The space with its starting strategy (and so every trial) asked in ``wording``
+    (``paper`` | ``recovlm``; ``None``: as the space says)."""
+    from recovlm.prompting.strategy import with_wording
+
+    if wording is None:
+        return space
+    return space.model_copy(update={"start": with_wording(space.start, wording)})
+
+
+def run_space(out: "str | Path", given: "str | Path | None", *, reuse: bool,
+              wording: str | None = None) -> SearchSpace:
     """The search space of the run in ``out``. A new run (``reuse`` false): ``given`` (default:
     the shipped space). A resumed run or a later step on its folder (``reuse``): the copy the
     run recorded, ``out/space.yaml``; a ``given`` space must be the same (else one line naming
@@ -167,22 +178,32 @@ def run_space(out: "str | Path", given: "str | Path | None", *, reuse: bool) -> 
     ``given`` (default: the shipped space)."""
     recorded = Path(out) / RECORDED
     if not reuse or not recorded.is_file():
-        return load_space(given)
+        return worded(load_space(given), wording)
     space = load_space(recorded)
     if given is not None:
-        diff = space_difference(space, load_space(given))
+        diff = space_difference(space, worded(load_space(given), wording))
         if diff:
             raise ValueError(f"--space {given} is not the search space of {out} ({diff}); "
                              f"leave --space out to use the recorded {recorded}")
     return space
 
 
-def record_space(out: "str | Path", given: "str | Path | None", *, overwrite: bool = False
-                 ) -> Path:
+def record_space(out: "str | Path", given: "str | Path | None", *, overwrite: bool = False,
+                 wording: str | None = None) -> Path:
     """Copy the space file a run was given (default: the shipped one) into its folder: where
-    there is none, or (``overwrite``: a new run) over one left by a start that ran no search."""
+    there is none, or (``overwrite``: a new run) over one left by a start that ran no search.
+    With ``wording``, the copy's ``start:`` says it (``full+wording=paper``), so a resume and
+    ``optimize-adaptive`` read the space the search ran."""
+    import re
+
     path = Path(out) / RECORDED
     if overwrite or not path.is_file():
         src = Path(given) if given else default_space_path()
-        path.write_text(src.read_text(encoding="utf-8"), encoding="utf-8")
+        text = src.read_text(encoding="utf-8")
+        if wording is not None:
+            start = worded(load_space(src), wording).start
+            line = f"start: {start}  # recovlm optimize --wording {wording}"
+            text, n = re.subn(r"(?m)^start:.*$", line, text, count=1)
+            text = text if n else f"{line}\n{text}"
+        path.write_text(text, encoding="utf-8")
     return path
