@@ -815,12 +815,14 @@ def _usd(cost: Optional[float]) -> str:
 def print_estimate(rows: list, console: Console) -> None:
     """The dry run's cost table, one per model, a row per cell named by its task and
     strategy (never cut) and counts in five characters: readable at 80 columns."""
+    from recovlm.eval.runner import strategy_wording
+    from recovlm.prompting.strategy import unworded
 
     console.print("[bold]dry run: the calls, images, tokens and cost of the model cells[/] "
                   "(upper bound: every step, and every replanning round, used)")
     by_model: dict[str, list] = {}
     for r in rows:  # one table per model and wording, so a row's strategy fits 80 columns
-        paper = "+wording=paper" in (r.strategy or "")
+        paper = strategy_wording(r.strategy, None) == "paper"
         by_model.setdefault(f"model {r.model or '-'}" + (", the paper's words" if paper else ""),
                             []).append(r)
     for title, group in by_model.items():
@@ -833,7 +835,7 @@ def print_estimate(rows: list, console: Console) -> None:
             task = r.task or r.cell
             if r.seed is not None:
                 task += f" s{r.seed}"
-            table.add_row(task, (r.strategy or "-").replace("+wording=paper", ""),
+            table.add_row(task, unworded(r.strategy or "-"),
                           str(r.episodes) + (f"x{r.repeats}" if r.repeats > 1 else ""),
                           str(r.steps), _short_count(r.queries),
                           _short_count(r.judge_queries) if r.judge_queries else "-",

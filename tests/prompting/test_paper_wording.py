@@ -160,3 +160,19 @@ def test_the_literal_answerer_under_the_release_words(preset):
     answers = [q["answer"] for ep in eps for st in ep["steps"] for q in st["queries"]]
     assert all("aligned" not in a for a in answers)
     json.dumps(eps)  # the log stays JSON
+
+
+def test_a_strategy_file_in_the_papers_words_is_labelled_so(tmp_path):
+    """The wording a summary and the tables name comes from the strategy itself, so a file
+    whose parts say ``wording: paper`` is labelled paper whatever its name."""
+    from dataclasses import replace
+
+    from recovlm.eval.runner import strategy_wording
+    from recovlm.prompting.strategy import save_strategy_file, strategy_label, unworded
+
+    path = save_strategy_file(replace(get_strategy("full"), name="mine", wording="paper"),
+                              tmp_path / "mine.yaml")
+    assert strategy_wording(str(path)) == "paper"
+    assert strategy_wording("full") == "recovlm" and strategy_wording("full", "reference") is None
+    assert unworded("full+wording=paper") == "full"
+    assert strategy_label("full+wording=paper") == "full (paper)"

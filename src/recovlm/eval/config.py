@@ -341,10 +341,11 @@ def _group_cells(cfg: BenchConfig, g: Group, gi: int, only_tasks: list[str] | No
 
 def _unworded(task: str, strategy: str | None) -> str | None:
     """Why a cell asked in the paper's words cannot run: the release has none for its task."""
-    if not strategy or "wording=paper" not in strategy:
-        return None
+    from recovlm.eval.runner import strategy_wording
     from recovlm.prompting.templates import paper_worded_tasks
 
+    if strategy_wording(strategy) != "paper":  # a spec's "+wording=paper" or a file's part
+        return None
     worded = paper_worded_tasks()
     if task in worded:
         return None

@@ -150,10 +150,26 @@ def summarize(episodes: list[dict[str, Any]], meta: dict[str, Any]) -> dict[str,
     levels = sorted({ep.get("variation") or "clean" for ep in episodes})
     meta = {"variation": meta.get("variation") or (levels[0] if len(levels) == 1 else
                                                    ",".join(levels) or "clean"), **meta}
+    wording = strategy_wording(meta.get("strategy"), meta.get("policy"))
+    if wording:  # whose words asked the model (a strategy file may say it, not only its name)
+        meta = {**meta, "wording": wording}
     return {**meta, "episodes": len(episodes), "metrics": metrics, "best_step_metrics": best,
             "ceiling": ceiling, "parse_failures": sum(ep.get("parse_failures", 0) for ep in episodes),
             "policy_errors": sum(1 for ep in episodes if ep.get("policy_error")),
             "seeds": [ep["seed"] for ep in episodes]}
+
+
+def strategy_wording(strategy: Any, policy: str | None = "vlm") -> str | None:
+    """``paper`` or ``recovlm``: the wording of a prompt strategy (a name, a spec string or a
+    file); ``None`` for a policy that is not asked in words or a label that is no strategy."""
+    if policy not in (None, "vlm") or not strategy:
+        return None
+    from recovlm.prompting.strategy import get_strategy
+
+    try:
+        return get_strategy(strategy).wording
+    except (ValueError, OSError):  # a task-level strategy name, or a file no longer there
+        return "paper" if "wording=paper" in str(strategy) else None
 
 
 def prepare_output(out: Path, resume: bool, save_frames: bool = False) -> Path:

@@ -66,12 +66,17 @@ class CellData:
         policy that is not asked in words."""
         if not self.strategy:
             return "-"
-        return "paper" if "wording=paper" in self.strategy else "recovlm"
+        from recovlm.eval.runner import strategy_wording
+
+        return (self.summary.get("wording")  # runs before it was recorded: from the strategy
+                or strategy_wording(self.strategy, self.policy or None) or "recovlm")
 
     @property
     def base_strategy(self) -> str | None:
         """The strategy without its wording (``full+wording=paper`` -> ``full``)."""
-        return self.strategy.replace("+wording=paper", "") if self.strategy else None
+        from recovlm.prompting.strategy import unworded
+
+        return unworded(self.strategy) if self.strategy else None
 
     @property
     def model(self) -> str | None:

@@ -58,6 +58,16 @@ def blobs(image: np.ndarray, color: str, min_area: int = 15) -> list[Blob]:
     return sorted(found, key=lambda b: -b.area)
 
 
+def pieces_of_largest(found: list[Blob], gap: int = 4) -> list[Blob]:
+    """The largest blob of ``found`` (largest first, as :func:`blobs` gives them) and those
+    within ``gap`` px of its box: one thing that a drawn line cuts into pieces."""
+    if not found:
+        return []
+    a = found[0].bbox
+    return [b for b in found if b.bbox[0] <= a[2] + gap and a[0] <= b.bbox[2] + gap
+            and b.bbox[1] <= a[3] + gap and a[1] <= b.bbox[3] + gap]
+
+
 def largest_blob(image: np.ndarray, color: str, min_area: int = 15) -> Blob | None:
     found = blobs(image, color, min_area)
     return found[0] if found else None

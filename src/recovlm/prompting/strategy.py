@@ -262,7 +262,7 @@ def with_wording(spec: "str | None", wording: "str | None") -> "str | None":
     if wording not in CHOICE_PARTS["wording"]:
         raise ValueError(f"wording must be one of {', '.join(CHOICE_PARTS['wording'])}, "
                          f"not {wording!r}")
-    base = re.sub(r"\+wording=\w+", "", spec)
+    base = unworded(spec)
     if base.lower().endswith((".yaml", ".yml")):
         if get_strategy(base).wording != wording:
             raise ValueError(f"strategy file {base} is worded {get_strategy(base).wording!r};"
@@ -273,11 +273,16 @@ def with_wording(spec: "str | None", wording: "str | None") -> "str | None":
     return f"{base}+wording={wording}"
 
 
+def unworded(spec: str) -> str:
+    """A strategy spec without its wording part: ``full+wording=paper`` -> ``full``."""
+    return re.sub(r"\+wording=\w+", "", spec)
+
+
 def strategy_label(spec: "str | None") -> str:
     """A strategy spec as a narrow table shows it: ``full+wording=paper`` -> ``full (paper)``."""
     if not spec:
         return "-"
-    return spec.replace("+wording=paper", " (paper)")
+    return unworded(spec) + (" (paper)" if "+wording=paper" in spec else "")
 
 
 def get_strategy(spec: "str | Strategy | dict[str, Any]") -> Strategy:

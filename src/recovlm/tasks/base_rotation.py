@@ -30,17 +30,20 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import mujoco
 import numpy as np
 
 from recovlm import numerics
 from recovlm.perception.color import blobs
+from recovlm.perception.detector import OracleSegmentationDetector
 from recovlm.perception.servo import PerceptionError, ServoError, detector_box, features_for
+from recovlm.sim.robot import VISUAL_GROUP as ROBOT_VISUAL_GROUP
 from recovlm.sim.scene import BLUE, RED, CameraSpec, add_camera, base_scene
 from recovlm.sim.variation import Distractor
 from recovlm.sim.world import World, down_orientation, rot_z
-from recovlm.tasks.base import ActionEffect, MotionProtocol, Observation
+from recovlm.tasks.base import ActionEffect, Observation
 from recovlm.tasks.registry import register_task
-from recovlm.tasks.rotation import DetectorBoxTask
+from recovlm.tasks.rotation import ROTATION_CEILING, ROTATION_PROTOCOL, DetectorBoxTask
 
 BOTTLE_RADIUS = 0.02
 BOTTLE_HEIGHT = 0.12
@@ -72,8 +75,7 @@ class Rotation(DetectorBoxTask):
     id = "rotation"
     title = "Rotation"
     gym_id = "recovlm/Rotation-v0"
-    protocol = MotionProtocol(actions=("rotate-left", "rotate-right"), max_steps=10,
-                              step_size=5.0, step_unit="deg", metric="final_angle_error_deg")
+    protocol = ROTATION_PROTOCOL
     cameras = ("front",)
     turns_base = True
     # a turn of the base moves the gripper sideways in the front view: image_dirs is that move
@@ -84,18 +86,18 @@ class Rotation(DetectorBoxTask):
     visual_elements = ("detector_box", "gripper_marker")
     detect_objects = {DETECT_LABEL: ("bottle",)}
     lower_is_better = {"final_angle_error_deg": True}
-    ceiling = {"final_angle_error_deg": round(0.5 * 5.0 * 0.98**9, 2)}
+    ceiling = ROTATION_CEILING
     distractors = DISTRACTORS
 
     def build_world(self) -> World:
         spec = base_scene()
         bottle = spec.worldbody.add_body(name="bottle", pos=[REACH, 0.0, BOTTLE_HEIGHT / 2],
                                          mocap=True)
-        body = bottle.add_geom(name="bottle", type=mujoco_cylinder(),
+        body = bottle.add_geom(name="bottle", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                                size=[BOTTLE_RADIUS, BOTTLE_HEIGHT / 2 - 0.008, 0],
                                pos=[0, 0, -0.008], rgba=list(BOTTLE_RGBA))
         body.contype = body.conaffinity = 0
-        cap = bottle.add_geom(name="bottle_cap", type=mujoco_cylinder(),
+        cap = bottle.add_geom(name="bottle_cap", type=mujoco.mjtGeom.mjGEOM_CYLINDER,
                               size=[BOTTLE_RADIUS * 0.55, 0.008, 0],
                               pos=[0, 0, BOTTLE_HEIGHT / 2 - 0.008], rgba=list(CAP_RGBA))
         cap.contype = cap.conaffinity = 0
@@ -133,14 +135,12 @@ class Rotation(DetectorBoxTask):
         return math.atan2(point[1] - axis[1], point[0] - axis[0])
 
     def _box_column(self) -> float:
-        """The centre column of the bottle as the front view sees it (the oracle box's)."""
-        ids = self.world.render_geom_ids("front")
-        m = self.world.model
-        seen = np.isin(ids, [m.geom("bottle").id, m.geom("bottle_cap").id])
-        cols = np.nonzero(seen.any(axis=0))[0]
-        if not len(cols):
-            raise RuntimeError("rotation: the front view does not see the bottle")
-        return (cols.min() + cols.max() + 1) / 2
+        """The centre column of the oracle detector's box around the bottle in the front
+        view, with the robot hidden (the box the overlay draws when nothing is in front)."""
+        oracle = OracleSegmentationDetector(self.world, self.detect_objects)
+        with self.world.hidden_geom_groups(ROBOT_VISUAL_GROUP):
+            (box,) = oracle.detect(None, [DETECT_LABEL], camera="front")
+        return float(box.center[0])
 
     def _aligned_bearing(self) -> float:
         """The marker's bearing (radians) at which it is drawn on the bottle box's centre
@@ -152,8 +152,8 @@ class Rotation(DetectorBoxTask):
             p = numerics.matmul(rot_z(bearing - self._bearing(here)), here - axis) + axis
             return float(self.world.project("front", p)[0])
 
-        lo, hi = self._bearing(self._bottle_xy.tolist() + [0.0]) - 0.6, \
-            self._bearing(self._bottle_xy.tolist() + [0.0]) + 0.6
+        bottle = self._bearing(np.array([*self._bottle_xy, 0.0]))
+        lo, hi = bottle - 0.6, bottle + 0.6
         # the column grows as the bearing does (rotate-left moves the marker right)
         for _ in range(60):
             mid = (lo + hi) / 2
@@ -180,12 +180,6 @@ class Rotation(DetectorBoxTask):
     def description(self) -> dict[str, str]:
         return {"tool": "the red marker on the gripper", "target": "the blue box",
                 "goal": "the water bottle in the blue box", "detector": self.detector.name}
-
-
-def mujoco_cylinder():
-    import mujoco
-
-    return mujoco.mjtGeom.mjGEOM_CYLINDER
 
 
 # ------------------------------------------------- the reference controller's perception

@@ -67,6 +67,14 @@ DISTRACTORS = (
 )
 
 
+#: the paper's rotation protocol (both rotation tasks): 5 degrees shrinking by 0.98, 10 steps
+ROTATION_PROTOCOL = MotionProtocol(actions=("rotate-left", "rotate-right"), max_steps=10,
+                                   step_size=5.0, step_unit="deg",
+                                   metric="final_angle_error_deg")
+#: a perfect controller ends within half the last step
+ROTATION_CEILING = {"final_angle_error_deg": round(0.5 * 5.0 * 0.98**9, 2)}
+
+
 def angle_between_axes_deg(a: float, b: float) -> float:
     """Smallest angle (degrees, 0..90) between two undirected lines at headings a, b (rad)."""
     d = np.rad2deg(a - b) % 180.0
@@ -110,8 +118,7 @@ class RotationWrist(DetectorBoxTask):
     id = "rotation-wrist"
     title = "Rotation (wrist)"
     gym_id = "recovlm/RotationWrist-v0"
-    protocol = MotionProtocol(actions=("rotate-left", "rotate-right"), max_steps=10,
-                              step_size=5.0, step_unit="deg", metric="final_angle_error_deg")
+    protocol = ROTATION_PROTOCOL
     cameras = ("top",)
     # For a rotation, image_dirs give the sign of the change of the tool's image angle
     # (counter-clockwise positive, as seen in the image), first component only.
@@ -122,7 +129,7 @@ class RotationWrist(DetectorBoxTask):
     visual_elements = ("detector_box", "gripper_tape")
     detect_objects = {DETECT_LABEL: ("block",)}
     lower_is_better = {"final_angle_error_deg": True}
-    ceiling = {"final_angle_error_deg": round(0.5 * 5.0 * 0.98**9, 2)}
+    ceiling = ROTATION_CEILING
     distractors = DISTRACTORS
     variable_sizes = ("block",)  # no prompt states the block's size
 

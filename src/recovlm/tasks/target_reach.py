@@ -51,7 +51,7 @@ import numpy as np
 from shapely.geometry import Polygon, box
 
 from recovlm import numerics
-from recovlm.perception.color import blobs, largest_blob
+from recovlm.perception.color import blobs, largest_blob, pieces_of_largest
 from recovlm.perception.servo import PerceptionError, ServoError, features_for
 from recovlm.sim.scene import BLUE, GREEN, RED, CameraSpec, add_box, add_camera, add_free_body, base_scene
 from recovlm.sim.variation import Distractor
@@ -155,11 +155,14 @@ class TargetReachWide(MotionTask):
         _add_held_cube(spec)
         return self.make_world(spec)
 
+    #: how far from the goal's centre a distractor must stay (m)
+    goal_clearance_m = GOAL_HALF * 1.5
+
     def keepout(self) -> list[tuple[tuple[float, float], float]]:
         """The goal area and the cube's straight path to it stay clear."""
         goal, start = np.array(self.scenario["goal_xy"]), np.array(self.scenario["start_xy"])
         path = [tuple(start + t * (goal - start)) for t in (0.0, 0.33, 0.66)]
-        return [(tuple(goal), GOAL_HALF * 1.5), *((p, 0.05) for p in path)]
+        return [(tuple(goal), self.goal_clearance_m), *((p, 0.05) for p in path)]
 
     def randomize(self, rng: np.random.Generator) -> dict[str, Any]:
         goal, start = self._sample(rng)
@@ -244,6 +247,7 @@ class TargetReach(TargetReachWide):
     gym_id = "recovlm/TargetReach-v0"
     title = "Target Reach"
     distractors = PAPER_DISTRACTORS
+    goal_clearance_m = 0.06
     lower_is_better = {**TargetReachWide.lower_is_better, "pixel_distance_view": True}
     #: a perfect controller ends within half the last step (1.37 cm) per axis: the worst case
     #: of that (measured with :meth:`metrics` at the goal offset by it, docs/fidelity.md)
@@ -254,11 +258,6 @@ class TargetReach(TargetReachWide):
         spec.worldbody.add_body(name="goal", pos=[0.55, 0.0, 0.0], mocap=True)
         _add_held_cube(spec)
         return self.make_world(spec)
-
-    def keepout(self) -> list[tuple[tuple[float, float], float]]:
-        goal, start = np.array(self.scenario["goal_xy"]), np.array(self.scenario["start_xy"])
-        path = [tuple(start + t * (goal - start)) for t in (0.0, 0.33, 0.66)]
-        return [(tuple(goal), 0.06), *((p, 0.05) for p in path)]
 
     def randomize(self, rng: np.random.Generator) -> dict[str, Any]:
         goal, start = self._sample(rng)
@@ -369,12 +368,8 @@ def target_reach_features(obs: Observation, memory: dict[str, Any]) -> dict[str,
         size = GOAL_SIZE_M.get(obs.task_id)
         width = (memory["goal_w"] if size else pieces[0].bbox[2] - pieces[0].bbox[0])
         memory["px_per_m"] = width / (size or 2 * CUBE_HALF)
-    near = [b for b in pieces if _touching(b.bbox, pieces[0].bbox, 4)]
+    near = pieces_of_largest(pieces)
     area = sum(b.area for b in near)  # the pieces' joint centroid (one piece: its own)
     centre = np.array([sum(b.area * b.u for b in near), sum(b.area * b.v for b in near)]) / area
     return {"top": ServoError(memory["goal_px"] - centre, memory["px_per_m"])}
 
-
-def _touching(a, b, gap: int) -> bool:
-    """Two boxes (x0, y0, x1, y1) within ``gap`` px of each other."""
-    return a[0] <= b[2] + gap and b[0] <= a[2] + gap and a[1] <= b[3] + gap and b[1] <= a[3] + gap

@@ -47,7 +47,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from recovlm import numerics
-from recovlm.perception.color import HSV_RANGES, Blob, blobs, mask
+from recovlm.perception.color import HSV_RANGES, Blob, blobs, mask, pieces_of_largest
 from recovlm.vlm._backend import finish_response
 from recovlm.vlm.base import ImagePart, Message, Usage, VLMResponse
 from recovlm.vlm.images import load_image
@@ -731,10 +731,7 @@ def _whole(image: np.ndarray, name: str) -> np.ndarray:
     found = _blobs(image, colour, min_area=3)
     if not found:
         raise LiteralReadError(f"nothing {colour} ({name}) is visible in the image")
-    a = found[0].bbox
-    near = [b for b in found if b.bbox[0] <= a[2] + 4 and a[0] <= b.bbox[2] + 4
-            and b.bbox[1] <= a[3] + 4 and a[1] <= b.bbox[3] + 4]
-    x0, y0, x1, y1 = _union(near)
+    x0, y0, x1, y1 = _union(pieces_of_largest(found))
     return np.array([(x0 + x1) / 2, (y0 + y1) / 2])
 
 
