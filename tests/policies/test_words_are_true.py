@@ -26,6 +26,7 @@ BARS = {  # metric, the bar of the method issue (per episode here: every episode
     "grasp-1d": ("success", lambda v: v == 1.0),
     "grasp-2d": ("success", lambda v: v == 1.0),
     "grasp-3d": ("success", lambda v: v == 1.0),
+    "grasp-3d-tape": ("success", lambda v: v == 1.0),  # the tape's words (all three axes)
 }
 
 

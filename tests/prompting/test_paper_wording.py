@@ -14,7 +14,8 @@ from recovlm.prompting import visual_elements_for
 from recovlm.prompting.answers import ALIGNED
 from recovlm.prompting.axes import task_axes
 from recovlm.prompting.builder import PromptBuilder
-from recovlm.prompting.release import read_amounts, read_axis, read_directions, image_words
+from recovlm.prompting.release import (image_keywords, image_words, read_amounts, read_axis,
+                                       read_directions)
 from recovlm.prompting.strategy import get_strategy, with_wording
 from recovlm.prompting.templates import PaperWordingError
 from recovlm.spec import spec_of
@@ -55,13 +56,14 @@ def test_image_words_follow_the_camera(spec):
 
 def test_the_release_parsing(spec):
     words = image_words(spec)
+    keys = image_keywords(words)
     ud, fb = task_axes(spec)
-    assert read_axis("The cube should go (downward).", ud, words) == {"action": "down"}
+    assert read_axis("The cube should go (downward).", ud, keys) == {"action": "down"}
     # its precedence: upward/above before downward, so a sentence with both reads "up"
-    assert read_axis("It is above the box; move (downward)", ud, words) == {"action": "up"}
-    assert read_axis("(left)", fb, words) == {"action": "backward"}
-    assert read_axis("they look similar", fb, words) == {"action": ALIGNED}
-    assert read_axis("no idea", fb, words) is None
+    assert read_axis("It is above the box; move (downward)", ud, keys) == {"action": "up"}
+    assert read_axis("(left)", fb, keys) == {"action": "backward"}
+    assert read_axis("they look similar", fb, keys) == {"action": ALIGNED}
+    assert read_axis("no idea", fb, keys) is None
     assert read_directions("Move (right, upward).", [ud, fb], words) == {
         "up/down".replace("/", "_"): "up", "forward_backward": "forward"}
     assert read_directions("right and up", [ud, fb], words) is None

@@ -289,11 +289,44 @@ def _pixel_alignment(task, obs) -> dict[str, float]:
 
 
 @pytest.mark.parametrize("tid,seed", ALIGNED_CASES)
-def test_at_the_pregrasp_pose_the_tape_meets_the_box_in_the_pixels(tid, seed):
-    """The words of the prompt, checked in the rendered frames: side view, the red tape's front
-    end touches the near (left) side of the blue box and its centre is level with the box's
-    centre; top view, the midpoint of the two tapes is at the box's centre column."""
+def test_at_the_pregrasp_pose_the_drawn_marker_meets_the_box_in_the_pixels(tid, seed):
+    """The paper protocol's words, checked in the frame the policy gets, by colour alone: the
+    release's 31x11 px red bar ends in the column just left of the blue box's left side and
+    its centre is level with the box's centre; in the top view the 21x21 px red square is on
+    the box's centre column. The tape under it is not seen."""
     task = make_task(tid)
+    try:
+        obs = _at_pregrasp(task, seed)
+        side = obs.images["side"]
+        bx0, by0, bx1, by1 = largest_blob(side, "blue", min_area=60).bbox
+        bar = largest_blob(side, "red", min_area=3)
+        assert (bar.bbox[2] - bar.bbox[0], bar.bbox[3] - bar.bbox[1]) == (31, 11)
+        assert len(blobs(side, "red", min_area=3)) == 1  # no tape beside it
+        assert bx0 - bar.bbox[2] == 0  # bbox ends one past the bar: the bar's last column is bx0 - 1
+        assert abs(bar.v - (by0 + by1 - 1) / 2) <= 1.0
+        if "top" in obs.images:
+            tx0, _, tx1, _ = largest_blob(obs.images["top"], "blue", min_area=60).bbox
+            square = largest_blob(obs.images["top"], "red", min_area=3)
+            assert square.bbox[2] - square.bbox[0] == 21
+            assert abs(square.u - (tx0 + tx1 - 1) / 2) <= 1.0
+        np.testing.assert_allclose(task.alignment_error_px(), 0.0, atol=0.5)
+        # in the world: the fingertips in front of the bottle, level with it, centred on it
+        front = task._bottle_start[0] - G.BOTTLE_RADIUS
+        tip = task.world.ee_pos()[0] + task._tape_front_offset[0]
+        assert 0.025 < front - tip < 0.035  # the bar reaches 15 px past the tape's centre
+        assert abs(task._pregrasp[2] - task._bottle_start[2]) < 0.012
+        assert abs(task._pregrasp[1] - task._bottle_start[1]) < 0.002
+    finally:
+        task.close()
+
+
+@pytest.mark.parametrize("tid,seed", ALIGNED_CASES)
+def test_at_the_pregrasp_pose_the_tape_meets_the_box_in_the_pixels(tid, seed):
+    """The -tape variants' words, checked in the rendered frames: side view, the red tape's
+    front end touches the near (left) side of the blue box and its centre is level with the
+    box's centre; top view, the midpoint of the two tapes is at the box's centre column."""
+    task = make_task(f"{tid}-tape")
+    tid = task.id.removesuffix("-tape")
     try:
         obs = _at_pregrasp(task, seed)
         px = _pixel_alignment(task, obs)

@@ -367,7 +367,8 @@ class PromptBuilder:
         if self.strategy.continuous and axis is not None:
             raise ValueError("the paper's release has no per-axis amounts to read; with "
                              "wording paper, original is one query")
-        return reader_for(self.task, kind, self.axes, axis)
+        return reader_for(self.task, kind, self.axes, axis,
+                          self.facts.get("paper_answer_words"))
 
     def _query(self, obs: Observation, name: str, kind: str, part: str, cams,
                schema: type[BaseModel] | None, axis: Axis | None = None,

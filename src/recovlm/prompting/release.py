@@ -62,13 +62,18 @@ def axis_side(task: Any, axis: Axis) -> str:
     return "horizontal" if mine & {"left", "right"} else "vertical"
 
 
-def read_axis(text: str, axis: Axis, words: dict[str, str]) -> dict[str, Any] | None:
-    """A per-axis summary: ``{"action": ...}``, ``aligned`` for stop/similar, ``None`` for
-    none of the words (both no move, as in the release)."""
+def image_keywords(words: dict[str, str]) -> list[tuple[str, str]]:
+    """``simple_parse_action``'s keywords in its order, each with the action it means here."""
+    return [(key, words[word]) for keys, word in _KEYWORDS if word in words for key in keys]
+
+
+def read_axis(text: str, axis: Axis, keywords: list[tuple[str, str]]) -> dict[str, Any] | None:
+    """A per-axis summary: ``{"action": ...}`` for the first keyword (in the release's order)
+    in the text that names one of this axis's actions, ``aligned`` for stop/similar, ``None``
+    for none of the words (both no move, as in the release)."""
     low = text.lower()
-    for keys, word in _KEYWORDS:
-        action = words.get(word)
-        if action in axis.actions and any(k in low for k in keys):
+    for key, action in keywords:
+        if action in axis.actions and key in low:
             return {"action": action}
     if "stop" in low or "similar" in low:
         return {"action": ALIGNED}
@@ -102,9 +107,13 @@ def read_amounts(text: str, task: Any, words: dict[str, str]) -> dict[str, Any] 
     return {"dx": float(move[0]), "dy": float(move[1]), "dz": float(move[2])}
 
 
-def reader_for(task: Any, kind: str, axes: list[Axis], axis: Axis | None) -> Reader:
+def reader_for(task: Any, kind: str, axes: list[Axis], axis: Axis | None,
+               answer_words: dict[str, str] | None = None) -> Reader:
     """The release's reading of a query's answer: ``kind`` is ``amounts`` (original),
-    ``directions`` (the one-query relative) or ``axis`` (a per-axis answer)."""
+    ``directions`` (the one-query relative) or ``axis`` (a per-axis answer). A task whose
+    release words name its actions (the grasps' forward, backward...) gives them as
+    ``answer_words`` (task.yaml ``paper_answer_words``: keyword -> action, in the release's
+    order); the others' words are the image's directions."""
     words = image_words(task)
     if kind == "amounts":
         return lambda text: read_amounts(text, task, words)
@@ -112,4 +121,5 @@ def reader_for(task: Any, kind: str, axes: list[Axis], axis: Axis | None) -> Rea
         return lambda text: read_directions(text, axes, words)
     if axis is None:
         raise ValueError("a per-axis reading needs its axis")
-    return lambda text: read_axis(text, axis, words)
+    keywords = list(answer_words.items()) if answer_words else image_keywords(words)
+    return lambda text: read_axis(text, axis, keywords)

@@ -171,8 +171,9 @@ def task_facts(task_id: str, prompt_dir: str | None = None) -> dict[str, Any]:
     """``motion/<task-id>/task.yaml`` (first found on the search path), or ``{}``.
 
     A file may say ``extends: <folder>`` to start from ``motion/<folder>/task.yaml`` (e.g. the
-    three grasp variants share ``motion/grasp/task.yaml``): its own keys win, and mappings
-    (``names``, ``elements``, ``cameras``...) are merged key by key.
+    three grasp variants share ``motion/grasp/task.yaml``), or ``extends: [a, b]`` to start
+    from both, ``b`` over ``a``: its own keys win, and mappings (``names``, ``elements``,
+    ``cameras``...) are merged key by key.
     """
     return _load_facts(task_id, prompt_dir, ())
 
@@ -186,18 +187,24 @@ def _load_facts(name: str, prompt_dir: str | None, seen: tuple[str, ...]) -> dic
             data = plainyaml.load(path.read_text()) or {}
             if not isinstance(data, dict):
                 raise ValueError(f"{path}: expected a mapping")
-            base_name = data.pop("extends", None)
-            if base_name is None:
-                return data
-            base = _load_facts(str(base_name), prompt_dir, (*seen, name))
-            if not base:
-                raise FileNotFoundError(f"{path}: extends {base_name!r}, but there is no "
-                                        f"motion/{base_name}/task.yaml")
-            merged = dict(base)
-            for key, value in data.items():
-                if isinstance(value, dict) and isinstance(merged.get(key), dict):
-                    merged[key] = {**merged[key], **value}
-                else:
-                    merged[key] = value
-            return merged
+            bases = data.pop("extends", None)
+            merged: dict[str, Any] = {}
+            for base_name in [] if bases is None else bases if isinstance(bases, list) else [bases]:
+                base = _load_facts(str(base_name), prompt_dir, (*seen, name))
+                if not base:
+                    raise FileNotFoundError(f"{path}: extends {base_name!r}, but there is no "
+                                            f"motion/{base_name}/task.yaml")
+                merged = _merge_facts(merged, base)
+            return _merge_facts(merged, data)
     return {}
+
+
+def _merge_facts(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over``'s keys win; mappings are merged key by key."""
+    merged = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(merged.get(key), dict):
+            merged[key] = {**merged[key], **value}
+        else:
+            merged[key] = value
+    return merged

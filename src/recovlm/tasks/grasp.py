@@ -138,6 +138,12 @@ GRASP_Y_SHIFT = 0.0  # the pads close symmetrically about this sideways offset o
 #: view, from the robot's right) the tape on the right finger, the one facing the camera
 TAPES = ("kve_gripper_tape_left", "kve_gripper_tape_right")
 SIDE_TAPE = "kve_gripper_tape_right"
+#: the release's drawn markers, half width and half height in pixels (cv2.rectangle from
+#: centre - half to centre + half, filled): gpt_action_grasp_combine*.py
+DRAWN_MARKER_HALF_PX = {"side": (15, 5), "top": (10, 10)}
+DRAWN_MARKER_RGB = (255, 0, 0)
+#: the gripper's key visual element for each kind of marker
+GRIPPER_ELEMENT = {"drawn": "gripper_marker", "tape": "gripper_tape"}
 LIFT = 0.10
 IK_SEED_X = 0.62
 APPROACH_MOVES = 5
@@ -200,7 +206,11 @@ class GraspTask(DetectorBoxTask):
     """Shared scene, grasp execution and metrics of the three grasp variants."""
 
     protocol: ClassVar[MotionProtocol]
-    visual_elements = ("detector_box", "gripper_tape")
+    #: the gripper's key visual element: ``drawn``, the release's red rectangles drawn on the
+    #: frame over the fingertips (the paper protocol: :data:`DRAWN_MARKER_HALF_PX`), or
+    #: ``tape``, red tape painted on the fingers (the ``-tape`` variants, recovlm's)
+    marker_kind: ClassVar[str] = "drawn"
+    visual_elements = ("detector_box", "gripper_marker")
     detect_objects = {DETECT_LABEL: ("bottle",)}
     SQUEEZE = 0.10  # rad past first contact: the grip force of a force-limited gripper
     lower_is_better = {"success": False, "knocked_over": True, "grasp_pose_distance_m": True,
@@ -212,6 +222,7 @@ class GraspTask(DetectorBoxTask):
 
     def __init_subclass__(cls, **kwargs):
         super().__init_subclass__(**kwargs)
+        cls.visual_elements = ("detector_box", GRIPPER_ELEMENT[cls.marker_kind])
         if "protocol" in cls.__dict__:  # the ceiling follows from each variant's step schedule
             cls.ceiling = {"success": 1.0, "knocked_over": 0.0,
                            "grasp_pose_distance_m": pose_distance_ceiling(cls.protocol, cls.effects)}
@@ -250,6 +261,9 @@ class GraspTask(DetectorBoxTask):
         add_camera(spec, SIDE_CAMERA)
         add_camera(spec, TOP_CAMERA)
         world = self.make_world(spec)
+        if self.marker_kind == "drawn":  # the tape only anchors the drawn marker: unseen
+            for name in TAPES:
+                world.model.geom_rgba[world.model.geom(name).id, 3] = 0.0
         self._measure_tapes(world)
         return world
 
@@ -322,7 +336,59 @@ class GraspTask(DetectorBoxTask):
         minus the outline's centre column. The tape's front end is its projection (it is the
         rightmost point of the hand), the centres are measured in segmentation renderings."""
         boxes = self.bottle_boxes() if boxes is None else boxes
-        return self._tape_features(self.world.ee_pos()) - self._alignment_targets(boxes)
+        return self._features(self.world.ee_pos()) - self._alignment_targets(boxes)
+
+    def _features(self, pinch) -> np.ndarray:
+        """The three alignment features where the hand is now (see :meth:`alignment_error_px`):
+        of the drawn markers, or of the tape as the cameras see it."""
+        if self.marker_kind == "drawn":
+            return self._drawn_features(self._marker_points())
+        return self._tape_features(pinch)
+
+    # ----------------------------------------------------- the drawn markers
+    def _marker_points(self, pinch=None) -> dict[str, np.ndarray]:
+        """Where each drawn marker is centred, in the world: in the side view on the tape
+        facing the camera, in the top view midway between the two tapes (the release draws
+        its marker on the one pink tape its camera sees); with ``pinch``, where they would be
+        with the hand horizontal at that pinch point."""
+        if pinch is None:
+            at = {t: self.world.data.geom(t).xpos.copy() for t in TAPES}
+        else:
+            at = {t: np.asarray(pinch, float) + self._tape_offset[t] for t in TAPES}
+        return {SIDE_CAMERA.name: at[SIDE_TAPE], TOP_CAMERA.name: np.mean(list(at.values()), axis=0)}
+
+    def _drawn_features(self, points: dict[str, np.ndarray]) -> np.ndarray:
+        """Side view: the column just past the drawn bar's right end (its centre's pixel plus
+        the half width, plus one: as for the tape, 0 error is the bar ending in the column
+        before the outline's first) and its centre row; top view: the square's centre column.
+        ``project()`` puts pixel i at [i, i + 1); a marker is centred on the pixel its point
+        falls in."""
+        w = self.world
+        side = w.project(SIDE_CAMERA.name, points[SIDE_CAMERA.name]) - 0.5
+        top = w.project(TOP_CAMERA.name, points[TOP_CAMERA.name]) - 0.5
+        return np.array([side[0] + DRAWN_MARKER_HALF_PX[SIDE_CAMERA.name][0] + 1, side[1], top[0]])
+
+    def marker_px(self, cam: str) -> tuple[int, int]:
+        """The pixel (column, row) the drawn marker of ``cam`` is centred on now."""
+        u, v = self.world.project(cam, self._marker_points()[cam])
+        return int(math.floor(u)), int(math.floor(v))
+
+    def annotate(self, images: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The detector's box, then (as the release does, over everything) a filled red
+        rectangle on the gripper in each view: 30x10 px in the side view, 20x20 px in the top."""
+        import cv2
+
+        images = super().annotate(images)
+        if "gripper_marker" not in self.enabled_elements:
+            return images
+        out = dict(images)
+        for cam, (hw, hh) in DRAWN_MARKER_HALF_PX.items():
+            if cam in images:
+                u, v = self.marker_px(cam)
+                frame = np.ascontiguousarray(images[cam]).copy()
+                cv2.rectangle(frame, (u - hw, v - hh), (u + hw, v + hh), DRAWN_MARKER_RGB, -1)
+                out[cam] = frame
+        return out
 
     def _tape_features(self, pinch) -> np.ndarray:
         w = self.world
@@ -351,6 +417,8 @@ class GraspTask(DetectorBoxTask):
         target = self._alignment_targets(boxes)
 
         def projected(q) -> np.ndarray:  # pixel indices of the projected features (approximate)
+            if self.marker_kind == "drawn":
+                return self._drawn_features(self._marker_points(q))
             front = w.project(SIDE_CAMERA.name, q + self._tape_front_offset)[0]
             row = w.project(SIDE_CAMERA.name, q + self._tape_offset[SIDE_TAPE])[1] - 0.5
             top = np.mean([w.project(TOP_CAMERA.name, q + self._tape_offset[t])[0] for t in TAPES]) - 0.5
@@ -366,7 +434,7 @@ class GraspTask(DetectorBoxTask):
         w.teleport_ee([IK_SEED_X, p[1], p[2]], HORIZONTAL)  # a seed pose the IK reaches from home
         for _ in range(6):
             w.teleport_ee(p, HORIZONTAL)
-            r = self._tape_features(p) - target
+            r = self._features(p) - target
             if np.max(np.abs(r)) < 0.1:
                 break
             p -= numerics.solve(jac, r)
@@ -533,7 +601,8 @@ class GraspTask(DetectorBoxTask):
         return self._dist_at_finish
 
     def description(self) -> dict[str, str]:
-        return {"tool": "the red tape on the gripper", "target": "the blue box",
+        tool = "the red marker" if self.marker_kind == "drawn" else "the red tape"
+        return {"tool": f"{tool} on the gripper", "target": "the blue box",
                 "goal": "the water bottle in the blue box", "detector": self.detector.name}
 
 
@@ -627,6 +696,32 @@ class GraspThreeD(GraspTask):
         return 2, bottle_y, offset
 
 
+# recovlm's physical tape in place of the release's drawn markers: the grasp tasks as they
+# were before the paper protocol drew them (same frames, same episodes)
+@register_task
+class GraspOneDTape(GraspOneD):
+    id = "grasp-1d-tape"
+    title = "Object Grasp 1D (taped gripper)"
+    gym_id = "recovlm/Grasp1DTape-v0"
+    marker_kind = "tape"
+
+
+@register_task
+class GraspTwoDTape(GraspTwoD):
+    id = "grasp-2d-tape"
+    title = "Object Grasp 2D (taped gripper)"
+    gym_id = "recovlm/Grasp2DTape-v0"
+    marker_kind = "tape"
+
+
+@register_task
+class GraspThreeDTape(GraspThreeD):
+    id = "grasp-3d-tape"
+    title = "Object Grasp 3D (taped gripper)"
+    gym_id = "recovlm/Grasp3DTape-v0"
+    marker_kind = "tape"
+
+
 # ------------------------------------------------- the reference controller's perception
 
 # Grasp: a fact the task description states (the bottle's width) gives the image scale; the
@@ -647,7 +742,7 @@ def _bottle_px_per_m(box: tuple[int, int, int, int]) -> float:
     return (x1 - x0 - 2 * (BOX_PAD_PX + 1)) / BOTTLE_WIDTH_M
 
 
-@features_for("grasp-1d", "grasp-2d", "grasp-3d")
+@features_for("grasp-1d", "grasp-2d", "grasp-3d", "grasp-1d-tape", "grasp-2d-tape", "grasp-3d-tape")
 def grasp_features(obs: Observation, memory: dict[str, Any]) -> dict[str, ServoError]:
     """The red tape to the blue box, as the prompt states the alignment: in the side view the
     tape's front (right) end touches the box's left side and the tape's centre is level with

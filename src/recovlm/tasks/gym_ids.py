@@ -24,6 +24,9 @@ GYM_TASKS: dict[str, tuple[str, int]] = {
     "recovlm/Grasp1D-v0": ("grasp-1d", 15),
     "recovlm/Grasp2D-v0": ("grasp-2d", 15),
     "recovlm/Grasp3D-v0": ("grasp-3d", 15),
+    "recovlm/Grasp1DTape-v0": ("grasp-1d-tape", 15),
+    "recovlm/Grasp2DTape-v0": ("grasp-2d-tape", 15),
+    "recovlm/Grasp3DTape-v0": ("grasp-3d-tape", 15),
     "recovlm/LegoAssembly-v0": ("lego-assembly", 20),
 }
 ENTRY_POINT = "recovlm.tasks.gym_env:MotionEnv"

@@ -667,10 +667,14 @@ class LiteralClient:
 _RELEASE_ASK = re.compile(r"move (?P<tool>the [\w ]+?) it is holding (?P<dirs>[^?]*?)\s*"
                           r"to reach (?P<goal>[^?]+)\?")
 #: its rotation: "... in which direction the red marker should move horizontally (left or
-#: right) to get closer to the blue detected object?"
+#: right) to get closer to the blue detected object?"; its grasps: "... should move
+#: horizontally (right for forward or left for backward) to reach the blue bounding box?"
 _RELEASE_ASK_MARKER = re.compile(r"in which direction (?P<tool>the [\w ]+?) should move "
-                                 r"(?P<dirs>[^?]*?)\s*to get closer to (?P<goal>[^?]+)\?")
-_RELEASE_OPTION = re.compile(r"^\s*-\s*\((?P<word>left|right|upward|downward)\)\s*$", re.M)
+                                 r"(?P<dirs>[^?]*?)\s*to (?:get closer to|reach) (?P<goal>[^?]+)\?")
+_RELEASE_OPTION = re.compile(r"^\s*-\s*\((?P<word>left|right|upward|downward|forward|backward)\)\s*$",
+                             re.M)
+#: "(right for forward or left for backward)": the answer word the question gives each side
+_RELEASE_SIDE_WORD = re.compile(r"\b(?P<side>left|right|upward|downward) for (?P<word>\w+)")
 _COLOUR_THING = re.compile(r"\b(?P<c>red|green|blue|yellow) (?P<n>\w+)")
 
 
@@ -691,21 +695,25 @@ def _release_answer(reading: _Reading) -> str | None:
     if goal is None:
         return "I cannot tell: the words name no colour for the target."
     image = next(iter(reading.images.values()))
+    noun = "box" if goal.group("n") == "bounding" else goal.group("n")  # "blue bounding box"
     try:
         tool = _whole(image, ask.group("tool"))
-        target = _find(image, f"the {goal.group('c')} {goal.group('n')}")
+        target = _find(image, f"the {goal.group('c')} {noun}")
     except LiteralReadError as err:
         return f"I cannot tell: {err}."
     dx, dy = target.center - tool
-    words = {"horizontal": "right" if dx > 0 else "left",
-             "vertical": "downward" if dy > 0 else "upward"}
+    said_as = {m["side"]: m["word"] for m in _RELEASE_SIDE_WORD.finditer(ask.group("dirs"))}
+    words = {side: said_as.get(w, w) for side, w in
+             (("horizontal", "right" if dx > 0 else "left"),
+              ("vertical", "downward" if dy > 0 else "upward"))}
     offered = set(_RELEASE_OPTION.findall(reading.question))
     if reading.question == reading.first_question:  # the reasoning (or only) query
         sides = [side for side, said in (("horizontal", "horizontally"), ("vertical", "vertically"))
                  if said in ask.group("dirs")]
     else:  # the summary turn: the sides its options offer
-        sides = [side for side, pair in (("horizontal", {"left", "right"}),
-                                         ("vertical", {"upward", "downward"})) if pair & offered]
+        pairs = {"horizontal": {"left", "right"}, "vertical": {"upward", "downward"}}
+        sides = [side for side, pair in pairs.items()
+                 if (pair | {said_as[w] for w in pair if w in said_as}) & offered]
     if not sides:
         return "I cannot tell which direction is asked for."
     said = " and ".join(f"{abs(dx if s == 'horizontal' else dy):.0f} px "
@@ -714,12 +722,8 @@ def _release_answer(reading: _Reading) -> str | None:
     answer = ", ".join(words[s] for s in sides)
     if reading.question != reading.first_question:  # "summarize ... into one of the options"
         return f"({answer})"
-    return (f"{ask.group('tool').capitalize()} is {said} {target_name(goal)} in the image, so "
+    return (f"{ask.group('tool').capitalize()} is {said} the centre of the {goal.group('c')} {noun} in the image, so "
             f"it should move ({answer}).")
-
-
-def target_name(goal: re.Match) -> str:
-    return f"the centre of the {goal.group('c')} {goal.group('n')}"
 
 
 def _whole(image: np.ndarray, name: str) -> np.ndarray:

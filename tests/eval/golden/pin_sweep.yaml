@@ -1,6 +1,6 @@
 # The pin sweep (tests/eval/test_pin_episodes.py): every motion task with the reference
 # controller and with the literal answerer (strategy full, and on target-reach in the paper's
-# words too), and task-level trials of both suites with the reference recoverer. Small enough
+# words too: target-reach, rotation, grasp-2d), the grasps' tape variants, and task-level trials of both suites with the reference recoverer. Small enough
 # to run in well under a minute.
 name: pin
 episodes: 2
@@ -9,7 +9,7 @@ save_frames: false
 groups:
   - name: reference
     tasks: [target-reach, target-reach-wide, rotation, rotation-wrist, lego-assembly, grasp-1d,
-            grasp-2d, grasp-3d]
+            grasp-2d, grasp-3d, grasp-1d-tape, grasp-2d-tape, grasp-3d-tape]
     policies: [reference]
   - name: literal
     tasks: [target-reach, rotation, lego-assembly, grasp-1d, grasp-2d, grasp-3d]
@@ -18,7 +18,7 @@ groups:
     models: ["literal:"]
     episodes: 1
   - name: literal-paper-words
-    tasks: [target-reach, rotation]
+    tasks: [target-reach, rotation, grasp-2d]
     policies: [vlm]
     strategies: [full]
     wording: [paper]

@@ -8,5 +8,5 @@ context: >-
   sideways. After the last step the gripper moves forward, closes on the bottle and lifts it.
 # shown with the key visual elements (tasks/grasp.py defines the pre-grasp pose by them)
 judge: >-
-  In the side view the gripper is at the right height when the centre of the red tape is
+  In the side view the gripper is at the right height when the centre of the red marker is
   level with (on the same image row as) the centre of the blue box.

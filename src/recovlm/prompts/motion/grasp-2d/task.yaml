@@ -2,14 +2,14 @@
 extends: grasp
 context: >-
   A water bottle stands at the front edge of one board of a shelf (the top, middle or bottom
-  one) in front of the robot, and the open gripper points horizontally at the shelf. Move the
-  gripper up or down and forward or backward until it is level with the middle of the bottle,
-  with its fingertips just in front of the bottle (about 1 cm); sideways it is already
-  centred on the bottle. Do not push into the bottle or the shelf. After the last step the
-  gripper moves forward, closes on the bottle and lifts it.
+  one) in front of the robot, and the open gripper points horizontally at the shelf. Move
+  the gripper up or down and forward or backward until it is level with the middle of the
+  bottle, with its fingertips just in front of the bottle; sideways it is already centred on
+  the bottle. Do not push into the bottle or the shelf. After the last step the gripper
+  moves forward, closes on the bottle and lifts it.
 # shown with the key visual elements (tasks/grasp.py defines the pre-grasp pose by them)
 judge: >-
-  In the side view the gripper is at the right height when the centre of the red tape is
+  In the side view the gripper is at the right height when the centre of the red marker is
   level with (on the same image row as) the centre of the blue box, and at the right
-  distance when the red tape reaches the blue box: the tape's front (right) end touches the
-  box's near (left) side.
+  distance when the red marker reaches the blue box: the marker's front (right) end touches
+  the box's near (left) side.
