@@ -74,14 +74,15 @@ def test_cases_command_repeats_rule_judge_and_bad_input(tmp_path, openai_server)
     base = ["cases", "--closed-set", str(cases), "--vlm", "openai:test-model", "--base-url",
             openai_server.url + "/v1", "--out", str(tmp_path / "o")]
     result = runner.invoke(app, base + ["--repeats", "1", "--judge", "rule",
-                                        "--sampling", "greedy"])
+                                        "--sampling", "greedy", "--wording", "paper"])
     assert result.exit_code == 0, result.output
     assert len(openai_server.requests) == 3 + 2  # no judge call: the rule judge is offline
     assert all(b["temperature"] == 0.0 and "max_tokens" not in b for b in openai_server.bodies)
     answers = json.loads((tmp_path / "o" / "pick_fail1_case1" / "answers.json").read_text())
     assert answers["grade"]["judge"]["judge"] == "rule" and answers["grade"]["analysis"]
     for bad, msg in ((["--repeats", "0"], "--repeats"), (["--sampling", "hot"], "--sampling"),
-                     (["--judge", "nope:"], "--judge")):
+                     (["--judge", "nope:"], "--judge"),
+                     (["--wording", "recovlm"], "its query.json")):
         result = runner.invoke(app, base + bad)
         assert result.exit_code == 2 and msg in result.output, result.output
 

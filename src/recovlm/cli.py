@@ -388,6 +388,7 @@ def cases_cmd(
     max_turns: int = typer.Option(50, help="Most turns a case may have (each turn resends the whole conversation); longer cases are refused"),
     resume: bool = typer.Option(False, help="Keep the cases in OUT whose answers are finished; run the others"),
     closed_set: bool = typer.Option(False, "--closed-set", help="Also ask for the failure id from the list (A closed set), on a branch of each conversation; not the paper's, and it resends every photo"),
+    wording: str = typer.Option("paper", help="paper: each case's own conversation (its query.json, the release's words); the only wording a photo case has"),
 ) -> None:
     """Run task-level cases in the paper's folder format (query.json + images) with a VLM."""
     from recovlm.cases.runner import run_cases
@@ -396,6 +397,10 @@ def cases_cmd(
     from recovlm.tasklevel.vlm_recoverer import sampling_params
     from recovlm.vlm.base import AuthenticationError, VLMError
 
+    if wording != "paper":
+        fail(f"--wording {wording}: a photo case is its own conversation, the words of its "
+             "query.json (the release's, --wording paper); recovlm's task-level words ask the "
+             "simulated trials: recovlm run lego-pick --policy vlm --wording recovlm")
     if repeats < 1:
         fail(f"--repeats (samples of each case's conversation) must be positive, got {repeats}")
     if max_turns < 1:

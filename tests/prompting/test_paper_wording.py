@@ -17,7 +17,7 @@ from recovlm.prompting.builder import PromptBuilder
 from recovlm.prompting.release import (image_keywords, image_words, read_amounts, read_axis,
                                        read_directions)
 from recovlm.prompting.strategy import get_strategy, with_wording
-from recovlm.prompting.templates import PaperWordingError
+from recovlm.prompting.templates import PaperWordingError, task_facts
 from recovlm.spec import spec_of
 from recovlm.tasks.registry import get_task_class, make_task
 from recovlm.vlm.literal import LiteralClient
@@ -119,6 +119,58 @@ def test_the_release_rotation_words(tmp_path):
     assert "should rotate to get closer to the blue bounding box" in texts
     spec = spec_of(get_task_class("rotation"))
     assert image_words(spec) == {"right": "rotate-left", "left": "rotate-right"}
+
+
+def test_the_release_grasp_words(tmp_path):
+    """The grasps in the release's words (combine_3d_grasp_prompt): one reasoning query and
+    summary per axis, the side view's "right for forward or left for backward" (this camera's
+    right is forward), the summaries' own options, read by the release's grasp keywords."""
+    from typer.testing import CliRunner
+    from recovlm.cli import app
+
+    result = CliRunner().invoke(app, ["prompts", "grasp-3d", "--wording", "paper", "--out",
+                                      str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    texts = "\n".join(p.read_text().split("===== system =====")[1]
+                      for p in sorted(tmp_path.glob("q*.txt")))
+    assert ("in which direction the red marker should move horizontally (right for forward or "
+            "left for backward) to reach the blue bounding box?") in texts
+    assert "should move vertically (upward or downward) to reach the blue bounding box?" in texts
+    assert "- (forward)\n    - (backward)" in texts and "- (left)\n    - (right)" in texts
+    assert "aligned" not in texts and "stop" not in texts
+    assert "determine the vertical movements of a robot arm" in texts
+    facts = task_facts("grasp-3d")
+    keys = list(facts["paper_answer_words"].items())
+    ud, lr, fb = task_axes(spec_of(get_task_class("grasp-3d")))
+    assert read_axis("Move it (forward).", fb, keys) == {"action": "forward"}
+    assert read_axis("(right)", fb, keys) is None  # an image word is not an action word here
+    assert read_axis("(right)", lr, keys) == {"action": "right"}
+    assert read_axis("It is below: (upward)", ud, keys) == {"action": "up"}
+    with pytest.raises(PaperWordingError, match="name its key visual elements"):
+        VLMPolicy(LiteralClient(), with_wording("decomposed", "paper"), "grasp-2d").reset(
+            spec_of(get_task_class("grasp-2d")).with_elements(False), 0)
+    with pytest.raises(PaperWordingError, match="no words for 'grasp-2d-tape'"):
+        VLMPolicy(LiteralClient(), with_wording("full", "paper"), "grasp-2d-tape").reset(
+            spec_of(get_task_class("grasp-2d-tape")).with_elements(True), 0)
+
+
+@pytest.mark.slow
+def test_the_literal_answerer_grasps_in_1d_under_the_release_words():
+    """The release's grasp words say "reach the blue bounding box" with no stopping point:
+    in 1D the literal reader meets the box's centre row by oscillating and grasps; along the
+    approach (2D, 3D) it goes for the box's centre, past the pre-grasp pose (measured in
+    docs/benchmarks.md)."""
+    strategy = get_strategy(with_wording("full", "paper"))
+    task = make_task("grasp-1d")
+    try:
+        policy = VLMPolicy(LiteralClient(), strategy, task)
+        eps = [run_episode(task, policy, s) for s in episode_seeds(0, 2)]
+    finally:
+        task.close()
+    assert all(ep["parse_failures"] == 0 for ep in eps)
+    assert all(ep["metrics"]["success"] == 1.0 for ep in eps), [ep["events"] for ep in eps]
+    answers = [q["answer"] for ep in eps for st in ep["steps"] for q in st["queries"]]
+    assert all(a.endswith(("(upward).", "(downward).", "(upward)", "(downward)")) for a in answers)
 
 
 def test_free_text_answers_move_the_cube_as_read():

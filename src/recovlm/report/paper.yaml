@@ -1,10 +1,11 @@
 # The paper's whole protocol (the paper's Tables I-III), plus the reference controller on
 # every motion task so the sweep also runs offline. Its tasks are the paper's (target-reach
-# with the paper's goal box, rotation turning the base); each model row is asked in the paper's
-# release words where the release has them (target-reach: all four rungs; rotation: full; the
-# task level: decomposed; `wording: paper`) and in recovlm's, beside each other; cells the
-# release has no words for are skipped with that reason. Cells whose task or policy is not in this
-# checkout are skipped with a reason (see DIR/bench.json).
+# with the paper's goal box, rotation turning the base, the grasps with the release's drawn
+# markers); each model row is asked in the paper's release words where the release has them
+# (target-reach: all four rungs; rotation and the grasps: full; the task level: decomposed;
+# `wording: paper`) and in recovlm's, beside each other; cells the release has no words for
+# are skipped with that reason. Cells whose task or policy is not in this checkout are skipped
+# with a reason (see DIR/bench.json).
 #   recovlm bench paper --out runs/paper --dry-run          # what the model cells would cost
 #   recovlm bench paper --out runs/paper --policies reference
 name: paper
@@ -58,7 +59,7 @@ groups:
   # every step and oscillates about the goal, as the paper reports of GPT-4o
   - name: words-ceiling-paper
     table: I
-    tasks: [target-reach, rotation]
+    tasks: [target-reach, rotation, grasp-1d, grasp-2d, grasp-3d]
     policies: [vlm]
     strategies: [full]
     wording: [paper]

@@ -6,30 +6,36 @@ front of the robot; the bottom board is raised so that the table is far outside 
 tolerance. A water bottle (a cylinder 4 cm across and 12 cm tall with a round cap, 0.155 kg)
 stands on one board, its front flush with the board's front edge (its axis 2 cm behind it).
 The gripper points horizontally at the shelf (approach axis +x, fingers closing along y), open
-(8.6 cm between the pads). Red tape on the fingertips and a blue detector box around the
-bottle (oracle detector by default; the outline is drawn 3 px outside the bottle) are the key
-visual elements. The policy moves the gripper to the **pre-grasp pose**, which is defined in
-the images, as the prompt states it:
+(8.6 cm between the pads). The key visual elements are the release's red marker, drawn on
+the frame over the fingertips (a filled 31x11 px bar in the side view, centred where the finger
+facing the camera carries its tape; a 21x21 px square midway between the fingertips in the top
+view: ``DRAWN_MARKER_HALF_PX``), and a blue detector box around the bottle (oracle detector by
+default; the outline is drawn 3 px outside the bottle). The ``-tape`` variants put red tape on
+the fingertips instead (recovlm's first grasp tasks, bit for bit). The policy moves the gripper
+to the **pre-grasp pose**, which is defined in the images, as the prompt states it:
 
-* side view (camera ``side``, from the robot's right; image right is forward, +x): the red
-  tape facing the camera (on the right finger) *reaches the blue box*: its front (right) end
-  touches the box's near (left) side; and the tape's centre is level with (on the same image
-  row as) the box's centre;
-* top view (camera ``top``, looking down; image right is -y): the midpoint between the two
-  red tapes is on the same image column as the box's centre.
+* side view (camera ``side``, from the robot's right; image right is forward, +x): the red bar
+  *reaches the blue box*: its right end is in the column just before the box's near (left)
+  side; and its centre is level with (on the same image row as) the box's centre;
+* top view (camera ``top``, looking down; image right is -y): the red square is on the same
+  image column as the box's centre.
 
-Each episode solves for this pose in the cameras' projection and renderings (the tape seen
-past the finger that hides part of it, the oracle's box with nothing in front of the bottle;
-:meth:`GraspTask.aligned_pose`); measured in the rendered frames by colour, the tape's end
-meets the box's side to the pixel, its centre is within 1 px of the box's centre row (within
-2.5 px for the whole red blob, which on the bottom and top boards also holds a sliver of the
-far finger's tape) and the tapes' midpoint within 0.3 px of the box's centre column. In the
-world this puts the fingertips 1.0 to 1.2 cm in front of the bottle (and of the boards, so the
-hand passes between levels), the pinch point within 1 mm of the bottle's axis sideways and
-within 0.9 cm of its middle in height (the box's centre is seen from below the top board and
-from above the bottom one), 3.8 to 3.9 cm short of the grasp point. After the last step (or
+With tape, the same with the tape facing the side camera (its front end, its centre as the
+camera sees it past the finger) and the midpoint between the two tapes from above.
+
+Each episode solves for this pose in the cameras' projection (and, for the tape, renderings:
+:meth:`GraspTask.aligned_pose`), against the oracle's box with nothing in front of the bottle;
+measured in the frames by colour, the bar ends in the column before the box and its centre row
+is within 1 px of the box's, the square within 1 px of the box's centre column (the tape: its
+end meets the box's side to the pixel, its centre within 1 px of the box's centre row and the
+tapes' midpoint within 0.3 px of the box's centre column). In the world this puts the
+fingertips 3.0 to 3.2 cm in front of the bottle with the drawn marker (the bar reaches 15 px
+past the tape's centre; 1.0 to 1.2 cm with the tape), the pinch point within 1 mm of the
+bottle's axis sideways and within 0.9 cm of its middle in height (the box's centre is seen
+from below the top board and from above the bottom one). After the last step (or
 ``stop``) the grasp runs in physics: the gripper advances from wherever it is along its
-approach axis by that distance (the pre-grasp pose's, logged as ``advance_m``), closes on the
+approach axis by the pre-grasp pose's distance to the grasp point (5.5 to 5.7 cm with the
+drawn marker, 3.8 to 3.9 cm with the tape; logged as ``advance_m``), closes on the
 bottle until both pads touch (a friction grip, no weld), and lifts 0.1 m.
 
 Actions (world frame): ``up`` +z, ``down`` -z, ``forward`` +x (towards the shelf),
@@ -37,7 +43,8 @@ Actions (world frame): ``up`` +z, ``down`` -z, ``forward`` +x (towards the shelf
 pinch point stays within x in [0.40, 0.76] m, y in [-0.25, 0.25] m, z in [0.09, 0.72] m (a
 safety box: a move past it is cut at the boundary and the log says so). Its floor keeps the
 hand off the table and is 10 cm below the bottom board's pre-grasp pose, its ceiling 10 to 11
-cm above the top board's and its front 11.5 cm beyond the pre-grasp depth, so a policy pressing
+cm above the top board's and its front 13.3 cm beyond the pre-grasp depth (11.5 cm with
+the tape), so a policy pressing
 one action against a wall ends outside the grasp tolerance.
 
 * ``grasp-1d``: up, down; the gripper starts at the right depth and side, at the wrong height;
