@@ -93,7 +93,7 @@ def test_the_pin_sweep_gives_the_golden_episodes(tmp_path, trials_root):
     want = json.loads(gzip.decompress(GOLDEN.read_bytes()))
     got = sweep_records(tmp_path / "pin")
     assert sorted(got) == sorted(want)
-    assert sum(len(v) for v in want.values()) == 34  # 24 episodes and 10 trials
+    assert sum(len(v) for v in want.values()) == 41  # 31 episodes and 10 trials
     for cell in want:
         diff = first_difference(got[cell], want[cell], cell)
         assert diff is None, f"the episodes changed: {diff}"

@@ -12,13 +12,14 @@ import recovlm  # noqa: F401  (GL backend before mujoco)
 from recovlm.sim.variation import LEVEL_SPECS, SceneVariation, check_level, degrade
 from recovlm.tasks.registry import make_task
 
-MOTION = ("target-reach", "target-reach-wide", "rotation", "rotation-wrist", "grasp-1d", "grasp-2d", "grasp-3d", "lego-assembly")
+MOTION = ("target-reach", "target-reach-wide", "rotation", "rotation-wrist", "grasp-1d", "grasp-2d",
+          "grasp-3d", "grasp-1d-tape", "grasp-2d-tape", "grasp-3d-tape", "lego-assembly")
 
 #: sha256 (first 16 hex digits) of each task's frames at seed 0, after reset and after its
 #: first action, rendered by the main branch before variation levels existed: clean must
 #: reproduce them bit for bit (target-reach's and rotation's are now target-reach-wide's and
-#: rotation-wrist's; the paper's target-reach and rotation are new, their frames recorded when
-#: they came). One was regenerated on purpose: grasp-3d's frame after its
+#: rotation-wrist's, the grasps' the -tape variants'; the paper's target-reach, rotation and
+#: drawn-marker grasps are new, their frames recorded when they came). One was regenerated on purpose: grasp-3d's frame after its
 #: first move, when the arm's solve left NumPy's BLAS for MuJoCo's routines (the move's last
 #: bits, and so its contacts, had depended on the CPU's OpenBLAS kernel; now they do not)
 CLEAN_FRAMES = {
@@ -26,10 +27,14 @@ CLEAN_FRAMES = {
     "target-reach-wide": ({"top": "dc8b8b1076c589a0"}, {"top": "6a11b6e301a84e27"}),
     "rotation": ({"front": "e70567ae5ce5dc4a"}, {"front": "f88562169fae0b36"}),
     "rotation-wrist": ({"top": "5c011cba71841f16"}, {"top": "066a20d65cdeef31"}),
-    "grasp-1d": ({"side": "d04cb1bf01caece1"}, {"side": "38ef9cd9b8977aaf"}),
-    "grasp-2d": ({"side": "1fa67b829ccfcc5f"}, {"side": "709d5b1d54bcb716"}),
-    "grasp-3d": ({"side": "8c23fec8974b750e", "top": "5ee30787d848b172"},
-                 {"side": "e88185613c94da31", "top": "499e7cb8d6e15e75"}),
+    "grasp-1d": ({"side": "d4d6dde31d8ff0e1"}, {"side": "a71965e0f48fdac1"}),
+    "grasp-2d": ({"side": "cce35f58a3207650"}, {"side": "f26131172087bd9a"}),
+    "grasp-3d": ({"side": "8fa8682a89a484fa", "top": "fb3687eae001d08e"},
+                 {"side": "f3dbf7477364e86b", "top": "0616e9b182a8988e"}),
+    "grasp-1d-tape": ({"side": "d04cb1bf01caece1"}, {"side": "38ef9cd9b8977aaf"}),
+    "grasp-2d-tape": ({"side": "1fa67b829ccfcc5f"}, {"side": "709d5b1d54bcb716"}),
+    "grasp-3d-tape": ({"side": "8c23fec8974b750e", "top": "5ee30787d848b172"},
+                      {"side": "e88185613c94da31", "top": "499e7cb8d6e15e75"}),
     "lego-assembly": ({"side": "179677c1310f1749", "top": "4053b817ffb8cc08"},
                       {"side": "2a4a100d6224b35f", "top": "ef49fba5be9cfbbb"}),
 }
@@ -47,12 +52,13 @@ VARIED_FRAMES = {
     ("rotation", "hard"): {"front": "ded2e862f1584bf9"},
     ("rotation-wrist", "mild"): {"top": "6459d3f122be4334"},
     ("rotation-wrist", "hard"): {"top": "08e428a057cdfa1e"},
-    ("grasp-1d", "mild"): {"side": "bdc1991a4b2106ff"},
-    ("grasp-1d", "hard"): {"side": "8b00724a7cb212e2"},
-    ("grasp-2d", "mild"): {"side": "4b055f830846e469"},
-    ("grasp-2d", "hard"): {"side": "a499dea4d3816e1d"},
-    ("grasp-3d", "mild"): {"side": "a1502d26cc945e1f", "top": "0b464ed5648a9829"},
-    ("grasp-3d", "hard"): {"side": "2b409770791758f4", "top": "9260be015c3da6b6"},
+    ("grasp-1d", "mild"): {"side": "f65ba25ae516d295"},
+    ("grasp-1d", "hard"): {"side": "77f1839b6e6e9879"},
+    ("grasp-2d", "mild"): {"side": "82702392f37e44b5"},
+    ("grasp-2d", "hard"): {"side": "b286c0ba20e19c7e"},
+    ("grasp-3d", "mild"): {"side": "0c15b9d0006138fb", "top": "8d852d44f88ecad6"},
+    ("grasp-3d", "hard"): {"side": "9aebffe81cb9bced", "top": "9b3bae6d7c4f414a"},
+    ("grasp-3d-tape", "mild"): {"side": "a1502d26cc945e1f", "top": "0b464ed5648a9829"},
     ("lego-assembly", "mild"): {"side": "95b27404c565f0d2", "top": "3da813cbf1076cb3"},
     ("lego-assembly", "hard"): {"side": "a917585fdcba2b12", "top": "11e0456a8cecf5f7"},
 }
