@@ -17,12 +17,12 @@ from typing import Any
 
 from recovlm.eval.config import BenchConfig, Cell
 from recovlm.eval.options import BenchOptions
-from recovlm.eval.wiring import cell_endpoint, cell_identity
+from recovlm.eval.wiring import cell_endpoint, cell_identity, wrap_policy_client
 from recovlm.vlm.options import ModelOptions
 
 
 def _repeats(cell: Cell) -> int:
-    from recovlm.tasklevel.cli import DEFAULT_REPEATS
+    from recovlm.tasklevel.recoverers import DEFAULT_REPEATS
 
     return int(dict(cell.options).get("repeats", DEFAULT_REPEATS))
 
@@ -69,6 +69,16 @@ def suite_render_keys(cell: Cell) -> list[Any]:
         return []
 
 
+def model_limiter(opts: BenchOptions) -> Any:
+    """The sweep's ``--rpm``/``--tpm`` for the task-level cells' model calls, which run in
+    this process (None: no limits)."""
+    if not (opts.rpm or opts.tpm):
+        return None
+    from recovlm.eval.ratelimit import RateLimiter
+
+    return RateLimiter(opts.rpm, opts.tpm)
+
+
 def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: BenchConfig,
                    on_trial: Callable[[dict[str, Any]], None] | None = None,
                    pool: Any = None) -> dict[str, Any]:
@@ -81,7 +91,7 @@ def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: BenchConfig,
     conversation) and ``sampling`` (``release`` | ``greedy``). ``pool``: the sweep's physics
     workers (:func:`recovlm.tasklevel.suite.physics_pool`), shared by its suite cells.
     """
-    from recovlm.tasklevel.cli import DEFAULT_REPLAN_ROUNDS, make_judge, make_recoverer
+    from recovlm.tasklevel.recoverers import DEFAULT_REPLAN_ROUNDS, make_judge, make_recoverer
     from recovlm.tasklevel.suite import run_suite
 
     o = dict(cell.options)
@@ -90,6 +100,9 @@ def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: BenchConfig,
                          replan_rounds=int(o.get("replan_rounds", DEFAULT_REPLAN_ROUNDS)),
                          sampling=o.get("sampling"))
     judge = make_judge(cell.policy, o.get("judge"), model)
+    limiter = model_limiter(opts)
+    for user in (rec, judge):  # the sweep's rate limits hold for the recoverer and its judge
+        wrap_policy_client(user, limiter)
     cell_out = out / cell.key
     cell_out.mkdir(parents=True, exist_ok=True)
     return run_suite(cell.task, rec, seeds=cell.episodes, seed=cell.seed, out=cell_out,
@@ -97,4 +110,5 @@ def run_task_level(cell: Cell, out: Path, opts: BenchOptions, cfg: BenchConfig,
                      failures=o.get("failures"), on_trial=on_trial, judge=judge,
                      repeats=_repeats(cell),
                      identity=cell_identity(cell, cell_endpoint(cell, opts, cfg.base_url)),
-                     workers=opts.workers, variation=cell.variation, pool=pool)
+                     workers=opts.workers, variation=cell.variation, pool=pool,
+                     concurrency=opts.max_concurrency if cell.model is not None else 1)

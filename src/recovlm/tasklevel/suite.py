@@ -33,7 +33,7 @@ import math
 import os
 import time
 from collections import deque
-from concurrent.futures import Executor, Future, ProcessPoolExecutor
+from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any, Callable, Protocol
 
@@ -320,9 +320,12 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
               repeats: int = 1, mode: dict[str, Any] | None = None,
               identity: dict[str, Any] | None = None, execute: bool = True,
               workers: int = 1, variation: str = "clean",
-              pool: Executor | None = None) -> dict[str, Any]:
+              pool: Executor | None = None, concurrency: int = 1) -> dict[str, Any]:
     """Run every (failure type incl. success, structure set, trial seed) trial of ``suite``,
     ``repeats`` times each, and grade it (A by ``judge``; default the offline rule judge).
+    Up to ``concurrency`` samples are answered and graded at once, in threads (a model's
+    latency is the slow part of a VLM cell; ``bench --max-concurrency``); the records, and
+    their order in the log, are the same at any concurrency.
 
     The trial seeds are ``seed .. seed + seeds - 1``. With ``resume``, samples already in
     ``out/episodes.jsonl`` are kept (the first copy of a trial id and repeat wins) and only
@@ -343,8 +346,9 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
     """
     if suite not in SUITES:
         raise ValueError(f"unknown task-level suite {suite!r}; choose from {sorted(SUITES)}")
-    if not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be a positive whole number, got {workers!r}")
+    for name, value in (("workers", workers), ("concurrency", concurrency)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be a positive whole number, got {value!r}")
     from recovlm.sim.variation import check_level
     variation = check_level(variation)
     if not isinstance(repeats, int) or repeats < 1:
@@ -365,7 +369,7 @@ def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str 
     with lock_output(out):
         return _run_suite(suite, recoverer, seeds, out, resume, seed, structure_sets, failures,
                           trials_root, on_trial, identity, judge, repeats, mode, execute,
-                          workers, variation, pool)
+                          workers, variation, pool, concurrency)
 
 
 def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: bool, seed: int,
@@ -374,7 +378,7 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
                identity: dict[str, Any], judge: Judge, repeats: int,
                mode: dict[str, Any] | None, execute: bool = True,
                workers: int = 1, variation: str = "clean",
-               shared: Executor | None = None) -> dict[str, Any]:
+               shared: Executor | None = None, concurrency: int = 1) -> dict[str, Any]:
     from recovlm.eval.runner import open_run
 
     done = _resumed_samples(out, open_run(out, identity, resume), resume)
@@ -385,7 +389,8 @@ def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: 
                              f"{[f.value for f in suite_failures(suite)]}")
     keys = trial_keys(suite, seeds, structure_sets, failures, seed=seed)
     pool = shared or (physics_pool(workers) if workers > 1 else None)
-    run = _SuiteRun(out / "episodes.jsonl", recoverer, judge, on_trial, execute, pool)
+    run = _SuiteRun(out / "episodes.jsonl", recoverer, judge, on_trial, execute, pool,
+                    concurrency)
     try:
         if pool is not None:  # render the missing trials in the workers, all at once
             list(pool.map(render_trial_job, [(suite, s, f, k, trials_root, variation)
@@ -432,21 +437,25 @@ def _is_outage(err: Exception) -> bool:
 
 
 class _SuiteRun:
-    """One suite's samples in order: each is answered, graded and (with ``execute``) its plan
-    executed, inline or, with a ``pool``, in the physics workers while the next is answered;
-    every sample lands in the log in order as soon as it is complete, so an error keeps what
-    finished before it (a resume then skips it)."""
+    """One suite's samples in trial order. Up to ``concurrency`` samples are answered and
+    graded at once in threads (the recoverer and the judge hold no per-trial state); a plan's
+    execution goes to the ``pool``'s physics workers as soon as its answer is in, or, without
+    a pool, runs here as the sample lands. A sample lands in the log as soon as it and every
+    sample before it are complete, so the log's order and records do not depend on the
+    concurrency, and an error or an outage keeps what landed before it (a resume runs the
+    rest; the samples in flight are not recorded)."""
 
     def __init__(self, log: Path, recoverer: Recoverer, judge: Judge,
                  on_trial: Callable[[dict], None] | None, execute: bool,
-                 pool: Executor | None) -> None:
+                 pool: Executor | None, concurrency: int = 1) -> None:
         self.log, self.recoverer, self.judge, self.on_trial = log, recoverer, judge, on_trial
-        self.execute, self.pool = execute, pool
+        self.execute, self.pool, self.concurrency = execute, pool, concurrency
         self.records: list[dict] = []
-        self.pending: deque[tuple[int, Future, Trial, TrialOutcome, dict, dict, float, int]] = deque()
+        self.pending: deque[tuple[int, Future, Trial, int]] = deque()
 
     def trials(self, suite: str, keys: list, repeats: int, done: dict[tuple[str, int], dict],
                trials_root: Path | None, variation: str) -> None:
+        threads = ThreadPoolExecutor(self.concurrency, thread_name_prefix="recovlm-trial")
         try:
             for s, f, k in keys:
                 trial = generate_trial(suite, s, f, k, root=trials_root, variation=variation)
@@ -454,17 +463,23 @@ class _SuiteRun:
                     if (trial.id, rep) in done:
                         self.records.append(done[trial.id, rep])
                     else:
-                        self.sample(trial, rep)
+                        self.records.append({})
+                        self.pending.append((len(self.records) - 1,
+                                             threads.submit(self.answer, trial, rep), trial, rep))
+                        self.flush(block=False)
             self.flush(block=True)
         except BaseException:
             try:  # what finished before the error is kept (a resume then skips it)
-                self.flush(block=True)
-            except Exception:
+                while self.pending and self.pending[0][1].done():
+                    self.land_head()
+            except BaseException:
                 pass
             raise
+        finally:
+            threads.shutdown(wait=False, cancel_futures=True)
 
-    def sample(self, trial: Trial, rep: int) -> None:
-        """Answer and grade one sample; execute its plan here or in the pool."""
+    def answer(self, trial: Trial, rep: int) -> tuple[TrialOutcome, dict, dict, float, Future | None]:
+        """Answer and grade one sample (in a thread); hand its plan to the pool's workers."""
         from .execution import grade_execution
 
         t0 = time.perf_counter()
@@ -482,28 +497,37 @@ class _SuiteRun:
                 raise
             # the judge failed otherwise: A unknown, scored 0, the error recorded
             metrics, info = grade_outcome(trial, outcome, _FailedJudge(self.judge.name, e))
-        self.records.append({})
-        index = len(self.records) - 1
-        if self.execute and self.pool is not None:
-            self.pending.append((index, self.pool.submit(grade_execution, trial, outcome),
-                                 trial, outcome, metrics, info, t0, rep))
-            self.flush(block=False)
-            return
-        if self.execute:
-            exec_metrics, info["execution"] = grade_execution(trial, outcome)
-            metrics.update(exec_metrics)
-        self.land(index, trial, outcome, metrics, info, t0, rep)
+        executing = (self.pool.submit(grade_execution, trial, outcome)
+                     if self.execute and self.pool is not None else None)
+        return outcome, metrics, info, t0, executing
 
     def flush(self, block: bool) -> None:
-        """Land the executed samples at the head of the queue (all of them with ``block``)."""
-        while self.pending and (block or self.pending[0][1].done()):
-            i, fut, trial, outcome, metrics, info, t0, rep = self.pending.popleft()
-            exec_metrics, info["execution"] = fut.result()
-            metrics.update(exec_metrics)
-            self.land(i, trial, outcome, metrics, info, t0, rep)
+        """Land the complete samples at the head of the queue (all of them with ``block``)."""
+        while self.pending and (block or self._ready(self.pending[0][1])):
+            self.land_head()
 
-    def land(self, i: int, trial: Trial, outcome: TrialOutcome, metrics: dict, info: dict,
-             t0: float, rep: int) -> None:
+    @staticmethod
+    def _ready(answering: Future) -> bool:
+        if not answering.done():
+            return False
+        if answering.exception() is not None:
+            return True  # raises when it lands
+        executing = answering.result()[4]
+        return executing is None or executing.done()
+
+    def land_head(self) -> None:
+        """Wait for the first sample in the queue (its answer, then its plan's execution)
+        and write it to the log."""
+        from .execution import grade_execution
+
+        i, answering, trial, rep = self.pending.popleft()
+        outcome, metrics, info, t0, executing = answering.result()
+        if executing is not None:
+            exec_metrics, info["execution"] = executing.result()
+            metrics.update(exec_metrics)
+        elif self.execute:
+            exec_metrics, info["execution"] = grade_execution(trial, outcome)
+            metrics.update(exec_metrics)
         rec = _record(trial, self.recoverer, outcome, metrics, info, time.perf_counter() - t0,
                       repeat=rep)
         append_episode(self.log, rec)
