@@ -24,7 +24,6 @@ import subprocess
 import sys
 import tempfile
 import time
-from pathlib import Path
 
 
 def one_run(src: str | None, args: argparse.Namespace) -> dict:

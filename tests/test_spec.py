@@ -4,6 +4,7 @@ makes the same queries from the spec as from the simulated task."""
 from __future__ import annotations
 
 import numpy as np
+import pydantic
 import pytest
 import yaml
 
@@ -102,7 +103,7 @@ def test_bad_spec_files(tmp_path):
 def test_spec_is_typed_and_frozen():
     spec = load_spec(MY_PUSH)
     assert isinstance(spec, TaskSpec)
-    with pytest.raises(Exception):
+    with pytest.raises(pydantic.ValidationError, match="frozen"):
         spec.id = "other"
 
 

@@ -9,13 +9,15 @@ non-zero exit code, never as a traceback.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, NoReturn, Optional
+from typing import TYPE_CHECKING, NoReturn, Optional
 
 import typer
 from rich.console import Console
 from rich.table import Table
+
+if TYPE_CHECKING:
+    from recovlm.eval.runner import MotionRun
 
 app = typer.Typer(add_completion=False, no_args_is_help=True,
                   help="Robot failure detection and recovery with vision-language models.")
@@ -225,20 +227,6 @@ def check_robot_run(task: str, robot: Optional[str], variation: str) -> bool:
     return True
 
 
-@dataclass
-class MotionRun:
-    """What one path runs, in the simulator or on a robot: the episode source, the policy,
-    the run's meta and identity (what its folder's results are results of), the progress
-    label, and the exit code of an outage."""
-
-    env: Any
-    policy: Any
-    meta: dict
-    identity: dict
-    label: str
-    outage_code: int = 2
-
-
 def run_motion(task: str, policy: str, strategy: Optional[str], model, *, episodes: int,
                seed: int, out: Path, resume: bool, frames: bool, openvla_url: Optional[str],
                unnorm_key: Optional[str], variation: str = "clean",
@@ -261,7 +249,7 @@ def run_motion(task: str, policy: str, strategy: Optional[str], model, *, episod
 def open_sim_run(task: str, policy: str, model, options: dict, seed: int,
                  variation: str) -> MotionRun:
     """The policy and the simulated task of ``recovlm run TASK``; a bad option is one line."""
-    from recovlm.eval.runner import run_identity
+    from recovlm.eval.runner import MotionRun, run_identity
     from recovlm.policies.factory import UnknownPolicyError, make_policy
     from recovlm.tasks.registry import UnknownTaskError, make_task
     from recovlm.vlm.base import VLMError

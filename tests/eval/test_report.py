@@ -14,9 +14,7 @@ from typer.testing import CliRunner
 from recovlm.cli import app
 from recovlm.eval.bench import BenchOptions, run_bench
 from recovlm.eval.config import load_plan
-from recovlm.eval.records import append_episode, write_json_atomic
 from recovlm.eval.report import write_report
-from recovlm.eval.runner import summarize
 from recovlm.eval.tables import load_cells, table_costs, table_three, write_tables
 
 runner = CliRunner()

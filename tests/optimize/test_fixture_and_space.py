@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from recovlm.eval.runner import run_episode
-from recovlm.optimize.space import SearchSpace, load_space
+from recovlm.optimize.space import load_space
 from recovlm.perception.color import blobs
 from recovlm.policies.vlm_policy import VLMPolicy
 from recovlm.prompting.strategy import get_strategy

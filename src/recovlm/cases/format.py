@@ -180,7 +180,7 @@ def _read_query_file(case_dir: Path) -> dict[str, Any]:
         json.dumps(data, ensure_ascii=False).encode("utf-8")
     except UnicodeEncodeError as err:
         raise CaseFormatError(f"{name}: {QUERY_FILE} holds {err.object[err.start:err.end]!r}, "
-                              "a lone surrogate escape, which is not text: fix the escape")
+                              "a lone surrogate escape, which is not text: fix the escape") from None
     return data
 
 

@@ -48,8 +48,6 @@ from .format import (MAX_TURNS, Case, CaseFormatError, discover_cases, label_fro
                      load_case)
 
 ANSWERS_FILE = "answers.json"
-#: the release's repeats per case (run_case_experiment_sequential's default)
-RELEASE_REPEATS = 5
 _PLAN_TURN = re.compile(r"\b(actions?|skills?)\b", re.I)
 _COLOR = re.compile(r"\b(green|red|blue|yellow|orange|purple|white|black)\b"
                     r"(?:\s+lego)?\s+(?:block|brick)", re.I)

@@ -52,7 +52,7 @@ def first_step_queries(task: str, strategy: str | None, max_side: int = 768
     """The first step's real queries for (task, strategy): each query's images and
     approximate input tokens (the conversation context a query carries counts)."""
     from recovlm.eval.ratelimit import estimate_request_tokens
-    from recovlm.eval.runner import episode_seeds
+    from recovlm.seeding import episode_seeds
     from recovlm.prompting.builder import PromptBuilder, visual_elements_for
     from recovlm.prompting.strategy import DEFAULT_STRATEGY, get_strategy
     from recovlm.tasks.registry import make_task
@@ -106,7 +106,7 @@ def estimate_task_level(c: Cell, per_image: int, output_tokens_per_turn: int = 2
     ``rule``) reads one text-only prompt with the analysis per sample.
     """
     from recovlm.skills.failures import FailureType
-    from recovlm.tasklevel.cli import DEFAULT_REPEATS, DEFAULT_REPLAN_ROUNDS
+    from recovlm.tasklevel.recoverers import DEFAULT_REPEATS, DEFAULT_REPLAN_ROUNDS
     from recovlm.tasklevel.judge import JudgeCase, is_rule_spec, judge_messages
     from recovlm.tasklevel.trials import SUITES, task_text, trial_keys
     from recovlm.tasklevel.vlm_recoverer import (DEFAULT_STRATEGY, PAPER, closed_set_text,

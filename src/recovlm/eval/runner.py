@@ -10,17 +10,18 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import imageio.v3 as iio
-import numpy as np
 
 from recovlm.eval.outdir import OutputDirError, check_identity, lock_output
 from recovlm.eval.records import (EpisodeLogError, append_episode, read_episodes, repair_tail,
                                   write_json_atomic)
 from recovlm.eval.stats import summarize_metric
 from recovlm.policies.base import Decision, Policy
+from recovlm.seeding import episode_seeds  # noqa: F401  (where the harness's users find it)
 from recovlm.tasks.base import MotionTask, Observation
 from recovlm.vlm.base import VLMError
 
@@ -31,17 +32,27 @@ from recovlm.vlm.base import VLMError
 FATAL_ERRORS = (VLMError,)
 
 
+
+@dataclass
+class MotionRun:
+    """What ``recovlm run`` runs for a motion task, in the simulator or on a robot: the
+    episode source, the policy, the run's meta and identity (what its folder's results are
+    results of), the progress label, and the exit code of an outage."""
+
+    env: Any
+    policy: Any
+    meta: dict
+    identity: dict
+    label: str
+    outage_code: int = 2
+
+
 def is_outage(err: BaseException) -> bool:
     """A model or server that failed after its retries (or refused the key, or a replay
     cache without the answer, or a cache that cannot be read): the run or sweep stops, and
     the episode is not recorded. A parse failure is not one: it is the model's answer."""
     from recovlm.vlm.base import ParseError
     return isinstance(err, FATAL_ERRORS) and not isinstance(err, ParseError)
-
-
-def episode_seeds(seed: int, episodes: int) -> list[int]:
-    """Per-episode seeds derived from the run seed: stable, distinct, independent of N."""
-    return [int(s) for s in np.random.SeedSequence(seed).generate_state(max(episodes, 1))][:episodes]
 
 
 def _save_frames(obs: Observation, frames_dir: Path | None, step: int, root: Path | None) -> dict[str, str]:

@@ -101,7 +101,7 @@ def pick_candidates(space: Any, out: Path, result: dict[str, Any], k: int | None
     less any that is the winner."""
     import optuna
 
-    from recovlm.optimize.run import trial_strategy
+    from recovlm.optimize.space import trial_strategy
     from recovlm.optimize.search import open_study
     from recovlm.prompting.strategy import get_strategy
 

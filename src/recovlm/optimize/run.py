@@ -37,7 +37,7 @@ from typing import Any, Callable
 from pydantic import BaseModel, ConfigDict
 
 from recovlm.optimize.evaluate import BudgetMeter, Evaluator, check_disjoint
-from recovlm.optimize.space import SearchSpace, record_space, run_space
+from recovlm.optimize.space import SearchSpace, record_space, run_space, trial_strategy
 from recovlm.prompting.strategy import Strategy, get_strategy, save_strategy_file
 
 
@@ -280,11 +280,6 @@ def select(study: Any, space: SearchSpace, val: Evaluator, top_k: int, log) -> d
         best = {**best, "val": best["train"], "val_from": "train (budget spent)"}
     return {**best, "candidates": [{k: v for k, v in r.items() if k != "strategy"}
                                    for r in scored]}
-
-
-def trial_strategy(space: SearchSpace, trial: Any) -> Strategy:
-    from dataclasses import replace
-    return replace(space.start_strategy(), name=f"trial-{trial.number}", **trial.params)
 
 
 def evolve(o: OptimizeOptions, space: SearchSpace, chosen: dict[str, Any], ev: dict,

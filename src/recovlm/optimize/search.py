@@ -64,7 +64,6 @@ def run_search(space: SearchSpace, train: Evaluator, meter: BudgetMeter, out: Pa
                log: Any = print):
     """Run (or continue) the Optuna search until ``trials`` trials are finished or the
     budget is spent; returns the study."""
-    import optuna
 
     study = open_study(out, resume, seed, prune_after)
     done = [t for t in study.trials if t.state.is_finished()]

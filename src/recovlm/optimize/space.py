@@ -207,3 +207,9 @@ def record_space(out: "str | Path", given: "str | Path | None", *, overwrite: bo
             text = text if n else f"{line}\n{text}"
         path.write_text(text, encoding="utf-8")
     return path
+
+
+def trial_strategy(space: SearchSpace, trial: Any) -> Strategy:
+    """The strategy an Optuna trial of ``space`` tried: the space's start with the trial's
+    parameters, named after the trial."""
+    return replace(space.start_strategy(), name=f"trial-{trial.number}", **trial.params)

@@ -18,7 +18,6 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
 
-import numpy as np
 
 from recovlm import numerics
 from recovlm.perception.servo import FEATURES, PerceptionError, ServoError, has_features

@@ -78,7 +78,7 @@ def write_dry_run(task_id: str, strategy: "str | Strategy", seed: int, out: str 
     """What the first step of ``task_id`` under ``strategy`` would send, written to ``out``
     (each query's text, JSON and images, then ``index.json``), so a prompt can be read
     before any model is paid for; returns the files written."""
-    from recovlm.eval.runner import episode_seeds
+    from recovlm.seeding import episode_seeds
     from recovlm.tasks.registry import make_task
 
     spec = get_strategy(strategy)

@@ -19,6 +19,8 @@ from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Literal
 
+from recovlm.tasks.style import ElementStyle
+
 ActionSpace = Literal["continuous", "discrete"]
 MarkerColor = Literal["default", "red", "yellow"]
 PositionWording = Literal["relative", "absolute"]
@@ -188,7 +190,7 @@ class Strategy:
                 if k != "name" and (k not in STYLE_PARTS or v != _DEFAULTS[k])}
 
     @property
-    def element_style(self) -> "ElementStyle":
+    def element_style(self) -> ElementStyle:
         """What the scene's key visual elements look like under this strategy."""
         return ElementStyle(self.marker_scale, self.marker_color, self.marker_opacity,
                             self.box_thickness, self.box_labels)
@@ -199,22 +201,6 @@ class Strategy:
 
     def to_dict(self) -> dict[str, Any]:
         return {"name": self.name, **self.parts()}
-
-
-@dataclass(frozen=True)
-class ElementStyle:
-    """The look of a task's key visual elements: what a simulated task applies to its marker
-    geoms and detector boxes (:meth:`recovlm.tasks.base.MotionTask.set_element_style`)."""
-
-    marker_scale: float = 1.0
-    marker_color: str = "default"
-    marker_opacity: float = 1.0
-    box_thickness: int = 2
-    box_labels: bool = True
-
-    @property
-    def is_default(self) -> bool:
-        return self == ElementStyle()
 
 
 _DEFAULTS = {f.name: f.default for f in fields(Strategy)}

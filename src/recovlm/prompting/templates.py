@@ -27,7 +27,6 @@ from typing import Any
 
 import jinja2
 import jinja2.nodes
-import yaml
 from jinja2.sandbox import ImmutableSandboxedEnvironment
 
 from recovlm import plainyaml

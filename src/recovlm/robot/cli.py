@@ -104,10 +104,9 @@ def resolve_spec(task: str):
 def open_robot_run(task: str, robot_url: str, policy: str, model: Any, options: dict,
                    seed: int, confirm: bool, console: Any, fail: Callable[..., NoReturn]) -> Any:
     """The policy and the robot episode source of ``recovlm run TASK --robot URL``, as a
-    :class:`recovlm.cli.MotionRun` for the one path that runs motion episodes; ``confirm``
+    :class:`recovlm.eval.runner.MotionRun` for the one path that runs motion episodes; ``confirm``
     waits for Enter before each episode. A bad spec, option or robot is one line."""
-    from recovlm.cli import MotionRun
-    from recovlm.eval.runner import run_identity
+    from recovlm.eval.runner import MotionRun, run_identity
     from recovlm.policies.factory import UnknownPolicyError, make_policy
     from recovlm.robot.client import RobotClient, RobotEpisode
     from recovlm.spec import SpecError

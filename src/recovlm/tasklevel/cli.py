@@ -14,19 +14,13 @@ from typing import Any, Callable, NoReturn
 from rich.console import Console
 from rich.table import Table
 
-from recovlm.registry import Registry, UnknownNameError
+from recovlm.skills.failures import SUITE_TITLES
 from recovlm.vlm.options import ModelOptions
 
-from .trials import SUITE_TITLES, SUITES
-
-PAPER_SEEDS = 5  # seeds per (structure set, failure type) in the paper
-DEFAULT_REPLAN_ROUNDS = 2
-#: samples per trial conversation: the paper's 15 per type are 3 sets x 5 seeds here, each
-#: seed sampled once (the release sampled each of its 3 photo cases 5 times)
-DEFAULT_REPEATS = 1
-#: the release's sampling for model runs (no temperature sent: the provider's default, 1 for
-#: OpenAI; max_tokens 512)
-DEFAULT_SAMPLING = "release"
+from .recoverers import (DEFAULT_REPEATS, DEFAULT_REPLAN_ROUNDS, DEFAULT_SAMPLING,  # noqa: F401
+                         PAPER_SEEDS, RECOVERERS, UnknownRecovererError, make_judge,
+                         make_recoverer)
+from .trials import SUITES
 
 
 def suite_rows() -> list[list[str]]:
@@ -36,44 +30,6 @@ def suite_rows() -> list[list[str]]:
               for t in SUITES),
             ["lego-build", "6 skills, monitored", "3-brick program", "one injected failure",
              "completed, detected, recovered, false alarms"]]
-
-
-def make_judge(policy: str, judge: str | None = None, model: ModelOptions | None = None):
-    """The grader of A: ``judge`` (``rule`` or ``BACKEND:MODEL``), by default the model under
-    test (``model.spec``) for a model policy and the offline rule judge for the reference; a
-    model judge is reached with ``model``'s transport."""
-    from .judge import make_judge as _make
-
-    model = model or ModelOptions()
-    return _make(judge, default=model.spec if policy == "vlm" else None, model=model)
-
-
-class UnknownRecovererError(UnknownNameError, ValueError):
-    """A policy that has no task-level recoverer."""
-
-
-#: task-level recoverers by policy name: constructors taking make_recoverer's options. Each
-#: recoverer module of :mod:`recovlm.tasklevel` registers its own with
-#: ``@RECOVERERS.register("name")`` (read from its source, imported when the name is used)
-RECOVERERS: Registry[Callable[..., Any]] = Registry(
-    "task-level recoverer", error=UnknownRecovererError, package="recovlm.tasklevel",
-    decorator="RECOVERERS.register")
-
-
-def make_recoverer(policy: str, strategy: str | None = None,
-                   model: ModelOptions | None = None,
-                   replan_rounds: int = DEFAULT_REPLAN_ROUNDS, sampling: str | None = None,
-                   closed_set: bool = True):
-    """A recoverer for ``policy`` (:data:`RECOVERERS`: reference | vlm).
-
-    ``model``: the model and its transport (spec, base URL, cache, timeout, image size,
-    retry budget); ``replan_rounds``: verified replanning rounds of the VLM recoverer (0
-    disables it); ``sampling``: ``release`` (default: as the release, no temperature,
-    max_tokens 512) or ``greedy``; ``closed_set``: the VLM also picks a failure id from the
-    list (``analysis_closed``)."""
-    return RECOVERERS.get(policy)(strategy=strategy, model=model or ModelOptions(),
-                                  replan_rounds=replan_rounds, sampling=sampling,
-                                  closed_set=closed_set)
 
 
 def _check_counts(policy: str, seeds: int, seed: int, repeats: int, sampling: str | None,
@@ -185,22 +141,6 @@ def print_tasklevel(summary: dict, console: Console) -> None:
             for k, v in pr.items() if v.get("mean") is not None))
 
 
-def make_monitor(policy: str, strategy: str | None = None, model: ModelOptions | None = None,
-                 sampling: str | None = None):
-    """The monitor of a build (:mod:`.monitor`) for ``policy``: the reference recoverer, or
-    the VLM recoverer built as for the suites (:func:`make_recoverer`) without verified
-    replanning (a build executes the plan and looks again instead) and without the
-    closed-set question (nothing in a build grades the named type: a request saved per look)."""
-    from .monitor import ReferenceMonitor, VLMMonitor
-
-    if sampling is not None and policy != "vlm":
-        raise ValueError(f"--sampling applies to --policy vlm only (the {policy} recoverer "
-                         "samples nothing)")
-    rec = make_recoverer(policy, strategy, model, replan_rounds=0, sampling=sampling,
-                         closed_set=False)
-    return VLMMonitor(rec) if rec.name == "vlm" else ReferenceMonitor()
-
-
 def run_lego_build(*, policy: str, strategy: str | None, model: ModelOptions,
                    episodes: int | None, seed: int, out: Path, resume: bool, rounds: int,
                    sampling: str | None, variation: str, console: Console,
@@ -219,6 +159,8 @@ def run_lego_build(*, policy: str, strategy: str | None, model: ModelOptions,
     if rounds < 0:
         fail(f"--replan-rounds (recovery rounds of a build) must be 0 or more, got {rounds}")
     try:
+        from .monitor import make_monitor
+
         monitor = make_monitor(policy, strategy, model, sampling)
     except (ValueError, VLMError) as err:
         fail(str(err))

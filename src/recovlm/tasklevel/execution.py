@@ -39,7 +39,7 @@ import numpy as np
 from pydantic import BaseModel, Field
 
 from recovlm import numerics
-from recovlm.sim.robot import GRIPPER_CLOSED, GRIPPER_PREFIX
+from recovlm.sim.robot import GRIPPER_PREFIX
 from recovlm.skills.library import (PreconditionError, Skill, SkillCall, SkillEffect,
                                     apply_effect, resolve_skill)
 from recovlm.skills.state import Brick, Location, ReferenceStructure, Slot, SymbolicState
@@ -61,9 +61,6 @@ GRASP_ABOVE_BOTTOM = 0.026  # pinch height above a brick's bottom face: the 34 m
 #                             clear whatever the brick stands on
 PLACE_GAP = 0.0004  # the held brick's bottom this far above its support when released: a
 #                    1.5 mm drop slid a brick by a millimetre on landing
-SWEEP_CLEARANCE = 0.005  # the closed fist's lowest point this far above the support's top,
-#                          so it pushes the fallen brick (lying, 32 mm tall), not the one beneath
-SWEEP_RUN = 0.2  # how far the fist pushes (m), from one side of the brick past the plate
 FINGER_DAMPING = 0.01  # N m s / rad on the 2F-85's six linkage joints while the executor runs:
 #                      shipped undamped, the passive joints chatter at every servo target
 #                      (finger speeds of 100+ rad/s), which shakes the arm so it never
@@ -471,15 +468,6 @@ class SkillExecutor:
         report.contacts = sorted(self._contacts)
         report.wall_s = round(time.perf_counter() - t0, 3)
         return report
-
-
-def _on_plate(pos) -> bool:
-    """Whether a brick centre lies over the baseplate (low enough to rest on it)."""
-    lo_x = scenes.PLATE_ORIGIN[0] + (scenes.PLATE_SLOTS_X[0] - 0.5) * scenes.SLOT_PITCH
-    hi_x = scenes.PLATE_ORIGIN[0] + (scenes.PLATE_SLOTS_X[1] + 0.5) * scenes.SLOT_PITCH
-    lo_y = scenes.PLATE_ORIGIN[1] + (scenes.PLATE_SLOTS_Y[0] - 0.5) * scenes.SLOT_PITCH
-    hi_y = scenes.PLATE_ORIGIN[1] + (scenes.PLATE_SLOTS_Y[1] + 0.5) * scenes.SLOT_PITCH
-    return lo_x <= pos[0] <= hi_x and lo_y <= pos[1] <= hi_y and pos[2] < 0.12
 
 
 def state_differences(expected: SymbolicState, observed: SymbolicState) -> list[str]:

@@ -22,6 +22,7 @@ from typing import Any, Protocol
 from pydantic import BaseModel, Field
 
 from recovlm.skills.state import PlacedBrick
+from recovlm.vlm.options import ModelOptions
 
 
 class Look(BaseModel):
@@ -120,3 +121,19 @@ class VLMMonitor:
         return Look(detected=bool(s.detected), failure_type=named,
                     reason=s.reason, plan=list(s.plan), calls=calls, cached_calls=cached,
                     cost_usd=cost, turns=out.turns)
+
+
+def make_monitor(policy: str, strategy: str | None = None, model: ModelOptions | None = None,
+                 sampling: str | None = None):
+    """The monitor of a build for ``policy``: the reference recoverer, or the VLM recoverer
+    built as for the suites (:func:`.recoverers.make_recoverer`) without verified replanning
+    (a build executes the plan and looks again instead) and without the closed-set question
+    (nothing in a build grades the named type: a request saved per look)."""
+    from .recoverers import make_recoverer
+
+    if sampling is not None and policy != "vlm":
+        raise ValueError(f"--sampling applies to --policy vlm only (the {policy} recoverer "
+                         "samples nothing)")
+    rec = make_recoverer(policy, strategy, model, replan_rounds=0, sampling=sampling,
+                         closed_set=False)
+    return VLMMonitor(rec) if rec.name == "vlm" else ReferenceMonitor()

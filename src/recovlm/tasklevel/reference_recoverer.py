@@ -49,7 +49,7 @@ from recovlm.skills.planner import NoPlanError, search_plan
 from recovlm.skills.state import Brick, PlacedBrick, ReferenceStructure, Slot, SymbolicState
 from recovlm.vlm.options import ModelOptions
 
-from .cli import RECOVERERS
+from .recoverers import RECOVERERS
 
 HSV: dict[str, list[tuple[tuple[int, int, int], tuple[int, int, int]]]] = {
     "red": [((0, 130, 50), (6, 255, 255)), ((172, 130, 50), (180, 255, 255))],

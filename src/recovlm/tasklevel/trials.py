@@ -23,7 +23,7 @@ from PIL import Image
 from pydantic import BaseModel, Field
 
 from recovlm.skills.failures import (FAILURES, PICK_FAILURES, PLACE_FAILURES, STRUCTURE_SETS,
-                                     SUITE_TITLES, SUITES, FailureScenario, FailureType,
+                                     SUITES, FailureScenario, FailureType,
                                      build_scenario)
 from recovlm.skills.state import Brick, ReferenceStructure, SymbolicState
 

@@ -55,7 +55,7 @@ from recovlm.vlm.base import ImagePart, Message, VLMClient, VLMResponse
 from recovlm.vlm.options import ModelOptions
 from recovlm.vlm.parsing import complete_structured
 
-from .cli import DEFAULT_SAMPLING, RECOVERERS
+from .recoverers import DEFAULT_SAMPLING, RECOVERERS
 from .suite import TrialOutcome
 from .trials import Trial
 

@@ -18,6 +18,7 @@ from recovlm import numerics
 from recovlm.sim.variation import TABLE_TILES, Distractor, SceneVariation
 from recovlm.sim.world import World
 from recovlm.spec import ProtocolSpec
+from recovlm.tasks.style import ElementStyle
 
 
 #: The paper's protocol for a task (actions, step limit, step size and its shrink factor):
@@ -104,7 +105,6 @@ class MotionTask(ABC):
                                         self.table_tiles)
         self.world = self.build_world()
         self.variation.bind(self.world)
-        from recovlm.prompting.strategy import ElementStyle
         self.element_style = ElementStyle()
         self.set_visual_elements(key_visual_elements)
         self.step_index = 0
@@ -174,12 +174,11 @@ class MotionTask(ABC):
         for gid, (element, rgba) in self._marker_rgba.items():
             m.geom_rgba[gid] = rgba if element in self.enabled_elements else (*rgba[:3], 0.0)
 
-    def set_element_style(self, style: "ElementStyle | None") -> None:
+    def set_element_style(self, style: ElementStyle | None) -> None:
         """Give the marker geoms of :attr:`marker_elements` the style's size (the flat
         geom's two long sides scaled, its thickness kept), colour and opacity, in place (no
         recompile); ``None`` or the default style restores the task's own look. Detector
         boxes read :attr:`element_style` when they are drawn."""
-        from recovlm.prompting.strategy import ElementStyle
         from recovlm.sim.scene import RED
 
         style = style or ElementStyle()

@@ -454,11 +454,6 @@ class RayExecutor:
         self.placement[key] = node
         return result
 
-    # -- what the tests and the benchmark read ---------------------------------------------
-    def service_stats(self) -> dict[str, Any]:
-        """Counters of the rate-limit and cache actors (while the executor is open)."""
-        return {k: self.ray.get(a.stats.remote()) for k, a in self.services.items()}
-
 
 #: what a physics task needs to find the trial cache the driver uses (the directory itself
 #: must be shared storage on a cluster of several machines; see docs/cluster.md)

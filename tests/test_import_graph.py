@@ -1,0 +1,107 @@
+"""The layout's rules, read from the source's imports (those inside functions too; imports for
+type checkers only are not imports): no circle of imports, nothing below the command line
+imports it, the prompting layer does not import the harness, and a task does not know how it
+is asked."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+SRC = Path(__file__).resolve().parents[1] / "src"
+
+
+def _modules() -> dict[str, Path]:
+    out = {}
+    for p in SRC.rglob("*.py"):
+        name = ".".join(p.relative_to(SRC).with_suffix("").parts)
+        out[name.removesuffix(".__init__")] = p
+    return out
+
+
+def _targets(mods: dict[str, Path], cur: str, node: ast.Import | ast.ImportFrom) -> list[str]:
+    if isinstance(node, ast.Import):
+        names = [a.name for a in node.names]
+    else:
+        base = node.module or ""
+        if node.level:
+            pkg = cur.split(".") if mods[cur].name == "__init__.py" else cur.split(".")[:-1]
+            pkg = pkg[: len(pkg) - (node.level - 1)]
+            base = ".".join(pkg + ([base] if base else []))
+        names = [f"{base}.{a.name}" if f"{base}.{a.name}" in mods else base for a in node.names]
+    out = []
+    for name in names:
+        while name and name not in mods:
+            name = name.rpartition(".")[0]
+        if name.startswith("recovlm") and name != cur:
+            out.append(name)
+    return out
+
+
+def import_graph() -> dict[str, set[str]]:
+    mods = _modules()
+    graph: dict[str, set[str]] = {m: set() for m in mods}
+    for m, path in mods.items():
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        typing_only = {id(x) for n in ast.walk(tree)
+                       if isinstance(n, ast.If) and "TYPE_CHECKING" in ast.unparse(n.test)
+                       for x in ast.walk(n)}
+        for node in ast.walk(tree):
+            if isinstance(node, (ast.Import, ast.ImportFrom)) and id(node) not in typing_only:
+                graph[m].update(_targets(mods, m, node))
+    return graph
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components of more than one module (Tarjan's algorithm)."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    on: set[str] = set()
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        on.add(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in on:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            comp = []
+            while True:
+                w = stack.pop()
+                on.discard(w)
+                comp.append(w)
+                if w == v:
+                    break
+            if len(comp) > 1:
+                found.append(sorted(comp))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_the_imports_form_no_circle():
+    assert circles(import_graph()) == []
+
+
+def test_circles_are_found():
+    """The check itself: a made-up graph with a circle has it."""
+    assert circles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c"]]
+
+
+def test_the_layers_import_downwards_only():
+    graph = import_graph()
+    above = {m: deps for m, deps in graph.items()}
+    assert [m for m, deps in above.items() if "recovlm.cli" in deps
+            and m not in ("recovlm.__main__",)] == []
+    assert [(m, d) for m, deps in above.items() if m.startswith("recovlm.prompting")
+            for d in deps if d.startswith(("recovlm.eval", "recovlm.cli"))] == []
+    assert [(m, d) for m, deps in above.items() if m.startswith("recovlm.tasks.")
+            for d in deps if d.startswith(("recovlm.prompting", "recovlm.eval", "recovlm.policies"))] == []
