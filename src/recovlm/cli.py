@@ -472,6 +472,14 @@ def bench_cmd(
     retry_budget: Optional[float] = typer.Option(None, help=RETRY_BUDGET_HELP),
     executor: Optional[str] = typer.Option(None, help="Where episodes run: local (worker processes here) | ray (a Ray cluster; pip install 'recovlm\\[ray]'); default: the config's executor, else local"),
     address: Optional[str] = typer.Option(None, help="With --executor ray: the cluster (auto, ray://host:10001); default: the config's address, else a Ray started here"),
+    episodes: Optional[int] = typer.Option(None, help="Episodes per cell in every group (task-level cells: trial seeds per structure set and failure type)"),
+    seed: Optional[int] = typer.Option(None, help="The run seed of every group (a group's own seeds list is dropped)"),
+    seeds: Optional[str] = typer.Option(None, help="Several run seeds for every group, comma-separated (one cell per seed)"),
+    strategies: Optional[str] = typer.Option(None, help="The prompt strategies of every model group, comma-separated (e.g. decomposed,full+wording=paper)"),
+    models: Optional[str] = typer.Option(None, help="The models of every model group, comma-separated BACKEND:MODEL specs"),
+    variation: Optional[str] = typer.Option(None, help="The scene variation levels of every group, comma-separated: clean | mild | hard"),
+    quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only where the results are"),
+    verbose: bool = typer.Option(False, "--verbose", "-v", help="Print the full tables (they are always written to OUT/tables.md)"),
 ) -> None:
     """Run a sweep (tasks x policies x strategies x models x seeds) from a config; write tables."""
     from recovlm.eval.outdir import accept_provenance_changes
@@ -481,7 +489,13 @@ def bench_cmd(
         fail("--workers and --max-concurrency must be at least 1")
     if (rpm is not None and rpm <= 0) or (tpm is not None and tpm <= 0):
         fail("--rpm and --tpm must be positive")
-    plan = load_bench_plan(config, tasks, policies, base_url, openvla_url, wording, judge)
+    if quiet and verbose:
+        fail("--quiet and --verbose: give one")
+    overrides = {"episodes": episodes, "seed": seed, "seeds": _ints(seeds, "--seeds"),
+                 "strategies": _split(strategies), "models": _split(models),
+                 "variation": _split(variation)}
+    plan = load_bench_plan(config, tasks, policies, base_url, openvla_url, wording, judge,
+                           overrides)
     # the command line's transport, the config's cache filling in where it says none
     transport = model_options(base_url=base_url, cache=cache or plan.config.cache,
                               cache_mode=cache_mode or plan.config.cache_mode, timeout=timeout,
@@ -502,15 +516,46 @@ def bench_cmd(
     opts = BenchOptions(workers=workers, max_concurrency=max_concurrency, rpm=rpm, tpm=tpm,
                         resume=resume, save_frames=frames, model=transport,
                         openvla_url=openvla_url, executor=executor, address=address)
-    print_sweep_result(run_sweep(plan, out, opts), out)
+    print_sweep_result(run_sweep(plan, out, opts), out, "quiet" if quiet else
+                       "verbose" if verbose else "summary")
 
 
-def print_sweep_result(result, out: Path) -> None:
-    """The sweep's tables, its failed episodes or cells, and where everything is; a sweep
-    with failures exits 1 (resume runs only what failed)."""
+def cell_headline(key: str, summary: dict) -> str:
+    """One line for a cell: its task's headline metric (the task-level suites: D, A, P) with
+    its 95% interval and n."""
+    metrics = summary.get("metrics") or {}
+    if summary.get("task") in ("lego-pick", "lego-place"):
+        names = ["detection", "analysis", "planning"]
+    else:
+        try:
+            from recovlm.tasks.registry import get_task_class
+
+            names = [get_task_class(summary.get("task", "")).protocol.metric]
+        except Exception:  # a task this checkout lacks, a lego-build: the first metric
+            names = list(metrics)[:1]
+    parts = []
+    for name in names:
+        m = metrics.get(name) or {}
+        if m.get("mean") is None:
+            continue
+        lo, hi = (m.get("ci95") or [None, None])[:2]
+        ci = f" [{lo:.3g}, {hi:.3g}]" if lo is not None and hi is not None else ""
+        parts.append(f"{name} {m['mean']:.3g}{ci}")
+    n = summary.get("episodes")
+    return f"{key}: {', '.join(parts) or 'no metric'}" + (f" (n={n})" if n is not None else "")
+
+
+def print_sweep_result(result, out: Path, detail: str = "summary") -> None:
+    """What a sweep did: ``verbose`` prints its tables, ``summary`` (the default) one line per
+    cell run, ``quiet`` neither; then its failed episodes or cells, and where everything is. A
+    sweep with failures exits 1 (resume runs only what failed)."""
     from rich.markup import escape
 
-    console.print((Path(out) / "tables.md").read_text(encoding="utf-8"), markup=False)
+    if detail == "verbose":
+        console.print((Path(out) / "tables.md").read_text(encoding="utf-8"), markup=False)
+    elif detail == "summary":
+        for key, summary in sorted(result.cells.items()):
+            console.print(cell_headline(key, summary), markup=False)
     for key, msg in result.errors.items():
         console.print(f"[red]error[/] {escape(key)}: {escape(msg)}")
     console.print(f"{result.ran} episodes and {result.trials} trials run in {result.wall_s:.1f} s; "
@@ -525,15 +570,28 @@ def _split(text: Optional[str]) -> Optional[list[str]]:
     return [t.strip() for t in text.split(",") if t.strip()] if text else None
 
 
+def _ints(text: Optional[str], flag: str) -> Optional[list[int]]:
+    """A comma-separated list of whole numbers, or one line saying what is wrong."""
+    items = _split(text)
+    if items is None:
+        return None
+    try:
+        return [int(t) for t in items]
+    except ValueError:
+        fail(f"{flag} takes whole numbers separated by commas (e.g. 0,1,2), not {text!r}")
+
+
 def load_bench_plan(config: str, tasks: Optional[str], policies: Optional[str],
                     base_url: Optional[str], openvla_url: Optional[str],
-                    wording: Optional[str] = None, judge: Optional[str] = None):
-    """The sweep's plan, its URLs checked; a bad config or URL is one line."""
+                    wording: Optional[str] = None, judge: Optional[str] = None,
+                    overrides: Optional[dict] = None):
+    """The sweep's plan (with the command line's ``overrides`` of its groups), its URLs
+    checked; a bad config, override or URL is one line."""
     from recovlm.eval.config import ConfigError, load_plan
     from recovlm.vlm.urls import URLError, check_url
 
     try:
-        plan = load_plan(config, _split(tasks), _split(policies), wording, judge)
+        plan = load_plan(config, _split(tasks), _split(policies), wording, judge, overrides)
         for url, name in ((base_url, "--base-url"), (openvla_url, "--openvla-url"),
                           (plan.config.base_url, "base_url in the config")):
             if url is not None:

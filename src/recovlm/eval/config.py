@@ -392,15 +392,61 @@ def _composable(spec: str) -> bool:
         return False
 
 
+#: ``recovlm bench``'s overrides of a config: what each sets, and the flag that set it
+OVERRIDE_FLAGS = {"episodes": "--episodes", "seed": "--seed", "seeds": "--seeds",
+                  "strategies": "--strategies", "models": "--models", "variation": "--variation"}
+
+
+def apply_overrides(cfg: BenchConfig, overrides: dict[str, Any], source: str = "") -> BenchConfig:
+    """The command line's overrides on every group they apply to, checked as the config's own
+    fields are (a bad value is one line naming its flag): ``episodes`` (task-level groups: trial
+    seeds per structure set and failure type), ``seed`` (every group's run seed; a group's own
+    ``seeds`` list is dropped) or ``seeds`` (a list of run seeds for every group), and, for the
+    groups with a model policy (``vlm``), ``strategies`` and ``models``; ``variation`` (a list
+    of levels) for every group. ``None`` or an empty list leaves a field as the config has it."""
+    o = {k: v for k, v in overrides.items() if v is not None and v != []}
+    unknown = set(o) - set(OVERRIDE_FLAGS)
+    if unknown:
+        raise ConfigError(f"unknown override(s) {sorted(unknown)}; these exist: "
+                          f"{', '.join(OVERRIDE_FLAGS)}")
+    if "seed" in o and "seeds" in o:
+        raise ConfigError("--seed and --seeds both given: --seed S runs one run seed, --seeds "
+                          "A,B,C several; give one")
+    data = cfg.model_dump()
+    for key in ("episodes", "seed"):
+        if key in o:
+            data[key] = o[key]
+    for g in data["groups"]:
+        model_group = "vlm" in g["policies"]
+        for key in ("episodes", "seeds", "variation"):
+            if key in o:
+                g[key] = o[key]
+        if "seed" in o:
+            g["seeds"] = None
+        for key in ("strategies", "models"):
+            if key in o and model_group:
+                g[key] = o[key]
+    try:
+        return BenchConfig.model_validate(data)
+    except ValidationError as err:
+        first = err.errors()[0]
+        field = next((x for x in reversed(first["loc"]) if isinstance(x, str)), "")
+        flag = OVERRIDE_FLAGS.get(field, field)
+        raise ConfigError(f"{flag}: {first['msg']} (got {first.get('input')!r}"
+                          f"{'; config ' + source if source else ''})") from None
+
+
 def load_plan(path: str | Path, only_tasks: list[str] | None = None,
               only_policies: list[str] | None = None, wording: str | None = None,
-              judge: str | None = None) -> Plan:
+              judge: str | None = None, overrides: dict[str, Any] | None = None) -> Plan:
     """The config's cells; ``wording`` (``paper`` | ``recovlm``) asks every model group in
     those words only, whatever the config says; ``judge`` (``BACKEND:MODEL`` or ``rule``)
     grades A in every task-level model group that names no judge of its own, so no model
-    grades itself."""
+    grades itself; ``overrides``: :func:`apply_overrides`."""
     resolved = resolve_config(path)
     cfg = load_config(resolved)
+    if overrides:
+        cfg = apply_overrides(cfg, overrides, str(resolved))
     if judge is not None:
         cfg = cfg.model_copy(update={"groups": [
             g.model_copy(update={"options": {"judge": judge, **g.options}})
