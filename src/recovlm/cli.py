@@ -242,7 +242,7 @@ def run_motion(task: str, policy: str, strategy: Optional[str], model, *, episod
     else:
         from recovlm.robot.cli import open_robot_run
 
-        run = open_robot_run(task, robot, policy, model, options, seed, confirm, console, fail)
+        run = open_robot_run(task, robot, policy, model, options, seed, confirm, fail)
     run_motion_episodes(run, episodes, seed, out, resume, frames)
 
 
@@ -282,13 +282,14 @@ def run_motion_episodes(run: MotionRun, episodes: int, seed: int, out: Path, res
     from recovlm.vlm.base import VLMError
 
     progress = progress_for(console, run.label)
+    if run.operator_prompt:  # asked with the live bar paused, so it shows and waits
+        run.env.before_episode = lambda s: progress.ask(run.operator_prompt.format(seed=s))
     try:
         with progress:
-            progress.start(episodes)
             summary = run_episodes(run.env, run.policy, episodes, seed, out, run.meta,
                                    resume=resume, save_frames=frames,
-                                   on_episode=lambda _: progress.advance(),
-                                   identity=run.identity)
+                                   on_episode=lambda r: progress.advance(record=r),
+                                   identity=run.identity, on_start=progress.start)
     except OutputDirError as err:
         fail(str(err))
     except (VLMError, RobotError) as err:  # fatal for the run (auth, replay miss, robot gone)
@@ -646,7 +647,7 @@ def run_sweep(plan, out: Path, opts):
         with progress:
             return run_bench(plan, Path(out), opts, on_cells=left.update,
                              on_start=lambda total, already: progress.start(total, already, left),
-                             on_episode=lambda key, record: progress.advance(key))
+                             on_episode=lambda key, record: progress.advance(key, record))
     except OutputDirError as err:
         fail(str(err))
     except RuntimeError as err:  # an executor that cannot run (no cluster, no free CPU)

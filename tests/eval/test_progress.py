@@ -70,12 +70,57 @@ def test_plain_progress_counts_cells_and_intervals():
     for cell in ("a", "a", "b", "b"):
         now[0] += 1.5
         p.advance(cell)
+    # time left from the rate of this run (the one already done not counted): 3 left at 1.5 s each...
     assert out.getvalue().splitlines() == [
         "x: 4 to run, 1 already done, in 2 cells",
-        "x: 2/5 done, 2 s (cell a)",
-        "x: cell a done (2 run; cell 1/2), 3/5 done, 3 s",
-        "x: 4/5 done, 4 s (cell b)",
+        "x: 2/5 done, 2 s, ~4 s left (cell a)",
+        "x: cell a done (2 run; cell 1/2), 3/5 done, 3 s, ~3 s left",
+        "x: 4/5 done, 4 s, ~2 s left (cell b)",
         "x: cell b done (2 run; cell 2/2), 5/5 done, 6 s"]
+
+
+def test_progress_counts_model_calls_tokens_and_cost_from_the_records():
+    out = io.StringIO()
+    now = [0.0]
+    p = PlainProgress(Console(file=out, width=200), "x", every=1, clock=lambda: now[0])
+    p.start(2)
+    q = {"input_tokens": 100, "output_tokens": 20, "cost_usd": 0.004}
+    now[0] = 2.0
+    p.advance(record={"steps": [{"queries": [q, q]}, {"queries": [q]}]})  # an episode
+    now[0] = 4.0
+    p.advance(record={"turns": [q, {"kind": "note"}]})  # a trial (a turn with no call skipped)
+    lines = out.getvalue().splitlines()
+    assert lines[1] == "x: 1/2 done, 2 s, ~2 s left; 3 calls (1.5/s), 360 tokens, $0.01"
+    assert lines[2] == "x: 2/2 done, 4 s; 4 calls (1.0/s), 480 tokens, $0.02"
+
+
+def test_a_resumed_run_counts_what_its_folder_holds(tmp_path):
+    out = str(tmp_path / "r")
+    first = _popen(["run", "target-reach", "--episodes", "2", "--no-frames", "--out", out])
+    assert first.wait(timeout=300) == 0
+    proc = _popen(["run", "target-reach", "--episodes", "4", "--no-frames", "--out", out,
+                   "--resume"])
+    got = [t for t, _ in _lines_as_they_come(proc)]
+    assert proc.returncode == 0, "\n".join(got)[-2000:]
+    assert "target-reach [reference] episodes: 2 to run, 2 already done" in got
+    assert any(t.startswith("target-reach [reference] episodes: 4/4 done") for t in got)
+
+
+def test_the_bar_keeps_its_label_and_asks_the_operator_with_the_bar_paused(monkeypatch):
+    out = io.StringIO()
+    console = Console(file=out, force_terminal=True, width=200)
+    bar = BarProgress(console, "grasp-1d [reference] on kinova")
+    seen = []
+    monkeypatch.setattr(console, "input", lambda prompt: seen.append(
+        (prompt, bar.progress.live.is_started)) or "")
+    with bar:
+        bar.start(3, already=1)
+        bar.advance(record={"turns": [{"input_tokens": 5, "output_tokens": 5, "cost_usd": 0.0}]})
+        bar.ask("set the scene, then press Enter ")
+        assert bar.progress.live.is_started  # back after the answer
+    assert seen == [("set the scene, then press Enter ", False)]
+    text = out.getvalue()
+    assert "grasp-1d [reference] on kinova" in text and "2/3" in text and "1 call (" in text
 
 
 def test_a_terminal_gets_the_bar_and_a_pipe_the_lines():

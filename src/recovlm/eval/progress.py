@@ -3,15 +3,48 @@ otherwise (under ``nohup``, in CI, into a pipe or a file), where a live bar woul
 nothing until the end.
 
 Plain lines: one when the work starts, one when each cell is done, and one every ``every``
-episodes or trials, each with the count so far and the time elapsed.
+episodes or trials, each with the count so far, the time elapsed and left, and (once a model
+has been called) the model calls, their rate, the tokens and the cost so far, read from the
+records as they land. A resumed run counts what its folder already holds. A question for the
+operator (:meth:`BarProgress.ask`) is asked with the live bar paused, so it shows and waits.
 """
 
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any, Callable
 
 PLAIN_EVERY = 5  # episodes (or trials) between two plain progress lines
+
+
+@dataclass
+class Usage:
+    """Model calls, tokens and dollars of the records landed so far."""
+
+    calls: int = 0
+    tokens: int = 0
+    cost_usd: float = 0.0
+
+    def add(self, record: dict[str, Any] | None) -> None:
+        """Count an episode's queries (every step's) or a trial's turns."""
+        if not record:
+            return
+        asked = [q for s in record.get("steps") or [] for q in s.get("queries") or []]
+        asked += [t for t in record.get("turns") or [] if isinstance(t, dict)]
+        for q in asked:
+            if "input_tokens" not in q:
+                continue
+            self.calls += 1
+            self.tokens += int(q.get("input_tokens") or 0) + int(q.get("output_tokens") or 0)
+            self.cost_usd += float(q.get("cost_usd") or 0.0)
+
+    def text(self, elapsed_s: float) -> str:
+        if not self.calls:
+            return ""
+        rate = self.calls / elapsed_s if elapsed_s > 0 else 0.0
+        return (f"{self.calls} call{'s' if self.calls != 1 else ''} ({rate:.1f}/s), {self.tokens:,} tokens, "
+                f"${self.cost_usd:.2f}")
 
 
 class PlainProgress:
@@ -24,6 +57,8 @@ class PlainProgress:
         self.done = 0
         self.cells: dict[str, int] = {}  # cell -> episodes or trials left at the start
         self.cell_done: dict[str, int] = {}
+        self.already = 0
+        self.usage = Usage()
         self.t0 = clock()
 
     def _line(self, text: str) -> None:
@@ -32,11 +67,18 @@ class PlainProgress:
 
     def _count(self) -> str:
         of = f"/{self.total}" if self.total is not None else ""
-        return f"{self.done}{of} done, {self.clock() - self.t0:.0f} s"
+        elapsed = self.clock() - self.t0
+        ran = self.done - self.already
+        left = ""
+        if self.total is not None and 0 < ran and self.done < self.total:
+            left = f", ~{(self.total - self.done) * elapsed / ran:.0f} s left"
+        usage = self.usage.text(elapsed)
+        return f"{self.done}{of} done, {elapsed:.0f} s{left}" + (f"; {usage}" if usage else "")
 
     def start(self, total: int | None, already: int = 0, cells: dict[str, int] | None = None
               ) -> None:
-        self.total, self.done = total, already
+        self.total, self.done, self.already = total, already, already
+        self.t0 = self.clock()
         self.cells = {k: n for k, n in (cells or {}).items() if n > 0}
         parts = [f"{total - already} to run" if total is not None else "started"]
         if already:
@@ -45,8 +87,9 @@ class PlainProgress:
             parts.append(f"in {len(self.cells)} cells")
         self._line(", ".join(parts))
 
-    def advance(self, cell: str | None = None) -> None:
+    def advance(self, cell: str | None = None, record: dict[str, Any] | None = None) -> None:
         self.done += 1
+        self.usage.add(record)
         if cell in self.cells:
             self.cell_done[cell] = self.cell_done.get(cell, 0) + 1
             if self.cell_done[cell] == self.cells[cell]:
@@ -57,6 +100,10 @@ class PlainProgress:
         if self.done % self.every == 0 or self.done == self.total:
             self._line(self._count() + (f" (cell {cell})" if cell else ""))
 
+    def ask(self, prompt: str) -> str:
+        """A question for the operator, answered on the console."""
+        return self.console.input(prompt)
+
     def __enter__(self) -> "PlainProgress":
         return self
 
@@ -65,24 +112,42 @@ class PlainProgress:
 
 
 class BarProgress:
-    """rich's live progress bar (a terminal only)."""
+    """rich's live progress bar (a terminal only): done of total, time elapsed and left, and
+    the model calls, their rate, tokens and cost so far."""
 
     def __init__(self, console: Any, label: str):
+        from rich.markup import escape
         from rich.progress import (BarColumn, MofNCompleteColumn, Progress, TextColumn,
-                                   TimeElapsedColumn)
+                                   TimeElapsedColumn, TimeRemainingColumn)
 
-        self.progress = Progress(TextColumn(label), BarColumn(), MofNCompleteColumn(),
-                                 TimeElapsedColumn(), console=console)
+        # the label is text, not markup: "target-reach [reference] episodes" keeps its policy
+        self.progress = Progress(TextColumn(escape(label)), BarColumn(), MofNCompleteColumn(),
+                                 TimeElapsedColumn(), TimeRemainingColumn(),
+                                 TextColumn("{task.fields[usage]}"), console=console)
         self.label = label
         self.bar: Any = None
+        self.usage = Usage()
+        self.t0 = time.perf_counter()
 
     def start(self, total: int | None, already: int = 0, cells: dict[str, int] | None = None
               ) -> None:
-        self.bar = self.progress.add_task(self.label, total=total, completed=already)
+        self.t0 = time.perf_counter()
+        self.bar = self.progress.add_task(self.label, total=total, completed=already, usage="")
 
-    def advance(self, cell: str | None = None) -> None:
+    def advance(self, cell: str | None = None, record: dict[str, Any] | None = None) -> None:
+        self.usage.add(record)
         if self.bar is not None:
-            self.progress.advance(self.bar)
+            self.progress.update(self.bar, advance=1,
+                                 usage=self.usage.text(time.perf_counter() - self.t0))
+
+    def ask(self, prompt: str) -> str:
+        """A question for the operator: the live bar stops while it is asked (else it would
+        redraw over the prompt), and comes back after the answer."""
+        self.progress.stop()
+        try:
+            return self.progress.console.input(prompt)
+        finally:
+            self.progress.start()
 
     def __enter__(self) -> "BarProgress":
         self.progress.__enter__()

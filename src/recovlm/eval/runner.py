@@ -45,6 +45,9 @@ class MotionRun:
     identity: dict
     label: str
     outage_code: int = 2
+    #: asked of the operator before each episode (``{seed}`` is its seed), waiting for Enter;
+    #: ``None``: nothing is asked
+    operator_prompt: str | None = None
 
 
 def is_outage(err: BaseException) -> bool:
@@ -258,8 +261,11 @@ def open_run(out: Path, identity: dict[str, Any], resume: bool, save_frames: boo
 def run_episodes(task: MotionTask, policy: Policy, episodes: int, seed: int, out: Path,
                  meta: dict[str, Any], resume: bool = False, save_frames: bool = True,
                  on_episode: Callable[[dict[str, Any]], None] | None = None,
-                 identity: dict[str, Any] | None = None) -> dict[str, Any]:
+                 identity: dict[str, Any] | None = None,
+                 on_start: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Run (or resume) ``episodes`` episodes; returns the summary written to ``summary.json``.
+    ``on_start(episodes, already)`` is called once the folder is open, with the number of
+    episodes a resume finds finished; ``on_episode(record)`` after each one lands.
 
     The output folder is locked for the run, and a resume must have the same ``identity``
     (default: task, policy, strategy, model and seed from ``meta``) as the run that wrote it."""
@@ -271,6 +277,8 @@ def run_episodes(task: MotionTask, policy: Policy, episodes: int, seed: int, out
         out = Path(out)
         log = out / "episodes.jsonl"
         done = finished_episodes(out, seed, episodes)
+        if on_start:
+            on_start(episodes, len(done))
         for index, ep_seed in enumerate(episode_seeds(seed, episodes)):
             if index in done:
                 continue

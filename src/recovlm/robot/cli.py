@@ -102,7 +102,7 @@ def resolve_spec(task: str):
 
 
 def open_robot_run(task: str, robot_url: str, policy: str, model: Any, options: dict,
-                   seed: int, confirm: bool, console: Any, fail: Callable[..., NoReturn]) -> Any:
+                   seed: int, confirm: bool, fail: Callable[..., NoReturn]) -> Any:
     """The policy and the robot episode source of ``recovlm run TASK --robot URL``, as a
     :class:`recovlm.eval.runner.MotionRun` for the one path that runs motion episodes; ``confirm``
     waits for Enter before each episode. A bad spec, option or robot is one line."""
@@ -124,9 +124,6 @@ def open_robot_run(task: str, robot_url: str, policy: str, model: Any, options: 
         if env is not None:
             env.close()
         fail(str(err))
-    if confirm:
-        env.before_episode = lambda seed_: console.input(
-            f"set the scene for the episode with seed {seed_}, then press Enter ")
     meta = {"task": spec.id, "policy": policy,
             "strategy": getattr(pol, "strategy", options.get("strategy")), "model": model.spec,
             **model.endpoint_meta()}
@@ -135,5 +132,6 @@ def open_robot_run(task: str, robot_url: str, policy: str, model: Any, options: 
     identity = run_identity(meta, seed, {"robot": True, "image_max_side": model.image_max_side,
                                          "unnorm_key": unnorm_key},
                             strategy=getattr(pol, "spec", None))
+    prompt = "set the scene for the episode with seed {seed}, then press Enter " if confirm else None
     return MotionRun(env, pol, meta, identity, f"{spec.id} [{policy}] on {env.robot.name}",
-                     outage_code=1)
+                     outage_code=1, operator_prompt=prompt)

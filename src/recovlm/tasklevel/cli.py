@@ -104,7 +104,7 @@ def _run_with_progress(task: str, policy: str, rec: Any, grader: Any, seeds: int
     with progress:
         progress.start(total, already)
         return run_suite(task, rec, seeds=seeds, seed=seed, out=out, resume=resume,
-                         on_trial=lambda r: progress.advance(), judge=grader,
+                         on_trial=lambda r: progress.advance(record=r), judge=grader,
                          repeats=repeats, identity=identity, variation=variation)
 
 
