@@ -117,3 +117,28 @@ def test_a_missing_or_empty_model_folder_is_one_line(tmp_path):
         assert result.exit_code != 0 and "Traceback" not in result.output, result.output
         lines = [ln for ln in result.output.splitlines() if ln.startswith("error:")]
         assert len(lines) == 1 and "hf backend" in lines[0], result.output
+
+
+def test_a_hub_id_loads_from_the_hubs_cache_and_records_its_revision(tmp_path, tiny_model,
+                                                                    monkeypatch):
+    """``hf:OWNER/NAME`` goes through huggingface_hub's snapshot_download: here the Hub cannot
+    be reached, so the tiny model is put in the cache layout a download leaves (a snapshot
+    per commit, refs/main naming it) and the Hub is told to stay offline. Without the cache
+    entry it is one line saying the Hub cannot be reached."""
+    import shutil
+
+    from huggingface_hub import constants
+
+    commit = "0123456789abcdef0123456789abcdef01234567"
+    repo = tmp_path / "hub" / "models--tiny--llava"
+    shutil.copytree(tiny_model, repo / "snapshots" / commit)
+    (repo / "refs").mkdir()
+    (repo / "refs" / "main").write_text(commit)
+    monkeypatch.setattr(constants, "HF_HUB_CACHE", str(tmp_path / "hub"))
+    monkeypatch.setattr(constants, "HF_HUB_OFFLINE", True)
+    client = make_client("hf:tiny/llava", device="cpu", max_new_tokens=4)
+    assert client.name == "hf:tiny/llava" and client.settings()["revision"] == commit
+    assert client.complete([Message.user("hello")]).text is not None
+    with pytest.raises(ValueError, match="not in the Hub's local cache and the Hub cannot be "
+                                         "reached"):
+        make_client("hf:tiny/absent", device="cpu")

@@ -1,10 +1,14 @@
-"""A local transformers vision-language model as a backend (``hf:PATH``).
+"""A local transformers vision-language model as a backend (``hf:PATH`` or ``hf:OWNER/NAME``).
 
-For open models without a server, and for running on a robot's own GPU. The folder is loaded
-with the Auto classes and never from the Hub (``local_files_only``): experiments must not
-depend on a download. Decoding is greedy so repeated runs give the same answers. Images go
-through the same encoding as for the API backends (downscale, JPEG), so that a local and a
-served copy of a model see the same pixels.
+For open models without a server, and for running on a robot's own GPU. ``hf:PATH`` loads a
+folder saved with ``save_pretrained``; ``hf:OWNER/NAME`` (or ``hf:OWNER/NAME@REVISION``) is a
+Hugging Face Hub id, fetched once with ``huggingface_hub.snapshot_download`` into the Hub's
+cache (``HF_HOME``; ``HF_HUB_OFFLINE=1`` uses the cache only) and loaded from there. Either way
+the Auto classes then load the folder with ``local_files_only``, and the snapshot's commit is
+part of the backend's settings (so cached answers of another revision are not replayed).
+Decoding is greedy so repeated runs give the same answers. Images go through the same
+encoding as for the API backends (downscale, JPEG), so that a local and a served copy of a
+model see the same pixels.
 """
 
 from __future__ import annotations
@@ -12,6 +16,7 @@ from __future__ import annotations
 import io
 import threading
 import time
+import re
 from pathlib import Path
 from typing import Any
 
@@ -50,10 +55,7 @@ class HFClient(BaseBackend):
                  dtype: str | None = None, max_new_tokens: int = 512,
                  image: ImageEncoding | None = None, retry: RetryPolicy | None = None,
                  default_params: dict[str, Any] | None = None) -> None:
-        folder = Path(path).expanduser()
-        if not folder.is_dir():  # a ValueError: the command line says it in one line
-            raise ValueError(f"hf backend: model folder not found: {folder} (hf:PATH takes a "
-                             "local folder a model was saved into with save_pretrained)")
+        folder, self.revision = resolve_model(str(path))
         defaults = dict(default_params or {})
         defaults.setdefault("max_new_tokens", max_new_tokens)
         super().__init__(str(path), image=image, retry=retry, default_params=defaults)
@@ -84,7 +86,8 @@ class HFClient(BaseBackend):
         return f"HFClient(path={str(self.folder)!r}, device={self.device!r})"
 
     def settings(self) -> dict[str, Any]:
-        return {"files": self._fingerprint, "decoding": "greedy"}
+        return {"files": self._fingerprint, "decoding": "greedy",
+                **({"revision": self.revision} if self.revision else {})}
 
     def to_conversation(self, prepared: list[EncodedMessage]
                         ) -> tuple[list[dict[str, Any]], list[Image.Image]]:
@@ -123,6 +126,41 @@ class HFClient(BaseBackend):
         return VLMResponse(text=text, usage=Usage(n_in, int(new.shape[0])), latency_s=latency,
                            request_bytes=request_bytes, cost_usd=None, model=self.model,
                            extra={"device": self.device})
+
+
+#: a Hub id: OWNER/NAME, optionally @REVISION (a branch, tag or commit)
+HUB_ID = re.compile(r"^(?P<repo>[A-Za-z0-9][\w.-]*/[\w.-]+)(?:@(?P<rev>[\w./-]+))?$")
+
+
+def resolve_model(spec: str) -> tuple[Path, str | None]:
+    """The local folder of ``hf:SPEC`` and, for a Hub id, the commit it resolved to. A folder
+    that exists wins; anything else that looks like ``OWNER/NAME[@REVISION]`` is fetched from
+    the Hub (or found in its cache). A bad path or an id that cannot be had is one line."""
+    folder = Path(spec).expanduser()
+    if folder.is_dir():
+        return folder, None
+    hub = HUB_ID.match(spec)
+    if hub is None or spec.startswith((".", "/", "~")):
+        raise ValueError(f"hf backend: model folder not found: {folder} (hf:PATH takes a "
+                         "local folder a model was saved into with save_pretrained, or a "
+                         "Hugging Face Hub id OWNER/NAME)")
+    try:
+        from huggingface_hub import snapshot_download
+        from huggingface_hub.errors import HfHubHTTPError, LocalEntryNotFoundError
+    except ImportError as e:
+        raise ImportError("a Hub id needs huggingface_hub: pip install 'recovlm[hf]'") from e
+    repo, rev = hub["repo"], hub["rev"]
+    try:
+        local = Path(snapshot_download(repo, revision=rev))
+    except LocalEntryNotFoundError as err:  # offline, or the Hub unreachable, and not cached
+        raise ValueError(f"hf backend: {repo}{'@' + rev if rev else ''} is not in the Hub's "
+                         f"local cache and the Hub cannot be reached "
+                         f"({str(err).splitlines()[0][:160]}); download it where the Hub is "
+                         "reachable (huggingface-cli download REPO), or give its folder") from None
+    except (HfHubHTTPError, OSError, ValueError) as err:
+        raise ValueError(f"hf backend: cannot get {repo} from the Hugging Face Hub "
+                         f"({type(err).__name__}: {str(err).splitlines()[0][:160]})") from None
+    return local, local.name
 
 
 @BACKENDS.register("hf")
