@@ -1,4 +1,4 @@
-"""The layout's rules, read from the source's imports (those inside functions too; imports for
+"""The layout's rules, read from the source (imports inside functions count too; imports for
 type checkers only are not imports): no circle of imports, nothing below the command line
 imports it, the prompting layer does not import the harness, and a task does not know how it
 is asked."""
@@ -105,3 +105,17 @@ def test_the_layers_import_downwards_only():
             for d in deps if d.startswith(("recovlm.eval", "recovlm.cli"))] == []
     assert [(m, d) for m, deps in above.items() if m.startswith("recovlm.tasks.")
             for d in deps if d.startswith(("recovlm.prompting", "recovlm.eval", "recovlm.policies"))] == []
+
+
+def test_library_code_logs_and_never_prints():
+    """Only the command line prints; the library uses logging (``recovlm.*`` loggers), and
+    no function takes ``print`` as its default logger."""
+    found = []
+    for path in SRC.rglob("*.py"):
+        if path.name == "cli.py" or path.name == "__main__.py":
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Name) and node.id == "print":
+                found.append(f"{path.relative_to(SRC)}:{node.lineno}")
+    assert found == []

@@ -949,12 +949,29 @@ def print_structure(plan, console: Console) -> None:
         console.print(table)
 
 
+def _show_library_log() -> None:
+    """The library logs with :mod:`logging` (``recovlm.*``) and prints nothing; the command
+    shows its INFO lines on stderr, one plain line each (a user of the library configures
+    logging as they like)."""
+    import logging
+    import sys
+
+    log = logging.getLogger("recovlm")
+    if not log.handlers:
+        handler = logging.StreamHandler(sys.stderr)
+        handler.setFormatter(logging.Formatter("%(message)s"))
+        log.addHandler(handler)
+        log.setLevel(logging.INFO)
+        log.propagate = False
+
+
 def main() -> None:
     """Console entry point: problems with the machine's set-up are one clear line, not a
     traceback, wherever in a command they surface."""
     from recovlm.assets import AssetsMissingError
     from recovlm.sim.gl import RenderingUnavailableError
 
+    _show_library_log()
     try:
         app()
     except (AssetsMissingError, RenderingUnavailableError) as err:

@@ -33,6 +33,7 @@ every file of that folder.
 
 from __future__ import annotations
 
+import logging
 import json
 from dataclasses import replace
 from pathlib import Path
@@ -42,6 +43,8 @@ import numpy as np
 
 from recovlm.optimize.evaluate import BudgetExhausted, BudgetMeter
 from recovlm.perception.color import HSV_RANGES, mask
+
+_log = logging.getLogger(__name__)
 
 __all__ = ["scene_features", "NearestCentroid", "AdaptiveChoice", "adaptive_choice",
            "BudgetExhausted"]
@@ -132,7 +135,8 @@ class AdaptiveChoice:
     def __init__(self, out: Path, tasks: dict[str, float], vlm: str,
                  fit_seeds: dict[str, list[int]], test_seeds: list[int],
                  cands: list[tuple[str, Any]], cache: Any, meter: BudgetMeter, *,
-                 base_url: str | None = None, log: Callable[[str], None] = print) -> None:
+                 base_url: str | None = None, log: Callable[[str], None] | None = None) -> None:
+        log = log or _log.info
         self.out, self.tasks, self.vlm, self.base_url = Path(out), dict(tasks), vlm, base_url
         self.fit_seeds, self.test_seeds = fit_seeds, list(test_seeds)
         self.cands, self.names = cands, [n for n, _ in cands]
@@ -141,9 +145,10 @@ class AdaptiveChoice:
     @classmethod
     def for_run(cls, out: "str | Path", space: Any, result: dict[str, Any], k: int | None,
                 test_seeds: list[int], cache: Any, meter: BudgetMeter, *,
-                base_url: str | None = None, log: Callable[[str], None] = print
+                base_url: str | None = None, log: Callable[[str], None] | None = None
                 ) -> "AdaptiveChoice":
         """The run in ``out`` (its ``strategy.yaml`` provenance: tasks, model, seeds)."""
+        log = log or _log.info
         from recovlm.plainyaml import load as load_yaml
 
         out = Path(out)
@@ -265,12 +270,13 @@ def _read_result(path: Path) -> dict[str, Any]:
 
 def adaptive_choice(out: "str | Path", k: int | None = None, space: "str | Path | None" = None,
                     *, base_url: str | None = None, budget_calls: int | None = None,
-                    budget_usd: float | None = None, log: Callable[[str], None] = print
+                    budget_usd: float | None = None, log: Callable[[str], None] | None = None
                     ) -> dict[str, Any]:
     """``recovlm optimize-adaptive OUT``: the adaptive choice on a finished run's folder, with
     the space it recorded (``space``: only for a folder made before runs recorded it, or to
     check it is the same). The budgets count what the run spent (``budget.json``); the result
     goes into ``adaptive.json``, ``result.json`` and the report."""
+    log = log or _log.info
     from recovlm.optimize.space import RECORDED, record_space, run_space
     from recovlm.optimize.report import write_report
     from recovlm.vlm.cache import ResponseCache

@@ -18,6 +18,7 @@ and on every figure.
 
 from __future__ import annotations
 
+import logging
 import html
 import json
 from pathlib import Path
@@ -26,6 +27,8 @@ from typing import Any
 import numpy as np
 
 from recovlm.eval.stats import summarize_metric
+
+_log = logging.getLogger(__name__)
 
 
 def summarize_test(results: list[Any], tasks: dict[str, float]) -> dict[str, Any]:
@@ -226,8 +229,9 @@ def _adaptive_section(adaptive: dict[str, Any] | None) -> str:
         f"{head}</tr>{rows}</table>")
 
 
-def write_report(out: Path, result: dict[str, Any], log: Any = print) -> Path:
+def write_report(out: Path, result: dict[str, Any], log: Any = None) -> Path:
     """The four figures and ``report.html`` (see the module docstring)."""
+    log = log or _log.info
     from recovlm.prompting.strategy import get_strategy
 
     out = Path(out)

@@ -30,6 +30,7 @@ A run with a fixture model (``literal-limited:``) is labelled a fixture in every
 
 from __future__ import annotations
 
+import logging
 import json
 from pathlib import Path
 from typing import Any, Callable
@@ -39,6 +40,8 @@ from pydantic import BaseModel, ConfigDict
 from recovlm.optimize.evaluate import BudgetMeter, Evaluator, check_disjoint
 from recovlm.optimize.space import SearchSpace, record_space, run_space, trial_strategy
 from recovlm.prompting.strategy import Strategy, get_strategy, save_strategy_file
+
+_log = logging.getLogger(__name__)
 
 
 class OptimizeOptions(BaseModel):
@@ -197,9 +200,10 @@ def save_meter(o: OptimizeOptions, meter: BudgetMeter) -> None:
     meter.save()
 
 
-def run_optimize(o: OptimizeOptions, space: SearchSpace, log: Callable[[str], None] = print
+def run_optimize(o: OptimizeOptions, space: SearchSpace, log: Callable[[str], None] | None = None
                  ) -> dict[str, Any]:
     """Steps 2 to 6 of the module docstring; returns what ``result.json`` holds."""
+    log = log or _log.info
     from recovlm.optimize.search import run_search
     from recovlm.vlm.cache import ResponseCache
 

@@ -11,12 +11,15 @@ objective, so the second objective is read from the attributes rather than given
 
 from __future__ import annotations
 
+import logging
 import time
 from pathlib import Path
 from typing import Any
 
 from recovlm.optimize.evaluate import BudgetExhausted, BudgetMeter, EpisodeResult, Evaluator
 from recovlm.optimize.space import SearchSpace
+
+_log = logging.getLogger(__name__)
 
 STUDY_NAME = "recovlm-optimize"
 
@@ -61,9 +64,10 @@ def open_study(out: Path, resume: bool, seed: int, prune_after: int):
 
 def run_search(space: SearchSpace, train: Evaluator, meter: BudgetMeter, out: Path, *,
                trials: int, resume: bool, seed: int = 0, prune_after: int = 2,
-               log: Any = print):
+               log: Any = None):
     """Run (or continue) the Optuna search until ``trials`` trials are finished or the
     budget is spent; returns the study."""
+    log = log or _log.info
 
     study = open_study(out, resume, seed, prune_after)
     done = [t for t in study.trials if t.state.is_finished()]

@@ -31,12 +31,12 @@ shuts Ray down when this executor started it; what was in flight is not recorded
 
 from __future__ import annotations
 
+import logging
 import collections
 import concurrent.futures
 import dataclasses
 import math
 import os
-import sys
 import threading
 import time
 from collections.abc import Iterable, Iterator, Sequence
@@ -55,6 +55,8 @@ FORWARDED_ENV = ("MUJOCO_GL", "PYOPENGL_PLATFORM")
 LOCAL_OBJECT_STORE = 200 * 1024 * 1024
 #: how long the sweep waits with no live simulator actor before it gives up
 NO_WORKER_TIMEOUT_S = 300.0
+
+_log = logging.getLogger(__name__)
 
 
 class RayUnavailableError(RuntimeError):
@@ -234,8 +236,7 @@ class RayExecutor:
         self.limit_models = limit_models
         self.max_attempts = max(1, max_attempts)
         self.init_kwargs = dict(init or {})
-        self.echo = echo if echo is not None else (lambda line: print(line, file=sys.stderr,
-                                                                      flush=True))
+        self.echo = echo if echo is not None else _log.info
         self.jobs: list[EpisodeJob] = []
         self.cancelled = False
         self.started_ray = False
