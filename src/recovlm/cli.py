@@ -787,6 +787,30 @@ def print_optimize_preview(p: dict) -> None:
                   f"{p['budget_calls'] or 'no'} call limit")
 
 
+@app.command("compare")
+def compare_cmd(
+    runs: list[Path] = typer.Argument(..., help="Run folders: sweeps (recovlm bench --out) or single runs (recovlm run --out); the first one's first row is the baseline of the paired differences"),
+    out: Path = typer.Option(Path("runs/compare"), help="Where leaderboard.md, .html and .csv go"),
+) -> None:
+    """A leaderboard of the models and strategies in RUNS: each task's metric with its CI,
+    costs per episode and per success, paired differences on shared seeds, the paper's rows."""
+    from recovlm.eval.compare import build, markdown, write
+    from recovlm.eval.records import EpisodeLogError
+
+    missing = [str(r) for r in runs if not r.is_dir()]
+    if missing:
+        fail(f"not a folder: {', '.join(missing)}")
+    try:
+        board = build(runs)
+        files = write(board, out)
+    except (ValueError, EpisodeLogError) as err:
+        fail(str(err))
+    except OSError as err:
+        fail(f"cannot write to {out}: {err.strerror or err}")
+    console.print(markdown(board), markup=False, soft_wrap=True)
+    console.print(f"leaderboard in {', '.join(str(f) for f in files)}")
+
+
 @app.command("report")
 def report_cmd(
     out: Path = typer.Argument(..., help="A sweep folder written by `recovlm bench` (or a `run` folder)"),
