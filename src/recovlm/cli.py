@@ -356,6 +356,17 @@ def grade_cmd(
     print_summary(summary)
 
 
+def check_case_options(wording: str, repeats: int, max_turns: int) -> None:
+    if wording != "paper":
+        fail(f"--wording {wording}: a photo case is its own conversation, the words of its "
+             "query.json (the release's, --wording paper); recovlm's task-level words ask the "
+             "simulated trials: recovlm run lego-pick --policy vlm --wording recovlm")
+    if repeats < 1:
+        fail(f"--repeats (samples of each case's conversation) must be positive, got {repeats}")
+    if max_turns < 1:
+        fail(f"--max-turns must be at least 1, got {max_turns}")
+
+
 @app.command("cases")
 def cases_cmd(
     dirs: list[Path] = typer.Argument(..., help="Case folders (or folders of case folders) in the paper's release format"),
@@ -386,14 +397,7 @@ def cases_cmd(
     from recovlm.tasklevel.vlm_recoverer import sampling_params
     from recovlm.vlm.base import AuthenticationError, VLMError
 
-    if wording != "paper":
-        fail(f"--wording {wording}: a photo case is its own conversation, the words of its "
-             "query.json (the release's, --wording paper); recovlm's task-level words ask the "
-             "simulated trials: recovlm run lego-pick --policy vlm --wording recovlm")
-    if repeats < 1:
-        fail(f"--repeats (samples of each case's conversation) must be positive, got {repeats}")
-    if max_turns < 1:
-        fail(f"--max-turns must be at least 1, got {max_turns}")
+    check_case_options(wording, repeats, max_turns)
     model = model_options(spec=vlm, base_url=base_url, cache=cache, cache_mode=cache_mode,
                           timeout=timeout, image_max_side=image_max_side,
                           retry_budget=retry_budget)
@@ -486,12 +490,7 @@ def bench_cmd(
     from recovlm.eval.outdir import accept_provenance_changes
 
     accept_provenance_changes(accept_provenance)
-    if workers < 1 or max_concurrency < 1:
-        fail("--workers and --max-concurrency must be at least 1")
-    if (rpm is not None and rpm <= 0) or (tpm is not None and tpm <= 0):
-        fail("--rpm and --tpm must be positive")
-    if quiet and verbose:
-        fail("--quiet and --verbose: give one")
+    check_bench_counts(workers, max_concurrency, rpm, tpm, quiet, verbose)
     overrides = {"episodes": episodes, "seed": seed, "seeds": _ints(seeds, "--seeds"),
                  "strategies": _split(strategies), "models": _split(models),
                  "variation": _split(variation)}
@@ -502,15 +501,8 @@ def bench_cmd(
                               cache_mode=cache_mode or plan.config.cache_mode, timeout=timeout,
                               retry_budget=retry_budget)
     executor = check_executor(executor or plan.config.executor, address or plan.config.address)
-    for line in plan.merged:
-        console.print(f"[yellow]merged[/] {line}")
-    for c in plan.skipped:
-        console.print(f"[yellow]skip[/] {c.key}: {c.skip}")
-    if dry_run:
-        print_dry_run(plan)
+    if not announce_plan(plan, dry_run):
         return
-    if not plan.runnable:
-        fail(f"{plan.source}: no runnable cell (all {len(plan.cells)} skipped)")
     check_cache(transport.cache, transport.cache_mode, plan)
     from recovlm.eval.options import BenchOptions
 
@@ -519,6 +511,31 @@ def bench_cmd(
                         openvla_url=openvla_url, executor=executor, address=address)
     print_sweep_result(run_sweep(plan, out, opts), out, "quiet" if quiet else
                        "verbose" if verbose else "summary")
+
+
+def check_bench_counts(workers: int, max_concurrency: int, rpm: Optional[float],
+                       tpm: Optional[float], quiet: bool, verbose: bool) -> None:
+    if workers < 1 or max_concurrency < 1:
+        fail("--workers and --max-concurrency must be at least 1")
+    if (rpm is not None and rpm <= 0) or (tpm is not None and tpm <= 0):
+        fail("--rpm and --tpm must be positive")
+    if quiet and verbose:
+        fail("--quiet and --verbose: give one")
+
+
+def announce_plan(plan, dry_run: bool) -> bool:
+    """Say what the plan merged and skipped; with ``dry_run`` print what it would send. True
+    when the sweep is to run (a plan with nothing runnable is one line)."""
+    for line in plan.merged:
+        console.print(f"[yellow]merged[/] {line}")
+    for c in plan.skipped:
+        console.print(f"[yellow]skip[/] {c.key}: {c.skip}")
+    if dry_run:
+        print_dry_run(plan)
+        return False
+    if not plan.runnable:
+        fail(f"{plan.source}: no runnable cell (all {len(plan.cells)} skipped)")
+    return True
 
 
 def cell_headline(key: str, summary: dict) -> str:
