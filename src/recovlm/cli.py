@@ -141,6 +141,7 @@ def run_cmd(
     robot: Optional[str] = typer.Option(None, help="Run on the robot served at this URL (`recovlm robot-server`); TASK may then be a task spec YAML file"),
     confirm_episodes: bool = typer.Option(False, help="With --robot: wait for Enter before each episode (the operator sets the scene)"),
     variation: str = typer.Option("clean", help="Scene variation level: clean (the paper's scenes, default) | mild | hard (light, camera, textures, distractors, sensor; seeded from each episode's seed)"),
+    log: Optional[str] = typer.Option(None, "--log", help="Motion tasks: also send every episode's metrics to tensorboard (OUT/tensorboard) or wandb (WANDB_MODE=offline keeps it on disk); pip install 'recovlm\\[log]'"),
 ) -> None:
     """Run episodes of a task with a policy; write episodes.jsonl, summary.json and frames."""
     from recovlm.eval.outdir import accept_provenance_changes
@@ -153,7 +154,7 @@ def run_cmd(
     check_base_url(openvla_url, "--openvla-url")
     on_robot = check_robot_run(task, robot, variation)
     check_suite_flags(task, judge=judge, repeats=repeats, sampling=sampling, seed=seed,
-                      episodes=episodes)
+                      episodes=episodes, log=log)
     strategy = worded(strategy, wording, "decomposed" if task in SUITES else "full", policy)
     if task == "lego-build" and not on_robot:  # monitored builds: recovlm.tasklevel.build
         from recovlm.tasklevel.cli import run_lego_build
@@ -172,17 +173,21 @@ def run_cmd(
         run_motion(task, policy, strategy, model, episodes=10 if episodes is None else episodes,
                    seed=seed, out=out, resume=resume, frames=frames, openvla_url=openvla_url,
                    unnorm_key=unnorm_key, variation=variation, robot=robot,
-                   confirm=confirm_episodes)
+                   confirm=confirm_episodes, log=log)
 
 
 def check_suite_flags(task: str, *, seed: int = 0, episodes: Optional[int] = None,
-                      **flags) -> None:
+                      log: Optional[str] = None, **flags) -> None:
     """``--judge``, ``--repeats`` and ``--sampling`` belong to the task-level suites
-    (``--sampling`` to lego-build's VLM monitor too): given to another task, one line. The
-    counts (``--episodes``, ``--seed``) are checked too."""
+    (``--sampling`` to lego-build's VLM monitor too): given to another task, one line; ``--log``
+    to the motion tasks (``bench --log`` takes every kind). The counts (``--episodes``,
+    ``--seed``) are checked too."""
     check_counts(episodes, seed)
     from recovlm.tasklevel.trials import SUITES
 
+    if log is not None and (task in SUITES or task == "lego-build"):
+        fail(f"--log on run applies to the motion tasks; for {task} use a sweep: "
+             f"recovlm bench CONFIG --log {log}")
     if task in SUITES:
         return
     for name, value in flags.items():
@@ -230,10 +235,11 @@ def check_robot_run(task: str, robot: Optional[str], variation: str) -> bool:
 def run_motion(task: str, policy: str, strategy: Optional[str], model, *, episodes: int,
                seed: int, out: Path, resume: bool, frames: bool, openvla_url: Optional[str],
                unnorm_key: Optional[str], variation: str = "clean",
-               robot: Optional[str] = None, confirm: bool = False) -> None:
+               robot: Optional[str] = None, confirm: bool = False,
+               log: Optional[str] = None) -> None:
     """``recovlm run`` for a motion task: build the policy and the episode source (the
-    simulated task, or the robot at ``robot``), run the episodes with progress, print the
-    summary."""
+    simulated task, or the robot at ``robot``), run the episodes with progress (and the
+    ``log`` tracker), print the summary."""
     if episodes <= 0:
         fail(f"--episodes must be a positive number, got {episodes}")
     options = {"strategy": strategy, "openvla_url": openvla_url, "unnorm_key": unnorm_key}
@@ -243,7 +249,8 @@ def run_motion(task: str, policy: str, strategy: Optional[str], model, *, episod
         from recovlm.robot.cli import open_robot_run
 
         run = open_robot_run(task, robot, policy, model, options, seed, confirm, fail)
-    run_motion_episodes(run, episodes, seed, out, resume, frames)
+    tracker = open_tracker(log, out, f"{task} {policy}", run.identity)
+    run_motion_episodes(run, episodes, seed, out, resume, frames, tracker)
 
 
 def open_sim_run(task: str, policy: str, model, options: dict, seed: int,
@@ -273,7 +280,7 @@ def open_sim_run(task: str, policy: str, model, options: dict, seed: int,
 
 
 def run_motion_episodes(run: MotionRun, episodes: int, seed: int, out: Path, resume: bool,
-                        frames: bool) -> None:
+                        frames: bool, tracker=None) -> None:
     """The episodes of ``run`` with progress (plain lines off a terminal), then the summary;
     an outage keeps the finished episodes and says how to resume."""
     from recovlm.eval.progress import progress_for
@@ -282,14 +289,22 @@ def run_motion_episodes(run: MotionRun, episodes: int, seed: int, out: Path, res
     from recovlm.vlm.base import VLMError
 
     progress = progress_for(console, run.label)
+
+    def landed(record: dict) -> None:
+        progress.advance(record=record)
+        if tracker is not None:
+            tracker.episode(run.meta.get("task") or "run", record)
+
     if run.operator_prompt:  # asked with the live bar paused, so it shows and waits
         run.env.before_episode = lambda s: progress.ask(run.operator_prompt.format(seed=s))
     try:
         with progress:
             summary = run_episodes(run.env, run.policy, episodes, seed, out, run.meta,
                                    resume=resume, save_frames=frames,
-                                   on_episode=lambda r: progress.advance(record=r),
+                                   on_episode=lambda r: landed(r),
                                    identity=run.identity, on_start=progress.start)
+        if tracker is not None:
+            tracker.summary(run.meta.get("task") or "run", summary)
     except OutputDirError as err:
         fail(str(err))
     except (VLMError, RobotError) as err:  # fatal for the run (auth, replay miss, robot gone)
@@ -297,6 +312,8 @@ def run_motion_episodes(run: MotionRun, episodes: int, seed: int, out: Path, res
              "rerun with --resume", code=run.outage_code)
     finally:
         run.env.close()
+        if tracker is not None:
+            tracker.close()
     print_summary(summary)
     console.print(f"results in {out}/ (episodes.jsonl, summary.json, frames/)")
 
@@ -483,6 +500,7 @@ def bench_cmd(
     strategies: Optional[str] = typer.Option(None, help="The prompt strategies of every model group, comma-separated (e.g. decomposed,full+wording=paper)"),
     models: Optional[str] = typer.Option(None, help="The models of every model group, comma-separated BACKEND:MODEL specs"),
     variation: Optional[str] = typer.Option(None, help="The scene variation levels of every group, comma-separated: clean | mild | hard"),
+    log: Optional[str] = typer.Option(None, "--log", help="Also send every episode's metrics to tensorboard (OUT/tensorboard) or wandb (WANDB_MODE=offline keeps it on disk); pip install 'recovlm\\[log]'"),
     quiet: bool = typer.Option(False, "--quiet", "-q", help="Print only where the results are"),
     verbose: bool = typer.Option(False, "--verbose", "-v", help="Print the full tables (they are always written to OUT/tables.md)"),
 ) -> None:
@@ -491,11 +509,10 @@ def bench_cmd(
 
     accept_provenance_changes(accept_provenance)
     check_bench_counts(workers, max_concurrency, rpm, tpm, quiet, verbose)
-    overrides = {"episodes": episodes, "seed": seed, "seeds": _ints(seeds, "--seeds"),
-                 "strategies": _split(strategies), "models": _split(models),
-                 "variation": _split(variation)}
-    plan = load_bench_plan(config, tasks, policies, base_url, openvla_url, wording, judge,
-                           overrides)
+    overrides = dict(episodes=episodes, seed=seed, seeds=_ints(seeds, "--seeds"),
+                     **{k: _split(v) for k, v in (("strategies", strategies), ("models", models),
+                                                  ("variation", variation))})
+    plan = load_bench_plan(config, tasks, policies, base_url, openvla_url, wording, judge, overrides)
     # the command line's transport, the config's cache filling in where it says none
     transport = model_options(base_url=base_url, cache=cache or plan.config.cache,
                               cache_mode=cache_mode or plan.config.cache_mode, timeout=timeout,
@@ -509,7 +526,8 @@ def bench_cmd(
     opts = BenchOptions(workers=workers, max_concurrency=max_concurrency, rpm=rpm, tpm=tpm,
                         resume=resume, save_frames=frames, model=transport,
                         openvla_url=openvla_url, executor=executor, address=address)
-    print_sweep_result(run_sweep(plan, out, opts), out, "quiet" if quiet else
+    tracker = open_tracker(log, out, plan.config.name, {"config": str(plan.source), **opts.as_json()})
+    print_sweep_result(run_sweep(plan, out, opts, tracker), out, "quiet" if quiet else
                        "verbose" if verbose else "summary")
 
 
@@ -652,19 +670,41 @@ def check_cache(cache_file, cache_mode: Optional[str], plan) -> None:
         fail(str(err))
 
 
-def run_sweep(plan, out: Path, opts):
-    """Run the sweep with progress (a bar on a terminal, plain lines otherwise)."""
+def open_tracker(kind: Optional[str], out: Path, name: str, config: dict):
+    """The ``--log`` tracker (None without one); a missing package or a refused run is one
+    line."""
+    from recovlm.eval.tracking import make_tracker
+
+    try:
+        return make_tracker(kind, Path(out), name, config)
+    except ValueError as err:
+        fail(str(err))
+
+
+def run_sweep(plan, out: Path, opts, tracker=None):
+    """Run the sweep with progress (a bar on a terminal, plain lines otherwise), each landed
+    episode and finished cell also sent to ``tracker``."""
     from recovlm.eval.bench import run_bench
     from recovlm.eval.outdir import OutputDirError
     from recovlm.eval.progress import progress_for
 
     progress = progress_for(console, "bench")
     left: dict[str, int] = {}
+
+    def landed(key: str, record: dict) -> None:
+        progress.advance(key, record)
+        if tracker is not None:
+            tracker.episode(key, record)
+
     try:
         with progress:
-            return run_bench(plan, Path(out), opts, on_cells=left.update,
-                             on_start=lambda total, already: progress.start(total, already, left),
-                             on_episode=lambda key, record: progress.advance(key, record))
+            result = run_bench(plan, Path(out), opts, on_cells=left.update,
+                               on_start=lambda total, already: progress.start(total, already, left),
+                               on_episode=landed)
+        if tracker is not None:
+            for key, summary in result.cells.items():
+                tracker.summary(key, summary)
+        return result
     except OutputDirError as err:
         fail(str(err))
     except RuntimeError as err:  # an executor that cannot run (no cluster, no free CPU)
@@ -673,6 +713,9 @@ def run_sweep(plan, out: Path, opts):
         if not isinstance(err, RayUnavailableError):
             raise
         fail(str(err))
+    finally:
+        if tracker is not None:
+            tracker.close()
 
 
 def _require_optimize_extra() -> None:
