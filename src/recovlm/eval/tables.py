@@ -602,7 +602,7 @@ def episode_queries(ep: dict[str, Any]) -> list[dict[str, Any]]:
 
 def table_costs(cells: list[CellData]) -> Table:
     header = ["cell", "episodes / trials", "steps", "queries", "input tokens", "output tokens",
-              "cost (USD)", "parse failures", "policy errors", "wall (s)"]
+              "cost (USD)", "parse failures", "policy errors", "episode time, summed (s)"]
     rows, long = [], []
     tot = {"q": 0, "i": 0, "o": 0, "c": 0.0, "p": 0, "e": 0, "cost_known": True}
     for c in cells:
@@ -644,7 +644,10 @@ def table_costs(cells: list[CellData]) -> Table:
     return Table("costs", "Model usage: queries, tokens, cost and parse failures", header, rows,
                  ["Cost from the backend's estimate per call (prices.json); cached answers carry "
                   "the usage recorded when first obtained.",
-                  "Task-level cells: one query per conversation turn of each trial (steps: -)."],
+                  "Task-level cells: one query per conversation turn of each trial (steps: -).",
+                  "Episode time, summed: each episode's (or trial's) own wall time, added up; "
+                  "episodes run side by side, so it is more than the sweep took (status.json has "
+                  "the sweep's wall time)."],
                  long)
 
 
