@@ -871,6 +871,30 @@ def compare_cmd(
     console.print(f"leaderboard in {', '.join(str(f) for f in files)}")
 
 
+@app.command("export")
+def export_cmd(
+    run: Path = typer.Argument(..., help="A run folder or a sweep's folder holding task-level trials (lego-pick, lego-place)"),
+    format: str = typer.Option("qa", "--format", help="qa: failure question-answer pairs in JSONL (detection, analysis, planning; answers from ground truth)"),
+    out: Path = typer.Option(Path("runs/export"), help="Where the dataset goes (qa.jsonl, images/, README.md)"),
+) -> None:
+    """Export a run's failures as a training dataset with its dataset card."""
+    from recovlm.eval.records import EpisodeLogError
+    from recovlm.export import FORMATS, export_qa
+
+    if format not in FORMATS:
+        fail(f"--format must be one of {', '.join(FORMATS)}, not {format!r}")
+    if not run.is_dir():
+        fail(f"not a folder: {run}")
+    try:
+        counts = export_qa(run, out)
+    except (ValueError, FileNotFoundError, EpisodeLogError) as err:
+        fail(str(err))
+    except OSError as err:
+        fail(f"cannot write to {out}: {err.strerror or err}")
+    console.print(f"{counts['pairs']} question-answer pairs from {counts['trials']} trials in "
+                  f"{out}/ (qa.jsonl, images/, README.md)")
+
+
 @app.command("report")
 def report_cmd(
     out: Path = typer.Argument(..., help="A sweep folder written by `recovlm bench` (or a `run` folder)"),

@@ -94,14 +94,17 @@ def test_each_rung_uses_the_release_templates(spec, preset, parts):
         assert "red" not in text
 
 
+def _refused(task: str, preset: str, shown: bool, match: str) -> None:
+    """Asking ``task`` in the release's words of ``preset`` is refused with ``match``."""
+    with pytest.raises(PaperWordingError, match=match):
+        VLMPolicy(LiteralClient(), with_wording(preset, "paper"), task).reset(
+            spec_of(get_task_class(task)).with_elements(shown), 0)
+
+
 def test_a_task_without_release_words_is_refused_by_name():
-    with pytest.raises(PaperWordingError, match="no words for 'lego-assembly'.*rotation"):
-        VLMPolicy(LiteralClient(), with_wording("full", "paper"), "lego-assembly").reset(
-            spec_of(get_task_class("lego-assembly")).with_elements(True), 0)
+    _refused("lego-assembly", "full", True, "no words for 'lego-assembly'.*rotation")
     # the release's rotation words name its key visual elements: only the full rung has them
-    with pytest.raises(PaperWordingError, match="name its key visual elements"):
-        VLMPolicy(LiteralClient(), with_wording("decomposed", "paper"), "rotation").reset(
-            spec_of(get_task_class("rotation")).with_elements(False), 0)
+    _refused("rotation", "decomposed", False, "name its key visual elements")
 
 
 def test_the_release_rotation_words(tmp_path):
@@ -146,12 +149,8 @@ def test_the_release_grasp_words(tmp_path):
     assert read_axis("(right)", fb, keys) is None  # an image word is not an action word here
     assert read_axis("(right)", lr, keys) == {"action": "right"}
     assert read_axis("It is below: (upward)", ud, keys) == {"action": "up"}
-    with pytest.raises(PaperWordingError, match="name its key visual elements"):
-        VLMPolicy(LiteralClient(), with_wording("decomposed", "paper"), "grasp-2d").reset(
-            spec_of(get_task_class("grasp-2d")).with_elements(False), 0)
-    with pytest.raises(PaperWordingError, match="no words for 'grasp-2d-tape'"):
-        VLMPolicy(LiteralClient(), with_wording("full", "paper"), "grasp-2d-tape").reset(
-            spec_of(get_task_class("grasp-2d-tape")).with_elements(True), 0)
+    _refused("grasp-2d", "decomposed", False, "name its key visual elements")
+    _refused("grasp-2d-tape", "full", True, "no words for 'grasp-2d-tape'")
 
 
 @pytest.mark.slow
