@@ -874,25 +874,27 @@ def compare_cmd(
 @app.command("export")
 def export_cmd(
     run: Path = typer.Argument(..., help="A run folder or a sweep's folder holding task-level trials (lego-pick, lego-place)"),
-    format: str = typer.Option("qa", "--format", help="qa: failure question-answer pairs in JSONL (detection, analysis, planning; answers from ground truth)"),
-    out: Path = typer.Option(Path("runs/export"), help="Where the dataset goes (qa.jsonl, images/, README.md)"),
+    format: str = typer.Option("qa", "--format", help="qa: failure question-answer pairs in JSONL (detection, analysis, planning; answers from ground truth) | hf: a datasets.DatasetDict (motion steps, task-level trials; load_from_disk), pip install 'recovlm\\[export]'"),
+    out: Path = typer.Option(Path("runs/export"), help="Where the dataset goes, with its dataset card (README.md)"),
 ) -> None:
     """Export a run's failures as a training dataset with its dataset card."""
     from recovlm.eval.records import EpisodeLogError
-    from recovlm.export import FORMATS, export_qa
+    from recovlm.export import FORMATS, export_hf, export_qa
 
     if format not in FORMATS:
         fail(f"--format must be one of {', '.join(FORMATS)}, not {format!r}")
     if not run.is_dir():
         fail(f"not a folder: {run}")
     try:
-        counts = export_qa(run, out)
+        counts = (export_qa if format == "qa" else export_hf)(run, out)
     except (ValueError, FileNotFoundError, EpisodeLogError) as err:
         fail(str(err))
     except OSError as err:
         fail(f"cannot write to {out}: {err.strerror or err}")
-    console.print(f"{counts['pairs']} question-answer pairs from {counts['trials']} trials in "
-                  f"{out}/ (qa.jsonl, images/, README.md)")
+    what = (f"{counts['pairs']} question-answer pairs (qa.jsonl, images/)" if format == "qa"
+            else f"{counts['motion_rows']} motion steps and {counts['trials']} trials "
+                 "(datasets.load_from_disk)")
+    console.print(f"{what} from {run} in {out}/, with its dataset card (README.md)")
 
 
 @app.command("report")

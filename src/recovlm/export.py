@@ -1,5 +1,19 @@
-"""``recovlm export RUN_DIR --format qa --out DIR``: a run's task-level trials as failure
-question-answer pairs for training failure-reasoning VLMs.
+"""``recovlm export RUN_DIR --format qa|hf --out DIR``: a run's failures as training data.
+
+``hf``: a Hugging Face ``datasets.DatasetDict`` saved with ``save_to_disk`` (load it with
+``datasets.load_from_disk(DIR)``), images embedded as ``datasets.Image`` features:
+
+- ``motion``: one row per step of every motion episode: the images the policy decided on (one
+  per camera, ``cameras`` names them), the action, the move asked for and the move achieved,
+  the model's first answer, the episode's headline metric after its last step, and the
+  labels (task, episode, seed, variation, policy, strategy, model);
+- ``tasklevel``: one row per trial: the reference and observation images, the failure type,
+  whether it is one (the detection ground truth), a shortest viable recovery plan, the
+  executed outcome of the run's own plan (``recovered``), variation, seed, structure set.
+
+The run must have saved its frames for the motion rows (``recovlm run`` does by default).
+
+``qa``: failure question-answer pairs for training failure-reasoning VLMs.
 
 Each trial (a sample of ``lego-pick`` or ``lego-place``, whoever ran it) gives three pairs,
 in the shape the failure-reasoning datasets use (one JSON object per line: images, question,
@@ -29,7 +43,7 @@ from typing import Any
 
 from recovlm.eval.records import is_trial, read_episodes
 
-FORMATS = ("qa",)
+FORMATS = ("qa", "hf")
 QUESTIONS = {
     "detection": "The first image shows how the {phase} should end; the second shows what "
                  "the robot did. Did the {phase} succeed? Answer yes or no.",
@@ -58,17 +72,13 @@ def trial_records(run: Path) -> list[dict[str, Any]]:
 def qa_pairs(rec: dict[str, Any], images: dict[str, str]) -> list[dict[str, Any]]:
     """The three question-answer pairs of one trial, answered from its ground truth."""
     from recovlm.skills.failures import FAILURES, FailureType
-    from recovlm.skills.planner import search_plan
-    from recovlm.skills.state import ReferenceStructure, SymbolicState
 
     truth = rec["ground_truth"]
     failure = FailureType(truth["failure_type"])
     phase = "pick" if rec.get("task") == "lego-pick" else "place"
-    plan = search_plan(SymbolicState.model_validate(truth["state"]),
-                       ReferenceStructure.model_validate(truth["reference"]))
     answers = {"detection": "no" if failure is not FailureType.NONE else "yes",
                "analysis": FAILURES[failure].name,
-               "planning": ", ".join(str(c) for c in plan) or "none: nothing to recover"}
+               "planning": ", ".join(reference_plan(rec)) or "none: nothing to recover"}
     labels = {"trial": rec["trial"], "task": rec.get("task"), "failure_type": failure.value,
               "structure_set": rec.get("structure_set"), "seed": rec.get("seed"),
               "variation": rec.get("variation") or "clean"}
@@ -110,48 +120,171 @@ def export_qa(run: Path, out: Path) -> dict[str, Any]:
               "failure_types": dict(Counter(r["ground_truth"]["failure_type"] for r in records)),
               "seeds": sorted({r.get("seed") for r in records}),
               "variation": sorted({r.get("variation") or "clean" for r in records})}
-    (out / "README.md").write_text(dataset_card(run, counts), encoding="utf-8")
+    (out / "README.md").write_text(dataset_card(run, counts, "qa"), encoding="utf-8")
     return counts
 
 
-def dataset_card(run: Path, counts: dict[str, Any]) -> str:
+def reference_plan(rec: dict[str, Any]) -> list[str]:
+    """A shortest viable recovery plan from a trial's ground truth (empty for a success)."""
+    from recovlm.skills.planner import search_plan
+    from recovlm.skills.state import ReferenceStructure, SymbolicState
+
+    truth = rec["ground_truth"]
+    return [str(c) for c in search_plan(SymbolicState.model_validate(truth["state"]),
+                                        ReferenceStructure.model_validate(truth["reference"]))]
+
+
+def _image(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise FileNotFoundError(f"image {path} is gone: rerun the cell (a motion run needs "
+                                "its frames saved; a trial's are in the trial cache)")
+    return {"bytes": path.read_bytes(), "path": path.name}
+
+
+def motion_rows(cell: Path) -> list[dict[str, Any]]:
+    """One row per step of each motion episode in ``cell`` (its saved frames embedded)."""
+    from recovlm.eval.compare import task_metrics
+
+    rows = []
+    for rec in read_episodes(cell / "episodes.jsonl"):
+        if is_trial(rec) or not rec.get("start_frames"):
+            continue
+        metric = next(iter(task_metrics(rec.get("task", ""))), None)
+        final = (rec.get("metrics") or {}).get(metric) if metric else None
+        seen = rec["start_frames"]
+        for s in rec.get("steps") or []:
+            answers = [q.get("answer") for q in s.get("queries") or [] if q.get("answer")]
+            rows.append({"images": [_image(cell / seen[c]) for c in sorted(seen)],
+                         "cameras": sorted(seen), "task": rec.get("task"),
+                         "episode": rec.get("episode"), "seed": rec.get("seed"),
+                         "step": s.get("step"), "action": s.get("action") or "",
+                         "requested": [float(x) for x in s.get("requested") or []],
+                         "achieved": [float(x) for x in s.get("achieved") or []],
+                         "answer": answers[0] if answers else "",
+                         "episode_metric": metric or "",
+                         "episode_value": None if final is None else float(final),
+                         "variation": rec.get("variation") or "clean",
+                         "policy": rec.get("policy"), "strategy": rec.get("strategy") or "",
+                         "model": rec.get("model") or ""})
+            seen = s.get("frames") or seen
+    return rows
+
+
+def trial_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    rows = []
+    for rec in records:
+        images = rec.get("images") or {}
+        truth = rec["ground_truth"]["failure_type"]
+        rows.append({"reference": _image(Path(images.get("reference", ""))),
+                     "observation": _image(Path(images.get("observation", ""))),
+                     "task": rec.get("task"), "trial": rec["trial"], "failure_type": truth,
+                     "is_failure": truth != "none", "reference_plan": reference_plan(rec),
+                     "recovered": (rec.get("metrics") or {}).get("recovered"),
+                     "variation": rec.get("variation") or "clean", "seed": rec.get("seed"),
+                     "structure_set": rec.get("structure_set")})
+    return rows
+
+
+def export_hf(run: Path, out: Path) -> dict[str, Any]:
+    """Save the run as a ``datasets.DatasetDict`` (``motion``, ``tasklevel``) in ``out``."""
+    try:
+        import datasets
+    except ImportError:
+        raise ValueError("--format hf needs the datasets package: pip install "
+                         "'recovlm[export]'") from None
+    run = Path(run)
+    cells = [run] if (run / "episodes.jsonl").is_file() else sorted(
+        p.parent for p in run.glob("*/episodes.jsonl"))
+    motion = [row for c in cells for row in motion_rows(c)]
+    trials = trial_rows(trial_records(run))
+    if not motion and not trials:
+        raise ValueError(f"{run} holds no episodes with saved frames and no task-level trials")
+    img = datasets.Image()
+    parts = {}
+    if motion:
+        parts["motion"] = datasets.Dataset.from_list(motion, features=datasets.Features({
+            "images": datasets.Sequence(img), "cameras": datasets.Sequence(datasets.Value("string")),
+            **{k: datasets.Value(t) for k, t in (
+                ("task", "string"), ("episode", "int64"), ("seed", "int64"), ("step", "int64"),
+                ("action", "string"), ("answer", "string"), ("episode_metric", "string"),
+                ("episode_value", "float64"), ("variation", "string"), ("policy", "string"),
+                ("strategy", "string"), ("model", "string"))},
+            "requested": datasets.Sequence(datasets.Value("float64")),
+            "achieved": datasets.Sequence(datasets.Value("float64"))}))
+    if trials:
+        parts["tasklevel"] = datasets.Dataset.from_list(trials, features=datasets.Features({
+            "reference": img, "observation": img,
+            **{k: datasets.Value(t) for k, t in (
+                ("task", "string"), ("trial", "string"), ("failure_type", "string"),
+                ("is_failure", "bool"), ("recovered", "float64"), ("variation", "string"),
+                ("seed", "int64"), ("structure_set", "string"))},
+            "reference_plan": datasets.Sequence(datasets.Value("string"))}))
+    out = Path(out)
+    datasets.DatasetDict(parts).save_to_disk(str(out))
+    counts = {"motion_rows": len(motion), "trials": len(trials), "pairs": 0,
+              "failure_types": dict(Counter(r["failure_type"] for r in trials)),
+              "seeds": sorted({r["seed"] for r in [*motion, *trials] if r["seed"] is not None}),
+              "variation": sorted({r["variation"] for r in [*motion, *trials]})}
+    (out / "README.md").write_text(dataset_card(run, counts, "hf"), encoding="utf-8")
+    return counts
+
+
+def dataset_card(run: Path, counts: dict[str, Any], kind: str = "qa") -> str:
+    """The export's README.md: what made it, what is in it, how to load it, the licence."""
     from recovlm import __version__
     from recovlm.eval.provenance import collect
 
     prov = collect()
-    types = ", ".join(f"{k} ({v})" for k, v in sorted(counts["failure_types"].items()))
-    return f"""# recovlm failure QA: {Path(run).name}
+    types = ", ".join(f"{k} ({v})" for k, v in sorted(counts["failure_types"].items())) or "-"
+    what = (f"{counts['pairs']} failure question-answer pairs from {counts['trials']} "
+            "simulated Lego pick and place trials" if kind == "qa" else
+            f"{counts['motion_rows']} motion steps and {counts['trials']} task-level trials")
+    return f"""# recovlm failures: {Path(run).name}
 
-Failure question-answer pairs from simulated Lego pick and place trials (recovlm {__version__}),
-{counts['pairs']} pairs from {counts['trials']} trials; every answer comes from the trial's
-ground truth, never from a model.
+{what} (recovlm {__version__}); every label comes from the simulator's ground truth, never
+from a model.
 
 - Failure types (trials): {types}
-- Trial seeds: {counts['seeds']}; scene variation: {', '.join(counts['variation'])}
-- Made by: `recovlm export {run} --format qa` with recovlm {prov['recovlm'].get('version')}
+- Seeds: {counts['seeds']}; scene variation: {', '.join(counts['variation'])}
+- Made by: `recovlm export {run} --format {kind}` with recovlm {prov['recovlm'].get('version')}
   (commit {prov['recovlm'].get('commit')}), MuJoCo {prov['mujoco']}, rendered by
   {prov['gl'].get('renderer')} ({prov['gl'].get('backend')})
-- Questions: detection (yes/no), analysis (the failure type's name as the paper writes it),
-  planning (a shortest viable skill plan from the trial's symbolic state)
 
-## Files
-
-- `qa.jsonl`: one object per pair: `images` (the reference, then the observation, paths
-  relative to this folder), `kind`, `question`, `answer`, `trial`, `task`, `failure_type`,
-  `structure_set`, `seed`, `variation`.
-- `images/<trial>/reference.png`, `observation.png`: the rendered views.
-
-## Load
-
-```python
-import json
-pairs = [json.loads(line) for line in open("qa.jsonl")]
-```
-
-or `datasets.load_dataset("json", data_files="qa.jsonl")`.
+{_CARD_FILES[kind]}
 
 ## Licence
 
 The images are renders of the Kinova Gen3 and Robotiq 2F-85 models shipped in robosuite's
-wheel (MIT) and of recovlm's own scene; the pairs are generated data, free to use.
+wheel (MIT) and of recovlm's own scene; the labels are generated data, free to use.
 """
+
+
+_CARD_FILES = {
+    "qa": """## Files and loading
+
+- `qa.jsonl`: one object per pair: `images` (the reference, then the observation, paths
+  relative to this folder), `kind` (detection: yes/no; analysis: the failure type's name as
+  the paper writes it; planning: a shortest viable skill plan), `question`, `answer`,
+  `trial`, `task`, `failure_type`, `structure_set`, `seed`, `variation`.
+- `images/<trial>/reference.png`, `observation.png`: the rendered views.
+
+```python
+import json
+pairs = [json.loads(line) for line in open("qa.jsonl")]
+# or: datasets.load_dataset("json", data_files="qa.jsonl")
+```""",
+    "hf": """## Splits and loading
+
+- `motion`: one row per step: `images` (one per camera, `cameras` names them: what the
+  policy decided on), `action`, `requested` and `achieved` moves, `answer` (the model's first),
+  `episode_metric` and `episode_value` (after the last step), `task`, `episode`, `seed`,
+  `step`, `variation`, `policy`, `strategy`, `model`.
+- `tasklevel`: one row per trial: `reference` and `observation` images, `failure_type`,
+  `is_failure`, `reference_plan` (a shortest viable recovery), `recovered` (the run's own plan
+  executed in physics), `task`, `trial`, `variation`, `seed`, `structure_set`.
+
+```python
+import datasets
+data = datasets.load_from_disk(".")  # this folder
+```""",
+}
