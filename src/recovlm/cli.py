@@ -897,6 +897,45 @@ def export_cmd(
     console.print(f"{what} from {run} in {out}/, with its dataset card (README.md)")
 
 
+@app.command("generate")
+def generate_cmd(
+    out: Path = typer.Option(Path("runs/generate"), help="Where the runs (DIR/runs) and the dataset (DIR/dataset) go"),
+    seeds: int = typer.Option(5, help="Trial seeds per failure type and structure set, and motion episodes per task, at each level"),
+    variation: str = typer.Option("clean,mild,hard", help="Scene variation levels, comma-separated"),
+    motion: bool = typer.Option(True, help="Also motion episodes of every motion task (perturbed starts, the reference controller's recovery)"),
+    format: str = typer.Option("hf", "--format", help="The dataset: hf (datasets.DatasetDict) | qa (question-answer pairs)"),
+    workers: int = typer.Option(1, help="Simulation worker processes (with --executor ray: actors)"),
+    executor: Optional[str] = typer.Option(None, help="local | ray"),
+    address: Optional[str] = typer.Option(None, help="With --executor ray: the cluster"),
+    resume: bool = typer.Option(False, help="Continue a generation in OUT"),
+    seed: int = typer.Option(0, help="The first trial seed and the run seed of the motion episodes"),
+) -> None:
+    """Mass-produce labelled failures: every failure type at every variation level over N
+    seeds (and motion episodes), run by the reference policies, exported as a dataset."""
+    from recovlm.eval.options import BenchOptions
+    from recovlm.export import FORMATS, export_hf, export_qa
+    from recovlm.generate import write_config
+
+    if format not in FORMATS:
+        fail(f"--format must be one of {', '.join(FORMATS)}, not {format!r}")
+    check_bench_counts(workers, 1, None, None, False, False)
+    try:
+        config = write_config(out, seeds, _split(variation) or ["clean"], motion, seed)
+    except ValueError as err:
+        fail(str(err))
+    plan = load_bench_plan(str(config), None, None, None, None)
+    executor = check_executor(executor, address)
+    opts = BenchOptions(workers=workers, resume=resume, executor=executor, address=address)
+    print_sweep_result(run_sweep(plan, out / "runs", opts), out / "runs", "quiet")
+    try:
+        counts = (export_qa if format == "qa" else export_hf)(out / "runs", out / "dataset")
+    except (ValueError, FileNotFoundError) as err:
+        fail(str(err))
+    console.print(f"dataset in {out / 'dataset'}/ ({counts['trials']} trials"
+                  + (f", {counts['motion_rows']} motion steps" if format == "hf" else
+                     f", {counts['pairs']} question-answer pairs") + "; README.md is its card)")
+
+
 @app.command("report")
 def report_cmd(
     out: Path = typer.Argument(..., help="A sweep folder written by `recovlm bench` (or a `run` folder)"),

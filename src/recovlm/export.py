@@ -56,15 +56,17 @@ QUESTIONS = {
 
 
 def trial_records(run: Path) -> list[dict[str, Any]]:
-    """The trials of a run folder or of every cell of a sweep, each trial id once."""
+    """The trials of a run folder or of every cell of a sweep, each trial (at each variation
+    level: the same trial id at another level is another scene) once."""
     run = Path(run)
     logs = [run / "episodes.jsonl"] if (run / "episodes.jsonl").is_file() else sorted(
         run.glob("*/episodes.jsonl"))
     seen, out = set(), []
     for log in logs:
         for rec in read_episodes(log):
-            if is_trial(rec) and rec["trial"] not in seen:
-                seen.add(rec["trial"])
+            key = (rec.get("trial"), rec.get("variation") or "clean")
+            if is_trial(rec) and key not in seen:
+                seen.add(key)
                 out.append(rec)
     return out
 
@@ -108,7 +110,7 @@ def export_qa(run: Path, out: Path) -> dict[str, Any]:
                 raise FileNotFoundError(f"trial {rec['trial']}: its {name} image {src} is "
                                         "gone (the trial cache was cleared?); rerun the cell "
                                         "to render it again")
-            dest = out / "images" / rec["trial"] / src.name
+            dest = out / "images" / (rec.get("variation") or "clean") / rec["trial"] / src.name
             dest.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(src, dest)
             images[name] = str(dest.relative_to(out))
@@ -192,6 +194,7 @@ def export_hf(run: Path, out: Path) -> dict[str, Any]:
     except ImportError:
         raise ValueError("--format hf needs the datasets package: pip install "
                          "'recovlm[export]'") from None
+    datasets.disable_progress_bars()
     run = Path(run)
     cells = [run] if (run / "episodes.jsonl").is_file() else sorted(
         p.parent for p in run.glob("*/episodes.jsonl"))
@@ -266,7 +269,7 @@ _CARD_FILES = {
   relative to this folder), `kind` (detection: yes/no; analysis: the failure type's name as
   the paper writes it; planning: a shortest viable skill plan), `question`, `answer`,
   `trial`, `task`, `failure_type`, `structure_set`, `seed`, `variation`.
-- `images/<trial>/reference.png`, `observation.png`: the rendered views.
+- `images/<variation>/<trial>/reference.png`, `observation.png`: the rendered views.
 
 ```python
 import json
