@@ -750,11 +750,12 @@ def optimize_cmd(
     resume: bool = typer.Option(False, help="Continue the search in OUT (finished trials are not run again)"),
     dry_run: bool = typer.Option(False, help="Print the cost preview and stop; send nothing"),
     seed: int = typer.Option(0, help="Seed of the samplers (Optuna, gepa)"),
+    log: Optional[str] = typer.Option(None, "--log", help="Also send each trial's train score to tensorboard (OUT/tensorboard) or wandb; pip install 'recovlm\\[log]'"),
 ) -> None:
     """Search the visual and text prompt against the simulator; test the result on held-out seeds."""
     _require_optimize_extra()
     from recovlm.optimize.evaluate import parse_seeds
-    from recovlm.optimize.run import OptimizeOptions, check_options, preview, run_optimize
+    from recovlm.optimize.run import OptimizeOptions, check_options, preview
     from recovlm.sim.variation import check_level
     from recovlm.vlm.factory import parse_spec
 
@@ -776,15 +777,32 @@ def optimize_cmd(
     if dry_run:
         console.print("nothing was sent (dry run)")
         return
+    run_search_logged(opts, search_space, open_tracker(log, out, f"optimize {tasks}",
+                                                       opts.model_dump(mode="json")))
+
+
+def run_search_logged(opts, search_space, tracker) -> None:
+    """``recovlm optimize``'s search under its folder's lock, each finished trial's train
+    score also sent to ``tracker`` (``search/score``, ``search/episodes``; step: the trial)."""
     from recovlm.eval.outdir import OutputDirError, lock_output
+    from recovlm.optimize.run import run_optimize
     from recovlm.vlm.base import VLMError
 
+    def trial_done(t) -> None:
+        if tracker is not None and t.value is not None:
+            tracker.tracker.scalars({"search/score": float(t.value),
+                                     "search/episodes": float(t.user_attrs.get("episodes", 0))},
+                                    t.number)
+
     try:
-        with lock_output(out):  # one writer: two searches in one folder would mix trials
-            result = run_optimize(opts, search_space,
+        with lock_output(opts.out):  # one writer: two searches in one folder would mix trials
+            result = run_optimize(opts, search_space, on_trial=trial_done,
                                   log=lambda m: console.print(m, markup=False))
     except (ValueError, RuntimeError, VLMError, OutputDirError) as err:
         fail(str(err))
+    finally:
+        if tracker is not None:
+            tracker.close()
     console.print(f"strategy: {result['strategy_file']} (use it as --strategy); report: "
                   f"{result['report']}" + ("  [FIXTURE run: not a result]" if opts.fixture else ""))
 

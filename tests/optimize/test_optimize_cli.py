@@ -37,8 +37,11 @@ def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("opt")
     (root / "space.yaml").write_text(SPACE)
     out = root / "out"
+    import importlib.util
+
+    tracked = ["--log", "tensorboard"] if importlib.util.find_spec("tensorboard") else []
     res = invoke("optimize", "target-reach", *ARGS, "--gepa-episodes", "2", "--space",
-                 str(root / "space.yaml"), "--out", str(out), "--adaptive", "1")
+                 str(root / "space.yaml"), "--out", str(out), "--adaptive", "1", *tracked)
     assert res.exit_code == 0, res.output[-3000:]
     return root, out, res.output
 
@@ -57,6 +60,20 @@ def test_writes_strategy_history_report(run):
     for name in ("report.html", "curve.png", "pareto.png", "prompt.png", "study.db", "cache.sqlite"):
         assert (out / name).stat().st_size > 0, name
     assert "Held-out test seeds" in (out / "report.html").read_text()
+
+
+def test_each_trials_score_goes_to_tensorboard(run):
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    _, out, _ = run
+    acc = EventAccumulator(str(out / "tensorboard"))
+    acc.Reload()
+    scores = acc.Scalars("search/score")
+    history = [json.loads(line) for line in (out / "history.jsonl").read_text().splitlines()]
+    assert [e.step for e in scores] == [0, 1]  # the two trials
+    finished = [h for h in history if h.get("value") is not None]
+    assert len(finished) >= 1 and len(scores) <= len(history)
 
 
 def test_test_seeds_only_in_the_final_step(run):

@@ -200,9 +200,10 @@ def save_meter(o: OptimizeOptions, meter: BudgetMeter) -> None:
     meter.save()
 
 
-def run_optimize(o: OptimizeOptions, space: SearchSpace, log: Callable[[str], None] | None = None
-                 ) -> dict[str, Any]:
-    """Steps 2 to 6 of the module docstring; returns what ``result.json`` holds."""
+def run_optimize(o: OptimizeOptions, space: SearchSpace, log: Callable[[str], None] | None = None,
+                 on_trial: Callable[[Any], None] | None = None) -> dict[str, Any]:
+    """Steps 2 to 6 of the module docstring; returns what ``result.json`` holds.
+    ``on_trial(trial)`` is called with each finished Optuna trial of the search."""
     log = log or _log.info
     from recovlm.optimize.search import run_search
     from recovlm.vlm.cache import ResponseCache
@@ -217,7 +218,7 @@ def run_optimize(o: OptimizeOptions, space: SearchSpace, log: Callable[[str], No
     try:
         ev["train"].client_for(space.start_strategy())  # a missing key fails before the search
         study = run_search(space, ev["train"], meter, o.out, trials=o.trials, resume=o.resume,
-                           seed=o.seed, prune_after=o.prune_after, log=log)
+                           seed=o.seed, prune_after=o.prune_after, log=log, on_trial=on_trial)
         save_meter(o, meter)
         chosen = select(study, space, ev["val"], o.top_k, log)
         text = evolve(o, space, chosen, ev, cache, meter, log)

@@ -64,9 +64,9 @@ def open_study(out: Path, resume: bool, seed: int, prune_after: int):
 
 def run_search(space: SearchSpace, train: Evaluator, meter: BudgetMeter, out: Path, *,
                trials: int, resume: bool, seed: int = 0, prune_after: int = 2,
-               log: Any = None):
+               log: Any = None, on_trial: Any = None):
     """Run (or continue) the Optuna search until ``trials`` trials are finished or the
-    budget is spent; returns the study."""
+    budget is spent; returns the study. ``on_trial(trial)`` after each finished trial."""
     log = log or _log.info
 
     study = open_study(out, resume, seed, prune_after)
@@ -82,8 +82,9 @@ def run_search(space: SearchSpace, train: Evaluator, meter: BudgetMeter, out: Pa
         if meter.exhausted():
             study.stop()
 
+    callbacks = [stop_on_budget] + ([lambda _study, t: on_trial(t)] if on_trial else [])
     study.optimize(lambda t: objective(t, space, train, meter, prune_after, log),
-                   n_trials=left, catch=(BudgetExhausted,), callbacks=[stop_on_budget])
+                   n_trials=left, catch=(BudgetExhausted,), callbacks=callbacks)
     return study
 
 
