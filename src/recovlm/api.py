@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from recovlm.eval.records import EpisodeRecord, TrialRecord, check_record, read_episodes
+from recovlm.eval.records import EpisodeRecord, TrialRecord, read_records
 
 
 @dataclass
@@ -40,17 +40,13 @@ class RunResult:
 
 def load_run(path: str | Path) -> RunResult:
     """The run in folder ``path``. A folder with no ``episodes.jsonl`` is a
-    :class:`FileNotFoundError`; a record that is not one, a ``ValueError`` naming its line."""
+    :class:`FileNotFoundError`; a record that is not one, an
+    :class:`~recovlm.eval.records.EpisodeLogError` (a ``ValueError``) naming its line."""
     root = Path(path)
     log = root / "episodes.jsonl"
     if not log.is_file():
         raise FileNotFoundError(f"{root} holds no run: there is no {log.name} in it")
-    records = []
-    for i, rec in enumerate(read_episodes(log), start=1):
-        try:
-            records.append(check_record(rec))
-        except ValueError as err:
-            raise ValueError(f"{log}: record {i}: {err}") from None
+    records = read_records(log)
 
     def _json(name: str) -> dict[str, Any]:
         f = root / name

@@ -559,16 +559,11 @@ def announce_plan(plan, dry_run: bool) -> bool:
 def cell_headline(key: str, summary: dict) -> str:
     """One line for a cell: its task's headline metric (the task-level suites: D, A, P) with
     its 95% interval and n."""
-    metrics = summary.get("metrics") or {}
-    if summary.get("task") in ("lego-pick", "lego-place"):
-        names = ["detection", "analysis", "planning"]
-    else:
-        try:
-            from recovlm.tasks.registry import get_task_class
+    from recovlm.eval.compare import task_metrics
 
-            names = [get_task_class(summary.get("task", "")).protocol.metric]
-        except Exception:  # a task this checkout lacks, a lego-build: the first metric
-            names = list(metrics)[:1]
+    metrics = summary.get("metrics") or {}
+    # a task this checkout lacks, a lego-build: its first metric
+    names = task_metrics(summary.get("task", "")) or list(metrics)[:1]
     parts = []
     for name in names:
         m = metrics.get(name) or {}
@@ -936,7 +931,8 @@ def generate_cmd(
 
     if format not in FORMATS:
         fail(f"--format must be one of {', '.join(FORMATS)}, not {format!r}")
-    check_bench_counts(workers, 1, None, None, False, False)
+    if workers < 1:
+        fail("--workers must be at least 1")
     try:
         config = write_config(out, seeds, _split(variation) or ["clean"], motion, seed)
     except ValueError as err:

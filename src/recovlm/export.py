@@ -55,14 +55,19 @@ QUESTIONS = {
 }
 
 
+def cell_dirs(run: Path) -> list[Path]:
+    """The folder itself when it is a run, else the cells of the sweep it holds."""
+    run = Path(run)
+    if (run / "episodes.jsonl").is_file():
+        return [run]
+    return sorted(p.parent for p in run.glob("*/episodes.jsonl"))
+
+
 def trial_records(run: Path) -> list[dict[str, Any]]:
     """The trials of a run folder or of every cell of a sweep, each trial (at each variation
     level: the same trial id at another level is another scene) once."""
-    run = Path(run)
-    logs = [run / "episodes.jsonl"] if (run / "episodes.jsonl").is_file() else sorted(
-        run.glob("*/episodes.jsonl"))
     seen, out = set(), []
-    for log in logs:
+    for log in (c / "episodes.jsonl" for c in cell_dirs(run)):
         for rec in read_episodes(log):
             key = (rec.get("trial"), rec.get("variation") or "clean")
             if is_trial(rec) and key not in seen:
@@ -196,9 +201,7 @@ def export_hf(run: Path, out: Path) -> dict[str, Any]:
                          "'recovlm[export]'") from None
     datasets.disable_progress_bars()
     run = Path(run)
-    cells = [run] if (run / "episodes.jsonl").is_file() else sorted(
-        p.parent for p in run.glob("*/episodes.jsonl"))
-    motion = [row for c in cells for row in motion_rows(c)]
+    motion = [row for c in cell_dirs(run) for row in motion_rows(c)]
     trials = trial_rows(trial_records(run))
     if not motion and not trials:
         raise ValueError(f"{run} holds no episodes with saved frames and no task-level trials")

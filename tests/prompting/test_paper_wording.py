@@ -153,19 +153,24 @@ def test_the_release_grasp_words(tmp_path):
     _refused("grasp-2d-tape", "full", True, "no words for 'grasp-2d-tape'")
 
 
+def _literal_episodes(task_id: str, preset: str, n: int) -> list[dict]:
+    """``n`` episodes (run seed 0) of the literal answerer asked in the release's words."""
+    strategy = get_strategy(with_wording(preset, "paper"))
+    task = make_task(task_id, key_visual_elements=visual_elements_for(strategy, task_id))
+    try:
+        policy = VLMPolicy(LiteralClient(), strategy, task)
+        return [run_episode(task, policy, s) for s in episode_seeds(0, n)]
+    finally:
+        task.close()
+
+
 @pytest.mark.slow
 def test_the_literal_answerer_grasps_in_1d_under_the_release_words():
     """The release's grasp words say "reach the blue bounding box" with no stopping point:
     in 1D the literal reader meets the box's centre row by oscillating and grasps; along the
     approach (2D, 3D) it goes for the box's centre, past the pre-grasp pose (measured in
     docs/benchmarks.md)."""
-    strategy = get_strategy(with_wording("full", "paper"))
-    task = make_task("grasp-1d")
-    try:
-        policy = VLMPolicy(LiteralClient(), strategy, task)
-        eps = [run_episode(task, policy, s) for s in episode_seeds(0, 2)]
-    finally:
-        task.close()
+    eps = _literal_episodes("grasp-1d", "full", 2)
     assert all(ep["parse_failures"] == 0 for ep in eps)
     assert all(ep["metrics"]["success"] == 1.0 for ep in eps), [ep["events"] for ep in eps]
     answers = [q["answer"] for ep in eps for st in ep["steps"] for q in st["queries"]]
@@ -199,14 +204,7 @@ def test_the_literal_answerer_under_the_release_words(preset):
     """The ceiling of the paper's words: every answer parses; with no "aligned" to give, the
     cube oscillates about the goal, so it ends near it (past the task's worst-case ceiling on
     average) but moves on every step."""
-    strategy = get_strategy(with_wording(preset, "paper"))
-    task = make_task("target-reach", key_visual_elements=visual_elements_for(strategy,
-                                                                             "target-reach"))
-    try:
-        policy = VLMPolicy(LiteralClient(), strategy, task)
-        eps = [run_episode(task, policy, s) for s in episode_seeds(0, 3)]
-    finally:
-        task.close()
+    eps = _literal_episodes("target-reach", preset, 3)
     assert all(ep["parse_failures"] == 0 for ep in eps)
     assert sum(ep["metrics"]["coverage"] for ep in eps) / 3 >= 0.5
     assert all(st["decision"]["actions"] for ep in eps for st in ep["steps"])  # never still

@@ -27,17 +27,18 @@ class Usage:
     cost_usd: float = 0.0
 
     def add(self, record: dict[str, Any] | None) -> None:
-        """Count an episode's queries (every step's) or a trial's turns."""
+        """Count a record's model calls as the costs table does
+        (:func:`recovlm.eval.tables.episode_queries`: an episode's queries, a trial's turns
+        and its judge's call)."""
         if not record:
             return
-        asked = [q for s in record.get("steps") or [] for q in s.get("queries") or []]
-        asked += [t for t in record.get("turns") or [] if isinstance(t, dict)]
-        for q in asked:
-            if "input_tokens" not in q:
-                continue
+        from recovlm.eval.tables import episode_queries, query_usage
+
+        for q in episode_queries(record):
+            inp, out, cost, _ = query_usage(q)
             self.calls += 1
-            self.tokens += int(q.get("input_tokens") or 0) + int(q.get("output_tokens") or 0)
-            self.cost_usd += float(q.get("cost_usd") or 0.0)
+            self.tokens += inp + out
+            self.cost_usd += float(cost or 0.0)
 
     def text(self, elapsed_s: float) -> str:
         if not self.calls:

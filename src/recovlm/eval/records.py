@@ -123,7 +123,15 @@ def read_episodes(path: Path) -> list[dict]:
     """Complete episodes in a log. The last line is dropped when it does not parse (a torn
     final line after a crash; the next append cuts it off); any other line that is not an
     episode record raises :class:`EpisodeLogError` naming the line."""
-    path = Path(path)
+    return [value for value, _ in _read(Path(path))]
+
+
+def read_records(path: Path) -> list[EpisodeRecord | TrialRecord]:
+    """The same records as :func:`read_episodes`, typed."""
+    return [typed for _, typed in _read(Path(path))]
+
+
+def _read(path: Path) -> list[tuple[dict, EpisodeRecord | TrialRecord]]:
     if not path.exists():
         return []
     if not path.is_file():
@@ -142,11 +150,11 @@ def read_episodes(path: Path) -> list[dict]:
                                   "damaged); fix or remove that line, or choose another --out"
                                   ) from None
         try:
-            check_record(value)
+            typed = check_record(value)
         except ValueError as err:
             raise EpisodeLogError(f"{path}: line {n} is JSON but {err}; fix or remove that "
                                   "line, or choose another --out") from None
-        out.append(value)
+        out.append((value, typed))
     return out
 
 
