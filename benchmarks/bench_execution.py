@@ -30,7 +30,7 @@ import recovlm  # noqa: F401  (GL backend before mujoco)
 from recovlm.skills.failures import FailureType
 from recovlm.tasklevel.execution import execute_plan
 from recovlm.tasklevel.reference_recoverer import ReferencePolicy
-from recovlm.tasklevel.suite import run_suite
+from recovlm.tasklevel.kind import run_suite
 from recovlm.tasklevel.trials import generate_suite
 
 WRONG_PLANS = {"place first": ["Place"], "needless sweep": ["Sweep away"]}

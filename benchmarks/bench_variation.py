@@ -184,7 +184,7 @@ def run_motion(a: argparse.Namespace) -> None:
 def run_tasklevel(a: argparse.Namespace) -> None:
     from recovlm.tasklevel.judge import RuleJudge
     from recovlm.tasklevel.reference_recoverer import ReferencePolicy
-    from recovlm.tasklevel.suite import run_suite
+    from recovlm.tasklevel.kind import run_suite
 
     a.out.mkdir(parents=True, exist_ok=True)
     for suite in ("lego-pick", "lego-place"):

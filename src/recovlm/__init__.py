@@ -28,7 +28,7 @@ _EXPORTS = {
     "PRESETS": "recovlm.prompting.strategy",
     "Strategy": "recovlm.prompting.strategy",
     "run_episode": "recovlm.eval.runner",  # one episode, its record returned
-    "run_episodes": "recovlm.eval.runner",  # a run folder, resumable
+    "run_episodes": "recovlm.eval.motion_kind",  # a run folder, resumable
     "episode_seeds": "recovlm.seeding",
     "load_run": "recovlm.api",  # a run folder read back, typed
     "RunResult": "recovlm.api",
@@ -37,7 +37,7 @@ _EXPORTS = {
     "load_spec": "recovlm.spec",
     "spec_of": "recovlm.spec",
     "make_recoverer": "recovlm.tasklevel.recoverers",  # a task-level recoverer
-    "run_suite": "recovlm.tasklevel.suite",  # a task-level suite, graded D / A / P
+    "run_suite": "recovlm.tasklevel.kind",  # a task-level suite, graded D / A / P
 }
 __all__ = sorted(_EXPORTS)
 

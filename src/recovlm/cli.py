@@ -284,7 +284,8 @@ def run_motion_episodes(run: MotionRun, episodes: int, seed: int, out: Path, res
     """The episodes of ``run`` with progress (plain lines off a terminal), then the summary;
     an outage keeps the finished episodes and says how to resume."""
     from recovlm.eval.progress import progress_for
-    from recovlm.eval.runner import OutputDirError, run_episodes
+    from recovlm.eval.motion_kind import run_episodes
+    from recovlm.eval.runner import OutputDirError
     from recovlm.robot.base import RobotError
     from recovlm.vlm.base import VLMError
 
@@ -589,7 +590,7 @@ def print_sweep_result(result, out: Path, detail: str = "summary") -> None:
             console.print(cell_headline(key, summary), markup=False)
     for key, msg in result.errors.items():
         console.print(f"[red]error[/] {escape(key)}: {escape(msg)}")
-    console.print(f"{result.ran} episodes and {result.trials} trials run in {result.wall_s:.1f} s; "
+    console.print(f"{result.ran_text()} run in {result.wall_s:.1f} s; "
                   f"results in {out}/ (tables.md, table_*.csv, one folder per cell); "
                   f"`recovlm report {out}` for the report")
     if result.errors:

@@ -80,35 +80,37 @@ def test_local_executor_uses_threads_only_for_model_cells(tmp_path):
 
 
 # ------------------------------------------------------------------ the worker processes
-def _probe(name: str) -> tuple[str | None, bool, int]:
-    """What a worker sees: an environment variable, whether MuJoCo was loaded before its
-    first job, its OS parent."""
-    import os
-    import sys
-
-    return os.environ.get(name), "mujoco" in sys.modules, os.getppid()
-
 
 def test_workers_start_loaded_and_see_the_environment_of_now(monkeypatch):
     """Workers are forks of a fork server that imported MuJoCo (not spawned from scratch),
-    and each pool's workers get the parent's environment as it is when the pool starts, not
-    as it was when the server started."""
+    and each executor's workers get the parent's environment as it is when they start, not
+    as it was when the server started (probed by a job of the toy kind, which the workers
+    know from the parent's table of kinds)."""
     import os
     import sys
 
-    from recovlm.tasklevel.suite import physics_pool
+    from recovlm.eval.executors.local import ProcessExecutor
+    from recovlm.eval.kinds import KINDS
+    from tests.eval.toy_kind import ToyJob
 
     if not sys.platform.startswith("linux"):
         pytest.skip("workers are forked from a fork server on Linux only (spawned elsewhere)")
+    monkeypatch.setitem(KINDS, "toy", ("tests.eval.toy_kind:TOY", ("toy-count",)))
     monkeypatch.delenv("RECOVLM_PROBE", raising=False)
-    with physics_pool(1) as pool:
-        first = pool.submit(_probe, "RECOVLM_PROBE").result(timeout=120)
+
+    def probe() -> dict:
+        with ProcessExecutor(1) as ex:
+            ex.submit([ToyJob("c", 0, 7)])
+            (res,) = list(ex.results())
+        assert res.ok, res.detail
+        return res.record
+
+    first = probe()
     monkeypatch.setenv("RECOVLM_PROBE", "set after the server started")
-    with physics_pool(1) as pool:
-        second = pool.submit(_probe, "RECOVLM_PROBE").result(timeout=120)
-    assert first[0] is None and second[0] == "set after the server started"
-    assert first[1] and second[1]  # preloaded by the server
-    assert first[2] == second[2] != os.getpid()  # both forked by the one server
+    second = probe()
+    assert first["probe"] is None and second["probe"] == "set after the server started"
+    assert first["mujoco_loaded"] and second["mujoco_loaded"]  # preloaded by the server
+    assert os.getpid() not in (first["pid"], second["pid"])
 
 
 def test_a_killed_sweep_leaves_no_worker_or_server_behind(tmp_path):

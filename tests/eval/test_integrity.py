@@ -119,7 +119,8 @@ def test_bench_cell_with_other_options_is_refused_on_resume(tmp_path):
 def test_task_level_suite_identity_is_checked(tmp_path, trials_root):
     from recovlm.skills.failures import FailureType
     from recovlm.skills.grading import CaseSummary
-    from recovlm.tasklevel.suite import TrialOutcome, run_suite
+    from recovlm.tasklevel.kind import run_suite
+    from recovlm.tasklevel.suite import TrialOutcome
 
     class Stub:
         name, model = "stub", None
@@ -143,7 +144,7 @@ def test_task_level_suite_identity_is_checked(tmp_path, trials_root):
 
 def test_task_level_outage_stops_the_suite_unrecorded(tmp_path, trials_root):
     from recovlm.skills.failures import FailureType
-    from recovlm.tasklevel.suite import run_suite
+    from recovlm.tasklevel.kind import run_suite
     from recovlm.vlm.base import VLMError
 
     class Down:

@@ -506,27 +506,31 @@ groups:
 from tests.eval.test_tasklevel_bench import SHARED_CFG as SUITES  # noqa: E402  (two suite cells)
 
 
-def test_task_level_physics_runs_as_ray_tasks_and_gives_the_local_records(local_ray, tmp_path,
-                                                                           monkeypatch):
-    """Under --executor ray the suites' trials are rendered and their plans executed by Ray
-    tasks (not in the driver), and the records equal those of a sweep that did everything in
-    one process."""
+def test_task_level_cells_run_on_the_cluster_and_give_the_local_records(local_ray, tmp_path,
+                                                                         monkeypatch):
+    """Under --executor ray the suites' trial samples are jobs of the simulator actors, like
+    the motion episodes (rendered, answered and their plans executed there, not in the
+    driver), and the records equal those of a sweep that did everything in one process."""
     import recovlm.eval.executors.ray as ray_mod
 
-    pools = []
-    real = ray_mod.RayPhysicsPool
-    monkeypatch.setattr(ray_mod, "RayPhysicsPool", lambda *a, **k: pools.append(real(*a, **k))
-                        or pools[-1])
+    sent = []
+    real_run = ray_mod.SimulatorWorker.run
+
+    class Watched(ray_mod.RayExecutor):
+        def submit(self, jobs):
+            jobs = list(jobs)
+            sent.extend(job.kind for job in jobs)
+            super().submit(jobs)
+
+    monkeypatch.setattr(ray_mod, "RayExecutor", Watched)
+    assert real_run  # the actors' entry point runs every kind
     cfg = tmp_path / "suites.yaml"
     cfg.write_text(SUITES)
     plan = load_plan(str(cfg))
     monkeypatch.setenv("RECOVLM_TRIALS_DIR", str(tmp_path / "trials-ray"))
     res = run_bench(plan, tmp_path / "ray", BenchOptions(executor="ray"))
     assert not res.errors and res.trials == 2
-    (pool,) = pools
-    # each cell's trial rendered and its plan executed on the cluster (the cell renders the
-    # trials it needs once more, answered by the tasks' cache)
-    assert pool.submitted["render_trial_job"] >= 2 and pool.submitted["grade_execution"] == 2
+    assert sent == ["task-level", "task-level"]  # both cells' samples went to the cluster
     assert (tmp_path / "trials-ray" / "lego-place" / "stack" / "collapse" / "seed3" /
             "executions").is_dir()
     monkeypatch.setenv("RECOVLM_TRIALS_DIR", str(tmp_path / "trials-local"))

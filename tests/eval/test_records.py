@@ -60,7 +60,7 @@ def test_older_records_read_and_newer_ones_are_one_clear_error(tmp_path):
 
 def test_a_suite_trial_is_written_as_a_trial_record_with_its_turns_once(tmp_path):
     from recovlm.tasklevel.reference_recoverer import ReferencePolicy
-    from recovlm.tasklevel.suite import run_suite
+    from recovlm.tasklevel.kind import run_suite
 
     run_suite("lego-pick", ReferencePolicy(), seeds=1, out=tmp_path,
               structure_sets=["single"], failures=["fail_to_pick"])

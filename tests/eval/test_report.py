@@ -53,7 +53,7 @@ def _task_level_cells(root: Path) -> None:
     OpenAI server) on three trials, one of which needs verified replanning."""
     from tests.conftest_servers import make_openai_server
     from recovlm.tasklevel.cli import make_judge, make_recoverer
-    from recovlm.tasklevel.suite import run_suite
+    from recovlm.tasklevel.kind import run_suite
 
     run_suite("lego-pick", make_recoverer("reference"), seeds=1, out=root / REF_CELL,
               structure_sets=["single"])

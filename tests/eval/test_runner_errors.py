@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from recovlm.eval.runner import run_episodes
+from recovlm.eval.motion_kind import run_episodes
 from recovlm.policies.base import Decision
 from recovlm.tasks import make_task
 from recovlm.vlm.base import VLMError

@@ -286,25 +286,31 @@ groups:
 """
 
 
-def test_suite_cells_of_a_sweep_share_one_pool_of_physics_workers(tmp_path, monkeypatch):
-    """With --workers 2 the sweep starts one pool for all its suite cells (not one per cell),
-    the workers render every cell's trials and execute the plans, and the records equal those
-    of a sweep that did everything in the parent (--workers 1)."""
-    import recovlm.tasklevel.suite as suite_mod
+def test_suite_cells_of_a_sweep_run_in_the_sweeps_worker_processes(tmp_path, monkeypatch):
+    """With --workers 2 the sweep hands every cell's jobs, the suites' trial samples too, to
+    one executor of two worker processes, which render the trials and execute the plans;
+    the records equal those of a sweep that did everything in this process (--workers 1)."""
+    import recovlm.eval.executors.local as local
 
     started = []
-    real = suite_mod.physics_pool
-    monkeypatch.setattr(suite_mod, "physics_pool", lambda n: started.append(n) or real(n))
+
+    class Watched(local.ProcessExecutor):
+        def submit(self, jobs):
+            jobs = list(jobs)
+            started.append((self.workers, sorted({j.kind for j in jobs}), len(jobs)))
+            super().submit(jobs)
+
+    monkeypatch.setattr(local, "ProcessExecutor", Watched)
     cfg = tmp_path / "shared.yaml"
     cfg.write_text(SHARED_CFG)
     monkeypatch.setenv("RECOVLM_TRIALS_DIR", str(tmp_path / "trials2"))
     res = runner.invoke(app, ["bench", str(cfg), "--workers", "2", "--out", str(tmp_path / "w2")])
     assert res.exit_code == 0, res.output
-    assert started == [2]  # one pool, shared by both suite cells
+    assert started == [(2, ["task-level"], 2)]  # one executor, both suite cells' samples
     monkeypatch.setenv("RECOVLM_TRIALS_DIR", str(tmp_path / "trials1"))
     res = runner.invoke(app, ["bench", str(cfg), "--out", str(tmp_path / "w1")])
     assert res.exit_code == 0, res.output
-    assert started == [2]  # --workers 1: no pool at all
+    assert len(started) == 1  # --workers 1: everything in this process
     for cell in ("lego-pick__reference__-__-", "lego-place__reference__-__-"):
         a, b = (read_episodes(tmp_path / w / cell / "episodes.jsonl") for w in ("w2", "w1"))
         assert [r["trial"] for r in a] == [r["trial"] for r in b] and len(a) == 1

@@ -1,8 +1,10 @@
 """Task-level cells answer their trials concurrently (``bench --max-concurrency``), behind the
-sweep's rate limits, and write the same records in the same order at any concurrency."""
+sweep's rate limits, and write the same records and summary at any concurrency (the log
+holds them in the order they finished)."""
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 
@@ -67,20 +69,45 @@ def test_trials_are_answered_concurrently_with_the_same_records(tmp_path, openai
     gauge.most = 0
     many = _run(tmp_path, openai_server, "many", "--max-concurrency", "5")
     assert gauge.most >= 3  # five trials' conversations at once (each asks in turns)
-    assert [_comparable(r) for r in many] == [_comparable(r) for r in one]  # order included
+    assert sorted(map(_comparable, many)) == sorted(map(_comparable, one))
+    assert len(many) == len(one) == len({(r["trial"], r["repeat"]) for r in one})
+    summaries = [json.loads((tmp_path / n / LP_CELL / "summary.json").read_text())
+                 for n in ("one", "many")]
+    for s in summaries:
+        s.pop("generation_s_per_trial", None)
+    assert summaries[0] == summaries[1]
 
 
-def test_the_sweeps_rate_limit_holds_for_task_level_calls(tmp_path, openai_server, trials_root,
-                                                         monkeypatch):
-    """Every model call of a task-level cell waits for the sweep's limiter (``--rpm``)."""
+def test_the_sweeps_rate_limit_holds_for_task_level_calls(tmp_path, openai_server, trials_root):
+    """Every model call of a task-level job, the recoverer's and the judge's, waits for the
+    limiter of the worker that runs it (the executors give each worker the sweep's
+    ``--rpm``/``--tpm`` share, for every kind of job)."""
+    from recovlm.eval.config import load_plan
+    from recovlm.eval.kinds import Worker, job_kind
+    from recovlm.eval.options import BenchOptions
     from recovlm.eval.ratelimit import RateLimiter
+    from recovlm.vlm.options import ModelOptions
 
-    acquired = []
-    real = RateLimiter.acquire
-    monkeypatch.setattr(RateLimiter, "acquire",
-                        lambda self, tokens=0: (acquired.append(tokens), real(self, tokens))[1])
+    class Counting(RateLimiter):
+        def __init__(self) -> None:
+            super().__init__(rpm=6000)
+            self.acquired = 0
+
+        def acquire(self, tokens: int = 0):
+            self.acquired += 1
+            return super().acquire(tokens)
+
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(CFG.replace("judge: rule", "judge: \"openai:test-model\""))
+    plan = load_plan(cfg)
+    opts = BenchOptions(model=ModelOptions(base_url=openai_server.url + "/v1"))
+    (cell,) = plan.runnable
+    kind = job_kind(cell.kind)
+    cell_plan = kind.plan(cell, tmp_path / "out", opts, plan.config)
     openai_server.default = schema_answer
-    records = _run(tmp_path, openai_server, "limited", "--max-concurrency", "5",
-                   "--rpm", "6000")
+    limiter = Counting()
+    worker = Worker(limiter)
+    records = [kind.run(job, worker) for job in cell_plan.jobs]
     assert len(records) == 5 and all(not r["error"] for r in records)
-    assert len(acquired) == len(openai_server.requests) > 0
+    assert any(r["grading"].get("judge") for r in records)  # the model judge was asked too
+    assert limiter.acquired == len(openai_server.requests) > 5

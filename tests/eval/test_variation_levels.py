@@ -151,7 +151,7 @@ def test_varied_lego_trials_hold_an_object_of_the_target_colour(tmp_path, suite,
 
 def test_suite_records_and_tables_carry_the_level(tmp_path):
     from recovlm.tasklevel.reference_recoverer import ReferencePolicy
-    from recovlm.tasklevel.suite import run_suite
+    from recovlm.tasklevel.kind import run_suite
 
     out = tmp_path / "lego-pick__reference__-__-__mild"
     s = run_suite("lego-pick", ReferencePolicy(), seeds=1, out=out, structure_sets=["single"],

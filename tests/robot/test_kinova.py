@@ -175,7 +175,7 @@ def test_config_file_refuses_a_password(tmp_path):
 def test_reference_policy_reaches_the_goal_through_server_and_driver(arm, tmp_path):
     """The whole stack: run_episodes -> RobotEpisode -> HTTP -> RobotServer -> KinovaRobot ->
     fake Kortex API and fake RealSense; the reference perception reads the fake camera."""
-    from recovlm.eval.runner import run_episodes
+    from recovlm.eval.motion_kind import run_episodes
     from recovlm.policies.factory import make_policy
     from recovlm.robot.client import RobotClient, RobotEpisode
     from recovlm.robot.server import Limits, RobotServer

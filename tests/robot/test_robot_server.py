@@ -21,7 +21,7 @@ import httpx
 import pytest
 import yaml
 
-from recovlm.eval.runner import run_episodes
+from recovlm.eval.motion_kind import run_episodes
 from recovlm.policies.factory import make_policy
 from recovlm.robot.base import Move, RobotConnectionError, RobotError
 from recovlm.robot.client import RobotClient, RobotEpisode

@@ -101,7 +101,7 @@ def test_a_vlm_monitor_over_http_watches_a_build_and_its_plan_is_executed(tmp_pa
     look), the injected wrong-position place seen, its plan executed by the arm, a look
     again; the structure checked on the physics; every request counted with its cost."""
     from recovlm.eval.outdir import OutputDirError
-    from recovlm.tasklevel.build import run_builds
+    from recovlm.tasklevel.build_kind import run_builds
     from recovlm.tasklevel.monitor import make_monitor
 
     openai_server.default = _stand_in([

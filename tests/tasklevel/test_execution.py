@@ -10,7 +10,7 @@ from recovlm.skills.verifier import verify_plan
 from recovlm.tasklevel import scenes
 from recovlm.tasklevel.execution import (HALF_STUD, ExecutionResult, execute_cached,
                                          execute_plan, location_pose)
-from recovlm.tasklevel.suite import run_suite
+from recovlm.tasklevel.kind import run_suite
 from recovlm.tasklevel.trials import generate_trial
 
 

@@ -16,9 +16,10 @@ from recovlm.vlm.options import ModelOptions
 from recovlm.skills.failures import FailureType
 from recovlm.skills.grading import CaseSummary
 from recovlm.tasklevel import cli as tcli
-from recovlm.tasklevel import suite as tsuite
+from recovlm.tasklevel import kind as tkind
+from recovlm.tasklevel.kind import run_suite
 from recovlm.tasklevel.suite import (TrialOutcome, confusion_counts, grade_outcome,
-                                     predicted_failure_type, run_suite)
+                                     predicted_failure_type)
 from recovlm.tasklevel.trials import trial_keys
 
 runner = CliRunner()
@@ -93,7 +94,7 @@ def _capture(monkeypatch) -> dict:
         seen.update(kw, task=task, rec=rec)
         raise FileExistsError("captured")  # the CLI turns it into a clean error exit
 
-    monkeypatch.setattr(tsuite, "run_suite", fake_run_suite)
+    monkeypatch.setattr(tkind, "run_suite", fake_run_suite)
     return seen
 
 

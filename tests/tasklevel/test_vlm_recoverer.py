@@ -4,7 +4,8 @@ import json
 
 from recovlm.skills.failures import FAILURES
 from recovlm.tasklevel.judge import VLMJudge
-from recovlm.tasklevel.suite import grade_outcome, run_suite
+from recovlm.tasklevel.kind import run_suite
+from recovlm.tasklevel.suite import grade_outcome
 from recovlm.tasklevel.vlm_recoverer import VLMRecoverer, prompt
 from recovlm.vlm import factory
 from recovlm.vlm.cache import ResponseCache

@@ -15,7 +15,7 @@ from recovlm.cli import app
 from recovlm.eval.config import BenchConfig, Cell
 from recovlm.eval.options import BenchOptions
 from recovlm.eval.records import read_episodes
-from recovlm.eval.suite_cell import suite_model_options
+from recovlm.tasklevel.kind import cell_model_options as suite_model_options
 from recovlm.eval.wiring import policy_options
 from recovlm.policies.factory import make_policy
 from recovlm.vlm.options import ModelOptions

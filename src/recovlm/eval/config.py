@@ -60,7 +60,7 @@ MAX_JOBS = 1_000_000
 #: group ``options`` for motion cells (passed to recovlm.policies.factory.make_policy)
 MOTION_OPTIONS = frozenset({"image_max_side", "prompt_dir", "params", "scale", "unnorm_key",
                             "openvla_url", "timeout", "cache", "cache_mode", "base_url"})
-#: group ``options`` for the task-level suites (recovlm.eval.suite_cell.run_task_level)
+#: group ``options`` for the task-level suites (recovlm.tasklevel.kind)
 TASK_LEVEL_OPTIONS = frozenset({"structure_sets", "failures", "replan_rounds", "image_max_side",
                                 "judge", "repeats", "sampling"})
 
@@ -158,6 +158,12 @@ class Cell:
     @property
     def task_level(self) -> bool:
         return self.task in TASK_LEVEL_SUITES
+
+    @property
+    def kind(self) -> str:
+        """The kind of its jobs (:data:`recovlm.eval.kinds.KINDS`)."""
+        from recovlm.eval.kinds import kind_of_task
+        return kind_of_task(self.task)
 
     @property
     def meta(self) -> dict[str, Any]:
@@ -287,7 +293,9 @@ def _check_group(g: Group, where: str, source: str) -> None:
     from recovlm.tasks.registry import task_ids
     from recovlm.vlm.factory import parse_spec
 
-    tasks, policies, strategies = set(task_ids()) | set(TASK_LEVEL_SUITES), set(POLICIES), \
+    from recovlm.eval.kinds import job_kind, kind_of_task, kind_tasks
+
+    tasks, policies, strategies = set(task_ids()) | set(kind_tasks()), set(POLICIES), \
         set(strategy_ids())
     for ti, t in enumerate(g.tasks):
         if t not in tasks:
@@ -307,9 +315,9 @@ def _check_group(g: Group, where: str, source: str) -> None:
                 parse_spec(m)
             except ValueError as err:
                 raise ConfigError(f"{source}: {where}.models[{mi}]: {err}") from None
-    allowed = (MOTION_OPTIONS if all(t not in TASK_LEVEL_SUITES for t in g.tasks) else
-               TASK_LEVEL_OPTIONS if all(t in TASK_LEVEL_SUITES for t in g.tasks) else
-               MOTION_OPTIONS | TASK_LEVEL_OPTIONS)
+    # the options of the group's kinds (a group mixing kinds takes either's)
+    allowed = frozenset().union(*(job_kind(k).options
+                                  for k in sorted({kind_of_task(t) for t in g.tasks})))
     unknown = sorted(set(g.options) - allowed)
     if unknown:
         raise ConfigError(f"{source}: {where}.options: unknown option(s) {unknown}; a group "

@@ -48,10 +48,20 @@ class BenchResult:
     errors: dict[str, str] = field(default_factory=dict)  # key -> message
     outage: str | None = None  # the outage that stopped the sweep, if one did
     ran: int = 0  # motion episodes run by this invocation
-    trials: int = 0  # task-level suite trials run by this invocation
+    trials: int = 0  # jobs of the other kinds (task-level samples, builds...) run by it
     wall_s: float = 0.0
+    #: jobs run by this invocation, by kind (recovlm.eval.kinds)
+    by_kind: dict[str, int] = field(default_factory=dict)
 
     @property
     def ran_total(self) -> int:
         """Motion episodes and task-level trials run by this invocation."""
         return self.ran + self.trials
+
+    def ran_text(self) -> str:
+        """``12 episodes and 30 trials`` (and the jobs of other kinds): what ran."""
+        text = f"{self.by_kind.get('motion', 0)} episodes and " \
+               f"{self.by_kind.get('task-level', 0)} trials"
+        others = [f"{n} {'builds' if k == 'build' else k + ' jobs'}"
+                  for k, n in sorted(self.by_kind.items()) if k not in ("motion", "task-level")]
+        return ", ".join([text, *others])

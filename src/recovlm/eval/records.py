@@ -8,8 +8,10 @@ last one, a JSON value that is not an episode record) is :class:`EpisodeLogError
 edited or damaged, and resuming on top of it would mix results with garbage.
 
 Every record is one of two typed layouts, shared by every writer and reader:
-:class:`EpisodeRecord` (a motion episode, identified by its ``episode`` index) and
-:class:`TrialRecord` (a task-level sample, identified by its ``trial`` id and ``repeat``).
+:class:`EpisodeRecord` (a motion episode or a build, identified by its ``episode`` index) and
+:class:`TrialRecord` (a task-level sample, identified by its ``trial`` id and ``repeat``); a
+kind of job with a layout of its own (:mod:`recovlm.eval.kinds`) tags its records with
+``record_kind`` and is read with its kind's record model.
 Both carry ``record_schema`` (:data:`RECORD_SCHEMA`); records without it were written before
 the field existed and have the same layout as schema 1, and a record of a newer schema is
 refused with a clear error instead of being misread. The models name the fields that readers
@@ -85,7 +87,12 @@ def is_trial(record: dict[str, Any]) -> bool:
 
 
 def record_key(record: dict[str, Any]) -> int | tuple[str, int]:
-    """A record's identity in its log: a motion episode's index, or a trial's (id, repeat)."""
+    """A record's identity in its log: a motion episode's index, or a trial's (id, repeat);
+    a record of a kind with its own layout, as its kind says."""
+    tag = record.get("record_kind")
+    if tag is not None:
+        from recovlm.eval.kinds import job_kind
+        return job_kind(str(tag)).key(record)
     if is_trial(record):
         return str(record["trial"]), int(record.get("repeat") or 0)
     return int(record["episode"])
@@ -100,13 +107,18 @@ def check_record(value: Any) -> EpisodeRecord | TrialRecord:
         raise ValueError(f"of record_schema {schema}, written by a newer recovlm (this one "
                          f"reads record_schema {RECORD_SCHEMA} and older); upgrade recovlm to "
                          "read it")
-    model = TrialRecord if is_trial(value) else EpisodeRecord
+    model: Any = TrialRecord if is_trial(value) else EpisodeRecord
+    tag = value.get("record_kind")
+    if tag is not None:  # a kind of job whose records have a layout of their own
+        from recovlm.eval.kinds import job_kind
+        model = job_kind(str(tag)).record
     try:
         return model.model_validate(value)
     except ValidationError as err:
         first = err.errors()[0]
         where = ".".join(str(x) for x in first["loc"]) or "record"
-        kind = "a task-level trial" if model is TrialRecord else "an episode"
+        kind = ("a task-level trial" if model is TrialRecord else "an episode"
+                if model is EpisodeRecord else f"a {tag} record")
         raise ValueError(f"not {kind} record ({where}: {first['msg']})") from None
 
 

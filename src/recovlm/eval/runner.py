@@ -1,24 +1,24 @@
-"""The episode loop and a run of N episodes into an output directory.
+"""The episode loop and the pieces of a run folder.
 
 ``run_episode`` is the data flow of the whole project in one place: reset the seeded task,
 ask the policy, apply its decision, log everything, and compute metrics from the simulator.
-``run_episodes`` writes ``episodes.jsonl`` (appended and fsynced per episode, so a crash loses
-nothing finished), the frames as JPEG files, and ``summary.json``.
+A run of N episodes (:func:`recovlm.eval.motion_kind.run_episodes`, a sweep's motion cells)
+goes through the harness's one log (:mod:`recovlm.eval.cellrun`), which writes
+``episodes.jsonl`` (appended and fsynced per episode, so a crash loses nothing finished)
+and ``summary.json``; the episode writes its frames as JPEG files.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import imageio.v3 as iio
 
-from recovlm.eval.outdir import OutputDirError, check_identity, lock_output
-from recovlm.eval.records import (EpisodeLogError, append_episode, read_episodes, repair_tail,
-                                  write_json_atomic)
+from recovlm.eval.outdir import OutputDirError, check_identity
+from recovlm.eval.records import (EpisodeLogError, read_episodes, repair_tail)
 from recovlm.eval.stats import summarize_metric
 from recovlm.policies.base import Decision, Policy
 from recovlm.seeding import episode_seeds  # noqa: F401  (where the harness's users find it)
@@ -258,41 +258,7 @@ def open_run(out: Path, identity: dict[str, Any], resume: bool, save_frames: boo
     return records
 
 
-def run_episodes(task: MotionTask, policy: Policy, episodes: int, seed: int, out: Path,
-                 meta: dict[str, Any], resume: bool = False, save_frames: bool = True,
-                 on_episode: Callable[[dict[str, Any]], None] | None = None,
-                 identity: dict[str, Any] | None = None,
-                 on_start: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """Run (or resume) ``episodes`` episodes; returns the summary written to ``summary.json``.
-    ``on_start(episodes, already)`` is called once the folder is open, with the number of
-    episodes a resume finds finished; ``on_episode(record)`` after each one lands.
-
-    The output folder is locked for the run, and a resume must have the same ``identity``
-    (default: task, policy, strategy, model and seed from ``meta``) as the run that wrote it."""
-    if episodes <= 0:
-        raise ValueError(f"episodes must be a positive number, got {episodes}")
-    identity = identity or run_identity(meta, seed)
-    with lock_output(out):
-        open_run(out, identity, resume, save_frames)
-        out = Path(out)
-        log = out / "episodes.jsonl"
-        done = finished_episodes(out, seed, episodes)
-        if on_start:
-            on_start(episodes, len(done))
-        for index, ep_seed in enumerate(episode_seeds(seed, episodes)):
-            if index in done:
-                continue
-            frames_dir = episode_frames_dir(out, index) if save_frames else None
-            record = episode_record(index, run_episode(task, policy, ep_seed, frames_dir, root=out), meta)
-            append_episode(log, record)
-            done[index] = record
-            if on_episode:
-                on_episode(record)
-        return write_summary(out, done, episodes, seed, meta)
-
-
-# Building blocks of run_episodes, shared with the sweep (recovlm.eval.bench) and its executors, which
-# runs the same episodes in worker processes and appends their records from the parent.
+# Building blocks of a motion run (recovlm.eval.motion_kind), in this process or a worker's.
 def episode_frames_dir(out: Path, index: int) -> Path:
     return Path(out) / "frames" / f"ep{index:03d}"
 
@@ -301,30 +267,3 @@ def episode_record(index: int, record: dict[str, Any], meta: dict[str, Any]) -> 
     """The logged form of an episode: its index first, run identity filled in from ``meta``."""
     return {"episode": index, **record,
             **{k: v for k, v in meta.items() if k not in record or record[k] is None}}
-
-
-def finished_episodes(out: Path, seed: int, episodes: int) -> dict[int, dict[str, Any]]:
-    """Episodes already in ``out/episodes.jsonl`` by index (first copy wins), seeds checked."""
-    log = Path(out) / "episodes.jsonl"
-    seeds = episode_seeds(seed, episodes)
-    done: dict[int, dict[str, Any]] = {}
-    for ep in read_log(log):
-        index = ep.get("episode")
-        if index is None:
-            raise OutputDirError(f"{log} holds task-level trials, not motion episodes; "
-                                 "choose another --out")
-        if index in done:
-            continue
-        if index < episodes and ep["seed"] != seeds[index]:
-            raise OutputDirError(f"{log}: episode {index} has seed {ep['seed']}, this "
-                                 f"run expects {seeds[index]}; it was made with another --seed")
-        done[index] = ep
-    return done
-
-
-def write_summary(out: Path, done: dict[int, dict[str, Any]], episodes: int, seed: int,
-                  meta: dict[str, Any]) -> dict[str, Any]:
-    ordered = [done[i] for i in sorted(done) if i < episodes]
-    summary = summarize(ordered, {**meta, "seed": seed})
-    write_json_atomic(Path(out) / "summary.json", summary)
-    return summary

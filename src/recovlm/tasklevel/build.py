@@ -42,7 +42,6 @@ within half a stud, right colour, upright, nothing else on the plate, the hand e
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -487,58 +486,6 @@ def build_record(index: int, r: BuildResult, monitor: Monitor) -> dict[str, Any]
 def result_of(record: dict[str, Any]) -> BuildResult:
     """A logged build back as a result (a resumed run's summary counts it)."""
     return BuildResult.model_validate({**record, "events": record.get("steps", [])})
-
-
-def run_builds(seeds: list[int], out: Path, *, n_bricks: int = DEFAULT_BRICKS,
-               rounds: int = DEFAULT_ROUNDS, monitor: Monitor | None = None,
-               variation: str = "clean", resume: bool = False,
-               on_build: Callable[[BuildResult], None] | None = None) -> dict[str, Any]:
-    """``recovlm run lego-build``: one build per seed, ``DIR/episodes.jsonl`` (one record per
-    build, appended as each finishes), the checks' photos in ``DIR/images/seed<k>/``, and
-    ``DIR/summary.json``. With ``resume`` the builds already logged are kept and only the
-    other seeds run; the folder must hold the same run (monitor, model, bricks, rounds,
-    level, first seed). A model outage stops the run with the build in flight unlogged."""
-    from recovlm.eval.outdir import lock_output
-    from recovlm.eval.records import append_episode, write_json_atomic
-    from recovlm.eval.runner import open_run, run_identity
-    from recovlm.sim.variation import check_level
-
-    from .monitor import ReferenceMonitor
-    from .trials import _world
-
-    variation = check_level(variation)
-    monitor = monitor or ReferenceMonitor()
-    if not seeds:
-        raise ValueError("a build run needs at least one seed")
-    programs = [make_program(s, n_bricks) for s in seeds]  # bad seeds fail before any run
-    out = Path(out)
-    log = out / "episodes.jsonl"
-    if log.exists() and log.stat().st_size and not resume:
-        raise FileExistsError(f"{log} exists; pass --resume or choose another --out")
-    identity = run_identity({"task": "lego-build", "policy": monitor.name,
-                             "strategy": monitor.strategy, "model": monitor.model}, seeds[0],
-                            {"bricks": n_bricks, "rounds": rounds,
-                             "variation": None if variation == "clean" else variation},
-                            kind="build")
-    with lock_output(out):
-        done = {int(r["seed"]): r for r in open_run(out, identity, resume)}
-        results = []
-        for i, p in enumerate(programs):
-            if p.seed in done:
-                results.append(result_of(done[p.seed]))
-                continue
-            r = run_build(p, monitor, rounds=rounds, lw=_world(variation),
-                          images=out / "images" / f"seed{p.seed}")
-            append_episode(log, build_record(i, r, monitor))
-            results.append(r)
-            if on_build:
-                on_build(r)
-        summary = {"task": "lego-build", "policy": monitor.name, "strategy": monitor.strategy,
-                   "model": monitor.model, "variation": variation, "seeds": seeds,
-                   "bricks": n_bricks, "rounds": rounds, "version": BUILD_VERSION,
-                   **summarize_builds(results)}
-        write_json_atomic(out / "summary.json", summary)
-    return summary
 
 
 def print_builds(summary: dict[str, Any], console) -> None:

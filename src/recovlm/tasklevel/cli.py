@@ -96,7 +96,8 @@ def _run_with_progress(task: str, policy: str, rec: Any, grader: Any, seeds: int
     """The suite, with a progress bar on a terminal and plain lines otherwise."""
     from recovlm.eval.progress import progress_for
 
-    from .suite import run_suite, sample_counts
+    from .kind import run_suite
+    from .suite import sample_counts
 
     total, already = sample_counts(task, seeds, seed, repeats=repeats,
                                    log=Path(out) / "episodes.jsonl", resume=resume)
@@ -151,7 +152,8 @@ def run_lego_build(*, policy: str, strategy: str | None, model: ModelOptions,
     from recovlm.eval.progress import progress_for
     from recovlm.vlm.base import VLMError
 
-    from .build import print_builds, run_builds
+    from .build import print_builds
+    from .build_kind import run_builds
 
     n = 20 if episodes is None else episodes
     if n <= 0:

@@ -1,7 +1,7 @@
 """The task-level recoverers by name, and the factories that build a recoverer, its judge and a
 build's monitor from the command line's options (``recovlm run``, ``recovlm bench``, the
 Python API). Each recoverer module registers itself here with ``@RECOVERERS.register``; the
-CLI glue (:mod:`.cli`) and the sweep's task-level cells (:mod:`recovlm.eval.suite_cell`) build
+CLI glue (:mod:`.cli`) and the task-level kinds of jobs (:mod:`.kind`, :mod:`.build_kind`) build
 through these, so nothing below imports the command line.
 """
 

@@ -30,24 +30,19 @@ its mean, standard deviation and range, the spread the paper's 15 = 3 x 5 sample
 from __future__ import annotations
 
 import math
-import os
-import time
-from collections import deque
-from concurrent.futures import Executor, Future, ProcessPoolExecutor, ThreadPoolExecutor
 from pathlib import Path
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
 
 from pydantic import BaseModel, Field
 
-from recovlm.eval.records import append_episode, is_trial, write_json_atomic
+from recovlm.eval.records import is_trial
 from recovlm.eval.records import record_key as records_key
 from recovlm.eval.stats import summarize_metric
 from recovlm.skills.failures import FAILURES, FailureType
 from recovlm.skills.grading import CaseSummary, grade_summary
 
 from .judge import Judge, JudgeCase, RuleJudge
-from .trials import (SUITES, Trial, failure_name, generate_trial, suite_failures, trial_id,
-                     trial_keys)
+from .trials import Trial, failure_name, suite_failures, trial_id, trial_keys
 
 #: the per-trial rates of a suite, in table order
 RATE_COLUMNS = ("detection", "analysis", "analysis_closed", "planning", "planning_minimal",
@@ -158,8 +153,9 @@ def grade_outcome(trial: Trial, outcome: TrialOutcome, judge: Judge | None = Non
     return m, info
 
 
-def _record(trial: Trial, rec: Recoverer, outcome: TrialOutcome, metrics: dict, info: dict,
-            wall_s: float, repeat: int = 0) -> dict[str, Any]:
+def sample_record(trial: Trial, rec: Recoverer, outcome: TrialOutcome, metrics: dict,
+                  info: dict, wall_s: float, repeat: int = 0) -> dict[str, Any]:
+    """A sample's record, as the log holds it (:class:`~recovlm.eval.records.TrialRecord`)."""
     ref, obs = trial.image_paths()
     return {
         "task": trial.suite, "policy": rec.name, "strategy": rec.strategy, "model": rec.model,
@@ -313,121 +309,6 @@ def confusion_counts(suite: str, records: list[dict]) -> dict[str, dict[str, int
     return out
 
 
-def run_suite(suite: str, recoverer: Recoverer, seeds: int = 5, out: Path | str = "runs/latest",
-              resume: bool = False, *, seed: int = 0, structure_sets: list[str] | None = None,
-              failures: list[FailureType] | None = None, trials_root: Path | None = None,
-              on_trial: Callable[[dict], None] | None = None, judge: Judge | None = None,
-              repeats: int = 1, mode: dict[str, Any] | None = None,
-              identity: dict[str, Any] | None = None, execute: bool = True,
-              workers: int = 1, variation: str = "clean",
-              pool: Executor | None = None, concurrency: int = 1) -> dict[str, Any]:
-    """Run every (failure type incl. success, structure set, trial seed) trial of ``suite``,
-    ``repeats`` times each, and grade it (A by ``judge``; default the offline rule judge).
-    Up to ``concurrency`` samples are answered and graded at once, in threads (a model's
-    latency is the slow part of a VLM cell; ``bench --max-concurrency``); the records, and
-    their order in the log, are the same at any concurrency.
-
-    The trial seeds are ``seed .. seed + seeds - 1``. With ``resume``, samples already in
-    ``out/episodes.jsonl`` are kept (the first copy of a trial id and repeat wins) and only
-    the rest run. ``mode`` (how the cell ran: sampling, judge...) goes into the summary.
-    With ``execute`` (the default) every plan is also executed by the simulated arm from the
-    trial's failure state (:func:`.execution.grade_execution`: R, and whether the verifier
-    predicted the physical outcome). With ``workers`` > 1 the physics runs in that many worker
-    processes: the missing trials are rendered there first, and each plan's execution is
-    handed to them while the recoverer goes on with the next trial (records still land in
-    trial order). ``pool`` (from :func:`physics_pool`) is a pool of such workers to use
-    instead of starting one: a sweep shares one between its suite cells and starts it early,
-    so the workers render the trials while the motion episodes run. ``out`` is locked for the run, and a resume must have the same ``identity`` (default:
-    suite, recoverer, strategy, model, first seed, judge; see :mod:`recovlm.eval.outdir`);
-    the number of repeats is not part of it, so a resume may add repeats.
-    A model outage (:class:`~recovlm.vlm.base.VLMError` other than a parse failure), in the
-    recoverer or the judge, stops the run with the trial in flight unrecorded; any other error
-    is recorded with its trial.
-    """
-    if suite not in SUITES:
-        raise ValueError(f"unknown task-level suite {suite!r}; choose from {sorted(SUITES)}")
-    for name, value in (("workers", workers), ("concurrency", concurrency)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"{name} must be a positive whole number, got {value!r}")
-    from recovlm.sim.variation import check_level
-    variation = check_level(variation)
-    if not isinstance(repeats, int) or repeats < 1:
-        raise ValueError(f"repeats must be a positive whole number, got {repeats!r}")
-    judge = judge if judge is not None else RuleJudge()
-    from recovlm.eval.outdir import lock_output
-    from recovlm.eval.runner import run_identity
-
-    out = Path(out)
-    log = out / "episodes.jsonl"
-    if log.exists() and log.stat().st_size and not resume:
-        raise FileExistsError(f"{log} exists; pass resume=True (--resume) or choose another --out")
-    identity = identity or run_identity(
-        {"task": suite, "policy": recoverer.name, "strategy": recoverer.strategy,
-         "model": recoverer.model}, seed,
-        {"judge": judge.name, "variation": None if variation == "clean" else variation},
-        kind="task-level")
-    with lock_output(out):
-        return _run_suite(suite, recoverer, seeds, out, resume, seed, structure_sets, failures,
-                          trials_root, on_trial, identity, judge, repeats, mode, execute,
-                          workers, variation, pool, concurrency)
-
-
-def _run_suite(suite: str, recoverer: Recoverer, seeds: int, out: Path, resume: bool, seed: int,
-               structure_sets: list[str] | None, failures: list[FailureType] | None,
-               trials_root: Path | None, on_trial: Callable[[dict], None] | None,
-               identity: dict[str, Any], judge: Judge, repeats: int,
-               mode: dict[str, Any] | None, execute: bool = True,
-               workers: int = 1, variation: str = "clean",
-               shared: Executor | None = None, concurrency: int = 1) -> dict[str, Any]:
-    from recovlm.eval.runner import open_run
-
-    done = _resumed_samples(out, open_run(out, identity, resume), resume)
-    if failures:
-        foreign = [FailureType(f).value for f in failures if FailureType(f) not in suite_failures(suite)]
-        if foreign:
-            raise ValueError(f"failure type(s) {foreign} are not in {suite}; choose from "
-                             f"{[f.value for f in suite_failures(suite)]}")
-    keys = trial_keys(suite, seeds, structure_sets, failures, seed=seed)
-    pool = shared or (physics_pool(workers) if workers > 1 else None)
-    run = _SuiteRun(out / "episodes.jsonl", recoverer, judge, on_trial, execute, pool,
-                    concurrency)
-    try:
-        if pool is not None:  # render the missing trials in the workers, all at once
-            list(pool.map(render_trial_job, [(suite, s, f, k, trials_root, variation)
-                                             for s, f, k in keys]))
-        run.trials(suite, keys, repeats, done, trials_root, variation)
-    finally:
-        if pool is not None and pool is not shared:
-            pool.shutdown(cancel_futures=True)
-    meta = {"policy": recoverer.name, "strategy": recoverer.strategy, "model": recoverer.model,
-            "variation": variation, "judge": judge.name, "repeats": repeats,
-            "mode": {"strategy": recoverer.strategy, "judge": judge.name, "repeats": repeats,
-                     "sampling": getattr(recoverer, "sampling", None),
-                     "closed_set": getattr(recoverer, "closed_set_source", None), **(mode or {})},
-            "executed": execute, "seed": seed, "seeds": seeds, "trial_seeds": list(range(seed, seed + seeds)),
-            "structure_sets": sorted({s for s, _, _ in keys}),
-            "generation_s_per_trial": _mean([r.get("trial_generation_s") for r in run.records]),
-            **({"endpoint": identity["endpoint"]} if identity.get("endpoint") else {})}
-    summary = summarize_suite(suite, run.records, meta)
-    write_json_atomic(out / "summary.json", summary)
-    return summary
-
-
-def _resumed_samples(out: Path, existing: list[dict], resume: bool
-                     ) -> dict[tuple[str, int], dict]:
-    """The samples a resumed suite already holds, by (trial id, repeat); a log of motion
-    episodes is refused."""
-    from recovlm.eval.outdir import OutputDirError
-
-    done: dict[tuple[str, int], dict] = {}
-    for r in (existing if resume else []):
-        if not is_trial(r):
-            raise OutputDirError(f"{out / 'episodes.jsonl'} holds motion episodes, not "
-                                 "task-level trials; choose another --out")
-        done.setdefault(record_key(r), r)
-    return done
-
-
 def _is_outage(err: Exception) -> bool:
     """A model outage (or auth, a replay miss): fatal for the suite, the sample unrecorded;
     a parse failure is the model's answer and is recorded."""
@@ -436,133 +317,24 @@ def _is_outage(err: Exception) -> bool:
     return isinstance(err, VLMError) and not isinstance(err, ParseError)
 
 
-class _SuiteRun:
-    """One suite's samples in trial order. Up to ``concurrency`` samples are answered and
-    graded at once in threads (the recoverer and the judge hold no per-trial state); a plan's
-    execution goes to the ``pool``'s physics workers as soon as its answer is in, or, without
-    a pool, runs here as the sample lands. A sample lands in the log as soon as it and every
-    sample before it are complete, so the log's order and records do not depend on the
-    concurrency, and an error or an outage keeps what landed before it (a resume runs the
-    rest; the samples in flight are not recorded)."""
-
-    def __init__(self, log: Path, recoverer: Recoverer, judge: Judge,
-                 on_trial: Callable[[dict], None] | None, execute: bool,
-                 pool: Executor | None, concurrency: int = 1) -> None:
-        self.log, self.recoverer, self.judge, self.on_trial = log, recoverer, judge, on_trial
-        self.execute, self.pool, self.concurrency = execute, pool, concurrency
-        self.records: list[dict] = []
-        self.pending: deque[tuple[int, Future, Trial, int]] = deque()
-
-    def trials(self, suite: str, keys: list, repeats: int, done: dict[tuple[str, int], dict],
-               trials_root: Path | None, variation: str) -> None:
-        threads = ThreadPoolExecutor(self.concurrency, thread_name_prefix="recovlm-trial")
-        try:
-            for s, f, k in keys:
-                trial = generate_trial(suite, s, f, k, root=trials_root, variation=variation)
-                for rep in range(repeats):
-                    if (trial.id, rep) in done:
-                        self.records.append(done[trial.id, rep])
-                    else:
-                        self.records.append({})
-                        self.pending.append((len(self.records) - 1,
-                                             threads.submit(self.answer, trial, rep), trial, rep))
-                        self.flush(block=False)
-            self.flush(block=True)
-        except BaseException:
-            try:  # what finished before the error is kept (a resume then skips it)
-                while self.pending and self.pending[0][1].done():
-                    self.land_head()
-            except BaseException:
-                pass
+def answer_sample(trial: Trial, rep: int, recoverer: Recoverer, judge: Judge
+                  ) -> tuple[TrialOutcome, dict, dict]:
+    """Answer and grade one sample: (outcome, metrics, grading info). A recoverer or judge
+    error other than an outage is the sample's (recorded with it); an outage raises."""
+    try:
+        outcome = recoverer.run_trial(trial, repeat=rep) if rep else recoverer.run_trial(trial)
+    except Exception as e:  # one broken trial is recorded, the run goes on
+        if _is_outage(e):
             raise
-        finally:
-            threads.shutdown(wait=False, cancel_futures=True)
-
-    def answer(self, trial: Trial, rep: int) -> tuple[TrialOutcome, dict, dict, float, Future | None]:
-        """Answer and grade one sample (in a thread); hand its plan to the pool's workers."""
-        from .execution import grade_execution
-
-        t0 = time.perf_counter()
-        try:
-            outcome = (self.recoverer.run_trial(trial, repeat=rep) if rep
-                       else self.recoverer.run_trial(trial))
-        except Exception as e:  # one broken trial is recorded, the run goes on
-            if _is_outage(e):
-                raise
-            outcome = TrialOutcome(summary=None, error=f"{type(e).__name__}: {e}")
-        try:
-            metrics, info = grade_outcome(trial, outcome, self.judge)
-        except Exception as e:
-            if _is_outage(e):
-                raise
-            # the judge failed otherwise: A unknown, scored 0, the error recorded
-            metrics, info = grade_outcome(trial, outcome, _FailedJudge(self.judge.name, e))
-        executing = (self.pool.submit(grade_execution, trial, outcome)
-                     if self.execute and self.pool is not None else None)
-        return outcome, metrics, info, t0, executing
-
-    def flush(self, block: bool) -> None:
-        """Land the complete samples at the head of the queue (all of them with ``block``)."""
-        while self.pending and (block or self._ready(self.pending[0][1])):
-            self.land_head()
-
-    @staticmethod
-    def _ready(answering: Future) -> bool:
-        if not answering.done():
-            return False
-        if answering.exception() is not None:
-            return True  # raises when it lands
-        executing = answering.result()[4]
-        return executing is None or executing.done()
-
-    def land_head(self) -> None:
-        """Wait for the first sample in the queue (its answer, then its plan's execution)
-        and write it to the log."""
-        from .execution import grade_execution
-
-        i, answering, trial, rep = self.pending.popleft()
-        outcome, metrics, info, t0, executing = answering.result()
-        if executing is not None:
-            exec_metrics, info["execution"] = executing.result()
-            metrics.update(exec_metrics)
-        elif self.execute:
-            exec_metrics, info["execution"] = grade_execution(trial, outcome)
-            metrics.update(exec_metrics)
-        rec = _record(trial, self.recoverer, outcome, metrics, info, time.perf_counter() - t0,
-                      repeat=rep)
-        append_episode(self.log, rec)
-        self.records[i] = rec
-        if self.on_trial:
-            self.on_trial(rec)
-
-
-def physics_pool(workers: int) -> ProcessPoolExecutor:
-    """Worker processes for rendering and executing (forked from recovlm's fork server, see
-    :mod:`recovlm.eval.executors.forkserver`: never from this process, which may hold a GL
-    context that a forked child must not share), with this process's environment."""
-    from recovlm.eval.executors.forkserver import adopt_environment, worker_context
-
-    if not isinstance(workers, int) or workers < 1:
-        raise ValueError(f"workers must be a positive whole number, got {workers!r}")
-    return ProcessPoolExecutor(workers, mp_context=worker_context(),
-                               initializer=adopt_environment, initargs=(dict(os.environ),))
-
-
-RenderKey = tuple[str, str, FailureType, int, "Path | None", str]
-
-
-def render_keys(suite: str, seeds: int, seed: int = 0, structure_sets: list[str] | None = None,
-                failures: list[FailureType] | None = None, trials_root: Path | None = None,
-                variation: str = "clean") -> list[RenderKey]:
-    """The trials a suite run needs, as jobs for :func:`render_trial_job`."""
-    return [(suite, s, f, k, trials_root, variation)
-            for s, f, k in trial_keys(suite, seeds, structure_sets, failures, seed=seed)]
-
-
-def render_trial_job(key: RenderKey) -> str:
-    """Render (or find in the cache) one trial, in a worker; returns its id."""
-    suite, s, f, k, root, variation = key
-    return generate_trial(suite, s, f, k, root=root, variation=variation).id
+        outcome = TrialOutcome(summary=None, error=f"{type(e).__name__}: {e}")
+    try:
+        metrics, info = grade_outcome(trial, outcome, judge)
+    except Exception as e:
+        if _is_outage(e):
+            raise
+        # the judge failed otherwise: A unknown, scored 0, the error recorded
+        metrics, info = grade_outcome(trial, outcome, _FailedJudge(judge.name, e))
+    return outcome, metrics, info
 
 
 class _FailedJudge:

@@ -14,6 +14,7 @@ generator version, so a rerun reads them back instantly.
 from __future__ import annotations
 
 import os
+import threading
 import time
 from pathlib import Path
 from typing import Any, Literal
@@ -164,17 +165,22 @@ def _reference_state(sc: FailureScenario) -> SymbolicState:
     return ok.initial
 
 
-_WORLDS: dict[str, LegoWorld] = {}
+#: each thread's compiled Lego scenes: an OpenGL context is current in one thread at a time
+#: (EGL refuses to make one current in a second thread), so threads of one worker process,
+#: which take turns at the GL lock, each render with their own
+_WORLDS = threading.local()
 
 
 def _world(variation: str = "clean") -> LegoWorld:
-    """One compiled Lego scene per variation level (a varied scene has textured surfaces)."""
-    if variation not in _WORLDS:
+    """This thread's compiled Lego scene for a variation level (a varied scene has textured
+    surfaces), built on first use."""
+    worlds: dict[str, LegoWorld] = _WORLDS.__dict__.setdefault("by_level", {})
+    if variation not in worlds:
         from recovlm.sim.variation import SceneVariation
         distractors = [d for ds in scenes.SUITE_DISTRACTORS.values() for d in ds]
-        _WORLDS[variation] = LegoWorld(None if variation == "clean"
-                                       else SceneVariation(variation, distractors))
-    return _WORLDS[variation]
+        worlds[variation] = LegoWorld(None if variation == "clean"
+                                      else SceneVariation(variation, distractors))
+    return worlds[variation]
 
 
 def trial_folder(root: Path | None, suite: str, structure_set: str, failure: FailureType,

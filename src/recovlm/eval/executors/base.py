@@ -1,22 +1,25 @@
-"""The contract between a sweep and whatever runs its episodes.
+"""The contract between a sweep and whatever runs its jobs.
 
-An :class:`EpisodeJob` is everything needed to run one episode anywhere: plain, picklable
-data (a cell key, a task id, a policy name and its keyword options, the episode's index and
-seed, the cell folder its frames go to). An :class:`EpisodeResult` is the record it produced,
-or the error it met. An :class:`Executor` takes jobs, yields results in the order they
-finish, and can be cancelled: no new job starts, the ones in flight finish and are yielded.
+A job is one unit of work of a kind (:mod:`recovlm.eval.kinds`): plain, picklable data that
+names its kind and its cell. :class:`EpisodeJob` is the motion episode's (a cell key, a task
+id, a policy name and its keyword options, the episode's index and seed, the cell folder its
+frames go to). An :class:`EpisodeResult` is the record a job produced, or the error it met.
+An :class:`Executor` takes jobs of any kind, yields results in the order they finish, and can
+be cancelled: no new job starts, the ones in flight finish and are yielded.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
-from typing import Any, Protocol, runtime_checkable
+from typing import Any, ClassVar, Protocol, runtime_checkable
 
 
 @dataclass(frozen=True)
 class EpisodeJob:
     """One motion episode of one sweep cell."""
+
+    kind: ClassVar[str] = "motion"
 
     cell: str  # the cell's key (its folder name under the sweep's output)
     task: str
@@ -27,10 +30,27 @@ class EpisodeJob:
     out: str  # the cell folder: frames go to out/frames/epNNN
     save_frames: bool
     variation: str = "clean"  # the scene variation level (recovlm.sim.variation)
+    #: the cell's identity fields, filled into the record (its task, policy, strategy...)
+    meta: dict[str, Any] = field(default_factory=dict, hash=False, compare=False)
+    #: ``recovlm run``'s task and policy, already built (in-process executors only)
+    bound_task: Any = field(default=None, hash=False, compare=False)
+    bound_policy: Any = field(default=None, hash=False, compare=False)
+
+    @property
+    def key(self) -> int:
+        return self.index
+
+    @property
+    def model_cache(self) -> tuple[str, str | None] | None:
+        """(path, mode) of the response cache the policy opens, if it names a file."""
+        path = self.policy_options.get("cache")
+        return (path, self.policy_options.get("cache_mode")) if isinstance(path, str) else None
 
     @property
     def uses_model(self) -> bool:
         """True when the policy calls a VLM (its latency is worth threads)."""
+        if self.bound_policy is not None:
+            return getattr(self.bound_policy, "vlm", None) is not None
         return bool(self.policy_options.get("vlm"))
 
 
@@ -40,11 +60,13 @@ class EpisodeResult:
     or an ``error`` (``Type: message``), ``fatal`` when it must stop the sweep (an outage,
     an output folder that cannot be written)."""
 
-    job: EpisodeJob
+    job: Any  # an EpisodeJob, a TrialJob...: a job of any kind
     record: dict[str, Any] | None = None
     error: str | None = None
     fatal: bool = False
     detail: str = ""  # the traceback, for an error
+    #: the exception itself, where it did not cross a process (a one-cell run re-raises it)
+    exception: BaseException | None = field(default=None, compare=False, repr=False)
 
     @property
     def ok(self) -> bool:
@@ -53,11 +75,11 @@ class EpisodeResult:
 
 @runtime_checkable
 class Executor(Protocol):
-    """Runs episode jobs. Use as a context manager; ``submit`` every job, then iterate
+    """Runs jobs of any kind. Use as a context manager; ``submit`` every job, then iterate
     ``results`` (each finished job exactly once, in the order they finish); ``cancel`` stops
     new jobs from starting (those in flight still finish and are yielded)."""
 
-    def submit(self, jobs: Iterable[EpisodeJob]) -> None: ...
+    def submit(self, jobs: Iterable[Any]) -> None: ...
 
     def results(self) -> Iterator[EpisodeResult]: ...
 

@@ -1,5 +1,5 @@
-"""How recovlm starts its worker processes (the local executor's episode workers, the
-task-level suites' physics pool): forked from a **fork server** that has already imported
+"""How recovlm starts its worker processes (the local executor's workers, which run jobs of
+every kind): forked from a **fork server** that has already imported
 what every worker needs (:data:`WORKER_PRELOAD`), on Linux; spawned elsewhere (macOS forbids
 much after a fork once system frameworks are loaded, and Windows has no fork).
 
@@ -27,9 +27,9 @@ from typing import Any
 
 #: the modules a worker imports before its first job (recovlm.sim.gl first: it chooses the
 #: OpenGL backend before MuJoCo loads); a name that fails to import is skipped by the server
-WORKER_PRELOAD = ("recovlm.sim.gl", "mujoco", "cv2", "recovlm.eval.executors.episode",
+WORKER_PRELOAD = ("recovlm.sim.gl", "mujoco", "cv2", "recovlm.eval.motion_kind",
                   "recovlm.eval.executors.local", "recovlm.tasks.registry",
-                  "recovlm.policies.factory", "recovlm.tasklevel.suite")
+                  "recovlm.policies.factory", "recovlm.tasklevel.kind")
 
 
 def worker_context() -> Any:

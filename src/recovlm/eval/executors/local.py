@@ -1,5 +1,5 @@
-"""Executors on this machine: :class:`InlineExecutor` runs episodes one after another in this
-process; :class:`ProcessExecutor` runs them in ``workers`` worker processes (forked from a
+"""Executors on this machine, for jobs of every kind: :class:`InlineExecutor` runs them in
+this process (one after another, or in threads); :class:`ProcessExecutor` runs them in ``workers`` worker processes (forked from a
 fork server that has imported recovlm, see :mod:`.forkserver`) with ``threads`` episode
 threads each.
 
@@ -15,16 +15,18 @@ from __future__ import annotations
 
 import math
 import os
+import pickle
 import queue
 import signal
 import sys
 import threading
 import traceback
 from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import replace
 from typing import Any
 
-from recovlm.eval.executors.base import EpisodeJob, EpisodeResult, Executor
-from recovlm.eval.executors.episode import EpisodeRunner
+from recovlm.eval.executors.base import EpisodeResult, Executor
+from recovlm.eval.kinds import KINDS, Worker, adopt_kinds, uses_model
 from recovlm.eval.executors.forkserver import adopt_environment, parent_alive, worker_context
 from recovlm.eval.options import BenchOptions
 from recovlm.eval.outdir import OutputDirError
@@ -39,37 +41,74 @@ def _limiter(rpm: float | None, tpm: float | None) -> Any:
 
 
 class InlineExecutor:
-    """Episodes one after another in this process. An output folder that cannot be written
-    raises at once (as a single ``run`` does); any other error is a result."""
+    """Jobs in this process: one after another, or in ``threads`` threads (for model latency;
+    their simulator calls share one GL lock). Jobs here may carry objects that cannot cross
+    a process (``recovlm run``'s task and policy, a recoverer a Python caller built).
+    One after another, an output folder that cannot be written raises at once (as a single
+    ``run`` does); any other error is a result."""
 
-    def __init__(self, rpm: float | None = None, tpm: float | None = None):
-        self.rpm, self.tpm = rpm, tpm
-        self.jobs: list[EpisodeJob] = []
-        self.cancelled = False
+    def __init__(self, rpm: float | None = None, tpm: float | None = None, threads: int = 1):
+        self.rpm, self.tpm, self.threads = rpm, tpm, max(1, threads)
+        self.jobs: list[Any] = []
+        self.cancelled = threading.Event()
 
-    def submit(self, jobs: Iterable[EpisodeJob]) -> None:
+    def submit(self, jobs: Iterable[Any]) -> None:
         self.jobs.extend(jobs)
 
     def results(self) -> Iterator[EpisodeResult]:
-        runner = EpisodeRunner(_limiter(self.rpm, self.tpm), threading.Lock())
+        limiter, gl_lock = _limiter(self.rpm, self.tpm), threading.Lock()
+        if self.threads == 1 or len(self.jobs) <= 1:
+            yield from self._serial(Worker(limiter, gl_lock))
+        else:
+            yield from self._threaded(limiter, gl_lock)
+
+    def _serial(self, worker: Worker) -> Iterator[EpisodeResult]:
         try:
             for job in self.jobs:
-                if self.cancelled:
+                if self.cancelled.is_set():
                     return
-                try:
-                    record = runner.run(job)
-                except OutputDirError:
-                    raise
-                except Exception as err:
-                    yield EpisodeResult(job, error=f"{type(err).__name__}: {err}",
-                                        fatal=is_outage(err), detail=traceback.format_exc())
-                    continue
-                yield EpisodeResult(job, record=record)
+                yield _run_job(worker, job, reraise=(OutputDirError,))
         finally:
-            runner.close()
+            worker.close()
+
+    def _threaded(self, limiter: Any, gl_lock: threading.Lock) -> Iterator[EpisodeResult]:
+        todo: queue.SimpleQueue = queue.SimpleQueue()
+        for job in self.jobs:
+            todo.put(job)
+        done: queue.SimpleQueue = queue.SimpleQueue()
+
+        def loop() -> None:
+            worker = Worker(limiter, gl_lock)
+            try:
+                while not self.cancelled.is_set():
+                    try:
+                        job = todo.get_nowait()
+                    except queue.Empty:
+                        return
+                    done.put(_run_job(worker, job))
+            finally:
+                worker.close()
+                done.put(None)
+
+        threads = [threading.Thread(target=loop, daemon=True, name="recovlm-job")
+                   for _ in range(min(self.threads, len(self.jobs)))]
+        for t in threads:
+            t.start()
+        running = len(threads)
+        try:
+            while running:
+                result = done.get()
+                if result is None:
+                    running -= 1
+                else:
+                    yield result
+        finally:
+            self.cancelled.set()  # the caller stopped early: start nothing more
+            for t in threads:
+                t.join()
 
     def cancel(self) -> None:
-        self.cancelled = True
+        self.cancelled.set()
 
     def __enter__(self) -> "InlineExecutor":
         return self
@@ -87,40 +126,55 @@ def _die_with_parent() -> None:
             pass
 
 
-def _run_job(runner: EpisodeRunner, job: EpisodeJob,
+def _run_job(worker: Worker, job: Any,
              reraise: tuple[type[BaseException], ...] = ()) -> EpisodeResult:
-    """The episode's result; whatever it raises is its error (and the worker lives on),
+    """The job's result; whatever it raises is its error (and the worker lives on),
     except the exceptions in ``reraise``, which end the worker's task instead."""
     try:
-        return EpisodeResult(job, record=runner.run(job))
+        return EpisodeResult(job, record=worker.run(job))
     except reraise:
         raise
     except BaseException as err:  # report it, keep the worker alive
         fatal = is_outage(err) or isinstance(err, OutputDirError)
         return EpisodeResult(job, error=f"{type(err).__name__}: {err}".splitlines()[0],
-                             fatal=fatal, detail=traceback.format_exc())
+                             fatal=fatal, detail=traceback.format_exc(), exception=err)
+
+
+def _crossable(result: EpisodeResult) -> EpisodeResult:
+    """The result as it can cross to another process: its exception object kept when it
+    pickles (a one-cell run re-raises it as what it was), else left out (its type, message
+    and traceback travel as text)."""
+    if result.exception is None:
+        return result
+    try:
+        pickle.dumps(result.exception)
+        return result
+    except Exception:
+        return replace(result, exception=None)
 
 
 def _worker_main(jobs: Any, results: Any, threads: int, rpm: float | None, tpm: float | None,
-                 env: dict[str, str], stop: Any) -> None:
+                 env: dict[str, str], stop: Any, kinds: dict[str, Any]) -> None:
     """A worker process: ``threads`` episode threads pulling jobs until a ``None`` arrives
     (or ``stop`` is set: the sweep was cancelled; episodes in flight finish first)."""
     _die_with_parent()
     adopt_environment(env)
+    adopt_kinds(kinds)
     import recovlm.sim.gl  # noqa: F401  (choose the OpenGL backend before mujoco loads)
     limiter = _limiter(rpm, tpm)
     gl_lock = threading.Lock()
 
     def loop() -> None:
-        runner = EpisodeRunner(limiter, gl_lock)
+        worker = Worker(limiter, gl_lock)
         try:
             while not stop.is_set():
                 job = jobs.get()
                 if job is None or not parent_alive() or stop.is_set():
                     return
-                results.put(_run_job(runner, job))
+                result = _run_job(worker, job)
+                results.put(_crossable(result))
         finally:
-            runner.close()
+            worker.close()
 
     pool = [threading.Thread(target=loop, daemon=True) for _ in range(threads)]
     for t in pool:
@@ -137,12 +191,12 @@ class ProcessExecutor:
                  tpm: float | None = None):
         self.ctx = worker_context()
         self.workers, self.threads, self.rpm, self.tpm = workers, threads, rpm, tpm
-        self.jobs: list[EpisodeJob] = []
+        self.jobs: list[Any] = []
         self.stop = self.ctx.Event()
         self.procs: list[Any] = []
         self.queues: tuple[Any, Any] | None = None
 
-    def submit(self, jobs: Iterable[EpisodeJob]) -> None:
+    def submit(self, jobs: Iterable[Any]) -> None:
         if self.procs:
             raise RuntimeError("submit every job before iterating the results")
         self.jobs.extend(jobs)
@@ -159,7 +213,7 @@ class ProcessExecutor:
         tpm = self.tpm / workers if self.tpm else None
         self.procs = [self.ctx.Process(target=_worker_main, daemon=True,
                                        args=(jq, rq, self.threads, rpm, tpm, dict(os.environ),
-                                             self.stop))
+                                             self.stop, dict(KINDS)))
                       for _ in range(workers)]
         for p in self.procs:
             p.start()
@@ -197,12 +251,11 @@ class ProcessExecutor:
                 p.kill()
 
 
-def local_executor(opts: BenchOptions, jobs: Sequence[EpisodeJob]) -> Executor:
+def local_executor(opts: BenchOptions, jobs: Sequence[Any]) -> Executor:
     """The executor for ``jobs`` on this machine: threads for model latency when any job
     calls a model, worker processes when asked for; inline when neither is needed."""
-    uses_model = any(job.uses_model for job in jobs)
     workers = max(opts.workers, 1)
-    threads = max(1, math.ceil(opts.max_concurrency / workers)) if uses_model else 1
+    threads = max(1, math.ceil(opts.max_concurrency / workers)) if uses_model(jobs) else 1
     if opts.workers <= 1 and threads == 1:
         return InlineExecutor(opts.rpm, opts.tpm)
     return ProcessExecutor(opts.workers, threads, opts.rpm, opts.tpm)

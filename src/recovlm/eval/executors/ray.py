@@ -1,5 +1,6 @@
-"""The Ray executor: a sweep's episodes on a Ray cluster (``recovlm bench --executor ray``),
-speaking the same :class:`~recovlm.eval.executors.base.Executor` protocol as ``local``.
+"""The Ray executor: a sweep's jobs (motion episodes, task-level trials: every kind of
+:mod:`recovlm.eval.kinds`) on a Ray cluster (``recovlm bench --executor ray``), speaking the
+same :class:`~recovlm.eval.executors.base.Executor` protocol as ``local``.
 
 The picture: the driver (this process) keeps the queue of jobs and is the only writer; it
 sends each job to one of ``workers`` **simulator actors** (``num_cpus=1`` each, one per CPU of
@@ -33,7 +34,6 @@ from __future__ import annotations
 
 import logging
 import collections
-import concurrent.futures
 import dataclasses
 import math
 import os
@@ -43,8 +43,8 @@ from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-from recovlm.eval.executors.base import EpisodeJob, EpisodeResult, Executor
-from recovlm.eval.executors.episode import EpisodeRunner
+from recovlm.eval.executors.base import EpisodeResult, Executor
+from recovlm.eval.kinds import KINDS, Worker, adopt_kinds, uses_model
 from recovlm.eval.options import BenchOptions
 
 INSTALL_HINT = "pip install 'recovlm[ray]'"
@@ -149,22 +149,18 @@ def _check_reachable(address: str, timeout_s: float = 10.0) -> None:
         time.sleep(0.5)
 
 
-class _ClusterRunner(EpisodeRunner):
-    """An :class:`EpisodeRunner` whose policies use the cluster's cache (the actor serving
-    the driver's file) instead of opening the path the job names."""
+class _ClusterWorker(Worker):
+    """A :class:`~recovlm.eval.kinds.Worker` whose model clients use the cluster's cache
+    (the actor serving the driver's file) instead of opening the path a job names."""
 
     def __init__(self, limiter: Any, gl_lock: threading.Lock, caches: dict[str, Any]):
         super().__init__(limiter, gl_lock)
         self.caches = caches
 
-    def policy(self, job: EpisodeJob) -> Any:
-        path = job.policy_options.get("cache")
-        if path and job.cell not in self.policies:
-            key = cache_key(path, job.policy_options.get("cache_mode"))
-            if key in self.caches:
-                job = dataclasses.replace(job, policy_options={**job.policy_options,
-                                                               "cache": self.caches[key]})
-        return super().policy(job)
+    def model_cache(self, cache: Any, mode: str | None) -> Any:
+        if isinstance(cache, str) and cache:
+            return self.caches.get(cache_key(cache, mode), cache)
+        return cache
 
 
 def cache_key(path: str, mode: str | None) -> str:
@@ -173,10 +169,12 @@ def cache_key(path: str, mode: str | None) -> str:
 
 class SimulatorWorker:
     """A simulator actor: ``threads`` episode threads (Ray's threaded actor), each with its
-    own :class:`EpisodeRunner`, sharing one GL lock."""
+    own :class:`~recovlm.eval.kinds.Worker`, sharing one GL lock; jobs of every kind."""
 
-    def __init__(self, limiter: Any, caches: dict[str, Any]):
+    def __init__(self, limiter: Any, caches: dict[str, Any],
+                 kinds: dict[str, Any] | None = None):
         import recovlm.sim.gl  # noqa: F401  (choose the OpenGL backend before mujoco loads)
+        adopt_kinds(kinds or {})  # the driver's table of kinds
         self.limiter, self.caches = limiter, caches
         self.gl_lock = threading.Lock()
         self.local = threading.local()
@@ -186,19 +184,19 @@ class SimulatorWorker:
 
         return {"node": ray.get_runtime_context().get_node_id(), "pid": os.getpid()}
 
-    def run(self, job: EpisodeJob) -> tuple[EpisodeResult, str]:
+    def run(self, job: Any) -> tuple[EpisodeResult, str]:
         """The job's result and the node that ran it."""
         import ray
 
-        from recovlm.eval.executors.local import _run_job
+        from recovlm.eval.executors.local import _crossable, _run_job
 
         runner = getattr(self.local, "runner", None)
         if runner is None:
-            runner = self.local.runner = _ClusterRunner(self.limiter, self.gl_lock, self.caches)
+            runner = self.local.runner = _ClusterWorker(self.limiter, self.gl_lock, self.caches)
         # a worker told to stop (its node shutting down sends SIGTERM) gets SystemExit in
         # the episode it runs: that ends the task, not the episode, so the driver runs the
         # episode again elsewhere (see RayExecutor._collect)
-        return (_run_job(runner, job, reraise=(SystemExit,)),
+        return (_crossable(_run_job(runner, job, reraise=(SystemExit,))),
                 ray.get_runtime_context().get_node_id())
 
 
@@ -237,7 +235,7 @@ class RayExecutor:
         self.max_attempts = max(1, max_attempts)
         self.init_kwargs = dict(init or {})
         self.echo = echo if echo is not None else _log.info
-        self.jobs: list[EpisodeJob] = []
+        self.jobs: list[Any] = []
         self.cancelled = False
         self.started_ray = False
         self.slots: list[_Slot] = []
@@ -249,7 +247,7 @@ class RayExecutor:
         self.retried = 0
 
     # -- the protocol ----------------------------------------------------------------------
-    def submit(self, jobs: Iterable[EpisodeJob]) -> None:
+    def submit(self, jobs: Iterable[Any]) -> None:
         if self.slots:
             raise RuntimeError("submit every job before iterating the results")
         self.jobs.extend(jobs)
@@ -289,10 +287,10 @@ class RayExecutor:
             self.limiter = ClusterRateLimiter(
                 actor, keep_s=0.0 if (self.rpm or self.tpm) else KEEP_S)
         for job in self.jobs:
-            path = job.policy_options.get("cache")
+            path, mode = job.model_cache or (None, None)
             if not path or not isinstance(path, str):
                 continue
-            mode = job.policy_options.get("cache_mode") or "use"
+            mode = mode or "use"
             key = cache_key(path, mode)
             if key in self.caches or mode == "off":
                 continue
@@ -313,7 +311,7 @@ class RayExecutor:
         ray = self.ray
         actor = ray.remote(SimulatorWorker).options(
             num_cpus=1, max_concurrency=self.threads, max_restarts=0, max_task_retries=0,
-            runtime_env=runtime_env() or None).remote(self.limiter, self.caches)
+            runtime_env=runtime_env() or None).remote(self.limiter, self.caches, dict(KINDS))
         return _Slot(actor, actor.ready.remote())
 
     def _start_workers(self) -> None:
@@ -362,8 +360,8 @@ class RayExecutor:
         self._start_services()
         self._start_workers()
         self._await_services()
-        queue: collections.deque[EpisodeJob] = collections.deque(self.jobs)
-        running: dict[Any, tuple[EpisodeJob, _Slot]] = {}  # ref -> (job, slot)
+        queue: collections.deque[Any] = collections.deque(self.jobs)
+        running: dict[Any, tuple[Any, _Slot]] = {}  # ref -> (job, slot)
         idle_since = time.monotonic()
         while queue or running:
             if not self.cancelled:
@@ -391,8 +389,8 @@ class RayExecutor:
                 else:
                     self._ready(ref)
 
-    def _dispatch(self, queue: collections.deque[EpisodeJob],
-                  running: dict[Any, tuple[EpisodeJob, _Slot]]) -> None:
+    def _dispatch(self, queue: collections.deque[Any],
+                  running: dict[Any, tuple[Any, _Slot]]) -> None:
         while queue:
             free = [s for s in self.slots if s.alive and s.ready is None
                     and s.in_flight < self.threads]
@@ -400,7 +398,7 @@ class RayExecutor:
                 return
             slot = min(free, key=lambda s: s.in_flight)
             job = queue.popleft()
-            key = (job.cell, job.index)
+            key = (job.cell, job.key)
             self.attempts[key] = self.attempts.get(key, 0) + 1
             slot.in_flight += 1
             running[slot.actor.run.remote(job)] = (job, slot)
@@ -426,13 +424,13 @@ class RayExecutor:
         self.slots.append(self._new_slot())
         self.slots = [s for s in self.slots if s.alive or s.in_flight]
 
-    def _collect(self, ref: Any, entry: tuple[EpisodeJob, _Slot],
-                 queue: collections.deque[EpisodeJob]) -> EpisodeResult | None:
+    def _collect(self, ref: Any, entry: tuple[Any, _Slot],
+                 queue: collections.deque[Any]) -> EpisodeResult | None:
         """The job's result, or None when its actor died and the job was queued again."""
         ray = self.ray
         job, slot = entry
         slot.in_flight -= 1
-        key = (job.cell, job.index)
+        key = (job.cell, job.key)
         try:
             result, node = ray.get(ref)
         except ray.exceptions.RayError as err:
@@ -456,74 +454,16 @@ class RayExecutor:
         return result
 
 
-#: what a physics task needs to find the trial cache the driver uses (the directory itself
-#: must be shared storage on a cluster of several machines; see docs/cluster.md)
-PHYSICS_ENV = ("RECOVLM_TRIALS_DIR", "XDG_CACHE_HOME")
-
-
-class RayPhysicsPool(concurrent.futures.Executor):
-    """The task-level cells' physics (rendering trials, executing plans) as Ray tasks: the
-    :class:`concurrent.futures.Executor` that :func:`recovlm.tasklevel.suite.run_suite`
-    takes as its ``pool``, so a suite runs on the cluster as it runs on local worker
-    processes. Each call is one task (``num_cpus=1``; retried by Ray when its worker dies
-    or its node is lost, up to ``max_retries``), its result a future the suite waits on; the
-    driver still writes every record. Tasks and not actors: a trial's scene is built for that
-    trial, so nothing is gained by keeping an engine warm, and Ray places each on any free
-    CPU (after the motion cells' simulator actors have gone, on the CPUs they held)."""
-
-    def __init__(self, address: str | None = None, max_retries: int = 3,
-                 init: dict[str, Any] | None = None):
-        self.ray = import_ray()
-        self.started_ray = connect(self.ray, address, init)
-        env = dict(runtime_env().get("env_vars", {}))
-        env.update({k: os.environ[k] for k in PHYSICS_ENV if os.environ.get(k)})
-        self.options: dict[str, Any] = {"num_cpus": 1, "max_retries": max_retries}
-        if env:
-            self.options["runtime_env"] = {"env_vars": env}
-        self.remotes: dict[Any, Any] = {}
-        self.refs: list[Any] = []
-        #: tasks sent, by function name (what ran on the cluster)
-        self.submitted: collections.Counter[str] = collections.Counter()
-
-    def submit(self, fn: Any, /, *args: Any, **kwargs: Any) -> concurrent.futures.Future:
-        remote = self.remotes.get(fn)
-        if remote is None:
-            remote = self.remotes[fn] = self.ray.remote(**self.options)(fn)
-        ref = remote.remote(*args, **kwargs)
-        self.refs.append(ref)
-        self.submitted[getattr(fn, "__name__", str(fn))] += 1
-        return ref.future()
-
-    def shutdown(self, wait: bool = True, *, cancel_futures: bool = False) -> None:
-        """Cancel what has not finished (``cancel_futures``; else, with ``wait``, wait for
-        it), and shut Ray down when this pool started it."""
-        if not self.ray.is_initialized():
-            return
-        if wait and not cancel_futures and self.refs:
-            self.ray.wait(self.refs, num_returns=len(self.refs))
-        if cancel_futures:
-            _, pending = self.ray.wait(self.refs, num_returns=len(self.refs), timeout=0)
-            for ref in pending:
-                try:
-                    self.ray.cancel(ref, force=True)
-                except Exception:  # finished meanwhile
-                    pass
-        self.refs = []
-        if self.started_ray:
-            self.ray.shutdown()
-            self.started_ray = False
-
-
-def ray_executor(opts: BenchOptions, jobs: Sequence[EpisodeJob]) -> Executor:
+def ray_executor(opts: BenchOptions, jobs: Sequence[Any]) -> Executor:
     """The Ray executor for ``jobs``: as many episode threads per actor as the model calls
     allowed in flight need (``max_concurrency`` over the actors), one when no job calls a
     model; ``--workers`` above 1 sets the number of actors (else one per CPU)."""
     ray = import_ray()
-    uses_model = any(job.uses_model for job in jobs)
+    model = uses_model(jobs)
     workers = opts.workers if opts.workers > 1 else None
     executor = RayExecutor(getattr(opts, "address", None), workers, 1, opts.rpm, opts.tpm,
-                           opts.max_concurrency if uses_model else None, uses_model)
-    if uses_model:
+                           opts.max_concurrency if model else None, model)
+    if model:
         executor._connect()
         count = workers or max(1, int(ray.cluster_resources().get("CPU", 1)))
         executor.threads = max(1, math.ceil(opts.max_concurrency / count))
