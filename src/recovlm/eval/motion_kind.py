@@ -139,6 +139,14 @@ class MotionKind:
             return LockedTask(env, worker.gl_lock)
         return worker.keep(key, make, close=_close)
 
+    def estimate(self, cell: "Cell", max_side: int, output_tokens_per_query: int,
+                 parts: dict[str, Any]) -> Any:
+        """The dry run's row of a model cell (VLM, OpenVLA); None for the others."""
+        if cell.policy not in ("vlm", "openvla"):
+            return None
+        from recovlm.eval.estimate import motion_row
+        return motion_row(cell, max_side, output_tokens_per_query, parts)
+
     def key(self, record: dict[str, Any]) -> Hashable:
         if is_trial(record) or record.get("episode") is None:
             raise ValueError("holds task-level trials, not motion episodes")

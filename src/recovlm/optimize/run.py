@@ -112,7 +112,7 @@ def check_options(o: OptimizeOptions) -> SearchSpace:
 def preview(o: OptimizeOptions, space: SearchSpace) -> dict[str, Any]:
     """The cost preview: per episode of the start strategy (from the bench dry run's
     estimate), and for all the episodes the run may use (an upper bound: every step)."""
-    from recovlm.eval.estimate import _cost, first_step_queries
+    from recovlm.eval.estimate import first_step_queries, list_price_cost
     from recovlm.tasks.registry import get_task_class
 
     start = space.start_strategy()
@@ -122,7 +122,7 @@ def preview(o: OptimizeOptions, space: SearchSpace) -> dict[str, Any]:
         steps = get_task_class(task).protocol.max_steps
         inp = sum(s.input_tokens for s in shapes) * steps
         outp = 150 * len(shapes) * steps
-        cost = _fixture_cost(inp, outp) if o.vlm.startswith("literal-limited") else _cost(o.vlm, inp, outp)
+        cost = _fixture_cost(inp, outp) if o.vlm.startswith("literal-limited") else list_price_cost(o.vlm, inp, outp)
         per_task[task] = {"calls": len(shapes) * steps, "input_tokens": inp,
                           "output_tokens": outp, "usd": cost}
     search = o.trials * len(o.train) + o.top_k * len(o.val) + o.gepa_episodes

@@ -170,6 +170,14 @@ class TaskLevelKind:
             return job.recoverer, job.judge
         return worker.keep(("recoverer", job.cell), lambda: job.recoverer.build(worker))
 
+    def estimate(self, cell: "Cell", max_side: int, output_tokens_per_query: int,
+                 parts: dict[str, Any]) -> Any:
+        """The dry run's row of a VLM cell (None for the reference, which calls no model)."""
+        if cell.policy != "vlm":
+            return None
+        from .estimate import task_level_row
+        return task_level_row(cell, max_side, parts)
+
     def key(self, record: dict[str, Any]) -> Hashable:
         if not is_trial(record):
             raise ValueError("holds motion episodes, not task-level trials")
@@ -262,13 +270,10 @@ def run_suite(suite: str, recoverer: Any, seeds: int = 5, out: Path | str = "run
     (:func:`recovlm.eval.cellrun.run_cell`). Up to ``concurrency`` samples are answered at
     once, in threads (a model's latency is the slow part of a VLM cell); with ``workers`` > 1
     they run in that many worker processes (``recoverer`` and ``judge`` must then pickle).
-    The records are the same at any concurrency; the log holds them in the order they
-    finished, and the summary reads them in trial order.
-
-    The trial seeds are ``seed .. seed + seeds - 1``. With ``resume``, samples already in
+    The records are the same at any concurrency (the log holds them as they finished, the
+    summary reads them in trial order). The trial seeds are ``seed .. seed + seeds - 1``. With ``resume``, samples already in
     ``out/episodes.jsonl`` are kept (the first copy of a trial id and repeat wins) and only
-    the rest run. ``mode`` (how the cell ran: sampling, judge...) goes into the summary.
-    With ``execute`` (the default) every plan is also executed by the simulated arm from the
+    the rest run. ``mode`` (how the cell ran) goes into the summary. With ``execute`` (the default) every plan is also executed by the simulated arm from the
     trial's failure state (:func:`.execution.grade_execution`: R, and whether the verifier
     predicted the physical outcome). ``out`` is locked for the run, and a resume must have
     the same ``identity`` (default: suite, recoverer, strategy, model, first seed, judge;
