@@ -56,7 +56,7 @@ def _comparable(path: Path) -> list[str]:
         r = json.loads(line)
         out.append(json.dumps([r["trial"], r["metrics"], r["summary"],
                                [t["answer"] for t in r["turns"]]], sort_keys=True))
-    return out
+    return sorted(out)  # the log holds them as they finished
 
 
 def main() -> None:
@@ -98,7 +98,7 @@ def main() -> None:
     for level, n, wall in rows:
         print(f"| {level} | {n} | {wall:.1f} | {base / wall:.2f}x |")
     same = all(r == records[rows[0][0]] for r in records.values())
-    print(f"\nrecords equal across levels (trial, metrics, summary, answers; order included): {same}")
+    print(f"\nrecords equal across levels (trial, metrics, summary, answers): {same}")
 
 
 if __name__ == "__main__":

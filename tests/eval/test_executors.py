@@ -74,7 +74,7 @@ def test_local_executor_uses_threads_only_for_model_cells(tmp_path):
     model = _jobs(tmp_path, 2, {"vlm": "literal:"})
     assert isinstance(local_executor(BenchOptions(workers=1), reference), InlineExecutor)
     pool = local_executor(BenchOptions(workers=1, max_concurrency=4), model)
-    assert isinstance(pool, ProcessExecutor) and pool.threads == 4
+    assert isinstance(pool, InlineExecutor) and pool.threads == 4  # threads here
     pool = local_executor(BenchOptions(workers=3, max_concurrency=4), reference)
     assert isinstance(pool, ProcessExecutor) and (pool.workers, pool.threads) == (3, 1)
 

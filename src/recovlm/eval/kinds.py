@@ -24,9 +24,10 @@ so the harness imports no kind (and no task level) before it needs one.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import threading
-from collections.abc import Callable, Hashable, Sequence
+from collections.abc import Callable, Hashable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, Protocol, runtime_checkable
@@ -173,6 +174,19 @@ class Worker:
             if close is not None:
                 self.closers.append(lambda: close(value))
         return self.kept[key]
+
+    @contextlib.contextmanager
+    def gl_turn(self) -> Iterator[None]:
+        """This thread's turn at the process's simulator and renderers: the GL lock held,
+        and on leaving no OpenGL context left current here, so the next thread may render
+        a scene this one rendered (jobs whose scenes the process shares, such as the Lego
+        trials, take their turns with this)."""
+        with self.gl_lock:
+            try:
+                yield
+            finally:
+                from recovlm.sim.gl import release_current
+                release_current()
 
     def model_cache(self, cache: Any, mode: str | None) -> Any:
         """The response cache a model client of this worker uses for ``cache`` (a path as

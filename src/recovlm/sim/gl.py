@@ -98,3 +98,21 @@ def configure_gl() -> str:
                 "EGL (apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri) or OSMesa (apt-get "
                 "install libosmesa6), or set MUJOCO_GL yourself.")
     return ""
+
+
+def release_current() -> None:
+    """Leave this thread with no OpenGL context current, so that another thread of this
+    process may make current a context this one used (EGL and GLFW refuse a context that is
+    current in another thread; OSMesa rebinds in any thread). Threads that share a scene take
+    turns: each renders under the process's GL lock and releases before letting go."""
+    backend = os.environ.get("MUJOCO_GL")
+    if backend == "egl":
+        import mujoco.egl as egl
+
+        if egl.EGL_DISPLAY is not None:
+            egl.EGL.eglMakeCurrent(egl.EGL_DISPLAY, egl.EGL.EGL_NO_SURFACE,
+                                   egl.EGL.EGL_NO_SURFACE, egl.EGL.EGL_NO_CONTEXT)
+    elif backend == "glfw":
+        import glfw
+
+        glfw.make_context_current(None)

@@ -123,7 +123,7 @@ class BuildKind:
         monitor = (job.monitor if not isinstance(job.monitor, MonitorSpec)
                    else worker.keep(("monitor", job.cell), lambda: job.monitor.build(worker)))
         program = make_program(job.seed, job.bricks)
-        with worker.gl_lock:
+        with worker.gl_turn():
             result = run_build(program, monitor, rounds=job.rounds, lw=_world(job.variation),
                                images=Path(job.out) / "images" / f"seed{job.seed}")
         return build_record(job.index, result, monitor)

@@ -151,14 +151,14 @@ class TaskLevelKind:
         from .trials import generate_trial
 
         rec, judge = self._recoverer(job, worker)
-        with worker.gl_lock:
+        with worker.gl_turn():
             trial = generate_trial(job.suite, job.structure_set, job.failure, job.trial_seed,
                                    root=Path(job.trials_root) if job.trials_root else None,
                                    variation=job.variation)
         t0 = time.perf_counter()
         outcome, metrics, info = answer_sample(trial, job.repeat, rec, judge)
         if job.execute:
-            with worker.gl_lock:
+            with worker.gl_turn():
                 exec_metrics, info["execution"] = grade_execution(trial, outcome)
             metrics.update(exec_metrics)
         return sample_record(trial, rec, outcome, metrics, info, time.perf_counter() - t0,

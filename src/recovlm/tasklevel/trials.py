@@ -165,22 +165,23 @@ def _reference_state(sc: FailureScenario) -> SymbolicState:
     return ok.initial
 
 
-#: each thread's compiled Lego scenes: an OpenGL context is current in one thread at a time
-#: (EGL refuses to make one current in a second thread), so threads of one worker process,
-#: which take turns at the GL lock, each render with their own
-_WORLDS = threading.local()
+#: the process's compiled Lego scenes, one per variation level: threads of a worker process
+#: share them, taking turns at the GL lock and releasing the scene's OpenGL context before
+#: they let go (:meth:`recovlm.eval.kinds.Worker.gl_turn`)
+_WORLDS: dict[str, LegoWorld] = {}
+_WORLDS_LOCK = threading.Lock()
 
 
 def _world(variation: str = "clean") -> LegoWorld:
-    """This thread's compiled Lego scene for a variation level (a varied scene has textured
-    surfaces), built on first use."""
-    worlds: dict[str, LegoWorld] = _WORLDS.__dict__.setdefault("by_level", {})
-    if variation not in worlds:
-        from recovlm.sim.variation import SceneVariation
-        distractors = [d for ds in scenes.SUITE_DISTRACTORS.values() for d in ds]
-        worlds[variation] = LegoWorld(None if variation == "clean"
-                                      else SceneVariation(variation, distractors))
-    return worlds[variation]
+    """The compiled Lego scene for a variation level (a varied scene has textured surfaces),
+    built on first use."""
+    with _WORLDS_LOCK:
+        if variation not in _WORLDS:
+            from recovlm.sim.variation import SceneVariation
+            distractors = [d for ds in scenes.SUITE_DISTRACTORS.values() for d in ds]
+            _WORLDS[variation] = LegoWorld(None if variation == "clean"
+                                           else SceneVariation(variation, distractors))
+        return _WORLDS[variation]
 
 
 def trial_folder(root: Path | None, suite: str, structure_set: str, failure: FailureType,

@@ -1,12 +1,12 @@
 """Executors on this machine, for jobs of every kind: :class:`InlineExecutor` runs them in
-this process (one after another, or in threads); :class:`ProcessExecutor` runs them in ``workers`` worker processes (forked from a
-fork server that has imported recovlm, see :mod:`.forkserver`) with ``threads`` episode
-threads each.
+this process (one after another, or in threads); :class:`ProcessExecutor` runs them in
+``workers`` worker processes (forked from a fork server that has imported recovlm, see
+:mod:`.forkserver`) with ``threads`` threads each.
 
 Threads exist for model latency: with ``max_concurrency`` C and W workers, a sweep with model
-policies runs ceil(C / W) threads per worker (:func:`local_executor`), so C model calls can be
-in flight while simulation stays in W processes; rendering inside one process is serialized
-by its GL lock. Rate limits are split evenly over the workers. Workers die with the parent
+policies runs ceil(C / W) threads per worker (:func:`local_executor`; with one worker, C
+threads in this process), so C model calls can be in flight while simulation stays in W
+processes; rendering inside one process is serialized by its GL lock. Rate limits are split evenly over the workers. Workers die with the parent
 (its fork server exits with it, the workers with the server: ``PR_SET_PDEATHSIG``; and a
 parent check), and a cancelled pool starts no new episode.
 """
@@ -102,10 +102,11 @@ class InlineExecutor:
                     running -= 1
                 else:
                     yield result
+        except BaseException:  # Ctrl-C, an error: start nothing more, wait for nothing
+            self.cancelled.set()  # (the threads die with the process; a resume redoes it)
+            raise
         finally:
             self.cancelled.set()  # the caller stopped early: start nothing more
-            for t in threads:
-                t.join()
 
     def cancel(self) -> None:
         self.cancelled.set()
@@ -252,10 +253,12 @@ class ProcessExecutor:
 
 
 def local_executor(opts: BenchOptions, jobs: Sequence[Any]) -> Executor:
-    """The executor for ``jobs`` on this machine: threads for model latency when any job
-    calls a model, worker processes when asked for; inline when neither is needed."""
+    """The executor for ``jobs`` on this machine: worker processes when asked for
+    (``--workers`` above 1), else this process; threads for model latency when any job
+    calls a model (in this process they take turns at one GL lock, as a worker's do, and
+    start no process: for a model-bound cell the latency is the cost, not the CPU)."""
     workers = max(opts.workers, 1)
     threads = max(1, math.ceil(opts.max_concurrency / workers)) if uses_model(jobs) else 1
-    if opts.workers <= 1 and threads == 1:
-        return InlineExecutor(opts.rpm, opts.tpm)
+    if opts.workers <= 1:
+        return InlineExecutor(opts.rpm, opts.tpm, threads)
     return ProcessExecutor(opts.workers, threads, opts.rpm, opts.tpm)
