@@ -193,6 +193,17 @@ class Worker:
         the job names it): the path itself here."""
         return cache
 
+    def model_options(self, fields: dict[str, Any]) -> Any:
+        """A job's model options (the fields of a
+        :class:`~recovlm.vlm.options.ModelOptions`, its ``cache`` a path), with this worker's
+        cache for that path."""
+        from recovlm.vlm.options import ModelOptions
+
+        if fields.get("cache"):
+            fields = {**fields, "cache": self.model_cache(fields["cache"],
+                                                          fields.get("cache_mode"))}
+        return ModelOptions.build(**fields)
+
     def run(self, job: Any) -> dict[str, Any]:
         """The job's record."""
         return job_kind(job.kind).run(job, self)
@@ -204,6 +215,13 @@ class Worker:
             except Exception:  # closing a renderer that failed to open: nothing to keep
                 pass
         self.closers = []
+
+
+def cache_file(fields: dict[str, Any]) -> tuple[str, str | None] | None:
+    """(path, mode) of the response cache file that model options (as a job carries them)
+    name; None when they name none (an executor starts one shared cache per file)."""
+    path = fields.get("cache")
+    return (path, fields.get("cache_mode")) if isinstance(path, str) and path else None
 
 
 def uses_model(jobs: Sequence[Any]) -> bool:

@@ -18,11 +18,10 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
-from recovlm.eval.kinds import CellPlan, Metric, Worker
+from recovlm.eval.kinds import CellPlan, Metric, Worker, cache_file
 from recovlm.eval.outdir import OutputDirError
 from recovlm.eval.records import EpisodeRecord, is_trial
 from recovlm.eval.wiring import cell_endpoint, cell_identity, wrap_policy_client
-from recovlm.vlm.options import ModelOptions
 
 from .build import DEFAULT_BRICKS, DEFAULT_ROUNDS
 
@@ -46,10 +45,7 @@ class MonitorSpec:
     def build(self, worker: Worker) -> Any:
         from .monitor import make_monitor
 
-        model = dict(self.model)
-        if model.get("cache"):
-            model["cache"] = worker.model_cache(model["cache"], model.get("cache_mode"))
-        monitor = make_monitor(self.policy, self.strategy, ModelOptions.build(**model),
+        monitor = make_monitor(self.policy, self.strategy, worker.model_options(self.model),
                                self.sampling)
         wrap_policy_client(getattr(monitor, "recoverer", monitor), worker.limiter)
         return monitor
@@ -81,9 +77,7 @@ class BuildJob:
 
     @property
     def model_cache(self) -> tuple[str, str | None] | None:
-        model = self.monitor.model if isinstance(self.monitor, MonitorSpec) else {}
-        path = model.get("cache")
-        return (path, model.get("cache_mode")) if isinstance(path, str) and path else None
+        return cache_file(self.monitor.model) if isinstance(self.monitor, MonitorSpec) else None
 
 
 class BuildKind:

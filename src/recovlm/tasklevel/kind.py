@@ -33,7 +33,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 from recovlm.eval.config import TASK_LEVEL_OPTIONS
-from recovlm.eval.kinds import CellPlan, Metric, Worker
+from recovlm.eval.kinds import CellPlan, Metric, Worker, cache_file
 from recovlm.eval.records import TrialRecord, is_trial
 from recovlm.eval.wiring import cell_endpoint, cell_identity, wrap_policy_client
 from recovlm.skills.failures import FailureType
@@ -56,17 +56,11 @@ class RecovererSpec:
     sampling: str | None = None
     judge: str | None = None
 
-    def options(self, worker: Worker) -> ModelOptions:
-        model = dict(self.model)
-        if model.get("cache"):
-            model["cache"] = worker.model_cache(model["cache"], model.get("cache_mode"))
-        return ModelOptions.build(**model)
-
     def build(self, worker: Worker) -> tuple[Any, Any]:
         """(recoverer, judge), their model clients behind the worker's rate limiter."""
         from .recoverers import make_judge, make_recoverer
 
-        model = self.options(worker)
+        model = worker.model_options(self.model)
         rec = make_recoverer(self.policy, self.strategy, model, replan_rounds=self.replan_rounds,
                              sampling=self.sampling)
         judge = make_judge(self.policy, self.judge, model)
@@ -107,9 +101,8 @@ class TrialJob:
 
     @property
     def model_cache(self) -> tuple[str, str | None] | None:
-        model = self.recoverer.model if isinstance(self.recoverer, RecovererSpec) else {}
-        path = model.get("cache")
-        return (path, model.get("cache_mode")) if isinstance(path, str) and path else None
+        return cache_file(self.recoverer.model) if isinstance(self.recoverer, RecovererSpec) \
+            else None
 
 
 class TaskLevelKind:

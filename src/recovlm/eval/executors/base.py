@@ -43,8 +43,8 @@ class EpisodeJob:
     @property
     def model_cache(self) -> tuple[str, str | None] | None:
         """(path, mode) of the response cache the policy opens, if it names a file."""
-        path = self.policy_options.get("cache")
-        return (path, self.policy_options.get("cache_mode")) if isinstance(path, str) else None
+        from recovlm.eval.kinds import cache_file
+        return cache_file(self.policy_options)
 
     @property
     def uses_model(self) -> bool:
