@@ -55,6 +55,9 @@ def test_a_new_kind_runs_in_a_sweep_from_its_module_and_one_line(toy, tmp_path, 
     values = sorted(r["metrics"]["value"] for r in records)
     assert summary["metrics"]["value"]["mean"] == pytest.approx(2.0 * sum(values) / 4)
     assert json.loads((tmp_path / "out" / "status.json").read_text())["complete"] == [TOY_CELL]
+    tables = (tmp_path / "out" / "tables.md").read_text()
+    assert "Jobs of kind toy" in tables and "value: score" in tables  # its metrics, typed
+    assert "4 toy jobs run" in res.output
     if workers == "2":  # the sweep's worker processes ran them, not this one
         import os
         assert os.getpid() not in {r["pid"] for r in records}

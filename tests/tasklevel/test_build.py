@@ -206,3 +206,35 @@ def test_the_build_task_in_words_names_the_structure_and_the_step():
         build_task(bricks, "move", "red")
     with pytest.raises(ValueError, match="recovery rounds must be 0 or more"):
         run_build(make_program(0), rounds=-1)
+
+
+def test_a_sweep_runs_lego_build_cells_and_resumes_them(tmp_path):
+    """``tasks: [lego-build]`` in a sweep config: builds are jobs of the sweep's executor,
+    written by the one log, resumed like episodes, and tabled with their kind's metrics."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from recovlm.cli import app
+    from recovlm.eval.records import read_episodes
+
+    cfg = tmp_path / "b.yaml"
+    cfg.write_text("name: b\nepisodes: 2\nseed: 6\nsave_frames: false\ngroups:\n"
+                   "  - tasks: [lego-build]\n    policies: [reference]\n"
+                   "    options: {bricks: 1}\n")
+    out = tmp_path / "out"
+    res = CliRunner().invoke(app, ["bench", str(cfg), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    cell = out / "lego-build__reference__-__-"
+    records = read_episodes(cell / "episodes.jsonl")
+    assert sorted((r["episode"], r["seed"]) for r in records) == [(0, 6), (1, 7)]
+    summary = json.loads((cell / "summary.json").read_text())
+    assert summary["episodes"] == 2 and summary["bricks"] == 1 and summary["task"] == "lego-build"
+    assert "Jobs of kind build" in (out / "tables.md").read_text()
+    assert "2 builds run" in res.output
+    log = cell / "episodes.jsonl"
+    log.write_text(log.read_text().splitlines(keepends=True)[0])  # the second build lost
+    again = CliRunner().invoke(app, ["bench", str(cfg), "--out", str(out), "--resume"])
+    assert again.exit_code == 0, again.output
+    assert "1 builds run" in again.output
+    assert sorted(r["seed"] for r in read_episodes(log)) == [6, 7]

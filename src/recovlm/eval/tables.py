@@ -651,9 +651,36 @@ def table_costs(cells: list[CellData]) -> Table:
                  long)
 
 
+def table_other_kinds(cells: list[CellData]) -> list[Table]:
+    """One table per kind of job beyond the paper's (:mod:`recovlm.eval.kinds`: the monitored
+    builds, a kind a user added): a row per cell, a column per metric of its summary, each
+    shown as its kind declares it (a rate as k/n with its Wilson interval)."""
+    from recovlm.eval.kinds import job_kind, kind_of_task
+
+    by_kind: dict[str, list[CellData]] = {}
+    for c in cells:
+        kind = kind_of_task(c.task)
+        if kind not in ("motion", "task-level"):
+            by_kind.setdefault(kind, []).append(c)
+    tables = []
+    for kind, kcells in sorted(by_kind.items()):
+        declared = {m.name: m for m in job_kind(kind).metrics}
+        names = list(dict.fromkeys(n for c in kcells for n in c.summary.get("metrics", {})))
+        header = ["cell", "jobs", *names]
+        rows = [[c.key, str(c.summary.get("episodes", len(c.episodes))),
+                 *(fmt_metric(n, c.summary["metrics"].get(n)) for n in names)] for c in kcells]
+        notes = [f"{n}: {declared[n].type}" + (f" ({declared[n].unit})" if declared[n].unit
+                                               else "")
+                 for n in names if n in declared]
+        tables.append(Table(f"table_{kind.replace('-', '_')}", f"Jobs of kind {kind}", header,
+                            rows, notes))
+    return tables
+
+
 def all_tables(root: Path) -> list[Table]:
     cells = load_cells(root)
-    return [table_one(cells), table_two(cells), table_three(cells), table_costs(cells)]
+    return [table_one(cells), table_two(cells), table_three(cells), table_costs(cells),
+            *table_other_kinds(cells)]
 
 
 def write_tables(root: Path) -> list[Table]:
