@@ -99,8 +99,14 @@ def test_circles_are_found():
 def test_the_layers_import_downwards_only():
     graph = import_graph()
     above = {m: deps for m, deps in graph.items()}
-    assert [m for m, deps in above.items() if "recovlm.cli" in deps
-            and m not in ("recovlm.__main__",)] == []
+    assert [m for m, deps in above.items()
+            if any(d == "recovlm.cli" or d.startswith("recovlm.cli.") for d in deps)
+            and m != "recovlm.__main__" and not m.startswith("recovlm.cli")] == []
+    # the harness's core imports no task level: the kinds' table names their modules
+    core = ("recovlm.eval.bench", "recovlm.eval.cellrun", "recovlm.eval.kinds",
+            "recovlm.eval.executors", "recovlm.eval.estimate", "recovlm.eval.tables")
+    assert [(m, d) for m, deps in above.items() if m.startswith(core)
+            for d in deps if d.startswith("recovlm.tasklevel")] == []
     assert [(m, d) for m, deps in above.items() if m.startswith("recovlm.prompting")
             for d in deps if d.startswith(("recovlm.eval", "recovlm.cli"))] == []
     assert [(m, d) for m, deps in above.items() if m.startswith("recovlm.tasks.")
@@ -112,8 +118,8 @@ def test_library_code_logs_and_never_prints():
     no function takes ``print`` as its default logger."""
     found = []
     for path in SRC.rglob("*.py"):
-        if path.name == "cli.py" or path.name == "__main__.py":
-            continue
+        if path.name in ("cli.py", "__main__.py") or "cli" in path.relative_to(SRC).parts[1:-1]:
+            continue  # the command line (the package recovlm/cli, the glue modules cli.py)
         tree = ast.parse(path.read_text(encoding="utf-8"))
         for node in ast.walk(tree):
             if isinstance(node, ast.Name) and node.id == "print":

@@ -20,7 +20,7 @@ by the worker into the episode's own folder, which no other episode touches. The
 :mod:`~recovlm.eval.options` (options and result), :mod:`~recovlm.eval.wiring` (a cell's
 identity and policy options), :mod:`~recovlm.eval.kinds`, :mod:`~recovlm.eval.cellrun`,
 :mod:`~recovlm.eval.executors`, :mod:`~recovlm.eval.estimate` (the dry run's cost model); the
-command line's tables are in :mod:`recovlm.cli`.
+command line's tables are in :mod:`recovlm.cli.show`.
 
 One sweep at a time: ``DIR`` is locked for the whole sweep (a second ``bench`` or a ``run``
 into it is refused), and each cell folder holds a ``run.json`` with the cell's identity, so

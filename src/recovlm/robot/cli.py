@@ -1,6 +1,6 @@
 """The command-line side of :mod:`recovlm.robot`: ``recovlm robot-server`` and
 ``recovlm run TASK --robot URL`` (whose episodes run through the one motion path,
-:func:`recovlm.cli.run_motion_episodes`). Thin over the library, like every command: parse,
+:func:`recovlm.cli.run.run_motion_episodes`). Thin over the library, like every command: parse,
 build, one clear line for errors a user can fix."""
 
 from __future__ import annotations

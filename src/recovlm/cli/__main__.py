@@ -1,0 +1,5 @@
+"""``python -m recovlm.cli``: the ``recovlm`` command."""
+
+from recovlm.cli.common import main
+
+main()
