@@ -41,7 +41,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from recovlm.eval.records import is_trial, read_episodes
+from recovlm.eval.records import EpisodeRecord, TrialRecord, read_records
 
 FORMATS = ("qa", "hf")
 QUESTIONS = {
@@ -63,32 +63,33 @@ def cell_dirs(run: Path) -> list[Path]:
     return sorted(p.parent for p in run.glob("*/episodes.jsonl"))
 
 
-def trial_records(run: Path) -> list[dict[str, Any]]:
-    """The trials of a run folder or of every cell of a sweep, each trial (at each variation
-    level: the same trial id at another level is another scene) once."""
+def trial_records(run: Path) -> list[TrialRecord]:
+    """The trials of a run folder or of every cell of a sweep (typed), each trial (at each
+    variation level: the same trial id at another level is another scene) once; a trial
+    without its ground truth is refused (it was not written by recovlm's suites)."""
     seen, out = set(), []
     for log in (c / "episodes.jsonl" for c in cell_dirs(run)):
-        for rec in read_episodes(log):
-            key = (rec.get("trial"), rec.get("variation") or "clean")
-            if is_trial(rec) and key not in seen:
-                seen.add(key)
-                out.append(rec)
+        for rec in read_records(log):
+            if not isinstance(rec, TrialRecord) or (rec.trial, rec.level) in seen:
+                continue
+            if rec.ground_truth is None:
+                raise ValueError(f"{log}: trial {rec.trial} has no ground_truth to label it")
+            seen.add((rec.trial, rec.level))
+            out.append(rec)
     return out
 
 
-def qa_pairs(rec: dict[str, Any], images: dict[str, str]) -> list[dict[str, Any]]:
+def qa_pairs(rec: TrialRecord, images: dict[str, str]) -> list[dict[str, Any]]:
     """The three question-answer pairs of one trial, answered from its ground truth."""
     from recovlm.skills.failures import FAILURES, FailureType
 
-    truth = rec["ground_truth"]
-    failure = FailureType(truth["failure_type"])
-    phase = "pick" if rec.get("task") == "lego-pick" else "place"
+    failure = FailureType(rec.true_type)
+    phase = "pick" if rec.task == "lego-pick" else "place"
     answers = {"detection": "no" if failure is not FailureType.NONE else "yes",
                "analysis": FAILURES[failure].name,
                "planning": ", ".join(reference_plan(rec)) or "none: nothing to recover"}
-    labels = {"trial": rec["trial"], "task": rec.get("task"), "failure_type": failure.value,
-              "structure_set": rec.get("structure_set"), "seed": rec.get("seed"),
-              "variation": rec.get("variation") or "clean"}
+    labels = {"trial": rec.trial, "task": rec.task, "failure_type": failure.value,
+              "structure_set": rec.structure_set, "seed": rec.seed, "variation": rec.level}
     from recovlm.skills.library import SKILL_NAMES
 
     skills = ", ".join(SKILL_NAMES.values())
@@ -110,12 +111,12 @@ def export_qa(run: Path, out: Path) -> dict[str, Any]:
     for rec in records:
         images = {}
         for name in ("reference", "observation"):
-            src = Path((rec.get("images") or {}).get(name, ""))
+            src = Path(getattr(rec.images, name))
             if not src.is_file():
-                raise FileNotFoundError(f"trial {rec['trial']}: its {name} image {src} is "
+                raise FileNotFoundError(f"trial {rec.trial}: its {name} image {src} is "
                                         "gone (the trial cache was cleared?); rerun the cell "
                                         "to render it again")
-            dest = out / "images" / (rec.get("variation") or "clean") / rec["trial"] / src.name
+            dest = out / "images" / rec.level / rec.trial / src.name
             dest.parent.mkdir(parents=True, exist_ok=True)
             shutil.copyfile(src, dest)
             images[name] = str(dest.relative_to(out))
@@ -124,21 +125,21 @@ def export_qa(run: Path, out: Path) -> dict[str, Any]:
         for pair in lines:
             fh.write(json.dumps(pair, ensure_ascii=False) + "\n")
     counts = {"trials": len(records), "pairs": len(lines),
-              "failure_types": dict(Counter(r["ground_truth"]["failure_type"] for r in records)),
-              "seeds": sorted({r.get("seed") for r in records}),
-              "variation": sorted({r.get("variation") or "clean" for r in records})}
+              "failure_types": dict(Counter(r.true_type for r in records)),
+              "seeds": sorted({r.seed for r in records if r.seed is not None}),
+              "variation": sorted({r.level for r in records})}
     (out / "README.md").write_text(dataset_card(run, counts, "qa"), encoding="utf-8")
     return counts
 
 
-def reference_plan(rec: dict[str, Any]) -> list[str]:
+def reference_plan(rec: TrialRecord) -> list[str]:
     """A shortest viable recovery plan from a trial's ground truth (empty for a success)."""
     from recovlm.skills.planner import search_plan
     from recovlm.skills.state import ReferenceStructure, SymbolicState
 
-    truth = rec["ground_truth"]
-    return [str(c) for c in search_plan(SymbolicState.model_validate(truth["state"]),
-                                        ReferenceStructure.model_validate(truth["reference"]))]
+    truth = rec.ground_truth
+    return [str(c) for c in search_plan(SymbolicState.model_validate(truth.state),
+                                        ReferenceStructure.model_validate(truth.reference))]
 
 
 def _image(path: Path) -> dict[str, Any]:
@@ -153,42 +154,39 @@ def motion_rows(cell: Path) -> list[dict[str, Any]]:
     from recovlm.eval.compare import task_metrics
 
     rows = []
-    for rec in read_episodes(cell / "episodes.jsonl"):
-        if is_trial(rec) or not rec.get("start_frames"):
+    for rec in read_records(cell / "episodes.jsonl"):
+        if not isinstance(rec, EpisodeRecord) or not rec.start_frames:
             continue
-        metric = next(iter(task_metrics(rec.get("task", ""))), None)
-        final = (rec.get("metrics") or {}).get(metric) if metric else None
-        seen = rec["start_frames"]
-        for s in rec.get("steps") or []:
+        metric = next(iter(task_metrics(rec.task or "")), None)
+        final = rec.metrics.get(metric) if metric else None
+        seen = rec.start_frames
+        for s in rec.steps:
             answers = [q.get("answer") for q in s.get("queries") or [] if q.get("answer")]
             rows.append({"images": [_image(cell / seen[c]) for c in sorted(seen)],
-                         "cameras": sorted(seen), "task": rec.get("task"),
-                         "episode": rec.get("episode"), "seed": rec.get("seed"),
+                         "cameras": sorted(seen), "task": rec.task,
+                         "episode": rec.episode, "seed": rec.seed,
                          "step": s.get("step"), "action": s.get("action") or "",
                          "requested": [float(x) for x in s.get("requested") or []],
                          "achieved": [float(x) for x in s.get("achieved") or []],
                          "answer": answers[0] if answers else "",
                          "episode_metric": metric or "",
                          "episode_value": None if final is None else float(final),
-                         "variation": rec.get("variation") or "clean",
-                         "policy": rec.get("policy"), "strategy": rec.get("strategy") or "",
-                         "model": rec.get("model") or ""})
+                         "variation": rec.level, "policy": rec.policy,
+                         "strategy": rec.strategy or "", "model": rec.model or ""})
             seen = s.get("frames") or seen
     return rows
 
 
-def trial_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+def trial_rows(records: list[TrialRecord]) -> list[dict[str, Any]]:
     rows = []
     for rec in records:
-        images = rec.get("images") or {}
-        truth = rec["ground_truth"]["failure_type"]
-        rows.append({"reference": _image(Path(images.get("reference", ""))),
-                     "observation": _image(Path(images.get("observation", ""))),
-                     "task": rec.get("task"), "trial": rec["trial"], "failure_type": truth,
+        truth = rec.true_type
+        rows.append({"reference": _image(Path(rec.images.reference)),
+                     "observation": _image(Path(rec.images.observation)),
+                     "task": rec.task, "trial": rec.trial, "failure_type": truth,
                      "is_failure": truth != "none", "reference_plan": reference_plan(rec),
-                     "recovered": (rec.get("metrics") or {}).get("recovered"),
-                     "variation": rec.get("variation") or "clean", "seed": rec.get("seed"),
-                     "structure_set": rec.get("structure_set")})
+                     "recovered": rec.metrics.get("recovered"), "variation": rec.level,
+                     "seed": rec.seed, "structure_set": rec.structure_set})
     return rows
 
 

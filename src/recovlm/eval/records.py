@@ -64,6 +64,37 @@ class EpisodeRecord(BaseModel):
     seed: StrictInt | None = None
     metrics: dict[str, Any]
     steps: list[dict[str, Any]] = Field(default_factory=list)
+    task: StrictStr | None = None
+    policy: StrictStr | None = None
+    strategy: StrictStr | None = None
+    model: StrictStr | None = None
+    variation: StrictStr | None = None
+    #: camera -> the frame the episode started from (saved frames only), relative to the cell
+    start_frames: dict[str, str] = Field(default_factory=dict)
+
+    @property
+    def level(self) -> str:
+        """The scene variation level (records from before levels: clean)."""
+        return self.variation or "clean"
+
+
+class TrialImages(BaseModel):
+    """A trial's two views, as paths into the trial cache."""
+
+    model_config = ConfigDict(extra="allow")
+
+    reference: StrictStr = ""
+    observation: StrictStr = ""
+
+
+class GroundTruth(BaseModel):
+    """What the simulator knows of a trial: its failure type and the symbolic states."""
+
+    model_config = ConfigDict(extra="allow")
+
+    failure_type: StrictStr
+    state: dict[str, Any] = Field(default_factory=dict)
+    reference: dict[str, Any] = Field(default_factory=dict)
 
 
 class TrialRecord(BaseModel):
@@ -79,6 +110,24 @@ class TrialRecord(BaseModel):
     repeat: StrictInt = Field(default=0, ge=0)
     metrics: dict[str, Any]
     turns: list[dict[str, Any]] = Field(default_factory=list)
+    task: StrictStr | None = None
+    seed: StrictInt | None = None
+    structure_set: StrictStr | None = None
+    failure_type: StrictStr | None = None
+    predicted_failure_type: StrictStr | None = None
+    variation: StrictStr | None = None
+    images: TrialImages = Field(default_factory=TrialImages)
+    ground_truth: GroundTruth | None = None
+
+    @property
+    def level(self) -> str:
+        """The scene variation level (records from before levels: clean)."""
+        return self.variation or "clean"
+
+    @property
+    def true_type(self) -> str | None:
+        """The trial's failure type, from its ground truth (else the record's own field)."""
+        return self.ground_truth.failure_type if self.ground_truth else self.failure_type
 
 
 def is_trial(record: dict[str, Any]) -> bool:
