@@ -319,3 +319,23 @@ def test_a_damaged_summary_is_one_line(tmp_path, content, match):
     assert result.exit_code != 0 and "Traceback" not in result.output
     lines = [ln for ln in result.output.splitlines() if ln.startswith("error:")]
     assert len(lines) == 1 and match in lines[0], result.output
+
+
+def test_a_cell_shows_each_prompt_message_once():
+    """The browser shows a message in full the first time its cell sends it, and after that
+    where it was shown: the paper protocol's report was 23 MB of repeated system prompts."""
+    from recovlm.eval.report import _shown_once
+
+    def query(question: str) -> dict:
+        return {"messages": [{"role": "system", "parts": ["You control a robot arm."]},
+                             {"role": "user", "parts": [{"image": "side"}, question]}]}
+
+    shown: dict = {}
+    first = _shown_once(query("Where is the marker?"), shown, "episode 0, step 1")["prompt"]
+    assert first == "[system] You control a robot arm.\n[user] <image side>\nWhere is the marker?"
+    again = _shown_once(query("Where is the marker?"), shown, "episode 1, step 1")["prompt"]
+    assert again == ("[system] (the same as in episode 0, step 1)\n"
+                     "[user] (the same as in episode 0, step 1)")
+    other = _shown_once(query("And now?"), shown, "episode 1, step 2")["prompt"]
+    assert other == ("[system] (the same as in episode 0, step 1)\n"
+                     "[user] <image side>\nAnd now?")

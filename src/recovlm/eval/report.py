@@ -212,15 +212,34 @@ def episode_gif(cell_dir: Path, ep: dict[str, Any], path: Path, width: int = GIF
 
 
 # ------------------------------------------------------------------------------ browser
-def _prompt_text(q: dict[str, Any]) -> str:
+def _message_texts(q: dict[str, Any]) -> list[str]:
+    """Each message of a query as text (its role, its parts; an image as its camera)."""
     texts = []
     for m in q.get("messages") or []:
+        parts = []
         for p in m.get("parts", []):
             if isinstance(p, str):
-                texts.append(f"[{m.get('role')}] {p}")
+                parts.append(p)
             elif isinstance(p, dict) and "image" in p:
-                texts.append(f"[{m.get('role')}] <image {p.get('image')}>")
-    return "\n".join(texts)
+                parts.append(f"<image {p.get('image')}>")
+        texts.append(f"[{m.get('role')}] " + "\n".join(parts))
+    return texts
+
+
+def _shown_once(q: dict[str, Any], shown: dict[str, str], here: str) -> dict[str, str]:
+    """The prompt with each message in full the first time a cell shows it, and after that
+    (a step or an episode that sends the same message again: the system message, the
+    question of every step) a line saying where it was shown. The paper protocol's sweep sends
+    some 5,000 queries made of a few hundred distinct messages."""
+    lines = []
+    for text in _message_texts(q):
+        if text in shown:
+            role = text[:text.index("]") + 1] if text.startswith("[") else ""
+            lines.append(f"{role} (the same as in {shown[text]})")
+        else:
+            shown[text] = here
+            lines.append(text)
+    return {"prompt": "\n".join(lines)}
 
 
 TEXT_LIMIT = 2500  # characters of a question or answer shown in the browser
@@ -319,6 +338,7 @@ def browser_data(root: Path, cells: list[CellData], assets: Path | None = None) 
     for c in cells:
         prefix = "" if c.path == root else f"{c.path.relative_to(root).as_posix()}/"
         episodes = []
+        shown: dict[str, str] = {}  # a prompt text of this cell -> where it is shown in full
         for ep in c.episodes:
             if is_trial(ep):
                 episodes.append(trial_data(c, ep, assets))
@@ -337,7 +357,9 @@ def browser_data(root: Path, cells: list[CellData], assets: Path | None = None) 
                     "error": info.get("error"), "events": s.get("events", []) + (
                         [f"contact: {', '.join(s['contacts'])}"] if s.get("contacts") else []),
                     "queries": [{"name": q.get("name") or q.get("kind") or "query",
-                                 "prompt": _prompt_text(q), "answer": q.get("answer"),
+                                 **_shown_once(q, shown, f"episode {ep.get('episode')}, step "
+                                                         f"{s.get('step')}"),
+                                 "answer": q.get("answer"),
                                  "parsed": json.dumps(q.get("parsed"), indent=1) if q.get("parsed") else None,
                                  "tokens": f"{q.get('input_tokens', 0)} in / {q.get('output_tokens', 0)} out",
                                  "parse_failure": q.get("parse_failure")}
