@@ -174,24 +174,62 @@ def confusion_plots(cells: list[CellData], assets: Path) -> list[dict[str, Any]]
 
 
 # ------------------------------------------------------------------------------ GIFs
-def _frame_lists(ep: dict[str, Any]) -> list[dict[str, str]]:
-    frames = [ep.get("start_frames") or {}]
-    frames += [s.get("frames") or {} for s in ep.get("steps", [])]
-    return [f for f in frames if f]
+def _frame_lists(ep: dict[str, Any]) -> list[tuple[dict[str, str], str]]:
+    """Each frame set of an episode (camera -> file) with its caption: the episode, the step,
+    the action and the model's first answer, as the frame shows what the policy saw."""
+    index = ep.get("episode")
+    out = [(ep.get("start_frames") or {}, f"episode {index} · start")]
+    for s in ep.get("steps", []):
+        queries = [q for q in s.get("queries") or [] if q.get("answer")]
+        decided = [q for q in queries if isinstance(q.get("parsed"), dict)]  # the decision's
+        answer = _short_answer((decided or queries)[0]) if queries else ""
+        caption = f"episode {index} · step {s.get('step')}: {s.get('action') or '-'}"
+        if answer:
+            caption += f" · {answer}"
+        out.append((s.get("frames") or {}, caption))
+    return [(f, c) for f, c in out if f]
 
 
-GIF_WIDTH = 320  # pixels per camera
+def _short_answer(q: dict[str, Any]) -> str:
+    """A query's answer in a few words: its parsed fields' values, else its text's first line."""
+    parsed = q.get("parsed")
+    if isinstance(parsed, dict):
+        values = [str(v) for v in parsed.values() if isinstance(v, (str, int, float, bool))]
+        if values:
+            return ", ".join(values)
+    lines = str(q.get("answer") or "").strip().splitlines()
+    return lines[0] if lines else ""
+
+
+GIF_WIDTH = 240  # pixels per camera
 GIF_FRAME_S = 0.4  # seconds per frame
+CAPTION_PX = 14  # the strip under each frame with its caption
+
+
+def _captioned(image: np.ndarray, caption: str) -> np.ndarray:
+    """``image`` with a white strip under it holding ``caption`` (clipped to the width)."""
+    from PIL import Image, ImageDraw
+
+    h, w = image.shape[:2]
+    out = Image.new("RGB", (w, h + CAPTION_PX), "white")
+    out.paste(Image.fromarray(image), (0, 0))
+    draw = ImageDraw.Draw(out)
+    text = caption
+    while text and draw.textlength(text) > w - 4:
+        text = text[:-2] + "…" if len(text) > 2 else ""
+    draw.text((2, h + 2), text, fill="black")
+    return np.asarray(out)
 
 
 def episode_gif(cell_dir: Path, ep: dict[str, Any], path: Path, width: int = GIF_WIDTH,
                 frame_s: float = GIF_FRAME_S) -> bool:
-    """An animated GIF of the episode's frames (cameras side by side, downscaled)."""
+    """An animated GIF of the episode's frames (cameras side by side, downscaled), each frame
+    captioned with its step, the action taken and the model's answer."""
     import imageio.v3 as iio
     from PIL import Image
 
     images = []
-    for frames in _frame_lists(ep):
+    for frames, caption in _frame_lists(ep):
         row = []
         for cam in sorted(frames):
             f = cell_dir / frames[cam]
@@ -202,7 +240,7 @@ def episode_gif(cell_dir: Path, ep: dict[str, Any], path: Path, width: int = GIF
             row.append(np.asarray(im.resize((width, h), Image.BILINEAR)))
         if row:
             hmin = min(r.shape[0] for r in row)
-            images.append(np.concatenate([r[:hmin] for r in row], axis=1))
+            images.append(_captioned(np.concatenate([r[:hmin] for r in row], axis=1), caption))
     if not images:
         return False
     shape = images[0].shape
