@@ -8,6 +8,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -270,6 +271,8 @@ def test_every_episode_gets_a_small_gif_unless_capped(tmp_path):
     ``gif_episodes`` still caps the number per cell."""
     from PIL import Image
 
+    from recovlm.eval.report import CAPTION_PX
+
     out = tmp_path / "run"
     assert runner.invoke(app, ["run", "target-reach", "--episodes", "3", "--out", str(out)]).exit_code == 0
     write_report(out)
@@ -277,8 +280,11 @@ def test_every_episode_gets_a_small_gif_unless_capped(tmp_path):
     assert len(gifs) == 3
     n_cams = len(list((out / "frames" / "ep000").glob("step00_*.jpg")))
     with Image.open(gifs[0]) as im:
-        assert im.width == 320 * n_cams and im.info.get("duration") == 400
+        assert im.width == 240 * n_cams and im.info.get("duration") == 400
         assert getattr(im, "n_frames", 1) > 1
+        im.seek(1)  # a step's frame: its caption strip under the cameras
+        strip = np.asarray(im.convert("RGB"))[-CAPTION_PX:]
+        assert (strip > 200).mean() > 0.6 and (strip < 60).any()  # white, with dark text
     html = (out / "report.html").read_text()
     assert html.count('class="gif"') == 3
     assert "3 episode GIF(s) of 3 motion episode(s)" in " ".join(html.split())
