@@ -104,7 +104,8 @@ def test_the_layers_import_downwards_only():
             and m != "recovlm.__main__" and not m.startswith("recovlm.cli")] == []
     # the harness's core imports no task level: the kinds' table names their modules
     core = ("recovlm.eval.bench", "recovlm.eval.cellrun", "recovlm.eval.kinds",
-            "recovlm.eval.executors", "recovlm.eval.estimate", "recovlm.eval.tables")
+            "recovlm.eval.executors", "recovlm.eval.estimate", "recovlm.eval.tables",
+            "recovlm.eval.report", "recovlm.eval.compare")
     assert [(m, d) for m, deps in above.items() if m.startswith(core)
             for d in deps if d.startswith("recovlm.tasklevel")] == []
     assert [(m, d) for m, deps in above.items() if m.startswith("recovlm.prompting")

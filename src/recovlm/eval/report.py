@@ -93,11 +93,11 @@ def metric_plots(cells: list[CellData], assets: Path) -> list[dict[str, str]]:
 
 
 def _predicted_type(ep: dict[str, Any]) -> str | None:
-    """The failure type a task-level record's recoverer named, as the suite reads it
-    (:func:`recovlm.tasklevel.suite.record_prediction`); None for a motion episode."""
-    from recovlm.tasklevel.suite import record_prediction
+    """The failure type a task-level record's recoverer named, as its kind reads it (older
+    records: from their summary); None for a motion episode."""
+    from recovlm.eval.kinds import job_kind
 
-    return record_prediction(ep) if is_trial(ep) else None
+    return job_kind("task-level").predicted_type(ep) if is_trial(ep) else None
 
 
 _TAIL = ("none", "other", "no_answer")
@@ -492,35 +492,11 @@ def write_trial_gifs(root: Path, cells: list[CellData], browser: list[dict[str, 
 
 
 def _execution_gif(meta: Path, plan: list[str], path: Path, width: int) -> None:
-    """``path``: the GIF of ``plan`` executed on the trial of ``meta``, from the trial's cache
-    when a report made it before (the same plan, executor version, width and frame time)."""
-    import shutil
+    """``path``: the GIF of ``plan`` executed on the trial of ``meta``, made by the task
+    level's kind (from the trial's cache when a report made it before)."""
+    from recovlm.eval.kinds import job_kind
 
-    import imageio.v3 as iio
-    from PIL import Image
-
-    from recovlm.tasklevel.execution import execute_plan, execution_cache_file
-    from recovlm.tasklevel.trials import _read_trial
-
-    trial = _read_trial(meta)
-    cached = execution_cache_file(trial, plan, f".w{width}-{int(1000 * GIF_FRAME_S)}ms.gif")
-    if cached is not None and cached.is_file():
-        shutil.copyfile(cached, path)
-        return
-    frames: list[np.ndarray] = []
-    execute_plan(trial, plan, frames=frames)
-    small = [np.asarray(Image.fromarray(f).resize(
-        (width, round(f.shape[0] * width / f.shape[1])), Image.BILINEAR)) for f in frames]
-    iio.imwrite(path, np.stack(small), extension=".gif", duration=int(1000 * GIF_FRAME_S),
-                loop=0)
-    if cached is not None:
-        try:  # a cache that cannot be written costs the next report the execution, no more
-            cached.parent.mkdir(parents=True, exist_ok=True)
-            tmp = cached.with_suffix(f".{os.getpid()}.tmp")
-            shutil.copyfile(path, tmp)
-            tmp.replace(cached)
-        except OSError:
-            pass
+    job_kind("task-level").execution_gif(meta, plan, path, width, GIF_FRAME_S)
 
 
 # ------------------------------------------------------------------------------ one file

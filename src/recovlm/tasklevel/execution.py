@@ -33,6 +33,7 @@ import time
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -619,7 +620,6 @@ def execution_cache_file(trial, plan: Iterable[SkillCall | str] | str, suffix: s
     plan on the same trial always ends the same way). None for a trial with no folder."""
     import hashlib
     import json
-    from pathlib import Path
 
     if not getattr(trial, "folder", ""):
         return None
@@ -686,3 +686,36 @@ def grade_execution(trial, outcome) -> tuple[dict[str, float], dict]:
                "recovered_verified": float(runs[-1]["recovered"]),
                "agreement": float(all(r["agree"] for r in runs))}
     return metrics, {"executions": runs, "disagreements": disagreements}
+
+
+def execution_gif(meta: Path, plan: list[str], path: Path, width: int, frame_s: float) -> None:
+    """``path``: an animated GIF of ``plan`` executed on the trial of ``meta`` (its
+    ``trial.json``), ``width`` pixels wide, ``frame_s`` seconds a frame. Kept in the trial's
+    cache beside the execution's result (the same plan, executor version, width and frame
+    time), so a report built again copies it instead of running the plan in physics again."""
+    import os
+    import shutil
+
+    import imageio.v3 as iio
+    from PIL import Image
+
+    from .trials import _read_trial
+
+    trial = _read_trial(Path(meta))
+    cached = execution_cache_file(trial, plan, f".w{width}-{int(1000 * frame_s)}ms.gif")
+    if cached is not None and cached.is_file():
+        shutil.copyfile(cached, path)
+        return
+    frames: list[np.ndarray] = []
+    execute_plan(trial, plan, frames=frames)
+    small = [np.asarray(Image.fromarray(f).resize(
+        (width, round(f.shape[0] * width / f.shape[1])), Image.BILINEAR)) for f in frames]
+    iio.imwrite(path, np.stack(small), extension=".gif", duration=int(1000 * frame_s), loop=0)
+    if cached is not None:
+        try:  # a cache that cannot be written costs the next report the execution, no more
+            cached.parent.mkdir(parents=True, exist_ok=True)
+            tmp = cached.with_suffix(f".{os.getpid()}.tmp")
+            shutil.copyfile(path, tmp)
+            tmp.replace(cached)
+        except OSError:
+            pass

@@ -171,6 +171,18 @@ class TaskLevelKind:
         from .estimate import task_level_row
         return task_level_row(cell, max_side, parts)
 
+    def predicted_type(self, record: dict[str, Any]) -> str:
+        """The failure type a record's recoverer named (what the report's confusion and its
+        browser show)."""
+        from .suite import record_prediction
+        return record_prediction(record)
+
+    def execution_gif(self, meta: Path, plan: list[str], path: Path, width: int,
+                      frame_s: float) -> None:
+        """The report's GIF of a trial's plan executed (:func:`.execution.execution_gif`)."""
+        from .execution import execution_gif
+        execution_gif(meta, plan, path, width, frame_s)
+
     def key(self, record: dict[str, Any]) -> Hashable:
         if not is_trial(record):
             raise ValueError("holds motion episodes, not task-level trials")
