@@ -140,3 +140,24 @@ def test_task_level_run_into_a_pipe_prints_progress_lines(tmp_path):
     assert counts[0] == "15 to run"  # (4 failure types + success) x 3 structure sets x 1 seed
     assert counts[1:] == ["5/15 done", "10/15 done", "15/15 done"]
     assert lines[1][1], "the first progress line came only when the process had ended"
+
+
+def test_the_plain_lines_say_how_many_jobs_are_in_flight():
+    """Told how many jobs the executor runs at once, the lines count those in flight: as
+    many as the slots while that many are left, then what is left."""
+    from recovlm.eval.progress import PlainProgress
+
+    lines = []
+
+    class Console:
+        def print(self, text, **kw):
+            lines.append(text)
+
+    clock = iter(range(100))
+    p = PlainProgress(Console(), "x", every=1, clock=lambda: float(next(clock)))
+    p.start(5)
+    p.running(4)
+    for _ in range(5):
+        p.advance()
+    assert [ln.split(", ")[1] for ln in lines[1:]] == ["4 in flight", "3 in flight",
+                                                       "2 in flight", "1 in flight", "5 s"]

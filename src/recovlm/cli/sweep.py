@@ -215,7 +215,7 @@ def run_sweep(plan, out: Path, opts, tracker=None):
         with progress:
             result = run_bench(plan, Path(out), opts, on_cells=left.update,
                                on_start=lambda total, already: progress.start(total, already, left),
-                               on_episode=landed)
+                               on_episode=landed, on_running=progress.running)
         if tracker is not None:
             for key, summary in result.cells.items():
                 tracker.summary(key, summary)

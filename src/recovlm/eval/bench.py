@@ -76,12 +76,14 @@ def _check_out(out: Path, plan: Plan, resume: bool) -> None:
 def run_bench(plan: Plan, out: Path, opts: BenchOptions | None = None,
               on_episode: OnEpisode | None = None,
               on_start: Callable[[int, int], None] | None = None,
-              on_cells: Callable[[dict[str, int]], None] | None = None) -> BenchResult:
+              on_cells: Callable[[dict[str, int]], None] | None = None,
+              on_running: Callable[[int], None] | None = None) -> BenchResult:
     """Run every runnable cell of ``plan`` under ``out``; returns summaries per cell.
 
     ``on_start(total, already_done)`` is called once with the job counts (after
     ``on_cells(left)``, the episodes or trials left per cell); ``on_episode`` after each
-    record lands in its log.
+    record lands in its log; ``on_running(slots)`` once the executor has its jobs, with how
+    many it runs at once.
     """
     opts = opts or BenchOptions()
     out = Path(out)
@@ -89,7 +91,9 @@ def run_bench(plan: Plan, out: Path, opts: BenchOptions | None = None,
     with lock_output(out), contextlib.ExitStack() as cell_locks:
         for c in plan.runnable:  # a `run` into one cell folder is refused too
             cell_locks.enter_context(lock_output(out / c.key))
-        return Sweep(plan, out, opts, on_episode).run(on_start, on_cells)
+        sweep = Sweep(plan, out, opts, on_episode)
+        sweep.on_running = on_running
+        return sweep.run(on_start, on_cells)
 
 
 class Sweep:
@@ -101,6 +105,7 @@ class Sweep:
         self.plan, self.out, self.opts, self.on_episode = plan, out, opts, on_episode
         self.result = BenchResult(out)
         self.logs: dict[str, CellLog] = {}  # cell -> its log, for the cells that can run
+        self.on_running: Callable[[int], None] | None = None
 
     def run(self, on_start: Callable[[int, int], None] | None = None,
             on_cells: Callable[[dict[str, int]], None] | None = None) -> BenchResult:
@@ -117,7 +122,8 @@ class Sweep:
         cfg = self.plan.config
         opts = replace(self.opts, executor=self.opts.executor or cfg.executor,
                        address=self.opts.address or cfg.address)
-        outcome = drive(self.logs, lambda jobs: make_executor(opts, jobs), self._landed)
+        outcome = drive(self.logs, lambda jobs: make_executor(opts, jobs), self._landed,
+                        on_running=self.on_running)
         self.result.cells.update(outcome.summaries)
         self.result.errors.update(outcome.errors)
         self.result.outage = outcome.outage

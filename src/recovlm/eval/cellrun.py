@@ -94,7 +94,8 @@ def job_label(job: Any) -> str:
 
 
 def drive(logs: dict[str, CellLog], executor_for: Callable[[list[Any]], Executor],
-          on_land: OnLand | None = None, strict: bool = False) -> Outcome:
+          on_land: OnLand | None = None, strict: bool = False,
+          on_running: Callable[[int], None] | None = None) -> Outcome:
     """Run the pending jobs of ``logs`` (by cell key) in one executor (``executor_for(jobs)``)
     and land each record as it comes; a cell's summary is written when it completes, and at
     the end for every cell that has records.
@@ -102,13 +103,15 @@ def drive(logs: dict[str, CellLog], executor_for: Callable[[list[Any]], Executor
     An error is the job's (kept in ``errors``; the others go on) unless it is ``fatal`` (an
     outage: nothing new starts, what is in flight lands, then it stops). With ``strict``
     (a one-cell run) the first error stops the run and is raised once what finished
-    meanwhile has landed."""
+    meanwhile has landed. ``on_running(slots)``: how many jobs the executor runs at once."""
     outcome = Outcome()
     jobs = [job for log in logs.values() for job in log.pending]
     failed: EpisodeResult | None = None
     if jobs:
         with executor_for(jobs) as executor:
             executor.submit(jobs)
+            if on_running and getattr(executor, "capacity", None):  # (Ray's: not known yet)
+                on_running(executor.capacity)
             for res in executor.results():
                 if res.ok:
                     _land(logs[res.job.cell], res, outcome, on_land)

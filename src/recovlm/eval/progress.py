@@ -61,6 +61,17 @@ class PlainProgress:
         self.already = 0
         self.usage = Usage()
         self.t0 = clock()
+        self.slots: int | None = None  # jobs the executor runs at once (None: not told)
+
+    def running(self, slots: int) -> None:
+        """The executor runs up to ``slots`` jobs at once: while that many or more are left,
+        that many are in flight (it starts a job as soon as a slot frees)."""
+        self.slots = max(1, slots)
+
+    def in_flight(self) -> int | None:
+        if self.slots is None or self.total is None:
+            return None
+        return min(self.slots, self.total - self.done)
 
     def _line(self, text: str) -> None:
         self.console.print(f"{self.label}: {text}", markup=False, highlight=False,
@@ -74,7 +85,10 @@ class PlainProgress:
         if self.total is not None and 0 < ran and self.done < self.total:
             left = f", ~{(self.total - self.done) * elapsed / ran:.0f} s left"
         usage = self.usage.text(elapsed)
-        return f"{self.done}{of} done, {elapsed:.0f} s{left}" + (f"; {usage}" if usage else "")
+        flying = self.in_flight()
+        flight = f", {flying} in flight" if flying else ""
+        return (f"{self.done}{of} done{flight}, {elapsed:.0f} s{left}"
+                + (f"; {usage}" if usage else ""))
 
     def start(self, total: int | None, already: int = 0, cells: dict[str, int] | None = None
               ) -> None:
@@ -123,23 +137,44 @@ class BarProgress:
 
         # the label is text, not markup: "target-reach [reference] episodes" keeps its policy
         self.progress = Progress(TextColumn(escape(label)), BarColumn(), MofNCompleteColumn(),
+                                 TextColumn("{task.fields[flight]}"),
                                  TimeElapsedColumn(), TimeRemainingColumn(),
                                  TextColumn("{task.fields[usage]}"), console=console)
         self.label = label
         self.bar: Any = None
         self.usage = Usage()
         self.t0 = time.perf_counter()
+        self.slots: int | None = None
+        self.total: int | None = None
+        self.done = 0
+
+    def running(self, slots: int) -> None:
+        """As :meth:`PlainProgress.running`: the bar shows the jobs in flight."""
+        self.slots = max(1, slots)
+        self._update(0)
+
+    def _flight(self) -> str:
+        if self.slots is None or self.total is None:
+            return ""
+        n = min(self.slots, self.total - self.done)
+        return f"{n} in flight" if n else ""
+
+    def _update(self, advance: int) -> None:
+        if self.bar is not None:
+            self.progress.update(self.bar, advance=advance, flight=self._flight(),
+                                 usage=self.usage.text(time.perf_counter() - self.t0))
 
     def start(self, total: int | None, already: int = 0, cells: dict[str, int] | None = None
               ) -> None:
         self.t0 = time.perf_counter()
-        self.bar = self.progress.add_task(self.label, total=total, completed=already, usage="")
+        self.total, self.done = total, already
+        self.bar = self.progress.add_task(self.label, total=total, completed=already, usage="",
+                                          flight="")
 
     def advance(self, cell: str | None = None, record: dict[str, Any] | None = None) -> None:
         self.usage.add(record)
-        if self.bar is not None:
-            self.progress.update(self.bar, advance=1,
-                                 usage=self.usage.text(time.perf_counter() - self.t0))
+        self.done += 1
+        self._update(1)
 
     def ask(self, prompt: str) -> str:
         """A question for the operator: the live bar stops while it is asked (else it would

@@ -55,6 +55,11 @@ class InlineExecutor:
     def submit(self, jobs: Iterable[Any]) -> None:
         self.jobs.extend(jobs)
 
+    @property
+    def capacity(self) -> int:
+        """Jobs run at once."""
+        return max(1, min(self.threads, len(self.jobs)))
+
     def results(self) -> Iterator[EpisodeResult]:
         limiter, gl_lock = _limiter(self.rpm, self.tpm), threading.Lock()
         if self.threads == 1 or len(self.jobs) <= 1:
@@ -201,6 +206,11 @@ class ProcessExecutor:
         if self.procs:
             raise RuntimeError("submit every job before iterating the results")
         self.jobs.extend(jobs)
+
+    @property
+    def capacity(self) -> int:
+        """Jobs run at once: a thread of each worker process each."""
+        return max(1, min(self.workers, len(self.jobs)) * self.threads)
 
     def _start(self) -> Any:
         workers = max(1, min(self.workers, len(self.jobs)))
