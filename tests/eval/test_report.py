@@ -287,6 +287,9 @@ def test_every_episode_gets_a_small_gif_unless_capped(tmp_path):
         assert (strip > 200).mean() > 0.6 and (strip < 60).any()  # white, with dark text
     html = (out / "report.html").read_text()
     assert html.count('class="gif"') == 3
+    # the cell's score with its CI beside the paper's, drawn for target-reach's column
+    assert (out / "report_assets" / "scores_target-reach.png").stat().st_size > 1000
+    assert "Scores with their confidence intervals" in html
     assert "3 episode GIF(s) of 3 motion episode(s)" in " ".join(html.split())
     for g in gifs:
         g.unlink()

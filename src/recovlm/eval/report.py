@@ -92,6 +92,54 @@ def metric_plots(cells: list[CellData], assets: Path) -> list[dict[str, str]]:
     return figures
 
 
+def score_plots(cells: list[CellData], assets: Path) -> list[dict[str, str]]:
+    """One PNG per column of Table I: each cell's final metric with its 95% CI (a dot and a
+    bar per policy or model, strategy and wording), and the paper's numbers beside them
+    (hollow diamonds), so a reader sees at a glance which differences the CIs allow."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from recovlm.eval.tables import paper_results
+
+    spec = paper_results()["table_I"]
+    figures = []
+    for col, c in spec["columns"].items():
+        rows = [(f"{x.label} [{x.wording}]", x.summary["metrics"][c["metric"]])
+                for x in cells if x.task == c["task"] and c["metric"] in x.summary.get("metrics", {})
+                and x.summary["metrics"][c["metric"]].get("n")]
+        paper = []
+        for r in spec["rows"]:
+            v = r["values"].get(col)
+            if v is not None:
+                paper.append((f"paper: {r['label']}", v[0] / v[1] if isinstance(v, list) else v))
+        if not rows:
+            continue
+        fig, ax = plt.subplots(figsize=(6.4, 0.32 * (len(rows) + len(paper)) + 1.0))
+        labels = []
+        for i, (label, m) in enumerate(rows):
+            lo, hi = (v if v is not None and not math.isnan(v) else m["mean"]
+                      for v in m.get("ci95") or [None, None])
+            # (a CI rounded in the summary can sit a hair inside its mean)
+            ax.errorbar(m["mean"], i, xerr=[[max(0.0, m["mean"] - lo)], [max(0.0, hi - m["mean"])]],
+                        fmt="o", color="C0", capsize=3)
+            labels.append(label)
+        for j, (label, v) in enumerate(paper, start=len(rows)):
+            ax.plot(v, j, marker="D", mfc="none", color="C3")
+            labels.append(label)
+        ax.set_yticks(range(len(labels)), labels, fontsize=7)
+        ax.invert_yaxis()
+        ax.set_xlabel(f"{c['label']} (mean, 95% CI)", fontsize=8)
+        ax.set_title(c["task"], fontsize=9)
+        ax.grid(axis="x", alpha=0.3)
+        fig.tight_layout()
+        path = assets / f"scores_{c['task']}.png"
+        fig.savefig(path, dpi=80)
+        plt.close(fig)
+        figures.append({"task": c["task"], "path": f"{ASSETS}/{path.name}"})
+    return figures
+
+
 def _predicted_type(ep: dict[str, Any]) -> str | None:
     """The failure type a task-level record's recoverer named, as its kind reads it (older
     records: from their summary); None for a motion episode."""
@@ -561,6 +609,7 @@ def _embed_images(root: Path, cells: list[CellData], ctx: dict[str, Any], gif_di
     ctx = copy.deepcopy(ctx)
     gif_dir.mkdir(parents=True, exist_ok=True)
     ctx["plots"] = embed(ctx["plots"], "path", None)
+    ctx["scores"] = embed(ctx.get("scores", []), "path", None)
     ctx["confusion"] = embed(ctx["confusion"], "path", None)
     n_gifs = 0
     for c, b in zip(cells, ctx["cells"]):
@@ -604,6 +653,7 @@ def write_report(root: Path, gif_episodes: int | None = None, gif_width: int = G
     assets.mkdir(exist_ok=True)
     tables = write_tables(root) if (root / "bench.json").exists() else all_tables(root)
     plots = metric_plots(cells, assets)
+    scores = score_plots(cells, assets)
     confusion = confusion_plots(cells, assets)
     browser = browser_data(root, cells, assets)
     n_gifs = write_gifs(root, cells, browser, assets, gif_episodes, gif_width)
@@ -611,7 +661,7 @@ def write_report(root: Path, gif_episodes: int | None = None, gif_width: int = G
     bench = json.loads((root / "bench.json").read_text()) if (root / "bench.json").exists() else {}
     skipped = [(c["key"], c["skip"]) for c in bench.get("cells", []) if c.get("skip")]
     ctx = {"title": f"recovlm report: {bench.get('config', {}).get('name') or root.name}",
-           "root": root.name, "tables": [_table_html(t) for t in tables], "plots": plots,
+           "root": root.name, "tables": [_table_html(t) for t in tables], "plots": plots, "scores": scores,
            "confusion": confusion, "cells": browser, "skipped": skipped,
            "description": bench.get("config", {}).get("description", ""),
            "n_gifs": n_gifs, "n_motion": n_motion, "single_file": False, "gif_cap": gif_episodes
