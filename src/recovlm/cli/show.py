@@ -144,7 +144,7 @@ def print_structure(plan, console: Console) -> None:
     table.add_column("requests of one step, in order", overflow="fold")
     seen: set[tuple[str, Optional[str]]] = set()
     for c in plan.runnable:
-        if c.policy != "vlm" or c.task_level or (c.task, c.strategy) in seen:
+        if c.policy != "vlm" or c.kind != "motion" or (c.task, c.strategy) in seen:
             continue
         seen.add((c.task, c.strategy))
         shapes = first_step_queries(c.task, c.strategy)

@@ -48,6 +48,7 @@ class CellLog:
         if check is not None:
             check(plan, self.done)
         self.pending = [job for job in plan.jobs if job.key not in self.done]
+        self.left = {job.key for job in self.pending}  # keys this plan still lacks
         self.summary: dict[str, Any] | None = None
 
     def land(self, record: dict[str, Any]) -> bool:
@@ -60,11 +61,12 @@ class CellLog:
             record = {**record, "record_kind": self.kind.name}  # read with its own model
         append_episode(self.log, record)
         self.done[key] = record
+        self.left.discard(key)
         return True
 
     @property
     def complete(self) -> bool:
-        return all(job.key in self.done for job in self.plan.jobs)
+        return not self.left
 
     def records(self) -> list[dict[str, Any]]:
         """The cell's records in job order (records of keys this plan does not have, such

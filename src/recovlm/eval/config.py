@@ -156,10 +156,6 @@ class Cell:
         return "__".join(parts)
 
     @property
-    def task_level(self) -> bool:
-        return self.task in TASK_LEVEL_SUITES
-
-    @property
     def kind(self) -> str:
         """The kind of its jobs (:data:`recovlm.eval.kinds.KINDS`)."""
         from recovlm.eval.kinds import kind_of_task

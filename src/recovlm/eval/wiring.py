@@ -42,7 +42,7 @@ def cell_identity(cell: Cell, endpoint: str | None = None) -> dict[str, Any]:
     if cell.variation != "clean":  # clean: as before levels existed, so old sweeps resume
         options["variation"] = cell.variation
     return run_identity(cell_meta(cell, endpoint), cell.seed, options,
-                        kind="task-level" if cell.task_level else "motion",
+                        kind=cell.kind,
                         strategy=cell.strategy)
 
 

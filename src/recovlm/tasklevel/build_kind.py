@@ -168,14 +168,16 @@ def build_plan(seeds: list[int], out: Path, monitor: Any, built: Any,
 def run_builds(seeds: list[int], out: Path, *, n_bricks: int = DEFAULT_BRICKS,
                rounds: int = DEFAULT_ROUNDS, monitor: Any = None,
                variation: str = "clean", resume: bool = False,
-               on_build: Callable[[dict[str, Any]], None] | None = None) -> dict[str, Any]:
+               on_build: Callable[[dict[str, Any]], None] | None = None,
+               on_start: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """``recovlm run lego-build``: one build per seed, ``DIR/episodes.jsonl`` (one record per
     build, appended as each finishes), the checks' photos in ``DIR/images/seed<k>/``, and
     ``DIR/summary.json``: a one-cell run of build jobs (:mod:`.build_kind`) through the
     harness's one log. With ``resume`` the builds already logged are kept and only the
     other seeds run; the folder must hold the same run (monitor, model, bricks, rounds,
     level, first seed). A model outage stops the run with the build in flight unlogged.
-    ``on_build(record)`` is called as each build lands."""
+    ``on_build(record)`` is called as each build lands, ``on_start(builds, already)`` once
+    the folder is open."""
     from recovlm.eval.cellrun import run_cell
     from recovlm.eval.executors.local import InlineExecutor
     from recovlm.eval.runner import run_identity
@@ -198,4 +200,5 @@ def run_builds(seeds: list[int], out: Path, *, n_bricks: int = DEFAULT_BRICKS,
     plan = build_plan(seeds, out, monitor, monitor, identity, bricks=n_bricks, rounds=rounds,
                       variation=variation)
     return run_cell(plan, lambda jobs: InlineExecutor(), resume,
-                    on_land=(lambda _job, r: on_build(r)) if on_build else None)
+                    on_land=(lambda _job, r: on_build(r)) if on_build else None,
+                    on_start=on_start)

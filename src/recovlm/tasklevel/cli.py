@@ -97,16 +97,13 @@ def _run_with_progress(task: str, policy: str, rec: Any, grader: Any, seeds: int
     from recovlm.eval.progress import progress_for
 
     from .kind import run_suite
-    from .suite import sample_counts
 
-    total, already = sample_counts(task, seeds, seed, repeats=repeats,
-                                   log=Path(out) / "episodes.jsonl", resume=resume)
     progress = progress_for(console, f"{task} [{policy}] trials")
     with progress:
-        progress.start(total, already)
         return run_suite(task, rec, seeds=seeds, seed=seed, out=out, resume=resume,
                          on_trial=lambda r: progress.advance(record=r), judge=grader,
-                         repeats=repeats, identity=identity, variation=variation)
+                         repeats=repeats, identity=identity, variation=variation,
+                         on_start=progress.start)
 
 
 def print_tasklevel(summary: dict, console: Console) -> None:
@@ -172,10 +169,9 @@ def run_lego_build(*, policy: str, strategy: str | None, model: ModelOptions,
     progress = progress_for(console, f"lego-build [{policy}] builds")
     try:
         with progress:
-            progress.start(n, 0)
             summary = run_builds(list(range(seed, seed + n)), out, rounds=rounds,
                                  monitor=monitor, variation=variation, resume=resume,
-                                 on_build=lambda r: progress.advance())
+                                 on_build=lambda r: progress.advance(), on_start=progress.start)
     except (ValueError, FileExistsError, OutputDirError) as err:
         fail(str(err))
     except VLMError as err:  # auth, outage, replay miss: finished builds are kept

@@ -96,7 +96,10 @@ class TrialJob:
     @property
     def uses_model(self) -> bool:
         if isinstance(self.recoverer, RecovererSpec):
-            return self.recoverer.policy == "vlm" or self.recoverer.judge not in (None, "rule")
+            from .judge import is_rule_spec
+
+            judge = self.recoverer.judge
+            return self.recoverer.policy == "vlm" or not (judge is None or is_rule_spec(judge))
         return getattr(self.recoverer, "model", None) is not None
 
     @property
@@ -268,7 +271,8 @@ def run_suite(suite: str, recoverer: Any, seeds: int = 5, out: Path | str = "run
               on_trial: Callable[[dict], None] | None = None, judge: Any = None,
               repeats: int = 1, mode: dict[str, Any] | None = None,
               identity: dict[str, Any] | None = None, execute: bool = True,
-              workers: int = 1, variation: str = "clean", concurrency: int = 1) -> dict[str, Any]:
+              workers: int = 1, variation: str = "clean", concurrency: int = 1,
+              on_start: Callable[[int, int], None] | None = None) -> dict[str, Any]:
     """Run every (failure type incl. success, structure set, trial seed) trial of ``suite``,
     ``repeats`` times each, and grade it (A by ``judge``; default the offline rule judge):
     a one-cell run of task-level jobs (:mod:`.kind`) through the harness's one log
@@ -285,7 +289,8 @@ def run_suite(suite: str, recoverer: Any, seeds: int = 5, out: Path | str = "run
     see :mod:`recovlm.eval.outdir`); the number of repeats is not part of it, so a resume may
     add repeats. A model outage (:class:`~recovlm.vlm.base.VLMError` other than a parse
     failure), in the recoverer or the judge, stops the run with the samples in flight
-    unrecorded; any other error is recorded with its trial.
+    unrecorded; any other error is recorded with its trial. ``on_start(samples, already)``
+    is called once the folder is open.
     """
     from recovlm.eval.cellrun import run_cell
     from recovlm.eval.executors.local import InlineExecutor, ProcessExecutor
@@ -321,4 +326,5 @@ def run_suite(suite: str, recoverer: Any, seeds: int = 5, out: Path | str = "run
             return ProcessExecutor(workers, max(1, math.ceil(concurrency / workers)))
         return InlineExecutor(threads=concurrency)
     return run_cell(plan, executor_for, resume,
-                    on_land=(lambda _job, r: on_trial(r)) if on_trial else None)
+                    on_land=(lambda _job, r: on_trial(r)) if on_trial else None,
+                    on_start=on_start)

@@ -30,19 +30,16 @@ its mean, standard deviation and range, the spread the paper's 15 = 3 x 5 sample
 from __future__ import annotations
 
 import math
-from pathlib import Path
 from typing import Any, Protocol
 
 from pydantic import BaseModel, Field
 
-from recovlm.eval.records import is_trial
-from recovlm.eval.records import record_key as records_key
 from recovlm.eval.stats import summarize_metric
 from recovlm.skills.failures import FAILURES, FailureType
 from recovlm.skills.grading import CaseSummary, grade_summary
 
 from .judge import Judge, JudgeCase, RuleJudge
-from .trials import Trial, failure_name, suite_failures, trial_id, trial_keys
+from .trials import Trial, failure_name, suite_failures
 
 #: the per-trial rates of a suite, in table order
 RATE_COLUMNS = ("detection", "analysis", "analysis_closed", "planning", "planning_minimal",
@@ -178,29 +175,6 @@ def _rate_name(k: str) -> str:
     """Every suite column is a rate (Wilson interval): summarize it under a rate name."""
     return {"analysis_closed": "analysis", "planning_minimal": "planning",
             "planning_verified": "planning", "recovered_verified": "recovered"}.get(k, k)
-
-
-def record_key(r: dict[str, Any]) -> tuple[str, int]:
-    """A record's identity: trial id and repeat (older records: repeat 0)."""
-    key = records_key(r)
-    if not isinstance(key, tuple):
-        raise ValueError(f"a motion episode (index {key}) is not a task-level trial")
-    return key
-
-
-def sample_counts(suite: str, seeds: int, seed: int = 0, structure_sets: list[str] | None = None,
-                  failures: list[FailureType] | None = None, repeats: int = 1,
-                  log: Path | None = None, resume: bool = False) -> tuple[int, int]:
-    """(samples a suite run has: trials x repeats, of which already in ``log`` when resuming):
-    what a progress display needs before the first trial runs."""
-    from recovlm.eval.records import read_episodes
-
-    ids = {(trial_id(suite, s, f, k), r)
-           for s, f, k in trial_keys(suite, seeds, structure_sets, failures, seed=seed)
-           for r in range(repeats)}
-    done = ({record_key(r) for r in read_episodes(log) if is_trial(r)} & ids
-            if resume and log is not None and log.exists() else set())
-    return len(ids), len(done)
 
 
 def spread(values: list[float]) -> dict[str, Any]:
