@@ -273,24 +273,19 @@ def run_suite(suite: str, recoverer: Any, seeds: int = 5, out: Path | str = "run
               identity: dict[str, Any] | None = None, execute: bool = True,
               workers: int = 1, variation: str = "clean", concurrency: int = 1,
               on_start: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-    """Run every (failure type incl. success, structure set, trial seed) trial of ``suite``,
-    ``repeats`` times each, and grade it (A by ``judge``; default the offline rule judge):
-    a one-cell run of task-level jobs (:mod:`.kind`) through the harness's one log
-    (:func:`recovlm.eval.cellrun.run_cell`). Up to ``concurrency`` samples are answered at
-    once, in threads (a model's latency is the slow part of a VLM cell); with ``workers`` > 1
-    they run in that many worker processes (``recoverer`` and ``judge`` must then pickle).
-    The records are the same at any concurrency (the log holds them as they finished, the
-    summary reads them in trial order). The trial seeds are ``seed .. seed + seeds - 1``. With ``resume``, samples already in
-    ``out/episodes.jsonl`` are kept (the first copy of a trial id and repeat wins) and only
-    the rest run. ``mode`` (how the cell ran) goes into the summary. With ``execute`` (the default) every plan is also executed by the simulated arm from the
-    trial's failure state (:func:`.execution.grade_execution`: R, and whether the verifier
-    predicted the physical outcome). ``out`` is locked for the run, and a resume must have
-    the same ``identity`` (default: suite, recoverer, strategy, model, first seed, judge;
-    see :mod:`recovlm.eval.outdir`); the number of repeats is not part of it, so a resume may
-    add repeats. A model outage (:class:`~recovlm.vlm.base.VLMError` other than a parse
-    failure), in the recoverer or the judge, stops the run with the samples in flight
-    unrecorded; any other error is recorded with its trial. ``on_start(samples, already)``
-    is called once the folder is open.
+    """Run and grade every (failure type incl. success, structure set, trial seed) trial of
+    ``suite``, ``repeats`` times each (A by ``judge``, default the offline rule judge): a
+    one-cell run of task-level jobs through the one log (:func:`~recovlm.eval.cellrun.run_cell`).
+    Up to ``concurrency`` samples run at once in threads; with ``workers`` > 1 in worker
+    processes (``recoverer`` and ``judge`` must then pickle). The records do not depend on
+    either (the log holds them as they finished, the summary in trial order). Trial seeds:
+    ``seed .. seed + seeds - 1``. ``resume`` keeps the samples in ``out/episodes.jsonl`` and
+    runs the rest; a resume must have the same ``identity`` (default: suite, recoverer,
+    strategy, model, first seed, judge; repeats may grow). ``mode`` goes into the summary;
+    with ``execute`` each plan is also executed in physics (R, :mod:`.execution`). A model
+    outage (a :class:`~recovlm.vlm.base.VLMError` other than a parse failure) stops the run
+    with the samples in flight unrecorded; any other error is recorded with its trial.
+    ``on_start(samples, already)`` is called once the folder is open.
     """
     from recovlm.eval.cellrun import run_cell
     from recovlm.eval.executors.local import InlineExecutor, ProcessExecutor
