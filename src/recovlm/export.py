@@ -161,19 +161,19 @@ def motion_rows(cell: Path) -> list[dict[str, Any]]:
         final = rec.metrics.get(metric) if metric else None
         seen = rec.start_frames
         for s in rec.steps:
-            answers = [q.get("answer") for q in s.get("queries") or [] if q.get("answer")]
+            answers = [q.answer for q in s.queries if q.answer]
             rows.append({"images": [_image(cell / seen[c]) for c in sorted(seen)],
                          "cameras": sorted(seen), "task": rec.task,
                          "episode": rec.episode, "seed": rec.seed,
-                         "step": s.get("step"), "action": s.get("action") or "",
-                         "requested": [float(x) for x in s.get("requested") or []],
-                         "achieved": [float(x) for x in s.get("achieved") or []],
+                         "step": s.step, "action": s.action or "",
+                         "requested": [float(x) for x in s.requested or []],
+                         "achieved": [float(x) for x in s.achieved or []],
                          "answer": answers[0] if answers else "",
                          "episode_metric": metric or "",
                          "episode_value": None if final is None else float(final),
                          "variation": rec.level, "policy": rec.policy,
                          "strategy": rec.strategy or "", "model": rec.model or ""})
-            seen = s.get("frames") or seen
+            seen = s.frames or seen
     return rows
 
 

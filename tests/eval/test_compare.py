@@ -48,6 +48,18 @@ def test_a_leaderboard_of_two_runs(tmp_path):
     assert "Paired differences against reference / - / - / clean" in md
     html = (tmp_path / "board" / "leaderboard.html").read_text()
     assert html.count("<table>") == 2 and "literal:" in html
+    # the report of both runs: the leaderboard in the first run's folder, linked from each
+    res = runner.invoke(app, ["report", ref, lit])
+    assert res.exit_code == 0, res.output
+    from pathlib import Path
+
+    board = Path(ref) / "leaderboard" / "leaderboard.html"
+    assert "| literal: | full | recovlm | clean |" in board.with_suffix(".md").read_text()
+    for run, link in ((ref, "leaderboard/leaderboard.html"),
+                      (lit, "../ref/leaderboard/leaderboard.html")):
+        page = (Path(run) / "report.html").read_text()
+        assert f'<a href="{link}">Leaderboard</a>' in page
+        assert (Path(run) / link).resolve() == board.resolve()
     rows = list(csv.DictReader(open(tmp_path / "board" / "leaderboard.csv")))
     ours = [r for r in rows if r["source"] == "ours"]
     assert {(r["row"].split(" / ")[0], r["task"]) for r in ours} == {

@@ -86,9 +86,10 @@ def test_progress_counts_model_calls_tokens_and_cost_from_the_records():
     p.start(2)
     q = {"input_tokens": 100, "output_tokens": 20, "cost_usd": 0.004}
     now[0] = 2.0
-    p.advance(record={"steps": [{"queries": [q, q]}, {"queries": [q]}]})  # an episode
+    p.advance(record={"episode": 0, "metrics": {},  # an episode
+                      "steps": [{"queries": [q, q]}, {"queries": [q]}]})
     now[0] = 4.0
-    p.advance(record={"trial": "t", "turns": [q]})  # a trial: a call per turn
+    p.advance(record={"trial": "t", "metrics": {}, "turns": [q]})  # a trial: a call per turn
     lines = out.getvalue().splitlines()
     assert lines[1] == "x: 1/2 done, 2 s, ~2 s left; 3 calls (1.5/s), 360 tokens, $0.01"
     assert lines[2] == "x: 2/2 done, 4 s; 4 calls (1.0/s), 480 tokens, $0.02"
@@ -115,8 +116,8 @@ def test_the_bar_keeps_its_label_and_asks_the_operator_with_the_bar_paused(monke
         (prompt, bar.progress.live.is_started)) or "")
     with bar:
         bar.start(3, already=1)
-        bar.advance(record={"trial": "t", "turns": [{"input_tokens": 5, "output_tokens": 5,
-                                                     "cost_usd": 0.0}]})
+        bar.advance(record={"trial": "t", "metrics": {}, "turns": [
+            {"input_tokens": 5, "output_tokens": 5, "cost_usd": 0.0}]})
         bar.ask("set the scene, then press Enter ")
         assert bar.progress.live.is_started  # back after the answer
     assert seen == [("set the scene, then press Enter ", False)]

@@ -80,7 +80,7 @@ def test_tables_have_ours_paper_and_counts(sweep):
     assert "215" in t2 and "31.42%" in t2
     cells = load_cells(sweep)
     t3 = table_three(cells)
-    vlm_eps = next(c for c in cells if c.key == VLM_CELL).episodes
+    vlm_eps = next(c for c in cells if c.key == VLM_CELL).trials
     col = {h: i for i, h in enumerate(t3.header)}
     fail_row = next(r for r in t3.rows if r[0].startswith("(1)") and "vlm" in r[2])
     assert fail_row[col["samples"]] == "1" and fail_row[col["D"]].startswith("1/1")
@@ -102,15 +102,15 @@ def test_tables_have_ours_paper_and_counts(sweep):
     # costs: the task-level cell's turns and judge calls are its queries (the reference: none)
     costs = table_costs(cells)
     by_cell = {r[0]: r for r in costs.rows}
-    judged = [ep["grading"]["judge"]["turn"] for ep in vlm_eps
-              if (ep["grading"].get("judge") or {}).get("turn")]
+    judged = [ep.grading.judge.turn for ep in vlm_eps
+              if ep.grading.judge and ep.grading.judge.turn]
     assert len(judged) == 2  # the two failure trials, both detected; none for the success one
-    turns = [t for ep in vlm_eps for t in ep["turns"]] + judged
+    turns = [t for ep in vlm_eps for t in ep.turns] + judged
     assert len(turns) >= 8  # detection + summary + branch per trial, replans, judge calls
     row = by_cell[VLM_CELL]
     assert row[1] == "3" and row[3] == str(len(turns))
-    assert row[4] == str(sum(t["input_tokens"] for t in turns)) != "0"
-    assert row[5] == str(sum(t["output_tokens"] for t in turns)) != "0"
+    assert row[4] == str(sum(t.input_tokens for t in turns)) != "0"
+    assert row[5] == str(sum(t.output_tokens for t in turns)) != "0"
     assert by_cell[REF_CELL][3] == "0"
     total = costs.rows[-1]
     assert total[3] == str(len(turns)) and total[4] == row[4]
@@ -127,17 +127,34 @@ def reported(sweep) -> Path:
     return sweep
 
 
+def _pages(sweep: Path) -> dict[Path, str]:
+    """The report's HTML pages: the overview and every cell's page."""
+    return {p: p.read_text() for p in [sweep / "report.html",
+                                       *sorted((sweep / "report_cells").glob("*.html"))]}
+
+
+def _cell_page(sweep: Path, cell: str) -> str:
+    return (sweep / "report_cells" / f"{cell}.html").read_text()
+
+
 def test_report_files_stay_inside_the_folder(reported):
     sweep = reported
     html = (sweep / "report.html").read_text()
     md = (sweep / "report.md").read_text()
-    assert "Table I" in html and "Table III" in md and "Episode browser" in html
+    assert "Table I" in html and "Table III" in md and "Failures first" in html
+    pages = _pages(sweep)
+    assert len(pages) == 1 + len(load_cells(sweep))  # a page per cell
     srcs = re.findall(r'src="([^"]+)"', html)
     assert any(s.endswith(".gif") for s in srcs) and any(s.endswith(".png") for s in srcs)
-    assert any("frames/ep000/step00" in s for s in srcs)
-    for s in srcs:
-        assert not s.startswith(("/", "http")), s
-        assert (sweep / s).is_file(), f"missing {s}"
+    cell_srcs = [s for p, text in pages.items() if p.parent.name == "report_cells"
+                 for s in re.findall(r'src="([^"]+)"', text)]
+    assert any("frames/ep000/step00" in s for s in cell_srcs)
+    for page, text in pages.items():
+        for s in re.findall(r'(?:src|href)="([^"#]+)', text):
+            if s.startswith("file://"):  # a trial's full image in the trial cache, on demand
+                continue
+            assert not s.startswith(("/", "http")), s
+            assert (page.parent / s).is_file(), f"{page.name}: missing {s}"
     assert (sweep / "report_assets" / f"confusion_{VLM_CELL}.png").exists()
     assert (sweep / "report_assets" / f"confusion_{REF_CELL}.png").exists()
     assert "This report is a folder" in html and "This report is a folder" in md
@@ -147,8 +164,10 @@ def test_report_files_stay_inside_the_folder(reported):
     assert re.search(r"judge openai:test-model \(self-judged: the model grades its own "
                      r"analysis\), rule judge agrees \d+/\d+, sampling release, 1 repeat", html)
     assert "judge rule, 1 repeat" in html and "Mode: judge rule" in md
-    assert "A closed set" in html and "P minimal" in html and "free-text analysis" in html
-    assert "No block is attached to the gripper." in html  # the judged text
+    assert "A closed set" in html and "P minimal" in html
+    page = _cell_page(sweep, VLM_CELL)
+    assert "free-text analysis" in page
+    assert "No block is attached to the gripper." in page  # the judged text
 
 
 def test_markdown_is_not_html_escaped_and_html_is(reported):
@@ -187,7 +206,9 @@ def test_single_file_report_opens_alone(sweep, tmp_path):
     assert not local, local[:5]
     assert "url(" not in page  # no stylesheet reference either
     srcs = re.findall(r'src="([^"]+)"', page)
-    assert len(srcs) == len(re.findall(r'src="([^"]+)"', folder_page))  # every image kept
+    # every picture of the overview kept, and the cells' browsers inline with theirs
+    assert len(srcs) > len(re.findall(r'src="([^"]+)"', folder_page))
+    assert "Episode and trial browser" in page and "No block is attached to the gripper." in page
     kinds = {s.split(";")[0] for s in srcs}
     assert kinds == {"data:image/png", "data:image/jpeg", "data:image/gif"}, kinds
     for s in srcs:
@@ -203,14 +224,14 @@ def test_report_shows_task_level_trials(reported):
     entries: images, each turn's question and answer, summary, grade, replanning, types."""
     import html as _html
     sweep = reported
-    page = (sweep / "report.html").read_text()
+    page = _cell_page(sweep, VLM_CELL) + _cell_page(sweep, REF_CELL)
     assert "episode None" not in page and "None steps" not in page and "step None" not in page
     vlm = [json.loads(line) for line in (sweep / VLM_CELL / "episodes.jsonl").read_text().splitlines()]
     for rec in vlm:
         assert _html.escape(rec["trial"]) in page
-    srcs = re.findall(r'src="([^"]+)"', page)
     for cell in (REF_CELL, VLM_CELL):
-        trial_imgs = [s_ for s_ in srcs if f"trials/{cell}/" in s_]
+        srcs = re.findall(r'src="([^"]+)"', _cell_page(sweep, cell))
+        trial_imgs = [s_.removeprefix("../") for s_ in srcs if f"trials/{cell}/" in s_]
         n = len((sweep / cell / "episodes.jsonl").read_text().splitlines())
         assert len(trial_imgs) == 2 * n, cell  # reference and observation per trial
         assert any(s_.endswith("_reference.jpg") for s_ in trial_imgs)
@@ -235,8 +256,8 @@ def test_report_shows_task_level_trials(reported):
 def test_report_of_a_single_run_folder(tmp_path):
     out = tmp_path / "run"
     assert runner.invoke(app, ["run", "target-reach", "--episodes", "1", "--out", str(out)]).exit_code == 0
-    html, _ = write_report(out)
-    assert "frames/ep000/step00_top.jpg" in html.read_text()
+    write_report(out)
+    assert "../frames/ep000/step00_top.jpg" in (out / "report_cells" / "run.html").read_text()
 
 
 def test_report_of_an_empty_folder_is_a_clear_error(tmp_path):
@@ -266,36 +287,43 @@ def test_report_renders_in_headless_chromium(reported, tmp_path):
     assert im.std() > 10  # not a blank page
 
 
-def test_every_episode_gets_a_small_gif_unless_capped(tmp_path):
-    """Default: a GIF of every motion episode (issue 6), 320 px a camera, 0.4 s a frame;
-    ``gif_episodes`` still caps the number per cell."""
+def test_the_gallery_shows_the_worst_episodes_first_with_captioned_gifs(tmp_path):
+    """Default: the gallery holds each cell's two worst episodes (by the task's headline
+    metric), each a GIF of the saved frames, 200 px a camera, 0.4 s a frame, captioned;
+    ``gif_episodes`` sets how many (-1: a GIF of every episode). The cell's page lists its
+    episodes worst first."""
     from PIL import Image
 
-    from recovlm.eval.report import CAPTION_PX
+    from recovlm.api import load_run
+    from recovlm.eval.report_browser import CAPTION_PX, GIF_WIDTH
 
     out = tmp_path / "run"
-    assert runner.invoke(app, ["run", "target-reach", "--episodes", "3", "--out", str(out)]).exit_code == 0
+    assert runner.invoke(app, ["run", "target-reach", "--episodes", "3", "--out", str(out)]
+                         ).exit_code == 0
+    coverage = {r.episode: r.metrics["coverage"] for r in load_run(out).records}
+    worst = sorted(coverage, key=coverage.get)
     write_report(out)
     gifs = sorted((out / "report_assets").glob("*.gif"))
-    assert len(gifs) == 3
+    assert [g.name for g in gifs] == sorted(f"run_ep{i:03d}.gif" for i in worst[:2])
     n_cams = len(list((out / "frames" / "ep000").glob("step00_*.jpg")))
     with Image.open(gifs[0]) as im:
-        assert im.width == 240 * n_cams and im.info.get("duration") == 400
+        assert im.width == GIF_WIDTH * n_cams and im.info.get("duration") == 400
         assert getattr(im, "n_frames", 1) > 1
         im.seek(1)  # a step's frame: its caption strip under the cameras
         strip = np.asarray(im.convert("RGB"))[-CAPTION_PX:]
         assert (strip > 200).mean() > 0.6 and (strip < 60).any()  # white, with dark text
     html = (out / "report.html").read_text()
-    assert html.count('class="gif"') == 3
+    assert html.count('<div class="card') == 2 and "Failures first" in html
+    page = (out / "report_cells" / "run.html").read_text()
+    order = [int(i) for i in re.findall(r'id="ep(\d+)"', page)]
+    assert order == worst  # worst first
     # the cell's score with its CI beside the paper's, drawn for target-reach's column
     assert (out / "report_assets" / "scores_target-reach.png").stat().st_size > 1000
     assert "Scores with their confidence intervals" in html
-    assert "3 episode GIF(s) of 3 motion episode(s)" in " ".join(html.split())
-    for g in gifs:
-        g.unlink()
-    write_report(out, gif_episodes=1)
-    assert len(list((out / "report_assets").glob("*.gif"))) == 1
-    assert "capped at 1 per cell" in " ".join((out / "report.html").read_text().split())
+    write_report(out, gif_episodes=-1)
+    assert len(list((out / "report_assets").glob("*.gif"))) == 3
+    write_report(out, gif_episodes=1)  # an earlier report's GIFs go
+    assert [g.name for g in (out / "report_assets").glob("*.gif")] == [f"run_ep{worst[0]:03d}.gif"]
 
 
 def test_the_single_file_embeds_nothing_from_outside_the_run_folder(tmp_path):
@@ -333,18 +361,27 @@ def test_a_damaged_summary_is_one_line(tmp_path, content, match):
 def test_a_cell_shows_each_prompt_message_once():
     """The browser shows a message in full the first time its cell sends it, and after that
     where it was shown: the paper protocol's report was 23 MB of repeated system prompts."""
-    from recovlm.eval.report import _shown_once
+    from recovlm.eval.records import ModelCall
+    from recovlm.eval.report_browser import shown_once as _shown_once
 
-    def query(question: str) -> dict:
-        return {"messages": [{"role": "system", "parts": ["You control a robot arm."]},
-                             {"role": "user", "parts": [{"image": "side"}, question]}]}
+    def query(question: str) -> ModelCall:
+        return ModelCall(messages=[{"role": "system", "parts": ["You control a robot arm."]},
+                                   {"role": "user", "parts": [{"image": "side"}, question]}])
 
     shown: dict = {}
-    first = _shown_once(query("Where is the marker?"), shown, "episode 0, step 1")["prompt"]
-    assert first == "[system] You control a robot arm.\n[user] <image side>\nWhere is the marker?"
-    again = _shown_once(query("Where is the marker?"), shown, "episode 1, step 1")["prompt"]
-    assert again == ("[system] (the same as in episode 0, step 1)\n"
-                     "[user] (the same as in episode 0, step 1)")
-    other = _shown_once(query("And now?"), shown, "episode 1, step 2")["prompt"]
-    assert other == ("[system] (the same as in episode 0, step 1)\n"
-                     "[user] <image side>\nAnd now?")
+    first = _shown_once(query("Where is the marker?"), shown, "episode 0, step 1")
+    assert first == {"prompt": "[system] You control a robot arm.\n[user] <image side>\n"
+                               "Where is the marker?", "prompt_ref": ""}
+    again = _shown_once(query("Where is the marker?"), shown, "episode 1, step 1")
+    assert again == {"prompt": "", "prompt_ref": "2 messages as in episode 0, step 1"}
+    other = _shown_once(query("And now?"), shown, "episode 1, step 2")
+    assert other == {"prompt": "[user] <image side>\nAnd now?",
+                     "prompt_ref": "1 message as in episode 0, step 1"}
+    # a continuing query's copy of the answer shown just before is not shown again
+    answered = ModelCall(messages=[{"role": "user", "parts": ["Which way?"]}], answer="left")
+    _shown_once(answered, shown, "episode 2, step 1")
+    follow = ModelCall(messages=[{"role": "user", "parts": ["Which way?"]},
+                                 {"role": "assistant", "parts": ["left"]},
+                                 {"role": "user", "parts": ["As JSON."]}])
+    assert _shown_once(follow, shown, "episode 2, step 1") == {
+        "prompt": "[user] As JSON.", "prompt_ref": "2 messages as in episode 2, step 1"}

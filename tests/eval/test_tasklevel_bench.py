@@ -157,7 +157,8 @@ def test_bench_with_model_cells_end_to_end_then_replay(tmp_path, openai_server, 
 
 def test_report_reads_the_prediction_of_older_suite_records(tmp_path):
     """Records without predicted_failure_type: derived from the summary, as the suite does."""
-    from recovlm.eval.report import confusion_matrix
+    from recovlm.eval.records import check_record
+    from recovlm.eval.report_plots import confusion_matrix
 
     eps = [{"failure_type": "collapse", "summary": {"detected": True, "failure_type": "collapse"}},
            {"failure_type": "collapse", "summary": {"detected": False, "failure_type": "none"}},
@@ -165,7 +166,8 @@ def test_report_reads_the_prediction_of_older_suite_records(tmp_path):
            {"failure_type": "none", "summary": None}]
     for i, ep in enumerate(eps):  # older suite records had trial ids too
         ep["trial"] = f"lego-place/single/{ep['failure_type']}/seed{i}"
-    truth, pred, m = confusion_matrix(eps)
+        ep["metrics"] = {}
+    truth, pred, m = confusion_matrix([check_record(ep) for ep in eps])
     assert truth == ["collapse", "none"]
     assert pred == ["collapse", "none", "other", "no_answer"]
     assert m.tolist() == [[1, 1, 0, 0], [0, 0, 1, 1]]

@@ -15,20 +15,21 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict
-
 from recovlm.eval.kinds import CellPlan, Metric, Worker
+from recovlm.eval.records import Record
 from recovlm.eval.stats import summarize_metric
 from recovlm.eval.wiring import cell_identity
 from recovlm.seeding import episode_seeds
 
 
-class ToyRecord(BaseModel):
-    model_config = ConfigDict(extra="allow")
+class ToyRecord(Record):
+    """A toy job's record: what every record has (:class:`Record`), and its index."""
 
     toy: int
-    seed: int
-    metrics: dict[str, float]
+
+    @property
+    def key(self) -> int:
+        return self.toy
 
 
 @dataclass(frozen=True)

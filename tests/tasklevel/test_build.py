@@ -117,7 +117,8 @@ def test_a_vlm_monitor_over_http_watches_a_build_and_its_plan_is_executed(tmp_pa
     assert rec["policy"] == "vlm" and rec["model"] == "openai:gpt-4o"
     assert rec["completed"] and rec["detected"] and rec["recovered"] and rec["rounds"] == 1
     assert rec["false_alarms"] == 1 and rec["clean_checks"] == 1
-    pick, place = rec["steps"]
+    assert rec["record_kind"] == "build"  # a layout of its own: the build's checks as events
+    pick, place = rec["events"]
     assert pick["plans"][0]["plan"] == [] and pick["plans"][0]["after"] == "none"
     assert place["injected"] == "place_wrong_position" and not place["skill_ok"]
     assert [x["call"] for x in place["plans"][0]["steps"]] == ["Pick", "Place"]

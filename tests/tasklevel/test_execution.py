@@ -225,7 +225,7 @@ def test_report_shows_r_and_a_gif_of_the_executed_plan(tmp_path, trials_root):
     assert len(gifs) == 1  # the one collapse trial
     frames = iio.imread(sorted(gifs)[0], index=None)
     assert len(frames) > 5 and np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 1
-    text = html.read_text()
+    text = (tmp_path / "report_cells" / "cell.html").read_text()
     assert "first plan executed: R 1" in text and "executed (initial)" in text
     # built again, the report copies the GIF the trial's cache kept: no plan runs in physics
     import recovlm.tasklevel.execution as execution

@@ -105,16 +105,27 @@ def generate_cmd(
 
 @app.command("report")
 def report_cmd(
-    out: Path = typer.Argument(..., help="A sweep folder written by `recovlm bench` (or a `run` folder)"),
-    gif_episodes: Optional[int] = typer.Option(None, help="Animated GIFs per run cell (default: every episode)"),
+    runs: list[Path] = typer.Argument(..., help="A sweep folder written by `recovlm bench` (or a `run` folder); several: a report of each, and a leaderboard of them all (FIRST/leaderboard/) that each report links"),
+    gif_episodes: Optional[int] = typer.Option(None, help="Gallery entries per cell, each worst-first episode with its GIF (default 2; -1: a GIF of every episode)"),
     single_file: bool = typer.Option(False, "--single-file", help="Also write OUT/report_single.html, one self-contained file with its images embedded (downscaled), that can be sent alone"),
 ) -> None:
-    """Write OUT/report.html and OUT/report.md: tables, plots, GIFs and an episode browser."""
+    """Write RUN/report.html, RUN/report.md and a page per cell: tables, plots, a
+    failures-first gallery and an episode browser."""
+    from recovlm.eval.compare import build, write
     from recovlm.eval.records import EpisodeLogError
     from recovlm.eval.report import ReportError, write_report
 
+    board = None
     try:
-        html, md = write_report(out, gif_episodes=gif_episodes, single_file=single_file)
-    except (ReportError, EpisodeLogError) as err:
+        if len(runs) > 1:
+            missing = [str(r) for r in runs if not r.is_dir()]
+            if missing:
+                fail(f"not a folder: {', '.join(missing)}")
+            board = write(build(runs), runs[0] / "leaderboard")
+            console.print(f"leaderboard of {len(runs)} runs: {board[0].parent}/")
+        for run in runs:
+            html, md = write_report(run, gif_episodes=gif_episodes, single_file=single_file,
+                                    leaderboard=board[0].with_suffix(".html") if board else None)
+            console.print(f"report: {html} and {md}")
+    except (ReportError, EpisodeLogError, ValueError) as err:
         fail(str(err))
-    console.print(f"report: {html} and {md}")

@@ -138,8 +138,8 @@ def _land(log: CellLog, res: EpisodeResult, outcome: Outcome, on_land: OnLand | 
     if res.record is None or not log.land(res.record):
         return
     outcome.landed[res.job.kind] += 1
-    if on_land:
-        on_land(res.job, res.record)
+    if on_land:  # the record as the log holds it (tagged with its kind, when it has one)
+        on_land(res.job, log.done[log.kind.key(res.record)])
     if log.complete:
         outcome.summaries[log.plan.key] = log.summarize()
 

@@ -27,10 +27,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from recovlm.eval.records import is_trial
+from recovlm.eval.records import Record
 from recovlm.eval.stats import bootstrap_ci, summarize_metric
-from recovlm.eval.tables import (CellData, episode_queries, fmt_metric, load_cells,
-                                 paper_results, query_usage)
+from recovlm.eval.tables import CellData, fmt_metric, load_cells, paper_results
 
 SUITE_METRICS = ("detection", "analysis", "planning")
 
@@ -57,8 +56,8 @@ class Row:
     variation: str
     cells: list[CellData] = field(default_factory=list)
 
-    def episodes(self, task: str | None = None) -> list[dict[str, Any]]:
-        return [ep for c in self.cells if task is None or c.task == task for ep in c.episodes]
+    def records(self, task: str | None = None) -> list[Record]:
+        return [r for c in self.cells if task is None or c.task == task for r in c.records]
 
     @property
     def tasks(self) -> list[str]:
@@ -75,31 +74,27 @@ def group_rows(cells: list[CellData]) -> list[Row]:
     return list(rows.values())
 
 
-def _pair_key(ep: dict[str, Any]) -> Any:
-    return (ep.get("trial"), ep.get("repeat") or 0) if is_trial(ep) else ep.get("seed")
-
-
-def metric_values(eps: list[dict[str, Any]], metric: str) -> dict[Any, float]:
-    """Each episode's value of ``metric``, by the key episodes are paired on."""
+def metric_values(eps: list[Record], metric: str) -> dict[Any, float]:
+    """Each episode's value of ``metric``, by the key episodes are paired on
+    (:attr:`~recovlm.eval.records.Record.pair_key`: a seed; a trial and repeat)."""
     out = {}
     for ep in eps:
-        v = (ep.get("metrics") or {}).get(metric)
+        v = ep.metrics.get(metric)
         if isinstance(v, (int, float)) and not math.isnan(float(v)):
-            out.setdefault(_pair_key(ep), float(v))
+            out.setdefault(ep.pair_key, float(v))
     return out
 
 
-def usage(eps: list[dict[str, Any]]) -> dict[str, float | None]:
+def usage(eps: list[Record]) -> dict[str, float | None]:
     """Model calls, tokens and USD per episode (None where no price is known)."""
     if not eps:
         return {"calls": None, "tokens": None, "usd": None}
     calls = tokens = 0
     usd: float | None = 0.0
     for ep in eps:
-        for q in episode_queries(ep):
-            inp, out, cost, _ = query_usage(q)
-            calls, tokens = calls + 1, tokens + inp + out
-            usd = None if usd is None or cost is None else usd + float(cost)
+        for call in ep.calls():
+            calls, tokens = calls + 1, tokens + call.input_tokens + call.output_tokens
+            usd = None if usd is None or call.cost_usd is None else usd + call.cost_usd
     n = len(eps)
     return {"calls": calls / n, "tokens": tokens / n, "usd": None if usd is None else usd / n}
 
@@ -139,27 +134,27 @@ def build(runs: list[Path]) -> Leaderboard:
     base = rows[0]
     for r in rows:
         for task, metric in columns:
-            vals = metric_values(r.episodes(task), metric)
+            vals = metric_values(r.records(task), metric)
             if not vals:
                 continue
             stat = summarize_metric(metric, list(vals.values()))
             entries.append({"row": row_name(r), "task": task, "metric": metric, **stat,
                             "text": fmt_metric(metric, stat),
-                            **costs(r.episodes(task), columns if metric == "success" else [])})
+                            **costs(r.records(task), columns if metric == "success" else [])})
             if r is not base:
-                d = paired_difference(metric_values(base.episodes(task), metric), vals)
+                d = paired_difference(metric_values(base.records(task), metric), vals)
                 if d:
                     paired.append({"row": row_name(r), "baseline": row_name(base), "task": task,
                                    "metric": metric, **d})
     return Leaderboard(rows, columns, entries, paired, paper_rows(columns))
 
 
-def costs(eps: list[dict[str, Any]], columns: list[tuple[str, str]]) -> dict[str, Any]:
+def costs(eps: list[Record], columns: list[tuple[str, str]]) -> dict[str, Any]:
     """Calls, tokens and USD per episode of ``eps``, and USD per success over the success
     metrics among ``columns`` (None: no price known, or nothing succeeded)."""
     cost = usage(eps)
     wins = sum(v for t, m in columns if m == "success"
-               for v in metric_values([e for e in eps if e.get("task") == t], m).values())
+               for v in metric_values([e for e in eps if e.task == t], m).values())
     return {"calls_per_episode": cost["calls"], "tokens_per_episode": cost["tokens"],
             "usd_per_episode": cost["usd"],
             "usd_per_success": None if cost["usd"] is None or not wins
@@ -198,7 +193,7 @@ def table(board: Leaderboard) -> tuple[list[str], list[list[str]]]:
     body = []
     for r in board.rows:
         name = row_name(r)
-        first = costs(r.episodes(), board.columns)  # over all of the row's tasks
+        first = costs(r.records(), board.columns)  # over all of the row's tasks
         body.append([r.label, r.strategy, r.wording, r.variation,
                      *[found[name, t, m]["text"] if (name, t, m) in found else "-"
                        for t, m in board.columns],

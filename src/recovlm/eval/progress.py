@@ -28,17 +28,17 @@ class Usage:
 
     def add(self, record: dict[str, Any] | None) -> None:
         """Count a record's model calls as the costs table does
-        (:func:`recovlm.eval.tables.episode_queries`: an episode's queries, a trial's turns
+        (:meth:`recovlm.eval.records.Record.calls`: an episode's queries, a trial's turns
         and its judge's call)."""
         if not record:
             return
-        from recovlm.eval.tables import episode_queries, query_usage
+        from recovlm.eval.records import Record, check_record
 
-        for q in episode_queries(record):
-            inp, out, cost, _ = query_usage(q)
+        typed = check_record(record)
+        for call in typed.calls() if isinstance(typed, Record) else []:
             self.calls += 1
-            self.tokens += inp + out
-            self.cost_usd += float(cost or 0.0)
+            self.tokens += call.input_tokens + call.output_tokens
+            self.cost_usd += call.cost_usd or 0.0
 
     def text(self, elapsed_s: float) -> str:
         if not self.calls:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
+from collections.abc import Hashable
 from typing import Any
 
 import numpy as np
@@ -52,30 +53,146 @@ def dumps(obj: Any) -> str:
     return json.dumps(obj, default=_default, separators=(",", ":"))
 
 
-class EpisodeRecord(BaseModel):
-    """A motion episode as ``episodes.jsonl`` holds it (written by
-    :func:`recovlm.eval.runner.episode_record`): metrics after the last step, the best step,
-    events, and ``steps`` with every action, move, contact and model query."""
+class ModelCall(BaseModel):
+    """One model call as a record holds it: a motion step's query (its prompt as
+    ``messages``) or a task-level turn (its question as ``text``), with the answer, what it
+    cost and whether its structured answer parsed."""
+
+    model_config = ConfigDict(extra="allow")
+
+    name: StrictStr | None = None
+    kind: StrictStr | None = None
+    messages: list[dict[str, Any]] = Field(default_factory=list)
+    text: StrictStr | None = None
+    images: list[Any] = Field(default_factory=list)
+    answer: StrictStr | None = None
+    parsed: Any = None
+    model: StrictStr | None = None
+    input_tokens: int = 0
+    output_tokens: int = 0
+    cost_usd: float | None = None
+    latency_s: float | None = None
+    cached: bool = False
+    #: True (a motion query) or the parser's complaint (a task-level turn) when the
+    #: structured answer did not parse
+    parse_failure: bool | StrictStr | None = None
+
+    @property
+    def label(self) -> str:
+        return self.name or self.kind or "query"
+
+    @property
+    def failed_to_parse(self) -> bool:
+        return bool(self.parse_failure)
+
+
+class StepRecord(BaseModel):
+    """One step of a motion episode: the action, the move asked for and achieved, the
+    metrics after it, the frames saved and the model calls that decided it."""
+
+    model_config = ConfigDict(extra="allow")
+
+    step: StrictInt = 0
+    action: StrictStr | None = None
+    requested: Any = None
+    achieved: Any = None
+    contacts: list[StrictStr] = Field(default_factory=list)
+    events: list[StrictStr] = Field(default_factory=list)
+    metrics: dict[str, Any] = Field(default_factory=dict)
+    decision: dict[str, Any] = Field(default_factory=dict)
+    queries: list[ModelCall] = Field(default_factory=list)
+    #: camera -> the saved frame, relative to the cell
+    frames: dict[str, str] = Field(default_factory=dict)
+
+    @property
+    def info(self) -> dict[str, Any]:
+        """What the policy said of its decision (``analysis``, ``error``)."""
+        return self.decision.get("info") or {}
+
+
+class Record(BaseModel):
+    """What every record of a log has: its metrics and the run identity it was made under.
+    Readers (the tables, the report, ``compare``, ``export``) ask a record, never its keys:
+    its identity (:attr:`key`), its model calls (:meth:`calls`), its failure types."""
 
     model_config = ConfigDict(extra="allow")
 
     record_schema: StrictInt = RECORD_SCHEMA
-    episode: StrictInt = Field(ge=0)
-    seed: StrictInt | None = None
     metrics: dict[str, Any]
-    steps: list[dict[str, Any]] = Field(default_factory=list)
     task: StrictStr | None = None
     policy: StrictStr | None = None
     strategy: StrictStr | None = None
     model: StrictStr | None = None
+    seed: StrictInt | None = None
     variation: StrictStr | None = None
-    #: camera -> the frame the episode started from (saved frames only), relative to the cell
-    start_frames: dict[str, str] = Field(default_factory=dict)
+    n_steps: StrictInt = 0
+    wall_s: float | None = None
 
     @property
     def level(self) -> str:
         """The scene variation level (records from before levels: clean)."""
         return self.variation or "clean"
+
+    @property
+    def key(self) -> Hashable:
+        """The record's identity in its log (what resume and "first copy wins" compare)."""
+        raise NotImplementedError
+
+    @property
+    def pair_key(self) -> Hashable:
+        """What pairs this record with another run's (the same seed: the same episode)."""
+        return self.seed
+
+    def calls(self) -> list[ModelCall]:
+        """Every model call the record made, in order."""
+        return []
+
+    @property
+    def parse_failures(self) -> int:
+        return sum(1 for c in self.calls() if c.failed_to_parse)
+
+    @property
+    def policy_errors(self) -> int:
+        return 0
+
+    @property
+    def true_type(self) -> str | None:
+        """The failure type the record's scene holds (task level), else None."""
+        return None
+
+    @property
+    def predicted_type(self) -> str | None:
+        """The failure type the recoverer named (task level), else None."""
+        return None
+
+
+class EpisodeRecord(Record):
+    """A motion episode as ``episodes.jsonl`` holds it (written by
+    :func:`recovlm.eval.runner.episode_record`): metrics at the start and after the last
+    step, the best step, events, and ``steps`` with every action, move, contact and query."""
+
+    episode: StrictInt = Field(ge=0)
+    steps: list[StepRecord] = Field(default_factory=list)
+    start_metrics: dict[str, Any] = Field(default_factory=dict)
+    events: list[StrictStr] = Field(default_factory=list)
+    policy_error: StrictStr | None = None
+    #: camera -> the frame the episode started from (saved frames only), relative to the cell
+    start_frames: dict[str, str] = Field(default_factory=dict)
+
+    @property
+    def key(self) -> int:
+        return self.episode
+
+    def calls(self) -> list[ModelCall]:
+        return [q for s in self.steps for q in s.queries]
+
+    @property
+    def policy_errors(self) -> int:
+        return int(self.policy_error is not None)
+
+    def series(self, metric: str) -> list[float | None]:
+        """``metric`` at the start and after each step (None where a step lacks it)."""
+        return [self.start_metrics.get(metric), *(s.metrics.get(metric) for s in self.steps)]
 
 
 class TrialImages(BaseModel):
@@ -97,37 +214,84 @@ class GroundTruth(BaseModel):
     reference: dict[str, Any] = Field(default_factory=dict)
 
 
-class TrialRecord(BaseModel):
-    """A task-level sample as ``episodes.jsonl`` holds it (written by
-    :mod:`recovlm.tasklevel.suite`): the trial's ground truth, the recoverer's conversation
-    (``turns``), its structured summary, the failure type it named
-    (``predicted_failure_type``) and the grades (``metrics``, ``grading``)."""
+class JudgeGrade(BaseModel):
+    """How the judge graded a trial's analysis (A), with its own call (none for the rule
+    judge)."""
 
     model_config = ConfigDict(extra="allow")
 
-    record_schema: StrictInt = RECORD_SCHEMA
+    judge: StrictStr | None = None
+    correct: bool | None = None
+    explanation: StrictStr | None = None
+    error: StrictStr | None = None
+    turn: ModelCall | None = None
+
+
+class Grading(BaseModel):
+    """A trial's grades explained: the judge's verdict, why a plan did or did not pass, and
+    the plans executed in physics (``execution.executions``)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    judge: JudgeGrade | None = None
+    plan_reason: StrictStr | None = None
+    minimal_reason: StrictStr | None = None
+    verified_plan_reason: StrictStr | None = None
+    execution: dict[str, Any] | None = None
+
+    @property
+    def executions(self) -> list[dict[str, Any]]:
+        return (self.execution or {}).get("executions") or []
+
+
+class TrialRecord(Record):
+    """A task-level sample as ``episodes.jsonl`` holds it (written by
+    :func:`recovlm.tasklevel.suite.sample_record`): the trial's ground truth, the recoverer's
+    conversation (``turns``), its structured summary, the failure type it named
+    (``predicted_failure_type``) and the grades (``metrics``, ``grading``)."""
+
     trial: StrictStr
     repeat: StrictInt = Field(default=0, ge=0)
-    metrics: dict[str, Any]
-    turns: list[dict[str, Any]] = Field(default_factory=list)
-    task: StrictStr | None = None
-    seed: StrictInt | None = None
+    turns: list[ModelCall] = Field(default_factory=list)
     structure_set: StrictStr | None = None
     failure_type: StrictStr | None = None
     predicted_failure_type: StrictStr | None = None
-    variation: StrictStr | None = None
+    analysis_text: StrictStr | None = None
+    summary: dict[str, Any] | None = None
+    initial_plan: list[Any] | None = None
+    replans: list[Any] = Field(default_factory=list)
+    error: StrictStr | None = None
+    extra: dict[str, Any] = Field(default_factory=dict)
+    grading: Grading = Field(default_factory=Grading)
     images: TrialImages = Field(default_factory=TrialImages)
     ground_truth: GroundTruth | None = None
 
     @property
-    def level(self) -> str:
-        """The scene variation level (records from before levels: clean)."""
-        return self.variation or "clean"
+    def key(self) -> tuple[str, int]:
+        return self.trial, self.repeat
+
+    @property
+    def pair_key(self) -> tuple[str, int]:
+        return self.key
+
+    def calls(self) -> list[ModelCall]:
+        judge = self.grading.judge.turn if self.grading.judge else None
+        return [*self.turns, *([judge] if judge is not None else [])]
 
     @property
     def true_type(self) -> str | None:
         """The trial's failure type, from its ground truth (else the record's own field)."""
         return self.ground_truth.failure_type if self.ground_truth else self.failure_type
+
+    @property
+    def predicted_type(self) -> str | None:
+        """The failure type the recoverer named: the record's field (records from before it:
+        read from the recoverer's summary by the task level's kind)."""
+        if self.predicted_failure_type is not None:
+            return self.predicted_failure_type
+        from recovlm.eval.kinds import job_kind
+
+        return job_kind("task-level").predicted_type(self.model_dump())
 
 
 def is_trial(record: dict[str, Any]) -> bool:
@@ -147,7 +311,7 @@ def record_key(record: dict[str, Any]) -> int | tuple[str, int]:
     return int(record["episode"])
 
 
-def check_record(value: Any) -> EpisodeRecord | TrialRecord:
+def check_record(value: Any) -> Record:
     """``value`` as the typed record it is; ValueError saying what is wrong otherwise."""
     if not isinstance(value, dict):
         raise ValueError(f"a record is a JSON object, not {type(value).__name__}")
@@ -158,6 +322,10 @@ def check_record(value: Any) -> EpisodeRecord | TrialRecord:
                          "read it")
     model: Any = TrialRecord if is_trial(value) else EpisodeRecord
     tag = value.get("record_kind")
+    if tag is None and not is_trial(value) and isinstance(value.get("task"), str):
+        from recovlm.eval.kinds import kind_of_task  # records from before the tag: the task's
+        kind = kind_of_task(value["task"])
+        tag = kind if kind not in ("motion", "task-level") else None
     if tag is not None:  # a kind of job whose records have a layout of their own
         from recovlm.eval.kinds import job_kind
         model = job_kind(str(tag)).record
@@ -187,12 +355,12 @@ def read_episodes(path: Path) -> list[dict]:
     return [value for value, _ in _read(Path(path))]
 
 
-def read_records(path: Path) -> list[EpisodeRecord | TrialRecord]:
+def read_records(path: Path) -> list[Record]:
     """The same records as :func:`read_episodes`, typed."""
     return [typed for _, typed in _read(Path(path))]
 
 
-def _read(path: Path) -> list[tuple[dict, EpisodeRecord | TrialRecord]]:
+def _read(path: Path) -> list[tuple[dict, Record]]:
     if not path.exists():
         return []
     if not path.is_file():

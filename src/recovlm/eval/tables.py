@@ -24,7 +24,7 @@ from typing import Any
 
 import yaml
 
-from recovlm.eval.records import EpisodeLogError, is_trial, read_episodes, record_key
+from recovlm.eval.records import EpisodeLogError, Record, TrialRecord, read_records
 from recovlm.eval.stats import wilson
 from recovlm.skills.failures import SUITES
 
@@ -46,7 +46,12 @@ class CellData:
     key: str
     path: Path
     summary: dict[str, Any]
-    episodes: list[dict[str, Any]] = field(default_factory=list)
+    #: the cell's records, typed, the first copy of each key only
+    records: list[Record] = field(default_factory=list)
+
+    @property
+    def trials(self) -> list[TrialRecord]:
+        return [r for r in self.records if isinstance(r, TrialRecord)]
 
     @property
     def task(self) -> str:
@@ -137,14 +142,13 @@ def load_cells(root: Path, with_episodes: bool = True) -> list[CellData]:
     paths = [root / "summary.json"] if (root / "summary.json").exists() else sorted(root.glob("*/summary.json"))
     for summary_path in paths:
         summary = _read_summary(summary_path)
-        eps = read_episodes(summary_path.parent / "episodes.jsonl") if with_episodes else []
+        records = read_records(summary_path.parent / "episodes.jsonl") if with_episodes else []
         seen, unique = set(), []
-        for i, ep in enumerate(eps):  # first copy of an index (task level: trial, repeat) only
-            key = record_key(ep)
-            if key in seen:
+        for r in records:  # the first copy of a key (an episode; a trial and repeat) only
+            if r.key in seen:
                 continue
-            seen.add(key)
-            unique.append(ep)
+            seen.add(r.key)
+            unique.append(r)
         cells.append(CellData(summary_path.parent.name, summary_path.parent, summary, unique))
     return cells
 
@@ -341,15 +345,6 @@ def table_two(cells: list[CellData]) -> Table:
 
 
 # ------------------------------------------------------------------------------ Table III
-def failure_type_of(ep: dict[str, Any]) -> str | None:
-    for source in (ep, ep.get("scenario") or {}, ep.get("case") or {}):
-        if isinstance(source, dict):
-            for key in ("failure_type", "failure", "failure_id"):
-                if source.get(key) is not None:
-                    return str(source[key])
-    return None
-
-
 def match_failure_type(raw: str, suite: str | None = None) -> dict[str, Any] | None:
     """Our failure-type label -> the paper's entry (by number, id or name)."""
     types = paper_results()["table_III"]["failure_types"]
@@ -367,8 +362,8 @@ def match_failure_type(raw: str, suite: str | None = None) -> dict[str, Any] | N
     return None
 
 
-def _rate(eps: list[dict], metric: str) -> dict[str, Any]:
-    vals = [ep.get("metrics", {}).get(metric) for ep in eps]
+def _rate(eps: list[Record], metric: str) -> dict[str, Any]:
+    vals = [ep.metrics.get(metric) for ep in eps]
     vals = [float(v) for v in vals if v is not None]
     k, n = int(round(sum(vals))), len(vals)
     return {"mean": k / n if n else math.nan, "count": k, "n": n, "ci95": list(wilson(k, n))}
@@ -403,15 +398,15 @@ def cell_mode(c: CellData) -> str:
     return ", ".join(parts)
 
 
-def _repeat_spread(eps: list[dict], metric: str) -> str:
+def _repeat_spread(eps: list[TrialRecord], metric: str) -> str:
     """`` (per repeat mean ± sd, min-max)`` when the records hold several repeats."""
-    reps = sorted({int(ep.get("repeat") or 0) for ep in eps})
+    reps = sorted({ep.repeat for ep in eps})
     if len(reps) < 2:
         return ""
     rates = []
     for r in reps:
-        vals = [float(ep["metrics"][metric]) for ep in eps
-                if int(ep.get("repeat") or 0) == r and metric in (ep.get("metrics") or {})]
+        vals = [float(ep.metrics[metric]) for ep in eps
+                if ep.repeat == r and metric in ep.metrics]
         if vals:
             rates.append(sum(vals) / len(vals))
     if len(rates) < 2:
@@ -421,7 +416,7 @@ def _repeat_spread(eps: list[dict], metric: str) -> str:
     return f"; per repeat {100 * mean:.0f}% ± {100 * sd:.0f} ({100 * min(rates):.0f}-{100 * max(rates):.0f}%)"
 
 
-def _dap_cells(eps: list[dict], key: str, long: list[dict]) -> list[str]:
+def _dap_cells(eps: list[TrialRecord], key: str, long: list[dict]) -> list[str]:
     out = []
     for metric, _ in TABLE3_COLUMNS:
         m = _rate(eps, metric)
@@ -502,9 +497,9 @@ def _cell_rows(cell: CellData, run: tuple, spec: dict[str, Any],
     """A task-level cell's rows: one per failure type (success trials as false alarms), then
     the suite's total over its failure trials."""
     label, level, mode, original = run
-    by_type: dict[str, list[dict]] = {}
-    for ep in cell.episodes:
-        by_type.setdefault(failure_type_of(ep) or "unlabelled", []).append(ep)
+    by_type: dict[str, list[TrialRecord]] = {}
+    for ep in cell.trials:
+        by_type.setdefault(ep.true_type or "unlabelled", []).append(ep)
     rows = []
     for raw, eps in sorted(by_type.items(), key=_paper_order):
         paper_row = match_failure_type(raw)
@@ -525,7 +520,7 @@ def _cell_rows(cell: CellData, run: tuple, spec: dict[str, Any],
             continue
         rows.append([name, cell.task, label, level, mode, str(len(eps)),
                      *_dap_cells(eps, f"{name} | {label} | {level}", long), paper])
-    failure_trials = [ep for ep in cell.episodes if failure_type_of(ep) != "none"]
+    failure_trials = [ep for ep in cell.trials if ep.true_type != "none"]
     suite_types = [t for t in spec["failure_types"] if t["suite"] == cell.task]
     paper_suite = {k: sum(t[k] for t in suite_types) for k in ("D", "A", "P")}
     paper_suite["n"] = spec["n_per_type"] * len(suite_types)
@@ -541,7 +536,7 @@ def _summary_row(run: tuple, run_cells: list[CellData], spec: dict[str, Any],
     """One run's failure trials over both suites (or the one it ran), beside the paper's."""
     label, level, mode, original = run
     suites = sorted({c.task for c in run_cells})
-    failure_trials = [ep for c in run_cells for ep in c.episodes if failure_type_of(ep) != "none"]
+    failure_trials = [ep for c in run_cells for ep in c.trials if ep.true_type != "none"]
     title = "**Summary (pick + place)**" if len(suites) == 2 else \
         f"**Summary ({suites[0]} only)**"
     paper = (_paper_dap(spec["original_prompt_total"], "original prompt") if original
@@ -579,27 +574,6 @@ def _paper_only_rows(spec: dict[str, Any]) -> list[list[str]]:
 
 
 # ------------------------------------------------------------------------------ costs
-def query_usage(q: dict[str, Any]) -> tuple[int, int, float | None, bool]:
-    usage = q.get("usage") or {}
-    if not isinstance(usage, dict):
-        usage = {}
-    inp = usage.get("input_tokens", q.get("input_tokens", 0)) or 0
-    out = usage.get("output_tokens", q.get("output_tokens", 0)) or 0
-    cost = q.get("cost_usd", usage.get("cost_usd"))
-    return int(inp), int(out), cost, bool(q.get("cached"))
-
-
-def episode_queries(ep: dict[str, Any]) -> list[dict[str, Any]]:
-    """Every model call of a record: a motion episode's ``steps[].queries``, or a task-level
-    suite trial's ``turns`` (one call each, with its tokens, cost and latency) and its
-    judge's call (``grading.judge.turn``; none for the rule judge)."""
-    if is_trial(ep):
-        out = [t for t in ep.get("turns") or [] if isinstance(t, dict)]
-        judge = ((ep.get("grading") or {}).get("judge") or {}).get("turn")
-        return out + ([judge] if isinstance(judge, dict) else [])
-    return [q for s in ep.get("steps") or [] for q in s.get("queries") or []]
-
-
 def table_costs(cells: list[CellData]) -> Table:
     header = ["cell", "episodes / trials", "steps", "queries", "input tokens", "output tokens",
               "cost (USD)", "parse failures", "policy errors", "episode time, summed (s)"]
@@ -609,25 +583,22 @@ def table_costs(cells: list[CellData]) -> Table:
         q = i = o = pf = errs = steps = 0
         cost, known = 0.0, True
         wall = 0.0
-        for ep in c.episodes:
-            steps += ep.get("n_steps", 0)
-            wall += ep.get("wall_s", 0) or 0
-            pf += ep.get("parse_failures", 0) or 0
-            if is_trial(ep):  # task level: a turn whose structured answer did not parse
-                pf += sum(1 for t in episode_queries(ep) if t.get("parse_failure"))
-            errs += sum(1 for e in ep.get("events", []) if "policy error" in e)
-            for qq in episode_queries(ep):
-                a, b, cst, _ = query_usage(qq)
+        for ep in c.records:
+            steps += ep.n_steps
+            wall += ep.wall_s or 0
+            pf += ep.parse_failures
+            errs += ep.policy_errors
+            for call in ep.calls():
                 q += 1
-                i += a
-                o += b
-                if cst is None:
-                    known = known and not (a or b)
+                i += call.input_tokens
+                o += call.output_tokens
+                if call.cost_usd is None:
+                    known = known and not (call.input_tokens or call.output_tokens)
                 else:
-                    cost += float(cst)
+                    cost += call.cost_usd
         pf = max(pf, c.summary.get("parse_failures", 0) or 0)
         cost_text = f"{cost:.4f}" if known else (f">= {cost:.4f} (unknown prices)" if cost else "unknown")
-        rows.append([c.key, str(len(c.episodes) or c.summary.get("episodes", 0)), str(steps), str(q),
+        rows.append([c.key, str(len(c.records) or c.summary.get("episodes", 0)), str(steps), str(q),
                      str(i), str(o), cost_text, str(pf), str(errs), f"{wall:.1f}"])
         long.append({"row": c.key, "source": "ours", "column": "usage", "text": ";".join(
             f"{k}={v}" for k, v in zip(header[1:], rows[-1][1:]))})
@@ -667,7 +638,7 @@ def table_other_kinds(cells: list[CellData]) -> list[Table]:
         declared = {m.name: m for m in job_kind(kind).metrics}
         names = list(dict.fromkeys(n for c in kcells for n in c.summary.get("metrics", {})))
         header = ["cell", "jobs", *names]
-        rows = [[c.key, str(c.summary.get("episodes", len(c.episodes))),
+        rows = [[c.key, str(c.summary.get("episodes", len(c.records))),
                  *(fmt_metric(n, c.summary["metrics"].get(n)) for n in names)] for c in kcells]
         notes = [f"{n}: {declared[n].type}" + (f" ({declared[n].unit})" if declared[n].unit
                                                else "")

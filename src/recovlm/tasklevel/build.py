@@ -471,7 +471,8 @@ def summarize_builds(results: list[BuildResult]) -> dict[str, Any]:
 
 
 def build_record(index: int, r: BuildResult, monitor: Monitor) -> dict[str, Any]:
-    """One build as ``episodes.jsonl`` holds it: the result, its checks as ``steps``."""
+    """One build as ``episodes.jsonl`` holds it (:class:`.build_kind.BuildRecord`): the
+    monitor, the rates as ``metrics``, and the result as it is."""
     import json
 
     return {"task": "lego-build", "policy": monitor.name, "strategy": monitor.strategy,
@@ -480,12 +481,7 @@ def build_record(index: int, r: BuildResult, monitor: Monitor) -> dict[str, Any]
                         "recovered": float(r.recovered), "false_alarms": r.false_alarms,
                         "rounds": r.rounds, "skills_executed": r.skills_executed,
                         "model_calls": r.model_calls, "cost_usd": r.cost_usd},
-            "steps": r.events, **json.loads(r.model_dump_json(exclude={"events"}))}
-
-
-def result_of(record: dict[str, Any]) -> BuildResult:
-    """A logged build back as a result (a resumed run's summary counts it)."""
-    return BuildResult.model_validate({**record, "events": record.get("steps", [])})
+            **json.loads(r.model_dump_json())}
 
 
 def print_builds(summary: dict[str, Any], console) -> None:

@@ -5,8 +5,7 @@ recoverer or a VLM), its recoveries executed (:mod:`.build`).
 A :class:`BuildJob` runs anywhere a motion episode does. The build holds the process's GL
 lock while it runs (its scene is stepped and photographed between the monitor's looks), so
 builds of one worker process run one at a time; builds of several processes run together.
-Its record (``episode`` index, ``seed``, the checks as ``steps``) is an
-:class:`~recovlm.eval.records.EpisodeRecord`. In a sweep config, ``tasks: [lego-build]``
+Its record, a :class:`BuildRecord`, is the build's result with its ``episode`` index. In a sweep config, ``tasks: [lego-build]``
 runs ``episodes`` builds from the cell's seed on; a group's ``options`` may hold ``bricks``,
 ``rounds`` (recovery rounds per failure) and ``sampling``.
 """
@@ -20,17 +19,45 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 from recovlm.eval.kinds import CellPlan, Metric, Worker, cache_file
 from recovlm.eval.outdir import OutputDirError
-from recovlm.eval.records import EpisodeRecord, is_trial
+from pydantic import StrictInt, model_validator
+
+from recovlm.eval.records import Record, is_trial
 from recovlm.eval.wiring import cell_endpoint, cell_identity, wrap_policy_client
 
 from .build import DEFAULT_BRICKS, DEFAULT_ROUNDS
 
 if TYPE_CHECKING:
+    from .build import BuildResult
     from recovlm.eval.config import BenchConfig, Cell
     from recovlm.eval.options import BenchOptions
 
 #: group ``options`` a sweep's lego-build cells take
 BUILD_OPTIONS = frozenset({"bricks", "rounds", "sampling", "image_max_side"})
+
+
+class BuildRecord(Record):
+    """A monitored build as ``episodes.jsonl`` holds it: its index, the monitor's identity,
+    the rates (``metrics``) and the :class:`.build.BuildResult` (every check as ``events``)."""
+
+    episode: StrictInt
+    events: list[dict[str, Any]] = []
+
+    @model_validator(mode="before")
+    @classmethod
+    def _checks_were_steps(cls, value: Any) -> Any:
+        """Records before builds had a layout of their own kept their checks as ``steps``."""
+        if isinstance(value, dict) and "events" not in value and "steps" in value:
+            value = {k: v for k, v in value.items() if k != "steps"} | {"events": value["steps"]}
+        return value
+
+    @property
+    def key(self) -> int:
+        return self.episode
+
+    def result(self) -> "BuildResult":
+        from .build import BuildResult
+
+        return BuildResult.model_validate(self.model_dump(exclude_none=True))
 
 
 @dataclass(frozen=True)
@@ -84,7 +111,7 @@ class BuildKind:
     """Monitored builds: completed, injected failure detected and recovered, false alarms."""
 
     name = "build"
-    record = EpisodeRecord
+    record = BuildRecord
     options = BUILD_OPTIONS
     metrics = (
         Metric("completed", "rate"), Metric("detection", "rate"), Metric("recovered", "rate"),
@@ -135,9 +162,10 @@ class BuildKind:
                                      f"seed {r.get('seed')}, this run expects {job.seed}")
 
     def summarize(self, plan: CellPlan, records: list[dict[str, Any]]) -> dict[str, Any]:
-        from .build import result_of, summarize_builds
+        from .build import summarize_builds
 
-        return {**plan.meta, **summarize_builds([result_of(r) for r in records])}
+        return {**plan.meta,
+                **summarize_builds([BuildRecord.model_validate(r).result() for r in records])}
 
 
 BUILD = BuildKind()
