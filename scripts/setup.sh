@@ -29,6 +29,12 @@ if [ ! -f "$stamp" ] || [ pyproject.toml -nt "$stamp" ]; then
   spec="."
   [ -n "$extras" ] && spec=".[${extras}]"
   .venv/bin/python -m pip install --quiet --disable-pip-version-check -e "$spec"
+  case ",$extras," in
+    # openpi-client pins numpy<2, which MuJoCo's numpy 2 cannot meet; its wire format
+    # (msgpack_numpy) runs on numpy 2 with the [openpi] extra's msgpack and websockets
+    *,openpi,*) .venv/bin/python -m pip install --quiet --disable-pip-version-check \
+                  --no-deps "openpi-client==0.1.2" ;;
+  esac
   touch "$stamp"
 fi
 .venv/bin/recovlm fetch-assets >/dev/null

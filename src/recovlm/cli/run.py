@@ -36,6 +36,7 @@ def run_cmd(
     cache_mode: str = typer.Option("use", help="Cache mode: use | refresh | replay (replay never calls the model)"),
     openvla_url: Optional[str] = typer.Option(None, help="OpenVLA server URL for --policy openvla (deploy.py)"),
     unnorm_key: Optional[str] = typer.Option(None, help="OpenVLA action un-normalization key (default bridge_orig)"),
+    openpi_url: Optional[str] = typer.Option(None, help="openpi policy server for --policy openpi (scripts/serve_policy.py: pi0, pi0.5), ws://HOST:PORT"),
     image_max_side: Optional[int] = typer.Option(None, help="Longest image side sent to the model, pixels (0 keeps the size; default 768)"),
     timeout: Optional[float] = typer.Option(None, help="Seconds per model/OpenVLA request (default 120 for API models, 60 for OpenVLA); retries stop within the --retry-budget"),
     retry_budget: Optional[float] = typer.Option(None, help=RETRY_BUDGET_HELP),
@@ -56,7 +57,6 @@ def run_cmd(
     variation = check_variation(variation)
     model = model_options(spec=vlm, base_url=base_url, cache=cache, cache_mode=cache_mode,
                           timeout=timeout, image_max_side=image_max_side, retry_budget=retry_budget)
-    check_base_url(openvla_url, "--openvla-url")
     on_robot = check_robot_run(task, robot, variation)
     check_suite_flags(task, judge=judge, repeats=repeats, sampling=sampling, seed=seed,
                       episodes=episodes, log=log)
@@ -77,7 +77,7 @@ def run_cmd(
     else:
         run_motion(task, policy, strategy, model, episodes=10 if episodes is None else episodes,
                    seed=seed, out=out, resume=resume, frames=frames, openvla_url=openvla_url,
-                   unnorm_key=unnorm_key, variation=variation, robot=robot,
+                   unnorm_key=unnorm_key, openpi_url=openpi_url, variation=variation, robot=robot,
                    confirm=confirm_episodes, log=log)
 
 
@@ -119,7 +119,8 @@ def check_robot_run(task: str, robot: Optional[str], variation: str) -> bool:
 
 def run_motion(task: str, policy: str, strategy: Optional[str], model, *, episodes: int,
                seed: int, out: Path, resume: bool, frames: bool, openvla_url: Optional[str],
-               unnorm_key: Optional[str], variation: str = "clean",
+               unnorm_key: Optional[str], openpi_url: Optional[str] = None,
+               variation: str = "clean",
                robot: Optional[str] = None, confirm: bool = False,
                log: Optional[str] = None) -> None:
     """``recovlm run`` for a motion task: build the policy and the episode source (the
@@ -127,7 +128,9 @@ def run_motion(task: str, policy: str, strategy: Optional[str], model, *, episod
     ``log`` tracker), print the summary."""
     if episodes <= 0:
         fail(f"--episodes must be a positive number, got {episodes}")
-    options = {"strategy": strategy, "openvla_url": openvla_url, "unnorm_key": unnorm_key}
+    check_base_url(openvla_url, "--openvla-url")
+    options = {"strategy": strategy, "openvla_url": openvla_url, "unnorm_key": unnorm_key,
+               "openpi_url": openpi_url}
     if robot is None:
         run = open_sim_run(task, policy, model, options, seed, variation)
     else:

@@ -36,6 +36,7 @@ def bench_cmd(
     cache: Optional[Path] = typer.Option(None, help="VLM response cache file (SQLite)"),
     cache_mode: Optional[str] = typer.Option(None, help="use | refresh | replay"),
     openvla_url: Optional[str] = typer.Option(None, help="OpenVLA server URL for openvla cells"),
+    openpi_url: Optional[str] = typer.Option(None, help="openpi policy server (ws://HOST:PORT) for openpi cells"),
     timeout: Optional[float] = typer.Option(None, help="Seconds per model/OpenVLA request (model and openvla cells)"),
     retry_budget: Optional[float] = typer.Option(None, help=RETRY_BUDGET_HELP),
     executor: Optional[str] = typer.Option(None, help="Where episodes run: local (worker processes here) | ray (a Ray cluster; pip install 'recovlm\\[ray]'); default: the config's executor, else local"),
@@ -55,9 +56,8 @@ def bench_cmd(
 
     accept_provenance_changes(accept_provenance)
     check_bench_counts(workers, max_concurrency, rpm, tpm, quiet, verbose)
-    overrides = dict(episodes=episodes, seed=seed, seeds=parse_ints(seeds, "--seeds"),
-                     **{k: split_list(v) for k, v in (("strategies", strategies), ("models", models),
-                                                  ("variation", variation))})
+    overrides = dict(episodes=episodes, seed=seed, seeds=parse_ints(seeds, "--seeds"), **{
+        k: split_list(v) for k, v in (("strategies", strategies), ("models", models), ("variation", variation))})
     plan = load_bench_plan(config, tasks, policies, base_url, openvla_url, wording, judge, overrides)
     # the command line's transport, the config's cache filling in where it says none
     transport = model_options(base_url=base_url, cache=cache or plan.config.cache,
@@ -70,8 +70,8 @@ def bench_cmd(
     from recovlm.eval.options import BenchOptions
 
     opts = BenchOptions(workers=workers, max_concurrency=max_concurrency, rpm=rpm, tpm=tpm,
-                        resume=resume, save_frames=frames, model=transport,
-                        openvla_url=openvla_url, executor=executor, address=address)
+                        resume=resume, save_frames=frames, model=transport, openvla_url=openvla_url,
+                        openpi_url=openpi_url, executor=executor, address=address)
     tracker = open_tracker(log, out, plan.config.name, {"config": str(plan.source), **opts.as_json()})
     print_sweep_result(run_sweep(plan, out, opts, tracker), out, "quiet" if quiet else
                        "verbose" if verbose else "summary")

@@ -59,7 +59,8 @@ MAX_CELLS = 10_000
 MAX_JOBS = 1_000_000
 #: group ``options`` for motion cells (passed to recovlm.policies.factory.make_policy)
 MOTION_OPTIONS = frozenset({"image_max_side", "prompt_dir", "params", "scale", "unnorm_key",
-                            "openvla_url", "timeout", "cache", "cache_mode", "base_url"})
+                            "openvla_url", "openpi_url", "replan_steps", "timeout", "cache",
+                            "cache_mode", "base_url"})
 #: group ``options`` for the task-level suites (recovlm.tasklevel.kind)
 TASK_LEVEL_OPTIONS = frozenset({"structure_sets", "failures", "replan_rounds", "image_max_side",
                                 "judge", "repeats", "sampling"})

@@ -29,6 +29,7 @@ class BenchOptions:
     #: model): base URL, cache and mode, timeout (VLM and OpenVLA cells), retry budget
     model: ModelOptions = field(default_factory=ModelOptions)
     openvla_url: str | None = None
+    openpi_url: str | None = None  # the openpi policy server of openpi cells (ws://)
     executor: str | None = None  # local | ray; None: the config decides, else local
     address: str | None = None  # the Ray cluster (None: start one here; auto; ray://...)
 

@@ -16,7 +16,7 @@ from recovlm.eval.runner import run_identity
 
 #: group options that change how a cell is run but not its answers: not part of its identity
 TRANSPORT_OPTIONS = frozenset({"timeout", "cache", "cache_mode", "base_url", "openvla_url",
-                               "retry_budget"})
+                               "openpi_url", "retry_budget"})
 
 
 def cell_endpoint(cell: Cell, opts: BenchOptions, cfg_base_url: str | None) -> str | None:
@@ -68,7 +68,9 @@ def policy_options(cell: Cell, opts: BenchOptions, cfg_defaults: dict[str, Any])
                 out[name] = str(value)
     if cell.policy == "openvla" and opts.openvla_url:
         out["openvla_url"] = opts.openvla_url
-    if cell.model is not None or cell.policy == "openvla":
+    if cell.policy == "openpi" and opts.openpi_url:
+        out["openpi_url"] = opts.openpi_url
+    if cell.model is not None or cell.policy in ("openvla", "openpi"):
         for name in ("timeout", "retry_budget"):
             if getattr(transport, name) is not None:
                 out[name] = getattr(transport, name)

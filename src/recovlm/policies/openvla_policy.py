@@ -48,6 +48,22 @@ def instruction_for(task: MotionTask) -> str:
     return f"move {b.tool} to {b.target}"
 
 
+def map_delta_action(action: np.ndarray, obs: Observation, task: MotionTask, scale: float,
+                     rotation: np.ndarray) -> dict[str, Any]:
+    """An end-effector delta ``[dx, dy, dz, droll, dpitch, dyaw, ...]`` (metres, radians; the
+    robot base frame) -> this task's move: ``scale * rotation @ [dx, dy, dz]`` clipped to the
+    step size on the axes the task moves, or for a rotation task ``dyaw`` in degrees, clipped
+    likewise (the VLA policies, OpenVLA's and openpi's, share it)."""
+    a = np.asarray(action, float)
+    size = obs.step_size
+    if obs.step_unit == "deg":
+        yaw = float(np.clip(np.rad2deg(a[5] if a.size > 5 else 0.0) * scale, -size, size))
+        return {"yaw_deg": yaw}
+    move = scale * numerics.matmul(rotation, a[:3])
+    move = np.clip(move, -size, size) * task.movable_axes()
+    return {"move_m": tuple(float(v) for v in move)}
+
+
 class OpenVLAPolicy:
     id = "openvla"
     strategy = None
@@ -71,14 +87,7 @@ class OpenVLAPolicy:
 
     def map_action(self, action: np.ndarray, obs: Observation) -> dict[str, Any]:
         """The 7-vector -> this task's move (before the task's clipping), documented above."""
-        a = np.asarray(action, float)
-        size = obs.step_size
-        if obs.step_unit == "deg":
-            yaw = float(np.clip(np.rad2deg(a[5]) * self.scale, -size, size))
-            return {"yaw_deg": yaw}
-        move = self.scale * numerics.matmul(self.rotation, a[:3])
-        move = np.clip(move, -size, size) * self.task.movable_axes()
-        return {"move_m": tuple(float(v) for v in move)}
+        return map_delta_action(action, obs, self.task, self.scale, self.rotation)
 
     def act(self, obs: Observation) -> Decision:
         image = obs.images[self.camera]
