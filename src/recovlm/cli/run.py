@@ -21,7 +21,7 @@ from recovlm.cli.show import print_summary
 @app.command("run")
 def run_cmd(
     task: str = typer.Argument(..., help="Task id (see `recovlm tasks`)"),
-    policy: str = typer.Option("reference", help="reference | vlm | openvla"),
+    policy: str = typer.Option("reference", help="reference | vlm | openvla | openpi | scripted (the reference with seeded failures, for --monitor)"),
     strategy: Optional[str] = typer.Option(None, help="Prompt strategy: original | relative | decomposed | full"),
     wording: Optional[str] = typer.Option(None, help=WORDING_HELP),
     vlm: Optional[str] = typer.Option(None, help="VLM spec BACKEND:MODEL, e.g. openai:gpt-4o"),
@@ -37,6 +37,7 @@ def run_cmd(
     openvla_url: Optional[str] = typer.Option(None, help="OpenVLA server URL for --policy openvla (deploy.py)"),
     unnorm_key: Optional[str] = typer.Option(None, help="OpenVLA action un-normalization key (default bridge_orig)"),
     openpi_url: Optional[str] = typer.Option(None, help="openpi policy server for --policy openpi (scripts/serve_policy.py: pi0, pi0.5), ws://HOST:PORT"),
+    monitor: Optional[str] = typer.Option(None, help="Motion tasks: watch --policy with a monitor, vlm (the --vlm corrector's advice) | oscillation (no model) | none; on a failure the corrector (--vlm, --strategy; else the reference) takes over"),
     image_max_side: Optional[int] = typer.Option(None, help="Longest image side sent to the model, pixels (0 keeps the size; default 768)"),
     timeout: Optional[float] = typer.Option(None, help="Seconds per model/OpenVLA request (default 120 for API models, 60 for OpenVLA); retries stop within the --retry-budget"),
     retry_budget: Optional[float] = typer.Option(None, help=RETRY_BUDGET_HELP),
@@ -63,13 +64,11 @@ def run_cmd(
     strategy = worded(strategy, wording, "decomposed" if task in SUITES else "full", policy)
     if task == "lego-build" and not on_robot:  # monitored builds: recovlm.tasklevel.build
         from recovlm.tasklevel.cli import run_lego_build
-
         run_lego_build(policy=policy, strategy=strategy, model=model, episodes=episodes,
                        seed=seed, out=out, resume=resume, rounds=replan_rounds,
                        sampling=sampling, variation=variation, console=console, fail=fail)
     elif task in SUITES and not on_robot:  # task-level suites: recovlm.tasklevel
         from recovlm.tasklevel.cli import run_tasklevel
-
         run_tasklevel(task, policy=policy, strategy=strategy, model=model, episodes=episodes,
                       out=out, resume=resume, console=console, fail=fail, seed=seed,
                       replan_rounds=replan_rounds, judge=judge, repeats=repeats,
@@ -78,7 +77,7 @@ def run_cmd(
         run_motion(task, policy, strategy, model, episodes=10 if episodes is None else episodes,
                    seed=seed, out=out, resume=resume, frames=frames, openvla_url=openvla_url,
                    unnorm_key=unnorm_key, openpi_url=openpi_url, variation=variation, robot=robot,
-                   confirm=confirm_episodes, log=log)
+                   confirm=confirm_episodes, log=log, monitor=monitor)
 
 
 def check_suite_flags(task: str, *, seed: int = 0, episodes: Optional[int] = None,
@@ -120,7 +119,7 @@ def check_robot_run(task: str, robot: Optional[str], variation: str) -> bool:
 def run_motion(task: str, policy: str, strategy: Optional[str], model, *, episodes: int,
                seed: int, out: Path, resume: bool, frames: bool, openvla_url: Optional[str],
                unnorm_key: Optional[str], openpi_url: Optional[str] = None,
-               variation: str = "clean",
+               variation: str = "clean", monitor: Optional[str] = None,
                robot: Optional[str] = None, confirm: bool = False,
                log: Optional[str] = None) -> None:
     """``recovlm run`` for a motion task: build the policy and the episode source (the
@@ -132,7 +131,7 @@ def run_motion(task: str, policy: str, strategy: Optional[str], model, *, episod
     options = {"strategy": strategy, "openvla_url": openvla_url, "unnorm_key": unnorm_key,
                "openpi_url": openpi_url}
     if robot is None:
-        run = open_sim_run(task, policy, model, options, seed, variation)
+        run = open_sim_run(task, policy, model, {**options, "monitor": monitor}, seed, variation)
     else:
         from recovlm.robot.cli import open_robot_run
 
@@ -161,6 +160,7 @@ def open_sim_run(task: str, policy: str, model, options: dict, seed: int,
     unnorm_key = options["unnorm_key"] if policy == "openvla" else None
     identity = run_identity(meta, seed, {"image_max_side": model.image_max_side,
                                          "unnorm_key": unnorm_key,
+                                         "monitor": options.get("monitor"),
                                          # clean: no entry, so runs made before levels resume
                                          "variation": None if variation == "clean" else variation},
                             strategy=getattr(pol, "spec", None))

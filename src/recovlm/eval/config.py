@@ -60,7 +60,7 @@ MAX_JOBS = 1_000_000
 #: group ``options`` for motion cells (passed to recovlm.policies.factory.make_policy)
 MOTION_OPTIONS = frozenset({"image_max_side", "prompt_dir", "params", "scale", "unnorm_key",
                             "openvla_url", "openpi_url", "replan_steps", "timeout", "cache",
-                            "cache_mode", "base_url"})
+                            "cache_mode", "base_url", "monitor", "failure", "fail_rate"})
 #: group ``options`` for the task-level suites (recovlm.tasklevel.kind)
 TASK_LEVEL_OPTIONS = frozenset({"structure_sets", "failures", "replan_rounds", "image_max_side",
                                 "judge", "repeats", "sampling"})
@@ -164,9 +164,10 @@ class Cell:
 
     @property
     def meta(self) -> dict[str, Any]:
+        monitor = dict(self.options).get("monitor")  # a watched policy's (else no entry)
         return {"task": self.task, "policy": self.policy, "strategy": self.strategy,
                 "model": self.model, "group": self.group, "table": self.table, "cell": self.key,
-                "variation": self.variation}
+                "variation": self.variation, **({"monitor": monitor} if monitor else {})}
 
 
 def _slug(text: str) -> str:
@@ -328,7 +329,9 @@ def _group_cells(cfg: BenchConfig, g: Group, gi: int, only_tasks: list[str] | No
     episodes = g.episodes or cfg.episodes
     for t in g.tasks:
         for p in g.policies:
-            takes_model = p in MODEL_POLICIES
+            # a watched policy's cells take the group's models and strategies: its corrector's
+            takes_model = p in MODEL_POLICIES or (g.options.get("monitor") is not None
+                                                  and any(m is not None for m in g.models))
             for s in (g.worded_strategies() if takes_model else [None]):
                 for m in (g.models if takes_model else [None]):
                     for seed, level in ((sd, lv) for sd in seeds

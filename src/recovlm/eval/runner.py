@@ -131,7 +131,8 @@ def run_episode(task: MotionTask, policy: Policy, seed: int, frames_dir: Path | 
             "queries": decision.queries, "frames": frames,
         })
         metric_rows.append(outcome.metrics)
-    final = task.metrics()
+    final = task.metrics() | (policy.episode_metrics(steps, start_metrics)  # a monitor's
+                              if hasattr(policy, "episode_metrics") else {})
     return {
         "task": task.id, "policy": policy.id, "strategy": policy.strategy,
         "model": getattr(policy, "model_name", None), "seed": seed,

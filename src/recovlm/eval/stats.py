@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 
 RATE_METRICS = {"success", "detection", "analysis", "planning", "false_alarm", "recovered",
-                "agreement"}
+                "agreement", "failure_injected"}
 
 
 def wilson(successes: int, n: int, z: float = 1.959964) -> tuple[float, float]:

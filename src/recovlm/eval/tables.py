@@ -98,6 +98,11 @@ class CellData:
         return self.summary.get("variation") or "clean"
 
     @property
+    def monitor(self) -> str | None:
+        """The monitor watching the cell's policy (:mod:`recovlm.policies.monitored`), if any."""
+        return self.summary.get("monitor")
+
+    @property
     def label(self) -> str:
         parts = [self.policy]
         if self.strategy:
@@ -226,7 +231,8 @@ def table_one(cells: list[CellData]) -> Table:
     motion = [c for c in cells if c.task in {v["task"] for v in cols.values()}]
     groups: dict[tuple, dict[str, CellData]] = {}
     for c in motion:
-        groups.setdefault((c.policy, c.base_strategy, c.model, c.wording, c.variation),
+        policy = f"{c.policy} watched by {c.monitor}" if c.monitor else c.policy
+        groups.setdefault((policy, c.base_strategy, c.model, c.wording, c.variation),
                           {})[c.task] = c
     rows, long = [], []
     level_order = {"clean": 0, "mild": 1, "hard": 2}
@@ -234,7 +240,9 @@ def table_one(cells: list[CellData]) -> Table:
             groups.items(), key=lambda kv: (*(str(x) for x in kv[0][:4]),
                                             level_order.get(kv[0][4], 9))):
         label = " ".join(x for x in (policy, strategy, model) if x)
-        if str(model).startswith("literal"):  # the ceiling of the words, not a model
+        if str(model).startswith("literal") and " watched by " in policy:
+            label = f"{policy} (corrector: {strategy}, literal answerer)"
+        elif str(model).startswith("literal"):  # the ceiling of the words, not a model
             label = f"ceiling of the words ({strategy}, literal answerer)"
         if level != "clean":
             label = f"{label} [{level}]"
@@ -648,10 +656,36 @@ def table_other_kinds(cells: list[CellData]) -> list[Table]:
     return tables
 
 
+#: a monitor's columns (:meth:`recovlm.policies.monitored.MonitoredPolicy.episode_metrics`)
+MONITOR_COLUMNS = ("failure_injected", "detection", "false_alarm", "detection_delay_steps",
+                   "recovered", "model_calls")
+
+
+def table_monitors(cells: list[CellData]) -> list[Table]:
+    """A row per watched cell: how often a failure came, was seen, was a false alarm, how
+    late it was seen and whether the corrector undid it; none when no cell is watched."""
+    watched = [c for c in cells if "failure_injected" in c.summary.get("metrics", {})]
+    if not watched:
+        return []
+    header = ["cell", "base policy", "monitor", "corrector", "episodes", "failures injected",
+              "detected", "false alarms", "delay (steps)", "recovered", "model calls / episode"]
+    rows = [[c.key, c.policy, c.monitor or "-",
+             " ".join(x for x in (c.strategy, c.model) if x) or "reference",
+             str(c.summary.get("episodes", len(c.records))),
+             *(fmt_metric(n, c.summary["metrics"].get(n)) for n in MONITOR_COLUMNS)]
+            for c in watched]
+    notes = ["Detected: of the episodes with a failure injected, an alarm at or after its step. "
+             "False alarms: an alarm before any failure (of every episode). Delay: steps from "
+             "the failure to the alarm. Recovered: after the takeover the task's headline "
+             "metric ended better than at the alarm (a grasp: succeeded)."]
+    return [Table("table_monitors", "Monitors: failures injected, detected and recovered",
+                  header, rows, notes)]
+
+
 def all_tables(root: Path) -> list[Table]:
     cells = load_cells(root)
     return [table_one(cells), table_two(cells), table_three(cells), table_costs(cells),
-            *table_other_kinds(cells)]
+            *table_monitors(cells), *table_other_kinds(cells)]
 
 
 def write_tables(root: Path) -> list[Table]:

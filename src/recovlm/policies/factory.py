@@ -45,12 +45,14 @@ def _known_options() -> list[str]:
     return sorted(names | set(MODEL_OPTION_KEYS))
 
 
-def make_policy(policy_id: str, *, model: ModelOptions | None = None, **options: Any
-                ) -> "Policy":
+def make_policy(policy_id: str, *, model: ModelOptions | None = None,
+                monitor: str | None = None, **options: Any) -> "Policy":
     """The policy ``policy_id`` built with ``options`` (see the module docstring).
 
     The model options come either as ``model`` or loose (``vlm``, ``base_url``, ``cache``,
-    ``cache_mode``, ``timeout``, ``image_max_side``, ``retry_budget``), not both."""
+    ``cache_mode``, ``timeout``, ``image_max_side``, ``retry_budget``), not both. ``monitor``
+    (vlm | oscillation | none): the policy watched by that monitor, the model's VLM policy
+    (``strategy``) or the reference taking over on a failure (:mod:`.monitored`)."""
     build = POLICIES.get(policy_id)
     loose, rest = ModelOptions.split(options)
     if model is None:
@@ -58,6 +60,15 @@ def make_policy(policy_id: str, *, model: ModelOptions | None = None, **options:
     elif loose != ModelOptions():
         raise TypeError("make_policy: pass the model options as model=ModelOptions(...) or as "
                         "keywords, not both")
+    if monitor is not None:
+        from recovlm.policies.monitored import check_monitor, watched
+
+        check_monitor(monitor, model)
+        strategy = rest.pop("strategy", None)
+        base = make_policy(policy_id, model=model, **rest)
+        corrector = (make_policy("vlm", model=model, task=rest.get("task"), strategy=strategy)
+                     if model.spec is not None else make_policy("reference"))
+        return watched(base, monitor, corrector)
     accepted = policy_parameters(policy_id)
     known: list[str] = []
     for name in list(rest):
