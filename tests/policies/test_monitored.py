@@ -123,9 +123,9 @@ def test_a_sweep_runs_watched_cells_and_tables_them(tmp_path):
     assert "| scripted watched by oscillation |" in t1
     assert "| scripted watched by vlm (corrector: full, literal answerer) |" in t1
     rows = [r for r in (tmp_path / "o" / "table_monitors.md").read_text().splitlines()
-            if r.startswith("| target-reach__scripted")]
+            if r.startswith("| target-reach__scripted+monitor=")]
     assert len(rows) == 2 and "| oscillation | reference |" in rows[0]
     assert "| vlm | full literal: |" in rows[1]
-    rec = json.loads((tmp_path / "o" / "target-reach__scripted__full__literal" / "episodes.jsonl")
-                     .read_text().splitlines()[0])
+    cell = tmp_path / "o" / "target-reach__scripted+monitor=vlm__full__literal"
+    rec = json.loads((cell / "episodes.jsonl").read_text().splitlines()[0])
     assert rec["monitor"] == "vlm" and "false_alarm" in rec["metrics"]

@@ -149,7 +149,9 @@ class Cell:
         strategy = self.strategy or "-"
         if strategy.lower().endswith((".yaml", ".yml")):  # a strategy file: its path, slugged
             strategy = _slug(strategy)
-        parts = [self.task, self.policy, strategy, _slug(self.model) if self.model else "-"]
+        monitor = dict(self.options).get("monitor")  # a watched policy: its own cell
+        policy = f"{self.policy}+monitor={monitor}" if monitor else self.policy
+        parts = [self.task, policy, strategy, _slug(self.model) if self.model else "-"]
         if self.multi_seed:
             parts.append(f"seed{self.seed}")
         if self.variation != "clean":  # clean cells keep the folder names they always had
