@@ -50,7 +50,7 @@ def test_the_kinds_list_what_the_project_ships():
     assert set(TASKS.names()) == {"target-reach", "target-reach-wide", "rotation", "rotation-wrist",
                                   "lego-assembly", "grasp-1d", "grasp-2d", "grasp-3d",
                                   "grasp-1d-tape", "grasp-2d-tape", "grasp-3d-tape"}
-    assert POLICIES.names() == ["openpi", "openvla", "reference", "scripted", "vlm"]
+    assert POLICIES.names() == ["openpi", "openvla", "pivot", "reference", "scripted", "vlm"]
     assert BACKENDS.names() == ["anthropic", "hf", "literal", "literal-limited", "openai"]
 
 

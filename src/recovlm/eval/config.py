@@ -43,7 +43,9 @@ from recovlm.skills.failures import SUITES
 
 TASK_LEVEL_SUITES = tuple(SUITES)  # the failure table's suites (skills/failure_types.yaml)
 #: policies that take a strategy and a model spec
-MODEL_POLICIES = ("vlm",)
+MODEL_POLICIES = ("vlm", "pivot")
+#: the policies a prompt strategy applies to (PIVOT has its own prompt)
+STRATEGY_POLICIES = ("vlm",)
 
 
 class ConfigError(ValueError):
@@ -332,9 +334,10 @@ def _group_cells(cfg: BenchConfig, g: Group, gi: int, only_tasks: list[str] | No
     for t in g.tasks:
         for p in g.policies:
             # a watched policy's cells take the group's models and strategies: its corrector's
-            takes_model = p in MODEL_POLICIES or (g.options.get("monitor") is not None
-                                                  and any(m is not None for m in g.models))
-            for s in (g.worded_strategies() if takes_model else [None]):
+            watched = g.options.get("monitor") is not None and any(m is not None for m in g.models)
+            takes_model = p in MODEL_POLICIES or watched
+            worded = p in STRATEGY_POLICIES or watched
+            for s in (g.worded_strategies() if worded else [None]):
                 for m in (g.models if takes_model else [None]):
                     for seed, level in ((sd, lv) for sd in seeds
                                         for lv in (g.variation or [cfg.variation])):

@@ -95,6 +95,8 @@ def motion_row(c: Cell, max_side: int, output_tokens_per_query: int,
     if c.policy == "openvla":  # one request with one image per step
         n = steps * c.episodes
         return CellEstimate(c.key, "openvla", c.episodes, steps, n, n, 0, 0, 0.0, **parts)
+    if c.policy == "pivot":
+        return pivot_row(c, steps, max_side, parts)
     shapes = first_step_queries(c.task, c.strategy, max_side)
     per_step_in = sum(x.input_tokens + (output_tokens_per_query if x.uses_analysis else 0)
                       for x in shapes)
@@ -102,6 +104,22 @@ def motion_row(c: Cell, max_side: int, output_tokens_per_query: int,
     n_img = sum(x.images for x in shapes) * steps * c.episodes
     inp = per_step_in * steps * c.episodes
     outp = n_q * output_tokens_per_query
+    return CellEstimate(c.key, c.model, c.episodes, steps, n_q, n_img, inp, outp,
+                        list_price_cost(c.model, inp, outp), **parts)
+
+
+def pivot_row(c: Cell, steps: int, max_side: int, parts: dict[str, Any]) -> CellEstimate:
+    """PIVOT: at most its iterations of calls a step, each with every camera's image twice
+    (as it is, with the candidates), tokens as the full strategy's images cost; a short
+    JSON answer."""
+    from recovlm.policies.pivot import ITERATIONS
+    from recovlm.tasks.registry import get_task_class
+
+    shapes = first_step_queries(c.task, "full", max_side)
+    per_image = sum(x.input_tokens for x in shapes) / max(1, sum(x.images for x in shapes))
+    n_q = ITERATIONS * steps * c.episodes
+    n_img = 2 * len(get_task_class(c.task).cameras) * n_q
+    inp, outp = int(per_image * n_img), 10 * n_q
     return CellEstimate(c.key, c.model, c.episodes, steps, n_q, n_img, inp, outp,
                         list_price_cost(c.model, inp, outp), **parts)
 

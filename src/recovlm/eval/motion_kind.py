@@ -141,8 +141,8 @@ class MotionKind:
 
     def estimate(self, cell: "Cell", max_side: int, output_tokens_per_query: int,
                  parts: dict[str, Any]) -> Any:
-        """The dry run's row of a model cell (VLM, OpenVLA); None for the others."""
-        if cell.policy not in ("vlm", "openvla"):
+        """The dry run's row of a model cell (VLM, PIVOT, OpenVLA); None for the others."""
+        if cell.policy not in ("vlm", "pivot", "openvla"):
             return None
         from recovlm.eval.estimate import motion_row
         return motion_row(cell, max_side, output_tokens_per_query, parts)

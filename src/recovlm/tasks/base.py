@@ -325,6 +325,17 @@ class MotionTask(ABC):
             return delta, []
         return target - here, ["move cut at the workspace limit"]
 
+    #: the body that is the tool (the held cube, the held brick), for :meth:`tool_point`
+    tool_body: ClassVar[str | None] = None
+
+    def tool_point(self, camera: str) -> np.ndarray:
+        """The world point of the tool as ``camera`` shows it (a candidate move of PIVOT is
+        drawn from it, :mod:`recovlm.policies.pivot`); a task that moves a tool says which."""
+        if self.tool_body is None:
+            raise NotImplementedError(f"{self.id}: no tool point (set tool_body or override "
+                                      "tool_point)")
+        return self.world.body_pos(self.tool_body)
+
     def movable_axes(self) -> np.ndarray:
         """World axes this task's actions can move along (others are held fixed)."""
         axes = np.zeros(3)

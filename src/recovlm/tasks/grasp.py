@@ -375,6 +375,10 @@ class GraspTask(DetectorBoxTask):
         top = w.project(TOP_CAMERA.name, points[TOP_CAMERA.name]) - 0.5
         return np.array([side[0] + DRAWN_MARKER_HALF_PX[SIDE_CAMERA.name][0] + 1, side[1], top[0]])
 
+    def tool_point(self, camera: str) -> np.ndarray:
+        """The point each view's red marker is drawn on (the tool, as the prompts name it)."""
+        return self._marker_points()[camera]
+
     def marker_px(self, cam: str) -> tuple[int, int]:
         """The pixel (column, row) the drawn marker of ``cam`` is centred on now."""
         u, v = self.world.project(cam, self._marker_points()[cam])

@@ -109,6 +109,7 @@ SIDE_CAMERA = CameraSpec("side", pos=(_TX, _TY + 0.20, HOVER_CENTER_Z + 0.02),
 @register_task
 class LegoAssembly(MotionTask):
     id = "lego-assembly"
+    tool_body = "brick"
     title = "Lego Assembly"
     gym_id = "recovlm/LegoAssembly-v0"
     protocol = MotionProtocol(actions=("up", "down", "left", "right"), max_steps=20,

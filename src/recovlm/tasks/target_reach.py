@@ -120,6 +120,7 @@ class TargetReachWide(MotionTask):
     covers fully. Kept by name (``target-reach-wide``) beside the paper's geometry."""
 
     id = "target-reach-wide"
+    tool_body = "cube"
     gym_id = "recovlm/TargetReachWide-v0"
     title = "Target Reach (wide goal)"
     protocol = MotionProtocol(actions=("up", "down", "forward", "backward"), max_steps=20,

@@ -623,6 +623,8 @@ class LiteralClient:
         if not any(opts for _, opts in blocks):
             blocks = self._axis_blocks(reading.first_question)
         out: dict[str, Any] = {}
+        if "choice" in fields:  # PIVOT: numbered candidates drawn on the images
+            return {"choice": self._pivot(reading)}
         if {"dx", "dy", "dz"} <= set(fields) or "dyaw_deg" in fields or "amount" in fields:
             raise LiteralReadError("the literal answerer reads discrete options only")
         if "action" in fields:
@@ -648,6 +650,48 @@ class LiteralClient:
         if "analysis" in fields:
             out["analysis"] = self._free_text(reading)[:300]
         return out
+
+    def _pivot(self, reading: _Reading) -> int:
+        """The candidate whose circle leaves the tool nearest its goal, over every direction
+        the question lists: each goal read as an ``aligned`` definition is (the words say) a
+        point of the target in a camera's image; the tool's point there is its centre moved to
+        the circle (its edge as far from the centre as it is now). Circles and their numbers
+        are read in that camera's ``_candidates`` image."""
+        cost: dict[int, float] = {}
+        seen: list[set[int]] = []  # the numbers read for each goal (all of them count)
+        goals = re.findall(r"^\s*\d+\.\s*[\w/-]+: (.+)$", reading.question, flags=re.M)
+        for text in goals:
+            hit = _ALIGNED.search(text)
+            if hit is None:
+                continue
+            views = [c for c in reading.images if not c.endswith("_candidates")]
+            try:
+                cam, clean = reading.image_for(hit.group("where"))
+            except LiteralReadError:  # "in the image": the one camera's, as it is
+                if len(views) != 1:
+                    raise
+                cam, clean = views[0], reading.images[views[0]]
+            drawn = reading.images.get(f"{cam}_candidates")
+            if drawn is None:
+                raise LiteralReadError(f"no image of the {cam} camera with the candidates")
+            tool = reading.find(clean, hit.group("tool"))
+            target = reading.find(clean, hit.group("target"))
+            rows = hit.group("rel") == "the same height as" or hit.group("side") in ("above", "below")
+            axis = 1 if rows else 0
+            goal = float(_point(target, hit.group("gp"))[axis])
+            scale = reading.px_per_cm(clean, axis)
+            if hit.group("gap"):
+                sign = 1.0 if hit.group("side") in ("left of", "above") else -1.0
+                goal -= sign * float(hit.group("gap")) * scale
+            edge = float((_point(tool, hit.group("tp")) - tool.center)[axis])
+            circles = _numbered_circles(drawn)
+            seen.append(set(circles))
+            for n, centre in circles.items():
+                cost[n] = cost.get(n, 0.0) + abs(goal - (centre[axis] + edge)) / scale
+        everywhere = set.intersection(*seen) if seen else set()
+        if not everywhere:
+            raise LiteralReadError("no numbered candidate read in every image a goal is in")
+        return min(everywhere, key=lambda n: (cost[n], n))
 
     def _one_action(self, reading: _Reading, blocks) -> str:
         """A one-action query (``recovlm_relative``): its words define no tolerance for
@@ -676,6 +720,67 @@ _RELEASE_OPTION = re.compile(r"^\s*-\s*\((?P<word>left|right|upward|downward|for
 #: "(right for forward or left for backward)": the answer word the question gives each side
 _RELEASE_SIDE_WORD = re.compile(r"\b(?P<side>left|right|upward|downward) for (?P<word>\w+)")
 _COLOUR_THING = re.compile(r"\b(?P<c>red|green|blue|yellow) (?P<n>\w+)")
+
+
+def _numbered_circles(image: np.ndarray) -> dict[int, np.ndarray]:
+    """number -> centre of each magenta circle with a white number in ``image`` (PIVOT's
+    candidates): the magenta shapes filled (the number inside is part of its circle), less
+    what an opening removes (the thin lines joining them); the number is the digit whose
+    rendering matches the white inside."""
+    rgb = image[..., :3].astype(int)
+    pink = (rgb[..., 0] > 200) & (rgb[..., 2] > 200)  # magenta, white and the blend between
+    magenta = (pink & (rgb[..., 1] < 80)).astype(np.uint8)
+    white = (pink & (rgb[..., 1] >= 128)).astype(np.uint8)  # the number's strokes
+    filled = magenta.copy()
+    contours, _ = cv2.findContours(magenta, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    cv2.drawContours(filled, contours, -1, 1, thickness=cv2.FILLED)
+    disc = cv2.morphologyEx(filled, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
+    n_labels, labels, stats, centres = cv2.connectedComponentsWithStats(disc)
+    out: dict[int, np.ndarray] = {}
+    for i in range(1, n_labels):
+        x, y, w, h, area = stats[i]
+        if area < 50 or abs(w - h) > 4:  # not one whole circle (two touching, a fragment)
+            continue
+        cx, cy = centres[i]
+        strokes = white[y:y + h, x:x + w] & (labels[y:y + h, x:x + w] == i)
+        digit = _read_digit(strokes, (round(cx) - x, round(cy) - y))
+        if digit is not None:
+            out.setdefault(digit, np.array([cx, cy]))
+    return out
+
+
+def _read_digit(white: np.ndarray, centre: tuple[int, int]) -> int | None:
+    """The digit 1-9 whose rendering (PIL's default font, centred on ``centre``) best
+    matches ``white``; None when nothing is written there."""
+    if white.sum() < 3:
+        return None
+    h, w = white.shape
+    best, score = None, 0.0
+    for d in range(1, 10):
+        t = _digit_template(d, h, w, centre)
+        for dy in (-1, 0, 1):  # the number may sit a pixel off its circle's centroid
+            for dx in (-1, 0, 1):
+                s = np.roll(np.roll(t, dy, axis=0), dx, axis=1)
+                iou = float((s & white).sum()) / (float((s | white).sum()) or 1.0)
+                if iou > score:
+                    best, score = d, iou
+    return best if score > 0.45 else None
+
+
+_TEMPLATES: dict[tuple[int, int, int, tuple[int, int]], np.ndarray] = {}
+DIGIT_PX = 10  # the size PIVOT's numbers are written in (PIL's default font): the reader's font
+
+
+def _digit_template(d: int, h: int, w: int, centre: tuple[int, int]) -> np.ndarray:
+    key = (d, h, w, centre)
+    if key not in _TEMPLATES:
+        from PIL import Image, ImageDraw, ImageFont
+
+        im = Image.new("L", (w, h), 0)
+        ImageDraw.Draw(im).text(centre, str(d), fill=255, anchor="mm",
+                                font=ImageFont.load_default(size=DIGIT_PX))
+        _TEMPLATES[key] = (np.asarray(im) >= 128).astype(np.uint8)
+    return _TEMPLATES[key]
 
 
 def _release_answer(reading: _Reading) -> str | None:
