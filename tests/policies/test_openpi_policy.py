@@ -132,3 +132,18 @@ def test_bench_runs_openpi_cells_on_the_server_given(openpi_server, tmp_path):
     ep = json.loads((cell / "episodes.jsonl").read_text().splitlines()[0])
     assert ep["policy"] == "openpi" and ep["n_steps"] == 15
     assert len(openpi_server.observations) == 3
+
+
+def test_a_vla_over_openpi_watched_by_the_oscillation_detector(openpi_server):
+    """The stand-in's chunk moves forward only: the detector sees no reversal and no hold,
+    so the VLA keeps control (and its requests are the episode's model calls)."""
+    policy = make_policy("openpi", openpi_url=openpi_server.url, task="target-reach",
+                         monitor="oscillation")
+    task = make_task("target-reach", key_visual_elements=policy.visual_elements)
+    try:
+        rec = run_episode(task, policy, seed=3)
+    finally:
+        task.close()
+    assert rec["metrics"]["false_alarm"] == 0.0 and rec["metrics"]["failure_injected"] == 0.0
+    assert {s["decision"]["info"]["monitor"]["in_control"] for s in rec["steps"]} == {"base"}
+    assert rec["metrics"]["model_calls"] == len(openpi_server.observations) == 4
