@@ -169,6 +169,6 @@ def test_importing_recovlm_and_listing_names_imports_no_sdk():
     ''')
     assert got["heavy"] == [] and got["modules"] == []
     assert got["names"][0] == ["anthropic", "hf", "literal", "literal-limited", "openai"]
-    assert got["names"][1] == ["openvla", "reference", "vlm"]
+    assert got["names"][1] == ["openpi", "openvla", "pivot", "reference", "scripted", "vlm"]
     assert got["names"][2] == ["reference", "vlm"]
     assert "grasp-2d" in got["names"][3]

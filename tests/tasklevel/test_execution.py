@@ -2,6 +2,7 @@
 against the scene, and the physical outcome (R) agrees with the verifier's prediction."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -211,27 +212,37 @@ def test_workers_execute_the_same_plans_as_the_parent(tmp_path, trials_root):
         run_suite("lego-place", ReferencePolicy(), out=tmp_path / "z", workers=0, **kw)
 
 
-def test_report_shows_r_and_a_gif_of_the_executed_plan(tmp_path, trials_root):
+def test_report_shows_r_and_a_gif_of_the_executed_plan(tmp_path):
     import imageio.v3 as iio
 
     from recovlm.eval.report import write_report
     from recovlm.tasklevel.reference_recoverer import ReferencePolicy
 
     cell = tmp_path / "cell"
+    trials_root = tmp_path / "trials"  # its own: no other test has executed its plans
     run_suite("lego-place", ReferencePolicy(), seeds=1, out=cell, trials_root=trials_root,
               structure_sets=["single"], failures=["collapse"])
-    html, _ = write_report(tmp_path)
+    rec = json.loads((cell / "episodes.jsonl").read_text().splitlines()[0])
+    folder = Path(rec["images"]["reference"]).parent
+    assert list((folder / "executions").glob("*.gif"))  # made by the run, as it executed
+    import recovlm.tasklevel.execution as execution
+
+    with pytest.MonkeyPatch.context() as mp:  # the report copies it: no plan runs again
+        mp.setattr(execution, "execute_plan", lambda *a, **k: pytest.fail("the plan ran again"))
+        html, _ = write_report(tmp_path)
     gifs = list((tmp_path / "report_assets").glob("*_exec.gif"))
     assert len(gifs) == 1  # the one collapse trial
     frames = iio.imread(sorted(gifs)[0], index=None)
     assert len(frames) > 5 and np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 1
     text = (tmp_path / "report_cells" / "cell.html").read_text()
     assert "first plan executed: R 1" in text and "executed (initial)" in text
-    # built again, the report copies the GIF the trial's cache kept: no plan runs in physics
-    import recovlm.tasklevel.execution as execution
-
+    # an execution cached before runs kept GIFs: the report runs it once, and keeps the GIF
     before = gifs[0].read_bytes()
+    for g in (folder / "executions").glob("*.gif"):
+        g.unlink()
     gifs[0].unlink()
+    write_report(tmp_path)
+    assert list((folder / "executions").glob("*.gif")) and gifs[0].is_file()
 
     def no_physics(*a, **k):
         raise AssertionError("the plan ran again")

@@ -59,12 +59,10 @@ def gripper_state(task: MotionTask) -> np.ndarray:
     import mujoco
 
     world = task.world
-    quat = np.zeros(4)
+    quat, axis_angle = np.zeros(4), np.zeros(3)
     mujoco.mju_mat2Quat(quat, world.ee_mat().reshape(-1))
-    angle = 2.0 * np.arccos(np.clip(quat[0], -1.0, 1.0))
-    sin = np.sqrt(max(1.0 - quat[0] ** 2, 0.0))
-    axis = quat[1:] / sin if sin > 1e-9 else np.zeros(3)
-    return np.concatenate([world.ee_pos(), axis * angle, np.zeros(2)]).astype(np.float32)
+    mujoco.mju_quat2Vel(axis_angle, quat, 1.0)  # MuJoCo's: the same on every CPU
+    return np.concatenate([world.ee_pos(), axis_angle, np.zeros(2)]).astype(np.float32)
 
 
 class OpenPIPolicy:

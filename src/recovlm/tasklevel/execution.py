@@ -628,19 +628,55 @@ def execution_cache_file(trial, plan: Iterable[SkillCall | str] | str, suffix: s
                                                  + suffix)
 
 
-def execute_cached(trial, plan: Iterable[SkillCall | str] | str) -> ExecutionResult:
-    """:func:`execute_plan`, read back from the trial's cache when this plan ran before."""
+#: the executed plan's GIF the run keeps beside the execution (the report's size: it copies it)
+GIF_WIDTH, GIF_FRAME_S = 200, 0.4
+#: a frame of the GIF every this many motions of the arm (a plan's few seconds in ~10 frames)
+GIF_FRAME_EVERY = 2
+
+
+def gif_cache_file(trial, plan, width: int = GIF_WIDTH, frame_s: float = GIF_FRAME_S):
+    """Where the GIF of ``plan`` executed on ``trial`` is kept (None: no trial folder)."""
+    return execution_cache_file(trial, plan, f".w{width}-{int(1000 * frame_s)}ms.gif")
+
+
+def execute_cached(trial, plan: Iterable[SkillCall | str] | str, *, gif: bool = False
+                   ) -> ExecutionResult:
+    """:func:`execute_plan`, read back from the trial's cache when this plan ran before.
+    ``gif``: also keep the execution's GIF there (what the report shows of it), made from the
+    frames of this very execution, so the report never runs the plan again."""
     calls = coerce_plan(plan)
     path = execution_cache_file(trial, calls)
     if path is not None and path.exists():
         return ExecutionResult.model_validate_json(path.read_text(encoding="utf-8"))
-    result = execute_plan(trial, calls)
+    frames: list[np.ndarray] | None = [] if gif and path is not None else None
+    result = execute_plan(trial, calls, frames=frames, frame_every=GIF_FRAME_EVERY)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
+        if frames:
+            _write_gif(frames, gif_cache_file(trial, calls))
         tmp = path.with_suffix(f".{id(result)}.tmp")
         tmp.write_text(result.model_dump_json(), encoding="utf-8")
         tmp.replace(path)
     return result
+
+
+def _write_gif(frames: list[np.ndarray], path: Path, width: int = GIF_WIDTH,
+               frame_s: float = GIF_FRAME_S) -> None:
+    """``frames`` downscaled to ``width`` as an animated GIF at ``path``, written whole or not
+    at all (a cache that cannot be written costs a report the execution, no more)."""
+    import os
+
+    import imageio.v3 as iio
+    from PIL import Image
+
+    small = [np.asarray(Image.fromarray(f).resize(
+        (width, round(f.shape[0] * width / f.shape[1])), Image.BILINEAR)) for f in frames]
+    tmp = path.with_suffix(f".{os.getpid()}.tmp")
+    try:
+        iio.imwrite(tmp, np.stack(small), extension=".gif", duration=int(1000 * frame_s), loop=0)
+        tmp.replace(path)
+    except OSError:
+        pass
 
 
 def outcome_plans(outcome) -> list[tuple[str, list[str]]]:
@@ -668,7 +704,7 @@ def grade_execution(trial, outcome) -> tuple[dict[str, float], dict]:
     runs = []
     disagreements = []
     for label, plan in outcome_plans(outcome):
-        res = execute_cached(trial, plan)
+        res = execute_cached(trial, plan, gif=label == "initial")  # the report shows the first
         failed = next((s for s in res.skills if not s.ok), None)
         entry = {"label": label, "plan": res.plan, "recovered": res.recovered,
                  "predicted": res.predicted, "agree": res.agree, "completed": res.completed,
@@ -689,33 +725,27 @@ def grade_execution(trial, outcome) -> tuple[dict[str, float], dict]:
 
 
 def execution_gif(meta: Path, plan: list[str], path: Path, width: int, frame_s: float) -> None:
-    """``path``: an animated GIF of ``plan`` executed on the trial of ``meta`` (its
-    ``trial.json``), ``width`` pixels wide, ``frame_s`` seconds a frame. Kept in the trial's
-    cache beside the execution's result (the same plan, executor version, width and frame
-    time), so a report built again copies it instead of running the plan in physics again."""
-    import os
+    """``path``: the animated GIF of ``plan`` executed on the trial of ``meta`` (its
+    ``trial.json``), ``width`` pixels wide, ``frame_s`` seconds a frame: the one the run made
+    as it executed the plan (:func:`execute_cached`), copied. Only an execution cached before
+    runs made GIFs (or another size) is run again in physics, once: its GIF is kept too."""
     import shutil
-
-    import imageio.v3 as iio
-    from PIL import Image
 
     from .trials import _read_trial
 
     trial = _read_trial(Path(meta))
-    cached = execution_cache_file(trial, plan, f".w{width}-{int(1000 * frame_s)}ms.gif")
+    cached = gif_cache_file(trial, plan, width, frame_s)
     if cached is not None and cached.is_file():
         shutil.copyfile(cached, path)
         return
     frames: list[np.ndarray] = []
-    execute_plan(trial, plan, frames=frames)
-    small = [np.asarray(Image.fromarray(f).resize(
-        (width, round(f.shape[0] * width / f.shape[1])), Image.BILINEAR)) for f in frames]
-    iio.imwrite(path, np.stack(small), extension=".gif", duration=int(1000 * frame_s), loop=0)
-    if cached is not None:
-        try:  # a cache that cannot be written costs the next report the execution, no more
+    execute_plan(trial, plan, frames=frames, frame_every=GIF_FRAME_EVERY)
+    _write_gif(frames, path, width, frame_s)
+    if cached is not None and path.is_file():
+        try:
             cached.parent.mkdir(parents=True, exist_ok=True)
-            tmp = cached.with_suffix(f".{os.getpid()}.tmp")
+            tmp = cached.with_suffix(f".{id(frames)}.tmp")
             shutil.copyfile(path, tmp)
-            tmp.replace(cached)
+            tmp.replace(cached)  # whole or not at all
         except OSError:
             pass
