@@ -240,7 +240,10 @@ def table_one(cells: list[CellData]) -> Table:
             groups.items(), key=lambda kv: (*(str(x) for x in kv[0][:4]),
                                             level_order.get(kv[0][4], 9))):
         label = " ".join(x for x in (policy, strategy, model) if x)
-        if str(model).startswith("literal") and " watched by " in policy:
+        if policy == "pivot":  # its own prompt: no strategy
+            label = ("PIVOT, ceiling of the words (literal answerer)"
+                     if str(model).startswith("literal") else f"PIVOT {model}")
+        elif str(model).startswith("literal") and " watched by " in policy:
             label = f"{policy} (corrector: {strategy}, literal answerer)"
         elif str(model).startswith("literal"):  # the ceiling of the words, not a model
             label = f"ceiling of the words ({strategy}, literal answerer)"
@@ -319,6 +322,8 @@ def table_two(cells: list[CellData]) -> Table:
         who = " ".join(x for x in (c.policy, c.model) if x)
         if str(c.model).startswith("literal"):
             who = "ceiling of the words (literal answerer)"
+        if c.policy == "pivot":  # PIVOT's own prompt, not a strategy of the paper's
+            label, who = "PIVOT (its own visual prompt)", who if c.model else "pivot"
         rows.append([label, c.wording, who, fmt_metric("coverage", cov),
                      fmt_metric("pixel_distance", px),
                      fmt_paper("coverage", p["coverage"]) if p else "-",
