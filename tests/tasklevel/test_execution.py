@@ -233,7 +233,7 @@ def test_report_shows_r_and_a_gif_of_the_executed_plan(tmp_path):
     gifs = list((tmp_path / "report_assets").glob("*_exec.gif"))
     assert len(gifs) == 1  # the one collapse trial
     frames = iio.imread(sorted(gifs)[0], index=None)
-    assert len(frames) > 5 and np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 1
+    assert len(frames) >= 4 and np.abs(frames[0].astype(int) - frames[-1].astype(int)).mean() > 1
     text = (tmp_path / "report_cells" / "cell.html").read_text()
     assert "first plan executed: R 1" in text and "executed (initial)" in text
     # an execution cached before runs kept GIFs: the report runs it once, and keeps the GIF

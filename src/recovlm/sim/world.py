@@ -77,6 +77,7 @@ class World:
         self.target_mat = down_orientation()
         self.width, self.height = width, height
         self._renderer: OffscreenRenderer | None = None
+        self._sized: dict[tuple[int, int], OffscreenRenderer] = {}
         self._scene_option = mujoco.MjvOption()
         self._scene_option.sitegroup[:] = 0
         self._hold_eq = self._find_hold_equality()
@@ -306,11 +307,19 @@ class World:
                 ) from err
         return self._renderer
 
-    def render(self, camera: str) -> np.ndarray:
-        """An RGB frame (H x W x 3, uint8) from a named camera (a new array each call)."""
-        r = self.renderer
+    def render(self, camera: str, size: tuple[int, int] | None = None) -> np.ndarray:
+        """An RGB frame (H x W x 3, uint8) from a named camera (a new array each call);
+        ``size`` (height, width): from a renderer of that size instead (a small one: a GIF's
+        frames at a fraction of the full frame's cost)."""
+        r = self.renderer if size is None else self._sized_renderer(size)
         r.update_scene(self.data, camera=camera, scene_option=self._scene_option)
         return r.render()
+
+    def _sized_renderer(self, size: tuple[int, int]) -> OffscreenRenderer:
+        self.renderer  # noqa: B018  (the main one first: the same checks of the GL)
+        if size not in self._sized:
+            self._sized[size] = OffscreenRenderer(self.model, *size)
+        return self._sized[size]
 
     def render_geom_ids(self, camera: str) -> np.ndarray:
         """Per pixel (H x W, int32), the id of the geom a named camera sees there, -1 where
@@ -353,9 +362,10 @@ class World:
         return np.array([u, v])
 
     def close(self) -> None:
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        for r in [self._renderer, *self._sized.values()]:
+            if r is not None:
+                r.close()
+        self._renderer, self._sized = None, {}
 
     def __del__(self):  # renderer holds a GL context
         try:

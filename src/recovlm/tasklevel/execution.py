@@ -539,13 +539,14 @@ def _world() -> LegoWorld:
 
 
 def execute_plan(trial, plan: Iterable[SkillCall | str] | str, *,
-                 frames: list[np.ndarray] | None = None,
-                 frame_every: int = 1) -> ExecutionResult:
+                 frames: list[np.ndarray] | None = None, frame_every: int = 1,
+                 frame_width: int | None = None) -> ExecutionResult:
     """Lay out ``trial``'s failure state in physics, execute ``plan`` skill by skill (stopping
     at the first skill that is refused or fails), and grade the outcome.
 
     ``trial`` is a :class:`~recovlm.tasklevel.trials.Trial`. With ``frames`` a list, a
-    rendered frame of the trial's camera is appended after every ``frame_every``-th motion."""
+    rendered frame of the trial's camera is appended after every ``frame_every``-th motion
+    (``frame_width`` pixels wide: rendered at that size, not the camera's)."""
     from .trials import jitter_rng, trial_scene
 
     t0 = time.perf_counter()
@@ -554,7 +555,9 @@ def execute_plan(trial, plan: Iterable[SkillCall | str] | str, *,
     lw.apply_jitter(jitter_rng(trial.structure_set, trial.seed))
     lw.setup(ts.observation_layout())
     with damped_fingers(lw):
-        return _execute(trial, lw, coerce_plan(plan), frames, frame_every, t0)
+        size = (None if frame_width is None else
+                (round(frame_width * lw.world.height / lw.world.width), frame_width))
+        return _execute(trial, lw, coerce_plan(plan), frames, frame_every, t0, size)
 
 
 @contextmanager
@@ -573,19 +576,20 @@ def damped_fingers(lw: LegoWorld) -> Iterator[None]:
 
 
 def _execute(trial, lw: LegoWorld, calls: list[SkillCall], frames: list[np.ndarray] | None,
-             frame_every: int, t0: float) -> ExecutionResult:
+             frame_every: int, t0: float, size: tuple[int, int] | None = None
+             ) -> ExecutionResult:
     counter = {"n": 0}
 
     def grab() -> None:
         counter["n"] += 1
         if frames is not None and counter["n"] % frame_every == 0:
-            frames.append(lw.render(trial.phase))
+            frames.append(lw.render(trial.phase, size))
 
     ex = SkillExecutor(lw, location=trial.state.gripper_location,
                        target_color=trial.target_color, place_slot=trial.state.place_slot,
                        on_frame=grab if frames is not None else None)
     if frames is not None:
-        frames.append(lw.render(trial.phase))
+        frames.append(lw.render(trial.phase, size))
     result = ExecutionResult(plan=[str(c) for c in calls])
     completed = True
     for i, call in enumerate(calls):
@@ -596,7 +600,7 @@ def _execute(trial, lw: LegoWorld, calls: list[SkillCall], frames: list[np.ndarr
             completed = False
             break
     if frames is not None:
-        frames.append(lw.render(trial.phase))
+        frames.append(lw.render(trial.phase, size))
     held = [dict(lw.active)[i] for i in ex.held_indices()]
     result.completed = completed
     result.differences = physical_differences(lw, trial.reference, held)
@@ -630,8 +634,9 @@ def execution_cache_file(trial, plan: Iterable[SkillCall | str] | str, suffix: s
 
 #: the executed plan's GIF the run keeps beside the execution (the report's size: it copies it)
 GIF_WIDTH, GIF_FRAME_S = 200, 0.4
-#: a frame of the GIF every this many motions of the arm (a plan's few seconds in ~10 frames)
-GIF_FRAME_EVERY = 2
+#: a frame of the GIF every this many motions of the arm (a plan in some 5 frames: each is a
+#: render of the Lego scene, about 35 ms here, so the run pays about 0.15 s a trial)
+GIF_FRAME_EVERY = 4
 
 
 def gif_cache_file(trial, plan, width: int = GIF_WIDTH, frame_s: float = GIF_FRAME_S):
@@ -649,7 +654,8 @@ def execute_cached(trial, plan: Iterable[SkillCall | str] | str, *, gif: bool = 
     if path is not None and path.exists():
         return ExecutionResult.model_validate_json(path.read_text(encoding="utf-8"))
     frames: list[np.ndarray] | None = [] if gif and path is not None else None
-    result = execute_plan(trial, calls, frames=frames, frame_every=GIF_FRAME_EVERY)
+    result = execute_plan(trial, calls, frames=frames, frame_every=GIF_FRAME_EVERY,
+                          frame_width=GIF_WIDTH)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         if frames:
@@ -739,7 +745,7 @@ def execution_gif(meta: Path, plan: list[str], path: Path, width: int, frame_s: 
         shutil.copyfile(cached, path)
         return
     frames: list[np.ndarray] = []
-    execute_plan(trial, plan, frames=frames, frame_every=GIF_FRAME_EVERY)
+    execute_plan(trial, plan, frames=frames, frame_every=GIF_FRAME_EVERY, frame_width=width)
     _write_gif(frames, path, width, frame_s)
     if cached is not None and path.is_file():
         try:

@@ -336,8 +336,8 @@ class LegoWorld:
                     hits.add(int(b))
         return hits
 
-    def render(self, phase: str) -> np.ndarray:
-        return self.world.render(CAMERAS[phase].name)
+    def render(self, phase: str, size: tuple[int, int] | None = None) -> np.ndarray:
+        return self.world.render(CAMERAS[phase].name, size)
 
     def close(self) -> None:
         self.world.close()
