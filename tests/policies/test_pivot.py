@@ -36,7 +36,8 @@ def test_pivot_with_the_literal_answerer_reaches_the_target(tmp_path):
             assert all(not q["parse_failure"] for q in s["queries"])
             if picks:  # the step's move is the last pick (before the task's clipping)
                 last = picks[-1]
-                assert s["decision"]["move_m"] == pytest.approx(last["candidates"][str(last["choice"])])
+                pick = last["candidates"][str(last["choice"])]
+                assert s["decision"]["move_m"] == pytest.approx(pick[:3]) and pick[3] == 0
 
 
 def test_pivot_grasps_in_2d(tmp_path):
@@ -52,11 +53,12 @@ def test_the_circles_are_where_the_tool_would_be_and_are_read_back():
     try:
         obs = task.reset(3)
         policy.reset(task, 3)
-        moves = policy._sample(obs, np.zeros(3), obs.step_size, 0)
+        moves = policy._sample(obs, np.zeros(4), obs.step_size, 0)
         assert len(moves) >= 3 and np.allclose(moves[1], 0.0)  # 1: no move
         for cam in task.cameras:
             p = task.tool_point(cam)
-            tips = {n: tuple(task.world.project(cam, p + m)) for n, m in moves.items()}
+            tips = {n: tuple(task.world.project(cam, p + m[:3])) for n, m in moves.items()}
+            assert all(np.allclose(policy._tip(cam, m), tips[n]) for n, m in moves.items())
             drawn = draw_candidates(obs.images[cam], tuple(task.world.project(cam, p)), tips)
             read = _numbered_circles(drawn)
             for n, tip in tips.items():
@@ -78,8 +80,31 @@ def test_every_digit_is_read_on_a_plain_background():
     assert 2 * RADIUS + 2 <= 24  # the spacing the policy keeps
 
 
+def test_a_turn_of_the_base_lands_the_tool_where_its_circle_says():
+    """rotation (the paper's) turns the base: a candidate turn's circle is where the marker
+    is after that turn, executed."""
+    policy = make_policy("pivot", vlm="literal:", task="rotation")
+    task = make_task("rotation", key_visual_elements=policy.visual_elements)
+    try:
+        obs = task.reset(2)
+        policy.reset(task, 2)
+        turn = np.array([0.0, 0.0, 0.0, 4.0])
+        before, predicted = policy._tip("front", np.zeros(4)), policy._tip("front", turn)
+        task.move_continuous((0.0, 0.0, 0.0), 4.0)
+        after = task.world.project("front", task.tool_point("front"))
+        assert np.hypot(*(predicted - after)) < 2.0  # pixels
+        assert np.hypot(*(predicted - before)) > 10  # and it moved
+    finally:
+        task.close()
+
+
+def test_pivot_turns_the_base_to_the_target(tmp_path):
+    eps = _run(tmp_path, "rotation")
+    assert np.mean([e["metrics"]["final_angle_error_deg"] for e in eps]) < 3.0
+
+
 @pytest.mark.parametrize("args,match", [
-    (["rotation", "--vlm", "literal:"], "--policy pivot draws moves; rotation turns the gripper"),
+    (["rotation-wrist", "--vlm", "literal:"], "rotation-wrist turns the gripper in place"),
     (["target-reach"], "--policy pivot needs a model"),
 ])
 def test_what_pivot_cannot_do_is_one_line(tmp_path, args, match):

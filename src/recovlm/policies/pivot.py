@@ -17,8 +17,10 @@ the tool's point moved by the candidate (:meth:`~recovlm.tasks.base.MotionTask.t
 Circles closer than two radii are not drawn (a number must be readable). The literal
 answerer reads the circles and their numbers from the pixels.
 
-Rotation tasks turn the gripper instead of moving it; PIVOT's arrows are moves, so they are
-refused with one line.
+A task that turns the robot's base (``rotation``, the paper's) turns the tool about the
+base's axis: its candidates are turns (degrees, within the step), each circle where the tool
+would be after it. A task that turns the gripper in place (``rotation-wrist``) changes where
+the tool points, not where it is, which a circle cannot show; it is refused with one line.
 """
 
 from __future__ import annotations
@@ -83,8 +85,9 @@ class PivotPolicy:
             task.set_visual_elements(self.visual_elements)
 
     def reset(self, task: MotionTask, seed: int) -> None:
-        if task.protocol.step_unit == "deg":
-            raise ValueError(f"--policy pivot draws moves; {task.id} turns the gripper")
+        if task.protocol.step_unit == "deg" and not task.turns_base:
+            raise ValueError(f"--policy pivot draws where the tool would be; {task.id} turns "
+                             "the gripper in place")
         from recovlm.prompting.templates import environment
 
         self.task, self.seed = task, int(seed)
@@ -105,11 +108,14 @@ class PivotPolicy:
         return system, goals
 
     def _sample(self, obs: Observation, mean: np.ndarray, sd: float, it: int) -> dict[int, np.ndarray]:
+        """Candidates ``[dx, dy, dz, dyaw_deg]``: a move on the task's axes, or a turn."""
         rng = np.random.default_rng([self.seed % 2**32, obs.step, it])
-        axes, size = self.task.movable_axes(), obs.step_size
+        axes = (np.array([0.0, 0.0, 0.0, 1.0]) if obs.step_unit == "deg"
+                else np.append(self.task.movable_axes(), 0.0))
+        size = obs.step_size
         out: dict[int, np.ndarray] = {1: mean.copy()}  # no move, then the last pick, stays
         for _ in range(self.candidates * 8):
-            move = np.clip(mean + rng.normal(0.0, sd, 3), -size, size) * axes
+            move = np.clip(mean + rng.normal(0.0, sd, 4), -size, size) * axes
             if self._apart(move, out.values()):
                 out[len(out) + 1] = move
             if len(out) == self.candidates:
@@ -119,19 +125,28 @@ class PivotPolicy:
     def _apart(self, move: np.ndarray, others) -> bool:
         """Its circle clear of every other's (two radii and a gap), in every view."""
         for cam in self.task.cameras:
-            p = self.task.tool_point(cam)
-            tip = self.task.world.project(cam, p + move)
-            if any(np.hypot(*(tip - self.task.world.project(cam, p + o))) < 2 * RADIUS + 4
+            tip = self._tip(cam, move)
+            if any(np.hypot(*(tip - self._tip(cam, o))) < 2 * RADIUS + 4
                    for o in others):  # (< 2 radii + 4 px: the circles would touch)
                 return False
         return True
 
+    def _tip(self, cam: str, move: np.ndarray) -> np.ndarray:
+        """Where ``cam`` would see the tool's point after ``move`` (a turn: about the base)."""
+        from recovlm.sim.world import rot_z
+        from recovlm import numerics
+
+        p = self.task.tool_point(cam)
+        if move[3]:
+            axis = self.task.world.base_axis()
+            p = numerics.matmul(rot_z(np.deg2rad(move[3])), p - axis) + axis
+        return self.task.world.project(cam, p + move[:3])
+
     def _messages(self, obs: Observation, system: Message, goals, moves, it: int) -> list[Message]:
         parts: list[Any] = []
         for i, cam in enumerate(self.task.cameras):
-            p = self.task.tool_point(cam)
-            start = tuple(self.task.world.project(cam, p))
-            tips = {n: tuple(self.task.world.project(cam, p + m)) for n, m in moves.items()}
+            start = tuple(self._tip(cam, np.zeros(4)))
+            tips = {n: tuple(self._tip(cam, m)) for n, m in moves.items()}
             parts += [f'Image {2 * i + 1}: the "{cam}" camera, {self.builder.camera_labels[cam]}.',
                       ImagePart(obs.images[cam], cam),
                       f'Image {2 * i + 2}: the "{cam}_candidates" camera, the same view with '
@@ -146,7 +161,7 @@ class PivotPolicy:
         from recovlm.vlm.parsing import complete_structured
 
         system, goals = self._words(obs)
-        mean, sd, records = np.zeros(3), obs.step_size, []
+        mean, sd, records = np.zeros(4), obs.step_size, []
         for it in range(self.iterations):
             moves = self._sample(obs, mean, sd, it)
             if len(moves) < 2:  # nothing left to choose between (or draw apart)
@@ -158,8 +173,10 @@ class PivotPolicy:
             records.append(_record(it, messages, resp, moves, pick, time.perf_counter() - t0))
             if pick in moves:
                 mean, sd = moves[pick], sd / 2
-        return Decision(move_m=tuple(float(v) for v in mean), queries=records,
-                        info={"pivot": {"move_m": [float(v) for v in mean]}})
+        info = {"pivot": {"pick": [float(v) for v in mean]}}
+        if obs.step_unit == "deg":
+            return Decision(yaw_deg=float(mean[3]), queries=records, info=info)
+        return Decision(move_m=tuple(float(v) for v in mean[:3]), queries=records, info=info)
 
 
 def _record(it: int, messages: list[Message], resp: Any, moves: dict[int, np.ndarray],
@@ -186,8 +203,9 @@ def build(task: Any = None, model: ModelOptions | None = None, candidates: int =
         from recovlm.tasks.registry import TASKS
 
         cls = TASKS.get(task) if task in TASKS.names() else None
-        if cls is not None and cls.protocol.step_unit == "deg":  # before any episode
-            raise ValueError(f"--policy pivot draws moves; {task} turns the gripper")
+        if cls is not None and cls.protocol.step_unit == "deg" and not cls.turns_base:
+            raise ValueError(f"--policy pivot draws where the tool would be; {task} turns "
+                             "the gripper in place")  # (said before any episode)
     if client is None:
         model = model or ModelOptions()
         if not model.spec:

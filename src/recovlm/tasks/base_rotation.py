@@ -126,6 +126,10 @@ class Rotation(DetectorBoxTask):
                 "start_offset_deg": round(math.degrees(offset), 2), **self.detector_info()}
 
     # ------------------------------------------------------------------ geometry
+    def tool_point(self, camera: str) -> np.ndarray:
+        """The red marker's point (the tool, as the prompts name it)."""
+        return self.marker_point()
+
     def marker_point(self) -> np.ndarray:
         """Where the marker is drawn: on the fingers, :data:`MARKER_ABOVE` over the pinch."""
         return self.world.ee_pos() + np.array([0.0, 0.0, MARKER_ABOVE])
