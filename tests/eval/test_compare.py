@@ -87,3 +87,19 @@ def test_compare_bad_input_is_one_line(tmp_path):
     (tmp_path / "empty").mkdir()
     res = runner.invoke(app, ["compare", str(tmp_path / "empty"), "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and "no run cells" in res.output
+
+
+def test_rows_tell_pivot_and_watched_cells_from_the_paper_controller():
+    from pathlib import Path
+
+    from recovlm.eval.compare import group_rows
+    from recovlm.eval.tables import CellData
+
+    def cell(policy, strategy, monitor=None):
+        summary = {"task": "target-reach", "policy": policy, "strategy": strategy,
+                   "model": "literal:", **({"monitor": monitor} if monitor else {})}
+        return CellData(policy, Path("."), summary)
+
+    rows = group_rows([cell("vlm", "full"), cell("scripted", "full", "vlm"), cell("pivot", None)])
+    assert [r.label for r in rows] == ["literal:", "scripted literal: watched by vlm",
+                                       "pivot literal:"]

@@ -65,10 +65,16 @@ class Row:
 
 
 def group_rows(cells: list[CellData]) -> list[Row]:
-    """Cells into rows, in the order their first cell came."""
+    """Cells into rows, in the order their first cell came. A row is a model (a policy that
+    asks none: the policy); a policy other than the paper's VLM controller that asks a model
+    (PIVOT) is named with it, and a watched policy with its monitor."""
     rows: dict[tuple, Row] = {}
     for c in cells:
         label = c.model or c.policy
+        if c.model and c.policy != "vlm":
+            label = f"{c.policy} {c.model}"
+        if c.monitor:
+            label = f"{label} watched by {c.monitor}"
         key = (label, c.base_strategy or "-", c.wording, c.variation)
         rows.setdefault(key, Row(*key)).cells.append(c)
     return list(rows.values())
