@@ -86,7 +86,7 @@ def test_a_turn_of_the_base_lands_the_tool_where_its_circle_says():
     policy = make_policy("pivot", vlm="literal:", task="rotation")
     task = make_task("rotation", key_visual_elements=policy.visual_elements)
     try:
-        obs = task.reset(2)
+        task.reset(2)
         policy.reset(task, 2)
         turn = np.array([0.0, 0.0, 0.0, 4.0])
         before, predicted = policy._tip("front", np.zeros(4)), policy._tip("front", turn)
