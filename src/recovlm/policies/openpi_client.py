@@ -85,13 +85,18 @@ class OpenPIClient:
             self.metadata = self._unpacked(self._ws.recv(timeout=self.connect_timeout),
                                            "its metadata")
         except TimeoutError:
-            self.close()
-            raise OpenPIError(f"openpi server at {self.url} sent no metadata within "
-                              f"{self.connect_timeout:g} s of connecting") from None
+            raise self._broken(f"sent no metadata within {self.connect_timeout:g} s of "
+                               "connecting") from None
         except (OSError, WebSocketException) as err:
             self.close()
             raise OpenPIError(f"cannot connect to the openpi server at {self.url}: "
                               f"{type(err).__name__}: {err}") from None
+
+    def _broken(self, what: str) -> OpenPIError:
+        """The connection closed (a late or partial reply must not answer the next request)
+        and the error saying what the server at ``url`` did."""
+        self.close()
+        return OpenPIError(f"openpi server at {self.url} {what}")
 
     def _unpacked(self, frame: Any, what: str) -> Any:
         if isinstance(frame, str):  # the server's error: its traceback as text
@@ -118,17 +123,11 @@ class OpenPIClient:
             self._ws.send(data)
             frame = self._ws.recv(timeout=self.timeout)
         except TimeoutError:
-            self.close()  # a late reply would answer the next request
-            raise OpenPIError(f"openpi server at {self.url} did not answer within "
-                              f"{self.timeout:g} s") from None
+            raise self._broken(f"did not answer within {self.timeout:g} s") from None
         except ConnectionClosed as err:
-            self.close()
-            raise OpenPIError(f"openpi server at {self.url} closed the connection "
-                              f"({err})") from None
+            raise self._broken(f"closed the connection ({err})") from None
         except (OSError, WebSocketException) as err:
-            self.close()
-            raise OpenPIError(f"openpi server at {self.url}: {type(err).__name__}: "
-                              f"{err}") from None
+            raise self._broken(f"failed: {type(err).__name__}: {err}") from None
         self.last_latency_s = time.perf_counter() - t0
         self.last_request_bytes = len(data)
         reply = self._unpacked(frame, "an action chunk")
