@@ -48,6 +48,14 @@ class Usage:
                 f"${self.cost_usd:.2f}")
 
 
+def in_flight(slots: int | None, total: int | None, done: int) -> int | None:
+    """Jobs in flight: an executor that runs ``slots`` at once starts one as soon as one
+    ends, so while that many are left, that many run (None: not told its slots or total)."""
+    if slots is None or total is None:
+        return None
+    return min(slots, total - done)
+
+
 class PlainProgress:
     """Progress as plain lines on ``console`` (flushed one at a time)."""
 
@@ -69,9 +77,7 @@ class PlainProgress:
         self.slots = max(1, slots)
 
     def in_flight(self) -> int | None:
-        if self.slots is None or self.total is None:
-            return None
-        return min(self.slots, self.total - self.done)
+        return in_flight(self.slots, self.total, self.done)
 
     def _line(self, text: str) -> None:
         self.console.print(f"{self.label}: {text}", markup=False, highlight=False,
@@ -154,9 +160,7 @@ class BarProgress:
         self._update(0)
 
     def _flight(self) -> str:
-        if self.slots is None or self.total is None:
-            return ""
-        n = min(self.slots, self.total - self.done)
+        n = in_flight(self.slots, self.total, self.done)
         return f"{n} in flight" if n else ""
 
     def _update(self, advance: int) -> None:

@@ -40,19 +40,18 @@ TEXT_LIMIT = 2500  # characters of a question or answer shown in the browser
 
 # ------------------------------------------------------------------------------ order
 def _headline(task: str) -> tuple[str, bool] | None:
-    """A motion task's headline metric and whether higher is better; None for other tasks."""
-    from recovlm.eval.kinds import job_kind, kind_of_task
+    """A motion task's headline metric and whether higher is better, as the task declares
+    (:meth:`~recovlm.tasks.base.MotionTask.headline`); None for other tasks."""
+    from recovlm.eval.kinds import kind_of_task
 
     if kind_of_task(task) != "motion":
         return None
     try:
         from recovlm.tasks.registry import get_task_class
 
-        metric = get_task_class(task).protocol.metric
+        return get_task_class(task).headline()
     except Exception:  # a task this checkout lacks: no order but the log's
         return None
-    declared = {m.name: m for m in job_kind("motion").metrics}
-    return metric, declared[metric].higher_is_better if metric in declared else True
 
 
 def outcome(task: str, record: Record) -> float:
@@ -161,25 +160,10 @@ def episode_gif(cell_dir: Path, ep: EpisodeRecord, path: Path, width: int = GIF_
     if not images:
         return False
     shape = images[0].shape
+    from recovlm.sim.render import write_gif
+
     write_gif(path, [im for im in images if im.shape == shape], frame_s)
     return True
-
-
-#: colours of a GIF frame's own palette: 128 chosen by octree keep the small saturated key
-#: elements (a red marker of a few pixels) that one palette for the whole GIF loses
-GIF_COLOURS = 128
-
-
-def write_gif(path: Path, images: list[np.ndarray], frame_s: float = GIF_FRAME_S) -> None:
-    """``images`` as an animated GIF, each frame with its own palette and no dithering: a
-    third of the bytes of dithered frames (rendered scenes are smooth gradients, which
-    dithering turns into noise that does not compress)."""
-    from PIL import Image
-
-    frames = [Image.fromarray(im).quantize(GIF_COLOURS, method=Image.Quantize.FASTOCTREE,
-                                           dither=Image.Dither.NONE) for im in images]
-    frames[0].save(path, "GIF", save_all=True, append_images=frames[1:],
-                   duration=int(1000 * frame_s), loop=0, optimize=True)
 
 
 # ------------------------------------------------------------------------------ entries

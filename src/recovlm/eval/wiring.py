@@ -54,7 +54,7 @@ def policy_options(cell: Cell, opts: BenchOptions, cfg_defaults: dict[str, Any])
     from recovlm.policies.factory import policy_parameters
     from recovlm.vlm.options import MODEL_OPTION_KEYS
 
-    takes = policy_parameters(cell.policy) | set(MODEL_OPTION_KEYS) | {"monitor"}
+    takes = policy_parameters(cell.policy) | set(MODEL_OPTION_KEYS)
     out: dict[str, Any] = {"task": cell.task,
                            **{k: v for k, v in cell.options if k in takes}}
     if cell.strategy is not None:

@@ -36,8 +36,9 @@ POLICIES: Registry[Callable[..., "Policy"]] = Registry(
 
 
 def policy_parameters(policy_id: str) -> frozenset[str]:
-    """The option names the constructor of ``policy_id`` takes (``model`` included)."""
-    return frozenset(inspect.signature(POLICIES.get(policy_id)).parameters)
+    """The option names :func:`make_policy` takes for ``policy_id``: its constructor's
+    (``model`` included), and ``monitor``, which any policy may be watched by."""
+    return frozenset(inspect.signature(POLICIES.get(policy_id)).parameters) | {"monitor"}
 
 
 def _known_options() -> list[str]:

@@ -159,19 +159,16 @@ class MonitoredPolicy:
     def episode_metrics(self, steps: list[dict[str, Any]], start: dict[str, float]
                         ) -> dict[str, float | None]:
         """The monitor's metrics of an episode (see the module docstring)."""
-        injected = next((s["decision"]["info"].get("injected_at") for s in steps
-                         if s["decision"]["info"].get("injected_at")), None)
-        fail_at = getattr(self.base, "fail_at", None)  # a scripted base's, when it never acted
-        if injected is None and fail_at is not None and fail_at <= len(steps):  # after it
-            injected = fail_at
+        fail_at = getattr(self.base, "fail_at", None)  # a scripted base's failure step
+        injected = fail_at if fail_at is not None and fail_at <= len(steps) else None
         alarm = self.alarm_step
-        metric, higher = _headline(self.task)
+        metric, higher = self.task.headline()
         rows = [start, *(s["metrics"] for s in steps)]
         recovered = None
         if alarm is not None and metric in rows[-1]:
             before, after = rows[alarm - 1].get(metric), rows[-1][metric]
             recovered = float(after >= 1.0 if metric == "success" else
-                              (after > before) == higher and after != before)
+                              after > before if higher else after < before)
         return {"failure_injected": float(injected is not None),
                 "detection": None if injected is None else
                 float(alarm is not None and alarm >= injected),
@@ -180,12 +177,6 @@ class MonitoredPolicy:
                 or alarm < injected else float(alarm - injected),
                 "recovered": recovered,
                 "model_calls": float(sum(len(s["queries"]) for s in steps))}
-
-
-def _headline(task: MotionTask) -> tuple[str, bool]:
-    """The task's headline metric and whether higher is better (as the task declares)."""
-    metric = task.protocol.metric
-    return metric, not task.lower_is_better.get(metric, False)
 
 
 def check_monitor(monitor: str, model: ModelOptions | None) -> None:

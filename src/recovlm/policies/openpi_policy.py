@@ -5,7 +5,7 @@ pi0 and pi0.5 checkpoints are served with (``examples/libero/main.py``):
 
 - ``observation/image``: the task's main camera (``task.cameras[0]``), and
   ``observation/wrist_image``: its second camera (the main one again on a one-camera task),
-  each resized with padding to 224 x 224, uint8 (as ``openpi_client.image_tools`` does);
+  each resized with padding to 224 x 224, uint8 (by ``openpi_client.image_tools``);
 - ``observation/state``: float32 ``[x, y, z, ax, ay, az, g1, g2]``, the gripper's position
   in the robot base frame (metres), its orientation as an axis-angle vector, and the two
   finger openings (zero: the tasks keep the gripper's opening fixed);
@@ -36,22 +36,6 @@ from recovlm.vlm.options import ModelOptions
 
 IMAGE_SIZE = 224  # pixels, square: what openpi's LIBERO example sends
 REPLAN_STEPS = 5
-
-
-def resize_with_pad(image: np.ndarray, size: int = IMAGE_SIZE) -> np.ndarray:
-    """``image`` scaled to fit ``size`` x ``size`` and padded with black, uint8 (the
-    aspect ratio kept, as ``openpi_client.image_tools.resize_with_pad``)."""
-    from PIL import Image
-
-    h, w = image.shape[:2]
-    scale = size / max(h, w)
-    nh, nw = max(1, round(h * scale)), max(1, round(w * scale))
-    small = np.asarray(Image.fromarray(np.asarray(image, np.uint8)).resize((nw, nh),
-                                                                           Image.BILINEAR))
-    out = np.zeros((size, size, 3), np.uint8)
-    top, left = (size - nh) // 2, (size - nw) // 2
-    out[top:top + nh, left:left + nw] = small[..., :3]
-    return out
 
 
 def gripper_state(task: MotionTask) -> np.ndarray:
@@ -90,9 +74,12 @@ class OpenPIPolicy:
 
     def observation(self, obs: Observation) -> dict[str, Any]:
         """What the server is sent for this step (see the module docstring)."""
+        from openpi_client.image_tools import resize_with_pad  # openpi's own, as its clients
+
         main, wrist = self.cameras
-        return {"observation/image": resize_with_pad(obs.images[main]),
-                "observation/wrist_image": resize_with_pad(obs.images[wrist]),
+        return {"observation/image": resize_with_pad(obs.images[main], IMAGE_SIZE, IMAGE_SIZE),
+                "observation/wrist_image": resize_with_pad(obs.images[wrist], IMAGE_SIZE,
+                                                           IMAGE_SIZE),
                 "observation/state": gripper_state(self.task), "prompt": self.instruction}
 
     def act(self, obs: Observation) -> Decision:

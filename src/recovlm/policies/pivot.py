@@ -31,10 +31,12 @@ from typing import Any
 import numpy as np
 from pydantic import BaseModel, Field
 
+from recovlm import numerics
 from recovlm.policies.base import Decision
 from recovlm.policies.factory import POLICIES
 from recovlm.prompting.builder import PromptBuilder, visual_elements_for
 from recovlm.prompting.strategy import PRESETS
+from recovlm.sim.world import rot_z
 from recovlm.tasks.base import MotionTask, Observation
 from recovlm.vlm.base import ImagePart, Message
 from recovlm.vlm.options import ModelOptions
@@ -114,28 +116,23 @@ class PivotPolicy:
                 else np.append(self.task.movable_axes(), 0.0))
         size = obs.step_size
         out: dict[int, np.ndarray] = {1: mean.copy()}  # no move, then the last pick, stays
+        drawn = [self._tips(mean)]  # where each kept candidate's circle is, in every view
         for _ in range(self.candidates * 8):
             move = np.clip(mean + rng.normal(0.0, sd, 4), -size, size) * axes
-            if self._apart(move, out.values()):
+            tips = self._tips(move)
+            if all(np.hypot(*(tips[cam] - other[cam])) >= 2 * RADIUS + 4  # (or they touch)
+                   for other in drawn for cam in tips):
                 out[len(out) + 1] = move
+                drawn.append(tips)
             if len(out) == self.candidates:
                 break
         return out
 
-    def _apart(self, move: np.ndarray, others) -> bool:
-        """Its circle clear of every other's (two radii and a gap), in every view."""
-        for cam in self.task.cameras:
-            tip = self._tip(cam, move)
-            if any(np.hypot(*(tip - self._tip(cam, o))) < 2 * RADIUS + 4
-                   for o in others):  # (< 2 radii + 4 px: the circles would touch)
-                return False
-        return True
+    def _tips(self, move: np.ndarray) -> dict[str, np.ndarray]:
+        return {cam: self._tip(cam, move) for cam in self.task.cameras}
 
     def _tip(self, cam: str, move: np.ndarray) -> np.ndarray:
         """Where ``cam`` would see the tool's point after ``move`` (a turn: about the base)."""
-        from recovlm.sim.world import rot_z
-        from recovlm import numerics
-
         p = self.task.tool_point(cam)
         if move[3]:
             axis = self.task.world.base_axis()

@@ -10,10 +10,14 @@ one table lookup into a geom id per pixel, -1 where no geom is seen: the same an
 compares the two) for a sixth less CPU per segmentation (19.2 -> 16.2 ms, grasp-3d's side
 camera, llvmpipe: ``benchmarks/bench_segmentation.py``; drawing the frame is the rest).
 
-RGB frames are ``mujoco.Renderer``'s own.
+RGB frames are ``mujoco.Renderer``'s own. :func:`write_gif` writes rendered frames as the
+animated GIFs the report shows (an episode's saved frames, a trial's executed plan).
 """
 
 from __future__ import annotations
+
+import os
+from pathlib import Path
 
 import mujoco
 import numpy as np
@@ -54,3 +58,25 @@ class OffscreenRenderer(mujoco.Renderer):
                 table[g.segid + 1] = g.objid
         rows = colour[::-1] if self._gl_context else colour  # GL's first row is the bottom one
         return np.take(table, rows)
+
+
+#: colours of a GIF frame's own palette: 128 chosen by octree keep the small saturated key
+#: elements (a red marker of a few pixels) that one palette for the whole GIF loses
+GIF_COLOURS = 128
+
+
+def write_gif(path: Path, images: list[np.ndarray], frame_s: float) -> None:
+    """``images`` as an animated GIF at ``path``, ``frame_s`` seconds a frame, written whole
+    or not at all. Each frame has its own palette and no dithering: a third of the bytes of
+    dithered frames (rendered scenes are smooth gradients, which dithering turns into noise
+    that does not compress)."""
+    from PIL import Image
+
+    path = Path(path)
+    frames = [Image.fromarray(np.ascontiguousarray(im[..., :3])).quantize(
+        GIF_COLOURS, method=Image.Quantize.FASTOCTREE, dither=Image.Dither.NONE)
+        for im in images]
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    frames[0].save(tmp, "GIF", save_all=True, append_images=frames[1:],
+                   duration=int(1000 * frame_s), loop=0, optimize=True)
+    tmp.replace(path)

@@ -668,19 +668,17 @@ def execute_cached(trial, plan: Iterable[SkillCall | str] | str, *, gif: bool = 
 
 def _write_gif(frames: list[np.ndarray], path: Path, width: int = GIF_WIDTH,
                frame_s: float = GIF_FRAME_S) -> None:
-    """``frames`` downscaled to ``width`` as an animated GIF at ``path``, written whole or not
-    at all (a cache that cannot be written costs a report the execution, no more)."""
-    import os
-
-    import imageio.v3 as iio
+    """``frames`` at ``width`` (rendered at it, or downscaled) as the GIF at ``path``
+    (:func:`recovlm.sim.render.write_gif`); a cache that cannot be written costs a report
+    the execution, no more."""
     from PIL import Image
 
-    small = [np.asarray(Image.fromarray(f).resize(
+    from recovlm.sim.render import write_gif
+
+    small = [f if f.shape[1] == width else np.asarray(Image.fromarray(f).resize(
         (width, round(f.shape[0] * width / f.shape[1])), Image.BILINEAR)) for f in frames]
-    tmp = path.with_suffix(f".{os.getpid()}.tmp")
     try:
-        iio.imwrite(tmp, np.stack(small), extension=".gif", duration=int(1000 * frame_s), loop=0)
-        tmp.replace(path)
+        write_gif(path, small, frame_s)
     except OSError:
         pass
 

@@ -325,6 +325,13 @@ class MotionTask(ABC):
             return delta, []
         return target - here, ["move cut at the workspace limit"]
 
+    @classmethod
+    def headline(cls) -> tuple[str, bool]:
+        """The protocol's metric and whether higher is better (as :attr:`lower_is_better`
+        declares)."""
+        metric = cls.protocol.metric
+        return metric, not cls.lower_is_better.get(metric, False)
+
     #: the body that is the tool (the held cube, the held brick), for :meth:`tool_point`
     tool_body: ClassVar[str | None] = None
 

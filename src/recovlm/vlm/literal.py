@@ -512,6 +512,36 @@ def _options(block: str) -> list[_Option]:
     return out
 
 
+@dataclass
+class _Aligned:
+    """What an ``aligned`` clause compares in an image, measured: along image axis ``k``
+    (0: columns, 1: rows), the target's point and the tool's (at ``target_k``, ``tool_k``),
+    the gap the words leave between them ("about 1 cm left of": the tool stops that far
+    short, in pixels, signed) and the image's pixels per cm."""
+
+    k: int
+    target_k: float
+    tool_k: float
+    tool: "_Thing"
+    gap_px: float
+    scale: float
+
+    @classmethod
+    def measure(cls, reading: "_Reading", hit: re.Match, image: np.ndarray) -> "_Aligned":
+        midpoint = hit.group("tp") == "the midpoint between the two pieces"
+        tool = reading.find(image, ("pieces of " if midpoint else "") + hit.group("tool"))
+        target = reading.find(image, hit.group("target"))
+        rows = hit.group("rel") == "the same height as" or hit.group("side") in ("above", "below")
+        k = 1 if rows else 0
+        scale = reading.px_per_cm(image, k)
+        gap = 0.0
+        if hit.group("gap"):
+            sign = 1.0 if hit.group("side") in ("left of", "above") else -1.0
+            gap = sign * float(hit.group("gap")) * scale
+        return cls(k, float(_point(target, hit.group("gp"))[k]),
+                   float(_point(tool, hit.group("tp"))[k]), tool, gap, scale)
+
+
 class LiteralClient:
     """``literal:`` -- answers from the pixels and the words only (see the module docstring)."""
 
@@ -545,17 +575,10 @@ class LiteralClient:
         if hit is None:
             raise LiteralReadError("the words do not say what 'aligned' means")
         cam, image = reading.image_for(hit.group("where") or (moves[0].where if moves else None))
-        tool = reading.find(image, hit.group("tool") if hit.group("tp") != "the midpoint between the two pieces"
-                            else "pieces of " + hit.group("tool"))
-        target = reading.find(image, hit.group("target"))
-        offset = _point(target, hit.group("gp")) - _point(tool, hit.group("tp"))
-        rows = hit.group("rel") == "the same height as" or hit.group("side") in ("above", "below")
+        m = _Aligned.measure(reading, hit, image)
+        rows = m.k == 1
         axis = np.array([0.0, 1.0]) if rows else np.array([1.0, 0.0])
-        along = numerics.dot(offset, axis)
-        scale = reading.px_per_cm(image, 1 if rows else 0)
-        if hit.group("gap"):  # "about 1 cm left of": the tool stops that far short
-            sign = 1.0 if hit.group("side") in ("left of", "above") else -1.0
-            along -= sign * float(hit.group("gap")) * scale
+        along, scale = (m.target_k - m.tool_k) - m.gap_px, m.scale
         tol_cm = float(hit.group("tol")) / (10.0 if hit.group("unit") == "mm" else 1.0)
         if abs(along) <= tol_cm * scale:
             return "aligned", (f"{hit.group('tp')} of {hit.group('tool')} is {abs(along):.0f} px "
@@ -674,20 +697,13 @@ class LiteralClient:
             drawn = reading.images.get(f"{cam}_candidates")
             if drawn is None:
                 raise LiteralReadError(f"no image of the {cam} camera with the candidates")
-            tool = reading.find(clean, hit.group("tool"))
-            target = reading.find(clean, hit.group("target"))
-            rows = hit.group("rel") == "the same height as" or hit.group("side") in ("above", "below")
-            axis = 1 if rows else 0
-            goal = float(_point(target, hit.group("gp"))[axis])
-            scale = reading.px_per_cm(clean, axis)
-            if hit.group("gap"):
-                sign = 1.0 if hit.group("side") in ("left of", "above") else -1.0
-                goal -= sign * float(hit.group("gap")) * scale
-            edge = float((_point(tool, hit.group("tp")) - tool.center)[axis])
+            m = _Aligned.measure(reading, hit, clean)
+            edge = m.tool_k - float(m.tool.center[m.k])  # the compared point off the centre
             circles = _numbered_circles(drawn)
             seen.append(set(circles))
-            for n, centre in circles.items():
-                cost[n] = cost.get(n, 0.0) + abs(goal - (centre[axis] + edge)) / scale
+            for n, centre in circles.items():  # the tool's centre moved to the circle
+                along = (m.target_k - (float(centre[m.k]) + edge)) - m.gap_px
+                cost[n] = cost.get(n, 0.0) + abs(along) / m.scale
         everywhere = set.intersection(*seen) if seen else set()
         if not everywhere:
             raise LiteralReadError("no numbered candidate read in every image a goal is in")
